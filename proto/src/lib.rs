@@ -1,0 +1,1 @@
+//! gracenav wire protocol.

@@ -1,0 +1,42 @@
+//! gracenav: graceful navigation for balancing mobile robots, after
+//! *Integrated Planning and Control for Graceful Navigation of
+//! Shape-Accelerated Underactuated Balancing Mobile Robots* (Nagarajan,
+//! Kantor, Hollis).
+//!
+//! Instead of planning a path and hoping a controller can follow it, gracenav
+//! plans in the space of **motion policies**: a feasible trajectory, a feedback
+//! law and a verified funnel. Policies are placed on a map, linked by the
+//! *gracefully prepares* relation, and a single-goal tree tells every policy
+//! how to reach the goal fastest; a hybrid supervisor switches policies as the
+//! robot moves.
+//!
+//! # Layout
+//!
+//! The modules follow the data flow, offline stages first:
+//!
+//! - [`model`]: the planar ballbot per axis: parameters, nonlinear dynamics,
+//!   RK4, linearisation.
+//! - [`primitive`]: feasible trajectories from nonic flat outputs; the
+//!   primitive set Σ(d).
+//! - [`feedback`]: the feedback law, an LQR from the discrete Riccati equation.
+//! - [`sim`]: the closed loop (model + law) that verification, tests and
+//!   `simbot` all step.
+//! - [`funnel`]: start, goal and outer domains; sizing and verification by
+//!   closed-loop simulation.
+//! - [`palette`]: the unique policies Π(Σ), built in parallel and cached in a
+//!   versioned file.
+//!
+//! Everything above is pure and synchronous: no network, no async, no global
+//! state.
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod feedback;
+pub mod funnel;
+pub mod model;
+pub mod palette;
+pub mod primitive;
+pub mod sim;
+
+pub mod cli;
+pub mod plot;

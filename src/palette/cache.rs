@@ -1,0 +1,235 @@
+//! The palette file: a header line and a payload line of JSON.
+//!
+//! ```text
+//! {"format":"gracenav-palette","version":1,"params_hash":"…","payload_sha256":"…","build_seconds":…}
+//! {"params":…,"policies":[…]}
+//! ```
+//!
+//! `params_hash` is the SHA-256 of the format version, the crate version and
+//! the canonical JSON of [`PaletteParams`]: a file built from other parameters
+//! (or by another version of the algorithms) is stale. `payload_sha256` covers
+//! the payload's exact bytes: a truncated or edited file is corrupt. Either is
+//! reported as a [`CacheError`] and the caller rebuilds; nothing stale is used.
+//!
+//! This is the one part of the palette that touches the file system; the
+//! decoding itself ([`decode`]) is pure.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use super::{Palette, PaletteParams};
+
+/// Bump when the meaning of a palette changes without its parameters changing.
+pub const FORMAT_VERSION: u32 = 1;
+const FORMAT_NAME: &str = "gracenav-palette";
+
+#[derive(Debug, Serialize, Deserialize)]
+struct Header {
+    format: String,
+    version: u32,
+    params_hash: String,
+    payload_sha256: String,
+    build_seconds: f64,
+}
+
+/// Why a palette file was not used.
+#[derive(Debug, thiserror::Error)]
+pub enum CacheError {
+    /// The file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// Not a palette file at all.
+    #[error("{path}: not a gracenav palette file ({detail})")]
+    NotAPalette {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        detail: String,
+    },
+    /// Written by another format version.
+    #[error("{path}: palette format version {found}, this build reads version {expected}")]
+    Version {
+        /// The file.
+        path: PathBuf,
+        /// Its version.
+        found: u32,
+        /// Ours.
+        expected: u32,
+    },
+    /// Built from other parameters.
+    #[error("{path}: stale palette (built from parameters {found}, current parameters are {expected})")]
+    Stale {
+        /// The file.
+        path: PathBuf,
+        /// Its parameter hash.
+        found: String,
+        /// Ours.
+        expected: String,
+    },
+    /// The payload does not match its checksum, or does not parse.
+    #[error("{path}: corrupt palette ({detail})")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        detail: String,
+    },
+}
+
+/// The hash that keys a palette file to its parameters.
+pub fn params_hash(params: &PaletteParams) -> String {
+    let canonical = serde_json::to_string(params).expect("parameters serialise");
+    hex(&Sha256::digest(
+        format!(
+            "{FORMAT_NAME}/{FORMAT_VERSION}/{}/{canonical}",
+            env!("CARGO_PKG_VERSION")
+        )
+        .as_bytes(),
+    ))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The file's bytes for `palette`, built in `build_seconds`.
+pub fn encode(palette: &Palette, build_seconds: f64) -> String {
+    let payload = serde_json::to_string(palette).expect("a palette serialises");
+    let header = Header {
+        format: FORMAT_NAME.into(),
+        version: FORMAT_VERSION,
+        params_hash: params_hash(&palette.params),
+        payload_sha256: hex(&Sha256::digest(payload.as_bytes())),
+        build_seconds,
+    };
+    format!(
+        "{}\n{payload}\n",
+        serde_json::to_string(&header).expect("a header serialises")
+    )
+}
+
+/// Decode a palette file's text, checking format, version, parameters and
+/// checksum against `params`; returns the palette and its recorded build time.
+pub fn decode(path: &Path, text: &str, params: &PaletteParams) -> Result<(Palette, f64), CacheError> {
+    let not_a_palette = |detail: String| CacheError::NotAPalette {
+        path: path.to_owned(),
+        detail,
+    };
+    let corrupt = |detail: String| CacheError::Corrupt {
+        path: path.to_owned(),
+        detail,
+    };
+    let (header_line, rest) = text
+        .split_once('\n')
+        .ok_or_else(|| not_a_palette("no header line".into()))?;
+    let header: Header =
+        serde_json::from_str(header_line).map_err(|e| not_a_palette(format!("header: {e}")))?;
+    if header.format != FORMAT_NAME {
+        return Err(not_a_palette(format!("format {:?}", header.format)));
+    }
+    if header.version != FORMAT_VERSION {
+        return Err(CacheError::Version {
+            path: path.to_owned(),
+            found: header.version,
+            expected: FORMAT_VERSION,
+        });
+    }
+    let expected = params_hash(params);
+    if header.params_hash != expected {
+        return Err(CacheError::Stale {
+            path: path.to_owned(),
+            found: header.params_hash,
+            expected,
+        });
+    }
+    let payload = rest.strip_suffix('\n').unwrap_or(rest);
+    let digest = hex(&Sha256::digest(payload.as_bytes()));
+    if digest != header.payload_sha256 {
+        return Err(corrupt(format!(
+            "payload checksum {digest} ≠ {}",
+            header.payload_sha256
+        )));
+    }
+    let palette: Palette = serde_json::from_str(payload).map_err(|e| corrupt(format!("payload: {e}")))?;
+    if palette.params != *params {
+        return Err(corrupt("payload parameters differ from the header's".into()));
+    }
+    Ok((palette, header.build_seconds))
+}
+
+/// Read the palette file at `path` for `params`.
+pub fn load(path: &Path, params: &PaletteParams) -> Result<(Palette, f64), CacheError> {
+    let text = std::fs::read_to_string(path).map_err(|source| CacheError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    decode(path, &text, params)
+}
+
+/// Write the palette file atomically (a temporary file renamed over `path`).
+pub fn save(path: &Path, palette: &Palette, build_seconds: f64) -> Result<(), CacheError> {
+    let io = |source| CacheError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, encode(palette, build_seconds)).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// How [`load_or_build`] obtained its palette.
+#[derive(Debug)]
+pub enum Origin {
+    /// Read from the file.
+    Loaded,
+    /// Built, because the file was missing, unusable (the error says why) or
+    /// a rebuild was asked for.
+    Built(Option<CacheError>),
+}
+
+/// The palette for `params` from `path` if it holds a valid one, else built
+/// (timing the build with `clock`) and saved there. Returns the palette, the
+/// seconds its build took, and where it came from.
+pub fn load_or_build(
+    path: &Path,
+    params: &PaletteParams,
+    rebuild: bool,
+) -> Result<(Palette, f64, Origin), Box<dyn std::error::Error + Send + Sync>> {
+    let why = if rebuild {
+        None
+    } else {
+        match load(path, params) {
+            Ok((palette, secs)) => return Ok((palette, secs, Origin::Loaded)),
+            Err(CacheError::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => Some(e),
+        }
+    };
+    let started = std::time::Instant::now();
+    let palette = Palette::build(params)?;
+    let secs = started.elapsed().as_secs_f64();
+    save(path, &palette, secs)?;
+    Ok((palette, secs, Origin::Built(why)))
+}
+
+/// The default palette file: `$GRACENAV_CACHE`, else
+/// `$XDG_CACHE_HOME/gracenav/palette.json`, else `~/.cache/gracenav/palette.json`.
+pub fn default_path() -> PathBuf {
+    if let Some(p) = std::env::var_os("GRACENAV_CACHE") {
+        return PathBuf::from(p).join("palette.json");
+    }
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .unwrap_or_else(std::env::temp_dir);
+    base.join("gracenav").join("palette.json")
+}

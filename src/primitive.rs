@@ -1,0 +1,560 @@
+//! Motion primitives: feasible state trajectories built from flat outputs
+//! (DESIGN §2–3), and the primitive set Σ(d).
+//!
+//! On the linearised planar model the output `y = x + L_f φ` is flat:
+//! `φ = k ÿ`, `x = y − L_f k ÿ`. A nonic polynomial `y(t)` fixes `y` and its
+//! first four derivatives at both ends, so a primitive that starts and ends at
+//! trim conditions (`ÿ = y⁽³⁾ = y⁽⁴⁾ = 0`) has continuous position, velocity,
+//! acceleration, lean, lean rate, lean acceleration and torque, and meets any
+//! other primitive at the same trim state with equal position, velocity and
+//! acceleration.
+//!
+//! This module owns the primitives in their local frame (start at the origin,
+//! motion in the first quadrant); the palette turns them into policies and the
+//! library places them on a map in four orientations.
+
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+use crate::model::BallbotParams;
+
+/// Number of coefficients of a nonic polynomial.
+const NONIC: usize = 10;
+
+/// One axis's flat output `y(t) = Σ cᵢ tⁱ`, a polynomial of degree ≤ 9.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlatAxis {
+    /// Coefficients c₀ … c₉.
+    pub coeffs: [f64; NONIC],
+}
+
+impl FlatAxis {
+    /// The nonic with `y(0) = p0`, `ẏ(0) = v0`, `y(T) = p1`, `ẏ(T) = v1` and
+    /// `ÿ = y⁽³⁾ = y⁽⁴⁾ = 0` at both ends: rest or cruise at both trim conditions.
+    pub fn between_trims(p0: f64, v0: f64, p1: f64, v1: f64, duration: f64) -> Self {
+        let mut m = SMatrix::<f64, NONIC, NONIC>::zeros();
+        let mut rhs = SVector::<f64, NONIC>::zeros();
+        for (end, t) in [(0, 0.0), (1, duration)] {
+            for k in 0..5 {
+                let row = end * 5 + k;
+                for i in k..NONIC {
+                    m[(row, i)] = falling_factorial(i, k) * t.powi((i - k) as i32);
+                }
+            }
+        }
+        rhs[0] = p0;
+        rhs[1] = v0;
+        rhs[5] = p1;
+        rhs[6] = v1;
+        let c = m
+            .lu()
+            .solve(&rhs)
+            .expect("Hermite interpolation with distinct end times is non-singular");
+        FlatAxis {
+            coeffs: std::array::from_fn(|i| c[i]),
+        }
+    }
+
+    /// `y` and its first five derivatives at `t`.
+    pub fn derivatives(&self, t: f64) -> [f64; 6] {
+        std::array::from_fn(|k| horner_derivative(&self.coeffs, k, t))
+    }
+}
+
+/// `i!/(i−k)!`: the factor that the k-th derivative brings to `tⁱ`.
+fn falling_factorial(i: usize, k: usize) -> f64 {
+    ((i - k + 1)..=i).map(|j| j as f64).product()
+}
+
+/// The k-th derivative of `Σ cᵢ tⁱ` at `t`, by Horner's rule.
+fn horner_derivative(c: &[f64; NONIC], k: usize, t: f64) -> f64 {
+    (k..NONIC)
+        .rev()
+        .fold(0.0, |acc, i| acc * t + falling_factorial(i, k) * c[i])
+}
+
+/// The reference of one axis at one instant: everything the feedback law and
+/// the executor need, consistent with the model's dynamics.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct AxisReference {
+    /// Ball position x (m).
+    pub pos: f64,
+    /// Ball velocity ẋ (m/s).
+    pub vel: f64,
+    /// Ball acceleration ẍ (m/s²).
+    pub acc: f64,
+    /// Ball jerk x⁽³⁾ (m/s³).
+    pub jerk: f64,
+    /// Body lean φ (rad).
+    pub lean: f64,
+    /// Lean rate φ̇ (rad/s).
+    pub lean_rate: f64,
+    /// Lean acceleration φ̈ (rad/s²).
+    pub lean_acc: f64,
+    /// Feed-forward motor torque τ (N m).
+    pub torque: f64,
+}
+
+impl AxisReference {
+    /// The reference carried by flat-output derivatives `y⁽⁰…⁵⁾`:
+    /// `φ = k y⁽²⁾`, `x = y − L_f φ` and their derivatives; the torque is the
+    /// first row of the nonlinear model, `τ = α θ̈ + (α + β cos φ) φ̈ − β sin φ φ̇²`
+    /// with `θ̈ = ẍ/r − φ̈`.
+    pub fn from_flat(model: &BallbotParams, y: &[f64; 6]) -> Self {
+        let k = model.lean_per_accel();
+        let lf = model.flat_length();
+        let (lean, lean_rate, lean_acc) = (k * y[2], k * y[3], k * y[4]);
+        let acc = y[2] - lf * lean_acc;
+        let theta_acc = acc / model.ball_radius - lean_acc;
+        let (s, c) = lean.sin_cos();
+        let torque = model.alpha() * theta_acc + (model.alpha() + model.beta() * c) * lean_acc
+            - model.beta() * s * lean_rate * lean_rate;
+        AxisReference {
+            pos: y[0] - lf * lean,
+            vel: y[1] - lf * lean_rate,
+            acc,
+            jerk: y[3] - lf * k * y[5],
+            lean,
+            lean_rate,
+            lean_acc,
+            torque,
+        }
+    }
+
+    /// A trim condition: constant velocity `vel` through `pos`, upright.
+    pub fn trim(model: &BallbotParams, pos: f64, vel: f64) -> Self {
+        Self::from_flat(model, &[pos, vel, 0.0, 0.0, 0.0, 0.0])
+    }
+
+    /// The control-coordinate state `[x, φ, ẋ, φ̇]` the feedback law tracks.
+    pub fn control_state(&self) -> [f64; 4] {
+        [self.pos, self.lean, self.vel, self.lean_rate]
+    }
+
+    /// Residual of the nonlinear dynamic constraint (the model's second row),
+    /// `Θ = (α + β cos φ) θ̈ + (α + γ + 2β cos φ) φ̈ − β sin φ φ̇² − m_b g l sin φ`
+    /// (N m). Zero for a trajectory the unactuated body can follow exactly.
+    pub fn constraint_residual(&self, model: &BallbotParams) -> f64 {
+        let (a, b, g) = (model.alpha(), model.beta(), model.gamma());
+        let theta_acc = self.acc / model.ball_radius - self.lean_acc;
+        let (s, c) = self.lean.sin_cos();
+        (a + b * c) * theta_acc + (a + g + 2.0 * b * c) * self.lean_acc
+            - b * s * self.lean_rate * self.lean_rate
+            - model.gravity_stiffness() * s
+    }
+}
+
+/// Whether a primitive holds a trim condition or moves between two of them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PrimitiveKind {
+    /// Steady state with no shape change: hold a point or cruise.
+    Trim,
+    /// A fixed-duration motion from one trim condition to another.
+    Maneuver,
+}
+
+/// A feasible state trajectory σ(t), t ∈ [0, T], in its local frame: it starts
+/// at the origin and its net motion is `displacement`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Primitive {
+    /// A name that says what it does, e.g. `turn90_left`.
+    pub name: String,
+    /// Trim or maneuver.
+    pub kind: PrimitiveKind,
+    /// Net motion Δ = σ(T) − σ(0) (m), a whole multiple of d per axis.
+    pub displacement: [f64; 2],
+    /// Trim velocity at the start (m/s).
+    pub start_velocity: [f64; 2],
+    /// Trim velocity at the end (m/s).
+    pub end_velocity: [f64; 2],
+    /// Duration T (s).
+    pub duration: f64,
+    /// The flat output of each axis.
+    pub axes: [FlatAxis; 2],
+}
+
+impl Primitive {
+    /// The primitive through trim conditions `(0, v0)` and `(Δ, v1)` in time T.
+    pub fn between_trims(
+        name: impl Into<String>,
+        kind: PrimitiveKind,
+        displacement: [f64; 2],
+        start_velocity: [f64; 2],
+        end_velocity: [f64; 2],
+        duration: f64,
+    ) -> Self {
+        let axis = |i: usize| {
+            FlatAxis::between_trims(0.0, start_velocity[i], displacement[i], end_velocity[i], duration)
+        };
+        Primitive {
+            name: name.into(),
+            kind,
+            displacement,
+            start_velocity,
+            end_velocity,
+            duration,
+            axes: [axis(0), axis(1)],
+        }
+    }
+
+    /// The reference at time `t`; before 0 it is the start trim condition and
+    /// after T the end trim condition carried on (a cruise keeps cruising).
+    pub fn reference(&self, model: &BallbotParams, t: f64) -> [AxisReference; 2] {
+        std::array::from_fn(|i| {
+            if t <= 0.0 {
+                AxisReference::trim(model, 0.0, self.start_velocity[i])
+            } else if t >= self.duration {
+                let v = self.end_velocity[i];
+                AxisReference::trim(model, self.displacement[i] + v * (t - self.duration), v)
+            } else {
+                AxisReference::from_flat(model, &self.axes[i].derivatives(t))
+            }
+        })
+    }
+
+    /// Sample times 0, h, 2h, …, T (the last one exactly T).
+    pub fn sample_times(&self, step: f64) -> impl Iterator<Item = f64> + '_ {
+        let n = (self.duration / step).ceil().max(1.0) as usize;
+        (0..=n).map(move |i| (i as f64 * step).min(self.duration))
+    }
+
+    /// Largest lean magnitude of the reference over either axis (rad).
+    pub fn peak_lean(&self, model: &BallbotParams) -> f64 {
+        self.peak(model, |r| r.lean.abs())
+    }
+
+    /// Largest feed-forward torque magnitude over either axis (N m).
+    pub fn peak_torque(&self, model: &BallbotParams) -> f64 {
+        self.peak(model, |r| r.torque.abs())
+    }
+
+    fn peak(&self, model: &BallbotParams, f: impl Fn(&AxisReference) -> f64) -> f64 {
+        self.sample_times(PEAK_SAMPLE_STEP)
+            .flat_map(|t| self.reference(model, t))
+            .map(|r| f(&r))
+            .fold(0.0, f64::max)
+    }
+}
+
+/// Sampling step for peaks of a reference (s); a nonic of a few seconds has no
+/// feature shorter than this.
+const PEAK_SAMPLE_STEP: f64 = 0.005;
+
+/// One of the four orientations in which policies are placed: a rotation of
+/// the local frame by `quarter_turns × 90°` counter-clockwise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Orientation(pub u8);
+
+impl Orientation {
+    /// All four orientations, 0°, 90°, 180°, 270°.
+    pub const ALL: [Orientation; 4] = [Orientation(0), Orientation(1), Orientation(2), Orientation(3)];
+
+    /// Rotate a planar vector: `(x, y) ↦ (−y, x)` per quarter turn.
+    #[inline]
+    pub fn rotate(self, v: [f64; 2]) -> [f64; 2] {
+        match self.0 % 4 {
+            0 => v,
+            1 => [-v[1], v[0]],
+            2 => [-v[0], -v[1]],
+            _ => [v[1], -v[0]],
+        }
+    }
+
+    /// The angle of the rotation (deg).
+    pub fn degrees(self) -> u16 {
+        u16::from(self.0 % 4) * 90
+    }
+}
+
+/// The parameters of the primitive set Σ(d).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PrimitiveParams {
+    /// Distance parameter d (m): every net motion is a whole multiple of it.
+    pub d: f64,
+    /// Cruise speed (m/s), the same along the axes and the diagonals.
+    pub cruise_speed: f64,
+    /// Largest reference lean a maneuver may ask for (deg); each maneuver takes
+    /// the shortest duration (on a 50 ms grid) that stays within it.
+    pub design_lean_deg: f64,
+    /// Duration of the hold trim (s).
+    pub hold_duration: f64,
+}
+
+impl Default for PrimitiveParams {
+    fn default() -> Self {
+        PrimitiveParams {
+            d: 0.5,
+            cruise_speed: 0.5,
+            design_lean_deg: 6.0,
+            hold_duration: 3.0,
+        }
+    }
+}
+
+/// A trim velocity direction of the primitive set, as a unit vector.
+#[derive(Debug, Clone, Copy)]
+enum Heading {
+    Rest,
+    East,
+    North,
+    West,
+    NorthEast,
+}
+
+impl Heading {
+    fn velocity(self, speed: f64) -> [f64; 2] {
+        let h = std::f64::consts::FRAC_1_SQRT_2 * speed;
+        match self {
+            Heading::Rest => [0.0, 0.0],
+            Heading::East => [speed, 0.0],
+            Heading::North => [0.0, speed],
+            Heading::West => [-speed, 0.0],
+            Heading::NorthEast => [h, h],
+        }
+    }
+}
+
+/// The primitive set: (name, Δ in units of d, start heading, end heading).
+/// Trims come first (hold, cruises); everything else is a maneuver.
+///
+/// Cruises cover 2d per axis: a 1d cruise lasts 1–1.4 s, too short for the
+/// feedback law to bring every start state of S into G (verification rejects
+/// it: the funnel norm only falls to about 0.8 and 0.6).
+const TRIMS: &[(&str, [f64; 2], Heading)] = &[
+    ("cruise_e2", [2.0, 0.0], Heading::East),
+    ("cruise_ne2", [2.0, 2.0], Heading::NorthEast),
+];
+
+const MANEUVERS: &[(&str, [f64; 2], Heading, Heading)] = &[
+    ("move_1_0", [1.0, 0.0], Heading::Rest, Heading::Rest),
+    ("move_2_0", [2.0, 0.0], Heading::Rest, Heading::Rest),
+    ("move_1_1", [1.0, 1.0], Heading::Rest, Heading::Rest),
+    ("move_2_1", [2.0, 1.0], Heading::Rest, Heading::Rest),
+    ("move_1_2", [1.0, 2.0], Heading::Rest, Heading::Rest),
+    ("move_2_2", [2.0, 2.0], Heading::Rest, Heading::Rest),
+    ("move_3_0", [3.0, 0.0], Heading::Rest, Heading::Rest),
+    ("move_3_1", [3.0, 1.0], Heading::Rest, Heading::Rest),
+    ("start_e", [1.0, 0.0], Heading::Rest, Heading::East),
+    ("start_e2", [2.0, 0.0], Heading::Rest, Heading::East),
+    ("start_ne", [1.0, 1.0], Heading::Rest, Heading::NorthEast),
+    ("start_ne2", [2.0, 2.0], Heading::Rest, Heading::NorthEast),
+    ("stop_e", [1.0, 0.0], Heading::East, Heading::Rest),
+    ("stop_e2", [2.0, 0.0], Heading::East, Heading::Rest),
+    ("stop_ne", [1.0, 1.0], Heading::NorthEast, Heading::Rest),
+    ("stop_ne2", [2.0, 2.0], Heading::NorthEast, Heading::Rest),
+    ("turn90_left", [1.0, 1.0], Heading::East, Heading::North),
+    ("turn90_right", [1.0, 1.0], Heading::North, Heading::East),
+    ("turn90_left_wide", [2.0, 2.0], Heading::East, Heading::North),
+    ("turn90_right_wide", [2.0, 2.0], Heading::North, Heading::East),
+    ("turn45_left", [2.0, 1.0], Heading::East, Heading::NorthEast),
+    ("turn45_right", [2.0, 1.0], Heading::NorthEast, Heading::East),
+    ("turn45_right_n", [1.0, 2.0], Heading::North, Heading::NorthEast),
+    ("turn45_left_ne", [1.0, 2.0], Heading::NorthEast, Heading::North),
+    ("s_curve_e", [2.0, 1.0], Heading::East, Heading::East),
+    ("s_curve_n", [1.0, 2.0], Heading::North, Heading::North),
+    ("s_curve_e_long", [3.0, 1.0], Heading::East, Heading::East),
+    ("s_curve_n_long", [1.0, 3.0], Heading::North, Heading::North),
+    ("u_turn_left", [0.0, 2.0], Heading::East, Heading::West),
+    ("u_turn_right", [0.0, 2.0], Heading::West, Heading::East),
+];
+
+/// Duration grid for maneuvers (s).
+const DURATION_STEP: f64 = 0.05;
+const MAX_MANEUVER_DURATION: f64 = 12.0;
+
+/// The primitive set Σ(d): hold, cruises along an axis and a diagonal,
+/// rest→rest moves, starts, stops, 45° and 90° turns, S-curves and U-turns, all
+/// in the first quadrant.
+///
+/// Trims take the time their motion needs at cruise speed. Each maneuver takes
+/// the shortest duration on a 50 ms grid whose reference lean stays within
+/// `design_lean_deg`; a maneuver with no such duration up to 12 s is left out
+/// (it cannot happen for the defaults, and a test says so).
+pub fn primitive_set(model: &BallbotParams, params: &PrimitiveParams) -> Vec<Primitive> {
+    let v = params.cruise_speed;
+    let scale = |u: [f64; 2]| [u[0] * params.d, u[1] * params.d];
+    let mut set = vec![Primitive::between_trims(
+        "hold",
+        PrimitiveKind::Trim,
+        [0.0, 0.0],
+        [0.0; 2],
+        [0.0; 2],
+        params.hold_duration,
+    )];
+    set.extend(TRIMS.iter().map(|&(name, units, heading)| {
+        let delta = scale(units);
+        let duration = delta[0].hypot(delta[1]) / v;
+        let vel = heading.velocity(v);
+        Primitive::between_trims(name, PrimitiveKind::Trim, delta, vel, vel, duration)
+    }));
+    let lean_limit = params.design_lean_deg.to_radians();
+    set.extend(MANEUVERS.iter().filter_map(|&(name, units, from, to)| {
+        let (delta, v0, v1) = (scale(units), from.velocity(v), to.velocity(v));
+        let steps = (MAX_MANEUVER_DURATION / DURATION_STEP) as usize;
+        (10..=steps)
+            .map(|i| i as f64 * DURATION_STEP)
+            .map(|t| Primitive::between_trims(name, PrimitiveKind::Maneuver, delta, v0, v1, t))
+            .find(|p| p.peak_lean(model) <= lean_limit)
+    }));
+    set
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn set() -> (BallbotParams, PrimitiveParams, Vec<Primitive>) {
+        let model = BallbotParams::CMU;
+        let params = PrimitiveParams::default();
+        let set = primitive_set(&model, &params);
+        (model, params, set)
+    }
+
+    #[test]
+    fn nonic_meets_its_boundary_conditions() {
+        let f = FlatAxis::between_trims(0.2, 0.5, 1.7, -0.3, 2.5);
+        let a = f.derivatives(0.0);
+        let b = f.derivatives(2.5);
+        let want_a = [0.2, 0.5, 0.0, 0.0, 0.0];
+        let want_b = [1.7, -0.3, 0.0, 0.0, 0.0];
+        for k in 0..5 {
+            assert!((a[k] - want_a[k]).abs() < 1e-9, "y^({k})(0) = {}", a[k]);
+            assert!((b[k] - want_b[k]).abs() < 1e-9, "y^({k})(T) = {}", b[k]);
+        }
+    }
+
+    #[test]
+    fn every_maneuver_of_the_set_is_present_and_within_the_design_lean() {
+        let (model, params, set) = set();
+        assert_eq!(set.len(), 1 + TRIMS.len() + MANEUVERS.len());
+        for p in &set {
+            let lean = p.peak_lean(&model).to_degrees();
+            assert!(lean <= params.design_lean_deg + 1e-9, "{}: {lean:.2}°", p.name);
+        }
+        let move_1_0 = set.iter().find(|p| p.name == "move_1_0").unwrap();
+        // DESIGN §3: 0.5 m rest to rest in about 2.5 s needs about 5° of lean.
+        assert!((1.8..2.8).contains(&move_1_0.duration), "{}", move_1_0.duration);
+    }
+
+    #[test]
+    fn net_motions_are_whole_multiples_of_d_in_the_first_quadrant() {
+        let (model, params, set) = set();
+        for p in &set {
+            let end = p.reference(&model, p.duration);
+            for i in 0..2 {
+                let units = p.displacement[i] / params.d;
+                assert!(
+                    (units - units.round()).abs() < 1e-12 && units >= 0.0,
+                    "{}",
+                    p.name
+                );
+                assert!(
+                    (end[i].pos - p.displacement[i]).abs() < 1e-9,
+                    "{} axis {i}",
+                    p.name
+                );
+                assert!(
+                    (end[i].vel - p.end_velocity[i]).abs() < 1e-9,
+                    "{} axis {i}",
+                    p.name
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn references_satisfy_the_nonlinear_dynamic_constraint() {
+        // The flat construction is exact for the linearised model; on the
+        // nonlinear one the residual is the cos φ and sin φ − φ terms, a few
+        // per cent of the gravity torque at the largest lean.
+        let (model, params, set) = set();
+        let bound = 0.02 * model.gravity_stiffness() * params.design_lean_deg.to_radians().sin();
+        for p in &set {
+            for t in p.sample_times(0.01) {
+                for (i, r) in p.reference(&model, t).iter().enumerate() {
+                    let res = r.constraint_residual(&model);
+                    assert!(
+                        res.abs() <= bound,
+                        "{} axis {i} t={t}: Θ = {res:.4} N m > {bound:.4}",
+                        p.name
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn references_are_continuous_inside_a_primitive() {
+        let (model, _, set) = set();
+        let h = 1e-4;
+        for p in &set {
+            let mut prev = p.reference(&model, 0.0);
+            for t in p.sample_times(h).skip(1) {
+                let now = p.reference(&model, t);
+                for i in 0..2 {
+                    let (a, b) = (prev[i], now[i]);
+                    let jumps = [
+                        a.pos - b.pos,
+                        a.vel - b.vel,
+                        a.acc - b.acc,
+                        a.lean - b.lean,
+                        a.lean_rate - b.lean_rate,
+                        a.torque - b.torque,
+                    ];
+                    assert!(
+                        jumps.iter().all(|j| j.abs() < 1e-2),
+                        "{} t={t}: {jumps:?}",
+                        p.name
+                    );
+                }
+                prev = now;
+            }
+        }
+    }
+
+    #[test]
+    fn composable_primitives_meet_with_equal_position_velocity_and_acceleration() {
+        let (model, _, set) = set();
+        let mut pairs = 0;
+        for a in &set {
+            for b in set.iter().filter(|b| b.start_velocity == a.end_velocity) {
+                let end = a.reference(&model, a.duration);
+                let start = b.reference(&model, 0.0);
+                for i in 0..2 {
+                    let from = [
+                        end[i].pos - a.displacement[i],
+                        end[i].vel,
+                        end[i].acc,
+                        end[i].lean,
+                    ];
+                    let to = [start[i].pos, start[i].vel, start[i].acc, start[i].lean];
+                    // Position is compared after moving b to a's end point.
+                    for (x, y) in from.iter().zip(&to) {
+                        assert!(
+                            (x - y).abs() < 1e-9,
+                            "{} → {}: {from:?} vs {to:?}",
+                            a.name,
+                            b.name
+                        );
+                    }
+                }
+                // And just inside both ends the acceleration is nearly zero
+                // too: no step hides between samples (only the jerk, which a
+                // nonic does not pin, may differ across the junction).
+                let a_in = a.reference(&model, a.duration - 1e-3);
+                let b_in = b.reference(&model, 1e-3);
+                for i in 0..2 {
+                    assert!(
+                        (a_in[i].acc - b_in[i].acc).abs() < 2e-2,
+                        "{} → {}",
+                        a.name,
+                        b.name
+                    );
+                }
+                pairs += 1;
+            }
+        }
+        assert!(pairs > 100, "only {pairs} composable pairs");
+    }
+}
