@@ -63,8 +63,8 @@ pub struct FunnelParams {
 impl Default for FunnelParams {
     fn default() -> Self {
         FunnelParams {
-            start_pos_radius: 0.15,
-            start_vel_radius: 0.15,
+            start_pos_radius: 0.12,
+            start_vel_radius: 0.12,
             goal_ratio: 0.5,
             outer_margin: 1.1,
             sample_step: 0.05,

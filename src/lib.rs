@@ -33,6 +33,7 @@
 
 pub mod feedback;
 pub mod funnel;
+pub mod map;
 pub mod model;
 pub mod palette;
 pub mod primitive;

@@ -1,0 +1,1 @@
+//! Maps: bounds, obstacles and the clearance field (stub, being written).
