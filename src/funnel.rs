@@ -32,15 +32,26 @@ use serde::{Deserialize, Serialize};
 use crate::primitive::{AxisReference, Primitive};
 use crate::sim::{Ballbot, ClosedLoop, ControlSample, PositionState};
 
-/// How funnels are shaped, sized and verified.
+/// The start and goal domains a policy is asked to verify.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct FunnelParams {
+pub struct FunnelShape {
     /// Position radius ρ_p of the start domain S (m).
     pub start_pos_radius: f64,
     /// Velocity radius ρ_v of S (m/s).
     pub start_vel_radius: f64,
     /// g: the goal domain is G = g·S.
     pub goal_ratio: f64,
+}
+
+/// How funnels are shaped, sized and verified.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FunnelParams {
+    /// The shape of every policy but the capture.
+    pub standard: FunnelShape,
+    /// The capture policy's: a hold with a wide S whose G fits inside every
+    /// standard S at rest, so that a robot left between grid points (after a
+    /// drag) is caught and handed to the grid's policies.
+    pub capture: FunnelShape,
     /// D'(t) = margin × D(t), the sizing envelope.
     pub outer_margin: f64,
     /// Funnel sample spacing in time (s).
@@ -63,9 +74,20 @@ pub struct FunnelParams {
 impl Default for FunnelParams {
     fn default() -> Self {
         FunnelParams {
-            start_pos_radius: 0.12,
-            start_vel_radius: 0.12,
-            goal_ratio: 0.5,
+            // S of 0.12 m and 0.08 m/s: the outer funnels this verifies are
+            // about 0.2 m wide, so with the robot's 0.25 m a policy fits half
+            // a metre from a wall (the lab's grid points next to its walls).
+            // A velocity radius of 0.12 m/s widened D' by 3 cm and lost them.
+            standard: FunnelShape {
+                start_pos_radius: 0.12,
+                start_vel_radius: 0.08,
+                goal_ratio: 0.5,
+            },
+            capture: FunnelShape {
+                start_pos_radius: 0.3,
+                start_vel_radius: 0.15,
+                goal_ratio: 0.2,
+            },
             outer_margin: 1.1,
             sample_step: 0.05,
             sizing_samples: (64, 16),
@@ -205,9 +227,10 @@ pub fn verify(
     primitive: &Primitive,
     closed_loop: &ClosedLoop,
     params: &FunnelParams,
+    shape: &FunnelShape,
 ) -> (Funnel, Verification) {
     let seed = params.seed ^ name_seed(&primitive.name);
-    let attempt = |scale: f64| size_and_verify(primitive, closed_loop, params, scale, seed);
+    let attempt = |scale: f64| size_and_verify(primitive, closed_loop, params, shape, scale, seed);
     let (funnel, first) = attempt(1.0);
     if first.verified {
         return (funnel, first);
@@ -348,14 +371,15 @@ fn size_and_verify(
     primitive: &Primitive,
     cl: &ClosedLoop,
     params: &FunnelParams,
+    shape: &FunnelShape,
     scale: f64,
     seed: u64,
 ) -> (Funnel, Verification) {
     let bins = (primitive.duration / params.sample_step).ceil() as usize + 1;
     let mut funnel = Funnel {
-        pos_radius: params.start_pos_radius * scale,
-        vel_radius: params.start_vel_radius * scale,
-        goal_ratio: params.goal_ratio,
+        pos_radius: shape.start_pos_radius * scale,
+        vel_radius: shape.start_vel_radius * scale,
+        goal_ratio: shape.goal_ratio,
         step: params.sample_step,
         nominal: vec![[f64::INFINITY; 2]; bins],
         outer: vec![[f64::INFINITY; 2]; bins],

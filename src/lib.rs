@@ -25,19 +25,36 @@
 //!   closed-loop simulation.
 //! - [`palette`]: the unique policies Π(Σ), built in parallel and cached in a
 //!   versioned file.
+//! - [`map`]: bounds and obstacles (ROS map_server or shapes YAML) and the
+//!   clearance field.
+//! - [`library`]: policies placed on a map's grid where D' is clear; coverage.
+//! - [`graph`]: the gracefully prepares graph, by hashing trim states.
+//! - [`tree`]: single-goal Dijkstra trees: cost to go and next policy.
+//! - [`supervisor`]: the hybrid controller that decides switches per robot.
+//! - [`executor`]: the robot's side of a switch stream.
+//! - [`offline`]: supervisor + executor + model, closed loop with no network.
 //!
 //! Everything above is pure and synchronous: no network, no async, no global
-//! state.
+//! state. Around it:
+//!
+//! - [`cli`]: the `navd` subcommands.
+//! - [`plot`]: SVG figures in the paper's style.
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod executor;
 pub mod feedback;
 pub mod funnel;
+pub mod graph;
+pub mod library;
 pub mod map;
 pub mod model;
+pub mod offline;
 pub mod palette;
 pub mod primitive;
 pub mod sim;
+pub mod supervisor;
+pub mod tree;
 
 pub mod cli;
 pub mod plot;

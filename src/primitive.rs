@@ -279,6 +279,9 @@ pub struct PrimitiveParams {
     pub design_lean_deg: f64,
     /// Duration of the hold trim (s).
     pub hold_duration: f64,
+    /// Duration of the capture trim (s): long enough to bring its wide S
+    /// into a G that fits the standard S.
+    pub capture_duration: f64,
 }
 
 impl Default for PrimitiveParams {
@@ -288,6 +291,7 @@ impl Default for PrimitiveParams {
             cruise_speed: 0.5,
             design_lean_deg: 6.0,
             hold_duration: 3.0,
+            capture_duration: 4.0,
         }
     }
 }
@@ -320,7 +324,10 @@ impl Heading {
 ///
 /// Cruises cover 2d per axis: a 1d cruise lasts 1–1.4 s, too short for the
 /// feedback law to bring every start state of S into G (verification rejects
-/// it: the funnel norm only falls to about 0.8 and 0.6).
+/// it: the funnel norm only falls to about 0.8 and 0.6). For the same reason
+/// the starts and stops of an axis cruise take 2d, and the 90° turns have a
+/// radius of 2d: the 1d versions (1.6 s) end at ‖e‖ = 0.51–0.58 with S of
+/// 0.12 m and 0.08 m/s.
 const TRIMS: &[(&str, [f64; 2], Heading)] = &[
     ("cruise_e2", [2.0, 0.0], Heading::East),
     ("cruise_ne2", [2.0, 2.0], Heading::NorthEast),
@@ -335,16 +342,12 @@ const MANEUVERS: &[(&str, [f64; 2], Heading, Heading)] = &[
     ("move_2_2", [2.0, 2.0], Heading::Rest, Heading::Rest),
     ("move_3_0", [3.0, 0.0], Heading::Rest, Heading::Rest),
     ("move_3_1", [3.0, 1.0], Heading::Rest, Heading::Rest),
-    ("start_e", [1.0, 0.0], Heading::Rest, Heading::East),
     ("start_e2", [2.0, 0.0], Heading::Rest, Heading::East),
     ("start_ne", [1.0, 1.0], Heading::Rest, Heading::NorthEast),
     ("start_ne2", [2.0, 2.0], Heading::Rest, Heading::NorthEast),
-    ("stop_e", [1.0, 0.0], Heading::East, Heading::Rest),
     ("stop_e2", [2.0, 0.0], Heading::East, Heading::Rest),
     ("stop_ne", [1.0, 1.0], Heading::NorthEast, Heading::Rest),
     ("stop_ne2", [2.0, 2.0], Heading::NorthEast, Heading::Rest),
-    ("turn90_left", [1.0, 1.0], Heading::East, Heading::North),
-    ("turn90_right", [1.0, 1.0], Heading::North, Heading::East),
     ("turn90_left_wide", [2.0, 2.0], Heading::East, Heading::North),
     ("turn90_right_wide", [2.0, 2.0], Heading::North, Heading::East),
     ("turn45_left", [2.0, 1.0], Heading::East, Heading::NorthEast),
@@ -358,6 +361,11 @@ const MANEUVERS: &[(&str, [f64; 2], Heading, Heading)] = &[
     ("u_turn_left", [0.0, 2.0], Heading::East, Heading::West),
     ("u_turn_right", [0.0, 2.0], Heading::West, Heading::East),
 ];
+
+/// The hold trim's name: the goal policy of a point goal.
+pub const HOLD: &str = "hold";
+/// The capture trim's name: a hold with a wide funnel (see `FunnelParams::capture`).
+pub const CAPTURE: &str = "capture";
 
 /// Duration grid for maneuvers (s).
 const DURATION_STEP: f64 = 0.05;
@@ -374,14 +382,20 @@ const MAX_MANEUVER_DURATION: f64 = 12.0;
 pub fn primitive_set(model: &BallbotParams, params: &PrimitiveParams) -> Vec<Primitive> {
     let v = params.cruise_speed;
     let scale = |u: [f64; 2]| [u[0] * params.d, u[1] * params.d];
-    let mut set = vec![Primitive::between_trims(
-        "hold",
-        PrimitiveKind::Trim,
-        [0.0, 0.0],
-        [0.0; 2],
-        [0.0; 2],
-        params.hold_duration,
-    )];
+    let rest = |name: &str, duration| {
+        Primitive::between_trims(
+            name,
+            PrimitiveKind::Trim,
+            [0.0, 0.0],
+            [0.0; 2],
+            [0.0; 2],
+            duration,
+        )
+    };
+    let mut set = vec![
+        rest(HOLD, params.hold_duration),
+        rest(CAPTURE, params.capture_duration),
+    ];
     set.extend(TRIMS.iter().map(|&(name, units, heading)| {
         let delta = scale(units);
         let duration = delta[0].hypot(delta[1]) / v;
@@ -427,7 +441,7 @@ mod tests {
     #[test]
     fn every_maneuver_of_the_set_is_present_and_within_the_design_lean() {
         let (model, params, set) = set();
-        assert_eq!(set.len(), 1 + TRIMS.len() + MANEUVERS.len());
+        assert_eq!(set.len(), 2 + TRIMS.len() + MANEUVERS.len());
         for p in &set {
             let lean = p.peak_lean(&model).to_degrees();
             assert!(lean <= params.design_lean_deg + 1e-9, "{}: {lean:.2}°", p.name);
@@ -442,23 +456,15 @@ mod tests {
         let (model, params, set) = set();
         for p in &set {
             let end = p.reference(&model, p.duration);
-            for i in 0..2 {
+            for (i, end) in end.iter().enumerate() {
                 let units = p.displacement[i] / params.d;
                 assert!(
                     (units - units.round()).abs() < 1e-12 && units >= 0.0,
                     "{}",
                     p.name
                 );
-                assert!(
-                    (end[i].pos - p.displacement[i]).abs() < 1e-9,
-                    "{} axis {i}",
-                    p.name
-                );
-                assert!(
-                    (end[i].vel - p.end_velocity[i]).abs() < 1e-9,
-                    "{} axis {i}",
-                    p.name
-                );
+                assert!((end.pos - p.displacement[i]).abs() < 1e-9, "{} axis {i}", p.name);
+                assert!((end.vel - p.end_velocity[i]).abs() < 1e-9, "{} axis {i}", p.name);
             }
         }
     }
@@ -539,18 +545,17 @@ mod tests {
                         );
                     }
                 }
-                // And just inside both ends the acceleration is nearly zero
-                // too: no step hides between samples (only the jerk, which a
-                // nonic does not pin, may differ across the junction).
-                let a_in = a.reference(&model, a.duration - 1e-3);
-                let b_in = b.reference(&model, 1e-3);
+                // And 1 ms inside both ends the acceleration is still small:
+                // no step hides between samples. (The jerk, which a nonic
+                // does not pin at the ends, may differ across the junction;
+                // it stays below 25 m/s³ here, so 1 ms moves the
+                // acceleration by at most 0.025 m/s² on each side.)
+                let h = 1e-3;
+                let a_in = a.reference(&model, a.duration - h);
+                let b_in = b.reference(&model, h);
                 for i in 0..2 {
-                    assert!(
-                        (a_in[i].acc - b_in[i].acc).abs() < 2e-2,
-                        "{} → {}",
-                        a.name,
-                        b.name
-                    );
+                    let gap = (a_in[i].acc - b_in[i].acc).abs();
+                    assert!(gap <= 0.05, "{} → {}: {gap} m/s²", a.name, b.name);
                 }
                 pairs += 1;
             }

@@ -51,19 +51,6 @@ impl Ballbot {
             *axis = model.rk4_step(axis, tau, dt);
         }
     }
-
-    /// Move the ball by `delta` (m) and set its velocity, keeping the body's
-    /// lean: how a drag or push acts on the robot.
-    pub fn displace(&mut self, model: &BallbotParams, delta: [f64; 2], velocity: Option<[f64; 2]>) {
-        for i in 0..2 {
-            let mut z = model.to_control(&self.axes[i]);
-            z[0] += delta[i];
-            if let Some(v) = velocity {
-                z[2] = v[i];
-            }
-            self.axes[i] = model.from_control(&z);
-        }
-    }
 }
 
 /// The physical side of the closed loop: the model, the feedback law, the

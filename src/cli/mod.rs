@@ -1,11 +1,21 @@
 //! The `navd` command line: one subcommand per stage or job, each a thin
 //! layer that reads files, calls the core and prints what it returns.
 
+mod bench;
+mod library;
 mod palette;
 
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
+
+use crate::graph::Graph;
+use crate::library::Library;
+use crate::palette::cache::{self, Origin};
+use crate::palette::{Palette, PaletteParams};
+use crate::tree::{Goal, Tree};
 
 /// gracenav's navigation service and offline tools.
 #[derive(Debug, Parser)]
@@ -19,6 +29,10 @@ struct Cli {
 enum Command {
     /// Build (or load) and verify the motion policy palette.
     Palette(palette::Args),
+    /// Place the palette on a map: library, graphs and a tree to one goal.
+    Library(library::Args),
+    /// Measure the offline stages (medians) beside the paper and scipy.
+    Bench(bench::Args),
 }
 
 /// Parse the arguments and run the subcommand; errors go to stderr.
@@ -26,6 +40,8 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Palette(args) => palette::run(args),
+        Command::Library(args) => library::run(args),
+        Command::Bench(args) => bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -34,4 +50,54 @@ pub fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// Where the palette comes from, for every subcommand that needs one.
+#[derive(Debug, clap::Args)]
+pub struct PaletteArgs {
+    /// The palette file (default: $GRACENAV_CACHE/palette.json or ~/.cache/gracenav/palette.json).
+    #[arg(long, value_name = "FILE")]
+    cache: Option<PathBuf>,
+    /// Rebuild the palette even if the file holds a valid one.
+    #[arg(long)]
+    rebuild: bool,
+}
+
+impl PaletteArgs {
+    /// The default palette, from the cache file or built (and saved).
+    pub fn load(&self) -> anyhow::Result<Arc<Palette>> {
+        Ok(Arc::new(self.load_with_origin()?.0))
+    }
+
+    fn load_with_origin(&self) -> anyhow::Result<(Palette, f64, Origin, PathBuf)> {
+        let path = self.cache.clone().unwrap_or_else(cache::default_path);
+        let (palette, secs, origin) = cache::load_or_build(&path, &PaletteParams::default(), self.rebuild)
+            .map_err(|e| anyhow::anyhow!(e))?;
+        if let Origin::Built(Some(why)) = &origin {
+            eprintln!("navd: rebuilt the palette: {why}");
+        }
+        Ok((palette, secs, origin, path))
+    }
+}
+
+/// `X,Y` (a point goal) or `X,Y,VX,VY` (a moving goal).
+pub fn parse_goal(text: &str) -> Result<Goal, String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err("goal coordinates must be finite".into());
+    }
+    match v[..] {
+        [x, y] => Ok(Goal::Point([x, y])),
+        [x, y, vx, vy] => Ok(Goal::Moving([x, y, vx, vy])),
+        _ => Err(format!("expected X,Y or X,Y,VX,VY, got {} numbers", v.len())),
+    }
+}
+
+/// Heap bytes of library, graph and one tree, per library policy.
+pub fn bytes_per_policy(library: &Library, graph: &Graph, tree: &Tree) -> f64 {
+    let placed = library.len() * std::mem::size_of::<crate::library::PlacedPolicy>();
+    (placed + graph.bytes() + tree.bytes()) as f64 / library.len().max(1) as f64
 }

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use serde::Serialize;
 
-use crate::palette::cache::{self, Origin};
-use crate::palette::{PaletteParams, PolicySummary};
+use crate::palette::cache::Origin;
+use crate::palette::PolicySummary;
 
 /// Arguments of `navd palette`.
 #[derive(Debug, clap::Args)]
@@ -17,12 +17,8 @@ pub struct Args {
     /// Write the paper's Fig. 3(a) and 3(b) as SVG into this folder.
     #[arg(long, value_name = "DIR")]
     plot: Option<PathBuf>,
-    /// The palette file (default: $GRACENAV_CACHE/palette.json or ~/.cache/gracenav/palette.json).
-    #[arg(long, value_name = "FILE")]
-    cache: Option<PathBuf>,
-    /// Rebuild even if the file holds a valid palette.
-    #[arg(long)]
-    rebuild: bool,
+    #[command(flatten)]
+    palette: super::PaletteArgs,
 }
 
 #[derive(Serialize)]
@@ -36,13 +32,7 @@ struct Report<'a> {
 
 /// Run `navd palette`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let path = args.cache.unwrap_or_else(cache::default_path);
-    let params = PaletteParams::default();
-    let (palette, build_seconds, origin) =
-        cache::load_or_build(&path, &params, args.rebuild).map_err(|e| anyhow::anyhow!(e))?;
-    if let Origin::Built(Some(why)) = &origin {
-        eprintln!("navd: rebuilt the palette: {why}");
-    }
+    let (palette, build_seconds, origin, path) = args.palette.load_with_origin()?;
     let rows = palette.summaries();
     let report = Report {
         build_seconds,

@@ -233,3 +233,71 @@ pub fn default_path() -> PathBuf {
         .unwrap_or_else(std::env::temp_dir);
     base.join("gracenav").join("palette.json")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::palette::tests::palette;
+
+    #[test]
+    fn encoded_palette_decodes_to_the_same_palette() {
+        let p = palette();
+        let text = encode(p, 1.5);
+        let (back, secs) = decode(Path::new("p.json"), &text, &p.params).unwrap();
+        assert_eq!(&back, p);
+        assert_eq!(secs, 1.5);
+    }
+
+    #[test]
+    fn corrupted_payload_is_rejected_as_corrupt() {
+        let p = palette();
+        let text = encode(p, 1.0).replacen("\"duration\":", "\"duration\": ", 1);
+        let err = decode(Path::new("p.json"), &text, &p.params).unwrap_err();
+        assert!(matches!(err, CacheError::Corrupt { .. }), "{err}");
+        assert!(err.to_string().contains("p.json: corrupt palette"), "{err}");
+        let truncated = &encode(p, 1.0)[..2000];
+        let err = decode(Path::new("p.json"), truncated, &p.params).unwrap_err();
+        assert!(matches!(err, CacheError::Corrupt { .. }), "{err}");
+    }
+
+    #[test]
+    fn palette_built_from_other_parameters_is_stale() {
+        let p = palette();
+        let text = encode(p, 1.0);
+        let mut other = p.params;
+        other.funnel.standard.goal_ratio = 0.4;
+        let err = decode(Path::new("p.json"), &text, &other).unwrap_err();
+        assert!(matches!(err, CacheError::Stale { .. }), "{err}");
+    }
+
+    #[test]
+    fn other_format_versions_and_other_files_are_refused() {
+        let p = palette();
+        let text = encode(p, 1.0).replacen(
+            &format!("\"version\":{FORMAT_VERSION}"),
+            &format!("\"version\":{}", FORMAT_VERSION + 1),
+            1,
+        );
+        let err = decode(Path::new("p.json"), &text, &p.params).unwrap_err();
+        assert!(matches!(err, CacheError::Version { .. }), "{err}");
+        let err = decode(Path::new("p.json"), "hello\nworld", &p.params).unwrap_err();
+        assert!(matches!(err, CacheError::NotAPalette { .. }), "{err}");
+    }
+
+    #[test]
+    fn unusable_file_is_rebuilt_and_replaced() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("palette.json");
+        let params = palette().params;
+        std::fs::write(&path, encode(palette(), 1.0).replacen("hold", "h0ld", 1)).unwrap();
+        let (built, _, origin) = load_or_build(&path, &params, false).unwrap();
+        assert!(
+            matches!(origin, Origin::Built(Some(CacheError::Corrupt { .. }))),
+            "{origin:?}"
+        );
+        assert_eq!(&built, palette());
+        let (loaded, _, origin) = load_or_build(&path, &params, false).unwrap();
+        assert!(matches!(origin, Origin::Loaded));
+        assert_eq!(loaded, built);
+    }
+}

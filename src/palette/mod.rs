@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::feedback::{FeedbackLaw, LqrError, LqrWeights};
 use crate::funnel::{self, Funnel, FunnelParams, Verification};
 use crate::model::BallbotParams;
-use crate::primitive::{primitive_set, Orientation, Primitive, PrimitiveKind, PrimitiveParams};
+use crate::primitive::{primitive_set, Orientation, Primitive, PrimitiveKind, PrimitiveParams, CAPTURE};
 use crate::sim::ClosedLoop;
 
 /// Everything a palette is built from; its hash keys the cache.
@@ -103,7 +103,12 @@ impl Palette {
         let policies = primitives
             .into_par_iter()
             .map(|primitive| {
-                let (funnel, verification) = funnel::verify(&primitive, &closed_loop, &params.funnel);
+                let shape = if primitive.name == CAPTURE {
+                    &params.funnel.capture
+                } else {
+                    &params.funnel.standard
+                };
+                let (funnel, verification) = funnel::verify(&primitive, &closed_loop, &params.funnel, shape);
                 Policy {
                     primitive,
                     law,
@@ -231,6 +236,109 @@ impl PolicySummary {
             closed_loop_lean_deg: v.peak_lean_deg,
             closed_loop_torque_nm: v.peak_torque,
             reason: v.reason.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use std::sync::OnceLock;
+
+    use super::*;
+
+    /// The default palette, built once for all tests of the crate.
+    pub(crate) fn palette() -> &'static Palette {
+        static PALETTE: OnceLock<Palette> = OnceLock::new();
+        PALETTE.get_or_init(|| Palette::build(&PaletteParams::default()).unwrap())
+    }
+
+    #[test]
+    fn default_palette_is_fully_verified_within_lean_limits() {
+        let p = palette();
+        assert!(
+            (30..=60).contains(&p.policies.len()),
+            "{} policies",
+            p.policies.len()
+        );
+        for row in p.summaries() {
+            assert!(row.verified, "{}: {:?}", row.name, row.reason);
+            assert!(row.max_lean_deg <= 8.0, "{}: {:.2}°", row.name, row.max_lean_deg);
+            assert!(row.closed_loop_lean_deg <= p.params.funnel.lean_limit_deg);
+            let (surface, interior) = p.params.funnel.verify_samples;
+            assert!(surface >= 64 && interior > 0);
+            assert!(row.verified_samples >= surface + interior);
+            assert!(row.goal_pos_radius_m < row.start_pos_radius_m);
+            assert!(row.outer_pos_radius_m >= row.start_pos_radius_m);
+        }
+    }
+
+    #[test]
+    fn palette_holds_no_two_policies_that_are_rotations_of_each_other() {
+        let p = palette();
+        let unique = unique_up_to_rotation(p.policies.iter().map(|x| x.primitive.clone()).collect());
+        assert_eq!(unique.len(), p.policies.len());
+        // And the filter does drop a rotated copy.
+        let mut with_copy: Vec<Primitive> = p.policies.iter().map(|x| x.primitive.clone()).collect();
+        let mut rotated = with_copy[5].clone();
+        let o = Orientation(1);
+        rotated.displacement = o.rotate(rotated.displacement);
+        rotated.start_velocity = o.rotate(rotated.start_velocity);
+        rotated.end_velocity = o.rotate(rotated.end_velocity);
+        with_copy.push(rotated);
+        assert_eq!(unique_up_to_rotation(with_copy).len(), p.policies.len());
+    }
+
+    #[test]
+    fn a_policy_too_short_to_converge_fails_verification_with_a_reason() {
+        let p = palette();
+        let cl = p.closed_loop();
+        let model = p.params.model;
+        // A 1 s cruise: the loop cannot halve the funnel norm in that time.
+        let short = Primitive::between_trims(
+            "cruise_1s",
+            PrimitiveKind::Trim,
+            [0.5, 0.0],
+            [0.5, 0.0],
+            [0.5, 0.0],
+            1.0,
+        );
+        let (_, v) = funnel::verify(&short, &cl, &p.params.funnel, &p.params.funnel.standard);
+        assert!(!v.verified);
+        let reason = v.reason.unwrap();
+        assert!(
+            reason.contains("rejected") && reason.contains("outside G"),
+            "{reason}"
+        );
+        assert!(short.peak_lean(&model) == 0.0);
+    }
+
+    #[test]
+    fn verification_is_deterministic() {
+        let p = palette();
+        let cl = p.closed_loop();
+        let policy = p.get("turn90_left_wide").unwrap();
+        let (f, v) = funnel::verify(
+            &policy.primitive,
+            &cl,
+            &p.params.funnel,
+            &p.params.funnel.standard,
+        );
+        assert_eq!(f, policy.funnel);
+        assert_eq!(v, policy.verification);
+    }
+
+    #[test]
+    fn verified_funnels_hold_fresh_start_states_from_another_seed() {
+        // Independent of the sets that sized and verified D': new start states
+        // in S must stay in D'(t) and end in G.
+        let p = palette();
+        let cl = p.closed_loop();
+        let mut params = p.params.funnel;
+        params.seed ^= 0xdead_beef;
+        for name in ["move_2_1", "turn45_left", "u_turn_left"] {
+            let policy = p.get(name).unwrap();
+            let (_, v) = funnel::verify(&policy.primitive, &cl, &params, &params.standard);
+            assert!(v.verified, "{name}: {:?}", v.reason);
         }
     }
 }

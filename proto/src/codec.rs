@@ -1,0 +1,145 @@
+//! Bytes ⇄ messages: JSON with a `"schema"` version field, checked on the
+//! way in and the way out.
+//!
+//! The version lives in the envelope, not in every Rust struct: the types stay
+//! plain, and a payload from a newer or older peer is reported as
+//! `schema_version` before its shape is even looked at, instead of as a
+//! confusing `bad_json`.
+
+use schemars::JsonSchema;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::error::{ErrorCode, ProtoError};
+use crate::finite::first_non_finite;
+use crate::validate::{Limits, Validate};
+
+/// The version of the messages and keys of this crate, carried as
+/// `"schema": 1` in every payload. See the README's versioning policy.
+pub const SCHEMA_VERSION: u64 = 1;
+
+/// The Zenoh encoding of every payload (`Encoding::APPLICATION_JSON`).
+pub const ENCODING: &str = "application/json";
+
+/// The name of the version field in every payload.
+pub const SCHEMA_FIELD: &str = "schema";
+
+/// A type that travels on its own as a payload (not merely inside another
+/// message). Only these can be [`encode`]d and [`decode`]d.
+pub trait Message: Serialize + DeserializeOwned + JsonSchema + Validate {}
+
+#[derive(Serialize)]
+struct Versioned<'a, T> {
+    schema: u64,
+    #[serde(flatten)]
+    body: &'a T,
+}
+
+/// The payload bytes of `msg`, with its `schema` field.
+///
+/// Fails with `not_finite` if a float is NaN or infinite: JSON cannot carry
+/// one, and serde_json would silently write `null` in its place.
+pub fn encode<T: Message>(msg: &T) -> Result<Vec<u8>, ProtoError> {
+    serde_json::to_vec(&versioned(msg)?).map_err(cannot_encode)
+}
+
+/// Like [`encode`], indented for people: logs, docs, a CLI's output.
+pub fn encode_pretty<T: Message>(msg: &T) -> Result<String, ProtoError> {
+    serde_json::to_string_pretty(&versioned(msg)?).map_err(cannot_encode)
+}
+
+fn versioned<T: Message>(msg: &T) -> Result<Versioned<'_, T>, ProtoError> {
+    check_finite(msg)?;
+    Ok(Versioned {
+        schema: SCHEMA_VERSION,
+        body: msg,
+    })
+}
+
+fn cannot_encode(e: serde_json::Error) -> ProtoError {
+    ProtoError::new(ErrorCode::Internal, format!("cannot encode: {e}"))
+}
+
+/// A message from payload bytes, under the default [`Limits`].
+pub fn decode<T: Message>(bytes: &[u8]) -> Result<T, ProtoError> {
+    decode_with(bytes, &Limits::default())
+}
+
+/// A message from payload bytes, checked in the order a client can act on:
+///
+/// 1. size ≤ `limits.max_payload_bytes`, else `bad_request`;
+/// 2. JSON syntax, else `bad_json` (`not_finite` for a number that overflows
+///    to infinity, such as `1e999`, and for `NaN` or `Infinity` tokens);
+/// 3. `"schema": 1`, else `schema_version`;
+/// 4. the message's shape, else `bad_json`;
+/// 5. every float finite, else `not_finite`;
+/// 6. the message's own [`Validate`] checks (`bad_request`, `too_many_goals`).
+///
+/// Unknown fields are ignored (see the README's versioning policy).
+pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, ProtoError> {
+    if bytes.len() > limits.max_payload_bytes {
+        return Err(ProtoError::new(
+            ErrorCode::BadRequest,
+            format!(
+                "payload of {} bytes exceeds the limit of {}",
+                bytes.len(),
+                limits.max_payload_bytes
+            ),
+        ));
+    }
+    let value: Value = serde_json::from_slice(bytes).map_err(|e| syntax_error(e, bytes))?;
+    let Value::Object(mut fields) = value else {
+        return Err(ProtoError::new(ErrorCode::BadJson, "a message is a JSON object"));
+    };
+    match fields.remove(SCHEMA_FIELD) {
+        Some(v) if v.as_u64() == Some(SCHEMA_VERSION) => {}
+        Some(v) => {
+            return Err(ProtoError::new(
+                ErrorCode::SchemaVersion,
+                format!("message has schema {v}, this side speaks {SCHEMA_VERSION}"),
+            ))
+        }
+        None => {
+            return Err(ProtoError::new(
+                ErrorCode::SchemaVersion,
+                format!("message has no \"schema\" field; this side speaks {SCHEMA_VERSION}"),
+            ))
+        }
+    }
+    let msg: T = serde_json::from_value(Value::Object(fields))
+        .map_err(|e| ProtoError::new(ErrorCode::BadJson, e.to_string()))?;
+    check_finite(&msg)?;
+    msg.validate(limits)?;
+    Ok(msg)
+}
+
+fn check_finite<T: Serialize>(msg: &T) -> Result<(), ProtoError> {
+    match first_non_finite(msg) {
+        None => Ok(()),
+        Some(path) => Err(ProtoError::new(
+            ErrorCode::NotFinite,
+            format!("{path} is not a finite number"),
+        )),
+    }
+}
+
+fn syntax_error(e: serde_json::Error, bytes: &[u8]) -> ProtoError {
+    // serde_json refuses float literals that overflow f64 rather than making
+    // them infinite, and reports no error kind for it, only this message.
+    let overflow = e.to_string().starts_with("number out of range");
+    let code = if overflow || at_non_finite_token(&e, bytes) {
+        ErrorCode::NotFinite
+    } else {
+        ErrorCode::BadJson
+    };
+    ProtoError::new(code, e.to_string())
+}
+
+/// Whether the syntax error sits on `NaN` or `Infinity`: not JSON, but what
+/// Python's `json.dumps` writes for a non-finite float, so worth naming.
+fn at_non_finite_token(e: &serde_json::Error, bytes: &[u8]) -> bool {
+    let line = bytes.split(|&b| b == b'\n').nth(e.line().saturating_sub(1));
+    let rest = line.and_then(|l| l.get(e.column().saturating_sub(1)..));
+    rest.is_some_and(|r| r.starts_with(b"NaN") || r.starts_with(b"Infinity"))
+}

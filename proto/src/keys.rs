@@ -1,0 +1,355 @@
+//! Zenoh key expressions, all under one configurable prefix.
+//!
+//! ```text
+//! {p}/navd/alive                  liveliness token of navd
+//! {p}/robot/{id}/alive            liveliness token of the robot's executor
+//! {p}/robot/{id}/pose             executor → navd    PoseUpdate, 100 Hz
+//! {p}/robot/{id}/switch           navd → executor    PolicySwitch
+//! {p}/robot/{id}/reference        navd → executor    ReferenceSample stream
+//! {p}/robot/{id}/events           navd → clients     Event
+//! {p}/task/{submit,cancel,status} queryables of navd
+//! {p}/map/{get,put}               queryables of navd
+//! ```
+//!
+//! One prefix lets several navd instances (sites, test runs) share a Zenoh
+//! network without seeing each other, and lets access control rules grant a
+//! whole deployment with one `{p}/**`.
+
+use std::fmt;
+
+use crate::ids::RobotId;
+
+/// The prefix used when none is configured.
+pub const DEFAULT_PREFIX: &str = "gracenav";
+
+/// A prefix that cannot start a gracenav key expression.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum KeyError {
+    /// The prefix is empty.
+    #[error("the key prefix is empty")]
+    Empty,
+    /// The prefix starts or ends with `/`, which Zenoh forbids in a key expression.
+    #[error("the key prefix {0:?} starts or ends with '/'")]
+    Slash(String),
+    /// The prefix has an empty chunk (`a//b`), which Zenoh forbids.
+    #[error("the key prefix {0:?} has an empty chunk ('//')")]
+    EmptyChunk(String),
+    /// The prefix contains a character Zenoh reserves for wildcards or selectors.
+    #[error("the key prefix {0:?} contains {1:?}, which Zenoh reserves for wildcards and selectors")]
+    Reserved(String, char),
+}
+
+/// The per-robot keys, `{p}/robot/{id}/{topic}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RobotTopic {
+    /// `alive`: the executor's liveliness token (no payload).
+    Alive,
+    /// `pose`: [`PoseUpdate`](crate::PoseUpdate)s from the executor.
+    Pose,
+    /// `switch`: [`PolicySwitch`](crate::PolicySwitch)es from navd.
+    Switch,
+    /// `reference`: [`ReferenceSample`](crate::ReferenceSample)s from navd.
+    Reference,
+    /// `events`: [`Event`](crate::Event)s from navd.
+    Events,
+}
+
+impl RobotTopic {
+    /// Every per-robot topic.
+    pub const ALL: [RobotTopic; 5] = [
+        RobotTopic::Alive,
+        RobotTopic::Pose,
+        RobotTopic::Switch,
+        RobotTopic::Reference,
+        RobotTopic::Events,
+    ];
+
+    /// The last chunk of the key.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RobotTopic::Alive => "alive",
+            RobotTopic::Pose => "pose",
+            RobotTopic::Switch => "switch",
+            RobotTopic::Reference => "reference",
+            RobotTopic::Events => "events",
+        }
+    }
+
+    fn parse(s: &str) -> Option<Self> {
+        RobotTopic::ALL.into_iter().find(|t| t.as_str() == s)
+    }
+}
+
+impl fmt::Display for RobotTopic {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The queryables navd serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Query {
+    /// `task/submit`: [`TaskSubmit`](crate::TaskSubmit) → [`TaskStatus`](crate::TaskStatus).
+    TaskSubmit,
+    /// `task/cancel`: [`TaskCancel`](crate::TaskCancel) → [`TaskStatus`](crate::TaskStatus).
+    TaskCancel,
+    /// `task/status`: [`TaskStatusRequest`](crate::TaskStatusRequest) → [`TaskList`](crate::TaskList).
+    TaskStatus,
+    /// `map/get`: [`MapGet`](crate::MapGet) → [`MapData`](crate::MapData).
+    MapGet,
+    /// `map/put`: [`MapFile`](crate::MapFile) → [`MapVersion`](crate::MapVersion).
+    MapPut,
+}
+
+impl Query {
+    /// Every queryable.
+    pub const ALL: [Query; 5] = [
+        Query::TaskSubmit,
+        Query::TaskCancel,
+        Query::TaskStatus,
+        Query::MapGet,
+        Query::MapPut,
+    ];
+
+    /// The key below the prefix.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Query::TaskSubmit => "task/submit",
+            Query::TaskCancel => "task/cancel",
+            Query::TaskStatus => "task/status",
+            Query::MapGet => "map/get",
+            Query::MapPut => "map/put",
+        }
+    }
+}
+
+/// A concrete per-robot key, taken apart.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct RobotKey {
+    /// The robot the key belongs to.
+    pub robot: RobotId,
+    /// Which of the robot's keys it is.
+    pub topic: RobotTopic,
+}
+
+/// Every key expression of one gracenav deployment.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Keys {
+    prefix: String,
+}
+
+impl Default for Keys {
+    fn default() -> Self {
+        Keys {
+            prefix: DEFAULT_PREFIX.to_owned(),
+        }
+    }
+}
+
+impl Keys {
+    /// The keys under `prefix`, which may have several chunks (`site/a/gracenav`)
+    /// but no wildcards, selectors or empty chunks.
+    pub fn new(prefix: &str) -> Result<Self, KeyError> {
+        if prefix.is_empty() {
+            return Err(KeyError::Empty);
+        }
+        if prefix.starts_with('/') || prefix.ends_with('/') {
+            return Err(KeyError::Slash(prefix.to_owned()));
+        }
+        if prefix.contains("//") {
+            return Err(KeyError::EmptyChunk(prefix.to_owned()));
+        }
+        if let Some(c) = prefix.chars().find(|c| matches!(c, '*' | '$' | '?' | '#')) {
+            return Err(KeyError::Reserved(prefix.to_owned(), c));
+        }
+        Ok(Keys {
+            prefix: prefix.to_owned(),
+        })
+    }
+
+    /// The prefix every key starts with.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// `{p}/navd/alive`: navd's liveliness token; executors and clients watch it
+    /// to know whether anyone is planning.
+    pub fn navd_alive(&self) -> String {
+        format!("{}/navd/alive", self.prefix)
+    }
+
+    /// `{p}/robot/{id}/{topic}`.
+    pub fn robot(&self, robot: &RobotId, topic: RobotTopic) -> String {
+        format!("{}/robot/{}/{}", self.prefix, robot, topic)
+    }
+
+    /// `{p}/robot/*/{topic}`: that topic of every robot.
+    pub fn all_robots(&self, topic: RobotTopic) -> String {
+        format!("{}/robot/*/{}", self.prefix, topic)
+    }
+
+    /// `{p}/robot/{id}/alive`: the executor's liveliness token.
+    pub fn robot_alive(&self, robot: &RobotId) -> String {
+        self.robot(robot, RobotTopic::Alive)
+    }
+
+    /// `{p}/robot/{id}/pose`: the executor's pose updates.
+    pub fn pose(&self, robot: &RobotId) -> String {
+        self.robot(robot, RobotTopic::Pose)
+    }
+
+    /// `{p}/robot/{id}/switch`: policy switches for the executor.
+    pub fn switch(&self, robot: &RobotId) -> String {
+        self.robot(robot, RobotTopic::Switch)
+    }
+
+    /// `{p}/robot/{id}/reference`: the reference stream for the executor.
+    pub fn reference(&self, robot: &RobotId) -> String {
+        self.robot(robot, RobotTopic::Reference)
+    }
+
+    /// `{p}/robot/{id}/events`: the robot's task events.
+    pub fn events(&self, robot: &RobotId) -> String {
+        self.robot(robot, RobotTopic::Events)
+    }
+
+    /// `{p}/robot/*/alive`: every executor's liveliness token.
+    pub fn all_robots_alive(&self) -> String {
+        self.all_robots(RobotTopic::Alive)
+    }
+
+    /// `{p}/robot/*/pose`: every robot's pose updates (navd subscribes here).
+    pub fn all_poses(&self) -> String {
+        self.all_robots(RobotTopic::Pose)
+    }
+
+    /// `{p}/robot/*/events`: every robot's events.
+    pub fn all_events(&self) -> String {
+        self.all_robots(RobotTopic::Events)
+    }
+
+    /// `{p}/{query}`: a queryable of navd.
+    pub fn query(&self, query: Query) -> String {
+        format!("{}/{}", self.prefix, query.as_str())
+    }
+
+    /// `{p}/task/submit`.
+    pub fn task_submit(&self) -> String {
+        self.query(Query::TaskSubmit)
+    }
+
+    /// `{p}/task/cancel`.
+    pub fn task_cancel(&self) -> String {
+        self.query(Query::TaskCancel)
+    }
+
+    /// `{p}/task/status`.
+    pub fn task_status(&self) -> String {
+        self.query(Query::TaskStatus)
+    }
+
+    /// `{p}/map/get`.
+    pub fn map_get(&self) -> String {
+        self.query(Query::MapGet)
+    }
+
+    /// `{p}/map/put`.
+    pub fn map_put(&self) -> String {
+        self.query(Query::MapPut)
+    }
+
+    /// The robot and topic of a concrete per-robot key such as the key of a
+    /// sample received on [`all_poses`](Self::all_poses); `None` for any key
+    /// that is not one of this prefix's per-robot keys.
+    pub fn parse_robot_key(&self, key: &str) -> Option<RobotKey> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/robot/")?;
+        let (id, topic) = rest.split_once('/')?;
+        Some(RobotKey {
+            robot: RobotId::new(id).ok()?,
+            topic: RobotTopic::parse(topic)?,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bb1() -> RobotId {
+        RobotId::new("bb1").unwrap()
+    }
+
+    #[test]
+    fn default_keys_use_the_gracenav_prefix() {
+        let k = Keys::default();
+        assert_eq!(k.navd_alive(), "gracenav/navd/alive");
+        assert_eq!(k.pose(&bb1()), "gracenav/robot/bb1/pose");
+        assert_eq!(k.switch(&bb1()), "gracenav/robot/bb1/switch");
+        assert_eq!(k.reference(&bb1()), "gracenav/robot/bb1/reference");
+        assert_eq!(k.events(&bb1()), "gracenav/robot/bb1/events");
+        assert_eq!(k.robot_alive(&bb1()), "gracenav/robot/bb1/alive");
+        assert_eq!(k.all_events(), "gracenav/robot/*/events");
+        assert_eq!(k.all_poses(), "gracenav/robot/*/pose");
+        assert_eq!(k.all_robots_alive(), "gracenav/robot/*/alive");
+        assert_eq!(k.task_submit(), "gracenav/task/submit");
+        assert_eq!(k.task_cancel(), "gracenav/task/cancel");
+        assert_eq!(k.task_status(), "gracenav/task/status");
+        assert_eq!(k.map_get(), "gracenav/map/get");
+        assert_eq!(k.map_put(), "gracenav/map/put");
+    }
+
+    #[test]
+    fn a_multi_chunk_prefix_is_accepted() {
+        let k = Keys::new("site-a/fleet_2").unwrap();
+        assert_eq!(k.map_get(), "site-a/fleet_2/map/get");
+    }
+
+    #[test]
+    fn invalid_prefixes_are_rejected() {
+        assert_eq!(Keys::new(""), Err(KeyError::Empty));
+        for p in ["/gracenav", "gracenav/", "/"] {
+            assert!(matches!(Keys::new(p), Err(KeyError::Slash(_))), "{p}");
+        }
+        assert!(matches!(Keys::new("a//b"), Err(KeyError::EmptyChunk(_))));
+        for (p, c) in [
+            ("a/*", '*'),
+            ("a/**/b", '*'),
+            ("$*", '$'),
+            ("a?b", '?'),
+            ("a#b", '#'),
+        ] {
+            assert_eq!(Keys::new(p), Err(KeyError::Reserved(p.to_owned(), c)));
+        }
+    }
+
+    #[test]
+    fn robot_keys_parse_back_to_robot_and_topic() {
+        let k = Keys::new("site/gn").unwrap();
+        for topic in RobotTopic::ALL {
+            let key = k.robot(&bb1(), topic);
+            assert_eq!(
+                k.parse_robot_key(&key),
+                Some(RobotKey { robot: bb1(), topic }),
+                "{key}"
+            );
+        }
+    }
+
+    #[test]
+    fn foreign_and_malformed_keys_do_not_parse() {
+        let k = Keys::default();
+        for key in [
+            "other/robot/bb1/pose",
+            "gracenavx/robot/bb1/pose",
+            "gracenav/robot/bb1",
+            "gracenav/robot/bb1/pose/extra",
+            "gracenav/robot/b*b/pose",
+            "gracenav/robot//pose",
+            "gracenav/robot/bb1/unknown",
+            "gracenav/task/submit",
+            "gracenav/robot/*/pose",
+        ] {
+            assert_eq!(k.parse_robot_key(key), None, "{key}");
+        }
+    }
+}

@@ -1,0 +1,110 @@
+//! What happens to a task: `{p}/robot/{id}/events`.
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::codec::Message;
+use crate::error::{ErrorCode, ProtoError};
+use crate::ids::{RobotId, SwitchId, TaskId};
+use crate::messages::task::TaskState;
+use crate::validate::{Limits, Validate};
+
+/// navd → clients: one thing that happened to a robot's task. The kind and
+/// its own fields sit beside the common ones:
+/// `{"schema":1,"robot":"bb1","task":"t1","time":…,"kind":"switch","switch":3,…}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Event {
+    /// The robot.
+    pub robot: RobotId,
+    /// The task the event belongs to.
+    pub task: TaskId,
+    /// When navd saw it happen, as POSIX seconds of navd's UTC clock (s).
+    pub time: f64,
+    /// What happened.
+    #[serde(flatten)]
+    pub kind: EventKind,
+}
+
+/// The kinds of event, tagged by `"kind"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum EventKind {
+    /// navd took the task.
+    Accepted {
+        /// `running`, `queued` or `scheduled`.
+        state: TaskState,
+    },
+    /// The task began running: its first policy goes out.
+    Started,
+    /// navd sent the robot a new policy along the tree.
+    Switch {
+        /// The switch's id.
+        switch: SwitchId,
+        /// The policy's name.
+        policy: String,
+        /// Policies left to the current goal after this one.
+        policies_to_go: u32,
+        /// Time left to the current goal along the tree (s).
+        time_to_go: f64,
+    },
+    /// The robot reached a goal.
+    GoalReached {
+        /// The goal's index (0 for a point goal).
+        goal_index: u32,
+        /// The patrol loop it was reached in, from 0.
+        loop_index: u32,
+    },
+    /// A patrol finished a pass through its goals.
+    LoopDone {
+        /// The loop just completed, from 0.
+        loop_index: u32,
+    },
+    /// The state left the outer funnel D'(t) of the running policy (a push, a drag).
+    DomainExit {
+        /// The switch that was running.
+        switch: SwitchId,
+        /// The position state when it left, `[x, y, ẋ, ẏ]` (m, m/s).
+        state: [f64; 4],
+    },
+    /// After a domain exit, a policy whose start domain holds the state took over.
+    Recaptured {
+        /// The new switch.
+        switch: SwitchId,
+        /// Its policy's name.
+        policy: String,
+        /// Time left to the current goal from there (s).
+        time_to_go: f64,
+    },
+    /// No policy's start domain holds the state: the robot balances in place
+    /// until one does.
+    Balancing {
+        /// The position state, `[x, y, ẋ, ẏ]` (m, m/s).
+        state: [f64; 4],
+    },
+    /// navd suspended the task.
+    Paused {
+        /// Why, for people (e.g. "executor offline").
+        reason: String,
+    },
+    /// The task runs again after a pause.
+    Resumed,
+    /// Every goal reached; the task is over.
+    Done,
+    /// The task was given up.
+    Failed {
+        /// Why, for programs (`unreachable`, `robot_offline`, `internal`, …).
+        code: ErrorCode,
+        /// Why, for people.
+        message: String,
+    },
+    /// The task was cancelled, or replaced by a task started `now`.
+    Cancelled,
+}
+
+impl Validate for Event {
+    fn validate(&self, _: &Limits) -> Result<(), ProtoError> {
+        Ok(())
+    }
+}
+
+impl Message for Event {}

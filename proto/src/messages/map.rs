@@ -1,0 +1,149 @@
+//! The map navd plans on: `{p}/map/get` and `{p}/map/put`.
+//!
+//! Maps travel as their files, not as parsed geometry, so that the wire format
+//! is the file format users already edit and the parser lives in one place
+//! (the core). Two formats: gracenav's own `shapes` YAML, and a ROS
+//! map_server map (its YAML plus the PGM image, base64 in JSON).
+
+use base64::engine::general_purpose::STANDARD;
+use base64::Engine as _;
+use std::borrow::Cow;
+
+use schemars::{json_schema, JsonSchema, Schema, SchemaGenerator};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use crate::codec::Message;
+use crate::error::ProtoError;
+use crate::ids::MapName;
+use crate::validate::{at_most, ensure, Limits, Validate};
+
+/// Client → navd on `{p}/map/get`: no fields. The reply is the [`MapData`]
+/// of the map navd plans on.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct MapGet {}
+
+/// A map file as it travels; on its own, the payload of `{p}/map/put`,
+/// which replaces navd's map. The reply is the new [`MapVersion`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct MapFile {
+    /// The map's name.
+    pub name: MapName,
+    /// How `text` (and `image`) are to be read.
+    pub format: MapFormat,
+    /// The map file's text: the shapes YAML, or the ROS map YAML.
+    pub text: String,
+    /// The ROS map's image (the PGM file's bytes), base64 in JSON; present
+    /// exactly when `format` is `ros`. The YAML's `image:` entry is ignored.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image: Option<Base64Bytes>,
+}
+
+/// The formats a map can travel in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum MapFormat {
+    /// gracenav's YAML of bounds, obstacle shapes and robot radius (see the
+    /// core's `map` module for its fields).
+    Shapes,
+    /// A ROS map_server map: the YAML (resolution, origin, thresholds, negate)
+    /// and a PGM occupancy image.
+    Ros,
+}
+
+/// navd → client: the map navd plans on, with its version.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct MapData {
+    /// Changes exactly when the map does; trees are cached per version.
+    pub version: String,
+    /// The map file.
+    #[serde(flatten)]
+    pub map: MapFile,
+}
+
+/// navd → client: the name and version of the map navd now plans on.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct MapVersion {
+    /// The map's name.
+    pub name: MapName,
+    /// Its version (a content hash chosen by navd, hex).
+    pub version: String,
+}
+
+/// Bytes that travel as a base64 string (RFC 4648, standard alphabet, padded).
+#[derive(Clone, PartialEq, Eq, Default)]
+pub struct Base64Bytes(pub Vec<u8>);
+
+impl std::fmt::Debug for Base64Bytes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // An image's bytes are noise in a log; its size is what helps.
+        write!(f, "Base64Bytes({} bytes)", self.0.len())
+    }
+}
+
+impl Serialize for Base64Bytes {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&STANDARD.encode(&self.0))
+    }
+}
+
+impl<'de> Deserialize<'de> for Base64Bytes {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = Cow::<str>::deserialize(d)?;
+        STANDARD
+            .decode(text.as_bytes())
+            .map(Base64Bytes)
+            .map_err(serde::de::Error::custom)
+    }
+}
+
+impl JsonSchema for Base64Bytes {
+    fn schema_name() -> Cow<'static, str> {
+        "Base64Bytes".into()
+    }
+
+    fn json_schema(_: &mut SchemaGenerator) -> Schema {
+        json_schema!({
+            "type": "string",
+            "contentEncoding": "base64",
+            "description": "Bytes as base64 (RFC 4648, standard alphabet, padded).",
+        })
+    }
+}
+
+impl Validate for MapGet {
+    fn validate(&self, _: &Limits) -> Result<(), ProtoError> {
+        Ok(())
+    }
+}
+
+impl Validate for MapFile {
+    fn validate(&self, limits: &Limits) -> Result<(), ProtoError> {
+        ensure(!self.text.is_empty(), || "the map text is empty".into())?;
+        let image_len = self.image.as_ref().map_or(0, |i| i.0.len());
+        at_most("map bytes", self.text.len() + image_len, limits.max_map_bytes)?;
+        let needs_image = self.format == MapFormat::Ros;
+        ensure(self.image.is_some() == needs_image, || {
+            if needs_image {
+                "a ros map needs its PGM image in \"image\"".into()
+            } else {
+                "a shapes map has no image".into()
+            }
+        })
+    }
+}
+
+impl Validate for MapData {
+    fn validate(&self, limits: &Limits) -> Result<(), ProtoError> {
+        ensure(!self.version.is_empty(), || "the map version is empty".into())?;
+        self.map.validate(limits)
+    }
+}
+
+impl Validate for MapVersion {
+    fn validate(&self, _: &Limits) -> Result<(), ProtoError> {
+        ensure(!self.version.is_empty(), || "the map version is empty".into())
+    }
+}
+
+impl Message for MapGet {}
+impl Message for MapFile {}

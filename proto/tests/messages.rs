@@ -1,0 +1,386 @@
+//! How payloads are encoded, decoded and rejected.
+
+mod fixtures;
+
+use gracenav_proto::schema::MESSAGES;
+use gracenav_proto::*;
+use serde_json::{json, Value};
+
+fn code_of<T: Message + std::fmt::Debug>(payload: &[u8]) -> ErrorCode {
+    decode::<T>(payload).expect_err("should be rejected").code
+}
+
+fn json_bytes(v: Value) -> Vec<u8> {
+    serde_json::to_vec(&v).unwrap()
+}
+
+fn pose_json() -> Value {
+    json!({"schema": 1, "time": 1.0, "state": [0.0, 0.0, 0.0, 0.0], "lean": [0.0, 0.0]})
+}
+
+#[test]
+fn every_message_round_trips() {
+    for example in fixtures::all() {
+        (example.round_trip)();
+    }
+}
+
+#[test]
+fn every_message_has_an_example() {
+    let examples = fixtures::all();
+    for spec in MESSAGES {
+        assert!(
+            examples.iter().any(|e| e.message == spec.name),
+            "{} has no example in tests/fixtures",
+            spec.name
+        );
+    }
+    for e in &examples {
+        assert!(schema::find(e.message).is_some(), "{}: no such message", e.id());
+    }
+}
+
+#[test]
+fn every_payload_starts_with_the_schema_version() {
+    for example in fixtures::all() {
+        let v: Value = serde_json::from_str(&example.pretty).unwrap();
+        assert_eq!(v["schema"], json!(SCHEMA_VERSION), "{}", example.id());
+        assert!(
+            example.pretty.starts_with("{\n  \"schema\": 1"),
+            "{}",
+            example.id()
+        );
+    }
+    let bytes = encode(&TaskCancel {
+        task: fixtures::task(),
+    })
+    .unwrap();
+    assert_eq!(bytes, br#"{"schema":1,"task":"t7"}"#);
+}
+
+#[test]
+fn a_wrong_schema_version_is_rejected_with_schema_version() {
+    for version in [json!(2), json!(0), json!("1"), json!(1.5), json!(null)] {
+        let mut v = pose_json();
+        v["schema"] = version.clone();
+        let err = decode::<PoseUpdate>(&json_bytes(v)).unwrap_err();
+        assert_eq!(err.code, ErrorCode::SchemaVersion, "{version}: {err}");
+    }
+    let mut v = pose_json();
+    v.as_object_mut().unwrap().remove("schema");
+    assert_eq!(code_of::<PoseUpdate>(&json_bytes(v)), ErrorCode::SchemaVersion);
+}
+
+#[test]
+fn a_future_version_is_reported_as_such_even_if_its_shape_changed() {
+    let v2 = json!({"schema": 2, "t": 1.0, "pose": {"x": 0.0}});
+    assert_eq!(code_of::<PoseUpdate>(&json_bytes(v2)), ErrorCode::SchemaVersion);
+}
+
+#[test]
+fn malformed_json_is_rejected_with_bad_json() {
+    let cases: [&[u8]; 7] = [
+        b"",
+        b"{\"schema\":1,",
+        b"not json",
+        b"[1, 2]",
+        b"\"schema\"",
+        br#"{"schema":1,"time":"soon","state":[0,0,0,0],"lean":[0,0]}"#,
+        br#"{"schema":1,"time":1,"state":[0,0,0],"lean":[0,0]}"#,
+    ];
+    for payload in cases {
+        let err = decode::<PoseUpdate>(payload).unwrap_err();
+        assert_eq!(
+            err.code,
+            ErrorCode::BadJson,
+            "{:?}: {err}",
+            String::from_utf8_lossy(payload)
+        );
+    }
+}
+
+#[test]
+fn a_missing_field_is_bad_json() {
+    let mut v = pose_json();
+    v.as_object_mut().unwrap().remove("lean");
+    let err = decode::<PoseUpdate>(&json_bytes(v)).unwrap_err();
+    assert_eq!(err.code, ErrorCode::BadJson);
+    assert!(err.message.contains("lean"), "{err}");
+}
+
+#[test]
+fn an_overflowing_number_is_rejected_with_not_finite() {
+    for literal in ["1e999", "-1e999", "1.5e400"] {
+        let payload =
+            format!(r#"{{"schema":1,"time":1.0,"state":[0.0,{literal},0.0,0.0],"lean":[0.0,0.0]}}"#);
+        let err = decode::<PoseUpdate>(payload.as_bytes()).unwrap_err();
+        assert_eq!(err.code, ErrorCode::NotFinite, "{literal}: {err}");
+    }
+}
+
+#[test]
+fn nan_and_infinity_tokens_are_reported_as_not_finite() {
+    // What Python's json.dumps writes for float("nan") and float("-inf").
+    for token in ["NaN", "Infinity", "-Infinity"] {
+        let payload =
+            format!("{{\"schema\":1,\n\"time\":1.0,\"state\":[0.0,{token},0.0,0.0],\"lean\":[0.0,0.0]}}");
+        let err = decode::<PoseUpdate>(payload.as_bytes()).unwrap_err();
+        assert_eq!(err.code, ErrorCode::NotFinite, "{token}: {err}");
+    }
+    assert_eq!(
+        code_of::<PoseUpdate>(b"{\"schema\":1,\"time\":Nope}"),
+        ErrorCode::BadJson
+    );
+}
+
+#[test]
+fn encoding_a_non_finite_number_fails_with_not_finite_and_names_it() {
+    let mut switch = fixtures::policy_switch();
+    switch.reference.samples[1].y.lean = f64::NAN;
+    let err = encode(&switch).unwrap_err();
+    assert_eq!(err.code, ErrorCode::NotFinite);
+    assert!(err.message.contains("reference.samples[1].y.lean"), "{err}");
+
+    let mut pose = PoseUpdate {
+        time: 0.0,
+        state: [0.0; 4],
+        lean: [0.0; 2],
+        executing: None,
+    };
+    pose.state[2] = f64::INFINITY;
+    assert_eq!(encode_pretty(&pose).unwrap_err().code, ErrorCode::NotFinite);
+}
+
+#[test]
+fn too_many_goals_are_rejected_with_too_many_goals() {
+    let mut submit = fixtures::patrol_submit();
+    let Goal::Patrol { goals, .. } = &mut submit.goal else {
+        unreachable!()
+    };
+    let one = goals[0];
+    goals.resize(Limits::default().max_goals + 1, one);
+    let bytes = encode(&submit).unwrap();
+    assert_eq!(code_of::<TaskSubmit>(&bytes), ErrorCode::TooManyGoals);
+
+    let strict = Limits {
+        max_goals: 3,
+        ..Limits::default()
+    };
+    let four = encode(&fixtures::patrol_submit()).unwrap();
+    assert!(decode::<TaskSubmit>(&four).is_ok());
+    assert_eq!(
+        decode_with::<TaskSubmit>(&four, &strict).unwrap_err().code,
+        ErrorCode::TooManyGoals
+    );
+}
+
+#[test]
+fn an_empty_patrol_or_zero_loops_is_a_bad_request() {
+    for goal in [
+        json!({"kind": "patrol", "goals": [], "loops": 1}),
+        json!({"kind": "patrol", "goals": [{"x": 1.0, "y": 1.0, "vx": 0.0, "vy": 0.0}], "loops": 0}),
+    ] {
+        let v = json!({"schema": 1, "robot": "bb1", "goal": goal});
+        assert_eq!(
+            code_of::<TaskSubmit>(&json_bytes(v)),
+            ErrorCode::BadRequest,
+            "{goal}"
+        );
+    }
+}
+
+#[test]
+fn loops_are_a_count_or_forever() {
+    let submit = |loops: Value| {
+        let goal =
+            json!({"kind": "patrol", "goals": [{"x": 1.0, "y": 1.0, "vx": 0.0, "vy": 0.0}], "loops": loops});
+        decode::<TaskSubmit>(&json_bytes(json!({"schema": 1, "robot": "bb1", "goal": goal})))
+    };
+    let loops_of = |t: TaskSubmit| match t.goal {
+        Goal::Patrol { loops, .. } => loops,
+        Goal::Point { .. } => unreachable!(),
+    };
+    assert_eq!(loops_of(submit(json!(3)).unwrap()), Loops::Count(3));
+    assert_eq!(loops_of(submit(json!("forever")).unwrap()), Loops::Forever);
+    for bad in [
+        json!(-1),
+        json!("sometimes"),
+        json!(2.5),
+        json!(null),
+        json!(5_000_000_000u64),
+    ] {
+        assert_eq!(submit(bad.clone()).unwrap_err().code, ErrorCode::BadJson, "{bad}");
+    }
+}
+
+#[test]
+fn optional_task_fields_take_their_defaults() {
+    let v = json!({"schema": 1, "robot": "bb1", "goal": {"kind": "point", "x": 2.0, "y": 2.0}});
+    let t = decode::<TaskSubmit>(&json_bytes(v)).unwrap();
+    assert_eq!(t, fixtures::point_submit());
+    assert_eq!(t.optimality, Optimality::Fastest);
+    assert_eq!(t.start, Start::Now);
+}
+
+#[test]
+fn invalid_ids_in_a_message_are_bad_json() {
+    for robot in ["", "bb/1", "bb*", "robot with spaces"] {
+        let v = json!({"schema": 1, "robot": robot, "goal": {"kind": "point", "x": 0.0, "y": 0.0}});
+        let err = decode::<TaskSubmit>(&json_bytes(v)).unwrap_err();
+        assert_eq!(err.code, ErrorCode::BadJson, "{robot:?}");
+        assert!(err.message.contains("invalid robot id"), "{err}");
+    }
+}
+
+#[test]
+fn an_oversized_payload_is_rejected_before_parsing() {
+    let limits = Limits {
+        max_payload_bytes: 16,
+        ..Limits::default()
+    };
+    let err = decode_with::<MapGet>(b"{\"schema\":1}      ", &limits).unwrap_err();
+    assert_eq!(err.code, ErrorCode::BadRequest);
+}
+
+#[test]
+fn unknown_fields_are_ignored() {
+    let mut v = pose_json();
+    v["added_in_a_later_minor"] = json!({"anything": [1, 2]});
+    assert!(decode::<PoseUpdate>(&json_bytes(v)).is_ok());
+}
+
+#[test]
+fn a_switch_with_unordered_or_too_many_samples_is_a_bad_request() {
+    let mut s = fixtures::policy_switch();
+    s.reference.samples.swap(0, 1);
+    assert_eq!(
+        code_of::<PolicySwitch>(&encode(&s).unwrap()),
+        ErrorCode::BadRequest
+    );
+
+    let s = fixtures::policy_switch();
+    let strict = Limits {
+        max_reference_samples: 2,
+        ..Limits::default()
+    };
+    let err = decode_with::<PolicySwitch>(&encode(&s).unwrap(), &strict).unwrap_err();
+    assert_eq!(err.code, ErrorCode::BadRequest);
+
+    let mut s = fixtures::policy_switch();
+    s.funnel.goal_ratio = 1.5;
+    assert_eq!(
+        code_of::<PolicySwitch>(&encode(&s).unwrap()),
+        ErrorCode::BadRequest
+    );
+
+    let mut s = fixtures::policy_switch();
+    s.feedback.period = 0.0;
+    assert_eq!(
+        code_of::<PolicySwitch>(&encode(&s).unwrap()),
+        ErrorCode::BadRequest
+    );
+}
+
+#[test]
+fn a_negative_elapsed_time_is_a_bad_request() {
+    let mut v = pose_json();
+    v["executing"] = json!({"switch": 3, "elapsed": -0.1});
+    assert_eq!(code_of::<PoseUpdate>(&json_bytes(v)), ErrorCode::BadRequest);
+}
+
+#[test]
+fn events_carry_their_kind_beside_the_common_fields() {
+    let bytes = br#"{"schema":1,"robot":"bb1","task":"t7","time":5.0,"kind":"goal_reached","goal_index":2,"loop_index":1}"#;
+    let e = decode::<Event>(bytes).unwrap();
+    assert_eq!(
+        e.kind,
+        EventKind::GoalReached {
+            goal_index: 2,
+            loop_index: 1
+        }
+    );
+    let unknown = br#"{"schema":1,"robot":"bb1","task":"t7","time":5.0,"kind":"exploded"}"#;
+    assert_eq!(code_of::<Event>(unknown), ErrorCode::BadJson);
+}
+
+#[test]
+fn an_error_reply_decodes_to_its_error() {
+    let bytes = br#"{"schema":1,"error":{"code":"unknown_task","message":"no task t99"}}"#;
+    let reply = decode::<Reply<TaskStatus>>(bytes).unwrap();
+    let err = reply.into_result().unwrap_err();
+    assert_eq!(err, ProtoError::new(ErrorCode::UnknownTask, "no task t99"));
+    let unknown_code = br#"{"schema":1,"error":{"code":"oops","message":""}}"#;
+    assert_eq!(code_of::<Reply<TaskStatus>>(unknown_code), ErrorCode::BadJson);
+}
+
+#[test]
+fn a_decode_error_can_be_sent_back_as_a_reply() {
+    let err = decode::<TaskCancel>(b"{").unwrap_err();
+    let reply: Reply<TaskStatus> = Err(err.clone()).into();
+    let back = decode::<Reply<TaskStatus>>(&encode(&reply).unwrap()).unwrap();
+    assert_eq!(back.into_result(), Err(err));
+}
+
+#[test]
+fn map_images_must_be_valid_base64_and_match_the_format() {
+    let map = |format: &str, image: Option<&str>| {
+        let mut v = json!({"schema": 1, "name": "m", "format": format, "text": "resolution: 0.05\n"});
+        if let Some(i) = image {
+            v["image"] = json!(i);
+        }
+        decode::<MapFile>(&json_bytes(v))
+    };
+    assert_eq!(
+        map("ros", Some("UDU=")).unwrap().image,
+        Some(Base64Bytes(b"P5".to_vec()))
+    );
+    assert_eq!(
+        map("ros", Some("not base64!")).unwrap_err().code,
+        ErrorCode::BadJson
+    );
+    assert_eq!(map("ros", None).unwrap_err().code, ErrorCode::BadRequest);
+    assert_eq!(
+        map("shapes", Some("UDU=")).unwrap_err().code,
+        ErrorCode::BadRequest
+    );
+    assert_eq!(map("png", None).unwrap_err().code, ErrorCode::BadJson);
+}
+
+#[test]
+fn an_oversized_map_is_a_bad_request() {
+    let limits = Limits {
+        max_map_bytes: 10,
+        ..Limits::default()
+    };
+    let bytes = encode(&MapFile {
+        name: MapName::new("m").unwrap(),
+        format: MapFormat::Shapes,
+        text: "x".repeat(11),
+        image: None,
+    })
+    .unwrap();
+    assert_eq!(
+        decode_with::<MapFile>(&bytes, &limits).unwrap_err().code,
+        ErrorCode::BadRequest
+    );
+}
+
+#[test]
+fn every_error_code_is_spelled_as_documented() {
+    for code in ErrorCode::ALL {
+        assert_eq!(serde_json::to_value(code).unwrap(), json!(code.as_str()));
+        assert_eq!(code.to_string(), code.as_str());
+    }
+}
+
+#[test]
+fn a_reply_has_exactly_one_of_ok_and_error_and_may_grow_fields() {
+    let both = br#"{"schema":1,"ok":{"name":"m","version":"v"},"error":{"code":"busy","message":""}}"#;
+    assert_eq!(code_of::<Reply<MapVersion>>(both), ErrorCode::BadJson);
+    assert_eq!(
+        code_of::<Reply<MapVersion>>(br#"{"schema":1}"#),
+        ErrorCode::BadJson
+    );
+    let extra = br#"{"schema":1,"ok":{"name":"m","version":"v"},"took":0.2}"#;
+    assert!(matches!(decode::<Reply<MapVersion>>(extra), Ok(Reply::Ok(_))));
+}

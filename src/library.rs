@@ -1,0 +1,641 @@
+//! The library L(Π, M): palette policies placed on a map (DESIGN §4).
+//!
+//! Every verified palette policy is placed at every point of a world-aligned
+//! grid (spacing d, then d/2, d/4 … in later coverage rounds) in each of the
+//! four orientations, and kept only where its outer funnel D', grown by the
+//! robot's radius, stays inside the map and clear of obstacles. Placement
+//! uses the map's conservative clearance field, so a kept policy is clear by
+//! construction (tests check it independently with exact geometry).
+//!
+//! Coverage is the fraction of the bounded position state space (free x, y
+//! and |ẋ|, |ẏ| ≤ v_max) inside the union of start domains, by uniform
+//! sampling; below the target the grid is halved, up to a maximum of rounds,
+//! and every round is reported.
+//!
+//! A policy on a halved grid starts and ends on the finer lattice: its net
+//! motion is a multiple of d, so no primitive links it back to the coarse
+//! grid. Such policies form their own lattice cosets; they count for coverage
+//! and connect among themselves, but a goal on another coset is unreachable
+//! from them, and the tree says so (infinite cost to go).
+
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::map::Map;
+use crate::palette::{Palette, Policy};
+use crate::primitive::{AxisReference, Orientation};
+use crate::sim::PositionState;
+
+/// How a library is instantiated and its coverage measured.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LibraryParams {
+    /// The robot's footprint radius (m): D' is grown by it.
+    pub robot_radius: f64,
+    /// Coverage at which grid halving stops (0–1).
+    pub coverage_target: f64,
+    /// Grid rounds at most (1 = the d grid only).
+    pub max_rounds: usize,
+    /// Speed bound of the position state space for coverage (m/s).
+    pub v_max: f64,
+    /// Uniform samples per coverage estimate.
+    pub coverage_samples: usize,
+    /// Seed of the coverage samples.
+    pub seed: u64,
+}
+
+impl Default for LibraryParams {
+    fn default() -> Self {
+        LibraryParams {
+            robot_radius: 0.25,
+            coverage_target: 0.5,
+            max_rounds: 3,
+            v_max: 0.5,
+            coverage_samples: 20_000,
+            seed: 7,
+        }
+    }
+}
+
+/// A palette policy placed on the map: 24 bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlacedPolicy {
+    /// World position of the policy's local origin, σ(0) (m).
+    pub origin: [f64; 2],
+    /// Index into the palette.
+    pub palette: u16,
+    /// Orientation of the local frame.
+    pub orientation: Orientation,
+    /// Coverage round whose grid placed it (0 = spacing d).
+    pub round: u8,
+}
+
+/// One coverage round as reported.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CoverageRound {
+    /// 0 for the d grid, 1 for d/2, …
+    pub round: usize,
+    /// Grid spacing of this round (m).
+    pub spacing: f64,
+    /// Library size after this round.
+    pub policies: usize,
+    /// Covered fraction of the bounded position state space after this round.
+    pub coverage: f64,
+}
+
+/// The library: placed policies in a deterministic order (round, grid row,
+/// grid column, palette index, orientation).
+#[derive(Debug, Clone)]
+pub struct Library {
+    /// The palette the policies come from.
+    pub palette: Arc<Palette>,
+    /// Instantiation parameters.
+    pub params: LibraryParams,
+    /// The placed policies; their index is their node id in every graph and tree.
+    pub policies: Vec<PlacedPolicy>,
+    /// Coverage, round by round.
+    pub rounds: Vec<CoverageRound>,
+    /// Spacing of the finest grid used (m).
+    pub finest_spacing: f64,
+    index: StartIndex,
+}
+
+impl Library {
+    /// Instantiate `palette` on `map`, halving the grid until the coverage
+    /// target or the round limit is reached.
+    pub fn instantiate(palette: Arc<Palette>, map: &Map, params: &LibraryParams) -> Library {
+        let stencils = Stencil::all(&palette, params.robot_radius);
+        let samples = coverage_samples(map, params);
+        let d = palette.params.primitives.d;
+        let mut policies = Vec::new();
+        let mut rounds = Vec::new();
+        let mut index = StartIndex::new(map, &palette);
+        let mut spacing = d;
+        for round in 0..params.max_rounds.max(1) {
+            spacing = d / f64::from(1u32 << round);
+            let first_new = policies.len();
+            place_round(map, &stencils, round, spacing, &mut policies);
+            for (id, placed) in policies.iter().enumerate().skip(first_new) {
+                let reach = palette.policies[placed.palette as usize].funnel.pos_radius;
+                index.insert(id as u32, start_of(&palette, placed), reach);
+            }
+            let coverage = covered_fraction(&palette, &policies, &index, &samples);
+            rounds.push(CoverageRound {
+                round,
+                spacing,
+                policies: policies.len(),
+                coverage,
+            });
+            if coverage >= params.coverage_target {
+                break;
+            }
+        }
+        Library {
+            palette,
+            params: *params,
+            policies,
+            rounds,
+            finest_spacing: spacing,
+            index,
+        }
+    }
+
+    /// Number of placed policies.
+    pub fn len(&self) -> usize {
+        self.policies.len()
+    }
+
+    /// Whether nothing could be placed.
+    pub fn is_empty(&self) -> bool {
+        self.policies.is_empty()
+    }
+
+    /// The palette policy behind node `id`.
+    pub fn policy(&self, id: u32) -> &Policy {
+        &self.palette.policies[self.policies[id as usize].palette as usize]
+    }
+
+    /// The world-frame reference of node `id` at time `t` since it started.
+    pub fn reference(&self, id: u32, t: f64) -> [AxisReference; 2] {
+        let placed = &self.policies[id as usize];
+        let local = self.policy(id).primitive.reference(&self.palette.params.model, t);
+        to_world(placed, &local)
+    }
+
+    /// World position state σ(0) of node `id`.
+    pub fn start_state(&self, id: u32) -> PositionState {
+        start_of(&self.palette, &self.policies[id as usize])
+    }
+
+    /// World position state σ(t_f) of node `id`.
+    pub fn end_state(&self, id: u32) -> PositionState {
+        let placed = &self.policies[id as usize];
+        let p = &self.palette.policies[placed.palette as usize].primitive;
+        let delta = placed.orientation.rotate(p.displacement);
+        let v = placed.orientation.rotate(p.end_velocity);
+        [
+            placed.origin[0] + delta[0],
+            placed.origin[1] + delta[1],
+            v[0],
+            v[1],
+        ]
+    }
+
+    /// Whether state `s` lies in the start domain S of node `id`.
+    pub fn in_start(&self, id: u32, s: &PositionState) -> bool {
+        let s0 = self.start_state(id);
+        self.policy(id).funnel.in_start(&diff(s, &s0))
+    }
+
+    /// Every node whose start domain contains `s`, in id order. Costs
+    /// O(policies whose S can reach the grid cell of `s`), not O(library).
+    pub fn start_domains_containing(&self, s: &PositionState) -> Vec<u32> {
+        let mut ids: Vec<u32> = self
+            .index
+            .candidates(s)
+            .filter(|&id| self.in_start(id, s))
+            .collect();
+        ids.sort_unstable();
+        ids
+    }
+
+    /// Nodes whose start domain's position disk may hold `s` (a superset of
+    /// the start domains containing it).
+    pub(crate) fn start_candidates<'a>(&'a self, s: &PositionState) -> impl Iterator<Item = u32> + 'a {
+        self.index.candidates(s)
+    }
+
+    /// The covered fraction after the last round.
+    pub fn coverage(&self) -> f64 {
+        self.rounds.last().map_or(0.0, |r| r.coverage)
+    }
+}
+
+/// `a − b` for position states.
+pub fn diff(a: &PositionState, b: &PositionState) -> PositionState {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3]]
+}
+
+fn start_of(palette: &Palette, placed: &PlacedPolicy) -> PositionState {
+    let p = &palette.policies[placed.palette as usize].primitive;
+    let v = placed.orientation.rotate(p.start_velocity);
+    [placed.origin[0], placed.origin[1], v[0], v[1]]
+}
+
+fn to_world(placed: &PlacedPolicy, local: &[AxisReference; 2]) -> [AxisReference; 2] {
+    let o = placed.orientation;
+    let field = |f: fn(&AxisReference) -> f64| o.rotate([f(&local[0]), f(&local[1])]);
+    let pos = field(|r| r.pos);
+    let vel = field(|r| r.vel);
+    let acc = field(|r| r.acc);
+    let jerk = field(|r| r.jerk);
+    let lean = field(|r| r.lean);
+    let lean_rate = field(|r| r.lean_rate);
+    let lean_acc = field(|r| r.lean_acc);
+    let torque = field(|r| r.torque);
+    std::array::from_fn(|i| AxisReference {
+        pos: pos[i] + placed.origin[i],
+        vel: vel[i],
+        acc: acc[i],
+        jerk: jerk[i],
+        lean: lean[i],
+        lean_rate: lean_rate[i],
+        lean_acc: lean_acc[i],
+        torque: torque[i],
+    })
+}
+
+/// Time step of the stencils' disks (s): at cruise speed consecutive disks
+/// are 5 mm apart, so the slack they add for the tube between them is 2.5 mm.
+const STENCIL_STEP: f64 = 0.01;
+
+/// The disks a placed policy must find clear, relative to its origin: D''s
+/// position radius plus the robot's along the reference, one disk every
+/// [`STENCIL_STEP`], with half the distance to the next disk added so that the
+/// disks' union covers the swept tube between them.
+struct Stencil {
+    palette: u16,
+    orientation: Orientation,
+    disks: Vec<([f64; 2], f64)>,
+    /// Radius of a disk around the origin that holds every disk.
+    reach: f64,
+}
+
+impl Stencil {
+    fn all(palette: &Palette, robot_radius: f64) -> Vec<Stencil> {
+        let model = palette.params.model;
+        let mut out = Vec::new();
+        for (i, policy) in palette.policies.iter().enumerate() {
+            if !policy.verification.verified {
+                continue;
+            }
+            let f = &policy.funnel;
+            let local: Vec<([f64; 2], f64)> = policy
+                .primitive
+                .sample_times(STENCIL_STEP)
+                .map(|t| {
+                    let r = policy.primitive.reference(&model, t);
+                    ([r[0].pos, r[1].pos], f.outer_radii(t)[0] + robot_radius)
+                })
+                .collect();
+            let disks: Vec<([f64; 2], f64)> = local
+                .iter()
+                .enumerate()
+                .map(|(k, &(c, r))| {
+                    let gap = |j: usize| {
+                        local
+                            .get(j)
+                            .map_or(0.0, |(n, _)| (n[0] - c[0]).hypot(n[1] - c[1]))
+                    };
+                    let half = 0.5 * gap(k + 1).max(if k > 0 { gap(k - 1) } else { 0.0 });
+                    (c, r + half)
+                })
+                .collect();
+            let p = &policy.primitive;
+            let placement = |o: Orientation| {
+                [
+                    o.rotate(p.displacement),
+                    o.rotate(p.start_velocity),
+                    o.rotate(p.end_velocity),
+                ]
+            };
+            // A hold is the same policy in every orientation: place it once.
+            let distinct: Vec<Orientation> = Orientation::ALL
+                .into_iter()
+                .enumerate()
+                .filter(|&(k, o)| {
+                    Orientation::ALL[..k]
+                        .iter()
+                        .all(|&q| placement(q) != placement(o))
+                })
+                .map(|(_, o)| o)
+                .collect();
+            for o in distinct {
+                let disks: Vec<([f64; 2], f64)> = disks.iter().map(|&(c, r)| (o.rotate(c), r)).collect();
+                let reach = disks
+                    .iter()
+                    .map(|(c, r)| c[0].hypot(c[1]) + r)
+                    .fold(0.0, f64::max);
+                out.push(Stencil {
+                    palette: i as u16,
+                    orientation: o,
+                    disks,
+                    reach,
+                });
+            }
+        }
+        out
+    }
+
+    /// Whether every disk is clear at `origin`: one field lookup when the
+    /// whole stencil fits in the clearance around the origin.
+    fn fits(&self, map: &Map, origin: [f64; 2], clearance_at_origin: f64) -> bool {
+        if clearance_at_origin >= self.reach {
+            return true;
+        }
+        self.disks
+            .iter()
+            .all(|&(c, r)| map.clearance([origin[0] + c[0], origin[1] + c[1]]) >= r)
+    }
+}
+
+/// Place every stencil at the grid points of `round` that no coarser round has.
+fn place_round(map: &Map, stencils: &[Stencil], round: usize, spacing: f64, out: &mut Vec<PlacedPolicy>) {
+    let [min, max] = map.bounds();
+    let (i0, i1) = (
+        (min[0] / spacing).ceil() as i64,
+        (max[0] / spacing).floor() as i64,
+    );
+    let (j0, j1) = (
+        (min[1] / spacing).ceil() as i64,
+        (max[1] / spacing).floor() as i64,
+    );
+    for j in j0..=j1 {
+        for i in i0..=i1 {
+            if round > 0 && i % 2 == 0 && j % 2 == 0 {
+                continue; // a point of a coarser round
+            }
+            let origin = [i as f64 * spacing, j as f64 * spacing];
+            let clearance = map.clearance(origin);
+            if clearance <= 0.0 {
+                continue;
+            }
+            out.extend(
+                stencils
+                    .iter()
+                    .filter(|s| s.fits(map, origin, clearance))
+                    .map(|s| PlacedPolicy {
+                        origin,
+                        palette: s.palette,
+                        orientation: s.orientation,
+                        round: round as u8,
+                    }),
+            );
+        }
+    }
+}
+
+/// A bucket grid over start states: (position cell, trim velocity). A
+/// state's candidates are the policies whose S can reach its cell, among the
+/// trim velocities within reach of its velocity, so a query costs
+/// O(policies nearby) whatever the library's size.
+#[derive(Debug, Clone)]
+struct StartIndex {
+    min: [f64; 2],
+    cell: f64,
+    cols: usize,
+    rows: usize,
+    velocities: Vec<[f64; 2]>,
+    vel_reach: f64,
+    buckets: Vec<Vec<u32>>,
+}
+
+impl StartIndex {
+    fn new(map: &Map, palette: &Palette) -> Self {
+        let [min, max] = map.bounds();
+        let radii = |f: fn(&crate::funnel::Funnel) -> f64| palette.policies.iter().map(move |p| f(&p.funnel));
+        // Cells the size of the smallest S: wide funnels span a few cells,
+        // narrow ones share a cell with few others.
+        let cell = (2.0 * radii(|f| f.pos_radius).fold(f64::INFINITY, f64::min)).max(1e-3);
+        let mut velocities: Vec<[f64; 2]> = Vec::new();
+        for p in &palette.policies {
+            for o in Orientation::ALL {
+                let v = o.rotate(p.primitive.start_velocity);
+                if !velocities.iter().any(|w| same_velocity(w, &v)) {
+                    velocities.push(v);
+                }
+            }
+        }
+        let cols = ((max[0] - min[0]) / cell).ceil() as usize + 1;
+        let rows = ((max[1] - min[1]) / cell).ceil() as usize + 1;
+        StartIndex {
+            min,
+            cell,
+            cols,
+            rows,
+            buckets: vec![Vec::new(); cols * rows * velocities.len()],
+            velocities,
+            vel_reach: radii(|f| f.vel_radius).fold(0.0, f64::max),
+        }
+    }
+
+    fn cell_of(&self, p: [f64; 2]) -> Option<(usize, usize)> {
+        let c = ((p[0] - self.min[0]) / self.cell).floor();
+        let r = ((p[1] - self.min[1]) / self.cell).floor();
+        (c >= 0.0 && r >= 0.0 && (c as usize) < self.cols && (r as usize) < self.rows)
+            .then_some((c as usize, r as usize))
+    }
+
+    fn clamped_cell(&self, p: [f64; 2]) -> (usize, usize) {
+        let c = ((p[0] - self.min[0]) / self.cell)
+            .floor()
+            .clamp(0.0, (self.cols - 1) as f64);
+        let r = ((p[1] - self.min[1]) / self.cell)
+            .floor()
+            .clamp(0.0, (self.rows - 1) as f64);
+        (c as usize, r as usize)
+    }
+
+    fn bucket(&self, (c, r): (usize, usize), v: usize) -> usize {
+        (r * self.cols + c) * self.velocities.len() + v
+    }
+
+    /// File `id` under every cell its start disk of radius `reach` touches.
+    fn insert(&mut self, id: u32, start: PositionState, reach: f64) {
+        let v = self
+            .velocities
+            .iter()
+            .position(|w| same_velocity(w, &[start[2], start[3]]))
+            .expect("start velocities are the palette's");
+        let lo = self.clamped_cell([start[0] - reach, start[1] - reach]);
+        let hi = self.clamped_cell([start[0] + reach, start[1] + reach]);
+        for r in lo.1..=hi.1 {
+            for c in lo.0..=hi.0 {
+                let b = self.bucket((c, r), v);
+                self.buckets[b].push(id);
+            }
+        }
+    }
+
+    fn candidates<'a>(&'a self, s: &PositionState) -> impl Iterator<Item = u32> + 'a {
+        let cell = self.cell_of([s[0], s[1]]);
+        let vel = [s[2], s[3]];
+        let reach = self.vel_reach;
+        self.velocities
+            .iter()
+            .enumerate()
+            .filter(move |(_, w)| (w[0] - vel[0]).hypot(w[1] - vel[1]) <= reach)
+            .flat_map(move |(v, _)| {
+                cell.map(|c| self.buckets[self.bucket(c, v)].as_slice())
+                    .unwrap_or(&[])
+            })
+            .copied()
+    }
+}
+
+fn same_velocity(a: &[f64; 2], b: &[f64; 2]) -> bool {
+    (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9
+}
+
+/// Uniform samples of the bounded position state space: free (x, y), and
+/// (ẋ, ẏ) in [−v_max, v_max]².
+fn coverage_samples(map: &Map, params: &LibraryParams) -> Vec<PositionState> {
+    let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
+    let [min, max] = map.bounds();
+    let mut out = Vec::with_capacity(params.coverage_samples);
+    let mut tries = 0usize;
+    while out.len() < params.coverage_samples && tries < params.coverage_samples * 1000 {
+        tries += 1;
+        let p = [rng.random_range(min[0]..max[0]), rng.random_range(min[1]..max[1])];
+        if map.is_free(p) {
+            let v = params.v_max;
+            out.push([p[0], p[1], rng.random_range(-v..=v), rng.random_range(-v..=v)]);
+        }
+    }
+    out
+}
+
+fn covered_fraction(
+    palette: &Palette,
+    policies: &[PlacedPolicy],
+    index: &StartIndex,
+    samples: &[PositionState],
+) -> f64 {
+    if samples.is_empty() {
+        return 0.0;
+    }
+    let covered = samples
+        .iter()
+        .filter(|s| {
+            index.candidates(s).any(|id| {
+                let placed = &policies[id as usize];
+                let f = &palette.policies[placed.palette as usize].funnel;
+                f.in_start(&diff(s, &start_of(palette, placed)))
+            })
+        })
+        .count();
+    covered as f64 / samples.len() as f64
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use std::sync::OnceLock;
+
+    use super::*;
+    use crate::palette::tests::palette;
+
+    /// A small map for brute-force checks: 2.5 m square, one box.
+    pub(crate) fn small_map() -> Map {
+        let yaml = "name: small\nbounds: {min: [0.0, 0.0], max: [2.5, 2.5]}\nobstacles:\n  - box: {center: [1.75, 0.75], half_extents: [0.15, 0.15]}\n";
+        Map::from_shapes_yaml("small.yaml", yaml).unwrap()
+    }
+
+    pub(crate) fn lab_map() -> &'static Map {
+        static MAP: OnceLock<Map> = OnceLock::new();
+        MAP.get_or_init(|| {
+            Map::load(std::path::Path::new(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/maps/lab.yaml"
+            )))
+            .unwrap()
+        })
+    }
+
+    /// The small map's library on the d grid only.
+    pub(crate) fn small_library() -> &'static (Map, Library) {
+        static LIB: OnceLock<(Map, Library)> = OnceLock::new();
+        LIB.get_or_init(|| {
+            let map = small_map();
+            let params = LibraryParams {
+                max_rounds: 1,
+                ..LibraryParams::default()
+            };
+            let lib = Library::instantiate(Arc::new(palette().clone()), &map, &params);
+            (map, lib)
+        })
+    }
+
+    /// The lab's library with the default parameters.
+    pub(crate) fn lab_library() -> &'static Library {
+        static LIB: OnceLock<Library> = OnceLock::new();
+        LIB.get_or_init(|| {
+            Library::instantiate(Arc::new(palette().clone()), lab_map(), &LibraryParams::default())
+        })
+    }
+
+    #[test]
+    fn no_placed_policy_lets_its_outer_funnel_touch_an_obstacle() {
+        // Independent of the clearance field and the stencils: exact parry
+        // distances along the reference at 10 ms.
+        for (map, lib) in [
+            (lab_map(), lab_library()),
+            (&small_library().0, &small_library().1),
+        ] {
+            assert!(!lib.is_empty());
+            for id in 0..lib.len() as u32 {
+                let policy = lib.policy(id);
+                let f = &policy.funnel;
+                for t in policy.primitive.sample_times(0.01) {
+                    let r = lib.reference(id, t);
+                    let need = f.outer_radii(t)[0] + lib.params.robot_radius;
+                    let have = map.exact_clearance([r[0].pos, r[1].pos]);
+                    assert!(
+                        have >= need - 1e-9,
+                        "{} #{id} at t={t}: clearance {have:.3} < {need:.3}",
+                        policy.name()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn instantiation_is_deterministic() {
+        let (map, lib) = small_library();
+        let again = Library::instantiate(lib.palette.clone(), map, &lib.params);
+        assert_eq!(again.policies, lib.policies);
+        assert_eq!(again.rounds, lib.rounds);
+    }
+
+    #[test]
+    fn coverage_is_reported_every_round_and_grows() {
+        let lib = lab_library();
+        assert!(!lib.rounds.is_empty());
+        for w in lib.rounds.windows(2) {
+            assert!(w[1].policies > w[0].policies);
+            assert!(w[1].coverage >= w[0].coverage);
+            assert!((w[1].spacing - w[0].spacing / 2.0).abs() < 1e-12);
+        }
+        let c = lib.coverage();
+        assert!(c > 0.0 && c <= 1.0, "coverage {c}");
+        assert!(lib.rounds.len() == lib.params.max_rounds || c >= lib.params.coverage_target);
+    }
+
+    #[test]
+    fn start_domain_lookup_agrees_with_a_scan_of_the_whole_library() {
+        let lib = lab_library();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut hits = 0;
+        for k in 0..2000 {
+            // Half the states near a policy's start, so that many are inside.
+            let s = if k % 2 == 0 {
+                let s0 = lib.start_state(rng.random_range(0..lib.len() as u32));
+                s0.map(|v| v + rng.random_range(-0.1..0.1))
+            } else {
+                [
+                    rng.random_range(0.0..3.5),
+                    rng.random_range(0.0..3.5),
+                    rng.random_range(-0.5..0.5),
+                    rng.random_range(-0.5..0.5),
+                ]
+            };
+            let fast = lib.start_domains_containing(&s);
+            let slow: Vec<u32> = (0..lib.len() as u32).filter(|&id| lib.in_start(id, &s)).collect();
+            assert_eq!(fast, slow, "state {s:?}");
+            hits += usize::from(!fast.is_empty());
+        }
+        assert!(hits > 200, "only {hits} states in any start domain");
+    }
+}

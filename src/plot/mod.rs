@@ -1,0 +1,21 @@
+//! SVG figures in the style of the paper's.
+//!
+//! [`PlanFigure`] is an XY figure in metres with equal axis scaling (paths,
+//! polygons, circles, markers, a legend); [`time_series`] plots named curves
+//! over time. The paper's figures are built from them: so far Fig. 3
+//! ([`palette_figures`]).
+//!
+//! Only plotters' `svg_backend` is needed: without its `ttf` or `ab_glyph`
+//! features plotters lays text out with a built-in width estimate and the SVG
+//! holds `<text>` elements, so no font files or font libraries are read; the
+//! viewer renders the text.
+
+mod fig3;
+mod frame;
+mod plan;
+mod series;
+
+pub use fig3::palette_figures;
+pub use frame::{Glyph, LegendEntry, SERIES_COLOURS};
+pub use plan::PlanFigure;
+pub use series::{time_series, Series};

@@ -1,0 +1,354 @@
+//! Single-goal trees Γ(Ω, goal): Dijkstra from the goal over reversed
+//! gracefully prepares edges gives every node its cost to go and its next
+//! node (DESIGN §4). Nothing needs replanning when the robot jumps to another
+//! funnel: the tree already knows the way from there.
+//!
+//! The cost of edge Φ₁ → Φ₂ is that of executing Φ₁: its duration (fastest
+//! time) or its path length (shortest path). The cost to go of a node is the
+//! cost until the goal policy starts; the goal's own is 0.
+//!
+//! Because every predecessor of Φ₂ ends at Φ₂'s start state, and its cost is
+//! its own weight plus the best successor's, the first successor settled at a
+//! trim state is the best one for every predecessor that the palette table
+//! allows there: each node is pushed once, and a state whose predecessors are
+//! all assigned is never scanned again.
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::graph::Graph;
+use crate::library::{diff, Library};
+use crate::map::Map;
+use crate::primitive::{PrimitiveKind, HOLD};
+use crate::sim::PositionState;
+
+/// What a tree minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Criterion {
+    /// Time to the goal (s).
+    #[default]
+    Fastest,
+    /// Path length of the references to the goal (m).
+    Shortest,
+}
+
+/// A navigation goal.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Goal {
+    /// Come to rest at (x, y): a hold policy.
+    Point([f64; 2]),
+    /// Pass through (x, y) at velocity (vx, vy): a cruise policy.
+    Moving(PositionState),
+}
+
+impl Goal {
+    /// The goal as a position state.
+    pub fn state(&self) -> PositionState {
+        match *self {
+            Goal::Point([x, y]) => [x, y, 0.0, 0.0],
+            Goal::Moving(s) => s,
+        }
+    }
+}
+
+/// Why a goal cannot be served.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+pub enum GoalError {
+    /// Not inside the map's bounds.
+    #[error("goal ({0:.2}, {1:.2}) is outside the map")]
+    OutsideMap(f64, f64),
+    /// In or too close to an obstacle for the robot.
+    #[error("goal ({0:.2}, {1:.2}) is in an obstacle or closer to one than the robot's radius")]
+    InObstacle(f64, f64),
+    /// No trim policy's goal domain holds it.
+    #[error("goal {0:?} is not covered: no {1} policy's goal domain contains it")]
+    NotCovered(PositionState, &'static str),
+    /// The goal policy exists but no other policy leads to it.
+    #[error("goal {0:?} is unreachable: no policy leads to its goal policy")]
+    Unreachable(PositionState),
+}
+
+/// The goal node for `goal`: the trim policy closest to it (in position
+/// state) whose goal domain G contains it, a hold for a point goal and a
+/// cruise for a moving one.
+pub fn goal_node(library: &Library, map: &Map, goal: &Goal) -> Result<u32, GoalError> {
+    let s = goal.state();
+    let [min, max] = map.bounds();
+    if !(min[0]..=max[0]).contains(&s[0]) || !(min[1]..=max[1]).contains(&s[1]) {
+        return Err(GoalError::OutsideMap(s[0], s[1]));
+    }
+    if !map.is_free([s[0], s[1]]) || map.exact_clearance([s[0], s[1]]) < library.params.robot_radius {
+        return Err(GoalError::InObstacle(s[0], s[1]));
+    }
+    let moving = matches!(goal, Goal::Moving(_));
+    let best = (0..library.len() as u32)
+        .filter(|&id| {
+            let p = &library.policy(id).primitive;
+            if moving {
+                p.kind == PrimitiveKind::Trim && p.end_velocity != [0.0, 0.0]
+            } else {
+                p.name == HOLD
+            }
+        })
+        .filter_map(|id| {
+            let e = diff(&s, &library.end_state(id));
+            let f = &library.policy(id).funnel;
+            f.in_goal(&e).then(|| (e.iter().map(|v| v * v).sum::<f64>(), id))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0));
+    best.map(|(_, id)| id)
+        .ok_or(GoalError::NotCovered(s, if moving { "cruise" } else { "hold" }))
+}
+
+/// The tree toward one goal node.
+#[derive(Debug, Clone)]
+pub struct Tree {
+    /// The goal node.
+    pub goal: u32,
+    /// What it minimises.
+    pub criterion: Criterion,
+    cost: Vec<f64>,
+    next: Vec<u32>,
+    reachable: usize,
+}
+
+const NONE: u32 = u32::MAX;
+
+impl Tree {
+    /// Dijkstra from `goal` over reversed edges of `graph`.
+    pub fn build(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Tree {
+        let n = library.len();
+        let weights = edge_weights(library, criterion);
+        let mut cost = vec![f64::INFINITY; n];
+        let mut next = vec![NONE; n];
+        let mut state_closed = vec![false; graph.state_count()];
+        let mut heap = BinaryHeap::new();
+        cost[goal as usize] = 0.0;
+        heap.push(Reverse((Cost(0.0), goal)));
+        let mut reachable = 0;
+        while let Some(Reverse((Cost(c), b))) = heap.pop() {
+            reachable += 1;
+            let state = graph.start_state_of(b) as usize;
+            if state_closed[state] {
+                continue;
+            }
+            let mut all_assigned = true;
+            for &a in graph.ending_where_starts(b) {
+                if a == goal || next[a as usize] != NONE {
+                    continue;
+                }
+                if !graph.prepares(library, a, b) {
+                    all_assigned = false;
+                    continue;
+                }
+                let via = c + weights[library.policies[a as usize].palette as usize];
+                cost[a as usize] = via;
+                next[a as usize] = b;
+                heap.push(Reverse((Cost(via), a)));
+            }
+            state_closed[state] = all_assigned;
+        }
+        Tree {
+            goal,
+            criterion,
+            cost,
+            next,
+            reachable,
+        }
+    }
+
+    /// The tree to `goal`: its goal node, then Dijkstra; a goal that no other
+    /// policy leads to is `Unreachable`.
+    pub fn for_goal(
+        library: &Library,
+        graph: &Graph,
+        map: &Map,
+        goal: &Goal,
+        criterion: Criterion,
+    ) -> Result<Tree, GoalError> {
+        let node = goal_node(library, map, goal)?;
+        let tree = Tree::build(library, graph, node, criterion);
+        if tree.reachable() <= 1 {
+            return Err(GoalError::Unreachable(goal.state()));
+        }
+        Ok(tree)
+    }
+
+    /// Cost to go from node `id`, or `None` if the goal cannot be reached from it.
+    pub fn cost_to_go(&self, id: u32) -> Option<f64> {
+        let c = self.cost[id as usize];
+        c.is_finite().then_some(c)
+    }
+
+    /// The node after `id` on the way to the goal.
+    pub fn next(&self, id: u32) -> Option<u32> {
+        let n = self.next[id as usize];
+        (n != NONE).then_some(n)
+    }
+
+    /// Nodes from which the goal is reachable (the goal included).
+    pub fn reachable(&self) -> usize {
+        self.reachable
+    }
+
+    /// The node sequence from `id` to the goal (empty if unreachable).
+    pub fn path_from(&self, id: u32) -> Vec<u32> {
+        if self.cost_to_go(id).is_none() {
+            return Vec::new();
+        }
+        std::iter::successors(Some(id), |&n| self.next(n)).collect()
+    }
+
+    /// Heap bytes of the tree.
+    pub fn bytes(&self) -> usize {
+        self.cost.len() * (std::mem::size_of::<f64>() + std::mem::size_of::<u32>())
+    }
+
+    /// Every node's cost to go, for export and checks (∞ where unreachable).
+    pub fn costs(&self) -> &[f64] {
+        &self.cost
+    }
+}
+
+/// The weight of executing each palette policy under `criterion`.
+pub fn edge_weights(library: &Library, criterion: Criterion) -> Vec<f64> {
+    let model = library.palette.params.model;
+    library
+        .palette
+        .policies
+        .iter()
+        .map(|p| match criterion {
+            Criterion::Fastest => p.primitive.duration,
+            Criterion::Shortest => {
+                let pts: Vec<[f64; 2]> = p
+                    .primitive
+                    .sample_times(0.01)
+                    .map(|t| {
+                        let r = p.primitive.reference(&model, t);
+                        [r[0].pos, r[1].pos]
+                    })
+                    .collect();
+                pts.windows(2)
+                    .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
+                    .sum()
+            }
+        })
+        .collect()
+}
+
+/// A total order on costs for the heap (costs are never NaN).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Cost(f64);
+impl Eq for Cost {}
+impl PartialOrd for Cost {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Cost {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&other.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::library::tests::{lab_library, lab_map, small_library};
+
+    /// Bellman–Ford on the explicit edge list: the brute-force reference.
+    fn brute_force(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Vec<f64> {
+        let csr = graph.to_csr(library);
+        let w = edge_weights(library, criterion);
+        let mut cost = vec![f64::INFINITY; library.len()];
+        cost[goal as usize] = 0.0;
+        loop {
+            let mut changed = false;
+            for a in 0..library.len() as u32 {
+                let wa = w[library.policies[a as usize].palette as usize];
+                for &b in csr.row(a) {
+                    let via = cost[b as usize] + wa;
+                    if a != goal && via < cost[a as usize] - 1e-12 {
+                        cost[a as usize] = via;
+                        changed = true;
+                    }
+                }
+            }
+            if !changed {
+                return cost;
+            }
+        }
+    }
+
+    #[test]
+    fn tree_costs_equal_a_brute_force_shortest_path() {
+        let (map, lib) = small_library();
+        let graph = Graph::build(lib);
+        for criterion in [Criterion::Fastest, Criterion::Shortest] {
+            let goal = goal_node(lib, map, &Goal::Point([1.0, 1.5])).unwrap();
+            let tree = Tree::build(lib, &graph, goal, criterion);
+            let want = brute_force(lib, &graph, goal, criterion);
+            for (id, w) in want.iter().enumerate() {
+                let got = tree.cost_to_go(id as u32).unwrap_or(f64::INFINITY);
+                assert!(
+                    (got == *w) || (got - w).abs() < 1e-9,
+                    "{criterion:?} node {id}: {got} vs {w}"
+                );
+            }
+            assert!(tree.reachable() > 10);
+        }
+    }
+
+    #[test]
+    fn following_next_pointers_adds_up_to_the_cost_to_go() {
+        let lib = lab_library();
+        let graph = Graph::build(lib);
+        let goal = goal_node(lib, lab_map(), &Goal::Point([2.0, 2.0])).unwrap();
+        let tree = Tree::build(lib, &graph, goal, Criterion::Fastest);
+        let w = edge_weights(lib, Criterion::Fastest);
+        for id in (0..lib.len() as u32).filter(|&i| tree.cost_to_go(i).is_some()) {
+            let path = tree.path_from(id);
+            assert_eq!(*path.last().unwrap(), goal);
+            let total: f64 = path[..path.len() - 1]
+                .iter()
+                .map(|&n| w[lib.policies[n as usize].palette as usize])
+                .sum();
+            assert!((total - tree.cost_to_go(id).unwrap()).abs() < 1e-9);
+            assert!(path.windows(2).all(|p| graph.prepares(lib, p[0], p[1])));
+        }
+    }
+
+    #[test]
+    fn goal_picks_the_hold_or_cruise_whose_goal_domain_holds_it() {
+        let lib = lab_library();
+        let hold = goal_node(lib, lab_map(), &Goal::Point([2.0, 2.0])).unwrap();
+        assert_eq!(lib.policy(hold).name(), "hold");
+        assert_eq!(lib.start_state(hold), [2.0, 2.0, 0.0, 0.0]);
+        let cruise = goal_node(lib, lab_map(), &Goal::Moving([2.0, 1.0, 0.5, 0.0])).unwrap();
+        assert!(lib.policy(cruise).name().starts_with("cruise"));
+        let end = lib.end_state(cruise);
+        assert!((end[0] - 2.0).abs() < 1e-9 && (end[2] - 0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_goals_get_distinct_errors() {
+        let lib = lab_library();
+        let map = lab_map();
+        assert!(matches!(
+            goal_node(lib, map, &Goal::Point([5.0, 1.0])),
+            Err(GoalError::OutsideMap(..))
+        ));
+        assert!(matches!(
+            goal_node(lib, map, &Goal::Point([1.25, 2.25])),
+            Err(GoalError::InObstacle(..))
+        ));
+        assert!(goal_node(lib, map, &Goal::Point([2.03, 1.97])).is_ok());
+        assert!(matches!(
+            goal_node(lib, map, &Goal::Point([2.06, 2.06])),
+            Err(GoalError::NotCovered(..))
+        ));
+    }
+}
