@@ -194,6 +194,18 @@ impl Graph {
             .filter(move |&a| self.prepares(library, a, b))
     }
 
+    /// Whether the palette table allows every junction, so that any policy
+    /// ending at a trim state gracefully prepares every policy leaving it.
+    pub fn every_junction_graceful(&self) -> bool {
+        self.graceful.iter().all(|&g| g)
+    }
+
+    /// Nodes that end at trim state `s`.
+    #[inline]
+    pub(crate) fn ending_at(&self, s: u32) -> &[u32] {
+        self.ending.row(s)
+    }
+
     /// Nodes that end at the trim state where `b` starts (before the table).
     #[inline]
     pub(crate) fn ending_where_starts(&self, b: u32) -> &[u32] {
@@ -243,19 +255,7 @@ struct TrimHasher {
 
 impl TrimHasher {
     fn new(library: &Library) -> Self {
-        let mut velocities: Vec<[f64; 2]> = Vec::new();
-        for p in &library.palette.policies {
-            for o in crate::primitive::Orientation::ALL {
-                for v in [
-                    o.rotate(p.primitive.start_velocity),
-                    o.rotate(p.primitive.end_velocity),
-                ] {
-                    if !velocities.iter().any(|w| near(w, &v)) {
-                        velocities.push(v);
-                    }
-                }
-            }
-        }
+        let velocities = library.palette.trim_velocities();
         let spacing = library.finest_spacing;
         let reach = library
             .palette
@@ -295,17 +295,10 @@ impl TrimHasher {
     fn key(&self, s: &PositionState) -> u32 {
         let c = ((s[0] / self.spacing).round() as i64 - self.origin[0]) as u64;
         let r = ((s[1] / self.spacing).round() as i64 - self.origin[1]) as u64;
-        let v = self
-            .velocities
-            .iter()
-            .position(|w| near(w, &[s[2], s[3]]))
+        let v = Palette::trim_velocity_index(&self.velocities, [s[2], s[3]])
             .expect("every trim velocity is one of the palette's") as u64;
         ((r * self.cols + c) * self.velocities.len() as u64 + v) as u32
     }
-}
-
-fn near(a: &[f64; 2], b: &[f64; 2]) -> bool {
-    (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9
 }
 
 /// Whether G of node `a` lies inside S of node `b` wherever they are: the

@@ -247,14 +247,16 @@ fn to_world(placed: &PlacedPolicy, local: &[AxisReference; 2]) -> [AxisReference
     })
 }
 
-/// Time step of the stencils' disks (s): at cruise speed consecutive disks
-/// are 5 mm apart, so the slack they add for the tube between them is 2.5 mm.
+/// Time step of the fine disks along a reference (s): at cruise speed they
+/// are 5 mm apart, so the tube between two of them is within 2.5 mm of both.
 const STENCIL_STEP: f64 = 0.01;
+/// Fine disks per stencil disk.
+const STENCIL_WINDOW: usize = 3;
 
 /// The disks a placed policy must find clear, relative to its origin: D''s
-/// position radius plus the robot's along the reference, one disk every
-/// [`STENCIL_STEP`], with half the distance to the next disk added so that the
-/// disks' union covers the swept tube between them.
+/// position radius plus the robot's along the reference (plus the slack for
+/// the tube between fine samples), bounded in windows of
+/// [`STENCIL_WINDOW`] fine disks.
 struct Stencil {
     palette: u16,
     orientation: Orientation,
@@ -280,17 +282,31 @@ impl Stencil {
                     ([r[0].pos, r[1].pos], f.outer_radii(t)[0] + robot_radius)
                 })
                 .collect();
+            let gap = |j: usize, k: usize| {
+                let (a, b) = (local[j].0, local[k].0);
+                (a[0] - b[0]).hypot(a[1] - b[1])
+            };
+            let last = local.len() - 1;
+            let local: Vec<([f64; 2], f64)> = (0..=last)
+                .map(|j| {
+                    (
+                        local[j].0,
+                        local[j].1 + 0.5 * gap(j.saturating_sub(1), j).max(gap(j, (j + 1).min(last))),
+                    )
+                })
+                .collect();
+            // One bounding disk per window of fine disks: it holds all of
+            // them, and is as tight as the ball is slow (at the start of a
+            // motion, next to a wall, where it matters).
             let disks: Vec<([f64; 2], f64)> = local
-                .iter()
-                .enumerate()
-                .map(|(k, &(c, r))| {
-                    let gap = |j: usize| {
-                        local
-                            .get(j)
-                            .map_or(0.0, |(n, _)| (n[0] - c[0]).hypot(n[1] - c[1]))
-                    };
-                    let half = 0.5 * gap(k + 1).max(if k > 0 { gap(k - 1) } else { 0.0 });
-                    (c, r + half)
+                .chunks(STENCIL_WINDOW)
+                .map(|w| {
+                    let c = w[w.len() / 2].0;
+                    let r = w
+                        .iter()
+                        .map(|(p, r)| (p[0] - c[0]).hypot(p[1] - c[1]) + r)
+                        .fold(0.0, f64::max);
+                    (c, r)
                 })
                 .collect();
             let p = &policy.primitive;
@@ -399,15 +415,7 @@ impl StartIndex {
         // Cells the size of the smallest S: wide funnels span a few cells,
         // narrow ones share a cell with few others.
         let cell = (2.0 * radii(|f| f.pos_radius).fold(f64::INFINITY, f64::min)).max(1e-3);
-        let mut velocities: Vec<[f64; 2]> = Vec::new();
-        for p in &palette.policies {
-            for o in Orientation::ALL {
-                let v = o.rotate(p.primitive.start_velocity);
-                if !velocities.iter().any(|w| same_velocity(w, &v)) {
-                    velocities.push(v);
-                }
-            }
-        }
+        let velocities = palette.trim_velocities();
         let cols = ((max[0] - min[0]) / cell).ceil() as usize + 1;
         let rows = ((max[1] - min[1]) / cell).ceil() as usize + 1;
         StartIndex {
@@ -444,10 +452,7 @@ impl StartIndex {
 
     /// File `id` under every cell its start disk of radius `reach` touches.
     fn insert(&mut self, id: u32, start: PositionState, reach: f64) {
-        let v = self
-            .velocities
-            .iter()
-            .position(|w| same_velocity(w, &[start[2], start[3]]))
+        let v = Palette::trim_velocity_index(&self.velocities, [start[2], start[3]])
             .expect("start velocities are the palette's");
         let lo = self.clamped_cell([start[0] - reach, start[1] - reach]);
         let hi = self.clamped_cell([start[0] + reach, start[1] + reach]);
@@ -475,10 +480,6 @@ impl StartIndex {
     }
 }
 
-fn same_velocity(a: &[f64; 2], b: &[f64; 2]) -> bool {
-    (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9
-}
-
 /// Uniform samples of the bounded position state space: free (x, y), and
 /// (ẋ, ẏ) in [−v_max, v_max]².
 fn coverage_samples(map: &Map, params: &LibraryParams) -> Vec<PositionState> {
@@ -489,7 +490,10 @@ fn coverage_samples(map: &Map, params: &LibraryParams) -> Vec<PositionState> {
     while out.len() < params.coverage_samples && tries < params.coverage_samples * 1000 {
         tries += 1;
         let p = [rng.random_range(min[0]..max[0]), rng.random_range(min[1]..max[1])];
-        if map.is_free(p) {
+        // The field's lower bound, not exact geometry: a sample within a
+        // field cell of an obstacle may be dropped, which errs toward fewer
+        // free states and costs one array read instead of a parry query.
+        if map.clearance(p) > 0.0 {
             let v = params.v_max;
             out.push([p[0], p[1], rng.random_range(-v..=v), rng.random_range(-v..=v)]);
         }

@@ -261,23 +261,8 @@ fn apply_drag(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::Graph;
     use crate::library::tests::{lab_library, lab_map};
-    use crate::tree::{Criterion, Goal};
-
-    fn lab_tree() -> (Graph, Tree) {
-        let lib = lab_library();
-        let graph = Graph::build(lib);
-        let tree = Tree::for_goal(
-            lib,
-            &graph,
-            lab_map(),
-            &Goal::Point([2.0, 2.0]),
-            Criterion::Fastest,
-        )
-        .unwrap();
-        (graph, tree)
-    }
+    use crate::tree::tests::lab_tree;
 
     /// Four starts around the lab, each a hold the robot can leave: nearer
     /// the walls, D' of every move grown by the robot's radius touches them.
@@ -294,7 +279,7 @@ mod tests {
                 drag: None,
                 time_limit: 60.0,
             };
-            let out = run(lib, &tree, lab_map(), &cl, [2.0, 2.0], &scenario);
+            let out = run(lib, tree, lab_map(), &cl, [2.0, 2.0], &scenario);
             assert!(
                 out.reached,
                 "from {start:?}: not reached; decisions {:?}",
@@ -334,7 +319,7 @@ mod tests {
             }),
             time_limit: 60.0,
         };
-        let out = run(lib, &tree, lab_map(), &cl, [2.0, 2.0], &scenario);
+        let out = run(lib, tree, lab_map(), &cl, [2.0, 2.0], &scenario);
         assert!(
             out.exits >= 1,
             "the drag must force a domain exit: {:?}",

@@ -287,22 +287,11 @@ pub fn best_start(library: &Library, tree: &Tree, s: &PositionState) -> Option<u
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::Graph;
-    use crate::library::tests::{lab_library, lab_map};
-    use crate::tree::{Criterion, Goal};
+    use crate::library::tests::lab_library;
+    use crate::tree::tests::lab_tree;
 
-    fn setup() -> (&'static Library, Tree) {
-        let lib = lab_library();
-        let graph = Graph::build(lib);
-        let tree = Tree::for_goal(
-            lib,
-            &graph,
-            lab_map(),
-            &Goal::Point([2.0, 2.0]),
-            Criterion::Fastest,
-        )
-        .unwrap();
-        (lib, tree)
+    fn setup() -> (&'static Library, &'static Tree) {
+        (lab_library(), &lab_tree().1)
     }
 
     fn obs(state: PositionState, executing: Option<(u64, f64)>) -> Observation {
@@ -317,7 +306,7 @@ mod tests {
     fn first_pose_starts_the_best_policy_and_sends_the_next_ahead() {
         let (lib, tree) = setup();
         let mut sup = Supervisor::default();
-        let d = sup.observe(lib, &tree, &obs([1.0, 0.5, 0.0, 0.0], None));
+        let d = sup.observe(lib, tree, &obs([1.0, 0.5, 0.0, 0.0], None));
         let [Decision::Switch {
             id: 1,
             policy: first,
@@ -332,12 +321,12 @@ mod tests {
         else {
             panic!("{d:?}");
         };
-        assert_eq!(Some(first), best_start(lib, &tree, &[1.0, 0.5, 0.0, 0.0]));
+        assert_eq!(Some(first), best_start(lib, tree, &[1.0, 0.5, 0.0, 0.0]));
         assert_eq!(tree.next(first), Some(next));
         // While the first runs nominally, nothing more is said.
         let r = lib.reference(first, 0.5);
         let on_track = [r[0].pos, r[1].pos, r[0].vel, r[1].vel];
-        assert!(sup.observe(lib, &tree, &obs(on_track, Some((1, 0.5)))).is_empty());
+        assert!(sup.observe(lib, tree, &obs(on_track, Some((1, 0.5)))).is_empty());
         // Once the executor reports the switch sent ahead, the one after it goes out.
         let r = lib.reference(next, 0.1);
         let d = sup.observe(
@@ -365,10 +354,10 @@ mod tests {
         let mut sup = Supervisor::default();
         let fast = [1.7, 1.3, 1.5, -1.5];
         assert_eq!(
-            sup.observe(lib, &tree, &obs(fast, None)),
+            sup.observe(lib, tree, &obs(fast, None)),
             vec![Decision::Balance { state: fast }]
         );
-        let d = sup.observe(lib, &tree, &obs([1.0, 0.5, 0.0, 0.0], None));
+        let d = sup.observe(lib, tree, &obs([1.0, 0.5, 0.0, 0.0], None));
         assert!(
             matches!(
                 d[0],
@@ -386,9 +375,9 @@ mod tests {
     fn leaving_the_outer_funnel_recaptures_with_the_lowest_cost_to_go() {
         let (lib, tree) = setup();
         let mut sup = Supervisor::default();
-        sup.observe(lib, &tree, &obs([1.0, 0.5, 0.0, 0.0], None));
+        sup.observe(lib, tree, &obs([1.0, 0.5, 0.0, 0.0], None));
         let pushed = [1.5, 1.0, 0.0, 0.0];
-        let d = sup.observe(lib, &tree, &obs(pushed, Some((1, 0.2))));
+        let d = sup.observe(lib, tree, &obs(pushed, Some((1, 0.2))));
         let Decision::Switch {
             id: 3,
             policy,
@@ -398,7 +387,7 @@ mod tests {
         else {
             panic!("{d:?}");
         };
-        assert_eq!(Some(policy), best_start(lib, &tree, &pushed));
+        assert_eq!(Some(policy), best_start(lib, tree, &pushed));
         assert_eq!(sup.exits, 1);
         let chosen = tree.cost_to_go(policy).unwrap();
         for other in lib.start_domains_containing(&pushed) {

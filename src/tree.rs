@@ -7,11 +7,12 @@
 //! time) or its path length (shortest path). The cost to go of a node is the
 //! cost until the goal policy starts; the goal's own is 0.
 //!
-//! Because every predecessor of Φ₂ ends at Φ₂'s start state, and its cost is
-//! its own weight plus the best successor's, the first successor settled at a
-//! trim state is the best one for every predecessor that the palette table
-//! allows there: each node is pushed once, and a state whose predecessors are
-//! all assigned is never scanned again.
+//! Every predecessor of Φ₂ ends at Φ₂'s start state. When the palette table
+//! allows every junction (the default palette: one feedback law, one funnel
+//! shape at every trim), a policy's best successor is simply the best policy
+//! leaving its end state, so Dijkstra runs over trim states, a few per grid
+//! point; otherwise it runs over policies, each pushed once. Both are checked
+//! against a brute-force shortest path.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -118,8 +119,67 @@ pub struct Tree {
 const NONE: u32 = u32::MAX;
 
 impl Tree {
-    /// Dijkstra from `goal` over reversed edges of `graph`.
+    /// Dijkstra from `goal` over reversed edges of `graph`: over trim states
+    /// when the palette table allows every junction (then a policy's best
+    /// successor is the best policy leaving its end state), else over policies.
     pub fn build(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Tree {
+        if graph.every_junction_graceful() {
+            Self::build_by_state(library, graph, goal, criterion)
+        } else {
+            Self::build_by_policy(library, graph, goal, criterion)
+        }
+    }
+
+    /// Dijkstra over trim states: C(s) = min over policies b leaving s of
+    /// w(b) + C(end(b)), with the goal policy's cost fixed at 0. The heap holds
+    /// states (a few per grid point), not policies (dozens per grid point).
+    /// Exact only when every junction is graceful; [`Tree::build`] checks.
+    pub fn build_by_state(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Tree {
+        let weights = edge_weights(library, criterion);
+        let mut cost = vec![f64::INFINITY; library.len()];
+        let mut next = vec![NONE; library.len()];
+        let mut state_cost = vec![f64::INFINITY; graph.state_count()];
+        let mut best_leaving = vec![NONE; graph.state_count()];
+        let mut heap = BinaryHeap::new();
+        let s0 = graph.start_state_of(goal);
+        cost[goal as usize] = 0.0;
+        state_cost[s0 as usize] = 0.0;
+        best_leaving[s0 as usize] = goal;
+        heap.push(Reverse((Cost(0.0), s0)));
+        let mut reachable = 1;
+        while let Some(Reverse((Cost(c), s))) = heap.pop() {
+            if c > state_cost[s as usize] {
+                continue; // a stale entry
+            }
+            for &a in graph.ending_at(s) {
+                if a == goal || next[a as usize] != NONE {
+                    continue;
+                }
+                let via = c + weights[library.policies[a as usize].palette as usize];
+                cost[a as usize] = via;
+                next[a as usize] = best_leaving[s as usize];
+                reachable += 1;
+                let t = graph.start_state_of(a) as usize;
+                if via < state_cost[t] {
+                    state_cost[t] = via;
+                    best_leaving[t] = a;
+                    heap.push(Reverse((Cost(via), t as u32)));
+                }
+            }
+        }
+        Tree {
+            goal,
+            criterion,
+            cost,
+            next,
+            reachable,
+        }
+    }
+
+    /// Dijkstra over policies, for any palette table: the first successor
+    /// settled at a trim state is the best one for every predecessor the
+    /// table allows there, so each node is pushed once.
+    pub fn build_by_policy(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Tree {
         let n = library.len();
         let weights = edge_weights(library, criterion);
         let mut cost = vec![f64::INFINITY; n];
@@ -255,9 +315,28 @@ impl Ord for Cost {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
+    use std::sync::OnceLock;
+
     use super::*;
     use crate::library::tests::{lab_library, lab_map, small_library};
+
+    /// The lab library's graph and its fastest tree to (2, 2), built once.
+    pub(crate) fn lab_tree() -> &'static (Graph, Tree) {
+        static TREE: OnceLock<(Graph, Tree)> = OnceLock::new();
+        TREE.get_or_init(|| {
+            let graph = Graph::build(lab_library());
+            let tree = Tree::for_goal(
+                lab_library(),
+                &graph,
+                lab_map(),
+                &Goal::Point([2.0, 2.0]),
+                Criterion::Fastest,
+            )
+            .unwrap();
+            (graph, tree)
+        })
+    }
 
     /// Bellman–Ford on the explicit edge list: the brute-force reference.
     fn brute_force(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Vec<f64> {

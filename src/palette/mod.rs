@@ -133,6 +133,30 @@ impl Palette {
         }
     }
 
+    /// The distinct trim velocities at which policies start or end, in all
+    /// four orientations: the velocity half of every trim state.
+    pub fn trim_velocities(&self) -> Vec<[f64; 2]> {
+        let mut out: Vec<[f64; 2]> = Vec::new();
+        for p in &self.policies {
+            for o in Orientation::ALL {
+                for v in [
+                    o.rotate(p.primitive.start_velocity),
+                    o.rotate(p.primitive.end_velocity),
+                ] {
+                    if !out.iter().any(|w| same(*w, v)) {
+                        out.push(v);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The index of `v` in `velocities` (as from [`Palette::trim_velocities`]).
+    pub fn trim_velocity_index(velocities: &[[f64; 2]], v: [f64; 2]) -> Option<usize> {
+        velocities.iter().position(|w| same(*w, v))
+    }
+
     /// A policy by name.
     pub fn get(&self, name: &str) -> Option<&Policy> {
         self.policies.iter().find(|p| p.name() == name)
