@@ -58,3 +58,4 @@ pub mod tree;
 
 pub mod cli;
 pub mod plot;
+pub mod service;

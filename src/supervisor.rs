@@ -331,7 +331,7 @@ mod tests {
         let r = lib.reference(next, 0.1);
         let d = sup.observe(
             lib,
-            &tree,
+            tree,
             &obs([r[0].pos, r[1].pos, r[0].vel, r[1].vel], Some((2, 0.1))),
         );
         assert!(

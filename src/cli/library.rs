@@ -32,6 +32,9 @@ pub struct Args {
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
+    /// Write the paper's Fig. 4 (a partial tree over the map) as SVG into this folder.
+    #[arg(long, value_name = "DIR")]
+    plot: Option<PathBuf>,
     #[command(flatten)]
     palette: super::PaletteArgs,
 }
@@ -113,6 +116,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_text(&report);
+    }
+    if let Some(dir) = args.plot {
+        for f in crate::plot::tree_figure(&library, &graph, &tree, &map, &dir)? {
+            eprintln!("navd: wrote {}", f.display());
+        }
     }
     Ok(())
 }

@@ -4,6 +4,7 @@
 mod bench;
 mod library;
 mod palette;
+mod serve;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -33,6 +34,8 @@ enum Command {
     Library(library::Args),
     /// Measure the offline stages (medians) beside the paper and scipy.
     Bench(bench::Args),
+    /// Run the navigation service: serve tasks to robots over Zenoh.
+    Serve(serve::Args),
 }
 
 /// Parse the arguments and run the subcommand; errors go to stderr.
@@ -42,6 +45,7 @@ pub fn main() -> ExitCode {
         Command::Palette(args) => palette::run(args),
         Command::Library(args) => library::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Serve(args) => serve::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

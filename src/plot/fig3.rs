@@ -7,6 +7,7 @@ use plotters::prelude::*;
 
 use super::frame::{Glyph, SERIES_COLOURS};
 use super::plan::PlanFigure;
+use super::tube::{discs_along, draw_tube, Disc, PATH_STEP};
 use crate::model::BallbotParams;
 use crate::palette::{Palette, Policy};
 use crate::primitive::{Primitive, PrimitiveKind};
@@ -16,13 +17,6 @@ const FIG3A: &str = "fig3a_primitives.svg";
 const FIG3B: &str = "fig3b_funnel.svg";
 /// The funnel of Fig. 3(b): a turn shows the tube bending.
 const FUNNEL_POLICY: &str = "turn90_left_wide";
-/// Time step of drawn reference paths (s): smooth at figure scale.
-const PATH_STEP: f64 = 0.02;
-/// Discs drawn per funnel sample interval. The funnel's radii are linear
-/// between samples, so its tubes are continuous; discs at the samples alone
-/// would scallop the tube wherever its radius is near the distance the
-/// reference moves in one step.
-const TUBE_SUBSTEPS: usize = 5;
 /// Below this speed (m/s) a trim condition is at rest.
 const REST_SPEED: f64 = 1e-9;
 
@@ -33,7 +27,7 @@ const TRIM_STROKE: u32 = 6;
 const MANEUVER_STROKE: u32 = 2;
 
 /// Fig. 3(b) colours: pale D', darker D inside it, S and G outlines.
-const OUTER_FILL: RGBColor = RGBColor(0xc6, 0xdb, 0xef);
+pub(super) const OUTER_FILL: RGBColor = RGBColor(0xc6, 0xdb, 0xef);
 const NOMINAL_FILL: RGBColor = RGBColor(0x6b, 0xae, 0xd6);
 const START_COLOUR: RGBColor = RGBColor(0x1a, 0x9e, 0x3a);
 const GOAL_COLOUR: RGBColor = RGBColor(0xd6, 0x27, 0x28);
@@ -176,13 +170,6 @@ fn primitives_figure(palette: &Palette) -> PlanFigure {
     fig
 }
 
-/// A disk in the plane (m).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Disc {
-    center: [f64; 2],
-    radius: f64,
-}
-
 /// The XY projection of a funnel's tubes: the union of disks of the position
 /// radius around the reference, from the funnel's first sample to its last.
 #[derive(Debug, Clone, PartialEq)]
@@ -194,22 +181,10 @@ struct Tubes {
 impl Tubes {
     fn of(policy: &Policy, model: &BallbotParams) -> Tubes {
         let f = &policy.funnel;
-        let h = f.step / TUBE_SUBSTEPS as f64;
-        let n = (f.nominal.len() - 1) * TUBE_SUBSTEPS + 1;
-        let discs = |radius: &dyn Fn(f64) -> f64| {
-            (0..n)
-                .map(|k| {
-                    let t = k as f64 * h;
-                    Disc {
-                        center: position(&policy.primitive, model, t),
-                        radius: radius(t),
-                    }
-                })
-                .collect()
-        };
+        let center = |t| position(&policy.primitive, model, t);
         Tubes {
-            outer: discs(&|t| f.outer_radii(t)[0]),
-            nominal: discs(&|t| f.nominal_radii(t)[0]),
+            outer: discs_along(f, center, |t| f.outer_radii(t)[0]),
+            nominal: discs_along(f, center, |t| f.nominal_radii(t)[0]),
         }
     }
 }
@@ -239,9 +214,7 @@ fn funnel_figure(palette: &Palette) -> PlanFigure {
     let goal = position(&policy.primitive, &model, policy.primitive.duration);
     let mut fig = PlanFigure::new(format!("Fig. 3(b): funnel of {}, XY projection", policy.name()));
     for (discs, fill) in [(&tubes.outer, OUTER_FILL), (&tubes.nominal, NOMINAL_FILL)] {
-        for d in discs {
-            fig.circle(d.center, d.radius, fill.filled());
-        }
+        draw_tube(&mut fig, discs, fill.filled());
     }
     let (s_style, g_style) = (START_COLOUR.stroke_width(3), GOAL_COLOUR.stroke_width(3));
     fig.circle(start, f.pos_radius, s_style)
@@ -265,6 +238,7 @@ mod tests {
 
     use super::*;
     use crate::palette::PaletteParams;
+    use crate::plot::tube::TUBE_SUBSTEPS;
 
     /// One palette for every test: building it is the slow part.
     fn palette() -> &'static Palette {

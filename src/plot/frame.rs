@@ -32,6 +32,8 @@ pub enum Glyph {
     Swatch,
     /// A small circle in the style (filled or outlined): markers and disks.
     Disk,
+    /// A five-pointed star in the style: goals.
+    Star,
 }
 
 /// One row of a figure's legend.
@@ -256,7 +258,28 @@ fn draw_glyph<DB: DrawingBackend>(
         }
         Glyph::Swatch => area.draw(&Rectangle::new([(x, y - 8), (x + SWATCH_W, y + 8)], style)),
         Glyph::Disk => area.draw(&Circle::new((x + SWATCH_W / 2, y), MARKER_PX + 1, style)),
+        Glyph::Star => area.draw(&Polygon::new(star_px((x + SWATCH_W / 2, y), STAR_PX), style)),
     }
+}
+
+/// Outer radius of a star marker (px).
+pub(super) const STAR_PX: i32 = 11;
+/// Inner over outer radius of a star: the classic pentagram's.
+const STAR_INNER: f64 = 0.382;
+
+/// The ten vertices (px) of a five-pointed star of outer radius `r` around
+/// `c`, pointing up (backend y grows downwards).
+pub(super) fn star_px(c: (i32, i32), r: i32) -> Vec<(i32, i32)> {
+    (0..10)
+        .map(|k| {
+            let a = std::f64::consts::PI * (0.5 + f64::from(k) / 5.0);
+            let rk = f64::from(r) * if k % 2 == 0 { 1.0 } else { STAR_INNER };
+            (
+                c.0 + (rk * a.cos()).round() as i32,
+                c.1 - (rk * a.sin()).round() as i32,
+            )
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -3,7 +3,7 @@
 //! [`PlanFigure`] is an XY figure in metres with equal axis scaling (paths,
 //! polygons, circles, markers, a legend); [`time_series`] plots named curves
 //! over time. The paper's figures are built from them: so far Fig. 3
-//! ([`palette_figures`]).
+//! ([`palette_figures`]) and Fig. 4 ([`tree_figure`]).
 //!
 //! Only plotters' `svg_backend` is needed: without its `ttf` or `ab_glyph`
 //! features plotters lays text out with a built-in width estimate and the SVG
@@ -11,11 +11,14 @@
 //! viewer renders the text.
 
 mod fig3;
+mod fig4;
 mod frame;
 mod plan;
 mod series;
+mod tube;
 
 pub use fig3::palette_figures;
+pub use fig4::tree_figure;
 pub use frame::{Glyph, LegendEntry, SERIES_COLOURS};
 pub use plan::PlanFigure;
 pub use series::{time_series, Series};

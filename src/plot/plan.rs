@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::Context;
 use plotters::prelude::*;
 
-use super::frame::{path_element, Chart, Frame, Glyph, LegendEntry, MARKER_PX};
+use super::frame::{path_element, star_px, Chart, Frame, Glyph, LegendEntry, MARKER_PX, STAR_PX};
 
 /// Largest plotting area (px); the data's aspect decides which side reaches it.
 const MAX_PLOT_PX: (f64, f64) = (760.0, 680.0);
@@ -41,6 +41,7 @@ enum Shape {
     Outline(Vec<[f64; 2]>),
     Polygon(Vec<[f64; 2]>),
     Marker([f64; 2]),
+    Star([f64; 2]),
 }
 
 #[derive(Debug, Clone)]
@@ -93,6 +94,12 @@ impl PlanFigure {
         self.push(Shape::Marker(point), style)
     }
 
+    /// A five-pointed star at `point`, about twice a marker dot's size
+    /// whatever the scale: a goal.
+    pub fn star(&mut self, point: [f64; 2], style: ShapeStyle) -> &mut Self {
+        self.push(Shape::Star(point), style)
+    }
+
     /// A legend row.
     pub fn legend(&mut self, label: impl Into<String>, style: ShapeStyle, glyph: Glyph) -> &mut Self {
         self.legend.push(LegendEntry {
@@ -139,7 +146,7 @@ impl PlanFigure {
             .iter()
             .flat_map(|l| match &l.shape {
                 Shape::Path(p) | Shape::Outline(p) | Shape::Polygon(p) => p.as_slice(),
-                Shape::Marker(p) => std::slice::from_ref(p),
+                Shape::Marker(p) | Shape::Star(p) => std::slice::from_ref(p),
             })
             .copied()
     }
@@ -164,6 +171,9 @@ impl Layer {
                 chart.draw_series([Polygon::new(p.iter().map(tuple).collect::<Vec<_>>(), self.style)])
             }
             Shape::Marker(p) => chart.draw_series([Circle::new(tuple(p), MARKER_PX, self.style)]),
+            Shape::Star(p) => chart.draw_series([
+                EmptyElement::at(tuple(p)) + Polygon::new(star_px((0, 0), STAR_PX), self.style)
+            ]),
         }
         .map(|_| ())
     }

@@ -1,0 +1,363 @@
+//! `navd serve`: the navigation service on Zenoh (DESIGN §6).
+//!
+//! The service is a thin async shell around the pure core: zenoh callbacks
+//! only push what arrives into one channel (network calls inside a callback
+//! can deadlock, ZENOH.md), and a single loop owns the [`hub::Hub`], decodes
+//! with the protocol crate, lets the supervisors decide and publishes what
+//! they return. Loading the library and building trees run on tokio's
+//! blocking pool so the loop keeps serving poses meanwhile.
+//!
+//! Served in this slice: point-goal submits, cancel, status, every robot's
+//! poses, policy switches and events. Not yet: patrols, queued and scheduled
+//! starts, map get/put, per-sample references, executor liveliness.
+//!
+//! - [`config`]: [`ServiceConfig`] and the Zenoh configuration.
+//! - [`state`]: the [`state::Planner`]: map, library, graph, cached trees.
+//! - [`robot`]: one robot's task and supervisor; decisions → messages.
+//! - [`hub`]: robots and the task registry.
+
+pub mod config;
+pub mod hub;
+pub mod robot;
+pub mod state;
+
+use std::future::Future;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use anyhow::Context;
+use gracenav_proto::{
+    decode_with, encode, ErrorCode, Goal, Keys, Message, PoseUpdate, ProtoError, Reply, RobotTopic,
+    TaskCancel, TaskStatusRequest, TaskSubmit,
+};
+use serde::Serialize;
+use tokio::sync::mpsc;
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+use zenoh::query::Query;
+use zenoh::sample::Sample;
+use zenoh::Session;
+
+pub use config::{Mode, ServiceConfig};
+
+use hub::Hub;
+use robot::Outgoing;
+use state::Planner;
+
+use crate::tree::Tree;
+
+/// Inputs waiting for the loop. Bounded: when the loop falls behind, poses
+/// are dropped in the callback (a newer one follows within 10 ms) rather
+/// than blocking zenoh's threads.
+const INPUT_CAPACITY: usize = 4096;
+
+/// Which queryable a query came in on.
+#[derive(Debug, Clone, Copy)]
+enum Kind {
+    Submit,
+    Cancel,
+    Status,
+}
+
+/// What the loop handles.
+enum Input {
+    Pose(Sample),
+    Query(Kind, Query),
+    /// A submit whose tree was built (or failed) on the blocking pool.
+    Planned {
+        query: Query,
+        submit: TaskSubmit,
+        tree: Result<Arc<Tree>, ProtoError>,
+    },
+}
+
+/// Counters for logs and for the shutdown summary.
+#[derive(Debug, Default)]
+struct Counters {
+    poses: AtomicU64,
+    bad_poses: AtomicU64,
+    dropped_inputs: AtomicU64,
+}
+
+/// Run the service until `shutdown` resolves, then close the session.
+pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
+    config.validate()?;
+    let keys = Keys::new(&config.prefix)?;
+    let zenoh_config = config.zenoh_config()?;
+    let load_config = config.clone();
+    let planner = tokio::task::spawn_blocking(move || Planner::load(&load_config))
+        .await
+        .context("loading the planner panicked")??;
+    let planner = Arc::new(planner);
+
+    let session = zenoh::open(zenoh_config)
+        .await
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("opening the zenoh session")?;
+    let (tx, mut rx) = mpsc::channel::<Input>(INPUT_CAPACITY);
+    let counters = Arc::new(Counters::default());
+
+    let pose_tx = tx.clone();
+    let pose_counters = counters.clone();
+    let _poses = session
+        .declare_subscriber(keys.all_poses())
+        .callback(move |sample| {
+            if pose_tx.try_send(Input::Pose(sample)).is_err() {
+                pose_counters.dropped_inputs.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("subscribing to poses")?;
+    let mut queryables = Vec::new();
+    for (kind, key) in [
+        (Kind::Submit, keys.task_submit()),
+        (Kind::Cancel, keys.task_cancel()),
+        (Kind::Status, keys.task_status()),
+    ] {
+        let tx = tx.clone();
+        let counters = counters.clone();
+        let queryable = session
+            .declare_queryable(&key)
+            .callback(move |query| {
+                // A query dropped here gets no reply: the client times out,
+                // as if navd were overloaded, which it is.
+                if tx.try_send(Input::Query(kind, query)).is_err() {
+                    counters.dropped_inputs.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!(e))
+            .with_context(|| format!("declaring the queryable {key}"))?;
+        queryables.push(queryable);
+    }
+    // Declared last: once a client sees navd alive, its queries are served.
+    let token = session
+        .liveliness()
+        .declare_token(keys.navd_alive())
+        .await
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("declaring navd's liveliness token")?;
+    tracing::info!(prefix = keys.prefix(), listen = ?config.listen, connect = ?config.connect, "navd serving");
+
+    let hub = Hub::new(config.reference_period, config.max_finished_tasks);
+    let mut service = Service {
+        session: session.clone(),
+        keys,
+        config,
+        planner,
+        hub,
+        tx,
+        counters,
+    };
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            () = &mut shutdown => break,
+            input = rx.recv() => match input {
+                Some(input) => service.handle(input).await,
+                None => break,
+            },
+        }
+    }
+    let c = &service.counters;
+    tracing::info!(
+        poses = c.poses.load(Ordering::Relaxed),
+        bad_poses = c.bad_poses.load(Ordering::Relaxed),
+        dropped = c.dropped_inputs.load(Ordering::Relaxed),
+        "navd shutting down"
+    );
+    drop(token);
+    drop(queryables);
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("closing the zenoh session")?;
+    Ok(())
+}
+
+/// The loop's state.
+struct Service {
+    session: Session,
+    keys: Keys,
+    config: ServiceConfig,
+    planner: Arc<Planner>,
+    hub: Hub,
+    tx: mpsc::Sender<Input>,
+    counters: Arc<Counters>,
+}
+
+impl Service {
+    async fn handle(&mut self, input: Input) {
+        match input {
+            Input::Pose(sample) => self.pose(&sample).await,
+            Input::Query(Kind::Submit, query) => self.submit(query).await,
+            Input::Query(Kind::Cancel, query) => {
+                let result = self
+                    .decode::<TaskCancel>(&query)
+                    .and_then(|c| self.hub.cancel(&c, &self.planner, now()));
+                let result = match result {
+                    Ok((status, out)) => {
+                        self.publish(out).await;
+                        Ok(status)
+                    }
+                    Err(e) => Err(e),
+                };
+                reply(&query, result).await;
+            }
+            Input::Query(Kind::Status, query) => {
+                let result = self
+                    .decode::<TaskStatusRequest>(&query)
+                    .and_then(|r| self.hub.status(&r, &self.planner));
+                reply(&query, result).await;
+            }
+            Input::Planned { query, submit, tree } => {
+                let result = tree.and_then(|tree| self.hub.submit(&submit, tree, &self.planner, now()));
+                let result = match result {
+                    Ok((status, out)) => {
+                        tracing::info!(task = %status.task, robot = %status.robot, goal = ?submit.goal, "task accepted");
+                        self.publish(out).await;
+                        Ok(status)
+                    }
+                    Err(e) => {
+                        tracing::info!(robot = %submit.robot, code = %e.code, message = e.message, "task refused");
+                        Err(e)
+                    }
+                };
+                reply(&query, result).await;
+            }
+        }
+    }
+
+    /// Decode and precheck a submit here; build its tree on the blocking pool
+    /// and come back as [`Input::Planned`].
+    async fn submit(&mut self, query: Query) {
+        let submit = match self
+            .decode::<TaskSubmit>(&query)
+            .and_then(|s| self.hub.precheck(&s, now()).map(|()| s))
+        {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::info!(code = %e.code, message = e.message, "submit refused");
+                return reply::<gracenav_proto::TaskStatus>(&query, Err(e)).await;
+            }
+        };
+        // The precheck refuses patrols; this keeps the loop panic-free all the same.
+        let Goal::Point { x, y } = submit.goal else {
+            let e = ProtoError::new(ErrorCode::BadRequest, "patrols are not served yet");
+            return reply::<gracenav_proto::TaskStatus>(&query, Err(e)).await;
+        };
+        let planner = self.planner.clone();
+        let tx = self.tx.clone();
+        let optimality = submit.optimality;
+        tokio::spawn(async move {
+            let tree = tokio::task::spawn_blocking(move || planner.point_tree(x, y, optimality))
+                .await
+                .unwrap_or_else(|e| {
+                    Err(ProtoError::new(
+                        ErrorCode::Internal,
+                        format!("building the tree failed: {e}"),
+                    ))
+                });
+            // The loop is gone only when navd is shutting down: no reply then.
+            let _ = tx.send(Input::Planned { query, submit, tree }).await;
+        });
+    }
+
+    async fn pose(&mut self, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        let Some(robot_key) = self.keys.parse_robot_key(key) else {
+            tracing::warn!(key, "pose on a key that names no valid robot: dropped");
+            self.counters.bad_poses.fetch_add(1, Ordering::Relaxed);
+            return;
+        };
+        if robot_key.topic != RobotTopic::Pose {
+            return;
+        }
+        let bytes = sample.payload().to_bytes();
+        let pose = match decode_with::<PoseUpdate>(&bytes, &self.config.limits) {
+            Ok(pose) => pose,
+            Err(e) => {
+                let count = self.counters.bad_poses.fetch_add(1, Ordering::Relaxed) + 1;
+                tracing::warn!(robot = %robot_key.robot, code = %e.code, message = e.message, count, "bad pose dropped");
+                return;
+            }
+        };
+        self.counters.poses.fetch_add(1, Ordering::Relaxed);
+        let out = self.hub.on_pose(robot_key.robot, pose, &self.planner, now());
+        self.publish(out).await;
+    }
+
+    fn decode<T: Message>(&self, query: &Query) -> Result<T, ProtoError> {
+        let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
+        decode_with(&bytes, &self.config.limits)
+    }
+
+    /// Send switches (reliably, blocking on congestion: a lost switch strands
+    /// the robot) and events, in order.
+    async fn publish(&self, out: Vec<Outgoing>) {
+        for msg in out {
+            let (key, bytes, congestion) = match &msg {
+                Outgoing::Switch(s) => (self.keys.switch(&s.robot), encode(s), CongestionControl::Block),
+                Outgoing::Event(e) => (self.keys.events(&e.robot), encode(e), CongestionControl::Drop),
+            };
+            match &msg {
+                Outgoing::Switch(s) => {
+                    tracing::debug!(robot = %s.robot, switch = %s.switch, policy = s.policy, start = ?s.start, "switch")
+                }
+                Outgoing::Event(e) => {
+                    tracing::debug!(robot = %e.robot, task = %e.task, kind = ?e.kind, "event")
+                }
+            }
+            let bytes = match bytes {
+                Ok(b) => b,
+                Err(e) => {
+                    tracing::error!(key, error = %e, "cannot encode an outgoing message");
+                    continue;
+                }
+            };
+            let put = self
+                .session
+                .put(&key, bytes)
+                .encoding(Encoding::APPLICATION_JSON)
+                .congestion_control(congestion)
+                .await;
+            if let Err(e) = put {
+                tracing::warn!(key, error = %e, "publishing failed");
+            }
+        }
+    }
+}
+
+/// Answer `query` with one reply on its own key, errors in the envelope.
+async fn reply<T>(query: &Query, result: Result<T, ProtoError>)
+where
+    T: Serialize,
+    Reply<T>: Message,
+{
+    let reply = Reply::from(result);
+    let bytes = encode(&reply).or_else(|e| encode(&Reply::<T>::Error(e)));
+    let bytes = match bytes {
+        Ok(b) => b,
+        Err(e) => {
+            tracing::error!(error = %e, "cannot encode a reply");
+            return;
+        }
+    };
+    let sent = query
+        .reply(query.key_expr().clone(), bytes)
+        .encoding(Encoding::APPLICATION_JSON)
+        .await;
+    if let Err(e) = sent {
+        tracing::warn!(key = %query.key_expr(), error = %e, "reply failed");
+    }
+}
+
+/// navd's clock for events: POSIX seconds.
+fn now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
