@@ -237,6 +237,7 @@ mod tests {
     use std::sync::OnceLock;
 
     use super::*;
+    use crate::plot::read_svg;
     use crate::palette::PaletteParams;
     use crate::plot::tube::TUBE_SUBSTEPS;
 
@@ -246,28 +247,14 @@ mod tests {
         PALETTE.get_or_init(|| Palette::build(&PaletteParams::default()).expect("the default palette builds"))
     }
 
-    fn svg(path: &Path) -> String {
-        let text = std::fs::read_to_string(path).unwrap();
-        assert!(
-            text.starts_with("<svg") || text.starts_with("<?xml"),
-            "{} is not SVG",
-            path.display()
-        );
-        assert!(
-            text.trim_end().ends_with("</svg>"),
-            "{} is cut short",
-            path.display()
-        );
-        text
-    }
 
     #[test]
     fn writes_both_figures_as_svg_with_their_titles() {
         let dir = tempfile::tempdir().unwrap();
         let files = palette_figures(palette(), dir.path()).unwrap();
         assert_eq!(files, vec![dir.path().join(FIG3A), dir.path().join(FIG3B)]);
-        assert!(svg(&files[0]).contains("Fig. 3(a): the"));
-        assert!(svg(&files[1]).contains("Fig. 3(b): funnel of turn90_left_wide"));
+        assert!(read_svg(&files[0]).contains("Fig. 3(a): the"));
+        assert!(read_svg(&files[1]).contains("Fig. 3(b): funnel of turn90_left_wide"));
     }
 
     #[test]
@@ -278,7 +265,7 @@ mod tests {
         // Plotters draws the axes and ticks as 1 px polylines and the mesh
         // as lines; the legend glyphs are rectangles and circles. So the
         // wider polylines are the data.
-        let paths = svg(&file)
+        let paths = read_svg(&file)
             .lines()
             .filter(|l| l.starts_with("<polyline") && !l.contains("stroke-width=\"1\""))
             .count();

@@ -284,23 +284,10 @@ fn figure(library: &Library, tree: &Tree, map: &Map, branches: &[Branch]) -> Pla
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plot::read_svg;
     use crate::library::tests::{lab_library, lab_map};
     use crate::tree::Goal;
 
-    fn svg(path: &Path) -> String {
-        let text = std::fs::read_to_string(path).unwrap();
-        assert!(
-            text.starts_with("<svg") || text.starts_with("<?xml"),
-            "{} is not SVG",
-            path.display()
-        );
-        assert!(
-            text.trim_end().ends_with("</svg>"),
-            "{} is cut short",
-            path.display()
-        );
-        text
-    }
 
     /// SVG's spelling of a colour, as plotters writes it.
     fn hex(c: RGBColor) -> String {
@@ -322,7 +309,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let files = tree_figure(lib, &graph, &tree, lab_map(), dir.path()).unwrap();
         assert_eq!(files, vec![dir.path().join(FIG4)]);
-        let text = svg(&files[0]);
+        let text = read_svg(&files[0]);
         assert!(text.contains("Fig. 4 — partial tree to goal (2.00, 2.00), map lab"));
 
         // The data the figure is drawn from: a handful of branches, each a

@@ -22,3 +22,16 @@ pub use fig4::tree_figure;
 pub use frame::{Glyph, LegendEntry, SERIES_COLOURS};
 pub use plan::PlanFigure;
 pub use series::{time_series, Series};
+
+/// A written figure's text, after checking that it is a whole SVG document.
+#[cfg(test)]
+pub(crate) fn read_svg(path: &std::path::Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap();
+    assert!(
+        text.starts_with("<svg") || text.starts_with("<?xml"),
+        "{} is not SVG",
+        path.display()
+    );
+    assert!(text.trim_end().ends_with("</svg>"), "{} is cut short", path.display());
+    text
+}
