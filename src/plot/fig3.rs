@@ -237,8 +237,8 @@ mod tests {
     use std::sync::OnceLock;
 
     use super::*;
-    use crate::plot::read_svg;
     use crate::palette::PaletteParams;
+    use crate::plot::read_svg;
     use crate::plot::tube::TUBE_SUBSTEPS;
 
     /// One palette for every test: building it is the slow part.
@@ -246,7 +246,6 @@ mod tests {
         static PALETTE: OnceLock<Palette> = OnceLock::new();
         PALETTE.get_or_init(|| Palette::build(&PaletteParams::default()).expect("the default palette builds"))
     }
-
 
     #[test]
     fn writes_both_figures_as_svg_with_their_titles() {

@@ -284,10 +284,9 @@ fn figure(library: &Library, tree: &Tree, map: &Map, branches: &[Branch]) -> Pla
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plot::read_svg;
     use crate::library::tests::{lab_library, lab_map};
+    use crate::plot::read_svg;
     use crate::tree::Goal;
-
 
     /// SVG's spelling of a colour, as plotters writes it.
     fn hex(c: RGBColor) -> String {

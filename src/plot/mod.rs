@@ -32,6 +32,10 @@ pub(crate) fn read_svg(path: &std::path::Path) -> String {
         "{} is not SVG",
         path.display()
     );
-    assert!(text.trim_end().ends_with("</svg>"), "{} is cut short", path.display());
+    assert!(
+        text.trim_end().ends_with("</svg>"),
+        "{} is cut short",
+        path.display()
+    );
     text
 }
