@@ -2,6 +2,7 @@
 //! layer that reads files, calls the core and prints what it returns.
 
 mod bench;
+mod latency;
 mod library;
 mod palette;
 mod serve;
@@ -36,6 +37,8 @@ enum Command {
     Bench(bench::Args),
     /// Run the navigation service: serve tasks to robots over Zenoh.
     Serve(serve::Args),
+    /// Measure pose → switch latency through Zenoh on loopback beside a raw Zenoh ping-pong.
+    Latency(latency::Args),
 }
 
 /// Parse the arguments and run the subcommand; errors go to stderr.
@@ -46,6 +49,7 @@ pub fn main() -> ExitCode {
         Command::Library(args) => library::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Serve(args) => serve::run(args),
+        Command::Latency(args) => latency::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
