@@ -1,0 +1,202 @@
+//! The command line: global connection flags and one subcommand per query.
+
+use std::time::Duration;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use gracenav_proto::{MovingGoal, Optimality, RobotId, TaskId};
+
+/// Talk to navd, the gracenav navigation service, over Zenoh.
+#[derive(Debug, Parser)]
+#[command(name = "navctl", version)]
+pub struct Cli {
+    /// Key prefix navd serves under.
+    #[arg(long, global = true, default_value = gracenav_proto::keys::DEFAULT_PREFIX)]
+    pub prefix: String,
+    /// Zenoh endpoint to connect to: navd itself (peer mode) or a router (client mode).
+    #[arg(long, global = true, value_name = "EP", default_value = "tcp/127.0.0.1:7447")]
+    pub connect: String,
+    /// Join as a peer (connects straight to navd) or as a client of a zenoh router.
+    #[arg(long, global = true, value_enum, default_value = "peer")]
+    pub mode: Mode,
+    /// How long to wait for navd (s).
+    #[arg(long, global = true, value_name = "SECS", default_value = "5", value_parser = parse_timeout)]
+    pub timeout: Duration,
+    /// Print the JSON navd sent instead of text for people.
+    #[arg(long, global = true)]
+    pub json: bool,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// How navctl joins the Zenoh network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Mode {
+    /// A peer that listens nowhere and connects to `--connect`.
+    Peer,
+    /// A client of the router at `--connect`.
+    Client,
+}
+
+impl Mode {
+    /// The name zenoh's configuration uses.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+        }
+    }
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Send a robot to rest at a point; prints the new task's id.
+    #[command(allow_negative_numbers = true)]
+    Goal {
+        /// Goal x in the map frame (m).
+        x: f64,
+        /// Goal y in the map frame (m).
+        y: f64,
+        /// The robot.
+        #[arg(long, default_value = "bb1")]
+        robot: RobotId,
+        /// What the route minimises.
+        #[arg(long, value_enum, default_value = "fastest")]
+        criterion: Criterion,
+    },
+    /// Send a robot through moving goals in order; prints the new task's id.
+    Patrol {
+        /// The robot.
+        #[arg(long)]
+        robot: RobotId,
+        /// A goal to pass through, as X,Y,VX,VY (m, m/s); repeat in patrol order.
+        #[arg(long = "goal", value_name = "X,Y,VX,VY", required = true, allow_hyphen_values = true, value_parser = parse_moving_goal)]
+        goals: Vec<MovingGoal>,
+        /// How many times to run through the goals.
+        #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+        loops: u32,
+        /// Run through the goals until cancelled.
+        #[arg(long, conflicts_with = "loops")]
+        forever: bool,
+        /// What the route minimises.
+        #[arg(long, value_enum, default_value = "fastest")]
+        criterion: Criterion,
+    },
+    /// Stop a task; prints its final status.
+    Cancel {
+        /// The task id (from `navctl goal` or `navctl status`).
+        task: TaskId,
+    },
+    /// Show where tasks stand, oldest first.
+    Status {
+        /// Only this task.
+        #[arg(long)]
+        task: Option<TaskId>,
+        /// Only this robot's tasks.
+        #[arg(long)]
+        robot: Option<RobotId>,
+    },
+    /// Print task events as they happen, one line each, until Ctrl-C.
+    Watch {
+        /// Only this robot's events.
+        #[arg(long)]
+        robot: Option<RobotId>,
+        /// Stop after this many events.
+        #[arg(long, value_name = "N")]
+        count: Option<u64>,
+    },
+}
+
+/// `--criterion`: what "best" means for the route.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Criterion {
+    /// Least time to the goal.
+    Fastest,
+    /// Least path length to the goal.
+    Shortest,
+}
+
+impl From<Criterion> for Optimality {
+    fn from(c: Criterion) -> Self {
+        match c {
+            Criterion::Fastest => Optimality::Fastest,
+            Criterion::Shortest => Optimality::Shortest,
+        }
+    }
+}
+
+/// A positive, finite number of seconds.
+fn parse_timeout(s: &str) -> Result<Duration, String> {
+    let secs: f64 = s
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number of seconds: {e}"))?;
+    if secs.is_finite() && secs > 0.0 {
+        Duration::try_from_secs_f64(secs).map_err(|e| e.to_string())
+    } else {
+        Err(format!(
+            "the timeout must be a positive number of seconds, got {s}"
+        ))
+    }
+}
+
+/// `X,Y,VX,VY` as a moving goal; every number finite.
+fn parse_moving_goal(s: &str) -> Result<MovingGoal, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [x, y, vx, vy] = parts.as_slice() else {
+        return Err(format!("{s:?}: expected four numbers X,Y,VX,VY"));
+    };
+    let num = |name: &str, v: &str| -> Result<f64, String> {
+        match v.parse::<f64>() {
+            Ok(n) if n.is_finite() => Ok(n),
+            _ => Err(format!("{s:?}: {name} = {v:?} is not a finite number")),
+        }
+    };
+    Ok(MovingGoal {
+        x: num("X", x)?,
+        y: num("Y", y)?,
+        vx: num("VX", vx)?,
+        vy: num("VY", vy)?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moving_goals_parse_and_bad_ones_are_named() {
+        let g = parse_moving_goal("1,-2.5, 0.5,0").unwrap();
+        assert_eq!((g.x, g.y, g.vx, g.vy), (1.0, -2.5, 0.5, 0.0));
+        assert!(parse_moving_goal("1,2,3").unwrap_err().contains("four numbers"));
+        assert!(parse_moving_goal("1,2,3,inf").unwrap_err().contains("VY"));
+    }
+
+    #[test]
+    fn timeouts_must_be_positive() {
+        assert_eq!(parse_timeout("1.5"), Ok(Duration::from_millis(1500)));
+        for bad in ["0", "-1", "NaN", "soon"] {
+            assert!(parse_timeout(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        use clap::CommandFactory;
+        Cli::command().debug_assert();
+        let cli = Cli::try_parse_from(["navctl", "goal", "-1", "2", "--robot", "r2"]).unwrap();
+        assert!(matches!(cli.command, Command::Goal { x, y, .. } if x == -1.0 && y == 2.0));
+        assert!(Cli::try_parse_from([
+            "navctl",
+            "patrol",
+            "--robot",
+            "a",
+            "--goal",
+            "1,1,0,0",
+            "--loops",
+            "2",
+            "--forever"
+        ])
+        .is_err());
+    }
+}

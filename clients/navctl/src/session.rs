@@ -1,0 +1,167 @@
+//! The Zenoh session navctl opens, and the query/reply plumbing: wait for
+//! navd's liveliness token, send one request, decode the one reply.
+
+use std::fmt;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use gracenav_proto::{decode, encode, Keys, Message, Reply};
+use zenoh::bytes::Encoding;
+use zenoh::sample::SampleKind;
+use zenoh::Session;
+
+use crate::args::{Cli, Mode};
+
+/// navd could not be reached: nothing answered in time, or the session could
+/// not even open. Its text says what to check.
+#[derive(Debug)]
+pub struct Unreachable(pub String);
+
+impl fmt::Display for Unreachable {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Unreachable {}
+
+/// An open session and what navctl needs to talk to navd on it.
+pub struct Client {
+    session: Session,
+    /// The keys under `--prefix`.
+    pub keys: Keys,
+    timeout: Duration,
+    endpoint: String,
+}
+
+/// The Zenoh configuration for `cli`: its mode, `--connect` as the only
+/// endpoint, no listening and no multicast scouting (ZENOH.md: a peer given
+/// no listen endpoints would listen on every interface; an explicitly empty
+/// list listens nowhere).
+pub fn zenoh_config(cli: &Cli) -> anyhow::Result<zenoh::Config> {
+    let mut config = zenoh::Config::default();
+    let mut set = |key: &str, value: serde_json::Value| {
+        config
+            .insert_json5(key, &value.to_string())
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("zenoh config {key} = {value}"))
+    };
+    set("mode", cli.mode.as_str().into())?;
+    set("scouting/multicast/enabled", false.into())?;
+    set("listen/endpoints", serde_json::json!([]))?;
+    set("connect/endpoints", serde_json::json!([cli.connect])).with_context(|| {
+        format!(
+            "--connect {:?} is not a zenoh endpoint (e.g. tcp/127.0.0.1:7447)",
+            cli.connect
+        )
+    })?;
+    Ok(config)
+}
+
+impl Client {
+    /// Open the session. In client mode zenoh fails at once when nothing
+    /// listens at `--connect`; that is reported as [`Unreachable`].
+    pub async fn open(cli: &Cli) -> anyhow::Result<Client> {
+        let keys = Keys::new(&cli.prefix).with_context(|| format!("--prefix {:?}", cli.prefix))?;
+        let config = zenoh_config(cli)?;
+        let session = zenoh::open(config).await.map_err(|e| {
+            let hint = match cli.mode {
+                Mode::Client => format!(
+                    "in client mode navctl needs a zenoh router (zenohd) or a navd listening at {ep}: \
+                     start one there, point --connect at the right endpoint, or use --mode peer",
+                    ep = cli.connect
+                ),
+                Mode::Peer => format!("check --connect {}", cli.connect),
+            };
+            anyhow::Error::new(Unreachable(format!(
+                "cannot open a zenoh session to {}: {e}; {hint}",
+                cli.connect
+            )))
+        })?;
+        Ok(Client {
+            session,
+            keys,
+            timeout: cli.timeout,
+            endpoint: cli.connect.clone(),
+        })
+    }
+
+    /// The session, for subscriptions.
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    /// Send `request` on `key` and decode navd's one reply. Waits first for
+    /// navd's liveliness token, so a query is not lost to a session whose
+    /// routes are not yet known; all within `--timeout`.
+    pub async fn query<Req: Message, T>(&self, key: &str, request: &Req) -> anyhow::Result<Reply<T>>
+    where
+        Reply<T>: Message,
+    {
+        let deadline = Instant::now() + self.timeout;
+        self.wait_navd(key, deadline).await?;
+        let payload = encode(request).context("encoding the request")?;
+        let remaining = deadline
+            .saturating_duration_since(Instant::now())
+            .max(Duration::from_millis(1));
+        let replies = self
+            .session
+            .get(key)
+            .payload(payload)
+            .encoding(Encoding::APPLICATION_JSON)
+            .timeout(remaining)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("querying {key}"))?;
+        let Ok(reply) = replies.recv_async().await else {
+            return Err(self.no_answer(key).into());
+        };
+        match reply.result() {
+            Ok(sample) => {
+                let bytes = sample.payload().to_bytes();
+                decode(&bytes).with_context(|| format!("navd's reply on {key} does not decode"))
+            }
+            Err(e) => {
+                let text = e
+                    .payload()
+                    .try_to_string()
+                    .map(|s| s.into_owned())
+                    .unwrap_or_default();
+                anyhow::bail!("zenoh error reply on {key}: {text}")
+            }
+        }
+    }
+
+    /// Wait until navd's liveliness token is seen, or fail at `deadline`.
+    async fn wait_navd(&self, key: &str, deadline: Instant) -> anyhow::Result<()> {
+        let alive = self
+            .session
+            .liveliness()
+            .declare_subscriber(self.keys.navd_alive())
+            .history(true)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .context("watching navd's liveliness token")?;
+        loop {
+            let remaining = deadline.saturating_duration_since(Instant::now());
+            match tokio::time::timeout(remaining, alive.recv_async()).await {
+                Ok(Ok(sample)) if sample.kind() == SampleKind::Put => return Ok(()),
+                Ok(Ok(_)) => continue,
+                Ok(Err(_)) | Err(_) => return Err(self.no_answer(key).into()),
+            }
+        }
+    }
+
+    fn no_answer(&self, key: &str) -> Unreachable {
+        Unreachable(format!(
+            "no navd answered on {key} within {}s: is navd running (navd serve) and reachable at {}? (try --connect)",
+            self.timeout.as_secs_f64(),
+            self.endpoint
+        ))
+    }
+
+    /// Close the session cleanly.
+    pub async fn close(self) {
+        let _ = self.session.close().await;
+    }
+}
