@@ -24,20 +24,13 @@ pub struct Args {
     connect: Vec<String>,
     /// Join as an embedded peer or as a client of zenohd routers.
     #[arg(long, value_enum, default_value = "peer")]
-    mode: ModeArg,
+    mode: Mode,
     /// The palette file (default: $GRACENAV_CACHE/palette.json or ~/.cache/gracenav/palette.json).
     #[arg(long, value_name = "FILE")]
     cache: Option<PathBuf>,
     /// Spacing of the reference samples in each policy switch (s).
     #[arg(long, value_name = "S", default_value_t = ServiceConfig::default().reference_period)]
     reference_period: f64,
-}
-
-/// `--mode`.
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum ModeArg {
-    Peer,
-    Client,
 }
 
 /// Run `navd serve` on a multi-thread runtime (zenoh needs one).
@@ -57,10 +50,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         palette_cache: args.cache,
         listen: args.listen,
         connect: args.connect,
-        mode: match args.mode {
-            ModeArg::Peer => Mode::Peer,
-            ModeArg::Client => Mode::Client,
-        },
+        mode: args.mode,
         reference_period: args.reference_period,
         ..ServiceConfig::default()
     };

@@ -8,8 +8,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use gracenav_proto::Limits;
 
-/// How navd joins the Zenoh network.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// How a gracenav process (navd, navctl) joins the Zenoh network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Mode {
     /// An embedded peer: listens on its endpoints, connects to others directly.
     #[default]
@@ -18,8 +18,27 @@ pub enum Mode {
     Client,
 }
 
+/// A Zenoh session configuration in `mode` with exactly these endpoints and
+/// multicast scouting off (ZENOH.md: a peer given no listen endpoints would
+/// listen on every interface; an explicitly empty list listens nowhere).
+pub fn session_config(mode: Mode, listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
+    let mut config = zenoh::Config::default();
+    let mut set = |key: &str, value: serde_json::Value| {
+        config
+            .insert_json5(key, &value.to_string())
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("zenoh config {key} = {value}"))
+    };
+    set("mode", mode.as_str().into())?;
+    set("scouting/multicast/enabled", false.into())?;
+    set("listen/endpoints", listen.into())?;
+    set("connect/endpoints", connect.into())?;
+    Ok(config)
+}
+
 impl Mode {
-    fn as_str(self) -> &'static str {
+    /// The name zenoh's configuration uses.
+    pub fn as_str(self) -> &'static str {
         match self {
             Mode::Peer => "peer",
             Mode::Client => "client",
@@ -73,20 +92,12 @@ impl ServiceConfig {
     /// The Zenoh session configuration: the mode, explicit endpoints and
     /// multicast scouting off. A client has no listen endpoints.
     pub fn zenoh_config(&self) -> anyhow::Result<zenoh::Config> {
-        let mut config = zenoh::Config::default();
-        let mut set = |key: &str, value: serde_json::Value| {
-            config
-                .insert_json5(key, &value.to_string())
-                .map_err(|e| anyhow::anyhow!("{e}"))
-                .with_context(|| format!("zenoh config {key} = {value}"))
+        let listen: &[String] = if self.mode == Mode::Peer {
+            &self.listen
+        } else {
+            &[]
         };
-        set("mode", self.mode.as_str().into())?;
-        set("scouting/multicast/enabled", false.into())?;
-        if self.mode == Mode::Peer {
-            set("listen/endpoints", self.listen.clone().into())?;
-        }
-        set("connect/endpoints", self.connect.clone().into())?;
-        Ok(config)
+        session_config(self.mode, listen, &self.connect)
     }
 
     /// Check what the types cannot: a usable prefix, period and endpoints.

@@ -29,24 +29,7 @@ pub struct Cli {
     pub command: Command,
 }
 
-/// How navctl joins the Zenoh network.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Mode {
-    /// A peer that listens nowhere and connects to `--connect`.
-    Peer,
-    /// A client of the router at `--connect`.
-    Client,
-}
-
-impl Mode {
-    /// The name zenoh's configuration uses.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Mode::Peer => "peer",
-            Mode::Client => "client",
-        }
-    }
-}
+pub use gracenav::service::Mode;
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]

@@ -11,6 +11,7 @@ use zenoh::sample::SampleKind;
 use zenoh::Session;
 
 use crate::args::{Cli, Mode};
+use gracenav::service::config::session_config;
 
 /// navd could not be reached: nothing answered in time, or the session could
 /// not even open. Its text says what to check.
@@ -34,28 +35,15 @@ pub struct Client {
     endpoint: String,
 }
 
-/// The Zenoh configuration for `cli`: its mode, `--connect` as the only
-/// endpoint, no listening and no multicast scouting (ZENOH.md: a peer given
-/// no listen endpoints would listen on every interface; an explicitly empty
-/// list listens nowhere).
+/// The Zenoh configuration for `cli`: its mode and `--connect` as the only
+/// endpoint; navctl listens nowhere.
 pub fn zenoh_config(cli: &Cli) -> anyhow::Result<zenoh::Config> {
-    let mut config = zenoh::Config::default();
-    let mut set = |key: &str, value: serde_json::Value| {
-        config
-            .insert_json5(key, &value.to_string())
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("zenoh config {key} = {value}"))
-    };
-    set("mode", cli.mode.as_str().into())?;
-    set("scouting/multicast/enabled", false.into())?;
-    set("listen/endpoints", serde_json::json!([]))?;
-    set("connect/endpoints", serde_json::json!([cli.connect])).with_context(|| {
+    session_config(cli.mode, &[], std::slice::from_ref(&cli.connect)).with_context(|| {
         format!(
             "--connect {:?} is not a zenoh endpoint (e.g. tcp/127.0.0.1:7447)",
             cli.connect
         )
-    })?;
-    Ok(config)
+    })
 }
 
 impl Client {
