@@ -6,7 +6,7 @@
 //! machine compare ratios within one run, not figures across runs.
 
 use std::hint::black_box;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
 use std::time::Instant;
@@ -217,8 +217,8 @@ fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow:
         "indptr": csr.offsets, "indices": csr.targets, "data": data,
         "goal": tree.goal, "costs": costs, "runs": runs,
     });
-    let dir = tempfile_dir()?;
-    let file = dir.join("lab_graph.json");
+    let dir = tempfile::tempdir()?;
+    let file = dir.path().join("lab_graph.json");
     std::fs::write(&file, serde_json::to_vec(&export)?)?;
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/scipy_tree.py");
     let out = Command::new("python3")
@@ -238,7 +238,6 @@ fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow:
     let diff = theirs["max_abs_cost_difference"]
         .as_f64()
         .context("max_abs_cost_difference")?;
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(ScipyReport {
         nodes: library.len(),
         edges: csr.targets.len(),
@@ -248,12 +247,6 @@ fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow:
         max_abs_cost_difference: diff,
         costs_equal: diff <= 1e-9 && theirs["same_reachable"].as_bool() == Some(true),
     })
-}
-
-fn tempfile_dir() -> anyhow::Result<PathBuf> {
-    let dir = std::env::temp_dir().join(format!("gracenav-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    Ok(dir)
 }
 
 fn print_text(r: &serde_json::Value) {

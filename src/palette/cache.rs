@@ -14,6 +14,7 @@
 //! This is the one part of the palette that touches the file system; the
 //! decoding itself ([`decode`]) is pure.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -173,18 +174,25 @@ pub fn load(path: &Path, params: &PaletteParams) -> Result<(Palette, f64), Cache
     decode(path, &text, params)
 }
 
-/// Write the palette file atomically (a temporary file renamed over `path`).
+/// Write the palette file atomically (a temporary file renamed over `path`),
+/// so a concurrent reader sees the old file or the new one, never half.
 pub fn save(path: &Path, palette: &Palette, build_seconds: f64) -> Result<(), CacheError> {
     let io = |source| CacheError::Io {
         path: path.to_owned(),
         source,
     };
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io)?;
-    }
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, encode(palette, build_seconds)).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(io)?;
+    // A uniquely named file per writer: navd instances started together on a
+    // fresh machine all build and save the palette, each renaming its own.
+    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
+    tmp.write_all(encode(palette, build_seconds).as_bytes())
+        .map_err(io)?;
+    tmp.persist(path).map_err(|e| io(e.error))?;
+    Ok(())
 }
 
 /// How [`load_or_build`] obtained its palette.
@@ -282,6 +290,24 @@ mod tests {
         assert!(matches!(err, CacheError::Version { .. }), "{err}");
         let err = decode(Path::new("p.json"), "hello\nworld", &p.params).unwrap_err();
         assert!(matches!(err, CacheError::NotAPalette { .. }), "{err}");
+    }
+
+    #[test]
+    fn concurrent_saves_of_one_file_all_succeed() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("palette.json");
+        std::thread::scope(|s| {
+            let writers: Vec<_> = (0..4).map(|_| s.spawn(|| save(&path, palette(), 1.0))).collect();
+            for w in writers {
+                w.join().unwrap().unwrap();
+            }
+        });
+        assert_eq!(&load(&path, &palette().params).unwrap().0, palette());
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "no temporary file left behind"
+        );
     }
 
     #[test]
