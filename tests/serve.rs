@@ -85,18 +85,9 @@ async fn query<T>(session: &Session, key: &str, payload: Vec<u8>, timeout: Durat
 where
     Reply<T>: gracenav_proto::Message,
 {
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .encoding(Encoding::APPLICATION_JSON)
-        .timeout(timeout)
+    gracenav::service::query(session, key, payload, timeout)
         .await
-        .unwrap();
-    let reply = replies.recv_async().await.ok()?;
-    let sample = reply
-        .result()
-        .expect("navd answers errors in the envelope, not as zenoh errors");
-    Some(decode(&sample.payload().to_bytes()).expect("a reply navd sent must decode"))
+        .expect("navd answers errors in the envelope, and every reply it sends decodes")
 }
 
 /// Poll status until navd answers: it is then loaded and serving.

@@ -49,7 +49,7 @@ use serde::Serialize;
 use zenoh::bytes::Encoding;
 use zenoh::Session;
 
-use crate::service::{self, ServiceConfig};
+use crate::service::{self, query, ServiceConfig};
 
 /// Round trips before measuring, on each side.
 const WARMUP: usize = 100;
@@ -341,34 +341,6 @@ async fn raw_ping_pong(
     let _ = echoer.await;
     ping.close().await.map_err(z)?;
     Ok(times)
-}
-
-/// One query's one reply, decoded; `None` if nothing answered in time.
-async fn query<T>(
-    session: &Session,
-    key: &str,
-    payload: Vec<u8>,
-    timeout: Duration,
-) -> anyhow::Result<Option<Reply<T>>>
-where
-    Reply<T>: gracenav_proto::Message,
-{
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .encoding(Encoding::APPLICATION_JSON)
-        .timeout(timeout)
-        .await
-        .map_err(|e| anyhow::anyhow!(e))?;
-    let Ok(reply) = replies.recv_async().await else {
-        return Ok(None);
-    };
-    let sample = reply
-        .result()
-        .map_err(|e| anyhow::anyhow!("zenoh error reply: {e:?}"))?;
-    Ok(Some(
-        decode(&sample.payload().to_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?,
-    ))
 }
 
 /// Start navd in-process, play the executor, and time `n` pose → re-capture

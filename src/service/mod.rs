@@ -24,7 +24,7 @@ pub mod state;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{SystemTime, UNIX_EPOCH};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use gracenav_proto::{
@@ -360,4 +360,33 @@ fn now() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// One query to navd and its one reply, decoded; `None` if nothing answered
+/// in time. For clients in tests and benchmarks that talk to navd.
+pub async fn query<T>(
+    session: &Session,
+    key: &str,
+    payload: Vec<u8>,
+    timeout: Duration,
+) -> anyhow::Result<Option<Reply<T>>>
+where
+    Reply<T>: gracenav_proto::Message,
+{
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .encoding(Encoding::APPLICATION_JSON)
+        .timeout(timeout)
+        .await
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let Ok(reply) = replies.recv_async().await else {
+        return Ok(None);
+    };
+    let sample = reply
+        .result()
+        .map_err(|e| anyhow::anyhow!("zenoh error reply: {e:?}"))?;
+    Ok(Some(
+        gracenav_proto::decode(&sample.payload().to_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?,
+    ))
 }
