@@ -22,7 +22,10 @@
 //! inside it); `D'(t)` is `D(t)` widened by a margin. A second, larger and independently seeded
 //! *verification* set must then stay inside `D'(t)`, end in `G` and keep lean
 //! and torque within limits, so the check can fail. A policy that fails is
-//! shrunk (the largest verified S, by bisection on its scale) or rejected.
+//! shrunk or rejected: S becomes `{‖e‖ ≤ s}` for the largest verified
+//! `s ∈ [g, 1]` (bisection) while G stays `{‖e‖ ≤ g}`. Every G then still fits
+//! in every S, and a short policy, which cannot contract S₀ to g·S₀ in its
+//! time, only has to contract by `g/s`.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -62,8 +65,9 @@ pub struct FunnelParams {
     pub verify_samples: (usize, usize),
     /// Closed-loop lean limit (deg).
     pub lean_limit_deg: f64,
-    /// Smallest scale of S a shrunk policy may keep; below it (G of its
-    /// predecessors would no longer fit) the policy is rejected.
+    /// Smallest scale of S a shrunk policy may keep; below it the policy is
+    /// rejected. At least every shape's g: G is g·S of the full shape, so
+    /// a shrunk S must still hold the G of its predecessors.
     pub min_scale: f64,
     /// Bisection steps when shrinking.
     pub bisection_steps: usize,
@@ -240,8 +244,9 @@ pub fn verify(
     if !best.1.verified {
         let mut v = first;
         v.reason = Some(format!(
-            "rejected: S fails even at {:.2} of its size; at full size {at_full}",
-            params.min_scale
+            "rejected: at {:.2} of its size S {}; at full size {at_full}",
+            params.min_scale,
+            best.1.reason.as_deref().unwrap_or_default()
         ));
         return (funnel, v);
     }
@@ -379,7 +384,9 @@ fn size_and_verify(
     let mut funnel = Funnel {
         pos_radius: shape.start_pos_radius * scale,
         vel_radius: shape.start_vel_radius * scale,
-        goal_ratio: shape.goal_ratio,
+        // G stays g·S of the full shape while S shrinks: every predecessor's G
+        // must still fit (scale ≥ g), and a shorter policy needs less contraction.
+        goal_ratio: shape.goal_ratio / scale,
         step: params.sample_step,
         nominal: vec![[f64::INFINITY; 2]; bins],
         outer: vec![[f64::INFINITY; 2]; bins],

@@ -1,16 +1,18 @@
 //! The offline closed loop: supervisor + executor + the nonlinear two-axis
-//! model and the feedback law, with no network. The robot is integrated at
+//! model and the feedback law, with no network. The executor and the robot
+//! are [`SimExecutor`], the loop `simbot` runs: the robot is integrated at
 //! the closed loop's step (1 ms), the law runs at its period (2 ms) and poses
 //! reach the supervisor at 100 Hz, as on the robot. Tests, benchmarks and the
 //! demo's figures use it.
 
 use serde::Serialize;
 
-use crate::executor::{balance_reference, Executor, Plan};
+use crate::executor::{Executor, Plan, SimExecutor};
+use crate::feedback::FeedbackLaw;
 use crate::library::Library;
 use crate::map::Map;
 use crate::primitive::AxisReference;
-use crate::sim::{Ballbot, ClosedLoop, PositionState};
+use crate::sim::{Ballbot, ClosedLoop, Disturbance, Drag, PositionState};
 use crate::supervisor::{Decision, Observation, Supervisor, SwitchReason};
 use crate::tree::Tree;
 
@@ -35,19 +37,9 @@ impl Plan for NodePlan<'_> {
     fn reference(&self, t: f64) -> [AxisReference; 2] {
         self.library.reference(self.node, t)
     }
-}
-
-/// The robot held upright and moved: from `start` for `duration` seconds its
-/// ball is carried in a straight line to `to`, then released upright and at
-/// rest (the paper's Fig. 7).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Drag {
-    /// When the drag starts (s).
-    pub start: f64,
-    /// How long it lasts (s).
-    pub duration: f64,
-    /// Where the ball is left (m).
-    pub to: [f64; 2],
+    fn law(&self) -> FeedbackLaw {
+        self.library.policy(self.node).law
+    }
 }
 
 /// One offline run.
@@ -107,8 +99,8 @@ pub struct Outcome {
     pub trace: Vec<TraceSample>,
 }
 
-/// Control periods per pose (500 Hz law, 100 Hz poses).
-const CONTROL_PER_POSE: usize = 5;
+/// Poses reach the supervisor at 100 Hz.
+const POSE_PERIOD: f64 = 0.01;
 
 /// Run `scenario` toward the goal of `tree`.
 pub fn run(
@@ -120,8 +112,10 @@ pub fn run(
     scenario: &Scenario,
 ) -> Outcome {
     let model = closed_loop.model;
-    let mut robot = Ballbot::upright(&model, &scenario.start);
-    let mut executor: Executor<NodePlan> = Executor::default();
+    let mut sim = SimExecutor::new(*closed_loop, Ballbot::upright(&model, &scenario.start));
+    if let Some(drag) = scenario.drag {
+        sim.disturbances.add(Disturbance::Drag(drag));
+    }
     let mut supervisor = Supervisor::default();
     let mut out = Outcome {
         reached: false,
@@ -137,40 +131,25 @@ pub fn run(
         decisions: Vec::new(),
         trace: Vec::new(),
     };
-    let period = closed_loop.law.period;
-    let steps = (scenario.time_limit / period).round() as usize;
-    let mut drag_from = None;
-    for n in 0..steps {
-        let t = n as f64 * period;
-        if n % CONTROL_PER_POSE == 0 {
-            let state = robot.position_state(&model);
-            let obs = Observation {
-                t,
-                state,
-                executing: executor.executing(t),
-            };
-            for d in supervisor.observe(library, tree, &obs) {
-                apply(&mut executor, &mut out, library, t, d);
-            }
-            record(&mut out, &mut executor, map, library, &robot, closed_loop, t);
-            if out.reached {
-                break;
-            }
+    let poses = (scenario.time_limit / POSE_PERIOD).round() as usize;
+    for _ in 0..poses {
+        let t = sim.time();
+        let obs = Observation {
+            t,
+            state: sim.state(),
+            executing: sim.executor.executing(t),
+        };
+        for d in supervisor.observe(library, tree, &obs) {
+            apply(&mut sim.executor, &mut out, library, t, d);
         }
-        let reference = executor.reference(t).unwrap_or_else(|| {
-            let s = robot.position_state(&model);
-            balance_reference([s[0], s[1]])
-        });
-        let (torque, _) = closed_loop.control(&robot, &reference);
-        for _ in 0..closed_loop.substeps() {
-            robot.step(&model, torque, closed_loop.sim_step);
+        record(&mut out, &mut sim, map, library.params.robot_radius);
+        if out.reached {
+            break;
         }
-        if let Some(drag) = scenario.drag {
-            apply_drag(&mut robot, &model, &drag, t + period, &mut drag_from);
-        }
+        sim.advance(POSE_PERIOD);
     }
     out.exits = supervisor.exits;
-    let s = robot.position_state(&model);
+    let s = sim.state();
     out.final_error_m = (s[0] - goal[0]).hypot(s[1] - goal[1]);
     out.final_speed = s[2].hypot(s[3]);
     out
@@ -208,19 +187,12 @@ fn apply<'a>(
     out.decisions.push((t, d));
 }
 
-fn record(
-    out: &mut Outcome,
-    executor: &mut Executor<NodePlan<'_>>,
-    map: &Map,
-    library: &Library,
-    robot: &Ballbot,
-    closed_loop: &ClosedLoop,
-    t: f64,
-) {
-    let state = robot.position_state(&closed_loop.model);
-    let lean = robot.lean();
-    let r = executor.reference(t).unwrap_or_default();
-    let clearance = map.exact_clearance([state[0], state[1]]) - library.params.robot_radius;
+fn record(out: &mut Outcome, sim: &mut SimExecutor<NodePlan<'_>>, map: &Map, robot_radius: f64) {
+    let t = sim.time();
+    let state = sim.state();
+    let lean = sim.robot.lean();
+    let r = sim.reference();
+    let clearance = map.exact_clearance([state[0], state[1]]) - robot_radius;
     out.min_clearance_m = out.min_clearance_m.min(clearance);
     out.max_lean_deg = out.max_lean_deg.max(lean[0].hypot(lean[1]).to_degrees());
     out.trace.push(TraceSample {
@@ -229,33 +201,8 @@ fn record(
         lean,
         reference: [r[0].pos, r[1].pos],
         reference_acc: [r[0].acc, r[1].acc],
-        switch: executor.executing(t).map(|e| e.0),
+        switch: sim.executor.executing(t).map(|e| e.0),
     });
-}
-
-/// Carry the ball along the drag's line while it lasts.
-fn apply_drag(
-    robot: &mut Ballbot,
-    model: &crate::model::BallbotParams,
-    drag: &Drag,
-    t: f64,
-    from: &mut Option<[f64; 2]>,
-) {
-    if t < drag.start || t > drag.start + drag.duration + 1e-9 {
-        return;
-    }
-    let origin = *from.get_or_insert_with(|| {
-        let s = robot.position_state(model);
-        [s[0], s[1]]
-    });
-    let u = ((t - drag.start) / drag.duration).clamp(0.0, 1.0);
-    let target = [0, 1].map(|i| origin[i] + u * (drag.to[i] - origin[i]));
-    let velocity = if u < 1.0 {
-        [0, 1].map(|i| (drag.to[i] - origin[i]) / drag.duration)
-    } else {
-        [0.0, 0.0]
-    };
-    *robot = Ballbot::upright(model, &[target[0], target[1], velocity[0], velocity[1]]);
 }
 
 #[cfg(test)]

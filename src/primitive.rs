@@ -322,14 +322,16 @@ impl Heading {
 /// The primitive set: (name, Δ in units of d, start heading, end heading).
 /// Trims come first (hold, cruises); everything else is a maneuver.
 ///
-/// Cruises cover 2d per axis: a 1d cruise lasts 1–1.4 s, too short for the
-/// feedback law to bring every start state of S into G (verification rejects
-/// it: the funnel norm only falls to about 0.8 and 0.6). For the same reason
-/// the starts and stops of an axis cruise take 2d, and the 90° turns have a
-/// radius of 2d: the 1d versions (1.6 s) end at ‖e‖ = 0.51–0.58 with S of
-/// 0.12 m and 0.08 m/s.
+/// The diagonal 1d cruise (1.4 s) and the 1d starts, stops and 90° turns
+/// (1.6 s) are too short for the feedback law to bring all of the full S into
+/// G; verification shrinks their S (funnel.rs) to 0.6–0.8. They are what lets
+/// a patrol turn around one obstacle in a 3.5 m room. The 1d axis cruise
+/// (1 s) is left out: in that time the worst start error does not shrink at
+/// all (‖e‖ ends at 1.1× its start, the law first leans the body), so no S
+/// verifies.
 const TRIMS: &[(&str, [f64; 2], Heading)] = &[
     ("cruise_e2", [2.0, 0.0], Heading::East),
+    ("cruise_ne", [1.0, 1.0], Heading::NorthEast),
     ("cruise_ne2", [2.0, 2.0], Heading::NorthEast),
 ];
 
@@ -342,12 +344,16 @@ const MANEUVERS: &[(&str, [f64; 2], Heading, Heading)] = &[
     ("move_2_2", [2.0, 2.0], Heading::Rest, Heading::Rest),
     ("move_3_0", [3.0, 0.0], Heading::Rest, Heading::Rest),
     ("move_3_1", [3.0, 1.0], Heading::Rest, Heading::Rest),
+    ("start_e", [1.0, 0.0], Heading::Rest, Heading::East),
     ("start_e2", [2.0, 0.0], Heading::Rest, Heading::East),
     ("start_ne", [1.0, 1.0], Heading::Rest, Heading::NorthEast),
     ("start_ne2", [2.0, 2.0], Heading::Rest, Heading::NorthEast),
+    ("stop_e", [1.0, 0.0], Heading::East, Heading::Rest),
     ("stop_e2", [2.0, 0.0], Heading::East, Heading::Rest),
     ("stop_ne", [1.0, 1.0], Heading::NorthEast, Heading::Rest),
     ("stop_ne2", [2.0, 2.0], Heading::NorthEast, Heading::Rest),
+    ("turn90_left", [1.0, 1.0], Heading::East, Heading::North),
+    ("turn90_right", [1.0, 1.0], Heading::North, Heading::East),
     ("turn90_left_wide", [2.0, 2.0], Heading::East, Heading::North),
     ("turn90_right_wide", [2.0, 2.0], Heading::North, Heading::East),
     ("turn45_left", [2.0, 1.0], Heading::East, Heading::NorthEast),

@@ -3,7 +3,9 @@
 //! with the torque held in between (as on the robot).
 //!
 //! Funnel verification, the offline closed loop and `simbot` all step the
-//! robot through this one module, so what is verified is what is run.
+//! robot through this one module, so what is verified is what is run. It
+//! also owns what is done to the robot from outside: pushes and drags
+//! ([`Disturbances`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -50,6 +52,110 @@ impl Ballbot {
         for (axis, tau) in self.axes.iter_mut().zip(torque) {
             *axis = model.rk4_step(axis, tau, dt);
         }
+    }
+
+    /// A shove: the ball's velocity jumps by `dv` (m/s) while the body's lean
+    /// and lean rate stay as they were.
+    pub fn push(&mut self, model: &BallbotParams, dv: [f64; 2]) {
+        for (axis, dv) in self.axes.iter_mut().zip(dv) {
+            let mut z = model.to_control(axis);
+            z[2] += dv;
+            *axis = model.from_control(&z);
+        }
+    }
+}
+
+/// The robot held upright and moved: from `start` for `duration` seconds its
+/// ball is carried in a straight line to `to`, then released upright and at
+/// rest (the paper's Fig. 7).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Drag {
+    /// When the drag starts (s).
+    pub start: f64,
+    /// How long it lasts (s).
+    pub duration: f64,
+    /// Where the ball is left (m).
+    pub to: [f64; 2],
+}
+
+/// Something done to the robot from outside, at a time on the simulation's clock.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Disturbance {
+    /// At `at` (s) the ball's velocity jumps by `velocity` (m/s); see [`Ballbot::push`].
+    Push {
+        /// When (s).
+        at: f64,
+        /// The velocity added (m/s).
+        velocity: [f64; 2],
+    },
+    /// Held and carried; see [`Drag`].
+    Drag(Drag),
+}
+
+/// Disturbances still to come or under way, applied as the simulation's
+/// clock passes them; each acts once and is then forgotten.
+#[derive(Debug, Clone, Default)]
+pub struct Disturbances {
+    pending: Vec<Pending>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    what: Disturbance,
+    /// Where a drag picked the ball up, once it has.
+    from: Option<[f64; 2]>,
+}
+
+impl Disturbances {
+    /// Schedule `what`.
+    pub fn add(&mut self, what: Disturbance) {
+        self.pending.push(Pending { what, from: None });
+    }
+
+    /// Act on `robot` at time `t`: pushes whose time has come, drags under
+    /// way. Returns whether a drag is holding the robot.
+    pub fn apply(&mut self, robot: &mut Ballbot, model: &BallbotParams, t: f64) -> bool {
+        let mut held = false;
+        self.pending.retain_mut(|p| match p.what {
+            Disturbance::Push { at, velocity } => {
+                let due = t >= at;
+                if due {
+                    robot.push(model, velocity);
+                }
+                !due
+            }
+            Disturbance::Drag(drag) => {
+                let carrying = drag.carry(robot, model, t, &mut p.from);
+                held |= carrying;
+                carrying || t < drag.start
+            }
+        });
+        held
+    }
+}
+
+impl Drag {
+    /// Carry the ball along the drag's line at `t`; at the end (or any time
+    /// after it) leave it at `to`, upright and at rest. Returns whether the
+    /// drag is still under way.
+    fn carry(&self, robot: &mut Ballbot, model: &BallbotParams, t: f64, from: &mut Option<[f64; 2]>) -> bool {
+        if t < self.start {
+            return false;
+        }
+        let origin = *from.get_or_insert_with(|| {
+            let s = robot.position_state(model);
+            [s[0], s[1]]
+        });
+        let u = (t - self.start) / self.duration;
+        if u.is_nan() || u >= 1.0 {
+            *robot = Ballbot::upright(model, &[self.to[0], self.to[1], 0.0, 0.0]);
+            return false;
+        }
+        let at = |i: usize| origin[i] + u * (self.to[i] - origin[i]);
+        let velocity = |i: usize| (self.to[i] - origin[i]) / self.duration;
+        *robot = Ballbot::upright(model, &[at(0), at(1), velocity(0), velocity(1)]);
+        true
     }
 }
 
@@ -169,6 +275,54 @@ mod tests {
         );
         assert!(robot.lean().iter().all(|l| l.abs() < 1e-3));
         assert!(peak > 0.01, "the loop must have leaned to move the ball");
+    }
+
+    #[test]
+    fn a_push_changes_the_ball_velocity_and_leaves_the_body_alone() {
+        let model = BallbotParams::CMU;
+        let mut robot = Ballbot::upright(&model, &[1.0, 2.0, 0.1, 0.0]);
+        robot.axes[1] = model.from_control(&[2.0, 0.02, 0.0, 0.0]);
+        let mut d = Disturbances::default();
+        d.add(Disturbance::Push {
+            at: 0.5,
+            velocity: [0.3, -0.2],
+        });
+        assert!(!d.apply(&mut robot, &model, 0.4));
+        assert_eq!(robot.position_state(&model)[2], 0.1, "not before its time");
+        d.apply(&mut robot, &model, 0.5);
+        d.apply(&mut robot, &model, 0.6);
+        let s = robot.position_state(&model);
+        assert!((s[2] - 0.4).abs() < 1e-12 && (s[3] + 0.2).abs() < 1e-12, "{s:?}");
+        assert!((s[0] - 1.0).abs() < 1e-12 && (s[1] - 2.0).abs() < 1e-12, "{s:?}");
+        assert_eq!(robot.lean(), [0.0, 0.02], "once only, and the body as it was");
+    }
+
+    #[test]
+    fn a_drag_carries_the_ball_in_a_line_and_leaves_it_at_rest_at_its_end() {
+        let model = BallbotParams::CMU;
+        let mut robot = Ballbot::upright(&model, &[0.5, 1.0, 0.4, 0.0]);
+        robot.axes[0] = model.from_control(&[0.5, 0.05, 0.4, 0.0]);
+        let mut d = Disturbances::default();
+        d.add(Disturbance::Drag(Drag {
+            start: 1.0,
+            duration: 2.0,
+            to: [1.5, 2.0],
+        }));
+        assert!(d.apply(&mut robot, &model, 1.0), "held from its start");
+        assert!(d.apply(&mut robot, &model, 2.0));
+        let s = robot.position_state(&model);
+        assert!((s[0] - 1.0).abs() < 1e-12 && (s[1] - 1.5).abs() < 1e-12, "halfway: {s:?}");
+        assert!((s[2] - 0.5).abs() < 1e-12 && (s[3] - 0.5).abs() < 1e-12, "{s:?}");
+        assert_eq!(robot.lean(), [0.0, 0.0], "held upright");
+        // A step that lands past the end still releases the robot at the end point.
+        assert!(!d.apply(&mut robot, &model, 3.0004));
+        let end = robot.position_state(&model);
+        let expected = [1.5, 2.0, 0.0, 0.0];
+        assert!(end.iter().zip(expected).all(|(a, b)| (a - b).abs() < 1e-12), "{end:?}");
+        let mut moved = robot;
+        moved.push(&model, [0.1, 0.0]);
+        assert!(!d.apply(&mut moved, &model, 4.0), "done: it acts no more");
+        assert!(moved.position_state(&model)[2] > 0.0);
     }
 
     #[test]

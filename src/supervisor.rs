@@ -13,6 +13,11 @@
 //!
 //! The supervisor owns switch ids (increasing from 1); the executor reports
 //! which one it is executing and for how long, so no clocks need to agree.
+//!
+//! A surveillance task is a sequence of trees, one per moving goal. When the
+//! running policy is the current tree's goal, the supervisor sends ahead the
+//! policy the *next* tree takes from there, so the robot passes the goal
+//! without slowing down; the goal counts as reached when that hand-over runs.
 
 use serde::{Deserialize, Serialize};
 
@@ -59,7 +64,9 @@ pub enum Decision {
         /// The state that no start domain holds.
         state: PositionState,
     },
-    /// The goal policy ran to t_f and the state is in its goal domain.
+    /// The goal policy ran to t_f and the state is in its goal domain, or,
+    /// toward a next goal, the executor handed over from the goal policy to
+    /// the next tree's policy. The caller moves on to the next tree.
     GoalReached {
         /// The goal node.
         policy: u32,
@@ -138,44 +145,67 @@ impl Supervisor {
         }
     }
 
-    /// Take one observation and decide.
+    /// Take one observation and decide, toward the goal of `tree`.
     pub fn observe(&mut self, library: &Library, tree: &Tree, obs: &Observation) -> Vec<Decision> {
+        self.observe_toward(library, tree, None, obs)
+    }
+
+    /// Take one observation and decide, toward the goal of `tree` and then,
+    /// without stopping there, toward the goal of `next`.
+    pub fn observe_toward(
+        &mut self,
+        library: &Library,
+        tree: &Tree,
+        next: Option<&Tree>,
+        obs: &Observation,
+    ) -> Vec<Decision> {
         let mut out = Vec::new();
         match self.mode {
-            Mode::Idle => self.capture(library, tree, &obs.state, SwitchReason::Start, &mut out),
+            Mode::Idle => self.capture(library, tree, next, &obs.state, SwitchReason::Start, &mut out),
             Mode::Balancing => {
                 if let Some(best) = best_start(library, tree, &obs.state) {
-                    self.start(library, tree, best, SwitchReason::Resume, &mut out);
+                    self.start(tree, next, best, SwitchReason::Resume, &mut out);
                 }
             }
             Mode::Running { current, ahead } => {
                 let Some((id, elapsed)) = obs.executing else {
                     return out; // the executor has not started our switch yet
                 };
-                let active = if id == current.0 {
-                    current
+                let (active, tree, next) = if id == current.0 {
+                    (current, tree, next)
                 } else if ahead.map(|a| a.0) == Some(id) {
                     let a = ahead.expect("matched above");
                     self.mode = Mode::Running {
                         current: a,
                         ahead: None,
                     };
-                    self.send_ahead(library, tree, &mut out);
-                    a
+                    match next {
+                        // Handed over past the goal: from here on the next
+                        // tree leads, and the caller brings the one after it.
+                        Some(next) if current.1 == tree.goal => {
+                            out.push(Decision::GoalReached { policy: current.1 });
+                            (a, next, None)
+                        }
+                        _ => (a, tree, next),
+                    }
                 } else {
                     return out; // an older switch still reported: wait for ours
                 };
-                self.check(library, tree, active.1, elapsed, &obs.state, &mut out);
+                self.send_ahead(tree, next, &mut out);
+                self.check(library, tree, next, active.1, elapsed, &obs.state, &mut out);
             }
         }
         out
     }
 
-    /// Check the running node against its funnel; re-capture on an exit.
+    /// Check the running node against its funnel; re-capture on an exit. A
+    /// goal passed on the way to `next` is checked like any other policy.
+    #[allow(clippy::too_many_arguments)]
     fn check(
         &mut self,
         library: &Library,
         tree: &Tree,
+        next: Option<&Tree>,
         node: u32,
         elapsed: f64,
         s: &PositionState,
@@ -185,7 +215,7 @@ impl Supervisor {
         let r = library.reference(node, elapsed);
         let e = diff(s, &[r[0].pos, r[1].pos, r[0].vel, r[1].vel]);
         let t_f = policy.primitive.duration;
-        if node == tree.goal && elapsed >= t_f {
+        if node == tree.goal && next.is_none() && elapsed >= t_f {
             if !self.goal_reported && policy.funnel.in_goal(&e) {
                 self.goal_reported = true;
                 out.push(Decision::GoalReached { policy: node });
@@ -197,19 +227,20 @@ impl Supervisor {
             return;
         }
         self.exits += 1;
-        self.capture(library, tree, s, SwitchReason::Recapture, out);
+        self.capture(library, tree, next, s, SwitchReason::Recapture, out);
     }
 
     fn capture(
         &mut self,
         library: &Library,
         tree: &Tree,
+        next: Option<&Tree>,
         s: &PositionState,
         reason: SwitchReason,
         out: &mut Vec<Decision>,
     ) {
         match best_start(library, tree, s) {
-            Some(best) => self.start(library, tree, best, reason, out),
+            Some(best) => self.start(tree, next, best, reason, out),
             None => {
                 self.mode = Mode::Balancing;
                 out.push(Decision::Balance { state: *s });
@@ -219,8 +250,8 @@ impl Supervisor {
 
     fn start(
         &mut self,
-        library: &Library,
         tree: &Tree,
+        next: Option<&Tree>,
         node: u32,
         reason: SwitchReason,
         out: &mut Vec<Decision>,
@@ -237,15 +268,17 @@ impl Supervisor {
             when: StartWhen::Now,
             reason,
         });
-        self.send_ahead(library, tree, out);
+        self.send_ahead(tree, next, out);
     }
 
-    /// Send the tree's next node after the current one, if there is one.
-    fn send_ahead(&mut self, _library: &Library, tree: &Tree, out: &mut Vec<Decision>) {
+    /// Send the tree's next node after the current one, if there is one and
+    /// none was sent yet; past the goal, the next tree's.
+    fn send_ahead(&mut self, tree: &Tree, next_tree: Option<&Tree>, out: &mut Vec<Decision>) {
         let Mode::Running { current, ahead: None } = self.mode else {
             return;
         };
-        let Some(next) = tree.next(current.1) else {
+        let after_goal = || next_tree.filter(|_| current.1 == tree.goal)?.next(current.1);
+        let Some(next) = tree.next(current.1).or_else(after_goal) else {
             return; // the goal: it holds
         };
         let id = self.issue();

@@ -8,7 +8,8 @@
 
 use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use serde_json::error::Category;
 use serde_json::Value;
 
 use crate::error::{ErrorCode, ProtoError};
@@ -28,6 +29,13 @@ pub const SCHEMA_FIELD: &str = "schema";
 /// A type that travels on its own as a payload (not merely inside another
 /// message). Only these can be [`encode`]d and [`decode`]d.
 pub trait Message: Serialize + DeserializeOwned + JsonSchema + Validate {}
+
+/// What the first pass of [`decode_with`] reads.
+#[derive(Deserialize)]
+struct Envelope {
+    #[serde(default)]
+    schema: Option<Value>,
+}
 
 #[derive(Serialize)]
 struct Versioned<'a, T> {
@@ -57,7 +65,7 @@ fn versioned<T: Message>(msg: &T) -> Result<Versioned<'_, T>, ProtoError> {
     })
 }
 
-fn cannot_encode(e: serde_json::Error) -> ProtoError {
+pub(crate) fn cannot_encode(e: serde_json::Error) -> ProtoError {
     ProtoError::new(ErrorCode::Internal, format!("cannot encode: {e}"))
 }
 
@@ -88,11 +96,14 @@ pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, Proto
             ),
         ));
     }
-    let value: Value = serde_json::from_slice(bytes).map_err(|e| syntax_error(e, bytes))?;
-    let Value::Object(mut fields) = value else {
-        return Err(ProtoError::new(ErrorCode::BadJson, "a message is a JSON object"));
-    };
-    match fields.remove(SCHEMA_FIELD) {
+    // Two passes over the bytes rather than one through a `Value` tree: the
+    // first reads only `schema` (skipping the rest, which still checks the
+    // syntax), the second the message itself; a tenth of the allocations.
+    let envelope: Envelope = serde_json::from_slice(bytes).map_err(|e| match e.classify() {
+        Category::Data => ProtoError::new(ErrorCode::BadJson, format!("a message is a JSON object: {e}")),
+        _ => syntax_error(e, bytes),
+    })?;
+    match envelope.schema {
         Some(v) if v.as_u64() == Some(SCHEMA_VERSION) => {}
         Some(v) => {
             return Err(ProtoError::new(
@@ -107,14 +118,17 @@ pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, Proto
             ))
         }
     }
-    let msg: T = serde_json::from_value(Value::Object(fields))
-        .map_err(|e| ProtoError::new(ErrorCode::BadJson, e.to_string()))?;
+    let msg: T = serde_json::from_slice(bytes).map_err(|e| match syntax_error(e, bytes) {
+        // The first pass skipped over numbers without reading them.
+        err if err.code == ErrorCode::NotFinite => err,
+        err => ProtoError::new(ErrorCode::BadJson, err.message),
+    })?;
     check_finite(&msg)?;
     msg.validate(limits)?;
     Ok(msg)
 }
 
-fn check_finite<T: Serialize>(msg: &T) -> Result<(), ProtoError> {
+pub(crate) fn check_finite<T: Serialize>(msg: &T) -> Result<(), ProtoError> {
     match first_non_finite(msg) {
         None => Ok(()),
         Some(path) => Err(ProtoError::new(

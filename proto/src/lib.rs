@@ -58,8 +58,8 @@ pub use messages::event::{Event, EventKind};
 pub use messages::map::{Base64Bytes, MapData, MapFile, MapFormat, MapGet, MapVersion};
 pub use messages::pose::{Executing, PoseUpdate};
 pub use messages::switch::{
-    AxisReference, Feedback, Funnel, PolicySwitch, Radii, Reference, ReferencePoint, ReferenceSample,
-    SwitchStart, TubeSample,
+    encode_switch, AxisReference, EncodedBody, Feedback, Funnel, PolicySwitch, Radii, Reference,
+    ReferencePoint, ReferenceSample, SwitchHeader, SwitchStart, TubeSample,
 };
 pub use messages::task::{
     Goal, Loops, MovingGoal, Optimality, Progress, Start, TaskCancel, TaskList, TaskState, TaskStatus,

@@ -250,6 +250,47 @@ fn unknown_fields_are_ignored() {
 }
 
 #[test]
+fn a_spliced_switch_decodes_as_the_switch_it_was_made_of() {
+    let s = fixtures::policy_switch();
+    let body = EncodedBody::new(s.duration, &s.reference, &s.feedback, &s.funnel).unwrap();
+    let header = SwitchHeader {
+        robot: &s.robot,
+        switch: s.switch,
+        task: &s.task,
+        policy: &s.policy,
+        start: s.start,
+        origin: s.origin,
+    };
+    let bytes = encode_switch(&header, &body).unwrap();
+    assert!(bytes.starts_with(br#"{"schema":1,"#), "{}", String::from_utf8_lossy(&bytes));
+    assert_eq!(decode::<PolicySwitch>(&bytes).unwrap(), s);
+    let whole: Value = serde_json::from_slice(&encode(&s).unwrap()).unwrap();
+    assert_eq!(serde_json::from_slice::<Value>(&bytes).unwrap(), whole);
+}
+
+#[test]
+fn a_spliced_switch_refuses_what_json_cannot_carry() {
+    let mut s = fixtures::policy_switch();
+    s.reference.samples[1].x.torque = f64::NAN;
+    let err = EncodedBody::new(s.duration, &s.reference, &s.feedback, &s.funnel).unwrap_err();
+    assert_eq!(err.code, ErrorCode::NotFinite);
+}
+
+#[test]
+fn reference_values_are_written_with_single_precision() {
+    let axis = AxisReference {
+        pos: 0.1 + 1e-12,
+        lean: std::f64::consts::PI,
+        ..AxisReference::default()
+    };
+    let json = serde_json::to_string(&axis).unwrap();
+    assert!(json.contains(r#""pos":0.1,"#), "{json}");
+    assert!(json.contains(r#""lean":3.1415927,"#), "{json}");
+    let back: AxisReference = serde_json::from_str(&json).unwrap();
+    assert!((back.pos - axis.pos).abs() < 1e-7 && (back.lean - axis.lean).abs() < 1e-6);
+}
+
+#[test]
 fn a_switch_with_unordered_or_too_many_samples_is_a_bad_request() {
     let mut s = fixtures::policy_switch();
     s.reference.samples.swap(0, 1);

@@ -11,9 +11,10 @@
 //!    from its put to the echo's arrival.
 //! 2. **navd pose → switch**: navd's service ([`service::run`]) runs
 //!    in-process on its own session with a fresh key prefix and ports; this
-//!    side plays the executor on a second session. After a point goal is
-//!    submitted, each measured pose reports the switch navd last sent as
-//!    executing (elapsed 0) but a state far from its reference: at rest,
+//!    side plays the executor on a second session, with the executor's own
+//!    bookkeeping ([`Executor`] of [`SwitchPlan`]s) but no physics. After a
+//!    point goal is submitted, each measured pose reports the switch navd last
+//!    started (one pose period into it) but a state far from its reference: at rest,
 //!    alternately at (1.0, 1.5) and (1.5, 1.0) on the lab map, each inside
 //!    some start domain. The supervisor sees a domain exit and re-captures
 //!    with a `start: now` switch; the time from the pose's put to that
@@ -42,13 +43,16 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use gracenav_proto::{
-    decode, encode, Executing, Keys, PolicySwitch, PoseUpdate, Reply, RobotId, SwitchId, SwitchStart,
-    TaskList, TaskStatus,
+    decode, encode, Keys, PolicySwitch, Reply, RobotId, SwitchId, SwitchStart, TaskList, TaskStatus,
 };
 use serde::Serialize;
 use zenoh::bytes::Encoding;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
 use zenoh::Session;
 
+use crate::executor::{Executor, SwitchPlan};
 use crate::service::{self, query, ServiceConfig};
 
 /// Round trips before measuring, on each side.
@@ -414,24 +418,14 @@ async fn drive(
 
     let switches = session.declare_subscriber(keys.switch(&robot)).await.map_err(z)?;
     let pose_key = keys.pose(&robot);
-    let mut t = 0.0;
-    let mut put_pose = |state: [f64; 4], executing: Option<SwitchId>| {
-        t += 0.01;
-        encode(&PoseUpdate {
-            time: t,
-            state,
-            lean: [0.0, 0.0],
-            executing: executing.map(|switch| Executing { switch, elapsed: 0.0 }),
-        })
-        .map_err(|e| anyhow::anyhow!("{e}"))
-    };
+    let mut stand_in = StandIn::default();
 
     // Poses until navd knows the robot, then the task.
     let robot_status = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#).into_bytes();
     let at_rest = [START[0], START[1], 0.0, 0.0];
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
-        let bytes = put_pose(at_rest, None)?;
+        let bytes = stand_in.pose(at_rest)?;
         session
             .put(&pose_key, bytes)
             .encoding(Encoding::APPLICATION_JSON)
@@ -469,32 +463,16 @@ async fn drive(
         None => bail!("navd did not answer the submit within 10 s"),
     }
 
-    // Wait for the `start: now` switch newer than `current`: its id, size and
-    // arrival (taken before decoding, which is the executor's cost, not navd's).
-    let switches = &switches;
-    let next_now = move |current: Option<SwitchId>| async move {
-        loop {
-            let sample = tokio::time::timeout(ROUND_TRIP_TIMEOUT, switches.recv_async())
-                .await
-                .with_context(|| {
-                    format!("no start-now switch after {current:?} within {ROUND_TRIP_TIMEOUT:?}")
-                })?
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let arrived = Instant::now();
-            let bytes = sample.payload().to_bytes();
-            let s: PolicySwitch = decode(&bytes).map_err(|e| anyhow::anyhow!("a switch from navd: {e}"))?;
-            if s.start == SwitchStart::Now && current.is_none_or(|c| s.switch.0 > c.0) {
-                return anyhow::Ok((s.switch, bytes.len(), arrived));
-            }
-        }
-    };
-    let (mut current, _, _) = next_now(None).await.context("the task's first switch")?;
+    let (mut current, _, _) = stand_in
+        .next_now(&switches, None)
+        .await
+        .context("the task's first switch")?;
 
     let mut times = Vec::with_capacity(n);
     let mut sizes = Vec::with_capacity(n);
     let mut pose_bytes = 0;
     for i in 0..WARMUP + n {
-        let bytes = put_pose(AWAY[i % 2], Some(current))?;
+        let bytes = stand_in.pose(AWAY[i % 2])?;
         pose_bytes = bytes.len();
         let sent = Instant::now();
         session
@@ -502,7 +480,8 @@ async fn drive(
             .encoding(Encoding::APPLICATION_JSON)
             .await
             .map_err(z)?;
-        let (id, size, arrived) = next_now(Some(current))
+        let (id, size, arrived) = stand_in
+            .next_now(&switches, Some(current))
             .await
             .with_context(|| format!("round trip {i}, pose at {:?}", AWAY[i % 2]))?;
         if i >= WARMUP {
@@ -512,4 +491,44 @@ async fn drive(
         current = id;
     }
     Ok((times, pose_bytes, sizes))
+}
+
+/// The executor this side plays: it takes navd's switches as a robot would
+/// and reports the one it runs, but its state is put wherever the
+/// measurement needs it, one pose period (10 ms of its clock) per pose.
+#[derive(Default)]
+struct StandIn {
+    executor: Executor<SwitchPlan>,
+    t: f64,
+}
+
+impl StandIn {
+    /// The next pose's payload, at `state` and upright.
+    fn pose(&mut self, state: [f64; 4]) -> anyhow::Result<Vec<u8>> {
+        self.t += 0.01;
+        encode(&self.executor.pose(self.t, state, [0.0, 0.0])).map_err(|e| anyhow::anyhow!("{e}"))
+    }
+
+    /// Wait for the `start: now` switch newer than `current`, taking every
+    /// switch on the way: its id, size and arrival (taken before decoding,
+    /// which is the executor's cost, not navd's).
+    async fn next_now(
+        &mut self,
+        switches: &Subscriber<FifoChannelHandler<Sample>>,
+        current: Option<SwitchId>,
+    ) -> anyhow::Result<(SwitchId, usize, Instant)> {
+        loop {
+            let sample = tokio::time::timeout(ROUND_TRIP_TIMEOUT, switches.recv_async())
+                .await
+                .with_context(|| format!("no start-now switch after {current:?} within {ROUND_TRIP_TIMEOUT:?}"))?
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let arrived = Instant::now();
+            let bytes = sample.payload().to_bytes();
+            let s: PolicySwitch = decode(&bytes).map_err(|e| anyhow::anyhow!("a switch from navd: {e}"))?;
+            self.executor.accept_switch(&s, self.t);
+            if s.start == SwitchStart::Now && current.is_none_or(|c| s.switch.0 > c.0) {
+                return Ok((s.switch, bytes.len(), arrived));
+            }
+        }
+    }
 }

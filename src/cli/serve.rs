@@ -1,36 +1,79 @@
-//! `navd serve`: run the navigation service until SIGINT or SIGTERM.
+//! `navd serve`: run the navigation service until SIGINT or SIGTERM, with
+//! its settings from a TOML file (`--config`) and the flags, which win.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use tracing_subscriber::EnvFilter;
 
-use crate::service::{self, Mode, ServiceConfig};
+use crate::service::config::{LimitSettings, Settings, ZenohSettings};
+use crate::service::{self, Mode};
 
-/// Arguments of `navd serve`.
+/// Arguments of `navd serve`. Each flag overrides the `--config` file's key
+/// of the same name; the defaults apply where neither gives one.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Key prefix of every key.
-    #[arg(long, default_value = gracenav_proto::keys::DEFAULT_PREFIX)]
-    prefix: String,
-    /// The map to plan on (shapes or ROS map_server YAML).
-    #[arg(long, value_name = "FILE", default_value = "maps/lab.yaml")]
-    map: PathBuf,
-    /// Zenoh endpoint to listen on (repeatable; peer mode).
-    #[arg(long = "listen", value_name = "EP", default_value = "tcp/127.0.0.1:7447")]
+    /// A TOML settings file (see navd.example.toml); flags override its keys.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Key prefix of every key [default: gracenav].
+    #[arg(long)]
+    prefix: Option<String>,
+    /// The map to plan on (shapes or ROS map_server YAML) [default: maps/lab.yaml].
+    #[arg(long, value_name = "FILE")]
+    map: Option<PathBuf>,
+    /// The task database (SQLite), so tasks survive a restart [default: none, tasks are kept in memory].
+    #[arg(long, value_name = "FILE")]
+    db: Option<PathBuf>,
+    /// Zenoh endpoint to listen on (repeatable; peer mode) [default: tcp/127.0.0.1:7447].
+    #[arg(long = "listen", value_name = "EP")]
     listen: Vec<String>,
     /// Zenoh endpoint to connect to (repeatable): peers, or routers in client mode.
     #[arg(long = "connect", value_name = "EP")]
     connect: Vec<String>,
-    /// Join as an embedded peer or as a client of zenohd routers.
-    #[arg(long, value_enum, default_value = "peer")]
-    mode: Mode,
+    /// Join as an embedded peer or as a client of zenohd routers [default: peer].
+    #[arg(long, value_enum)]
+    mode: Option<Mode>,
+    /// A Zenoh JSON5 configuration to start from (TLS, access control); the
+    /// mode and endpoints given here or in the file go over it.
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
     /// The palette file (default: $GRACENAV_CACHE/palette.json or ~/.cache/gracenav/palette.json).
     #[arg(long, value_name = "FILE")]
     cache: Option<PathBuf>,
-    /// Spacing of the reference samples in each policy switch (s).
-    #[arg(long, value_name = "S", default_value_t = ServiceConfig::default().reference_period)]
-    reference_period: f64,
+    /// Spacing of the reference samples in each policy switch (s) [default: 0.01].
+    #[arg(long, value_name = "S")]
+    reference_period: Option<f64>,
+}
+
+impl Args {
+    /// The settings the flags give, to lay over the file's.
+    fn settings(&self) -> Settings {
+        let given = |v: &Vec<String>| (!v.is_empty()).then(|| v.clone());
+        Settings {
+            prefix: self.prefix.clone(),
+            map: self.map.clone(),
+            palette_cache: self.cache.clone(),
+            database: self.db.clone(),
+            reference_period: self.reference_period,
+            limits: LimitSettings::default(),
+            zenoh: ZenohSettings {
+                mode: self.mode,
+                listen: given(&self.listen),
+                connect: given(&self.connect),
+                config: self.zenoh_config.clone(),
+            },
+        }
+    }
+
+    /// The service configuration: defaults < `--config` file < flags.
+    fn resolve(&self) -> anyhow::Result<service::ServiceConfig> {
+        let file = match &self.config {
+            Some(path) => Settings::from_file(path)?,
+            None => Settings::default(),
+        };
+        self.settings().over(file).resolve()
+    }
 }
 
 /// Run `navd serve` on a multi-thread runtime (zenoh needs one).
@@ -44,16 +87,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // Colour codes only for a terminal, not for log files.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
-    let config = ServiceConfig {
-        prefix: args.prefix,
-        map: args.map,
-        palette_cache: args.cache,
-        listen: args.listen,
-        connect: args.connect,
-        mode: args.mode,
-        reference_period: args.reference_period,
-        ..ServiceConfig::default()
-    };
+    let config = args.resolve()?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -85,4 +119,75 @@ async fn shutdown_signal() {
         let _ = interrupt.await;
     }
     tracing::info!("shutdown signal received");
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        serve: Args,
+    }
+
+    fn resolve(args: &[&str]) -> anyhow::Result<service::ServiceConfig> {
+        let cli = Cli::try_parse_from(std::iter::once("serve").chain(args.iter().copied()))?;
+        cli.serve.resolve()
+    }
+
+    #[test]
+    fn flags_override_the_config_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("navd.toml");
+        std::fs::write(
+            &file,
+            "prefix = \"from-file\"\ndatabase = \"tasks.sqlite\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:7001\"]\n",
+        )
+        .unwrap();
+        let file = file.to_str().unwrap();
+        let c = resolve(&["--config", file]).unwrap();
+        assert_eq!(c.prefix, "from-file");
+        assert_eq!(c.listen, ["tcp/127.0.0.1:7001"]);
+        assert_eq!(c.database, Some(dir.path().join("tasks.sqlite")));
+        let c = resolve(&[
+            "--config",
+            file,
+            "--prefix",
+            "from-flag",
+            "--listen",
+            "tcp/127.0.0.1:7009",
+            "--db",
+            "other.sqlite",
+        ])
+        .unwrap();
+        assert_eq!(c.prefix, "from-flag");
+        assert_eq!(c.listen, ["tcp/127.0.0.1:7009"]);
+        assert_eq!(
+            c.database,
+            Some(PathBuf::from("other.sqlite")),
+            "a flag's path is the working directory's"
+        );
+    }
+
+    #[test]
+    fn no_flags_and_no_file_are_the_defaults() {
+        let c = resolve(&[]).unwrap();
+        assert_eq!(c.listen, ["tcp/127.0.0.1:7447"]);
+        assert_eq!(c.mode, Mode::Peer);
+        assert_eq!(c.database, None);
+    }
+
+    #[test]
+    fn a_bad_flag_endpoint_and_a_missing_file_are_reported() {
+        let e = format!("{:#}", resolve(&["--connect", "no-protocol"]).unwrap_err());
+        assert!(e.contains("no-protocol"), "{e}");
+        let e = format!(
+            "{:#}",
+            resolve(&["--config", "/nonexistent/navd.toml"]).unwrap_err()
+        );
+        assert!(e.contains("/nonexistent/navd.toml"), "{e}");
+    }
 }

@@ -23,7 +23,7 @@ use sha2::{Digest, Sha256};
 use super::{Palette, PaletteParams};
 
 /// Bump when the meaning of a palette changes without its parameters changing.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 const FORMAT_NAME: &str = "gracenav-palette";
 
 #[derive(Debug, Serialize, Deserialize)]

@@ -1,15 +1,21 @@
-//! What `navd serve` is configured with, and the Zenoh configuration it
-//! derives: multicast scouting off and explicit endpoints always, so a
-//! session opens in milliseconds and never listens on every interface
-//! (ZENOH.md).
+//! What `navd serve` is configured with: the [`ServiceConfig`], the TOML
+//! file it can be read from ([`Settings`], layered defaults < file < command
+//! line), and the Zenoh configuration it derives: multicast scouting off and
+//! explicit endpoints always, so a session opens in milliseconds and never
+//! listens on every interface (ZENOH.md).
+//!
+//! `navd.example.toml` at the repository root documents every key.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
 
 use anyhow::Context;
 use gracenav_proto::Limits;
+use serde::Deserialize;
 
 /// How a gracenav process (navd, navctl) joins the Zenoh network.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// An embedded peer: listens on its endpoints, connects to others directly.
     #[default]
@@ -23,17 +29,24 @@ pub enum Mode {
 /// listen on every interface; an explicitly empty list listens nowhere).
 pub fn session_config(mode: Mode, listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
     let mut config = zenoh::Config::default();
-    let mut set = |key: &str, value: serde_json::Value| {
-        config
-            .insert_json5(key, &value.to_string())
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("zenoh config {key} = {value}"))
-    };
-    set("mode", mode.as_str().into())?;
-    set("scouting/multicast/enabled", false.into())?;
-    set("listen/endpoints", listen.into())?;
-    set("connect/endpoints", connect.into())?;
+    set(&mut config, "listen/endpoints", listen.into())?;
+    set(&mut config, "connect/endpoints", connect.into())?;
+    restrict(&mut config, mode)?;
     Ok(config)
+}
+
+/// Set `mode` and turn multicast scouting off: peers and routers are named
+/// by endpoints, never discovered.
+fn restrict(config: &mut zenoh::Config, mode: Mode) -> anyhow::Result<()> {
+    set(config, "mode", mode.as_str().into())?;
+    set(config, "scouting/multicast/enabled", false.into())
+}
+
+fn set(config: &mut zenoh::Config, key: &str, value: serde_json::Value) -> anyhow::Result<()> {
+    config
+        .insert_json5(key, &value.to_string())
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("zenoh config {key} = {value}"))
 }
 
 impl Mode {
@@ -55,6 +68,13 @@ pub struct ServiceConfig {
     pub map: PathBuf,
     /// The palette file; `None` for the default cache path.
     pub palette_cache: Option<PathBuf>,
+    /// The task database (SQLite); `None` keeps tasks in memory only, so
+    /// they do not survive a restart.
+    pub database: Option<PathBuf>,
+    /// A Zenoh JSON5 configuration to start from (TLS, access control,
+    /// router lists). `mode` is set over it; `listen` and `connect` only
+    /// when not empty, so the file's own endpoints are used otherwise.
+    pub zenoh_file: Option<PathBuf>,
     /// Endpoints to listen on (peer mode only).
     pub listen: Vec<String>,
     /// Endpoints to connect to: other peers, or the routers in client mode.
@@ -69,6 +89,9 @@ pub struct ServiceConfig {
     pub max_trees: usize,
     /// Finished tasks remembered for status queries; the oldest go first.
     pub max_finished_tasks: usize,
+    /// Queued, scheduled and paused tasks at most, over all robots; a submit
+    /// that would wait beyond this is refused with `busy`.
+    pub max_waiting_tasks: usize,
 }
 
 impl Default for ServiceConfig {
@@ -77,30 +100,47 @@ impl Default for ServiceConfig {
             prefix: gracenav_proto::keys::DEFAULT_PREFIX.to_owned(),
             map: PathBuf::from("maps/lab.yaml"),
             palette_cache: None,
+            database: None,
+            zenoh_file: None,
             listen: vec!["tcp/127.0.0.1:7447".to_owned()],
             connect: Vec::new(),
             mode: Mode::Peer,
-            reference_period: 0.01,
+            reference_period: 0.05,
             limits: Limits::default(),
             max_trees: 64,
             max_finished_tasks: 1024,
+            max_waiting_tasks: 1024,
         }
     }
 }
 
 impl ServiceConfig {
-    /// The Zenoh session configuration: the mode, explicit endpoints and
-    /// multicast scouting off. A client has no listen endpoints.
+    /// The Zenoh session configuration: the Zenoh file if there is one (else
+    /// zenoh's defaults), the mode, the endpoints and multicast scouting off.
+    /// A client has no listen endpoints.
     pub fn zenoh_config(&self) -> anyhow::Result<zenoh::Config> {
+        let mut config = match &self.zenoh_file {
+            Some(path) => zenoh_file(path)?,
+            None => zenoh::Config::default(),
+        };
+        let keep_files = self.zenoh_file.is_some();
         let listen: &[String] = if self.mode == Mode::Peer {
             &self.listen
         } else {
             &[]
         };
-        session_config(self.mode, listen, &self.connect)
+        if !(keep_files && listen.is_empty()) {
+            set(&mut config, "listen/endpoints", listen.into())?;
+        }
+        if !(keep_files && self.connect.is_empty()) {
+            set(&mut config, "connect/endpoints", self.connect.as_slice().into())?;
+        }
+        restrict(&mut config, self.mode)?;
+        Ok(config)
     }
 
-    /// Check what the types cannot: a usable prefix, period and endpoints.
+    /// Check what the types cannot: a usable prefix, period, limits,
+    /// endpoints and Zenoh configuration.
     pub fn validate(&self) -> anyhow::Result<()> {
         gracenav_proto::Keys::new(&self.prefix).with_context(|| format!("key prefix {:?}", self.prefix))?;
         anyhow::ensure!(
@@ -108,23 +148,221 @@ impl ServiceConfig {
             "the reference sample period must be positive, got {}",
             self.reference_period
         );
-        anyhow::ensure!(self.max_trees >= 1, "keep at least one tree");
-        match self.mode {
-            Mode::Peer => anyhow::ensure!(
-                !self.listen.is_empty(),
-                "a peer needs a listen endpoint (else zenoh listens on every interface)"
-            ),
-            Mode::Client => {
-                anyhow::ensure!(!self.connect.is_empty(), "a client needs a router to connect to")
+        anyhow::ensure!(self.max_trees >= 1, "max_trees: keep at least one tree");
+        anyhow::ensure!(self.limits.max_goals >= 1, "max_goals: allow at least one goal");
+        anyhow::ensure!(
+            self.limits.max_payload_bytes >= 1024,
+            "max_payload_bytes: {} bytes is too small for any request",
+            self.limits.max_payload_bytes
+        );
+        for (key, endpoints) in [("listen", &self.listen), ("connect", &self.connect)] {
+            for endpoint in endpoints {
+                zenoh::config::EndPoint::from_str(endpoint)
+                    .map_err(|e| anyhow::anyhow!("{e}"))
+                    .with_context(|| format!("zenoh {key} endpoint {endpoint:?}"))?;
             }
         }
-        Ok(())
+        // With a Zenoh file, empty lists mean "the file's endpoints".
+        if self.zenoh_file.is_none() {
+            match self.mode {
+                Mode::Peer => anyhow::ensure!(
+                    !self.listen.is_empty(),
+                    "a peer needs a listen endpoint (else zenoh listens on every interface)"
+                ),
+                Mode::Client => {
+                    anyhow::ensure!(!self.connect.is_empty(), "a client needs a router to connect to")
+                }
+            }
+        }
+        // What only zenoh checks (its file, its other keys), before startup.
+        self.zenoh_config().map(drop)
+    }
+}
+
+fn zenoh_file(path: &Path) -> anyhow::Result<zenoh::Config> {
+    zenoh::Config::from_file(path)
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("zenoh configuration {}", path.display()))
+}
+
+/// The mode a Zenoh file asks for, if it names one navd can run in.
+fn zenoh_file_mode(path: &Path) -> anyhow::Result<Option<Mode>> {
+    let mode = zenoh_file(path)?
+        .get_json("mode")
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("zenoh configuration {}: mode", path.display()))?;
+    match serde_json::from_str::<Option<String>>(&mode)?.as_deref() {
+        None => Ok(None),
+        Some("peer") => Ok(Some(Mode::Peer)),
+        Some("client") => Ok(Some(Mode::Client)),
+        Some(other) => anyhow::bail!(
+            "zenoh configuration {}: mode {other:?}: navd runs as a peer or a client",
+            path.display()
+        ),
+    }
+}
+
+/// `navd serve`'s settings as a TOML file or the command line gives them:
+/// every key optional, unknown keys an error. [`Settings::over`] layers the
+/// command line over the file; [`Settings::resolve`] fills in the defaults.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Settings {
+    /// Key prefix of every key.
+    pub prefix: Option<String>,
+    /// The map to plan on.
+    pub map: Option<PathBuf>,
+    /// The palette file.
+    pub palette_cache: Option<PathBuf>,
+    /// The task database.
+    pub database: Option<PathBuf>,
+    /// Spacing of the reference samples in each switch (s).
+    pub reference_period: Option<f64>,
+    /// `[limits]`.
+    #[serde(default)]
+    pub limits: LimitSettings,
+    /// `[zenoh]`.
+    #[serde(default)]
+    pub zenoh: ZenohSettings,
+}
+
+/// The `[limits]` table.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitSettings {
+    /// Finished tasks remembered (memory and database).
+    pub max_finished_tasks: Option<usize>,
+    /// Queued, scheduled and paused tasks at most.
+    pub max_waiting_tasks: Option<usize>,
+    /// Goals per patrol at most.
+    pub max_goals: Option<usize>,
+    /// Single-goal trees cached.
+    pub max_trees: Option<usize>,
+    /// Largest request payload (bytes).
+    pub max_payload_bytes: Option<usize>,
+}
+
+/// The `[zenoh]` table.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSettings {
+    /// Peer or client.
+    pub mode: Option<Mode>,
+    /// Endpoints to listen on.
+    pub listen: Option<Vec<String>>,
+    /// Endpoints to connect to.
+    pub connect: Option<Vec<String>>,
+    /// A Zenoh JSON5 configuration file to start from.
+    pub config: Option<PathBuf>,
+}
+
+impl Settings {
+    /// The settings of a TOML file. Relative paths in it are relative to
+    /// the file's directory, so a service's file means the same from any
+    /// working directory.
+    pub fn from_file(path: &Path) -> anyhow::Result<Settings> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading config file {}", path.display()))?;
+        let settings: Settings =
+            toml::from_str(&text).with_context(|| format!("config file {}", path.display()))?;
+        let dir = path.parent().unwrap_or(Path::new(""));
+        Ok(settings.relative_to(dir))
+    }
+
+    fn relative_to(mut self, dir: &Path) -> Settings {
+        for path in [
+            &mut self.map,
+            &mut self.palette_cache,
+            &mut self.database,
+            &mut self.zenoh.config,
+        ]
+        .into_iter()
+        .flatten()
+        {
+            if path.is_relative() {
+                *path = dir.join(&*path);
+            }
+        }
+        self
+    }
+
+    /// These settings where given, `base`'s elsewhere.
+    pub fn over(self, base: Settings) -> Settings {
+        let (l, b) = (self.limits, base.limits);
+        let (z, bz) = (self.zenoh, base.zenoh);
+        Settings {
+            prefix: self.prefix.or(base.prefix),
+            map: self.map.or(base.map),
+            palette_cache: self.palette_cache.or(base.palette_cache),
+            database: self.database.or(base.database),
+            reference_period: self.reference_period.or(base.reference_period),
+            limits: LimitSettings {
+                max_finished_tasks: l.max_finished_tasks.or(b.max_finished_tasks),
+                max_waiting_tasks: l.max_waiting_tasks.or(b.max_waiting_tasks),
+                max_goals: l.max_goals.or(b.max_goals),
+                max_trees: l.max_trees.or(b.max_trees),
+                max_payload_bytes: l.max_payload_bytes.or(b.max_payload_bytes),
+            },
+            zenoh: ZenohSettings {
+                mode: z.mode.or(bz.mode),
+                listen: z.listen.or(bz.listen),
+                connect: z.connect.or(bz.connect),
+                config: z.config.or(bz.config),
+            },
+        }
+    }
+
+    /// The service configuration: these settings, [`ServiceConfig::default`]
+    /// where absent, checked. With a Zenoh file, absent endpoints and mode
+    /// are the file's rather than navd's defaults.
+    pub fn resolve(self) -> anyhow::Result<ServiceConfig> {
+        let d = ServiceConfig::default();
+        let z = self.zenoh;
+        let file_mode = match &z.config {
+            Some(path) if z.mode.is_none() => zenoh_file_mode(path)?,
+            _ => None,
+        };
+        let default_endpoints = |endpoints: Vec<String>| match z.config {
+            Some(_) => Vec::new(),
+            None => endpoints,
+        };
+        let l = self.limits;
+        let config = ServiceConfig {
+            prefix: self.prefix.unwrap_or(d.prefix),
+            map: self.map.unwrap_or(d.map),
+            palette_cache: self.palette_cache.or(d.palette_cache),
+            database: self.database.or(d.database),
+            listen: z.listen.unwrap_or_else(|| default_endpoints(d.listen)),
+            connect: z.connect.unwrap_or_else(|| default_endpoints(d.connect)),
+            mode: z.mode.or(file_mode).unwrap_or(d.mode),
+            zenoh_file: z.config,
+            reference_period: self.reference_period.unwrap_or(d.reference_period),
+            limits: Limits {
+                max_goals: l.max_goals.unwrap_or(d.limits.max_goals),
+                max_payload_bytes: l.max_payload_bytes.unwrap_or(d.limits.max_payload_bytes),
+                ..d.limits
+            },
+            max_trees: l.max_trees.unwrap_or(d.max_trees),
+            max_finished_tasks: l.max_finished_tasks.unwrap_or(d.max_finished_tasks),
+            max_waiting_tasks: l.max_waiting_tasks.unwrap_or(d.max_waiting_tasks),
+        };
+        config.validate()?;
+        Ok(config)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn parse(text: &str) -> anyhow::Result<Settings> {
+        Ok(toml::from_str(text)?)
+    }
+
+    /// The whole chain of causes, as navd prints it.
+    fn message(e: anyhow::Error) -> String {
+        format!("{e:#}")
+    }
 
     #[test]
     fn the_default_config_builds_a_zenoh_config() {
@@ -134,16 +372,204 @@ mod tests {
     }
 
     #[test]
-    fn a_client_needs_a_router_and_a_bad_endpoint_is_reported() {
+    fn no_settings_resolve_to_the_defaults() {
+        let c = Settings::default().resolve().unwrap();
+        let d = ServiceConfig::default();
+        assert_eq!(c.prefix, d.prefix);
+        assert_eq!(c.map, d.map);
+        assert_eq!(c.listen, ["tcp/127.0.0.1:7447"]);
+        assert!(c.connect.is_empty());
+        assert_eq!(c.mode, Mode::Peer);
+        assert_eq!(c.database, None);
+        assert_eq!(c.limits, Limits::default());
+        assert_eq!(
+            (c.max_trees, c.max_finished_tasks, c.max_waiting_tasks),
+            (d.max_trees, d.max_finished_tasks, d.max_waiting_tasks)
+        );
+        let z = c.zenoh_config().unwrap();
+        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
+    }
+
+    #[test]
+    fn a_file_sets_every_key_and_relative_paths_follow_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("navd.toml");
+        std::fs::write(
+            &path,
+            r#"
+prefix = "site-a/gracenav"
+map = "maps/depot.yaml"
+palette_cache = "/var/cache/gracenav/palette.json"
+database = "navd.sqlite"
+reference_period = 0.02
+
+[limits]
+max_finished_tasks = 10
+max_waiting_tasks = 5
+max_goals = 8
+max_trees = 3
+max_payload_bytes = 65536
+
+[zenoh]
+mode = "client"
+connect = ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
+"#,
+        )
+        .unwrap();
+        let c = Settings::from_file(&path).unwrap().resolve().unwrap();
+        assert_eq!(c.prefix, "site-a/gracenav");
+        assert_eq!(c.map, dir.path().join("maps/depot.yaml"));
+        assert_eq!(
+            c.palette_cache,
+            Some(PathBuf::from("/var/cache/gracenav/palette.json"))
+        );
+        assert_eq!(c.database, Some(dir.path().join("navd.sqlite")));
+        assert_eq!(c.reference_period, 0.02);
+        assert_eq!(
+            (c.max_finished_tasks, c.max_waiting_tasks, c.max_trees),
+            (10, 5, 3)
+        );
+        assert_eq!((c.limits.max_goals, c.limits.max_payload_bytes), (8, 65536));
+        assert_eq!(c.mode, Mode::Client);
+        assert_eq!(c.connect, ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]);
+        let z = c.zenoh_config().unwrap();
+        assert_eq!(z.get_json("mode").unwrap(), r#""client""#);
+    }
+
+    #[test]
+    fn given_settings_override_the_file_key_by_key() {
+        let file = parse(
+            r#"
+prefix = "from-file"
+map = "file.yaml"
+[limits]
+max_trees = 3
+[zenoh]
+listen = ["tcp/127.0.0.1:7001"]
+connect = ["tcp/127.0.0.1:7002"]
+"#,
+        )
+        .unwrap();
+        let flags = Settings {
+            prefix: Some("from-flags".into()),
+            zenoh: ZenohSettings {
+                listen: Some(vec!["tcp/127.0.0.1:7003".into()]),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let c = flags.over(file).resolve().unwrap();
+        assert_eq!(c.prefix, "from-flags");
+        assert_eq!(c.map, PathBuf::from("file.yaml"));
+        assert_eq!(c.max_trees, 3);
+        assert_eq!(c.listen, ["tcp/127.0.0.1:7003"]);
+        assert_eq!(c.connect, ["tcp/127.0.0.1:7002"]);
+    }
+
+    #[test]
+    fn an_unknown_key_is_an_error_naming_it() {
+        for (text, key) in [
+            ("prefx = \"gracenav\"", "prefx"),
+            ("[limits]\nmax_tree = 3", "max_tree"),
+            ("[zenoh]\nlisten_endpoints = []", "listen_endpoints"),
+            ("[storage]\npath = \"x\"", "storage"),
+        ] {
+            let e = message(parse(text).unwrap_err());
+            assert!(e.contains(&format!("unknown field `{key}`")), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn bad_values_are_errors_naming_them() {
+        for (text, needle) in [
+            ("[zenoh]\nmode = \"router\"", "router"),
+            ("reference_period = \"fast\"", "reference_period"),
+            ("[limits]\nmax_trees = -1", "max_trees"),
+        ] {
+            let e = message(parse(text).unwrap_err());
+            assert!(e.contains(needle), "{text}: {e}");
+        }
+        for (text, needle) in [
+            ("[limits]\nmax_trees = 0", "max_trees"),
+            ("reference_period = -0.01", "period"),
+            ("prefix = \"a/*\"", "prefix"),
+        ] {
+            let e = message(parse(text).unwrap().resolve().unwrap_err());
+            assert!(e.contains(needle), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_bad_endpoint_is_an_error_naming_it() {
+        for text in [
+            "[zenoh]\nlisten = [\"nonsense\"]",
+            "[zenoh]\nconnect = [\"tcp/127.0.0.1:7447\", \"nonsense\"]",
+        ] {
+            let e = message(parse(text).unwrap().resolve().unwrap_err());
+            assert!(e.contains("\"nonsense\""), "{text}: {e}");
+        }
         let c = ServiceConfig {
             mode: Mode::Client,
             ..Default::default()
         };
-        assert!(c.validate().is_err());
-        let c = ServiceConfig {
-            listen: vec!["nonsense".into()],
+        assert!(c.validate().is_err(), "a client needs a router");
+    }
+
+    #[test]
+    fn a_zenoh_file_is_the_base_and_given_keys_go_over_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("zenoh.json5");
+        std::fs::write(
+            &path,
+            r#"{ mode: "client", connect: { endpoints: ["tcp/10.0.0.9:7447"] }, scouting: { multicast: { enabled: true } } }"#,
+        )
+        .unwrap();
+        let file = Settings {
+            zenoh: ZenohSettings {
+                config: Some(path.clone()),
+                ..Default::default()
+            },
             ..Default::default()
         };
-        assert!(c.zenoh_config().is_err());
+        let c = file.clone().resolve().unwrap();
+        assert_eq!(c.mode, Mode::Client, "the file's mode");
+        assert!(c.listen.is_empty() && c.connect.is_empty(), "{c:?}");
+        let z = c.zenoh_config().unwrap();
+        assert!(z.get_json("connect/endpoints").unwrap().contains("10.0.0.9"));
+        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
+
+        let flags = Settings {
+            zenoh: ZenohSettings {
+                connect: Some(vec!["tcp/10.0.0.1:7447".into()]),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let z = flags.over(file).resolve().unwrap().zenoh_config().unwrap();
+        let connect = z.get_json("connect/endpoints").unwrap();
+        assert!(
+            connect.contains("10.0.0.1") && !connect.contains("10.0.0.9"),
+            "{connect}"
+        );
+
+        let missing = Settings {
+            zenoh: ZenohSettings {
+                config: Some(dir.path().join("absent.json5")),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let e = message(missing.resolve().unwrap_err());
+        assert!(e.contains("absent.json5"), "{e}");
+    }
+
+    #[test]
+    fn the_example_config_parses_and_resolves() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("navd.example.toml");
+        let c = Settings::from_file(&path).unwrap().resolve().unwrap();
+        c.zenoh_config().unwrap();
+        assert_eq!(c.prefix, "gracenav");
+        assert!(c.map.ends_with("maps/lab.yaml"), "{}", c.map.display());
+        assert!(c.database.is_some());
     }
 }

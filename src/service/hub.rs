@@ -1,128 +1,270 @@
 //! The service's whole mutable state, synchronous: the robots seen so far and
-//! the tasks navd knows. The async shell feeds it decoded requests and poses
-//! and publishes what it returns; nothing here touches the network.
+//! the task registry, which decides when each task starts and keeps its
+//! record in the [`Store`]. The async shell feeds it decoded requests, poses,
+//! rebuilt routes and timer ticks and publishes what it returns; nothing here
+//! touches the network.
+//!
+//! A task is accepted `running`, `queued` (`start: after_current`: behind the
+//! robot's current task and the tasks queued before it) or `scheduled`
+//! (`start: {"at": …}`: at that time it starts as `now` would, replacing the
+//! current task). It runs until it ends `done`, `failed` or `cancelled`; then
+//! the head of the robot's queue starts. After a restart, a task that was
+//! running waits `paused` until its route is rebuilt and its robot's poses
+//! arrive, then resumes from the robot's actual state, on the leg (goal and
+//! loop) it had come to.
+//!
+//! Every change is written to the store before the messages announcing it
+//! are returned, and an accept that cannot be written is refused.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 use gracenav_proto::{
-    ErrorCode, Goal, PoseUpdate, ProtoError, RobotId, Start, TaskCancel, TaskId, TaskList, TaskState,
-    TaskStatus, TaskStatusRequest, TaskSubmit,
+    ErrorCode, Event, EventKind, PoseUpdate, ProtoError, RobotId, Start, TaskCancel, TaskId, TaskList,
+    TaskState, TaskStatus, TaskStatusRequest, TaskSubmit,
 };
 
-use crate::tree::Tree;
-
+use super::config::ServiceConfig;
 use super::robot::{Ended, Outgoing, Robot};
+use super::route::{Leg, Route};
 use super::state::Planner;
+use super::store::{Store, StoreError, StoredTask, Times};
+
+/// Why a task restored after a restart is paused.
+const RESTART_PAUSE: &str = "navd restarted; the task resumes when the robot's poses arrive";
+
+/// A task navd knows.
+#[derive(Debug)]
+struct Task {
+    /// What the store holds for it.
+    record: StoredTask,
+    /// The trees it runs along: the submit's, or rebuilt after a restart.
+    /// `None` while being rebuilt and once the task has ended.
+    route: Option<Arc<Route>>,
+}
+
+impl Task {
+    fn state(&self) -> TaskState {
+        self.record.status.state
+    }
+
+    fn id(&self) -> &TaskId {
+        &self.record.status.task
+    }
+
+    fn robot(&self) -> &RobotId {
+        &self.record.status.robot
+    }
+
+    /// The leg to start from: the first, or where it had come to before a
+    /// restart.
+    fn leg(&self) -> Leg {
+        let p = &self.record.status.progress;
+        Leg {
+            goal_index: p.goal_index,
+            loop_index: p.loop_index,
+            resting: false,
+        }
+    }
+
+    /// Waiting to start or resume (not final, not with the robot).
+    fn waiting(&self) -> bool {
+        matches!(
+            self.state(),
+            TaskState::Queued | TaskState::Scheduled | TaskState::Paused
+        )
+    }
+
+    /// A scheduled task whose start time has come.
+    fn due(&self, now: f64) -> bool {
+        self.state() == TaskState::Scheduled && self.record.times.start_at.is_none_or(|t| t <= now)
+    }
+}
 
 /// Robots and tasks.
 #[derive(Debug)]
 pub struct Hub {
     robots: HashMap<RobotId, Robot>,
     /// Every known task, oldest first.
-    tasks: Vec<TaskStatus>,
-    next_task: u64,
-    reference_period: f64,
+    tasks: Vec<Task>,
+    /// The number of the next task id, `t<n>`; never one a store has held.
+    next_seq: u64,
+    store: Store,
     max_finished_tasks: usize,
+    max_waiting_tasks: usize,
 }
 
 impl Hub {
-    /// No robots, no tasks.
-    pub fn new(reference_period: f64, max_finished_tasks: usize) -> Self {
-        Hub {
+    /// The registry of `store`'s tasks. Tasks that were running come back
+    /// `paused` (their routes are rebuilt by [`Hub::rebuilt`]); the returned
+    /// messages announce that.
+    pub fn open(store: Store, config: &ServiceConfig, now: f64) -> Result<(Hub, Vec<Outgoing>), StoreError> {
+        let loaded = store.load()?;
+        let mut hub = Hub {
             robots: HashMap::new(),
-            tasks: Vec::new(),
-            next_task: 1,
-            reference_period,
-            max_finished_tasks,
+            tasks: loaded
+                .tasks
+                .into_iter()
+                .map(|record| Task { record, route: None })
+                .collect(),
+            next_seq: loaded.next_seq,
+            store,
+            max_finished_tasks: config.max_finished_tasks,
+            max_waiting_tasks: config.max_waiting_tasks,
+        };
+        let mut out = Vec::new();
+        for i in 0..hub.tasks.len() {
+            if matches!(hub.tasks[i].state(), TaskState::Running | TaskState::Paused) {
+                hub.set_state(i, TaskState::Paused);
+                out.push(hub.event(
+                    i,
+                    now,
+                    EventKind::Paused {
+                        reason: RESTART_PAUSE.to_owned(),
+                    },
+                ));
+            }
         }
+        let waiting = hub.tasks.iter().filter(|t| t.waiting()).count();
+        tracing::info!(
+            database = hub.store.path(),
+            tasks = hub.tasks.len(),
+            waiting,
+            next = hub.next_seq,
+            "task registry loaded"
+        );
+        Ok((hub, out))
     }
 
-    /// Checks on a submit that need no tree: goals served in this slice,
-    /// start modes, a robot that has been seen.
+    /// Tasks that wait without a route (restored from the store): the shell
+    /// rebuilds each from its submit and hands it to [`Hub::rebuilt`].
+    pub fn unplanned(&self) -> Vec<(TaskId, TaskSubmit)> {
+        self.tasks
+            .iter()
+            .filter(|t| t.waiting() && t.route.is_none())
+            .map(|t| (t.id().clone(), t.record.submit.clone()))
+            .collect()
+    }
+
+    /// A restored task's route, or why it can no longer be built (the map
+    /// changed, say): the task then fails.
+    pub fn rebuilt(
+        &mut self,
+        task: &TaskId,
+        route: Result<Route, ProtoError>,
+        planner: &Planner,
+        now: f64,
+    ) -> Vec<Outgoing> {
+        let Some(i) = self.index(task).filter(|&i| self.tasks[i].waiting()) else {
+            return Vec::new(); // cancelled meanwhile
+        };
+        let mut out = Vec::new();
+        match route {
+            Ok(route) => self.tasks[i].route = Some(Arc::new(route)),
+            Err(e) => {
+                tracing::warn!(%task, code = %e.code, message = e.message, "a restored task cannot be planned");
+                out.push(self.fail(i, e, now));
+            }
+        }
+        let robot = self.tasks[i].robot().clone();
+        out.extend(self.advance(&robot, planner, now));
+        out
+    }
+
+    /// Checks on a submit that need no tree: a robot that has been seen,
+    /// room for one more waiting task.
     pub fn precheck(&self, submit: &TaskSubmit, now: f64) -> Result<(), ProtoError> {
-        if let Goal::Patrol { .. } = submit.goal {
+        if !self.robots.contains_key(&submit.robot) {
+            return Err(unknown_robot(&submit.robot));
+        }
+        let waiting = self.tasks.iter().filter(|t| t.waiting()).count();
+        if self.initial_state(submit, now) != TaskState::Running && waiting >= self.max_waiting_tasks {
             return Err(ProtoError::new(
-                ErrorCode::BadRequest,
-                "patrols are not served yet",
+                ErrorCode::Busy,
+                format!(
+                    "{waiting} tasks are already waiting to start, navd's limit is {}",
+                    self.max_waiting_tasks
+                ),
             ));
         }
-        let robot = self.robots.get(&submit.robot).ok_or_else(|| {
-            ProtoError::new(
-                ErrorCode::UnknownRobot,
-                format!("no pose has been seen from robot {}", submit.robot),
-            )
-        })?;
-        match submit.start {
-            Start::Now => Ok(()),
-            Start::At(t) if t <= now => Ok(()),
-            Start::At(_) => Err(ProtoError::new(
-                ErrorCode::BadRequest,
-                "scheduled starts are not served yet",
-            )),
-            Start::AfterCurrent if robot.running_task().is_none() => Ok(()),
-            Start::AfterCurrent => Err(ProtoError::new(
-                ErrorCode::BadRequest,
-                "queueing behind a running task is not served yet",
-            )),
-        }
+        Ok(())
     }
 
-    /// Start a submitted task along `tree`, once the robot's state is known
-    /// to lead there. Returns its status and the messages to send.
+    /// Accept a submitted task along `route`: store it, then start it now or
+    /// leave it queued or scheduled. A task that starts now must lead from
+    /// the robot's state to the goal. Returns its status and the messages
+    /// to send.
     pub fn submit(
         &mut self,
         submit: &TaskSubmit,
-        tree: Arc<Tree>,
+        route: Arc<Route>,
         planner: &Planner,
         now: f64,
     ) -> Result<(TaskStatus, Vec<Outgoing>), ProtoError> {
         self.precheck(submit, now)?;
-        let robot = self
-            .robots
-            .get_mut(&submit.robot)
-            .expect("prechecked: the robot is known");
-        if let Some(pose) = &robot.last_pose {
-            planner.check_start(&tree, &pose.state)?;
+        let state = self.initial_state(submit, now);
+        if state == TaskState::Running {
+            if let Some(pose) = self.robots.get(&submit.robot).and_then(|r| r.last_pose.as_ref()) {
+                planner.check_start(route.tree(Leg::default()), &pose.state)?;
+            }
         }
-        let task = TaskId::new(format!("t{}", self.next_task)).expect("t<n> is a valid id");
-        self.next_task += 1;
-        let (out, replaced) = robot.start(task.clone(), tree, &planner.library, self.reference_period, now);
-        let progress = robot.progress(&planner.library);
-        if let Some(ended) = replaced {
-            self.ended(ended);
+        let record = self.record(submit, state, now);
+        let task = record.status.task.clone();
+        // Written before anything is announced: an accepted task survives a
+        // crash at any later moment.
+        self.store.insert(&record).map_err(|e| {
+            tracing::error!(error = %e, "cannot store a task; refused");
+            ProtoError::new(
+                ErrorCode::Internal,
+                format!("the task could not be stored, so it was not accepted: {e}"),
+            )
+        })?;
+        self.next_seq += 1;
+        self.tasks.push(Task {
+            record,
+            route: Some(route),
+        });
+        let i = self.tasks.len() - 1;
+        let mut out = vec![self.event(i, now, EventKind::Accepted { state })];
+        if state == TaskState::Running {
+            out.extend(self.launch(i, planner, now).unwrap_or_default());
         }
-        let status = TaskStatus {
-            task,
-            robot: submit.robot.clone(),
-            state: TaskState::Running,
-            progress,
-            error: None,
-        };
-        self.tasks.push(status.clone());
         self.forget_old();
+        let status = self
+            .status_of(&task, planner)
+            .ok_or_else(|| unknown_task(&task))?;
         Ok((status, out))
     }
 
-    /// Cancel a task; an ended task keeps its final status.
+    /// Cancel a task, running or waiting; an ended task keeps its final
+    /// status. The robot's queue moves on.
     pub fn cancel(
         &mut self,
         cancel: &TaskCancel,
         planner: &Planner,
         now: f64,
     ) -> Result<(TaskStatus, Vec<Outgoing>), ProtoError> {
-        let robot_id = self
-            .tasks
-            .iter()
-            .find(|t| t.task == cancel.task)
-            .map(|t| t.robot.clone())
+        let i = self
+            .index(&cancel.task)
             .ok_or_else(|| unknown_task(&cancel.task))?;
         let mut out = Vec::new();
-        if let Some(robot) = self.robots.get_mut(&robot_id) {
-            if let Some((msgs, ended)) = robot.cancel(&cancel.task, now) {
-                out = msgs;
-                self.ended(ended);
+        if !self.tasks[i].state().is_final() {
+            let robot = self.tasks[i].robot().clone();
+            match self
+                .robots
+                .get_mut(&robot)
+                .and_then(|r| r.cancel(&cancel.task, now))
+            {
+                Some((msgs, ended)) => {
+                    out = msgs;
+                    self.ended(ended, now);
+                }
+                None => {
+                    self.finish(i, TaskState::Cancelled, None, now);
+                    out.push(self.event(i, now, EventKind::Cancelled));
+                }
             }
+            out.extend(self.advance(&robot, planner, now));
         }
         let status = self
             .status_of(&cancel.task, planner)
@@ -133,19 +275,18 @@ impl Hub {
     /// The tasks a status request matches, oldest first.
     pub fn status(&self, request: &TaskStatusRequest, planner: &Planner) -> Result<TaskList, ProtoError> {
         if let Some(robot) = &request.robot {
-            if !self.robots.contains_key(robot) {
-                return Err(ProtoError::new(
-                    ErrorCode::UnknownRobot,
-                    format!("no pose has been seen from robot {robot}"),
-                ));
+            // A robot with tasks is known even before its poses come back
+            // after a restart.
+            if !self.robots.contains_key(robot) && !self.tasks.iter().any(|t| t.robot() == robot) {
+                return Err(unknown_robot(robot));
             }
         }
         let tasks: Vec<TaskStatus> = self
             .tasks
             .iter()
-            .filter(|t| request.task.as_ref().is_none_or(|id| *id == t.task))
-            .filter(|t| request.robot.as_ref().is_none_or(|id| *id == t.robot))
-            .filter_map(|t| self.status_of(&t.task, planner))
+            .filter(|t| request.task.as_ref().is_none_or(|id| id == t.id()))
+            .filter(|t| request.robot.as_ref().is_none_or(|id| id == t.robot()))
+            .filter_map(|t| self.status_of(t.id(), planner))
             .collect();
         if let (Some(id), true) = (&request.task, tasks.is_empty()) {
             return Err(unknown_task(id));
@@ -153,7 +294,8 @@ impl Hub {
         Ok(TaskList { tasks })
     }
 
-    /// A valid pose from `robot`: the robot becomes known, its supervisor runs.
+    /// A valid pose from `robot`: the robot becomes known, its supervisor
+    /// runs, and if it has become idle its next task starts.
     pub fn on_pose(
         &mut self,
         robot: RobotId,
@@ -164,16 +306,239 @@ impl Hub {
         let entry = self
             .robots
             .entry(robot.clone())
-            .or_insert_with(|| Robot::new(robot));
-        let (out, ended) = entry.on_pose(pose, &planner.library, self.reference_period, now);
+            .or_insert_with(|| Robot::new(robot.clone()));
+        let (mut out, ended) = entry.on_pose(pose, planner, now);
+        let idle = entry.running_task().is_none();
+        self.note_progress(&robot, &out, planner);
         if let Some(ended) = ended {
-            self.ended(ended);
+            self.ended(ended, now);
+        }
+        if idle {
+            out.extend(self.advance(&robot, planner, now));
         }
         out
     }
 
+    /// When the next scheduled task is due (POSIX s), if one is later than
+    /// `now`. Due tasks that still wait (for a route, for poses) start when
+    /// those arrive, not on a timer.
+    pub fn next_start(&self, now: f64) -> Option<f64> {
+        self.tasks
+            .iter()
+            .filter(|t| t.state() == TaskState::Scheduled)
+            .filter_map(|t| t.record.times.start_at)
+            .filter(|&at| at > now)
+            .min_by(f64::total_cmp)
+    }
+
+    /// Start the scheduled tasks whose time has come.
+    pub fn start_due(&mut self, planner: &Planner, now: f64) -> Vec<Outgoing> {
+        let robots: HashSet<RobotId> = self
+            .tasks
+            .iter()
+            .filter(|t| t.due(now))
+            .map(|t| t.robot().clone())
+            .collect();
+        robots
+            .iter()
+            .flat_map(|robot| self.advance(robot, planner, now))
+            .collect()
+    }
+
+    /// What a submit becomes at once: running, or waiting its turn.
+    fn initial_state(&self, submit: &TaskSubmit, now: f64) -> TaskState {
+        match submit.start {
+            Start::Now => TaskState::Running,
+            Start::At(t) if t <= now => TaskState::Running,
+            Start::At(_) => TaskState::Scheduled,
+            Start::AfterCurrent if self.idle(&submit.robot) => TaskState::Running,
+            Start::AfterCurrent => TaskState::Queued,
+        }
+    }
+
+    /// The robot runs nothing and nothing of its waits to resume or queues.
+    fn idle(&self, robot: &RobotId) -> bool {
+        self.robots.get(robot).is_none_or(|r| r.running_task().is_none())
+            && !self
+                .tasks
+                .iter()
+                .any(|t| t.robot() == robot && matches!(t.state(), TaskState::Paused | TaskState::Queued))
+    }
+
+    /// The record of a new task, under the next id.
+    fn record(&self, submit: &TaskSubmit, state: TaskState, now: f64) -> StoredTask {
+        StoredTask {
+            seq: self.next_seq,
+            submit: submit.clone(),
+            status: TaskStatus {
+                task: TaskId::new(format!("t{}", self.next_seq)).expect("t<n> is a valid id"),
+                robot: submit.robot.clone(),
+                state,
+                progress: Default::default(),
+                error: None,
+            },
+            times: Times {
+                accepted: now,
+                start_at: match submit.start {
+                    Start::At(t) => Some(t),
+                    _ => None,
+                },
+                started: None,
+                ended: None,
+            },
+        }
+    }
+
+    /// Start whatever of `robot`'s tasks may start now, in turn.
+    fn advance(&mut self, robot: &RobotId, planner: &Planner, now: f64) -> Vec<Outgoing> {
+        let mut out = Vec::new();
+        // Each launch leaves its task running or failed, so none is picked
+        // twice; a launch that cannot act stops the loop.
+        while let Some(i) = self.next_to_launch(robot, now) {
+            match self.launch(i, planner, now) {
+                Some(msgs) => out.extend(msgs),
+                None => break,
+            }
+        }
+        out
+    }
+
+    /// The task of `robot` to start now, if it is ready (has its route, and
+    /// the robot has sent a pose): a due scheduled task, the earliest first,
+    /// even over a running one; else, if the robot is idle, its paused task
+    /// or the head of its queue.
+    fn next_to_launch(&self, robot: &RobotId, now: f64) -> Option<usize> {
+        let running = self.robots.get(robot)?.running_task().is_some();
+        let mine = |t: &Task| t.robot() == robot;
+        let due = (0..self.tasks.len())
+            .filter(|&i| mine(&self.tasks[i]) && self.tasks[i].due(now))
+            .min_by(|&a, &b| {
+                let at = |i: usize| self.tasks[i].record.times.start_at.unwrap_or(f64::NEG_INFINITY);
+                at(a).total_cmp(&at(b))
+            });
+        let next = match due {
+            Some(i) => Some(i),
+            None if running => None,
+            None => self
+                .tasks
+                .iter()
+                .position(|t| mine(t) && t.state() == TaskState::Paused)
+                .or_else(|| {
+                    self.tasks
+                        .iter()
+                        .position(|t| mine(t) && t.state() == TaskState::Queued)
+                }),
+        }?;
+        // The one whose turn it is waits for its route rather than let a
+        // later one overtake it.
+        self.tasks[next].route.is_some().then_some(next)
+    }
+
+    /// Start task `i` on its robot: every `Robot::start` goes through here.
+    /// It starts from its stored leg, from the robot's actual state; a task
+    /// whose goal that state no longer leads to fails. `None` if the task
+    /// has no route or its robot no pose.
+    fn launch(&mut self, i: usize, planner: &Planner, now: f64) -> Option<Vec<Outgoing>> {
+        let route = self.tasks[i].route.clone()?;
+        let (task, leg) = (self.tasks[i].id().clone(), self.tasks[i].leg());
+        let robot = self.robots.get_mut(self.tasks[i].robot())?;
+        let pose = robot.last_pose.as_ref()?;
+        if let Err(e) = planner.check_start(route.tree(leg), &pose.state) {
+            tracing::info!(%task, code = %e.code, message = e.message, "a waiting task cannot start");
+            return Some(vec![self.fail(i, e, now)]);
+        }
+        let (started, replaced) = robot.start(task.clone(), route, leg, planner, now);
+        let mut out = Vec::new();
+        if self.tasks[i].state() == TaskState::Paused {
+            out.push(self.event(i, now, EventKind::Resumed));
+        }
+        // Robot::start announces the task as accepted, but the hub did that
+        // when it accepted it, which for a waiting task was earlier.
+        out.extend(started.into_iter().filter(|m| !is_accepted(m)));
+        if let Some(ended) = replaced {
+            self.ended(ended, now);
+        }
+        let was = self.tasks[i].state();
+        self.tasks[i].record.times.started.get_or_insert(now);
+        self.set_state(i, TaskState::Running);
+        tracing::info!(%task, from = ?was, "task running");
+        Some(out)
+    }
+
+    /// A goal reached or a loop done moves the running task's stored
+    /// progress, so a restart resumes from there.
+    fn note_progress(&mut self, robot: &RobotId, out: &[Outgoing], planner: &Planner) {
+        let moved = out.iter().any(|m| {
+            matches!(
+                m,
+                Outgoing::Event(Event {
+                    kind: EventKind::GoalReached { .. } | EventKind::LoopDone { .. },
+                    ..
+                })
+            )
+        });
+        if !moved {
+            return;
+        }
+        // A task that ended with that goal is recorded by `ended`.
+        let Some(r) = self.robots.get(robot) else { return };
+        let Some(i) = r.running_task().and_then(|task| self.index(task)) else {
+            return;
+        };
+        let now = r.progress(&planner.library);
+        let progress = &mut self.tasks[i].record.status.progress;
+        progress.goal_index = now.goal_index;
+        progress.loop_index = now.loop_index;
+        self.save(i);
+    }
+
+    /// A task the robot ended (`done`, `cancelled`, replaced).
+    fn ended(&mut self, ended: Ended, now: f64) {
+        if let Some(i) = self.index(&ended.task) {
+            self.finish(i, ended.state, None, now);
+        }
+    }
+
+    /// Task `i` failed with `error`; the `failed` event.
+    fn fail(&mut self, i: usize, error: ProtoError, now: f64) -> Outgoing {
+        let kind = EventKind::Failed {
+            code: error.code,
+            message: error.message.clone(),
+        };
+        self.finish(i, TaskState::Failed, Some(error), now);
+        self.event(i, now, kind)
+    }
+
+    /// Put task `i` in its final `state`.
+    fn finish(&mut self, i: usize, state: TaskState, error: Option<ProtoError>, now: f64) {
+        let task = &mut self.tasks[i];
+        task.route = None;
+        task.record.times.ended = Some(now);
+        task.record.status.error = error;
+        task.record.status.progress.policies_to_go = None;
+        task.record.status.progress.time_to_go = None;
+        self.set_state(i, state);
+    }
+
+    fn set_state(&mut self, i: usize, state: TaskState) {
+        self.tasks[i].record.status.state = state;
+        self.save(i);
+    }
+
+    /// Write task `i`'s record. A failed write is logged, not undone: the
+    /// robot has already moved on, and memory stays the truth for this run.
+    fn save(&self, i: usize) {
+        if let Err(e) = self.store.update(&self.tasks[i].record) {
+            tracing::error!(task = %self.tasks[i].id(), error = %e, "cannot store a task's change");
+        }
+    }
+
+    fn index(&self, task: &TaskId) -> Option<usize> {
+        self.tasks.iter().position(|t| t.id() == task)
+    }
+
     fn status_of(&self, task: &TaskId, planner: &Planner) -> Option<TaskStatus> {
-        let mut status = self.tasks.iter().find(|t| t.task == *task)?.clone();
+        let mut status = self.tasks[self.index(task)?].record.status.clone();
         if status.state == TaskState::Running {
             if let Some(robot) = self.robots.get(&status.robot) {
                 status.progress = robot.progress(&planner.library);
@@ -182,29 +547,56 @@ impl Hub {
         Some(status)
     }
 
-    fn ended(&mut self, ended: Ended) {
-        if let Some(t) = self.tasks.iter_mut().find(|t| t.task == ended.task) {
-            t.state = ended.state;
-            t.progress.policies_to_go = None;
-            t.progress.time_to_go = None;
-        }
+    fn event(&self, i: usize, now: f64, kind: EventKind) -> Outgoing {
+        Outgoing::Event(Event {
+            robot: self.tasks[i].robot().clone(),
+            task: self.tasks[i].id().clone(),
+            time: now,
+            kind,
+        })
     }
 
-    /// Drop the oldest ended tasks beyond the limit; running ones stay.
+    /// Drop the oldest ended tasks beyond the limit, from memory and store;
+    /// running and waiting ones stay.
     fn forget_old(&mut self) {
-        let finished = self.tasks.iter().filter(|t| t.state.is_final()).count();
+        let finished = self.tasks.iter().filter(|t| t.state().is_final()).count();
         let mut excess = finished.saturating_sub(self.max_finished_tasks);
+        if excess == 0 {
+            return;
+        }
+        let mut forgotten = Vec::new();
         self.tasks.retain(|t| {
-            if excess > 0 && t.state.is_final() {
+            if excess > 0 && t.state().is_final() {
                 excess -= 1;
+                forgotten.push(t.id().clone());
                 false
             } else {
                 true
             }
         });
+        if let Err(e) = self.store.forget(&forgotten) {
+            tracing::error!(error = %e, "cannot delete forgotten tasks from the store");
+        }
     }
+}
+
+fn is_accepted(msg: &Outgoing) -> bool {
+    matches!(
+        msg,
+        Outgoing::Event(Event {
+            kind: EventKind::Accepted { .. },
+            ..
+        })
+    )
 }
 
 fn unknown_task(task: &TaskId) -> ProtoError {
     ProtoError::new(ErrorCode::UnknownTask, format!("no task {task}"))
+}
+
+fn unknown_robot(robot: &RobotId) -> ProtoError {
+    ProtoError::new(
+        ErrorCode::UnknownRobot,
+        format!("no pose has been seen from robot {robot}"),
+    )
 }

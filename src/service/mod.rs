@@ -7,19 +7,25 @@
 //! they return. Loading the library and building trees run on tokio's
 //! blocking pool so the loop keeps serving poses meanwhile.
 //!
-//! Served in this slice: point-goal submits, cancel, status, every robot's
-//! poses, policy switches and events. Not yet: patrols, queued and scheduled
-//! starts, map get/put, per-sample references, executor liveliness.
+//! Served: point goals and patrols (every tree of a task built when it is
+//! accepted), cancel, status, every robot's poses, policy switches and
+//! events.
 //!
 //! - [`config`]: [`ServiceConfig`] and the Zenoh configuration.
 //! - [`state`]: the [`state::Planner`]: map, library, graph, cached trees.
 //! - [`robot`]: one robot's task and supervisor; decisions → messages.
-//! - [`hub`]: robots and the task registry.
+//! - [`route`]: a task's trees, one per goal, and the order of its goals.
+//! - [`switches`]: library nodes as switch payloads, bodies encoded once.
+//! - [`hub`]: robots and the task registry: when each task starts.
+//! - [`store`]: the task database that lets a restarted navd resume.
 
 pub mod config;
 pub mod hub;
 pub mod robot;
+pub mod route;
 pub mod state;
+pub mod store;
+pub mod switches;
 
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -28,8 +34,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use gracenav_proto::{
-    decode_with, encode, ErrorCode, Goal, Keys, Message, PoseUpdate, ProtoError, Reply, RobotTopic,
-    TaskCancel, TaskStatusRequest, TaskSubmit,
+    decode_with, encode, ErrorCode, Keys, Message, PoseUpdate, ProtoError, Reply, RobotTopic, TaskCancel,
+    TaskId, TaskStatusRequest, TaskSubmit,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -43,9 +49,10 @@ pub use config::{Mode, ServiceConfig};
 
 use hub::Hub;
 use robot::Outgoing;
+use route::Route;
 use state::Planner;
+use store::Store;
 
-use crate::tree::Tree;
 
 /// Inputs waiting for the loop. Bounded: when the loop falls behind, poses
 /// are dropped in the callback (a newer one follows within 10 ms) rather
@@ -64,13 +71,24 @@ enum Kind {
 enum Input {
     Pose(Sample),
     Query(Kind, Query),
-    /// A submit whose tree was built (or failed) on the blocking pool.
+    /// A submit whose trees were built (or failed) on the blocking pool.
     Planned {
         query: Query,
         submit: TaskSubmit,
-        tree: Result<Arc<Tree>, ProtoError>,
+        route: Result<Route, ProtoError>,
     },
+    /// A task restored from the store, its route rebuilt from its submit.
+    Rebuilt {
+        task: TaskId,
+        route: Result<Route, ProtoError>,
+    },
+    /// The next scheduled start is due.
+    Tick,
 }
+
+/// The longest the loop sleeps without looking at the clock again: bounds
+/// how late a scheduled task starts if the wall clock is stepped meanwhile.
+const MAX_NAP: Duration = Duration::from_secs(60);
 
 /// Counters for logs and for the shutdown summary.
 #[derive(Debug, Default)]
@@ -85,6 +103,11 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     config.validate()?;
     let keys = Keys::new(&config.prefix)?;
     let zenoh_config = config.zenoh_config()?;
+    // The database first: a bad one stops navd before seconds of loading.
+    let hub_config = config.clone();
+    let (hub, restored) = tokio::task::spawn_blocking(move || open_hub(&hub_config))
+        .await
+        .context("opening the task database panicked")??;
     let load_config = config.clone();
     let planner = tokio::task::spawn_blocking(move || Planner::load(&load_config))
         .await
@@ -141,7 +164,6 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .context("declaring navd's liveliness token")?;
     tracing::info!(prefix = keys.prefix(), listen = ?config.listen, connect = ?config.connect, "navd serving");
 
-    let hub = Hub::new(config.reference_period, config.max_finished_tasks);
     let mut service = Service {
         session: session.clone(),
         keys,
@@ -151,14 +173,20 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         tx,
         counters,
     };
+    service.publish(restored).await;
+    service.rebuild_restored();
     tokio::pin!(shutdown);
+    let timer = tokio::time::sleep(Duration::ZERO);
+    tokio::pin!(timer);
     loop {
+        timer.as_mut().reset(wake_at(service.hub.next_start(now())));
         tokio::select! {
             () = &mut shutdown => break,
             input = rx.recv() => match input {
                 Some(input) => service.handle(input).await,
                 None => break,
             },
+            () = &mut timer => service.handle(Input::Tick).await,
         }
     }
     let c = &service.counters;
@@ -176,6 +204,28 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .map_err(|e| anyhow::anyhow!(e))
         .context("closing the zenoh session")?;
     Ok(())
+}
+
+/// The task registry on the configured database (or in memory), and the
+/// events announcing what it restored. Blocking.
+fn open_hub(config: &ServiceConfig) -> anyhow::Result<(Hub, Vec<Outgoing>)> {
+    let store = match &config.database {
+        Some(path) => Store::open(path)?,
+        None => {
+            tracing::warn!("no task database (--db): accepted tasks will not survive a restart");
+            Store::in_memory()?
+        }
+    };
+    Ok(Hub::open(store, config, now())?)
+}
+
+/// When the loop wakes for the scheduled start at `next` (POSIX s): at once
+/// if it is past, after [`MAX_NAP`] at the latest.
+fn wake_at(next: Option<f64>) -> tokio::time::Instant {
+    let wait = next.map_or(MAX_NAP, |t| {
+        Duration::try_from_secs_f64(t - now()).map_or(Duration::ZERO, |d| d.min(MAX_NAP))
+    });
+    tokio::time::Instant::now() + wait
 }
 
 /// The loop's state.
@@ -213,8 +263,17 @@ impl Service {
                     .and_then(|r| self.hub.status(&r, &self.planner));
                 reply(&query, result).await;
             }
-            Input::Planned { query, submit, tree } => {
-                let result = tree.and_then(|tree| self.hub.submit(&submit, tree, &self.planner, now()));
+            Input::Rebuilt { task, route } => {
+                let out = self.hub.rebuilt(&task, route, &self.planner, now());
+                self.publish(out).await;
+            }
+            Input::Tick => {
+                let out = self.hub.start_due(&self.planner, now());
+                self.publish(out).await;
+            }
+            Input::Planned { query, submit, route } => {
+                let result =
+                    route.and_then(|route| self.hub.submit(&submit, Arc::new(route), &self.planner, now()));
                 let result = match result {
                     Ok((status, out)) => {
                         tracing::info!(task = %status.task, robot = %status.robot, goal = ?submit.goal, "task accepted");
@@ -231,6 +290,26 @@ impl Service {
         }
     }
 
+    /// Rebuild the routes of the tasks restored from the store, one after
+    /// the other on the blocking pool; each comes back as [`Input::Rebuilt`].
+    fn rebuild_restored(&self) {
+        let unplanned = self.hub.unplanned();
+        if unplanned.is_empty() {
+            return;
+        }
+        let planner = self.planner.clone();
+        let tx = self.tx.clone();
+        tokio::task::spawn_blocking(move || {
+            for (task, submit) in unplanned {
+                let route = planner.route(&submit.goal, submit.optimality);
+                // The loop is gone only when navd is shutting down.
+                if tx.blocking_send(Input::Rebuilt { task, route }).is_err() {
+                    break;
+                }
+            }
+        });
+    }
+
     /// Decode and precheck a submit here; build its tree on the blocking pool
     /// and come back as [`Input::Planned`].
     async fn submit(&mut self, query: Query) {
@@ -244,16 +323,11 @@ impl Service {
                 return reply::<gracenav_proto::TaskStatus>(&query, Err(e)).await;
             }
         };
-        // The precheck refuses patrols; this keeps the loop panic-free all the same.
-        let Goal::Point { x, y } = submit.goal else {
-            let e = ProtoError::new(ErrorCode::BadRequest, "patrols are not served yet");
-            return reply::<gracenav_proto::TaskStatus>(&query, Err(e)).await;
-        };
         let planner = self.planner.clone();
         let tx = self.tx.clone();
-        let optimality = submit.optimality;
+        let (goal, optimality) = (submit.goal.clone(), submit.optimality);
         tokio::spawn(async move {
-            let tree = tokio::task::spawn_blocking(move || planner.point_tree(x, y, optimality))
+            let route = tokio::task::spawn_blocking(move || planner.route(&goal, optimality))
                 .await
                 .unwrap_or_else(|e| {
                     Err(ProtoError::new(
@@ -262,7 +336,7 @@ impl Service {
                     ))
                 });
             // The loop is gone only when navd is shutting down: no reply then.
-            let _ = tx.send(Input::Planned { query, submit, tree }).await;
+            let _ = tx.send(Input::Planned { query, submit, route }).await;
         });
     }
 
@@ -299,23 +373,21 @@ impl Service {
     /// the robot) and events, in order.
     async fn publish(&self, out: Vec<Outgoing>) {
         for msg in out {
-            let (key, bytes, congestion) = match &msg {
-                Outgoing::Switch(s) => (self.keys.switch(&s.robot), encode(s), CongestionControl::Block),
-                Outgoing::Event(e) => (self.keys.events(&e.robot), encode(e), CongestionControl::Drop),
-            };
-            match &msg {
-                Outgoing::Switch(s) => {
-                    tracing::debug!(robot = %s.robot, switch = %s.switch, policy = s.policy, start = ?s.start, "switch")
+            let (key, bytes, congestion) = match msg {
+                Outgoing::Switch { robot, id, payload } => {
+                    tracing::debug!(%robot, switch = %id, bytes = payload.len(), "switch");
+                    (self.keys.switch(&robot), payload, CongestionControl::Block)
                 }
                 Outgoing::Event(e) => {
-                    tracing::debug!(robot = %e.robot, task = %e.task, kind = ?e.kind, "event")
-                }
-            }
-            let bytes = match bytes {
-                Ok(b) => b,
-                Err(e) => {
-                    tracing::error!(key, error = %e, "cannot encode an outgoing message");
-                    continue;
+                    tracing::debug!(robot = %e.robot, task = %e.task, kind = ?e.kind, "event");
+                    let key = self.keys.events(&e.robot);
+                    match encode(&e) {
+                        Ok(bytes) => (key, bytes, CongestionControl::Drop),
+                        Err(err) => {
+                            tracing::error!(key, error = %err, "cannot encode an event");
+                            continue;
+                        }
+                    }
                 }
             };
             let put = self

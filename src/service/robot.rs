@@ -7,19 +7,28 @@ use std::sync::Arc;
 
 use gracenav_proto as proto;
 use proto::{
-    Event, EventKind, Feedback, Funnel, PolicySwitch, PoseUpdate, Progress, Radii, Reference, ReferencePoint,
-    RobotId, SwitchId, SwitchStart, TaskId, TaskState, TubeSample,
+    Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, TaskState,
 };
 
 use crate::library::Library;
-use crate::supervisor::{Decision, Observation, StartWhen, Supervisor, SwitchReason};
+use crate::supervisor::{Decision, Observation, Supervisor, SwitchReason};
 use crate::tree::Tree;
+
+use super::route::{Leg, Route};
+use super::state::Planner;
 
 /// A message for the network, in the order it must go out.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outgoing {
-    /// On the robot's switch key, reliably.
-    Switch(PolicySwitch),
+    /// On the robot's switch key, reliably: a [`proto::PolicySwitch`] payload.
+    Switch {
+        /// The robot it is for.
+        robot: RobotId,
+        /// Its id.
+        id: SwitchId,
+        /// The encoded switch.
+        payload: Vec<u8>,
+    },
     /// On the robot's events key.
     Event(Event),
 }
@@ -37,11 +46,12 @@ pub struct Ended {
 #[derive(Debug, Clone)]
 struct Running {
     task: TaskId,
-    tree: Arc<Tree>,
+    route: Arc<Route>,
+    leg: Leg,
     supervisor: Supervisor,
-    /// Switch ids sent for this task, so a pose's `executing` can be told
-    /// apart from a previous task's switch.
-    sent: Vec<SwitchId>,
+    /// The task's first switch id: the supervisor counts up from it, so a
+    /// pose's `executing` switch is this task's exactly when not below it.
+    first_switch: u64,
 }
 
 /// One robot.
@@ -72,15 +82,17 @@ impl Robot {
         self.running.as_ref().map(|r| &r.task)
     }
 
-    /// Start `task` along `tree` now, replacing (cancelling) any running
+    /// Start `task` along `route` from `leg` (the first leg, or where a
+    /// resumed task had come to) now, replacing (cancelling) any running
     /// task. With a known pose the first switch goes out at once rather than
     /// on the next pose.
+    #[allow(clippy::too_many_arguments)]
     pub fn start(
         &mut self,
         task: TaskId,
-        tree: Arc<Tree>,
-        library: &Library,
-        reference_period: f64,
+        route: Arc<Route>,
+        leg: Leg,
+        planner: &Planner,
         now: f64,
     ) -> (Vec<Outgoing>, Option<Ended>) {
         let mut out = Vec::new();
@@ -94,12 +106,13 @@ impl Robot {
         ));
         self.running = Some(Running {
             task,
-            tree,
+            route,
+            leg,
             supervisor: Supervisor::starting_at(self.next_switch),
-            sent: Vec::new(),
+            first_switch: self.next_switch,
         });
         if let Some(pose) = self.last_pose.clone() {
-            self.observe(&pose, library, reference_period, now, &mut out);
+            self.observe(&pose, planner, now, &mut out);
         }
         (out, replaced)
     }
@@ -118,22 +131,23 @@ impl Robot {
     pub fn on_pose(
         &mut self,
         pose: PoseUpdate,
-        library: &Library,
-        reference_period: f64,
+        planner: &Planner,
         now: f64,
     ) -> (Vec<Outgoing>, Option<Ended>) {
         let mut out = Vec::new();
-        let ended = self.observe(&pose, library, reference_period, now, &mut out);
+        let ended = self.observe(&pose, planner, now, &mut out);
         self.last_pose = Some(pose);
         (out, ended)
     }
 
-    /// The running task's progress along its tree.
+    /// The running task's progress along its route.
     pub fn progress(&self, library: &Library) -> Progress {
         let mut progress = Progress::default();
         if let Some(run) = &self.running {
+            progress.goal_index = run.leg.goal_index;
+            progress.loop_index = run.leg.loop_index;
             if let Some(node) = run.supervisor.current_policy() {
-                let (policies, time) = to_go(library, &run.tree, node);
+                let (policies, time) = to_go(library, run.route.tree(run.leg), node);
                 progress.policies_to_go = Some(policies);
                 progress.time_to_go = Some(time);
             }
@@ -144,11 +158,11 @@ impl Robot {
     fn observe(
         &mut self,
         pose: &PoseUpdate,
-        library: &Library,
-        reference_period: f64,
+        planner: &Planner,
         now: f64,
         out: &mut Vec<Outgoing>,
     ) -> Option<Ended> {
+        let library = &*planner.library;
         let run = self.running.as_mut()?;
         let obs = Observation {
             t: pose.time,
@@ -157,8 +171,12 @@ impl Robot {
         };
         // The switch of this task the robot reports running: the one a
         // domain exit leaves.
-        let ours = pose.executing.map(|e| e.switch).filter(|s| run.sent.contains(s));
-        let decisions = run.supervisor.observe(library, &run.tree, &obs);
+        let ours = pose.executing.map(|e| e.switch).filter(|s| s.0 >= run.first_switch);
+        let next = run.route.after(run.leg);
+        let tree = run.route.tree(run.leg).clone();
+        let decisions = run
+            .supervisor
+            .observe_toward(library, &tree, next.map(|l| &**run.route.tree(l)), &obs);
         let mut reached = false;
         let mut events = Vec::new();
         for d in decisions {
@@ -169,31 +187,31 @@ impl Robot {
                     when,
                     reason,
                 } => {
-                    let switch = policy_switch(
-                        library,
-                        &self.id,
-                        &run.task,
-                        SwitchId(id),
-                        policy,
-                        when,
-                        reference_period,
-                    );
-                    run.sent.push(switch.switch);
-                    out.push(Outgoing::Switch(switch));
-                    let (policies_to_go, time_to_go) = to_go(library, &run.tree, policy);
+                    let id = SwitchId(id);
+                    match planner.switches.encode(library, &self.id, &run.task, id, policy, when) {
+                        Ok(payload) => out.push(Outgoing::Switch {
+                            robot: self.id.clone(),
+                            id,
+                            payload,
+                        }),
+                        // Only a library with non-finite numbers can fail here,
+                        // and load would have refused it; never the network.
+                        Err(e) => tracing::error!(robot = %self.id, code = %e.code, message = e.message, "switch not sent"),
+                    }
+                    let (policies_to_go, time_to_go) = to_go(library, run.route.tree(run.leg), policy);
                     let name = library.policy(policy).name().to_owned();
                     match reason {
                         SwitchReason::Start => {
                             events.push(EventKind::Started);
                             events.push(EventKind::Switch {
-                                switch: SwitchId(id),
+                                switch: id,
                                 policy: name,
                                 policies_to_go,
                                 time_to_go,
                             });
                         }
                         SwitchReason::Next => events.push(EventKind::Switch {
-                            switch: SwitchId(id),
+                            switch: id,
                             policy: name,
                             policies_to_go,
                             time_to_go,
@@ -206,7 +224,7 @@ impl Robot {
                                 });
                             }
                             events.push(EventKind::Recaptured {
-                                switch: SwitchId(id),
+                                switch: id,
                                 policy: name,
                                 time_to_go,
                             });
@@ -220,11 +238,22 @@ impl Robot {
                     events.push(EventKind::Balancing { state });
                 }
                 Decision::GoalReached { .. } => {
-                    reached = true;
-                    events.push(EventKind::GoalReached {
-                        goal_index: 0,
-                        loop_index: 0,
-                    });
+                    let leg = run.leg;
+                    if !leg.resting {
+                        events.push(EventKind::GoalReached {
+                            goal_index: leg.goal_index,
+                            loop_index: leg.loop_index,
+                        });
+                    }
+                    if run.route.ends_loop(leg) {
+                        events.push(EventKind::LoopDone {
+                            loop_index: leg.loop_index,
+                        });
+                    }
+                    match run.route.after(leg) {
+                        Some(next) => run.leg = next,
+                        None => reached = true,
+                    }
                 }
             }
         }
@@ -269,73 +298,128 @@ fn to_go(library: &Library, tree: &Tree, node: u32) -> (u32, f64) {
     (path.len().saturating_sub(1) as u32, time)
 }
 
-/// Library node `node` as a self-contained switch: its world-frame reference
-/// sampled every `period` over [0, duration] (the last sample exactly at the
-/// duration), its feedback law and its funnel with the outer tube at the
-/// funnel's own sample step.
-pub fn policy_switch(
-    library: &Library,
-    robot: &RobotId,
-    task: &TaskId,
-    id: SwitchId,
-    node: u32,
-    when: StartWhen,
-    period: f64,
-) -> PolicySwitch {
-    let policy = library.policy(node);
-    let duration = policy.primitive.duration;
-    // The tolerance keeps a duration that is a whole number of periods from
-    // getting a second, nearly coincident last sample.
-    let intervals = ((duration / period) - 1e-9).ceil().max(1.0) as usize;
-    let samples = (0..intervals)
-        .map(|k| k as f64 * period)
-        .chain(std::iter::once(duration))
-        .map(|t| {
-            let [x, y] = library.reference(node, t).map(|r| proto::AxisReference {
-                pos: r.pos,
-                vel: r.vel,
-                acc: r.acc,
-                jerk: r.jerk,
-                lean: r.lean,
-                lean_rate: r.lean_rate,
-                torque: r.torque,
-            });
-            ReferencePoint { t, x, y }
-        })
-        .collect();
-    let f = &policy.funnel;
-    let outer = f
-        .outer
-        .iter()
-        .enumerate()
-        .map(|(k, r)| TubeSample {
-            t: k as f64 * f.step,
-            pos: r[0],
-            vel: r[1],
-        })
-        .collect();
-    PolicySwitch {
-        robot: robot.clone(),
-        switch: id,
-        task: task.clone(),
-        policy: policy.name().to_owned(),
-        start: match when {
-            StartWhen::Now => SwitchStart::Now,
-            StartWhen::After(n) => SwitchStart::After(SwitchId(n)),
-        },
-        duration,
-        reference: Reference { period, samples },
-        feedback: Feedback {
-            gains: policy.law.gains,
-            period: policy.law.period,
-        },
-        funnel: Funnel {
-            start: Radii {
-                pos: f.pos_radius,
-                vel: f.vel_radius,
-            },
-            goal_ratio: f.goal_ratio,
-            outer,
-        },
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::executor::{SimExecutor, SwitchPlan};
+    use crate::map::Map;
+    use crate::palette::tests::palette;
+    use crate::service::state::Planner;
+    use crate::sim::Ballbot;
+    use proto::{Loops, MovingGoal, Optimality};
+
+    /// The patrol of the surveillance experiment on lab_patrol: the four
+    /// cruise ends of a 2 m square loop around the box, counter-clockwise.
+    const PATROL: [[f64; 4]; 4] = [
+        [2.25, 0.75, 0.5, 0.0],
+        [2.75, 2.25, 0.0, 0.5],
+        [1.25, 2.75, -0.5, 0.0],
+        [0.75, 1.25, 0.0, -0.5],
+    ];
+
+    fn patrol_planner() -> Planner {
+        let map = Map::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml")));
+        Planner::new(map.unwrap(), Arc::new(palette().clone()), 16, 0.01).unwrap()
+    }
+
+    fn patrol(loops: u32) -> proto::Goal {
+        proto::Goal::Patrol {
+            goals: PATROL
+                .iter()
+                .map(|g| MovingGoal {
+                    x: g[0],
+                    y: g[1],
+                    vx: g[2],
+                    vy: g[3],
+                })
+                .collect(),
+            loops: Loops::Count(loops),
+        }
+    }
+
+    /// Run `robot` on the nonlinear model from `start` at rest, poses at
+    /// 100 Hz, until its task ends or `limit` seconds pass; every event and
+    /// the position state when it was published.
+    fn closed_loop(planner: &Planner, goal: &proto::Goal, start: [f64; 2], limit: f64) -> Vec<(EventKind, [f64; 4])> {
+        let route = Arc::new(planner.route(goal, Optimality::Fastest).unwrap());
+        let model = palette().params.model;
+        let mut sim: SimExecutor<SwitchPlan> = SimExecutor::new(
+            palette().closed_loop(),
+            Ballbot::upright(&model, &[start[0], start[1], 0.0, 0.0]),
+        );
+        let mut robot = Robot::new(RobotId::new("bb1").unwrap());
+        let pose = sim.executor.pose(0.0, sim.state(), [0.0; 2]);
+        robot.on_pose(pose, planner, 0.0);
+        let task = TaskId::new("t1").unwrap();
+        let (mut out, _) = robot.start(task, route, Leg::default(), planner, 0.0);
+        let mut events = Vec::new();
+        while sim.time() < limit {
+            for o in out.drain(..) {
+                match o {
+                    Outgoing::Switch { payload, .. } => {
+                        let switch = proto::decode(&payload).expect("navd's switches decode");
+                        sim.executor.accept_switch(&switch, sim.time())
+                    }
+                    Outgoing::Event(e) => events.push((e.kind, sim.state())),
+                }
+            }
+            if events.iter().any(|(k, _)| matches!(k, EventKind::Done)) {
+                break;
+            }
+            sim.advance(0.01);
+            let t = sim.time();
+            let pose = sim.executor.pose(t, sim.state(), sim.robot.lean());
+            out = robot.on_pose(pose, planner, t).0;
+        }
+        events
+    }
+
+    #[test]
+    fn a_patrol_passes_its_goals_in_order_at_speed_loop_after_loop_then_rests() {
+        let planner = patrol_planner();
+        let events = closed_loop(&planner, &patrol(2), [0.75, 0.75], 60.0);
+        let reached: Vec<(u32, u32)> = events
+            .iter()
+            .filter_map(|(k, _)| match k {
+                EventKind::GoalReached { goal_index, loop_index } => Some((*goal_index, *loop_index)),
+                _ => None,
+            })
+            .collect();
+        let want: Vec<(u32, u32)> = (0..2).flat_map(|l| (0..4).map(move |g| (g, l))).collect();
+        assert_eq!(reached, want, "events: {events:?}");
+        for (kind, s) in &events {
+            if let EventKind::GoalReached { goal_index, .. } = kind {
+                let g = PATROL[*goal_index as usize];
+                let (dp, dv) = ((s[0] - g[0]).hypot(s[1] - g[1]), (s[2] - g[2]).hypot(s[3] - g[3]));
+                assert!(dp < 0.1 && dv < 0.1, "goal {goal_index} passed {dp:.3} m, {dv:.3} m/s off");
+            }
+            assert!(
+                !matches!(kind, EventKind::DomainExit { .. } | EventKind::Balancing { .. }),
+                "{kind:?} at {s:?}"
+            );
+        }
+        let loops_done = events.iter().filter(|(k, _)| matches!(k, EventKind::LoopDone { .. })).count();
+        assert_eq!(loops_done, 2);
+        let (last, s) = events.last().unwrap();
+        assert_eq!(*last, EventKind::Done);
+        assert!(s[2].hypot(s[3]) < 0.05, "not at rest when done: {s:?}");
+    }
+
+    #[test]
+    fn a_patrol_that_cannot_lead_on_is_refused_before_it_starts() {
+        let planner = patrol_planner();
+        // The second goal is on the d grid, the first between its points:
+        // every policy keeps to its lattice coset, so none leads from one to
+        // the other, although each can be reached on its own.
+        let goal = proto::Goal::Patrol {
+            goals: vec![
+                MovingGoal { x: 2.25, y: 0.75, vx: 0.5, vy: 0.0 },
+                MovingGoal { x: 1.0, y: 2.5, vx: -0.5, vy: 0.0 },
+            ],
+            loops: Loops::Count(1),
+        };
+        let err = planner.route(&goal, Optimality::Fastest).unwrap_err();
+        assert_eq!(err.code, proto::ErrorCode::Unreachable, "{err:?}");
+        assert!(err.message.contains("goal 1 cannot be reached from goal 0"), "{}", err.message);
     }
 }

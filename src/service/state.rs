@@ -7,22 +7,25 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
-use gracenav_proto::{ErrorCode, Optimality, ProtoError};
+use gracenav_proto::{self as proto, ErrorCode, Optimality, ProtoError};
 
 use crate::graph::Graph;
 use crate::library::{Library, LibraryParams};
 use crate::map::Map;
 use crate::palette::cache;
-use crate::palette::PaletteParams;
+use crate::palette::{Palette, PaletteParams};
 use crate::sim::PositionState;
 use crate::supervisor::best_start;
 use crate::tree::{Criterion, Goal, GoalError, Tree};
 
 use super::config::ServiceConfig;
+use super::route::Route;
+use super::switches::SwitchEncoder;
 
-/// The trees cache key: a point goal's exact coordinates and the criterion.
-/// Bit patterns, because two goals are the same tree only if they are equal.
-type TreeKey = (u64, u64, Criterion);
+/// The trees cache key: whether the goal moves, its exact position state and
+/// the criterion. Bit patterns, because two goals are the same tree only if
+/// they are equal.
+type TreeKey = (bool, [u64; 4], Criterion);
 
 /// The map, library, graph and cached trees.
 #[derive(Debug)]
@@ -33,6 +36,8 @@ pub struct Planner {
     pub library: Arc<Library>,
     /// Their gracefully prepares graph.
     pub graph: Graph,
+    /// Their switch payloads.
+    pub switches: SwitchEncoder,
     trees: Mutex<VecDeque<(TreeKey, Arc<Tree>)>>,
     max_trees: usize,
 }
@@ -47,40 +52,97 @@ impl Planner {
             .with_context(|| format!("palette {}", path.display()))?;
         tracing::info!(palette = %path.display(), ?origin, policies = palette.policies.len(), "palette ready");
         let map = Map::load(&config.map).with_context(|| format!("map {}", config.map.display()))?;
-        let library = Library::instantiate(Arc::new(palette), &map, &LibraryParams::default());
+        let planner = Planner::new(map, Arc::new(palette), config.max_trees, config.reference_period)?;
+        tracing::info!(map = planner.map.name(), policies = planner.library.len(), "library ready");
+        Ok(planner)
+    }
+
+    /// Place `palette` on `map`, build the graph and encode the switch
+    /// bodies with reference samples `reference_period` apart; trees are
+    /// cached up to `max_trees` (at least one).
+    pub fn new(map: Map, palette: Arc<Palette>, max_trees: usize, reference_period: f64) -> anyhow::Result<Planner> {
+        let library = Library::instantiate(palette, &map, &LibraryParams::default());
         anyhow::ensure!(!library.is_empty(), "no policy fits on map {}", map.name());
         let graph = Graph::build(&library);
-        tracing::info!(map = map.name(), policies = library.len(), "library ready");
+        let switches = SwitchEncoder::new(&library, reference_period)
+            .map_err(|e| anyhow::anyhow!("cannot encode the policy switches: {}", e.message))?;
         Ok(Planner {
             map,
             library: Arc::new(library),
             graph,
+            switches,
             trees: Mutex::new(VecDeque::new()),
-            max_trees: config.max_trees.max(1),
+            max_trees: max_trees.max(1),
         })
     }
 
-    /// The tree to the point goal `(x, y)`, from the cache or built
-    /// (blocking). Goal errors carry the protocol's codes.
-    pub fn point_tree(&self, x: f64, y: f64, optimality: Optimality) -> Result<Arc<Tree>, ProtoError> {
+    /// Every tree of a task's goal (blocking): one for a point goal; for a
+    /// patrol one per moving goal and one to rest after the last, each
+    /// checked to lead on to the next.
+    pub fn route(&self, goal: &proto::Goal, optimality: Optimality) -> Result<Route, ProtoError> {
         let criterion = match optimality {
             Optimality::Fastest => Criterion::Fastest,
             Optimality::Shortest => Criterion::Shortest,
         };
-        let key = (x.to_bits(), y.to_bits(), criterion);
+        match goal {
+            proto::Goal::Point { x, y } => Ok(Route::point(self.tree(&Goal::Point([*x, *y]), criterion)?)),
+            proto::Goal::Patrol { goals, loops } => {
+                let trees = goals
+                    .iter()
+                    .enumerate()
+                    .map(|(i, g)| {
+                        self.tree(&Goal::Moving([g.x, g.y, g.vx, g.vy]), criterion)
+                            .map_err(|e| ProtoError::new(e.code, format!("goal {i}: {}", e.message)))
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                let rest = match loops {
+                    proto::Loops::Forever => None,
+                    proto::Loops::Count(_) => {
+                        let last = trees.last().expect("validated: a patrol has goals").goal;
+                        Some(self.rest_tree(last, criterion)?)
+                    }
+                };
+                Route::patrol(trees, *loops, rest)
+            }
+        }
+    }
+
+    /// The tree to rest after passing goal node `node`: to the end of the
+    /// quickest stop among the policies that can follow it.
+    fn rest_tree(&self, node: u32, criterion: Criterion) -> Result<Arc<Tree>, ProtoError> {
+        let mut stops: Vec<u32> = self
+            .graph
+            .successors(&self.library, node)
+            .filter(|&b| self.library.policy(b).primitive.end_velocity == [0.0, 0.0])
+            .collect();
+        stops.sort_by(|&a, &b| {
+            let d = |id: u32| self.library.policy(id).primitive.duration;
+            d(a).total_cmp(&d(b)).then(a.cmp(&b))
+        });
+        stops
+            .into_iter()
+            .find_map(|b| {
+                let end = self.library.end_state(b);
+                self.tree(&Goal::Point([end[0], end[1]]), criterion).ok()
+            })
+            .ok_or_else(|| {
+                ProtoError::new(
+                    ErrorCode::Unreachable,
+                    "the robot cannot come to rest after the patrol's last goal: no stop fits there",
+                )
+            })
+    }
+
+    /// The tree to `goal`, from the cache or built (blocking). Goal errors
+    /// carry the protocol's codes.
+    fn tree(&self, goal: &Goal, criterion: Criterion) -> Result<Arc<Tree>, ProtoError> {
+        let key = (matches!(goal, Goal::Moving(_)), goal.state().map(f64::to_bits), criterion);
         if let Some(tree) = self.cached(&key) {
             return Ok(tree);
         }
         // Built outside the lock: two submits of one new goal may both build
         // it, which costs a little time but never blocks the other goals.
-        let tree = Tree::for_goal(
-            &self.library,
-            &self.graph,
-            &self.map,
-            &Goal::Point([x, y]),
-            criterion,
-        )
-        .map_err(goal_error)?;
+        let tree = Tree::for_goal(&self.library, &self.graph, &self.map, goal, criterion).map_err(goal_error)?;
         let tree = Arc::new(tree);
         let mut trees = self.trees.lock().unwrap_or_else(|p| p.into_inner());
         trees.retain(|(k, _)| *k != key);

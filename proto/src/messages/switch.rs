@@ -9,7 +9,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::codec::Message;
+use crate::codec::{cannot_encode, check_finite, Message};
 use crate::error::ProtoError;
 use crate::ids::{RobotId, SwitchId, TaskId};
 use crate::validate::{at_most, ensure, increasing_times, positive, Limits, Validate};
@@ -31,9 +31,13 @@ pub struct PolicySwitch {
     pub policy: String,
     /// When to start.
     pub start: SwitchStart,
+    /// Where the policy starts in the map frame, σ(0)'s position (m): the
+    /// reference's positions are relative to it.
+    pub origin: [f64; 2],
     /// The policy's length t_f (s).
     pub duration: f64,
-    /// The reference trajectory σ(t), t ∈ [0, duration], in the map frame.
+    /// The reference trajectory σ(t), t ∈ [0, duration], in map-frame axes,
+    /// its positions relative to `origin`.
     pub reference: Reference,
     /// The state feedback on top of the reference.
     pub feedback: Feedback,
@@ -74,22 +78,128 @@ pub struct ReferencePoint {
 
 /// One axis's reference: a state of the planar ballbot model (DESIGN §2)
 /// consistent with its dynamics, plus the feed-forward torque.
+///
+/// Written with single precision (about 7 significant digits: 0.1 µm on a
+/// position relative to a switch's origin), which halves a switch's size
+/// against full precision and is far below what a robot can track.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct AxisReference {
-    /// Ball position (m).
+    /// Ball position (m): relative to the switch's `origin` in a
+    /// [`PolicySwitch`], in the map frame in a [`ReferenceSample`].
+    #[serde(serialize_with = "single")]
     pub pos: f64,
     /// Ball velocity (m/s).
+    #[serde(serialize_with = "single")]
     pub vel: f64,
     /// Ball acceleration (m/s²).
+    #[serde(serialize_with = "single")]
     pub acc: f64,
     /// Ball jerk (m/s³).
+    #[serde(serialize_with = "single")]
     pub jerk: f64,
     /// Body lean φ, positive towards +axis (rad).
+    #[serde(serialize_with = "single")]
     pub lean: f64,
     /// Lean rate φ̇ (rad/s).
+    #[serde(serialize_with = "single")]
     pub lean_rate: f64,
     /// Feed-forward motor torque τ (N m).
+    #[serde(serialize_with = "single")]
     pub torque: f64,
+}
+
+/// `v` written as the shortest decimal that reads back as the same `f32`.
+fn single<S: serde::Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_f32(*v as f32)
+}
+
+/// The members of a [`PolicySwitch`] that depend only on the policy and its
+/// orientation, not on where it is placed or for whom: encoded once and
+/// reused for every switch to such a policy ([`encode_switch`]), so that a
+/// re-capture costs a copy of bytes, not an encoding of a hundred kilobytes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EncodedBody(Vec<u8>);
+
+#[derive(Serialize)]
+struct Body<'a> {
+    duration: f64,
+    reference: &'a Reference,
+    feedback: &'a Feedback,
+    funnel: &'a Funnel,
+}
+
+impl EncodedBody {
+    /// Encode `duration`, `reference`, `feedback` and `funnel` (reference
+    /// positions relative to the policy's start).
+    pub fn new(
+        duration: f64,
+        reference: &Reference,
+        feedback: &Feedback,
+        funnel: &Funnel,
+    ) -> Result<EncodedBody, ProtoError> {
+        let body = Body {
+            duration,
+            reference,
+            feedback,
+            funnel,
+        };
+        check_finite(&body)?;
+        let mut bytes = serde_json::to_vec(&body).map_err(cannot_encode)?;
+        // Keep the members only: `{…}` → `…`, to splice after the header's.
+        bytes.pop();
+        bytes.remove(0);
+        Ok(EncodedBody(bytes))
+    }
+
+    /// Its size (bytes).
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    /// Whether it is empty (never, for a body built by [`EncodedBody::new`]).
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+/// The members of a [`PolicySwitch`] that change from switch to switch.
+#[derive(Debug, Clone, Serialize)]
+pub struct SwitchHeader<'a> {
+    /// The robot that is to run it.
+    pub robot: &'a RobotId,
+    /// This switch's id.
+    pub switch: SwitchId,
+    /// The task it serves.
+    pub task: &'a TaskId,
+    /// The policy's name.
+    pub policy: &'a str,
+    /// When to start.
+    pub start: SwitchStart,
+    /// Where the policy starts in the map frame (m).
+    pub origin: [f64; 2],
+}
+
+/// The payload of the [`PolicySwitch`] made of `header` and `body`: the
+/// same bytes a client decodes as one, written without re-encoding `body`.
+pub fn encode_switch(header: &SwitchHeader<'_>, body: &EncodedBody) -> Result<Vec<u8>, ProtoError> {
+    check_finite(header)?;
+    #[derive(Serialize)]
+    struct Versioned<'a> {
+        schema: u64,
+        #[serde(flatten)]
+        header: &'a SwitchHeader<'a>,
+    }
+    let head = Versioned {
+        schema: crate::SCHEMA_VERSION,
+        header,
+    };
+    let mut bytes = Vec::with_capacity(body.0.len() + 256);
+    serde_json::to_writer(&mut bytes, &head).map_err(cannot_encode)?;
+    bytes.pop();
+    bytes.push(b',');
+    bytes.extend_from_slice(&body.0);
+    bytes.push(b'}');
+    Ok(bytes)
 }
 
 /// The state feedback of a policy, the same for both axes:
@@ -160,6 +270,7 @@ pub struct ReferenceSample {
 impl Validate for PolicySwitch {
     fn validate(&self, limits: &Limits) -> Result<(), ProtoError> {
         positive("duration", self.duration)?;
+        ensure(self.origin.iter().all(|v| v.is_finite()), || "origin is not finite".into())?;
         positive("reference.period", self.reference.period)?;
         positive("feedback.period", self.feedback.period)?;
         let samples = &self.reference.samples;

@@ -1,0 +1,187 @@
+//! A task's way through its goals: one single-goal tree per goal, the order
+//! and loop count in which a patrol visits them, and, after a patrol's last
+//! goal, the tree that brings the robot to rest.
+//!
+//! Every tree of a route is built when the task is accepted, so the tree of
+//! the next goal is always ready before the last policy to the current one
+//! ends (DESIGN §5). A route is refused at once when one of its goals cannot
+//! be passed on the way to the next without stopping.
+
+use std::sync::Arc;
+
+use gracenav_proto::{ErrorCode, Loops, ProtoError};
+
+use crate::tree::Tree;
+
+/// Where along its route a task is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Leg {
+    /// The goal being approached (for the rest leg: the last goal's).
+    pub goal_index: u32,
+    /// The patrol loop, from 0.
+    pub loop_index: u32,
+    /// Coming to rest after a patrol's last goal.
+    pub resting: bool,
+}
+
+/// The trees of a task.
+#[derive(Debug, Clone)]
+pub struct Route {
+    goals: Vec<Arc<Tree>>,
+    loops: Loops,
+    rest: Option<Arc<Tree>>,
+    patrol: bool,
+}
+
+impl Route {
+    /// A point goal: one tree, reached once.
+    pub fn point(tree: Arc<Tree>) -> Route {
+        Route {
+            goals: vec![tree],
+            loops: Loops::Count(1),
+            rest: None,
+            patrol: false,
+        }
+    }
+
+    /// A patrol through the goals of `goals` in order, `loops` times, then to
+    /// rest along `rest`. Each goal node must lead to the next goal (and the
+    /// last to the first when looping, and to rest when not forever).
+    pub fn patrol(goals: Vec<Arc<Tree>>, loops: Loops, rest: Option<Arc<Tree>>) -> Result<Route, ProtoError> {
+        let route = Route {
+            goals,
+            loops,
+            rest,
+            patrol: true,
+        };
+        let mut leg = Leg::default();
+        // One pass through every hand-over the route can make (a second loop
+        // repeats the first), checking that the next tree knows the way on.
+        for _ in 0..=route.goals.len() {
+            let Some(next) = route.after(leg) else { break };
+            let from = route.tree(leg).goal;
+            if route.tree(next).cost_to_go(from).is_none() {
+                return Err(ProtoError::new(
+                    ErrorCode::Unreachable,
+                    format!("{} cannot be reached from goal {} without stopping", route.name(next), leg.goal_index),
+                ));
+            }
+            leg = next;
+        }
+        Ok(route)
+    }
+
+    fn name(&self, leg: Leg) -> String {
+        if leg.resting {
+            "a rest after the last goal".into()
+        } else {
+            format!("goal {}", leg.goal_index)
+        }
+    }
+
+    /// The tree that leads along `leg`.
+    pub fn tree(&self, leg: Leg) -> &Arc<Tree> {
+        match (&self.rest, leg.resting) {
+            (Some(rest), true) => rest,
+            _ => &self.goals[leg.goal_index as usize % self.goals.len()],
+        }
+    }
+
+    /// The leg after `leg`, or `None` when reaching `leg`'s goal ends the task.
+    pub fn after(&self, leg: Leg) -> Option<Leg> {
+        if leg.resting {
+            return None;
+        }
+        let last_goal = leg.goal_index as usize + 1 >= self.goals.len();
+        if !last_goal {
+            return Some(Leg {
+                goal_index: leg.goal_index + 1,
+                ..leg
+            });
+        }
+        let another_loop = match self.loops {
+            Loops::Forever => true,
+            Loops::Count(n) => leg.loop_index + 1 < n,
+        };
+        if another_loop {
+            return Some(Leg {
+                goal_index: 0,
+                loop_index: leg.loop_index + 1,
+                resting: false,
+            });
+        }
+        self.rest.as_ref().map(|_| Leg { resting: true, ..leg })
+    }
+
+    /// Whether reaching `leg`'s goal completes a patrol loop.
+    pub fn ends_loop(&self, leg: Leg) -> bool {
+        self.patrol && !leg.resting && leg.goal_index as usize + 1 == self.goals.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::library::tests::lab_library;
+    use crate::primitive::HOLD;
+    use crate::tree::tests::lab_tree;
+    use crate::tree::Criterion;
+
+    fn tree() -> Arc<Tree> {
+        Arc::new(lab_tree().1.clone())
+    }
+
+    fn legs(route: &Route) -> Vec<(u32, u32, bool)> {
+        let mut leg = Leg::default();
+        let mut out = vec![(0, 0, false)];
+        while let Some(next) = route.after(leg) {
+            out.push((next.goal_index, next.loop_index, next.resting));
+            leg = next;
+            if out.len() > 20 {
+                break;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_point_goal_is_one_leg() {
+        assert_eq!(legs(&Route::point(tree())), vec![(0, 0, false)]);
+    }
+
+    #[test]
+    fn a_patrol_visits_its_goals_in_order_each_loop_then_rests() {
+        let route = Route::patrol(vec![tree(), tree()], Loops::Count(2), Some(tree())).unwrap();
+        assert_eq!(
+            legs(&route),
+            vec![(0, 0, false), (1, 0, false), (0, 1, false), (1, 1, false), (1, 1, true)]
+        );
+        assert!(route.ends_loop(Leg {
+            goal_index: 1,
+            loop_index: 0,
+            resting: false
+        }));
+        assert!(!route.ends_loop(Leg::default()));
+    }
+
+    #[test]
+    fn a_patrol_forever_never_ends() {
+        let route = Route::patrol(vec![tree(), tree(), tree()], Loops::Forever, None).unwrap();
+        assert_eq!(legs(&route).len(), 21);
+    }
+
+    #[test]
+    fn a_goal_that_does_not_lead_on_is_refused() {
+        // A hold off the d grid: policies keep to their lattice coset, so
+        // nothing leads from the (2, 2) hold to it.
+        let (graph, _) = lab_tree();
+        let lib = lab_library();
+        let off_grid = (0..lib.len() as u32)
+            .find(|&id| lib.policy(id).name() == HOLD && (lib.start_state(id)[0] / 0.5).fract().abs() > 1e-6)
+            .expect("the coverage rounds place holds between grid points");
+        let elsewhere = Arc::new(Tree::build(lib, graph, off_grid, Criterion::Fastest));
+        let err = Route::patrol(vec![tree(), elsewhere], Loops::Count(1), None).unwrap_err();
+        assert_eq!(err.code, ErrorCode::Unreachable, "{}", err.message);
+        assert!(err.message.contains("goal 1"), "{}", err.message);
+    }
+}

@@ -1,0 +1,423 @@
+//! navd's task database across restarts, end to end: the real binary as a
+//! child process on a database file in a temporary directory, SIGKILLed
+//! (`Child::kill`) and started again on the same file, a Zenoh peer in the
+//! test, and a robot that stands still and publishes its pose at 100 Hz
+//! (enough for a task to be running: navd sends its first switches and
+//! waits for the robot to execute them).
+//!
+//! Ports: each test uses three loopback ports in 21000–22999 (the test's
+//! session, the first navd, the restarted navd), spread by process id; clear
+//! of tests/serve.rs (17000s) and clients/navctl's tests (18000s). Each test
+//! has its own key prefix, so tests run in parallel without hearing each
+//! other. The restarted navd listens on a fresh port so it never waits for
+//! the killed one's socket.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use gracenav_proto::{
+    decode, encode, Event, EventKind, Keys, PolicySwitch, PoseUpdate, Reply, RobotId, TaskId, TaskList,
+    TaskState, TaskStatus,
+};
+use zenoh::bytes::Encoding;
+use zenoh::Session;
+
+/// The robot every test drives, and where it stands.
+const ROBOT: &str = "bb1";
+const AT: [f64; 2] = [0.5, 1.0];
+
+/// navd as a child process, killed when dropped (also when a test panics).
+struct Navd {
+    child: Child,
+    log: tempfile::NamedTempFile,
+}
+
+impl Navd {
+    fn start(prefix: &str, listen: u16, connect: u16, db: &Path) -> Navd {
+        let log = tempfile::NamedTempFile::new().unwrap();
+        let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
+        let child = Command::new(env!("CARGO_BIN_EXE_navd"))
+            .args(["serve", "--prefix", prefix, "--map"])
+            .arg(map)
+            .arg("--db")
+            .arg(db)
+            .args(["--listen", &format!("tcp/127.0.0.1:{listen}")])
+            .args(["--connect", &format!("tcp/127.0.0.1:{connect}")])
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdout(Stdio::null())
+            .stderr(log.reopen().unwrap())
+            .spawn()
+            .expect("cannot start navd");
+        Navd { child, log }
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.log.path()).unwrap_or_default()
+    }
+
+    /// SIGKILL, as the OOM killer or a power switch would: no shutdown code runs.
+    fn kill(mut self) -> String {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+        self.log()
+    }
+}
+
+impl Drop for Navd {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The ports of test `index`: the test's session, the first navd, the
+/// restarted navd.
+fn ports(index: u16) -> (u16, u16, u16) {
+    let base = 21000 + (std::process::id() % 200) as u16 * 10 + index * 3;
+    (base, base + 1, base + 2)
+}
+
+/// The test's peer: listens on its own port (navd connects to it),
+/// multicast scouting off.
+async fn session(listen: u16) -> Session {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", r#""peer""#).unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    c.insert_json5("listen/endpoints", &format!(r#"["tcp/127.0.0.1:{listen}"]"#))
+        .unwrap();
+    zenoh::open(c).await.unwrap()
+}
+
+/// A test's world: its keys, session, database and robot.
+struct World {
+    keys: Keys,
+    session: Session,
+    db: tempfile::TempDir,
+    ports: (u16, u16, u16),
+    stop: Arc<AtomicBool>,
+}
+
+impl World {
+    async fn new(index: u16, name: &str) -> World {
+        let ports = ports(index);
+        let keys = Keys::new(&format!("test-{}-{name}", std::process::id())).unwrap();
+        let session = session(ports.0).await;
+        let stop = Arc::new(AtomicBool::new(false));
+        stand_still(session.clone(), keys.clone(), stop.clone());
+        World {
+            keys,
+            session,
+            db: tempfile::tempdir().unwrap(),
+            ports,
+            stop,
+        }
+    }
+
+    /// Start navd (the first or the restarted one) and wait until it serves.
+    async fn navd(&self, restarted: bool) -> Navd {
+        let listen = if restarted { self.ports.2 } else { self.ports.1 };
+        let db = self.db.path().join("navd.sqlite");
+        let mut navd = Navd::start(self.keys.prefix(), listen, self.ports.0, &db);
+        self.wait_ready(&mut navd).await;
+        navd
+    }
+
+    /// Poll status until navd answers: it is then loaded and serving.
+    async fn wait_ready(&self, navd: &mut Navd) {
+        let deadline = Instant::now() + Duration::from_secs(25);
+        while self.list_within(Duration::from_millis(300)).await.is_none() {
+            if let Ok(Some(status)) = navd.child.try_wait() {
+                panic!(
+                    "navd exited with {status} before serving; its log:\n{}",
+                    navd.log()
+                );
+            }
+            assert!(
+                Instant::now() < deadline,
+                "navd did not answer a status query within 25 s; its log:\n{}",
+                navd.log()
+            );
+        }
+    }
+
+    async fn query<T>(&self, key: &str, payload: String) -> Reply<T>
+    where
+        Reply<T>: gracenav_proto::Message,
+    {
+        gracenav::service::query(&self.session, key, payload.into_bytes(), Duration::from_secs(5))
+            .await
+            .expect("every reply navd sends decodes")
+            .expect("navd answers every query")
+    }
+
+    async fn list_within(&self, timeout: Duration) -> Option<Reply<TaskList>> {
+        gracenav::service::query(
+            &self.session,
+            &self.keys.task_status(),
+            br#"{"schema":1}"#.to_vec(),
+            timeout,
+        )
+        .await
+        .expect("every reply navd sends decodes")
+    }
+
+    /// Every task navd knows, oldest first.
+    async fn tasks(&self) -> Vec<TaskStatus> {
+        let reply: Reply<TaskList> = self
+            .query(&self.keys.task_status(), r#"{"schema":1}"#.into())
+            .await;
+        reply.into_result().expect("status of all tasks").tasks
+    }
+
+    async fn task(&self, task: &TaskId) -> TaskStatus {
+        let payload = format!(r#"{{"schema":1,"task":"{task}"}}"#);
+        let reply: Reply<TaskList> = self.query(&self.keys.task_status(), payload).await;
+        let mut list = reply.into_result().expect("the task is known").tasks;
+        assert_eq!(list.len(), 1);
+        list.remove(0)
+    }
+
+    /// Submit a point goal (2, 2) with `start` (JSON); navd must accept it.
+    async fn submit(&self, start: &str, navd: &Navd) -> TaskStatus {
+        let payload = format!(
+            r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":2.0,"y":2.0}},"start":{start}}}"#
+        );
+        match self.query(&self.keys.task_submit(), payload).await {
+            Reply::Ok(status) => status,
+            Reply::Error(e) => panic!("submit refused: {e}; navd log:\n{}", navd.log()),
+        }
+    }
+
+    async fn cancel(&self, task: &TaskId) -> TaskStatus {
+        let payload = format!(r#"{{"schema":1,"task":"{task}"}}"#);
+        let reply: Reply<TaskStatus> = self.query(&self.keys.task_cancel(), payload).await;
+        reply.into_result().expect("the task is known")
+    }
+
+    /// Wait until navd has seen the robot's poses.
+    async fn wait_robot_known(&self) {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#);
+        loop {
+            let r: Reply<TaskList> = self.query(&self.keys.task_status(), payload.clone()).await;
+            if let Reply::Ok(_) = r {
+                return;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "navd never saw the robot's poses: {r:?}"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Poll `task` until it is in `state`; the time it was first seen so.
+    async fn wait_state(&self, task: &TaskId, state: TaskState, within: Duration, navd: &Navd) -> Instant {
+        let deadline = Instant::now() + within;
+        loop {
+            let status = self.task(task).await;
+            if status.state == state {
+                return Instant::now();
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{task} is {:?}, not {state:?}, after {within:?}; navd log:\n{}",
+                status.state,
+                navd.log()
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+}
+
+impl Drop for World {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Publish the pose of a robot standing still at [`AT`], at 100 Hz, until
+/// `stop`.
+fn stand_still(session: Session, keys: Keys, stop: Arc<AtomicBool>) {
+    tokio::spawn(async move {
+        let key = keys.pose(&RobotId::new(ROBOT).unwrap());
+        let mut tick = tokio::time::interval(Duration::from_millis(10));
+        let mut t = 0.0;
+        while !stop.load(Ordering::Relaxed) {
+            tick.tick().await;
+            let pose = PoseUpdate {
+                time: t,
+                state: [AT[0], AT[1], 0.0, 0.0],
+                lean: [0.0, 0.0],
+                executing: None,
+            };
+            let _ = session
+                .put(&key, encode(&pose).unwrap())
+                .encoding(Encoding::APPLICATION_JSON)
+                .await;
+            t += 0.01;
+        }
+    });
+}
+
+fn posix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
+}
+
+/// Wait for an event of `task` matching `kind`.
+async fn wait_event(
+    events: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    task: &TaskId,
+    what: &str,
+    matches: impl Fn(&EventKind) -> bool,
+) -> Event {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut seen = Vec::new();
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
+            panic!("no {what} event for {task} within 10 s; saw {seen:?}");
+        };
+        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+        if event.task == *task && matches(&event.kind) {
+            return event;
+        }
+        seen.push((event.task, event.kind));
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_running_task_survives_sigkill_and_resumes_under_its_id() {
+    let started = Instant::now();
+    let world = World::new(0, "resume").await;
+    let robot = RobotId::new(ROBOT).unwrap();
+    let navd = world.navd(false).await;
+    world.wait_robot_known().await;
+    let running = world.submit(r#""now""#, &navd).await;
+    assert_eq!(running.state, TaskState::Running);
+
+    let log = navd.kill();
+    let switches = world
+        .session
+        .declare_subscriber(world.keys.switch(&robot))
+        .await
+        .unwrap();
+    let events = world
+        .session
+        .declare_subscriber(world.keys.events(&robot))
+        .await
+        .unwrap();
+    let navd = world.navd(true).await;
+
+    // Still known, and running again once the robot's poses reach the new navd.
+    world
+        .wait_state(&running.task, TaskState::Running, Duration::from_secs(10), &navd)
+        .await;
+    wait_event(&events, &running.task, "resumed", |k| {
+        matches!(k, EventKind::Resumed)
+    })
+    .await;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let switch = loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(sample)) = tokio::time::timeout(left, switches.recv_async()).await else {
+            panic!("no switch after the restart; navd log:\n{}", navd.log());
+        };
+        let switch: PolicySwitch = decode(&sample.payload().to_bytes()).unwrap();
+        if switch.task == running.task {
+            break switch;
+        }
+    };
+    assert_eq!(switch.robot, robot);
+
+    // A new task gets a new id, and replaces the resumed one.
+    let next = world.submit(r#""now""#, &navd).await;
+    assert_ne!(next.task, running.task, "task ids are not reused after a restart");
+    let tasks = world.tasks().await;
+    let states: Vec<(String, TaskState)> = tasks.iter().map(|t| (t.task.to_string(), t.state)).collect();
+    assert_eq!(
+        states,
+        [
+            (running.task.to_string(), TaskState::Cancelled),
+            (next.task.to_string(), TaskState::Running)
+        ],
+        "first navd's log:\n{log}"
+    );
+    eprintln!("resume after SIGKILL: {:?} in all", started.elapsed());
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_scheduled_task_survives_a_restart_and_starts_at_its_time() {
+    let world = World::new(1, "scheduled").await;
+    let t0 = Instant::now();
+    let navd = world.navd(false).await;
+    let ready = t0.elapsed();
+    world.wait_robot_known().await;
+
+    // Far enough ahead that navd is killed and back before the start.
+    let lead = 3.0 + 2.0 * ready.as_secs_f64();
+    let at = posix_now() + lead;
+    let scheduled = world.submit(&format!(r#"{{"at":{at}}}"#), &navd).await;
+    assert_eq!(scheduled.state, TaskState::Scheduled);
+
+    navd.kill();
+    let navd = world.navd(true).await;
+    let status = world.task(&scheduled.task).await;
+    assert!(
+        posix_now() < at,
+        "the restart took too long for this test to mean anything"
+    );
+    assert_eq!(status.state, TaskState::Scheduled, "navd log:\n{}", navd.log());
+
+    world
+        .wait_state(
+            &scheduled.task,
+            TaskState::Running,
+            Duration::from_secs_f64(lead + 5.0),
+            &navd,
+        )
+        .await;
+    let late = posix_now() - at;
+    eprintln!("scheduled {lead:.1} s ahead (navd ready in {ready:?}); running {late:+.3} s from its time");
+    assert!(late >= 0.0, "started {late:.3} s early");
+    assert!(late < 1.0, "started {late:.3} s late");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn queued_tasks_survive_a_restart_and_start_when_the_current_one_ends() {
+    let world = World::new(2, "queued").await;
+    let navd = world.navd(false).await;
+    world.wait_robot_known().await;
+    let first = world.submit(r#""now""#, &navd).await;
+    let second = world.submit(r#""after_current""#, &navd).await;
+    let third = world.submit(r#""after_current""#, &navd).await;
+    assert_eq!(
+        [first.state, second.state, third.state],
+        [TaskState::Running, TaskState::Queued, TaskState::Queued]
+    );
+
+    navd.kill();
+    let navd = world.navd(true).await;
+    world
+        .wait_state(&first.task, TaskState::Running, Duration::from_secs(10), &navd)
+        .await;
+    let states: Vec<TaskState> = world.tasks().await.iter().map(|t| t.state).collect();
+    assert_eq!(
+        states,
+        [TaskState::Running, TaskState::Queued, TaskState::Queued],
+        "the queue is restored in order behind the resumed task"
+    );
+
+    // A queued task cancelled never runs; the current one cancelled lets the
+    // next in the queue start.
+    assert_eq!(world.cancel(&third.task).await.state, TaskState::Cancelled);
+    assert_eq!(world.cancel(&first.task).await.state, TaskState::Cancelled);
+    assert_eq!(world.task(&second.task).await.state, TaskState::Running);
+    assert_eq!(world.task(&third.task).await.state, TaskState::Cancelled);
+}
