@@ -117,7 +117,8 @@ impl<P: Plan> Executor<P> {
     /// The reference to track at `now`, or `None` when balancing in place
     /// (before the first switch, or when told to).
     pub fn reference(&mut self, now: f64) -> Option<[AxisReference; 2]> {
-        self.running(now).map(|(_, elapsed, plan)| plan.reference(elapsed))
+        self.running(now)
+            .map(|(_, elapsed, plan)| plan.reference(elapsed))
     }
 
     /// The switch being executed and for how long (s).
@@ -333,7 +334,9 @@ impl<P: Plan> SimExecutor<P> {
             self.robot.step(&cl.model, self.control.torque, cl.sim_step);
             self.steps += 1;
             let t = self.time();
-            self.held = self.disturbances.apply(&mut self.robot, &self.closed_loop.model, t);
+            self.held = self
+                .disturbances
+                .apply(&mut self.robot, &self.closed_loop.model, t);
         }
     }
 
@@ -437,7 +440,10 @@ mod tests {
         assert_eq!(plan.policy(), "cruise_1");
         assert_eq!(plan.law().gains, [-1.0, 2.0, -3.0, 4.0]);
         let [x, y] = plan.reference(0.25);
-        assert!((x.pos - 0.25).abs() < 1e-12 && (x.torque - 1.0).abs() < 1e-12, "{x:?}");
+        assert!(
+            (x.pos - 0.25).abs() < 1e-12 && (x.torque - 1.0).abs() < 1e-12,
+            "{x:?}"
+        );
         assert_eq!((x.vel, y.pos), (1.0, 2.0));
         assert_eq!(plan.reference(1.0)[0].vel, 1.0, "the last sample at t_f itself");
         let [x, y] = plan.reference(1.5);
@@ -478,7 +484,10 @@ mod tests {
         let s = sim.state();
         assert!(s[2].hypot(s[3]) < 1e-3, "still moving: {s:?}");
         assert!(sim.robot.lean().iter().all(|l| l.abs() < 1e-3));
-        assert!(s[0] > 1.0 && s[1] < 1.0, "it rests where the push carried it: {s:?}");
+        assert!(
+            s[0] > 1.0 && s[1] < 1.0,
+            "it rests where the push carried it: {s:?}"
+        );
         assert_eq!(sim.reference()[0].pos, s[0], "balancing tracks the ball itself");
         assert!((sim.time() - 10.2).abs() < 1e-9);
     }

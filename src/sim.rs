@@ -311,14 +311,20 @@ mod tests {
         assert!(d.apply(&mut robot, &model, 1.0), "held from its start");
         assert!(d.apply(&mut robot, &model, 2.0));
         let s = robot.position_state(&model);
-        assert!((s[0] - 1.0).abs() < 1e-12 && (s[1] - 1.5).abs() < 1e-12, "halfway: {s:?}");
+        assert!(
+            (s[0] - 1.0).abs() < 1e-12 && (s[1] - 1.5).abs() < 1e-12,
+            "halfway: {s:?}"
+        );
         assert!((s[2] - 0.5).abs() < 1e-12 && (s[3] - 0.5).abs() < 1e-12, "{s:?}");
         assert_eq!(robot.lean(), [0.0, 0.0], "held upright");
         // A step that lands past the end still releases the robot at the end point.
         assert!(!d.apply(&mut robot, &model, 3.0004));
         let end = robot.position_state(&model);
         let expected = [1.5, 2.0, 0.0, 0.0];
-        assert!(end.iter().zip(expected).all(|(a, b)| (a - b).abs() < 1e-12), "{end:?}");
+        assert!(
+            end.iter().zip(expected).all(|(a, b)| (a - b).abs() < 1e-12),
+            "{end:?}"
+        );
         let mut moved = robot;
         moved.push(&model, [0.1, 0.0]);
         assert!(!d.apply(&mut moved, &model, 4.0), "done: it acts no more");

@@ -18,14 +18,16 @@
 //!
 //! Cargo gives an integration test the path of its own package's binaries
 //! only (`CARGO_BIN_EXE_navd`), and simbot cannot be a binary of this
-//! package: it depends on this crate, so this crate could only depend on it
-//! as a dev-dependency, which binaries do not see. So the suite asks the
-//! cargo that runs it to build `simbot` (`cargo build -p gracenav-simbot
-//! --bin simbot`, same profile, same target directory) once per run and
-//! starts the executable cargo reports. After `cargo test --workspace
-//! --all-targets` has built the library that only links; it also works for
-//! `cargo test --test scenarios` on a clean clone, and never runs a stale
-//! binary.
+//! package: it depends on this crate, so this crate can depend on it only as
+//! a dev-dependency, which binaries do not see (a `src/bin/simbot.rs` here
+//! could not call simbot's library). So the suite asks the cargo that runs
+//! it to build simbot once per run and starts the executable cargo reports:
+//! never a stale binary, on a clean clone too. The build selects what
+//! `cargo test --workspace --all-targets` selects (`--workspace --tests`,
+//! same profile and target directory), so it resolves the same features and
+//! reuses every artifact of that run: only simbot's `main.rs` is compiled
+//! and linked. Run alone (`cargo test --test scenarios`), the first run
+//! builds the rest of the workspace's tests too.
 
 mod support;
 
@@ -70,6 +72,8 @@ impl Stage {
     async fn open(name: &'static str, index: u16) -> Stage {
         // Eight blocks: room for the patrol and baseline scenarios to come.
         let (navd_port, test_port) = support::ports(19000, 8, index);
+        // Built before navd starts, so no clock runs while cargo works.
+        simbot_exe();
         let keys = Keys::new(&format!("scenario-{}-{name}", std::process::id())).unwrap();
         let session = support::session(test_port).await;
         let mut navd = Navd::start(keys.prefix(), navd_port, test_port);
@@ -128,7 +132,12 @@ impl Stage {
                 return;
             }
             if let Ok(Some(status)) = bot.child.try_wait() {
-                panic!("{}: simbot {} exited with {status}: {}", self.name, bot.id, self.stderr(bot));
+                panic!(
+                    "{}: simbot {} exited with {status}: {}",
+                    self.name,
+                    bot.id,
+                    self.stderr(bot)
+                );
             }
             assert!(
                 Instant::now() < deadline,
@@ -215,7 +224,11 @@ impl Bot {
             if let Some(status) = self.child.try_wait().unwrap() {
                 break status;
             }
-            assert!(Instant::now() < deadline, "simbot {} ignored SIGTERM for 10 s", self.id);
+            assert!(
+                Instant::now() < deadline,
+                "simbot {} ignored SIGTERM for 10 s",
+                self.id
+            );
             std::thread::sleep(Duration::from_millis(20));
         };
         let mut summary = String::new();
@@ -241,8 +254,19 @@ fn simbot_exe() -> &'static Path {
     EXE.get_or_init(|| {
         let cargo = std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into());
         let profile = if cfg!(debug_assertions) { "test" } else { "release" };
+        // `--workspace --tests` for the features of `cargo test --workspace
+        // --all-targets`; `-p gracenav-simbot` alone would resolve others
+        // and rebuild zenoh and all beneath it.
         let out = Command::new(cargo)
-            .args(["build", "-p", "gracenav-simbot", "--bin", "simbot", "--profile", profile])
+            .args([
+                "build",
+                "--workspace",
+                "--tests",
+                "--bin",
+                "simbot",
+                "--profile",
+                profile,
+            ])
             .arg("--message-format=json-render-diagnostics")
             .current_dir(env!("CARGO_MANIFEST_DIR"))
             .stderr(Stdio::inherit())
@@ -252,7 +276,9 @@ fn simbot_exe() -> &'static Path {
         String::from_utf8_lossy(&out.stdout)
             .lines()
             .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
+            // Not the unit-test harness of simbot's main.rs, also built by `--tests`.
             .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "simbot")
+            .filter(|m| m["profile"]["test"] == false)
             .find_map(|m| m["executable"].as_str().map(PathBuf::from))
             .expect("cargo built simbot but reported no executable")
     })
@@ -275,11 +301,15 @@ fn path_faults(scenario: &str, bot: &str, start: [f64; 2], goal: [f64; 2], log: 
     let s = last.state;
     let off = (s[0] - goal[0]).hypot(s[1] - goal[1]);
     if off > ARRIVAL {
-        faults.push(format!("{who}: ended {off:.3} m from {goal:?} (limit {ARRIVAL} m)"));
+        faults.push(format!(
+            "{who}: ended {off:.3} m from {goal:?} (limit {ARRIVAL} m)"
+        ));
     }
     let speed = s[2].hypot(s[3]);
     if speed > ARRIVAL {
-        faults.push(format!("{who}: still moving at {speed:.3} m/s at the end (limit {ARRIVAL} m/s)"));
+        faults.push(format!(
+            "{who}: still moving at {speed:.3} m/s at the end (limit {ARRIVAL} m/s)"
+        ));
     }
     let radius = LibraryParams::default().robot_radius;
     let worst = log
@@ -327,7 +357,10 @@ async fn point_to_point_from_four_starts_arrives_at_rest_without_touching_an_obs
             .filter(|k| matches!(k, EventKind::DomainExit { .. }))
             .count();
         if exits > 0 {
-            faults.push(format!("{}: {} left a funnel {exits} times in a nominal run", stage.name, bot.id));
+            faults.push(format!(
+                "{}: {} left a funnel {exits} times in a nominal run",
+                stage.name, bot.id
+            ));
         }
         let (id, start) = (bot.id.clone(), bot.start);
         faults.extend(path_faults(stage.name, &id, start, GOAL, &bot.stop()));

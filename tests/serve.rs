@@ -172,7 +172,11 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
     wait_robot_known(&session, &keys).await;
 
     let cases: [(&str, Vec<u8>, ErrorCode); 8] = [
-        ("malformed json", br#"{"schema":1,"robot":"#.to_vec(), ErrorCode::BadJson),
+        (
+            "malformed json",
+            br#"{"schema":1,"robot":"#.to_vec(),
+            ErrorCode::BadJson,
+        ),
         (
             "wrong schema version",
             br#"{"schema":2,"robot":"bb1","goal":{"kind":"point","x":2.0,"y":2.0}}"#.to_vec(),

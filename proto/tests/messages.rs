@@ -262,7 +262,11 @@ fn a_spliced_switch_decodes_as_the_switch_it_was_made_of() {
         origin: s.origin,
     };
     let bytes = encode_switch(&header, &body).unwrap();
-    assert!(bytes.starts_with(br#"{"schema":1,"#), "{}", String::from_utf8_lossy(&bytes));
+    assert!(
+        bytes.starts_with(br#"{"schema":1,"#),
+        "{}",
+        String::from_utf8_lossy(&bytes)
+    );
     assert_eq!(decode::<PolicySwitch>(&bytes).unwrap(), s);
     let whole: Value = serde_json::from_slice(&encode(&s).unwrap()).unwrap();
     assert_eq!(serde_json::from_slice::<Value>(&bytes).unwrap(), whole);

@@ -520,7 +520,9 @@ impl StandIn {
         loop {
             let sample = tokio::time::timeout(ROUND_TRIP_TIMEOUT, switches.recv_async())
                 .await
-                .with_context(|| format!("no start-now switch after {current:?} within {ROUND_TRIP_TIMEOUT:?}"))?
+                .with_context(|| {
+                    format!("no start-now switch after {current:?} within {ROUND_TRIP_TIMEOUT:?}")
+                })?
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             let arrived = Instant::now();
             let bytes = sample.payload().to_bytes();

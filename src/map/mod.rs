@@ -160,6 +160,15 @@ pub enum MapError {
     },
 }
 
+/// A map file as read: its YAML text and, for a ROS map, its image's bytes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MapSource {
+    /// The YAML text.
+    pub text: String,
+    /// The ROS map's image file, as bytes.
+    pub image: Option<Vec<u8>>,
+}
+
 /// Just enough of a document to tell the two formats apart.
 #[derive(Deserialize)]
 struct Probe {
@@ -175,6 +184,12 @@ impl Map {
     /// received over the network, call [`Map::from_ros`] with the bytes.
     /// File names in errors are `path` as given.
     pub fn load(path: &Path) -> Result<Map, MapError> {
+        Map::load_with_source(path).map(|(map, _)| map)
+    }
+
+    /// Like [`Map::load`], with the file as read, so that the map can be
+    /// handed on as it is (navd's map get).
+    pub fn load_with_source(path: &Path) -> Result<(Map, MapSource), MapError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| MapError::Read {
             file: file.clone(),
@@ -182,7 +197,10 @@ impl Map {
         })?;
         let probe: Probe = yaml::parse(&file, &text)?;
         match (probe.image, probe.bounds) {
-            (None, Some(_)) => Map::from_shapes_yaml(&file, &text),
+            (None, Some(_)) => {
+                let map = Map::from_shapes_yaml(&file, &text)?;
+                Ok((map, MapSource { text, image: None }))
+            }
             (Some(_), None) => {
                 let name = ros::image_name(&file, &text)?;
                 let image = path.parent().unwrap_or(Path::new("")).join(name);
@@ -191,7 +209,8 @@ impl Map {
                     image: image.display().to_string(),
                     source,
                 })?;
-                Map::from_ros(&file, &text, &bytes)
+                let map = Map::from_ros(&file, &text, &bytes)?;
+                Ok((map, MapSource { text, image: Some(bytes) }))
             }
             (image, _) => Err(MapError::Invalid {
                 file,

@@ -171,6 +171,36 @@ impl Hub {
         out
     }
 
+    /// The map was replaced: every task still to run is planned again
+    /// ([`Hub::unplanned`], then [`Hub::rebuilt`]). A running one pauses:
+    /// its robot follows the self-contained switches it has, and the task
+    /// resumes from wherever the robot is once its new route is built.
+    pub fn map_changed(&mut self, now: f64) -> Vec<Outgoing> {
+        let mut out = Vec::new();
+        for i in 0..self.tasks.len() {
+            if self.tasks[i].state().is_final() {
+                continue;
+            }
+            self.tasks[i].route = None;
+            if self.tasks[i].state() != TaskState::Running {
+                continue;
+            }
+            if let Some(leg) = self
+                .robots
+                .get_mut(self.tasks[i].robot())
+                .and_then(Robot::suspend)
+            {
+                let progress = &mut self.tasks[i].record.status.progress;
+                progress.goal_index = leg.goal_index;
+                progress.loop_index = leg.loop_index;
+            }
+            self.set_state(i, TaskState::Paused);
+            let reason = "the map was replaced: planning again".to_owned();
+            out.push(self.event(i, now, EventKind::Paused { reason }));
+        }
+        out
+    }
+
     /// Checks on a submit that need no tree: a robot that has been seen,
     /// room for one more waiting task.
     pub fn precheck(&self, submit: &TaskSubmit, now: f64) -> Result<(), ProtoError> {
@@ -458,11 +488,29 @@ impl Hub {
         if let Some(ended) = replaced {
             self.ended(ended, now);
         }
+        out.extend(self.replace_paused(i, now));
         let was = self.tasks[i].state();
         self.tasks[i].record.times.started.get_or_insert(now);
         self.set_state(i, TaskState::Running);
         tracing::info!(%task, from = ?was, "task running");
         Some(out)
+    }
+
+    /// Task `i` starts over its robot's paused task (restored after a
+    /// restart, waiting for poses), which is replaced like a running one.
+    fn replace_paused(&mut self, i: usize, now: f64) -> Vec<Outgoing> {
+        let robot = self.tasks[i].robot().clone();
+        let paused: Vec<usize> = (0..self.tasks.len())
+            .filter(|&j| j != i && self.tasks[j].robot() == &robot)
+            .filter(|&j| self.tasks[j].state() == TaskState::Paused)
+            .collect();
+        paused
+            .into_iter()
+            .map(|j| {
+                self.finish(j, TaskState::Cancelled, None, now);
+                self.event(j, now, EventKind::Cancelled)
+            })
+            .collect()
     }
 
     /// A goal reached or a loop done moves the running task's stored
@@ -599,4 +647,275 @@ fn unknown_robot(robot: &RobotId) -> ProtoError {
         ErrorCode::UnknownRobot,
         format!("no pose has been seen from robot {robot}"),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::OnceLock;
+
+    use gracenav_proto::{decode, Optimality};
+
+    use super::*;
+    use crate::palette::tests::palette;
+
+    fn planner() -> &'static Planner {
+        static PLANNER: OnceLock<Planner> = OnceLock::new();
+        PLANNER.get_or_init(|| {
+            Planner::open(
+                std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml")),
+                Arc::new(palette().clone()),
+                16,
+                0.01,
+            )
+            .unwrap()
+        })
+    }
+
+    fn robot() -> RobotId {
+        RobotId::new("bb1").unwrap()
+    }
+
+    /// The robot standing still where every test's goal is reachable from.
+    fn pose() -> PoseUpdate {
+        PoseUpdate {
+            time: 0.0,
+            state: [0.5, 1.0, 0.0, 0.0],
+            lean: [0.0, 0.0],
+            executing: None,
+        }
+    }
+
+    fn submit(start: &str) -> TaskSubmit {
+        let json = format!(
+            r#"{{"schema":1,"robot":"bb1","goal":{{"kind":"point","x":2.0,"y":2.0}},"start":{start}}}"#
+        );
+        decode(json.as_bytes()).unwrap()
+    }
+
+    fn route(submit: &TaskSubmit) -> Arc<Route> {
+        Arc::new(planner().route(&submit.goal, Optimality::Fastest).unwrap())
+    }
+
+    fn open(store: Store, config: &ServiceConfig) -> (Hub, Vec<Outgoing>) {
+        Hub::open(store, config, 100.0).unwrap()
+    }
+
+    /// A hub on `store` that has seen the robot.
+    fn hub_with_robot(store: Store, config: &ServiceConfig) -> Hub {
+        let (mut hub, _) = open(store, config);
+        hub.on_pose(robot(), pose(), planner(), 100.0);
+        hub
+    }
+
+    fn accept(hub: &mut Hub, start: &str, now: f64) -> (TaskStatus, Vec<Outgoing>) {
+        let s = submit(start);
+        hub.submit(&s, route(&s), planner(), now).unwrap()
+    }
+
+    fn states(hub: &Hub) -> Vec<(String, TaskState)> {
+        let list = hub.status(&TaskStatusRequest::default(), planner()).unwrap();
+        list.tasks
+            .into_iter()
+            .map(|t| (t.task.to_string(), t.state))
+            .collect()
+    }
+
+    fn kinds(out: &[Outgoing]) -> Vec<(String, EventKind)> {
+        out.iter()
+            .filter_map(|m| match m {
+                Outgoing::Event(e) => Some((e.task.to_string(), e.kind.clone())),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn s(task: &str, state: TaskState) -> (String, TaskState) {
+        (task.to_owned(), state)
+    }
+
+    #[test]
+    fn queued_tasks_wait_their_turn_and_a_scheduled_one_takes_over_at_its_time() {
+        use TaskState::*;
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &ServiceConfig::default());
+        let (first, _) = accept(&mut hub, r#""now""#, 100.0);
+        let (second, out) = accept(&mut hub, r#""after_current""#, 100.0);
+        assert_eq!(
+            kinds(&out),
+            [("t2".into(), EventKind::Accepted { state: Queued })]
+        );
+        accept(&mut hub, r#"{"at":110.0}"#, 100.0);
+        accept(&mut hub, r#""after_current""#, 100.0);
+        assert_eq!(
+            states(&hub),
+            [
+                s("t1", Running),
+                s("t2", Queued),
+                s("t3", Scheduled),
+                s("t4", Queued)
+            ]
+        );
+        assert_eq!(hub.next_start(100.0), Some(110.0));
+
+        let (status, out) = hub
+            .cancel(&TaskCancel { task: first.task }, planner(), 101.0)
+            .unwrap();
+        assert_eq!(status.state, Cancelled);
+        let events = kinds(&out);
+        assert!(
+            events.contains(&("t1".into(), EventKind::Cancelled)),
+            "{events:?}"
+        );
+        assert!(events.contains(&("t2".into(), EventKind::Started)), "{events:?}");
+        assert!(
+            !events
+                .iter()
+                .any(|(_, k)| matches!(k, EventKind::Accepted { .. })),
+            "{events:?}"
+        );
+        assert_eq!(
+            states(&hub),
+            [
+                s("t1", Cancelled),
+                s("t2", Running),
+                s("t3", Scheduled),
+                s("t4", Queued)
+            ]
+        );
+
+        assert!(hub.start_due(planner(), 109.9).is_empty(), "not yet");
+        hub.start_due(planner(), 110.0);
+        assert_eq!(
+            states(&hub),
+            [
+                s("t1", Cancelled),
+                s("t2", Cancelled),
+                s("t3", Running),
+                s("t4", Queued)
+            ]
+        );
+        assert_eq!(hub.next_start(110.0), None);
+        hub.cancel(&TaskCancel { task: second.task }, planner(), 111.0)
+            .unwrap();
+        assert_eq!(
+            states(&hub)[1],
+            s("t2", Cancelled),
+            "an ended task keeps its final state"
+        );
+    }
+
+    #[test]
+    fn a_restart_pauses_running_tasks_until_route_and_poses_are_back() {
+        use TaskState::*;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("navd.sqlite");
+        let config = ServiceConfig::default();
+        {
+            let mut hub = hub_with_robot(Store::open(&path).unwrap(), &config);
+            accept(&mut hub, r#""now""#, 100.0);
+            accept(&mut hub, r#""after_current""#, 100.0);
+        }
+        let (mut hub, out) = open(Store::open(&path).unwrap(), &config);
+        assert!(
+            matches!(kinds(&out)[..], [(ref t, EventKind::Paused { .. })] if t == "t1"),
+            "{out:?}"
+        );
+        assert_eq!(states(&hub), [s("t1", Paused), s("t2", Queued)]);
+        let unplanned = hub.unplanned();
+        assert_eq!(unplanned.len(), 2);
+
+        // The route alone is not enough: the robot has not been heard from.
+        let (task, submit) = unplanned[0].clone();
+        assert!(hub
+            .rebuilt(&task, Ok((*route(&submit)).clone()), planner(), 101.0)
+            .is_empty());
+        assert_eq!(states(&hub)[0], s("t1", Paused));
+        let out = hub.on_pose(robot(), pose(), planner(), 102.0);
+        let events = kinds(&out);
+        assert_eq!(events[0], ("t1".into(), EventKind::Resumed), "{events:?}");
+        assert_eq!(states(&hub), [s("t1", Running), s("t2", Queued)]);
+
+        let (next, _) = accept(&mut hub, r#""now""#, 103.0);
+        assert_eq!(next.task.as_str(), "t3", "ids go on from the stored ones");
+    }
+
+    #[test]
+    fn a_task_started_now_replaces_a_paused_one_and_a_failed_rebuild_fails_the_task() {
+        use TaskState::*;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("navd.sqlite");
+        let config = ServiceConfig::default();
+        {
+            let mut hub = hub_with_robot(Store::open(&path).unwrap(), &config);
+            accept(&mut hub, r#""now""#, 100.0);
+            accept(&mut hub, r#""after_current""#, 100.0);
+        }
+        let (mut hub, _) = open(Store::open(&path).unwrap(), &config);
+        // Poses are back before the paused task's route.
+        hub.on_pose(robot(), pose(), planner(), 101.0);
+        let (_, out) = accept(&mut hub, r#""now""#, 102.0);
+        assert!(
+            kinds(&out).contains(&("t1".into(), EventKind::Cancelled)),
+            "{out:?}"
+        );
+        assert_eq!(
+            states(&hub),
+            [s("t1", Cancelled), s("t2", Queued), s("t3", Running)]
+        );
+
+        let lost = ProtoError::new(ErrorCode::InObstacle, "the map changed");
+        let out = hub.rebuilt(&TaskId::new("t2").unwrap(), Err(lost), planner(), 103.0);
+        assert!(
+            matches!(&kinds(&out)[..], [(t, EventKind::Failed { code: ErrorCode::InObstacle, .. })] if t == "t2"),
+            "{out:?}"
+        );
+        let t2 = hub.status(
+            &TaskStatusRequest {
+                task: Some(TaskId::new("t2").unwrap()),
+                robot: None,
+            },
+            planner(),
+        );
+        assert_eq!(
+            t2.unwrap().tasks[0].error.as_ref().unwrap().code,
+            ErrorCode::InObstacle
+        );
+
+        // And all of it is in the store.
+        drop(hub);
+        let (hub, _) = open(Store::open(&path).unwrap(), &config);
+        assert_eq!(
+            states(&hub),
+            [s("t1", Cancelled), s("t2", Failed), s("t3", Paused)]
+        );
+    }
+
+    #[test]
+    fn waiting_tasks_are_bounded_and_status_knows_a_restored_robot() {
+        let config = ServiceConfig {
+            max_waiting_tasks: 1,
+            ..Default::default()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("navd.sqlite");
+        {
+            let mut hub = hub_with_robot(Store::open(&path).unwrap(), &config);
+            accept(&mut hub, r#"{"at":200.0}"#, 100.0);
+            let s = submit(r#"{"at":300.0}"#);
+            let e = hub.submit(&s, route(&s), planner(), 100.0).unwrap_err();
+            assert_eq!(e.code, ErrorCode::Busy, "{e}");
+            accept(&mut hub, r#""now""#, 100.0);
+        }
+        let (hub, _) = open(Store::open(&path).unwrap(), &config);
+        let by_robot = TaskStatusRequest {
+            task: None,
+            robot: Some(robot()),
+        };
+        assert_eq!(hub.status(&by_robot, planner()).unwrap().tasks.len(), 2);
+        let e = hub.precheck(&submit(r#""now""#), 100.0).unwrap_err();
+        assert_eq!(
+            e.code,
+            ErrorCode::UnknownRobot,
+            "a submit still needs the robot's pose"
+        );
+    }
 }

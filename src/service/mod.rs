@@ -34,8 +34,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use gracenav_proto::{
-    decode_with, encode, ErrorCode, Keys, Message, PoseUpdate, ProtoError, Reply, RobotTopic, TaskCancel,
-    TaskId, TaskStatusRequest, TaskSubmit,
+    decode_with, encode, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, PoseUpdate, ProtoError,
+    Reply, RobotTopic, TaskCancel, TaskId, TaskStatusRequest, TaskSubmit,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -53,7 +53,6 @@ use route::Route;
 use state::Planner;
 use store::Store;
 
-
 /// Inputs waiting for the loop. Bounded: when the loop falls behind, poses
 /// are dropped in the callback (a newer one follows within 10 ms) rather
 /// than blocking zenoh's threads.
@@ -65,22 +64,32 @@ enum Kind {
     Submit,
     Cancel,
     Status,
+    MapGet,
+    MapPut,
 }
 
 /// What the loop handles.
 enum Input {
     Pose(Sample),
+    /// A map put whose planner was built (or refused) on the blocking pool.
+    MapBuilt {
+        query: Query,
+        planner: Result<Planner, ProtoError>,
+    },
     Query(Kind, Query),
     /// A submit whose trees were built (or failed) on the blocking pool.
     Planned {
         query: Query,
         submit: TaskSubmit,
         route: Result<Route, ProtoError>,
+        /// What it was planned on: node ids mean nothing on another.
+        on: Arc<Planner>,
     },
     /// A task restored from the store, its route rebuilt from its submit.
     Rebuilt {
         task: TaskId,
         route: Result<Route, ProtoError>,
+        on: Arc<Planner>,
     },
     /// The next scheduled start is due.
     Tick,
@@ -138,6 +147,8 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         (Kind::Submit, keys.task_submit()),
         (Kind::Cancel, keys.task_cancel()),
         (Kind::Status, keys.task_status()),
+        (Kind::MapGet, keys.map_get()),
+        (Kind::MapPut, keys.map_put()),
     ] {
         let tx = tx.clone();
         let counters = counters.clone();
@@ -257,13 +268,27 @@ impl Service {
                 };
                 reply(&query, result).await;
             }
+            Input::Query(Kind::MapGet, query) => {
+                let result = self.decode::<MapGet>(&query).map(|_| self.planner.map_data());
+                reply(&query, result).await;
+            }
+            Input::Query(Kind::MapPut, query) => self.map_put(query).await,
+            Input::MapBuilt { query, planner } => match planner {
+                Ok(planner) => self.swap(query, planner).await,
+                Err(e) => {
+                    tracing::info!(code = %e.code, message = e.message, "map put refused");
+                    reply::<MapVersion>(&query, Err(e)).await;
+                }
+            },
             Input::Query(Kind::Status, query) => {
                 let result = self
                     .decode::<TaskStatusRequest>(&query)
                     .and_then(|r| self.hub.status(&r, &self.planner));
                 reply(&query, result).await;
             }
-            Input::Rebuilt { task, route } => {
+            // Planned before a map put: the rebuild after the swap brings it.
+            Input::Rebuilt { on, .. } if !Arc::ptr_eq(&on, &self.planner) => {}
+            Input::Rebuilt { task, route, .. } => {
                 let out = self.hub.rebuilt(&task, route, &self.planner, now());
                 self.publish(out).await;
             }
@@ -271,7 +296,12 @@ impl Service {
                 let out = self.hub.start_due(&self.planner, now());
                 self.publish(out).await;
             }
-            Input::Planned { query, submit, route } => {
+            Input::Planned {
+                query, submit, on, ..
+            } if !Arc::ptr_eq(&on, &self.planner) => self.plan(query, submit),
+            Input::Planned {
+                query, submit, route, ..
+            } => {
                 let result =
                     route.and_then(|route| self.hub.submit(&submit, Arc::new(route), &self.planner, now()));
                 let result = match result {
@@ -302,8 +332,9 @@ impl Service {
         tokio::task::spawn_blocking(move || {
             for (task, submit) in unplanned {
                 let route = planner.route(&submit.goal, submit.optimality);
+                let on = planner.clone();
                 // The loop is gone only when navd is shutting down.
-                if tx.blocking_send(Input::Rebuilt { task, route }).is_err() {
+                if tx.blocking_send(Input::Rebuilt { task, route, on }).is_err() {
                     break;
                 }
             }
@@ -323,7 +354,13 @@ impl Service {
                 return reply::<gracenav_proto::TaskStatus>(&query, Err(e)).await;
             }
         };
-        let planner = self.planner.clone();
+        self.plan(query, submit);
+    }
+
+    /// Build a submit's route on the blocking pool; it comes back as
+    /// [`Input::Planned`].
+    fn plan(&self, query: Query, submit: TaskSubmit) {
+        let (planner, on) = (self.planner.clone(), self.planner.clone());
         let tx = self.tx.clone();
         let (goal, optimality) = (submit.goal.clone(), submit.optimality);
         tokio::spawn(async move {
@@ -336,8 +373,58 @@ impl Service {
                     ))
                 });
             // The loop is gone only when navd is shutting down: no reply then.
-            let _ = tx.send(Input::Planned { query, submit, route }).await;
+            let _ = tx
+                .send(Input::Planned {
+                    query,
+                    submit,
+                    route,
+                    on,
+                })
+                .await;
         });
+    }
+
+    /// Decode a map put here; build its library and graph on the blocking
+    /// pool and come back as [`Input::MapBuilt`].
+    async fn map_put(&mut self, query: Query) {
+        let file = match self.decode::<MapFile>(&query) {
+            Ok(file) => file,
+            Err(e) => return reply::<MapVersion>(&query, Err(e)).await,
+        };
+        let planner = self.planner.clone();
+        let tx = self.tx.clone();
+        tokio::spawn(async move {
+            let built = tokio::task::spawn_blocking(move || planner.with_map(file))
+                .await
+                .unwrap_or_else(|e| {
+                    Err(ProtoError::new(
+                        ErrorCode::Internal,
+                        format!("building the library failed: {e}"),
+                    ))
+                });
+            let _ = tx
+                .send(Input::MapBuilt {
+                    query,
+                    planner: built,
+                })
+                .await;
+        });
+    }
+
+    /// Plan on `planner` from now on. Every task still to run is planned
+    /// again on it: robots follow their self-contained switches meanwhile,
+    /// then are re-captured from wherever they are, or balance.
+    async fn swap(&mut self, query: Query, planner: Planner) {
+        let version = MapVersion {
+            name: planner.file.name.clone(),
+            version: planner.map.version().to_owned(),
+        };
+        tracing::info!(map = %version.name, version = version.version, policies = planner.library.len(), "map replaced");
+        self.planner = Arc::new(planner);
+        let out = self.hub.map_changed(now());
+        self.publish(out).await;
+        self.rebuild_restored();
+        reply(&query, Ok(version)).await;
     }
 
     async fn pose(&mut self, sample: &Sample) {

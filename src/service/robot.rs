@@ -6,9 +6,7 @@
 use std::sync::Arc;
 
 use gracenav_proto as proto;
-use proto::{
-    Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, TaskState,
-};
+use proto::{Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, TaskState};
 
 use crate::library::Library;
 use crate::supervisor::{Decision, Observation, Supervisor, SwitchReason};
@@ -117,6 +115,15 @@ impl Robot {
         (out, replaced)
     }
 
+    /// Let go of the running task without ending it (its routes are about
+    /// to be rebuilt): the executor keeps the switches it has. The leg it
+    /// had come to, if a task was running.
+    pub fn suspend(&mut self) -> Option<Leg> {
+        let run = self.running.take()?;
+        self.next_switch = run.supervisor.next_switch_id();
+        Some(run.leg)
+    }
+
     /// Stop the running task if it is `task`; `None` if it is not running.
     pub fn cancel(&mut self, task: &TaskId, now: f64) -> Option<(Vec<Outgoing>, Ended)> {
         if self.running_task() != Some(task) {
@@ -171,12 +178,15 @@ impl Robot {
         };
         // The switch of this task the robot reports running: the one a
         // domain exit leaves.
-        let ours = pose.executing.map(|e| e.switch).filter(|s| s.0 >= run.first_switch);
+        let ours = pose
+            .executing
+            .map(|e| e.switch)
+            .filter(|s| s.0 >= run.first_switch);
         let next = run.route.after(run.leg);
         let tree = run.route.tree(run.leg).clone();
-        let decisions = run
-            .supervisor
-            .observe_toward(library, &tree, next.map(|l| &**run.route.tree(l)), &obs);
+        let decisions =
+            run.supervisor
+                .observe_toward(library, &tree, next.map(|l| &**run.route.tree(l)), &obs);
         let mut reached = false;
         let mut events = Vec::new();
         for d in decisions {
@@ -188,7 +198,10 @@ impl Robot {
                     reason,
                 } => {
                     let id = SwitchId(id);
-                    match planner.switches.encode(library, &self.id, &run.task, id, policy, when) {
+                    match planner
+                        .switches
+                        .encode(library, &self.id, &run.task, id, policy, when)
+                    {
                         Ok(payload) => out.push(Outgoing::Switch {
                             robot: self.id.clone(),
                             id,
@@ -196,7 +209,9 @@ impl Robot {
                         }),
                         // Only a library with non-finite numbers can fail here,
                         // and load would have refused it; never the network.
-                        Err(e) => tracing::error!(robot = %self.id, code = %e.code, message = e.message, "switch not sent"),
+                        Err(e) => {
+                            tracing::error!(robot = %self.id, code = %e.code, message = e.message, "switch not sent")
+                        }
                     }
                     let (policies_to_go, time_to_go) = to_go(library, run.route.tree(run.leg), policy);
                     let name = library.policy(policy).name().to_owned();
@@ -302,7 +317,6 @@ fn to_go(library: &Library, tree: &Tree, node: u32) -> (u32, f64) {
 mod tests {
     use super::*;
     use crate::executor::{SimExecutor, SwitchPlan};
-    use crate::map::Map;
     use crate::palette::tests::palette;
     use crate::service::state::Planner;
     use crate::sim::Ballbot;
@@ -318,8 +332,8 @@ mod tests {
     ];
 
     fn patrol_planner() -> Planner {
-        let map = Map::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml")));
-        Planner::new(map.unwrap(), Arc::new(palette().clone()), 16, 0.01).unwrap()
+        let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml"));
+        Planner::open(map, Arc::new(palette().clone()), 16, 0.01).unwrap()
     }
 
     fn patrol(loops: u32) -> proto::Goal {
@@ -340,7 +354,12 @@ mod tests {
     /// Run `robot` on the nonlinear model from `start` at rest, poses at
     /// 100 Hz, until its task ends or `limit` seconds pass; every event and
     /// the position state when it was published.
-    fn closed_loop(planner: &Planner, goal: &proto::Goal, start: [f64; 2], limit: f64) -> Vec<(EventKind, [f64; 4])> {
+    fn closed_loop(
+        planner: &Planner,
+        goal: &proto::Goal,
+        start: [f64; 2],
+        limit: f64,
+    ) -> Vec<(EventKind, [f64; 4])> {
         let route = Arc::new(planner.route(goal, Optimality::Fastest).unwrap());
         let model = palette().params.model;
         let mut sim: SimExecutor<SwitchPlan> = SimExecutor::new(
@@ -381,7 +400,10 @@ mod tests {
         let reached: Vec<(u32, u32)> = events
             .iter()
             .filter_map(|(k, _)| match k {
-                EventKind::GoalReached { goal_index, loop_index } => Some((*goal_index, *loop_index)),
+                EventKind::GoalReached {
+                    goal_index,
+                    loop_index,
+                } => Some((*goal_index, *loop_index)),
                 _ => None,
             })
             .collect();
@@ -391,14 +413,20 @@ mod tests {
             if let EventKind::GoalReached { goal_index, .. } = kind {
                 let g = PATROL[*goal_index as usize];
                 let (dp, dv) = ((s[0] - g[0]).hypot(s[1] - g[1]), (s[2] - g[2]).hypot(s[3] - g[3]));
-                assert!(dp < 0.1 && dv < 0.1, "goal {goal_index} passed {dp:.3} m, {dv:.3} m/s off");
+                assert!(
+                    dp < 0.1 && dv < 0.1,
+                    "goal {goal_index} passed {dp:.3} m, {dv:.3} m/s off"
+                );
             }
             assert!(
                 !matches!(kind, EventKind::DomainExit { .. } | EventKind::Balancing { .. }),
                 "{kind:?} at {s:?}"
             );
         }
-        let loops_done = events.iter().filter(|(k, _)| matches!(k, EventKind::LoopDone { .. })).count();
+        let loops_done = events
+            .iter()
+            .filter(|(k, _)| matches!(k, EventKind::LoopDone { .. }))
+            .count();
         assert_eq!(loops_done, 2);
         let (last, s) = events.last().unwrap();
         assert_eq!(*last, EventKind::Done);
@@ -413,13 +441,27 @@ mod tests {
         // the other, although each can be reached on its own.
         let goal = proto::Goal::Patrol {
             goals: vec![
-                MovingGoal { x: 2.25, y: 0.75, vx: 0.5, vy: 0.0 },
-                MovingGoal { x: 1.0, y: 2.5, vx: -0.5, vy: 0.0 },
+                MovingGoal {
+                    x: 2.25,
+                    y: 0.75,
+                    vx: 0.5,
+                    vy: 0.0,
+                },
+                MovingGoal {
+                    x: 1.0,
+                    y: 2.5,
+                    vx: -0.5,
+                    vy: 0.0,
+                },
             ],
             loops: Loops::Count(1),
         };
         let err = planner.route(&goal, Optimality::Fastest).unwrap_err();
         assert_eq!(err.code, proto::ErrorCode::Unreachable, "{err:?}");
-        assert!(err.message.contains("goal 1 cannot be reached from goal 0"), "{}", err.message);
+        assert!(
+            err.message.contains("goal 1 cannot be reached from goal 0"),
+            "{}",
+            err.message
+        );
     }
 }

@@ -63,7 +63,11 @@ impl Route {
             if route.tree(next).cost_to_go(from).is_none() {
                 return Err(ProtoError::new(
                     ErrorCode::Unreachable,
-                    format!("{} cannot be reached from goal {} without stopping", route.name(next), leg.goal_index),
+                    format!(
+                        "{} cannot be reached from goal {} without stopping",
+                        route.name(next),
+                        leg.goal_index
+                    ),
                 ));
             }
             leg = next;
@@ -154,7 +158,13 @@ mod tests {
         let route = Route::patrol(vec![tree(), tree()], Loops::Count(2), Some(tree())).unwrap();
         assert_eq!(
             legs(&route),
-            vec![(0, 0, false), (1, 0, false), (0, 1, false), (1, 1, false), (1, 1, true)]
+            vec![
+                (0, 0, false),
+                (1, 0, false),
+                (0, 1, false),
+                (1, 1, false),
+                (1, 1, true)
+            ]
         );
         assert!(route.ends_loop(Leg {
             goal_index: 1,

@@ -4,14 +4,17 @@
 //! `tokio::task::spawn_blocking` so the reactor keeps moving messages.
 
 use std::collections::VecDeque;
+use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
-use gracenav_proto::{self as proto, ErrorCode, Optimality, ProtoError};
+use gracenav_proto::{
+    self as proto, Base64Bytes, ErrorCode, MapData, MapFile, MapFormat, MapName, Optimality, ProtoError,
+};
 
 use crate::graph::Graph;
 use crate::library::{Library, LibraryParams};
-use crate::map::Map;
+use crate::map::{Map, MapSource};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
 use crate::sim::PositionState;
@@ -32,6 +35,8 @@ type TreeKey = (bool, [u64; 4], Criterion);
 pub struct Planner {
     /// The map tasks are planned on.
     pub map: Map,
+    /// The file it was read from, as map get returns it.
+    pub file: MapFile,
     /// The policies placed on it.
     pub library: Arc<Library>,
     /// Their gracefully prepares graph.
@@ -51,29 +56,87 @@ impl Planner {
             .map_err(|e| anyhow::anyhow!(e))
             .with_context(|| format!("palette {}", path.display()))?;
         tracing::info!(palette = %path.display(), ?origin, policies = palette.policies.len(), "palette ready");
-        let map = Map::load(&config.map).with_context(|| format!("map {}", config.map.display()))?;
-        let planner = Planner::new(map, Arc::new(palette), config.max_trees, config.reference_period)?;
-        tracing::info!(map = planner.map.name(), policies = planner.library.len(), "library ready");
+        let planner = Planner::open(
+            &config.map,
+            Arc::new(palette),
+            config.max_trees,
+            config.reference_period,
+        )?;
+        tracing::info!(
+            map = planner.map.name(),
+            policies = planner.library.len(),
+            "library ready"
+        );
         Ok(planner)
     }
 
-    /// Place `palette` on `map`, build the graph and encode the switch
-    /// bodies with reference samples `reference_period` apart; trees are
-    /// cached up to `max_trees` (at least one).
-    pub fn new(map: Map, palette: Arc<Palette>, max_trees: usize, reference_period: f64) -> anyhow::Result<Planner> {
+    /// [`Planner::new`] on the map file at `path`.
+    pub fn open(
+        path: &Path,
+        palette: Arc<Palette>,
+        max_trees: usize,
+        reference_period: f64,
+    ) -> anyhow::Result<Planner> {
+        let (map, source) = Map::load_with_source(path).with_context(|| format!("map {}", path.display()))?;
+        let file = map_file(&map, source);
+        Planner::new(map, file, palette, max_trees, reference_period)
+            .map_err(|e| anyhow::anyhow!("map {}: {}", path.display(), e.message))
+    }
+
+    /// A planner for a map that arrived over the network (map put), with this
+    /// planner's palette and settings. Blocking. A map that cannot be parsed
+    /// or that no policy fits is a `bad_request` naming why.
+    pub fn with_map(&self, file: MapFile) -> Result<Planner, ProtoError> {
+        // The protocol's validation already paired formats and images.
+        let parsed = match (file.format, &file.image) {
+            (MapFormat::Ros, Some(image)) => Map::from_ros(file.name.as_str(), &file.text, &image.0),
+            (MapFormat::Ros, None) => return Err(bad_map("a ros map needs its image")),
+            (MapFormat::Shapes, _) => Map::from_shapes_yaml(file.name.as_str(), &file.text),
+        };
+        let map = parsed.map_err(|e| bad_map(&e.to_string()))?;
+        Planner::new(
+            map,
+            file,
+            self.library.palette.clone(),
+            self.max_trees,
+            self.switches.period(),
+        )
+    }
+
+    /// Place `palette` on `map` (which came from `file`), build the graph
+    /// and encode the switch bodies with reference samples
+    /// `reference_period` apart; trees are cached up to `max_trees` (at
+    /// least one).
+    pub fn new(
+        map: Map,
+        file: MapFile,
+        palette: Arc<Palette>,
+        max_trees: usize,
+        reference_period: f64,
+    ) -> Result<Planner, ProtoError> {
         let library = Library::instantiate(palette, &map, &LibraryParams::default());
-        anyhow::ensure!(!library.is_empty(), "no policy fits on map {}", map.name());
+        if library.is_empty() {
+            return Err(bad_map(&format!("no policy fits on map {}", map.name())));
+        }
         let graph = Graph::build(&library);
-        let switches = SwitchEncoder::new(&library, reference_period)
-            .map_err(|e| anyhow::anyhow!("cannot encode the policy switches: {}", e.message))?;
+        let switches = SwitchEncoder::new(&library, reference_period)?;
         Ok(Planner {
             map,
+            file,
             library: Arc::new(library),
             graph,
             switches,
             trees: Mutex::new(VecDeque::new()),
             max_trees: max_trees.max(1),
         })
+    }
+
+    /// The map as map get returns it.
+    pub fn map_data(&self) -> MapData {
+        MapData {
+            version: self.map.version().to_owned(),
+            map: self.file.clone(),
+        }
     }
 
     /// Every tree of a task's goal (blocking): one for a point goal; for a
@@ -136,13 +199,18 @@ impl Planner {
     /// The tree to `goal`, from the cache or built (blocking). Goal errors
     /// carry the protocol's codes.
     fn tree(&self, goal: &Goal, criterion: Criterion) -> Result<Arc<Tree>, ProtoError> {
-        let key = (matches!(goal, Goal::Moving(_)), goal.state().map(f64::to_bits), criterion);
+        let key = (
+            matches!(goal, Goal::Moving(_)),
+            goal.state().map(f64::to_bits),
+            criterion,
+        );
         if let Some(tree) = self.cached(&key) {
             return Ok(tree);
         }
         // Built outside the lock: two submits of one new goal may both build
         // it, which costs a little time but never blocks the other goals.
-        let tree = Tree::for_goal(&self.library, &self.graph, &self.map, goal, criterion).map_err(goal_error)?;
+        let tree =
+            Tree::for_goal(&self.library, &self.graph, &self.map, goal, criterion).map_err(goal_error)?;
         let tree = Arc::new(tree);
         let mut trees = self.trees.lock().unwrap_or_else(|p| p.into_inner());
         trees.retain(|(k, _)| *k != key);
@@ -180,6 +248,24 @@ impl Planner {
             ))
         }
     }
+}
+
+/// The file of a map loaded from disk, as it travels.
+fn map_file(map: &Map, source: MapSource) -> MapFile {
+    MapFile {
+        name: MapName::new(map.name()).unwrap_or_else(|_| MapName::new("map").expect("a valid name")),
+        format: if source.image.is_some() {
+            MapFormat::Ros
+        } else {
+            MapFormat::Shapes
+        },
+        text: source.text,
+        image: source.image.map(Base64Bytes),
+    }
+}
+
+fn bad_map(why: &str) -> ProtoError {
+    ProtoError::new(ErrorCode::BadRequest, format!("map refused: {why}"))
 }
 
 /// A core goal error as the protocol's error.

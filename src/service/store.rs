@@ -63,12 +63,13 @@ const LOCK_WAIT: Duration = Duration::from_secs(2);
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     /// The file cannot be opened or is not a SQLite database.
-    #[error("cannot open the task database {path}: {source}")]
+    #[error("cannot open the task database {path}: {error}")]
     Open {
         /// The database file.
         path: String,
-        /// What SQLite said.
-        source: rusqlite::Error,
+        /// What SQLite said (in the message, not as a source: SQLite's own
+        /// chain only repeats it).
+        error: rusqlite::Error,
     },
     /// Another process (another navd) holds the file.
     #[error("the task database {path} is in use by another process (another navd?)")]
@@ -109,12 +110,12 @@ pub enum StoreError {
         found: i64,
     },
     /// A read or write failed.
-    #[error("task database {path}: {source}")]
+    #[error("task database {path}: {error}")]
     Sql {
         /// The database file.
         path: String,
         /// What SQLite said.
-        source: rusqlite::Error,
+        error: rusqlite::Error,
     },
     /// A row that does not decode (edited by hand, or a bug).
     #[error("task database {path}: task {task}: {why}")]
@@ -177,9 +178,9 @@ impl Store {
     /// Open (or create) the database at `path`, check it and take its lock.
     pub fn open(path: &Path) -> Result<Store, StoreError> {
         let name = path.display().to_string();
-        let conn = Connection::open(path).map_err(|source| StoreError::Open {
+        let conn = Connection::open(path).map_err(|error| StoreError::Open {
             path: name.clone(),
-            source,
+            error,
         })?;
         Store::setup(conn, name, true)
     }
@@ -188,9 +189,9 @@ impl Store {
     /// process. navd uses it when no database file is configured.
     pub fn in_memory() -> Result<Store, StoreError> {
         let name = ":memory:".to_owned();
-        let conn = Connection::open_in_memory().map_err(|source| StoreError::Open {
+        let conn = Connection::open_in_memory().map_err(|error| StoreError::Open {
             path: name.clone(),
-            source,
+            error,
         })?;
         Store::setup(conn, name, false)
     }
@@ -201,7 +202,7 @@ impl Store {
     }
 
     fn setup(conn: Connection, path: String, file: bool) -> Result<Store, StoreError> {
-        let opened = |source| open_error(&path, source);
+        let opened = |error| open_error(&path, error);
         conn.busy_timeout(LOCK_WAIT).map_err(opened)?;
         if file {
             // Before WAL is entered, so no shared-memory index is created
@@ -339,10 +340,10 @@ impl Store {
         self.conn.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    fn sql(&self, source: rusqlite::Error) -> StoreError {
+    fn sql(&self, error: rusqlite::Error) -> StoreError {
         StoreError::Sql {
             path: self.path.clone(),
-            source,
+            error,
         }
     }
 
@@ -357,17 +358,17 @@ impl Store {
 
 /// The error for a failure while opening: busy means another process holds
 /// the lock, corrupt is reported as such.
-fn open_error(path: &str, source: rusqlite::Error) -> StoreError {
+fn open_error(path: &str, error: rusqlite::Error) -> StoreError {
     let path = path.to_owned();
-    match source.sqlite_error_code() {
+    match error.sqlite_error_code() {
         Some(rusqlite::ErrorCode::DatabaseBusy | rusqlite::ErrorCode::DatabaseLocked) => {
             StoreError::Locked { path }
         }
         Some(rusqlite::ErrorCode::DatabaseCorrupt) => StoreError::Corrupt {
             path,
-            report: source.to_string(),
+            report: error.to_string(),
         },
-        _ => StoreError::Open { path, source },
+        _ => StoreError::Open { path, error },
     }
 }
 

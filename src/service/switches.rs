@@ -83,7 +83,11 @@ impl SwitchEncoder {
 }
 
 fn slot(palette: u16, orientation: Orientation) -> usize {
-    palette as usize * Orientation::ALL.len() + Orientation::ALL.iter().position(|&o| o == orientation).unwrap_or(0)
+    palette as usize * Orientation::ALL.len()
+        + Orientation::ALL
+            .iter()
+            .position(|&o| o == orientation)
+            .unwrap_or(0)
 }
 
 /// Node `node`'s body: its reference sampled every `period` over
@@ -111,7 +115,11 @@ fn body(library: &Library, node: u32, period: f64) -> Result<EncodedBody, ProtoE
                 lean_rate: r[i].lean_rate,
                 torque: r[i].torque,
             };
-            ReferencePoint { t, x: axis(0), y: axis(1) }
+            ReferencePoint {
+                t,
+                x: axis(0),
+                y: axis(1),
+            }
         })
         .collect();
     let f = &policy.funnel;
@@ -152,7 +160,14 @@ mod tests {
     fn switch_of(encoder: &SwitchEncoder, node: u32) -> PolicySwitch {
         let (robot, task) = (RobotId::new("bb1").unwrap(), TaskId::new("t1").unwrap());
         let bytes = encoder
-            .encode(lab_library(), &robot, &task, SwitchId(7), node, StartWhen::After(6))
+            .encode(
+                lab_library(),
+                &robot,
+                &task,
+                SwitchId(7),
+                node,
+                StartWhen::After(6),
+            )
             .unwrap();
         decode(&bytes).unwrap()
     }
@@ -169,11 +184,19 @@ mod tests {
             assert_eq!(s.duration, lib.policy(node).primitive.duration);
             let last = s.reference.samples.last().unwrap();
             assert_eq!(last.t, s.duration);
-            for p in [&s.reference.samples[0], &s.reference.samples[17 % s.reference.samples.len()], last] {
+            for p in [
+                &s.reference.samples[0],
+                &s.reference.samples[17 % s.reference.samples.len()],
+                last,
+            ] {
                 let want = lib.reference(node, p.t);
                 let got = [s.origin[0] + p.x.pos, s.origin[1] + p.y.pos];
                 for i in 0..2 {
-                    assert!((got[i] - want[i].pos).abs() < 1e-6, "node {node} t {}: {got:?}", p.t);
+                    assert!(
+                        (got[i] - want[i].pos).abs() < 1e-6,
+                        "node {node} t {}: {got:?}",
+                        p.t
+                    );
                 }
                 assert!((p.x.vel - want[0].vel).abs() < 1e-6 && (p.y.lean - want[1].lean).abs() < 1e-6);
             }

@@ -87,13 +87,17 @@ impl Navd {
             .unwrap();
         let deadline = Instant::now() + Duration::from_secs(25);
         loop {
-            if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(200), alive.recv_async()).await {
+            if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(200), alive.recv_async()).await
+            {
                 if sample.kind() == SampleKind::Put {
                     return;
                 }
             }
             if let Ok(Some(status)) = self.child.try_wait() {
-                panic!("navd exited with {status} before serving; its log:\n{}", self.log());
+                panic!(
+                    "navd exited with {status} before serving; its log:\n{}",
+                    self.log()
+                );
             }
             assert!(
                 Instant::now() < deadline,

@@ -4,6 +4,7 @@ timeouts, and the checks made before anything is sent."""
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
 
@@ -119,3 +120,14 @@ def test_a_prefix_with_wildcards_is_refused() -> None:
     for bad in ("", "a/*", "a//b", "/gracenav", "site$"):
         with pytest.raises(ValueError):
             Client(prefix=bad)
+
+
+def test_closing_the_client_ends_a_blocked_event_iteration(navd: Navd) -> None:
+    c = navd.client()
+    stream = c.events()
+    received: list[object] = []
+    reader = threading.Thread(target=lambda: received.extend(stream))
+    reader.start()
+    c.close()
+    reader.join(timeout=2)
+    assert not reader.is_alive() and received == []

@@ -137,7 +137,13 @@ def test_queued_and_scheduled_tasks_wait_their_turn(navd: Navd, simbot: Callable
     assert pending == [(queued.task, "queued"), (later.task, "scheduled")]
     assert finals == {first.task: "done", queued.task: "done", later.task: "cancelled", soon.task: "done"}
     order = [(e.task, e.kind) for e in events if e.kind in ("started", "done")]
-    assert order == [(first.task, "started"), (first.task, "done"), (queued.task, "started"), (queued.task, "done"),
-                     (soon.task, "started"), (soon.task, "done")], order
+    assert order == [
+        (first.task, "started"),
+        (first.task, "done"),
+        (queued.task, "started"),
+        (queued.task, "done"),
+        (soon.task, "started"),
+        (soon.task, "done"),
+    ], order
     accepted = [e for e in events if isinstance(e, Accepted)]
     assert [a.state for a in accepted] == ["running", "queued", "scheduled", "scheduled"]

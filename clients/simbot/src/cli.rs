@@ -91,7 +91,10 @@ impl Args {
             self.drag_for.is_none_or(|d| d.is_finite() && d > 0.0),
             "--drag-for must be positive"
         );
-        let push = self.push_at.zip(self.push).map(|(at, velocity)| Disturbance::Push { at, velocity });
+        let push = self
+            .push_at
+            .zip(self.push)
+            .map(|(at, velocity)| Disturbance::Push { at, velocity });
         let drag = match (self.drag_at, self.drag_to, self.drag_for) {
             (Some(start), Some(to), Some(duration)) => Some(Disturbance::Drag(Drag { start, duration, to })),
             _ => None,
@@ -197,9 +200,28 @@ mod tests {
     #[test]
     fn the_flags_become_a_config_with_its_disturbances() {
         let args = parse(&[
-            "--robot", "bb2", "--start", "0.5,1", "--prefix", "site/gn", "--push-at", "2", "--push",
-            "-0.3,0.1", "--drag-at", "4.0", "--drag-to", "1.6,1.1", "--drag-for", "1.5", "--noise-pos",
-            "0.01", "--latency-ms", "20", "--duration", "30",
+            "--robot",
+            "bb2",
+            "--start",
+            "0.5,1",
+            "--prefix",
+            "site/gn",
+            "--push-at",
+            "2",
+            "--push",
+            "-0.3,0.1",
+            "--drag-at",
+            "4.0",
+            "--drag-to",
+            "1.6,1.1",
+            "--drag-for",
+            "1.5",
+            "--noise-pos",
+            "0.01",
+            "--latency-ms",
+            "20",
+            "--duration",
+            "30",
         ])
         .unwrap();
         let c = args.config().unwrap();
@@ -230,12 +252,24 @@ mod tests {
     fn incomplete_or_bad_flags_are_refused() {
         assert!(parse(&[]).is_err(), "--start is required");
         assert!(parse(&["--start", "1"]).is_err());
-        assert!(parse(&["--start", "1,2", "--push-at", "1"]).is_err(), "a push needs its velocity");
+        assert!(
+            parse(&["--start", "1,2", "--push-at", "1"]).is_err(),
+            "a push needs its velocity"
+        );
         assert!(parse(&["--start", "1,2", "--drag-at", "1", "--drag-to", "2,2"]).is_err());
         assert!(parse(&["--start", "1,inf"]).is_err());
         let bad = |args: &[&str]| parse(args).unwrap().config().is_err();
         assert!(bad(&["--start", "1,2", "--prefix", "a/*"]));
         assert!(bad(&["--start", "1,2", "--duration", "-1"]));
-        assert!(bad(&["--start", "1,2", "--drag-at", "1", "--drag-to", "2,2", "--drag-for", "0"]));
+        assert!(bad(&[
+            "--start",
+            "1,2",
+            "--drag-at",
+            "1",
+            "--drag-to",
+            "2,2",
+            "--drag-for",
+            "0"
+        ]));
     }
 }

@@ -351,7 +351,11 @@ impl Bot {
         let measured = self.sensor.measure(state);
         let pose = self.sim.executor.pose(t, measured, lean);
         let bytes = encode(&pose).map_err(|e| anyhow::anyhow!("encoding a pose: {e}"))?;
-        if self.outbox.try_send((Instant::now() + self.config.latency, bytes)).is_err() {
+        if self
+            .outbox
+            .try_send((Instant::now() + self.config.latency, bytes))
+            .is_err()
+        {
             self.dropped_poses += 1;
         }
         self.poses += 1;

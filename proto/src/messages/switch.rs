@@ -270,7 +270,9 @@ pub struct ReferenceSample {
 impl Validate for PolicySwitch {
     fn validate(&self, limits: &Limits) -> Result<(), ProtoError> {
         positive("duration", self.duration)?;
-        ensure(self.origin.iter().all(|v| v.is_finite()), || "origin is not finite".into())?;
+        ensure(self.origin.iter().all(|v| v.is_finite()), || {
+            "origin is not finite".into()
+        })?;
         positive("reference.period", self.reference.period)?;
         positive("feedback.period", self.feedback.period)?;
         let samples = &self.reference.samples;

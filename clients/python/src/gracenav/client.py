@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+import weakref
 from collections.abc import Callable, Iterable, Sequence
 from datetime import datetime
 from types import TracebackType
@@ -114,11 +115,16 @@ class Client:
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as e:
+            hint = (
+                "in client mode something (navd or a zenoh router) must listen there: start it, fix connect, "
+                "or use mode='peer'"
+                if mode == "client"
+                else "check the listen endpoints (is the port free?)"
+            )
             raise NavdUnreachable(
-                f"cannot open a zenoh {mode} session to {', '.join(self.connect)}: {str(e).rstrip('. ')}; "
-                "in client mode "
-                "something (navd or a zenoh router) must listen there: start it, fix connect, or use mode='peer'"
+                f"cannot open a zenoh {mode} session to {', '.join(self.connect)}: {str(e).rstrip('. ')}; {hint}"
             ) from None
+        self._streams: weakref.WeakSet[EventStream] = weakref.WeakSet()
         self._navd_alive = threading.Event()
         self._alive = self._session.liveliness().declare_subscriber(
             f"{self.prefix}/navd/alive", self._on_navd_alive, history=True
@@ -133,7 +139,9 @@ class Client:
     # ------------------------------------------------------------ lifecycle
 
     def close(self) -> None:
-        """Close the Zenoh session (every event stream of this client ends)."""
+        """Close every event stream of this client, then the Zenoh session."""
+        for stream in list(self._streams):
+            stream.close()
         self._alive.undeclare()
         self._session.close()
 
@@ -228,7 +236,9 @@ class Client:
     def events(self, robot: str | None = None) -> EventStream:
         """Live events of one robot, or of every robot: an iterator (see
         :class:`EventStream`). Only events published after the call arrive."""
-        return EventStream(self._session, self._events_key(robot))
+        stream = EventStream(self._session, self._events_key(robot))
+        self._streams.add(stream)
+        return stream
 
     def on_event(self, callback: Callable[[Event], None], robot: str | None = None) -> EventWatch:
         """Call ``callback`` with each live event of one robot or all, in a
@@ -250,7 +260,7 @@ class Client:
         check_id("task", task)
         deadline = time.monotonic() + timeout
         # Subscribe first, so no change between the first read and the stream is missed.
-        with EventStream(self._session, self._events_key(None)) as stream:
+        with self.events() as stream:
             while True:
                 status = self.status(task=task)[0]
                 if status.state in wanted:

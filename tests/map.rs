@@ -1,0 +1,202 @@
+//! Map get and put against the real navd: a put during a task swaps the
+//! library under a moving robot, which is planned again and still arrives;
+//! a bad put changes nothing.
+//!
+//! Ports: blocks of two from 24000 (see `support::ports`).
+
+mod support;
+
+use std::time::{Duration, Instant};
+
+use gracenav_proto::{
+    decode, encode, Event, EventKind, Keys, MapData, MapFile, MapFormat, MapName, MapVersion, Reply, RobotId,
+    TaskState, TaskStatus,
+};
+use gracenav_simbot::{Config, SimBot};
+use zenoh::Session;
+
+use support::{query, Navd};
+
+const ROBOT: &str = "bb1";
+
+fn ports(index: u16) -> (u16, u16) {
+    support::ports(24000, 2, index)
+}
+
+/// The lab with its round obstacle moved out of the way of the run to (2, 2).
+const MOVED: &str = "name: lab_moved\nbounds: {min: [0.0, 0.0], max: [3.5, 3.5]}\nobstacles:\n  - box: {center: [1.25, 2.25], half_extents: [0.2, 0.2]}\n  - circle: {center: [3.0, 0.5], radius: 0.2}\n";
+
+fn shapes(name: &str, text: &str) -> MapFile {
+    MapFile {
+        name: MapName::new(name).unwrap(),
+        format: MapFormat::Shapes,
+        text: text.to_owned(),
+        image: None,
+    }
+}
+
+async fn start(prefix: &str, index: u16) -> (Session, Keys, Navd) {
+    let (navd_port, test_port) = ports(index);
+    let keys = Keys::new(prefix).unwrap();
+    let session = support::session(test_port).await;
+    let mut navd = Navd::start(prefix, navd_port, test_port);
+    navd.wait_ready(&session, &keys).await;
+    (session, keys, navd)
+}
+
+async fn map_get(session: &Session, keys: &Keys) -> MapData {
+    let r: Reply<MapData> = query(
+        session,
+        &keys.map_get(),
+        br#"{"schema":1}"#.to_vec(),
+        Duration::from_secs(5),
+    )
+    .await
+    .expect("navd answers map get");
+    r.into_result().expect("map get succeeds")
+}
+
+async fn map_put(session: &Session, keys: &Keys, file: &MapFile) -> Reply<MapVersion> {
+    query(
+        session,
+        &keys.map_put(),
+        encode(file).unwrap(),
+        Duration::from_secs(20),
+    )
+    .await
+    .expect("navd answers map put")
+}
+
+/// Submit a point goal, retrying while navd has not yet seen the robot.
+async fn submit(session: &Session, keys: &Keys, x: f64, y: f64) -> TaskStatus {
+    let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{x},"y":{y}}}}}"#);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let r: Reply<TaskStatus> = query(
+            session,
+            &keys.task_submit(),
+            payload.clone().into_bytes(),
+            Duration::from_secs(5),
+        )
+        .await
+        .expect("navd answers every submit");
+        match r {
+            Reply::Ok(status) => return status,
+            Reply::Error(e) if Instant::now() < deadline => {
+                eprintln!("submit not yet accepted: {e}");
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            Reply::Error(e) => panic!("submit refused: {e}"),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_map_put_during_a_task_replans_it_and_the_robot_still_arrives() {
+    let prefix = format!("test-{}-map-swap", std::process::id());
+    let (session, keys, navd) = start(&prefix, 0).await;
+    let before = map_get(&session, &keys).await;
+    assert_eq!(before.map.name.as_str(), "lab");
+    assert_eq!(before.map.format, MapFormat::Shapes);
+    assert!(before.map.text.contains("circle"), "{}", before.map.text);
+
+    let robot = RobotId::new(ROBOT).unwrap();
+    let events = session.declare_subscriber(keys.events(&robot)).await.unwrap();
+    let bot = SimBot::spawn(session.clone(), Config::new(robot, keys.clone(), [0.5, 1.0]));
+    let task = submit(&session, &keys, 2.0, 2.0).await;
+    assert_eq!(task.state, TaskState::Running);
+
+    let mut kinds = Vec::new();
+    let mut put_done = false;
+    let deadline = Instant::now() + Duration::from_secs(40);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
+            panic!(
+                "the task did not end within 40 s; events {kinds:?}; navd log:\n{}",
+                navd.log()
+            );
+        };
+        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+        // The map goes in under the moving robot, at its second policy.
+        if !put_done && matches!(event.kind, EventKind::Switch { .. }) && kinds.len() >= 3 {
+            let version = map_put(&session, &keys, &shapes("lab_moved", MOVED)).await;
+            let version = version
+                .into_result()
+                .unwrap_or_else(|e| panic!("put refused: {e}"));
+            assert_ne!(version.version, before.version);
+            assert_eq!(version.name.as_str(), "lab_moved");
+            put_done = true;
+        }
+        let end = matches!(
+            event.kind,
+            EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
+        );
+        kinds.push(event.kind);
+        if end {
+            break;
+        }
+    }
+    assert!(put_done, "no switch to put the map at: {kinds:?}");
+    let after_put = kinds
+        .iter()
+        .position(|k| matches!(k, EventKind::Paused { reason } if reason.contains("map")));
+    let paused = after_put.unwrap_or_else(|| panic!("no paused event for the map: {kinds:?}"));
+    let rest = &kinds[paused..];
+    assert!(rest.iter().any(|k| matches!(k, EventKind::Resumed)), "{kinds:?}");
+    assert!(
+        rest.iter().any(|k| matches!(k, EventKind::GoalReached { .. })),
+        "{kinds:?}"
+    );
+    assert_eq!(kinds.last(), Some(&EventKind::Done), "{kinds:?}");
+    let state = bot.stop().await.unwrap().state;
+    let error = (state[0] - 2.0).hypot(state[1] - 2.0);
+    assert!(error <= 0.05, "{error:.3} m from the goal");
+
+    let after = map_get(&session, &keys).await;
+    assert_eq!(after.map.text, MOVED);
+    assert_ne!(after.version, before.version);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_bad_map_put_is_refused_and_changes_nothing() {
+    let prefix = format!("test-{}-map-bad", std::process::id());
+    let (session, keys, _navd) = start(&prefix, 1).await;
+    let before = map_get(&session, &keys).await;
+    let no_free_space = "name: full\nbounds: {min: [0.0, 0.0], max: [1.0, 1.0]}\nobstacles:\n  - box: {center: [0.5, 0.5], half_extents: [0.6, 0.6]}\n";
+    let with_image = MapFile {
+        image: Some(gracenav_proto::Base64Bytes(vec![1, 2, 3])),
+        ..shapes("lab", MOVED)
+    };
+    let no_image = MapFile {
+        format: MapFormat::Ros,
+        ..shapes("lab", MOVED)
+    };
+    for (what, file) in [
+        ("not yaml", shapes("junk", "bounds: [[[")),
+        ("no free space", shapes("full", no_free_space)),
+        ("a shapes map with an image", with_image),
+        ("a ros map without its image", no_image),
+    ] {
+        match map_put(&session, &keys, &file).await {
+            Reply::Error(e) => {
+                assert_eq!(e.code, gracenav_proto::ErrorCode::BadRequest, "{what}: {e}");
+                assert!(!e.message.is_empty(), "{what}: {e}");
+            }
+            Reply::Ok(v) => panic!("{what} was accepted as {v:?}"),
+        }
+    }
+    let r: Reply<MapVersion> = query(
+        &session,
+        &keys.map_put(),
+        b"{not json".to_vec(),
+        Duration::from_secs(5),
+    )
+    .await
+    .unwrap();
+    assert!(
+        matches!(r, Reply::Error(ref e) if e.code == gracenav_proto::ErrorCode::BadJson),
+        "{r:?}"
+    );
+    assert_eq!(map_get(&session, &keys).await, before);
+}
