@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # The Python client's tests (clients/python/tests) against the real navd and
-# simbot binaries. Makes or reuses a venv, builds the binaries with the test
-# profile (the very artifacts `cargo test` builds, so nothing compiles twice)
-# and runs pytest; extra arguments go to pytest.
+# simbot binaries. Makes or reuses a venv, builds the binaries and runs
+# pytest; extra arguments go to pytest.
 #
 #   ./scripts/python-tests.sh            # everything
 #   ./scripts/python-tests.sh -k goal -x # a subset
 #
 # The venv is $GRACENAV_VENV, default $CARGO_TARGET_DIR/python-venv; it is
-# (re)installed when it is missing, when the checkout moved or when
-# clients/python/pyproject.toml changed. PYTHON picks the interpreter (≥ 3.10).
+# (re)installed when it is missing or clients/python/pyproject.toml changed.
+# PYTHON picks the interpreter (≥ 3.10). The tests import this checkout's
+# package even when the venv's editable install points at another clone.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root="$(pwd)"
@@ -20,7 +20,7 @@ if [ ! -x "$venv/bin/python" ]; then
     "${PYTHON:-python3}" -m venv "$venv"
 fi
 stamp="$venv/.gracenav-installed"
-want="$root $(sha256sum clients/python/pyproject.toml | cut -d' ' -f1)"
+want="$(sha256sum clients/python/pyproject.toml | cut -d' ' -f1)"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     # eclipse-zenoh pinned to the release shared/ZENOH.md was checked against.
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
@@ -28,6 +28,12 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "$want" >"$stamp"
 fi
 
-cargo build --quiet --profile test --workspace --bins
+# Exactly the units `cargo test --workspace --all-targets` (scripts/test.sh)
+# builds: same profile and the same feature unification (dev-dependencies
+# included), so after it nothing compiles, and before it nothing is built
+# twice. `cargo build --bins` would resolve other features and build a second
+# zenoh; its gracenav would be unoptimised, too slow to rebuild a palette.
+cargo build --quiet --profile test --workspace --all-targets
 export GRACENAV_BIN_DIR="${GRACENAV_BIN_DIR:-$CARGO_TARGET_DIR/debug}"
+export PYTHONPATH="$root/clients/python/src${PYTHONPATH:+:$PYTHONPATH}"
 exec "$venv/bin/python" -m pytest clients/python/tests "$@"

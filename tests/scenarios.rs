@@ -25,7 +25,8 @@
 //! never a stale binary, on a clean clone too. The build selects what
 //! `cargo test --workspace --all-targets` selects (`--workspace --tests`,
 //! same profile and target directory), so it resolves the same features and
-//! reuses every artifact of that run: only simbot's `main.rs` is compiled
+//! reuses every artifact of that run (without the variables cargo sets for
+//! a test, so no build script reruns): only simbot's `main.rs` is compiled
 //! and linked. Run alone (`cargo test --test scenarios`), the first run
 //! builds the rest of the workspace's tests too.
 
@@ -252,12 +253,11 @@ impl Drop for Bot {
 fn simbot_exe() -> &'static Path {
     static EXE: OnceLock<PathBuf> = OnceLock::new();
     EXE.get_or_init(|| {
-        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into());
         let profile = if cfg!(debug_assertions) { "test" } else { "release" };
         // `--workspace --tests` for the features of `cargo test --workspace
         // --all-targets`; `-p gracenav-simbot` alone would resolve others
         // and rebuild zenoh and all beneath it.
-        let out = Command::new(cargo)
+        let out = cargo()
             .args([
                 "build",
                 "--workspace",
@@ -276,12 +276,34 @@ fn simbot_exe() -> &'static Path {
         String::from_utf8_lossy(&out.stdout)
             .lines()
             .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
-            // Not the unit-test harness of simbot's main.rs, also built by `--tests`.
             .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "simbot")
+            // Not the unit-test harness of simbot's main.rs, also built by `--tests`.
             .filter(|m| m["profile"]["test"] == false)
             .find_map(|m| m["executable"].as_str().map(PathBuf::from))
             .expect("cargo built simbot but reported no executable")
     })
+}
+
+/// The cargo running this test, without the variables it sets for a test:
+/// build scripts (ring's) rerun when one differs from the outer build's,
+/// and everything above them would be rebuilt.
+fn cargo() -> Command {
+    let mut cargo = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into()));
+    const SET_FOR_TESTS: [&str; 6] = [
+        "CARGO_CRATE_NAME",
+        "CARGO_BIN_NAME",
+        "CARGO_PRIMARY_PACKAGE",
+        "CARGO_TARGET_TMPDIR",
+        "CARGO_RUSTC_CURRENT_DIR",
+        "OUT_DIR",
+    ];
+    for (name, _) in std::env::vars_os() {
+        let n = name.to_string_lossy();
+        if n.starts_with("CARGO_PKG_") || n.starts_with("CARGO_MANIFEST_") || SET_FOR_TESTS.contains(&&*n) {
+            cargo.env_remove(&name);
+        }
+    }
+    cargo
 }
 
 /// The lab map navd plans on.

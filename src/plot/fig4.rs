@@ -9,7 +9,7 @@ use plotters::prelude::*;
 
 use super::fig3::OUTER_FILL;
 use super::frame::{Glyph, SERIES_COLOURS};
-use super::plan::PlanFigure;
+use super::plan::{PlanFigure, OBSTACLE_FILL};
 use super::tube::{discs_along, draw_tube, without_covered, PATH_STEP};
 use crate::graph::Graph;
 use crate::library::Library;
@@ -23,11 +23,9 @@ const FIG4: &str = "fig4_tree.svg";
 /// tell apart.
 const BRANCHES: usize = 6;
 
-const OBSTACLE_FILL: RGBColor = RGBColor(0x9a, 0x9a, 0x9a);
 /// Nodes on more than one drawn branch: the tree's trunk.
 const TRUNK_COLOUR: RGBColor = RGBColor(0x33, 0x33, 0x33);
 const GOAL_COLOUR: RGBColor = RGBColor(0xd6, 0x27, 0x28);
-const BOUNDS_STROKE: u32 = 2;
 const PATH_STROKE: u32 = 3;
 const TRUNK_STROKE: u32 = 5;
 const START_STROKE: u32 = 1;
@@ -216,14 +214,7 @@ fn figure(library: &Library, tree: &Tree, map: &Map, branches: &[Branch]) -> Pla
         let discs = discs_along(f, center, |t| f.outer_radii(t)[0]);
         draw_tube(&mut fig, &without_covered(&discs), OUTER_FILL.filled());
     }
-    let [min, max] = map.bounds();
-    fig.polygon(
-        vec![min, [max[0], min[1]], max, [min[0], max[1]]],
-        BLACK.stroke_width(BOUNDS_STROKE),
-    );
-    for outline in map.obstacle_outlines() {
-        fig.polygon(outline, OBSTACLE_FILL.filled());
-    }
+    fig.map(map);
     let colour = |owner: Option<usize>| owner.map_or(TRUNK_COLOUR, branch_colour);
     for (&id, &owner) in &owners {
         let r = library.policy(id).funnel.pos_radius;

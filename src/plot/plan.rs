@@ -8,6 +8,8 @@ use std::path::Path;
 use anyhow::Context;
 use plotters::prelude::*;
 
+use crate::map::Map;
+
 use super::frame::{path_element, star_px, Chart, Frame, Glyph, LegendEntry, MARKER_PX, STAR_PX};
 
 /// Largest plotting area (px); the data's aspect decides which side reaches it.
@@ -20,6 +22,10 @@ const MIN_PAD_M: f64 = 0.1;
 /// Vertices of a circle drawn as a polygon; at figure scales the facets
 /// stray from the circle by well under a pixel.
 const CIRCLE_VERTICES: usize = 64;
+/// Obstacles, in every figure over a map.
+pub(super) const OBSTACLE_FILL: RGBColor = RGBColor(0x9a, 0x9a, 0x9a);
+/// The map's bounds (px).
+const BOUNDS_STROKE: u32 = 2;
 
 /// An XY figure in metres with equal axis scaling, a title and a legend.
 ///
@@ -51,6 +57,19 @@ struct Layer {
 }
 
 impl PlanFigure {
+    /// The map's bounds and obstacles.
+    pub fn map(&mut self, map: &Map) -> &mut Self {
+        let [min, max] = map.bounds();
+        self.polygon(
+            vec![min, [max[0], min[1]], max, [min[0], max[1]]],
+            BLACK.stroke_width(BOUNDS_STROKE),
+        );
+        for outline in map.obstacle_outlines() {
+            self.polygon(outline, OBSTACLE_FILL.filled());
+        }
+        self
+    }
+
     /// An empty figure with this title.
     pub fn new(title: impl Into<String>) -> Self {
         PlanFigure {

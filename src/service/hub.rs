@@ -482,9 +482,7 @@ impl Hub {
         if self.tasks[i].state() == TaskState::Paused {
             out.push(self.event(i, now, EventKind::Resumed));
         }
-        // Robot::start announces the task as accepted, but the hub did that
-        // when it accepted it, which for a waiting task was earlier.
-        out.extend(started.into_iter().filter(|m| !is_accepted(m)));
+        out.extend(started);
         if let Some(ended) = replaced {
             self.ended(ended, now);
         }
@@ -626,16 +624,6 @@ impl Hub {
             tracing::error!(error = %e, "cannot delete forgotten tasks from the store");
         }
     }
-}
-
-fn is_accepted(msg: &Outgoing) -> bool {
-    matches!(
-        msg,
-        Outgoing::Event(Event {
-            kind: EventKind::Accepted { .. },
-            ..
-        })
-    )
 }
 
 fn unknown_task(task: &TaskId) -> ProtoError {

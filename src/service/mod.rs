@@ -74,7 +74,7 @@ enum Input {
     /// A map put whose planner was built (or refused) on the blocking pool.
     MapBuilt {
         query: Query,
-        planner: Result<Planner, ProtoError>,
+        planner: Result<Box<Planner>, ProtoError>,
     },
     Query(Kind, Query),
     /// A submit whose trees were built (or failed) on the blocking pool.
@@ -274,7 +274,7 @@ impl Service {
             }
             Input::Query(Kind::MapPut, query) => self.map_put(query).await,
             Input::MapBuilt { query, planner } => match planner {
-                Ok(planner) => self.swap(query, planner).await,
+                Ok(planner) => self.swap(query, *planner).await,
                 Err(e) => {
                     tracing::info!(code = %e.code, message = e.message, "map put refused");
                     reply::<MapVersion>(&query, Err(e)).await;
@@ -394,7 +394,7 @@ impl Service {
         let planner = self.planner.clone();
         let tx = self.tx.clone();
         tokio::spawn(async move {
-            let built = tokio::task::spawn_blocking(move || planner.with_map(file))
+            let built = tokio::task::spawn_blocking(move || planner.with_map(file).map(Box::new))
                 .await
                 .unwrap_or_else(|e| {
                     Err(ProtoError::new(

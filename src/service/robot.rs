@@ -95,13 +95,6 @@ impl Robot {
     ) -> (Vec<Outgoing>, Option<Ended>) {
         let mut out = Vec::new();
         let replaced = self.end(TaskState::Cancelled, now, &mut out);
-        out.push(self.event(
-            &task,
-            now,
-            EventKind::Accepted {
-                state: TaskState::Running,
-            },
-        ));
         self.running = Some(Running {
             task,
             route,
@@ -141,6 +134,11 @@ impl Robot {
         planner: &Planner,
         now: f64,
     ) -> (Vec<Outgoing>, Option<Ended>) {
+        // After a navd restart the executor may still run switches of the
+        // last navd: count on from them, so that ids never repeat.
+        if let Some(e) = pose.executing.filter(|_| self.running.is_none()) {
+            self.next_switch = self.next_switch.max(e.switch.0 + 1);
+        }
         let mut out = Vec::new();
         let ended = self.observe(&pose, planner, now, &mut out);
         self.last_pose = Some(pose);

@@ -192,15 +192,18 @@ async fn navctl_talks_to_navd() {
     assert!(stderr.contains("outside_map"), "{}", text(&out));
     assert!(stderr.contains("what to do"), "{}", text(&out));
 
-    // Patrols: this navd refuses them, and navctl says so plainly.
+    // A patrol through a moving goal no policy passes on the lab map: the
+    // refusal names the goal and the code.
     let out = navctl(
         &prefix,
         navd_port,
         &["patrol", "--robot", "bb1", "--goal", "1,1,0.5,0"],
     );
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("goal 0"), "{}", text(&out));
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("patrols"),
+        stderr.contains("not_covered") || stderr.contains("unreachable"),
         "{}",
         text(&out)
     );
