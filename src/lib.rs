@@ -37,7 +37,10 @@
 //! Everything above is pure and synchronous: no network, no async, no global
 //! state. Around it:
 //!
-//! - [`cli`]: the `navd` subcommands.
+//! - [`service`]: `navd serve`, the async shell that moves messages between
+//!   Zenoh and the core (and the task store).
+//! - [`simbot`]: the simulated ballbot, an executor over Zenoh.
+//! - [`cli`]: the `navd` subcommands, `navd demo` among them.
 //! - [`plot`]: SVG figures in the paper's style.
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
@@ -59,3 +62,4 @@ pub mod tree;
 pub mod cli;
 pub mod plot;
 pub mod service;
+pub mod simbot;

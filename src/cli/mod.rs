@@ -2,6 +2,7 @@
 //! layer that reads files, calls the core and prints what it returns.
 
 mod bench;
+mod demo;
 mod latency;
 mod library;
 mod palette;
@@ -39,6 +40,8 @@ enum Command {
     Serve(serve::Args),
     /// Measure pose → switch latency through Zenoh on loopback beside a raw Zenoh ping-pong.
     Latency(latency::Args),
+    /// The paper's experiments end to end: navd, simulated robots, figures.
+    Demo(demo::Args),
 }
 
 /// Parse the arguments and run the subcommand; errors go to stderr.
@@ -49,6 +52,7 @@ pub fn main() -> ExitCode {
         Command::Library(args) => library::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Serve(args) => serve::run(args),
+        Command::Demo(args) => demo::run(args),
         Command::Latency(args) => latency::run(args),
     };
     match result {

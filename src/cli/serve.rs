@@ -44,6 +44,10 @@ pub struct Args {
     /// Spacing of the reference samples in each policy switch (s) [default: 0.01].
     #[arg(long, value_name = "S")]
     reference_period: Option<f64>,
+    /// Seconds without a pose before a running task pauses and its robot is
+    /// told to balance [default: 0.5].
+    #[arg(long, value_name = "S")]
+    pose_timeout: Option<f64>,
 }
 
 impl Args {
@@ -56,7 +60,10 @@ impl Args {
             palette_cache: self.cache.clone(),
             database: self.db.clone(),
             reference_period: self.reference_period,
-            limits: LimitSettings::default(),
+            limits: LimitSettings {
+                pose_timeout: self.pose_timeout,
+                ..LimitSettings::default()
+            },
             zenoh: ZenohSettings {
                 mode: self.mode,
                 listen: given(&self.listen),
@@ -78,7 +85,14 @@ impl Args {
 
 /// Run `navd serve` on a multi-thread runtime (zenoh needs one).
 pub fn run(args: Args) -> anyhow::Result<()> {
-    // RUST_LOG overrides; zenoh's own info logs are noise for an operator.
+    init_logging();
+    let config = args.resolve()?;
+    runtime()?.block_on(service::run(config, shutdown_signal()))
+}
+
+/// Logs to stderr, `info` unless RUST_LOG says otherwise.
+pub(super) fn init_logging() {
+    // zenoh's own info logs are noise for an operator.
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"));
     // A second init (tests calling run twice) keeps the first subscriber.
     let _ = tracing_subscriber::fmt()
@@ -87,16 +101,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         // Colour codes only for a terminal, not for log files.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
-    let config = args.resolve()?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
+}
+
+/// A multi-thread tokio runtime: zenoh panics on a current-thread one.
+pub(super) fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
-        .context("starting the tokio runtime")?;
-    runtime.block_on(service::run(config, shutdown_signal()))
+        .context("starting the tokio runtime")
 }
 
 /// Resolves on the first SIGINT or SIGTERM.
-async fn shutdown_signal() {
+pub(super) async fn shutdown_signal() {
     let interrupt = tokio::signal::ctrl_c();
     #[cfg(unix)]
     {
@@ -178,6 +194,20 @@ mod tests {
         assert_eq!(c.listen, ["tcp/127.0.0.1:7447"]);
         assert_eq!(c.mode, Mode::Peer);
         assert_eq!(c.database, None);
+        assert_eq!(c.pose_timeout, 0.5);
+    }
+
+    #[test]
+    fn the_pose_timeout_flag_overrides_the_file_and_is_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("navd.toml");
+        std::fs::write(&file, "[limits]\npose_timeout = 2.0\n").unwrap();
+        let file = file.to_str().unwrap();
+        assert_eq!(resolve(&["--config", file]).unwrap().pose_timeout, 2.0);
+        let c = resolve(&["--config", file, "--pose-timeout", "0.3"]).unwrap();
+        assert_eq!(c.pose_timeout, 0.3);
+        let e = format!("{:#}", resolve(&["--pose-timeout", "0.001"]).unwrap_err());
+        assert!(e.contains("pose_timeout"), "{e}");
     }
 
     #[test]

@@ -34,8 +34,8 @@ pub struct RunTrace<'a> {
     pub map: &'a Map,
     /// Every switch the robot received, in order.
     pub switches: &'a [PolicySwitch],
-    /// The ball's positions, every pose period (m).
-    pub path: Vec<[f64; 2]>,
+    /// The ball's paths, one per robot, a position every pose period (m).
+    pub paths: Vec<Vec<[f64; 2]>>,
     /// Its goals (m).
     pub goals: Vec<[f64; 2]>,
     /// Where it left a funnel (m).
@@ -47,12 +47,18 @@ pub struct RunTrace<'a> {
 pub fn path_figure(trace: &RunTrace<'_>, file: &Path) -> anyhow::Result<()> {
     let mut fig = PlanFigure::new(trace.title.clone());
     for switch in trace.switches {
-        draw_tube(&mut fig, &without_covered(&outer_discs(switch)), OUTER_FILL.filled());
+        draw_tube(
+            &mut fig,
+            &without_covered(&outer_discs(switch)),
+            OUTER_FILL.filled(),
+        );
     }
     fig.map(trace.map);
-    fig.path(trace.path.clone(), PATH_COLOUR.stroke_width(PATH_STROKE));
-    if let Some(&start) = trace.path.first() {
-        fig.marker(start, PATH_COLOUR.filled());
+    for path in &trace.paths {
+        fig.path(path.clone(), PATH_COLOUR.stroke_width(PATH_STROKE));
+        if let Some(&start) = path.first() {
+            fig.marker(start, PATH_COLOUR.filled());
+        }
     }
     for &exit in &trace.exits {
         fig.marker(exit, EXIT_COLOUR.filled());
@@ -61,7 +67,11 @@ pub fn path_figure(trace: &RunTrace<'_>, file: &Path) -> anyhow::Result<()> {
         fig.star(goal, GOAL_COLOUR.filled());
     }
     fig.legend("obstacle", OBSTACLE_FILL.filled(), Glyph::Swatch)
-        .legend("D'(t) of the switches run, XY projection", OUTER_FILL.filled(), Glyph::Swatch)
+        .legend(
+            "D'(t) of the switches run, XY projection",
+            OUTER_FILL.filled(),
+            Glyph::Swatch,
+        )
         .legend("ball path", PATH_COLOUR.stroke_width(PATH_STROKE), Glyph::Line)
         .legend("goal", GOAL_COLOUR.filled(), Glyph::Disk);
     if !trace.exits.is_empty() {
@@ -85,9 +95,15 @@ fn outer_discs(switch: &PolicySwitch) -> Vec<Disc> {
     let plan = SwitchPlan::from_switch(switch);
     let outer = &switch.funnel.outer;
     let radius = |t: f64| {
-        let k = outer.partition_point(|s| s.t <= t).clamp(1, outer.len().max(2) - 1);
+        let k = outer
+            .partition_point(|s| s.t <= t)
+            .clamp(1, outer.len().max(2) - 1);
         let (a, b) = (&outer[k - 1], outer.get(k).unwrap_or(&outer[k - 1]));
-        let u = if b.t > a.t { ((t - a.t) / (b.t - a.t)).clamp(0.0, 1.0) } else { 0.0 };
+        let u = if b.t > a.t {
+            ((t - a.t) / (b.t - a.t)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         a.pos + u * (b.pos - a.pos)
     };
     let end = outer.last().map_or(0.0, |s| s.t).min(plan.duration());

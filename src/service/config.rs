@@ -31,15 +31,59 @@ pub fn session_config(mode: Mode, listen: &[String], connect: &[String]) -> anyh
     let mut config = zenoh::Config::default();
     set(&mut config, "listen/endpoints", listen.into())?;
     set(&mut config, "connect/endpoints", connect.into())?;
-    restrict(&mut config, mode)?;
+    restrict(&mut config, mode.as_str())?;
     Ok(config)
 }
 
-/// Set `mode` and turn multicast scouting off: peers and routers are named
-/// by endpoints, never discovered.
-fn restrict(config: &mut zenoh::Config, mode: Mode) -> anyhow::Result<()> {
-    set(config, "mode", mode.as_str().into())?;
+/// The configuration of `navd router`: a Zenoh router (what `zenohd` is,
+/// without plugins) listening on `listen` and linked to the other routers
+/// in `connect`, over the Zenoh file `base` if one is given (TLS, access
+/// control; its endpoints are kept where these lists are empty). Multicast
+/// scouting is off and the router does not wait `scouting/delay` before
+/// serving, so it opens in milliseconds (ZENOH.md).
+///
+/// A router is not a [`Mode`]: navd serve, navctl and simbot join a network,
+/// they never route one.
+pub fn router_config(
+    base: Option<&Path>,
+    listen: &[String],
+    connect: &[String],
+) -> anyhow::Result<zenoh::Config> {
+    let mut config = match base {
+        Some(path) => zenoh_file(path)?,
+        None => zenoh::Config::default(),
+    };
+    anyhow::ensure!(
+        base.is_some() || !listen.is_empty(),
+        "a router needs a listen endpoint (else zenoh listens on every interface)"
+    );
+    for (key, endpoints) in [("listen", listen), ("connect", connect)] {
+        check_endpoints(key, endpoints)?;
+        if base.is_none() || !endpoints.is_empty() {
+            set(&mut config, &format!("{key}/endpoints"), endpoints.into())?;
+        }
+    }
+    restrict(&mut config, "router")?;
+    set(&mut config, "scouting/delay", 0.into())?;
+    Ok(config)
+}
+
+/// Set the mode (zenoh's name for it) and turn multicast scouting off:
+/// peers and routers are named by endpoints, never discovered.
+fn restrict(config: &mut zenoh::Config, mode: &str) -> anyhow::Result<()> {
+    set(config, "mode", mode.into())?;
     set(config, "scouting/multicast/enabled", false.into())
+}
+
+/// Every endpoint in `endpoints` (of the `key` list) parses, or the error
+/// names the first that does not.
+fn check_endpoints(key: &str, endpoints: &[String]) -> anyhow::Result<()> {
+    for endpoint in endpoints {
+        zenoh::config::EndPoint::from_str(endpoint)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("zenoh {key} endpoint {endpoint:?}"))?;
+    }
+    Ok(())
 }
 
 fn set(config: &mut zenoh::Config, key: &str, value: serde_json::Value) -> anyhow::Result<()> {
@@ -92,7 +136,14 @@ pub struct ServiceConfig {
     /// Queued, scheduled and paused tasks at most, over all robots; a submit
     /// that would wait beyond this is refused with `busy`.
     pub max_waiting_tasks: usize,
+    /// How long a robot may go without a pose (s, navd's clock of receipt)
+    /// before its running task pauses and it is told to balance in place.
+    pub pose_timeout: f64,
 }
+
+/// The shortest pose timeout accepted (s): poses come every 10 ms, and a
+/// shorter timeout would pause tasks on ordinary scheduling jitter.
+pub const MIN_POSE_TIMEOUT: f64 = 0.05;
 
 impl Default for ServiceConfig {
     fn default() -> Self {
@@ -110,6 +161,7 @@ impl Default for ServiceConfig {
             max_trees: 64,
             max_finished_tasks: 1024,
             max_waiting_tasks: 1024,
+            pose_timeout: 0.5,
         }
     }
 }
@@ -135,7 +187,7 @@ impl ServiceConfig {
         if !(keep_files && self.connect.is_empty()) {
             set(&mut config, "connect/endpoints", self.connect.as_slice().into())?;
         }
-        restrict(&mut config, self.mode)?;
+        restrict(&mut config, self.mode.as_str())?;
         Ok(config)
     }
 
@@ -148,6 +200,11 @@ impl ServiceConfig {
             "the reference sample period must be positive, got {}",
             self.reference_period
         );
+        anyhow::ensure!(
+            self.pose_timeout.is_finite() && self.pose_timeout >= MIN_POSE_TIMEOUT,
+            "pose_timeout: must be at least {MIN_POSE_TIMEOUT} s, got {}",
+            self.pose_timeout
+        );
         anyhow::ensure!(self.max_trees >= 1, "max_trees: keep at least one tree");
         anyhow::ensure!(self.limits.max_goals >= 1, "max_goals: allow at least one goal");
         anyhow::ensure!(
@@ -156,11 +213,7 @@ impl ServiceConfig {
             self.limits.max_payload_bytes
         );
         for (key, endpoints) in [("listen", &self.listen), ("connect", &self.connect)] {
-            for endpoint in endpoints {
-                zenoh::config::EndPoint::from_str(endpoint)
-                    .map_err(|e| anyhow::anyhow!("{e}"))
-                    .with_context(|| format!("zenoh {key} endpoint {endpoint:?}"))?;
-            }
+            check_endpoints(key, endpoints)?;
         }
         // With a Zenoh file, empty lists mean "the file's endpoints".
         if self.zenoh_file.is_none() {
@@ -240,6 +293,8 @@ pub struct LimitSettings {
     pub max_trees: Option<usize>,
     /// Largest request payload (bytes).
     pub max_payload_bytes: Option<usize>,
+    /// Seconds without a pose before a running task pauses.
+    pub pose_timeout: Option<f64>,
 }
 
 /// The `[zenoh]` table.
@@ -302,6 +357,7 @@ impl Settings {
                 max_goals: l.max_goals.or(b.max_goals),
                 max_trees: l.max_trees.or(b.max_trees),
                 max_payload_bytes: l.max_payload_bytes.or(b.max_payload_bytes),
+                pose_timeout: l.pose_timeout.or(b.pose_timeout),
             },
             zenoh: ZenohSettings {
                 mode: z.mode.or(bz.mode),
@@ -345,6 +401,7 @@ impl Settings {
             max_trees: l.max_trees.unwrap_or(d.max_trees),
             max_finished_tasks: l.max_finished_tasks.unwrap_or(d.max_finished_tasks),
             max_waiting_tasks: l.max_waiting_tasks.unwrap_or(d.max_waiting_tasks),
+            pose_timeout: l.pose_timeout.unwrap_or(d.pose_timeout),
         };
         config.validate()?;
         Ok(config)
@@ -382,6 +439,7 @@ mod tests {
         assert_eq!(c.mode, Mode::Peer);
         assert_eq!(c.database, None);
         assert_eq!(c.limits, Limits::default());
+        assert_eq!(c.pose_timeout, 0.5);
         assert_eq!(
             (c.max_trees, c.max_finished_tasks, c.max_waiting_tasks),
             (d.max_trees, d.max_finished_tasks, d.max_waiting_tasks)
@@ -409,6 +467,7 @@ max_waiting_tasks = 5
 max_goals = 8
 max_trees = 3
 max_payload_bytes = 65536
+pose_timeout = 0.25
 
 [zenoh]
 mode = "client"
@@ -430,6 +489,7 @@ connect = ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
             (10, 5, 3)
         );
         assert_eq!((c.limits.max_goals, c.limits.max_payload_bytes), (8, 65536));
+        assert_eq!(c.pose_timeout, 0.25);
         assert_eq!(c.mode, Mode::Client);
         assert_eq!(c.connect, ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]);
         let z = c.zenoh_config().unwrap();
@@ -492,6 +552,8 @@ connect = ["tcp/127.0.0.1:7002"]
         for (text, needle) in [
             ("[limits]\nmax_trees = 0", "max_trees"),
             ("reference_period = -0.01", "period"),
+            ("[limits]\npose_timeout = 0.0", "pose_timeout"),
+            ("[limits]\npose_timeout = nan", "pose_timeout"),
             ("prefix = \"a/*\"", "prefix"),
         ] {
             let e = message(parse(text).unwrap().resolve().unwrap_err());
@@ -564,6 +626,34 @@ connect = ["tcp/127.0.0.1:7002"]
     }
 
     #[test]
+    fn a_router_config_routes_on_its_endpoints_without_scouting() {
+        let listen = ["tcp/127.0.0.1:7447".to_owned()];
+        let z = router_config(None, &listen, &[]).unwrap();
+        assert_eq!(z.get_json("mode").unwrap(), r#""router""#);
+        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(z.get_json("scouting/delay").unwrap(), "0");
+        assert!(z.get_json("listen/endpoints").unwrap().contains("127.0.0.1:7447"));
+        let e = message(router_config(None, &[], &[]).unwrap_err());
+        assert!(e.contains("listen endpoint"), "{e}");
+        let e = message(router_config(None, &listen, &["nonsense".to_owned()]).unwrap_err());
+        assert!(e.contains("\"nonsense\""), "{e}");
+
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("zenoh.json5");
+        std::fs::write(
+            &path,
+            r#"{ listen: { endpoints: ["tcp/127.0.0.1:7999"] }, scouting: { multicast: { enabled: true } } }"#,
+        )
+        .unwrap();
+        let z = router_config(Some(&path), &[], &[]).unwrap();
+        assert!(
+            z.get_json("listen/endpoints").unwrap().contains("7999"),
+            "the file's"
+        );
+        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
+    }
+
+    #[test]
     fn the_example_config_parses_and_resolves() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("navd.example.toml");
         let c = Settings::from_file(&path).unwrap().resolve().unwrap();
@@ -571,5 +661,6 @@ connect = ["tcp/127.0.0.1:7002"]
         assert_eq!(c.prefix, "gracenav");
         assert!(c.map.ends_with("maps/lab.yaml"), "{}", c.map.display());
         assert!(c.database.is_some());
+        assert_eq!(c.pose_timeout, ServiceConfig::default().pose_timeout);
     }
 }

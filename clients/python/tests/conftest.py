@@ -1,15 +1,15 @@
 """Fixtures: a real ``navd serve`` per test, and the real ``simbot``.
 
-Binaries come from ``$GRACENAV_BIN_DIR`` (``scripts/python-tests.sh`` sets it
-to ``$CARGO_TARGET_DIR/debug``, where ``cargo build --profile test`` puts
-them), else ``$CARGO_TARGET_DIR/debug``, else
+Binaries come from ``$GRACENAV_BIN_DIR`` (``scripts/python-tests.sh`` builds
+them with ``cargo build --profile test --workspace --all-targets`` and sets it
+to ``$CARGO_TARGET_DIR/debug``), else ``$CARGO_TARGET_DIR/debug``, else
 ``/var/tmp/gracenav-target/debug``.
 
 Ports: the Python tests use the loopback block 31000–31999, clear of the Rust
 tests (tests/serve.rs 17000s, clients/navctl/tests 18000s, tests/scenarios.rs
-19000–22839, tests/restart.rs 21000–22999). A run
-takes 40 ports from it, picked by process id so concurrent runs do not
-collide, and hands them out one at a time. Every test has its own key prefix
+19000–22839, tests/restart.rs 21000–22999). A run takes 40 ports from it,
+picked by process id so concurrent runs do not collide, and hands them out
+one at a time. Every test has its own key prefix
 too, so even a stray navd of another test is never heard.
 """
 
@@ -165,16 +165,10 @@ def navd(prefix: str, request: pytest.FixtureRequest) -> Iterator[Navd]:
     process.cleanup()
 
 
-SIMBOT_PACKAGE = REPO / "clients" / "simbot"
-
-
 @pytest.fixture
 def simbot(navd: Navd) -> Iterator[Callable[..., Process]]:
     """Start the simulated ballbot ``robot`` at rest at ``(x, y)``, talking
-    to ``navd``; navd knows the robot once this returns. Skips the test while
-    the workspace has no simbot package."""
-    if not SIMBOT_PACKAGE.exists():
-        pytest.skip("clients/simbot is not in the workspace yet")
+    to ``navd``; navd knows the robot once this returns."""
     started: list[Process] = []
 
     def start(robot: str = "bb1", x: float = 0.5, y: float = 1.0) -> Process:

@@ -2,7 +2,7 @@
 //! the position state it publishes, from a seeded generator so a noisy run
 //! can be repeated.
 
-use gracenav::sim::PositionState;
+use crate::sim::PositionState;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};

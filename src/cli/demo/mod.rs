@@ -1,0 +1,275 @@
+//! `navd demo`: the paper's experiments (DESIGN §7) end to end on the
+//! embedded default deployment, as a user would run them.
+//!
+//! One process holds what a site would spread over several: navd
+//! ([`service::run`]) on a Zenoh peer listening on `tcp/127.0.0.1:7447`
+//! (multicast scouting off), and simulated robots ([`crate::simbot`]) on a
+//! second peer that connects to it over loopback TCP, so every message
+//! crosses Zenoh as it would between machines. Two scenarios run in turn:
+//!
+//! 1. point to point on the lab map (two obstacles): four robots at once,
+//!    from four starts to the goal (2, 2) (Fig. 5);
+//! 2. the same from (0.5, 1.0), dragged sideways mid-run as in the paper's
+//!    Fig. 7, so that navd re-captures the robot;
+//! 3. surveillance: a map put replaces the map with lab_patrol (one
+//!    obstacle), and a second robot patrols four moving goals around it once.
+//!
+//! Progress goes to stderr; the summary to stdout (a table, or JSON with
+//! `--json`); the figures and the robots' logs into `--out`.
+
+mod figures;
+mod scenario;
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use gracenav_proto::{encode, Goal, Keys, Loops, MapFile, MapFormat, MapName, MapVersion, MovingGoal, Reply};
+use tracing_subscriber::EnvFilter;
+use zenoh::Session;
+
+use crate::map::Map;
+use crate::service::config::session_config;
+use crate::service::{self, query, Mode, ServiceConfig};
+use crate::sim::{Disturbance, Drag};
+
+use scenario::{Outcome, Scenario};
+
+const LAB: &str = include_str!("../../../maps/lab.yaml");
+const LAB_PATROL: &str = include_str!("../../../maps/lab_patrol.yaml");
+
+/// The surveillance experiment's moving goals on lab_patrol: the ends of
+/// the four cruises of a 2 m square around the box, counter-clockwise
+/// (each a trim state of the library's half-grid, which the patrol keeps to).
+pub const PATROL: [[f64; 4]; 4] = [
+    [2.25, 0.75, 0.5, 0.0],
+    [2.75, 2.25, 0.0, 0.5],
+    [1.25, 2.75, -0.5, 0.0],
+    [0.75, 1.25, 0.0, -0.5],
+];
+
+/// Arguments of `navd demo`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Folder for the figures and the robots' logs.
+    #[arg(long, value_name = "DIR", default_value = "demo-out")]
+    out: PathBuf,
+    /// navd's loopback TCP port; the robots' peer listens on the next one.
+    #[arg(long, value_name = "P", default_value_t = 7447)]
+    port: u16,
+    /// The palette file (default: $GRACENAV_CACHE/palette.json or ~/.cache/gracenav/palette.json).
+    #[arg(long, value_name = "FILE")]
+    cache: Option<PathBuf>,
+}
+
+/// Run `navd demo`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("warn")))
+        .with_writer(std::io::stderr)
+        .init();
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let outcomes = runtime.block_on(demo(&args))?;
+    let figures = figures::write(&outcomes, &args.out)?;
+    if args.json {
+        let scenarios: Vec<&Outcome> = outcomes.iter().map(|(o, _)| o).collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({ "scenarios": scenarios }))?
+        );
+    } else {
+        print_table(&outcomes);
+        println!("\nfigures and logs in {}:", args.out.display());
+        for f in figures {
+            println!("  {}", f.display());
+        }
+    }
+    if outcomes.iter().any(|(o, _)| !o.reached) {
+        bail!("a scenario did not reach its goal; see the summary");
+    }
+    Ok(())
+}
+
+async fn demo(args: &Args) -> anyhow::Result<Vec<(Outcome, Map)>> {
+    let lab_path = args.out.join("lab.yaml");
+    std::fs::write(&lab_path, LAB)?;
+    let prefix = format!("gracenav-demo-{}", std::process::id());
+    let keys = Keys::new(&prefix)?;
+    let navd_endpoint = format!("tcp/127.0.0.1:{}", args.port);
+    let config = ServiceConfig {
+        prefix: prefix.clone(),
+        map: lab_path,
+        palette_cache: args.cache.clone(),
+        listen: vec![navd_endpoint.clone()],
+        ..ServiceConfig::default()
+    };
+    eprintln!(
+        "starting navd on {navd_endpoint} (the palette is built and cached on the first run: a few seconds)"
+    );
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let navd = tokio::spawn(service::run(config, async {
+        let _ = stopped.await;
+    }));
+    let robots = format!("tcp/127.0.0.1:{}", args.port + 1);
+    let session = zenoh::open(session_config(Mode::Peer, &[robots], &[navd_endpoint])?)
+        .await
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("opening the robots' Zenoh session")?;
+    wait_for_navd(&session, &keys, &navd).await?;
+
+    let mut outcomes = Vec::new();
+    let lab = Map::from_shapes_yaml("lab.yaml", LAB)?;
+    let starts = point_to_point();
+    let runs = starts
+        .iter()
+        .map(|s| scenario::run(&session, &keys, &lab, s, &args.out));
+    for outcome in futures::future::join_all(runs).await {
+        outcomes.push((outcome?, lab.clone()));
+    }
+    outcomes.push((
+        scenario::run(&session, &keys, &lab, &drag(), &args.out).await?,
+        lab,
+    ));
+    put_map(&session, &keys, "lab_patrol", LAB_PATROL).await?;
+    let patrol_map = Map::from_shapes_yaml("lab_patrol.yaml", LAB_PATROL)?;
+    outcomes.push((
+        scenario::run(&session, &keys, &patrol_map, &surveillance(), &args.out).await?,
+        patrol_map,
+    ));
+
+    let _ = stop.send(());
+    navd.await.context("navd panicked")??;
+    Ok(outcomes)
+}
+
+/// The point-to-point starts of DESIGN §7 (goal (2, 2), two obstacles):
+/// four robots at once, one from each.
+const STARTS: [(&str, &str, [f64; 2]); 4] = [
+    ("point_to_point_a", "bb1", [0.5, 1.0]),
+    ("point_to_point_b", "bb2", [2.5, 0.5]),
+    ("point_to_point_c", "bb3", [0.5, 2.5]),
+    ("point_to_point_d", "bb4", [1.5, 0.5]),
+];
+
+fn point_to_point() -> Vec<Scenario> {
+    STARTS
+        .iter()
+        .map(|&(name, robot, start)| Scenario {
+            name,
+            robot,
+            start,
+            goal: Goal::Point { x: 2.0, y: 2.0 },
+            disturbances: Vec::new(),
+            limit: Duration::from_secs(60),
+        })
+        .collect()
+}
+
+/// The disturbance experiment: toward (2, 2) from (0.5, 1), held and
+/// dragged sideways to (1.6, 1.1) over 1.5 s, 4 s into the run (Fig. 7).
+fn drag() -> Scenario {
+    Scenario {
+        name: "drag",
+        robot: "bb5",
+        start: [0.5, 1.0],
+        goal: Goal::Point { x: 2.0, y: 2.0 },
+        disturbances: vec![Disturbance::Drag(Drag {
+            start: 4.0,
+            duration: 1.5,
+            to: [1.6, 1.1],
+        })],
+        limit: Duration::from_secs(60),
+    }
+}
+
+/// DESIGN §7: four moving goals around one obstacle; one loop here.
+fn surveillance() -> Scenario {
+    Scenario {
+        name: "surveillance",
+        robot: "bb6",
+        start: [0.75, 0.75],
+        goal: Goal::Patrol {
+            goals: PATROL
+                .iter()
+                .map(|g| MovingGoal {
+                    x: g[0],
+                    y: g[1],
+                    vx: g[2],
+                    vy: g[3],
+                })
+                .collect(),
+            loops: Loops::Count(1),
+        },
+        disturbances: Vec::new(),
+        limit: Duration::from_secs(90),
+    }
+}
+
+/// Wait for navd's liveliness token; fail with navd's error if it stops.
+async fn wait_for_navd(
+    session: &Session,
+    keys: &Keys,
+    navd: &tokio::task::JoinHandle<anyhow::Result<()>>,
+) -> anyhow::Result<()> {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while Instant::now() < deadline {
+        if navd.is_finished() {
+            bail!("navd stopped before serving (is port 7447 taken? try --port)");
+        }
+        let replies = session
+            .liveliness()
+            .get(keys.navd_alive())
+            .await
+            .map_err(|e| anyhow::anyhow!(e))?;
+        if let Ok(Ok(reply)) = tokio::time::timeout(Duration::from_millis(500), replies.recv_async()).await {
+            if reply.result().is_ok() {
+                return Ok(());
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    bail!("navd did not come up within 120 s")
+}
+
+async fn put_map(session: &Session, keys: &Keys, name: &str, text: &str) -> anyhow::Result<()> {
+    let file = MapFile {
+        name: MapName::new(name)?,
+        format: MapFormat::Shapes,
+        text: text.to_owned(),
+        image: None,
+    };
+    let reply: Option<Reply<MapVersion>> =
+        query(session, &keys.map_put(), encode(&file)?, Duration::from_secs(60)).await?;
+    match reply {
+        Some(Reply::Ok(v)) => {
+            eprintln!("map put: navd now plans on {} (version {})", v.name, v.version);
+            Ok(())
+        }
+        Some(Reply::Error(e)) => bail!("navd refused the map {name}: {e}"),
+        None => bail!("navd did not answer the map put"),
+    }
+}
+
+fn print_table(outcomes: &[(Outcome, Map)]) {
+    println!(
+        "\n{:<22} {:>7} {:>9} {:>13} {:>9} {:>8} {:>10} {:>10}",
+        "scenario", "reached", "error m", "clearance m", "lean °", "switches", "recaptures", "duration s"
+    );
+    for (o, _) in outcomes {
+        println!(
+            "{:<22} {:>7} {:>9.3} {:>13.3} {:>9.2} {:>8} {:>10} {:>10.1}",
+            o.scenario,
+            if o.reached { "yes" } else { "NO" },
+            o.final_error_m,
+            o.min_clearance_m,
+            o.max_lean_deg,
+            o.switches,
+            o.recaptures,
+            o.duration_s
+        );
+    }
+}
