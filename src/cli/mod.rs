@@ -6,6 +6,7 @@ mod demo;
 mod latency;
 mod library;
 mod palette;
+mod router;
 mod serve;
 
 use std::path::PathBuf;
@@ -38,6 +39,8 @@ enum Command {
     Bench(bench::Args),
     /// Run the navigation service: serve tasks to robots over Zenoh.
     Serve(serve::Args),
+    /// Run a Zenoh router for a site: navd, robots and clients join it as clients.
+    Router(router::Args),
     /// Measure pose → switch latency through Zenoh on loopback beside a raw Zenoh ping-pong.
     Latency(latency::Args),
     /// The paper's experiments end to end: navd, simulated robots, figures.
@@ -52,6 +55,7 @@ pub fn main() -> ExitCode {
         Command::Library(args) => library::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Serve(args) => serve::run(args),
+        Command::Router(args) => router::run(args),
         Command::Demo(args) => demo::run(args),
         Command::Latency(args) => latency::run(args),
     };

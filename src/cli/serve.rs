@@ -41,7 +41,7 @@ pub struct Args {
     /// The palette file (default: $GRACENAV_CACHE/palette.json or ~/.cache/gracenav/palette.json).
     #[arg(long, value_name = "FILE")]
     cache: Option<PathBuf>,
-    /// Spacing of the reference samples in each policy switch (s) [default: 0.01].
+    /// Spacing of the reference samples in each policy switch (s) [default: 0.05].
     #[arg(long, value_name = "S")]
     reference_period: Option<f64>,
     /// Seconds without a pose before a running task pauses and its robot is

@@ -13,6 +13,12 @@
 //! arrive, then resumes from the robot's actual state, on the leg (goal and
 //! loop) it had come to.
 //!
+//! A task runs only on a live robot: one whose liveliness token has not gone
+//! ([`Hub::executor_gone`]) and whose last pose is at most the pose timeout
+//! old. A running task whose robot stops being live pauses the same way
+//! ([`Hub::pause_silent`] tells a silent robot to balance first), and
+//! resumes from the robot's actual state once it is live again.
+//!
 //! Every change is written to the store before the messages announcing it
 //! are returned, and an accept that cannot be written is refused.
 
@@ -32,6 +38,18 @@ use super::store::{Store, StoreError, StoredTask, Times};
 
 /// Why a task restored after a restart is paused.
 const RESTART_PAUSE: &str = "navd restarted; the task resumes when the robot's poses arrive";
+
+/// Why a task whose robot's liveliness token went is paused.
+const OFFLINE_PAUSE: &str = "executor offline";
+
+/// What navd knows of a robot's link, beside its poses.
+#[derive(Debug, Clone, Copy, Default)]
+struct Link {
+    /// When its last valid pose arrived (navd's clock, POSIX s).
+    heard: Option<f64>,
+    /// Its liveliness token went and has not come back.
+    offline: bool,
+}
 
 /// A task navd knows.
 #[derive(Debug)]
@@ -85,6 +103,8 @@ impl Task {
 #[derive(Debug)]
 pub struct Hub {
     robots: HashMap<RobotId, Robot>,
+    /// Robots heard from or whose token went, by id.
+    links: HashMap<RobotId, Link>,
     /// Every known task, oldest first.
     tasks: Vec<Task>,
     /// The number of the next task id, `t<n>`; never one a store has held.
@@ -92,6 +112,8 @@ pub struct Hub {
     store: Store,
     max_finished_tasks: usize,
     max_waiting_tasks: usize,
+    /// Seconds without a pose after which a robot is not live.
+    pose_timeout: f64,
 }
 
 impl Hub {
@@ -102,6 +124,7 @@ impl Hub {
         let loaded = store.load()?;
         let mut hub = Hub {
             robots: HashMap::new(),
+            links: HashMap::new(),
             tasks: loaded
                 .tasks
                 .into_iter()
@@ -111,6 +134,7 @@ impl Hub {
             store,
             max_finished_tasks: config.max_finished_tasks,
             max_waiting_tasks: config.max_waiting_tasks,
+            pose_timeout: config.pose_timeout,
         };
         let mut out = Vec::new();
         for i in 0..hub.tasks.len() {
@@ -182,33 +206,72 @@ impl Hub {
                 continue;
             }
             self.tasks[i].route = None;
-            if self.tasks[i].state() != TaskState::Running {
-                continue;
+            if self.tasks[i].state() == TaskState::Running {
+                out.push(self.pause(i, "the map was replaced: planning again".to_owned(), now));
             }
-            if let Some(leg) = self
-                .robots
-                .get_mut(self.tasks[i].robot())
-                .and_then(Robot::suspend)
-            {
-                let progress = &mut self.tasks[i].record.status.progress;
-                progress.goal_index = leg.goal_index;
-                progress.loop_index = leg.loop_index;
-            }
-            self.set_state(i, TaskState::Paused);
-            let reason = "the map was replaced: planning again".to_owned();
-            out.push(self.event(i, now, EventKind::Paused { reason }));
         }
         out
     }
 
-    /// Checks on a submit that need no tree: a robot that has been seen,
-    /// room for one more waiting task.
+    /// `robot`'s liveliness token went (its executor ended, or the link
+    /// dropped): its running task pauses, and no task of it starts until the
+    /// token is back and a pose arrives.
+    pub fn executor_gone(&mut self, robot: &RobotId, now: f64) -> Vec<Outgoing> {
+        self.links.entry(robot.clone()).or_default().offline = true;
+        tracing::info!(%robot, "executor offline");
+        match self.running_index(robot) {
+            Some(i) => vec![self.pause(i, OFFLINE_PAUSE.to_owned(), now)],
+            None => Vec::new(),
+        }
+    }
+
+    /// `robot`'s liveliness token is there (again): with a recent pose its
+    /// paused task resumes at once, else on its next pose.
+    pub fn executor_back(&mut self, robot: &RobotId, planner: &Planner, now: f64) -> Vec<Outgoing> {
+        match self.links.get_mut(robot) {
+            Some(link) if link.offline => link.offline = false,
+            // Already known live (or never seen): nothing changes.
+            _ => return Vec::new(),
+        }
+        tracing::info!(%robot, "executor back online");
+        self.advance(robot, planner, now)
+    }
+
+    /// Robots running a task that sent no pose for longer than the pose
+    /// timeout are told to balance in place where they last were
+    /// (`balancing`), and their tasks pause; the next pose resumes them.
+    pub fn pause_silent(&mut self, now: f64) -> Vec<Outgoing> {
+        let silent: Vec<(usize, [f64; 4])> = self
+            .robots
+            .iter()
+            .filter(|(id, _)| !self.heard_within(id, now))
+            .filter_map(|(_, r)| {
+                let i = self.index(r.running_task()?)?;
+                Some((i, r.last_pose.as_ref()?.state))
+            })
+            .collect();
+        let reason = format!("no pose for {:.2} s", self.pose_timeout);
+        let mut out = Vec::new();
+        for (i, state) in silent {
+            tracing::info!(task = %self.tasks[i].id(), robot = %self.tasks[i].robot(), "robot silent");
+            out.push(self.event(i, now, EventKind::Balancing { state }));
+            out.push(self.pause(i, reason.clone(), now));
+        }
+        out
+    }
+
+    /// Checks on a submit that need no tree: a robot that has been seen and
+    /// is live if the task would start now, room for one more waiting task.
     pub fn precheck(&self, submit: &TaskSubmit, now: f64) -> Result<(), ProtoError> {
         if !self.robots.contains_key(&submit.robot) {
             return Err(unknown_robot(&submit.robot));
         }
+        let starts = self.initial_state(submit, now) == TaskState::Running;
+        if starts {
+            self.check_live(&submit.robot, now)?;
+        }
         let waiting = self.tasks.iter().filter(|t| t.waiting()).count();
-        if self.initial_state(submit, now) != TaskState::Running && waiting >= self.max_waiting_tasks {
+        if !starts && waiting >= self.max_waiting_tasks {
             return Err(ProtoError::new(
                 ErrorCode::Busy,
                 format!(
@@ -333,6 +396,8 @@ impl Hub {
         planner: &Planner,
         now: f64,
     ) -> Vec<Outgoing> {
+        // Before anything starts on this pose: it makes the robot live.
+        self.links.entry(robot.clone()).or_default().heard = Some(now);
         let entry = self
             .robots
             .entry(robot.clone())
@@ -467,8 +532,11 @@ impl Hub {
     /// Start task `i` on its robot: every `Robot::start` goes through here.
     /// It starts from its stored leg, from the robot's actual state; a task
     /// whose goal that state no longer leads to fails. `None` if the task
-    /// has no route or its robot no pose.
+    /// has no route or its robot is not live.
     fn launch(&mut self, i: usize, planner: &Planner, now: f64) -> Option<Vec<Outgoing>> {
+        if self.check_live(self.tasks[i].robot(), now).is_err() {
+            return None;
+        }
         let route = self.tasks[i].route.clone()?;
         let (task, leg) = (self.tasks[i].id().clone(), self.tasks[i].leg());
         let robot = self.robots.get_mut(self.tasks[i].robot())?;
@@ -492,6 +560,51 @@ impl Hub {
         self.set_state(i, TaskState::Running);
         tracing::info!(%task, from = ?was, "task running");
         Some(out)
+    }
+
+    /// Pause running task `i`, saying why: its robot's supervisor goes, and
+    /// the leg it had come to is kept, so that the task resumes there.
+    fn pause(&mut self, i: usize, reason: String, now: f64) -> Outgoing {
+        if let Some(leg) = self
+            .robots
+            .get_mut(self.tasks[i].robot())
+            .and_then(Robot::suspend)
+        {
+            let progress = &mut self.tasks[i].record.status.progress;
+            progress.goal_index = leg.goal_index;
+            progress.loop_index = leg.loop_index;
+        }
+        self.set_state(i, TaskState::Paused);
+        tracing::info!(task = %self.tasks[i].id(), reason, "task paused");
+        self.event(i, now, EventKind::Paused { reason })
+    }
+
+    /// The index of the task `robot` runs.
+    fn running_index(&self, robot: &RobotId) -> Option<usize> {
+        self.index(self.robots.get(robot)?.running_task()?)
+    }
+
+    /// A pose from `robot` arrived at most the pose timeout before `now`.
+    fn heard_within(&self, robot: &RobotId, now: f64) -> bool {
+        self.links
+            .get(robot)
+            .and_then(|l| l.heard)
+            .is_some_and(|t| now - t <= self.pose_timeout)
+    }
+
+    /// `Ok` if a task may run on `robot` now: its token has not gone and
+    /// its last pose is recent; else `robot_offline` saying which.
+    fn check_live(&self, robot: &RobotId, now: f64) -> Result<(), ProtoError> {
+        let link = self.links.get(robot).copied().unwrap_or_default();
+        let why = if link.offline {
+            format!("robot {robot}'s executor is offline: its liveliness token is gone")
+        } else if !self.heard_within(robot, now) {
+            let silent = link.heard.map_or(f64::INFINITY, |t| now - t);
+            format!("no pose from robot {robot} for {silent:.2} s")
+        } else {
+            return Ok(());
+        };
+        Err(ProtoError::new(ErrorCode::RobotOffline, why))
     }
 
     /// Task `i` starts over its robot's paused task (restored after a
@@ -684,6 +797,15 @@ mod tests {
         Arc::new(planner().route(&submit.goal, Optimality::Fastest).unwrap())
     }
 
+    /// A configuration whose pose timeout outlasts every test's clock, for
+    /// the tests that do not send a pose each time they move it.
+    fn patient() -> ServiceConfig {
+        ServiceConfig {
+            pose_timeout: 60.0,
+            ..Default::default()
+        }
+    }
+
     fn open(store: Store, config: &ServiceConfig) -> (Hub, Vec<Outgoing>) {
         Hub::open(store, config, 100.0).unwrap()
     }
@@ -724,7 +846,7 @@ mod tests {
     #[test]
     fn queued_tasks_wait_their_turn_and_a_scheduled_one_takes_over_at_its_time() {
         use TaskState::*;
-        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &ServiceConfig::default());
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
         let (first, _) = accept(&mut hub, r#""now""#, 100.0);
         let (second, out) = accept(&mut hub, r#""after_current""#, 100.0);
         assert_eq!(
@@ -796,7 +918,7 @@ mod tests {
         use TaskState::*;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("navd.sqlite");
-        let config = ServiceConfig::default();
+        let config = patient();
         {
             let mut hub = hub_with_robot(Store::open(&path).unwrap(), &config);
             accept(&mut hub, r#""now""#, 100.0);
@@ -831,7 +953,7 @@ mod tests {
         use TaskState::*;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("navd.sqlite");
-        let config = ServiceConfig::default();
+        let config = patient();
         {
             let mut hub = hub_with_robot(Store::open(&path).unwrap(), &config);
             accept(&mut hub, r#""now""#, 100.0);
@@ -881,7 +1003,7 @@ mod tests {
     fn waiting_tasks_are_bounded_and_status_knows_a_restored_robot() {
         let config = ServiceConfig {
             max_waiting_tasks: 1,
-            ..Default::default()
+            ..patient()
         };
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("navd.sqlite");
@@ -905,5 +1027,71 @@ mod tests {
             ErrorCode::UnknownRobot,
             "a submit still needs the robot's pose"
         );
+    }
+
+    #[test]
+    fn an_executor_gone_offline_pauses_its_task_until_its_token_and_a_pose_are_back() {
+        use TaskState::*;
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &ServiceConfig::default());
+        accept(&mut hub, r#""now""#, 100.0);
+        let out = hub.executor_gone(&robot(), 100.1);
+        assert_eq!(
+            kinds(&out),
+            [(
+                "t1".into(),
+                EventKind::Paused {
+                    reason: "executor offline".into()
+                }
+            )]
+        );
+        assert_eq!(states(&hub), [s("t1", Paused)]);
+
+        // A pose still in flight when the token went resumes nothing.
+        assert!(kinds(&hub.on_pose(robot(), pose(), planner(), 100.2)).is_empty());
+        assert_eq!(states(&hub), [s("t1", Paused)]);
+        let e = hub.precheck(&submit(r#""now""#), 100.2).unwrap_err();
+        assert_eq!(e.code, ErrorCode::RobotOffline, "{e}");
+
+        let out = hub.executor_back(&robot(), planner(), 100.3);
+        assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
+        assert!(out.iter().any(|m| matches!(m, Outgoing::Switch { .. })), "{out:?}");
+        assert_eq!(states(&hub), [s("t1", Running)]);
+        assert!(hub.executor_back(&robot(), planner(), 100.4).is_empty(), "once");
+    }
+
+    #[test]
+    fn a_silent_robot_is_told_to_balance_its_task_pauses_and_its_next_pose_resumes_it() {
+        use TaskState::*;
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &ServiceConfig::default());
+        accept(&mut hub, r#""now""#, 100.0);
+        assert!(hub.pause_silent(100.5).is_empty(), "0.5 s is still in time");
+        let out = hub.pause_silent(100.6);
+        assert_eq!(
+            kinds(&out),
+            [
+                (
+                    "t1".into(),
+                    EventKind::Balancing {
+                        state: pose().state
+                    }
+                ),
+                (
+                    "t1".into(),
+                    EventKind::Paused {
+                        reason: "no pose for 0.50 s".into()
+                    }
+                ),
+            ]
+        );
+        assert!(hub.pause_silent(100.7).is_empty(), "paused once");
+        let e = hub.precheck(&submit(r#""now""#), 100.7).unwrap_err();
+        assert_eq!(e.code, ErrorCode::RobotOffline, "{e}");
+        // A queued task waits for the robot rather than being refused.
+        let (queued, _) = accept(&mut hub, r#""after_current""#, 100.7);
+        assert_eq!(queued.state, Queued);
+
+        let out = hub.on_pose(robot(), pose(), planner(), 100.8);
+        assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
+        assert_eq!(states(&hub), [s("t1", Running), s("t2", Queued)]);
     }
 }

@@ -9,7 +9,9 @@
 //!
 //! Served: point goals and patrols (every tree of a task built when it is
 //! accepted), cancel, status, every robot's poses, policy switches and
-//! events.
+//! events. Executors are watched: a robot whose liveliness token goes, or
+//! that sends no pose for the pose timeout (checked every
+//! [`POSE_CHECK`] at most), has its task paused until it is back.
 //!
 //! - [`config`]: [`ServiceConfig`] and the Zenoh configuration.
 //! - [`state`]: the [`state::Planner`]: map, library, graph, cached trees.
@@ -42,7 +44,7 @@ use tokio::sync::mpsc;
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
-use zenoh::sample::Sample;
+use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
 
 pub use config::{Mode, ServiceConfig};
@@ -99,6 +101,10 @@ enum Input {
 /// how late a scheduled task starts if the wall clock is stepped meanwhile.
 const MAX_NAP: Duration = Duration::from_secs(60);
 
+/// How often the loop looks for silent robots, at most: a robot is found
+/// silent at most this long after its pose timeout.
+pub const POSE_CHECK: Duration = Duration::from_millis(100);
+
 /// Counters for logs and for the shutdown summary.
 #[derive(Debug, Default)]
 struct Counters {
@@ -142,6 +148,20 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .await
         .map_err(|e| anyhow::anyhow!(e))
         .context("subscribing to poses")?;
+    // Unbounded: a token change is rare and must not be lost, or a robot
+    // would stay offline (or a dead one online) until it changes again.
+    let (alive_tx, mut alive_rx) = mpsc::unbounded_channel::<Sample>();
+    let _alive = session
+        .liveliness()
+        .declare_subscriber(keys.all_robots_alive())
+        .history(true)
+        .callback(move |sample| {
+            // Closed only when the loop has ended.
+            let _ = alive_tx.send(sample);
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("subscribing to the executors' liveliness tokens")?;
     let mut queryables = Vec::new();
     for (kind, key) in [
         (Kind::Submit, keys.task_submit()),
@@ -174,6 +194,8 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .map_err(|e| anyhow::anyhow!(e))
         .context("declaring navd's liveliness token")?;
     tracing::info!(prefix = keys.prefix(), listen = ?config.listen, connect = ?config.connect, "navd serving");
+    let mut pose_check = tokio::time::interval(pose_check_period(config.pose_timeout));
+    pose_check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
 
     let mut service = Service {
         session: session.clone(),
@@ -192,12 +214,21 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     loop {
         timer.as_mut().reset(wake_at(service.hub.next_start(now())));
         tokio::select! {
+            // In this order: the poses waiting in the channel are handled
+            // before a robot is found silent, and a token that went before
+            // the poses that were still on their way.
+            biased;
             () = &mut shutdown => break,
+            Some(sample) = alive_rx.recv() => service.liveliness(&sample).await,
             input = rx.recv() => match input {
                 Some(input) => service.handle(input).await,
                 None => break,
             },
             () = &mut timer => service.handle(Input::Tick).await,
+            _ = pose_check.tick() => {
+                let out = service.hub.pause_silent(now());
+                service.publish(out).await;
+            }
         }
     }
     let c = &service.counters;
@@ -228,6 +259,12 @@ fn open_hub(config: &ServiceConfig) -> anyhow::Result<(Hub, Vec<Outgoing>)> {
         }
     };
     Ok(Hub::open(store, config, now())?)
+}
+
+/// How often to look for robots silent for `pose_timeout` (s): every
+/// [`POSE_CHECK`], or twice per timeout if that is shorter.
+fn pose_check_period(pose_timeout: f64) -> Duration {
+    Duration::try_from_secs_f64(pose_timeout / 2.0).map_or(POSE_CHECK, |d| d.min(POSE_CHECK))
 }
 
 /// When the loop wakes for the scheduled start at `next` (POSIX s): at once
@@ -425,6 +462,21 @@ impl Service {
         self.publish(out).await;
         self.rebuild_restored();
         reply(&query, Ok(version)).await;
+    }
+
+    /// An executor's liveliness token appeared (also those alive when navd
+    /// started) or went.
+    async fn liveliness(&mut self, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        let robot = match self.keys.parse_robot_key(key) {
+            Some(k) if k.topic == RobotTopic::Alive => k.robot,
+            _ => return tracing::warn!(key, "liveliness token on a key that names no valid robot: ignored"),
+        };
+        let out = match sample.kind() {
+            SampleKind::Put => self.hub.executor_back(&robot, &self.planner, now()),
+            SampleKind::Delete => self.hub.executor_gone(&robot, now()),
+        };
+        self.publish(out).await;
     }
 
     async fn pose(&mut self, sample: &Sample) {

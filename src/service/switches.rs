@@ -205,6 +205,28 @@ mod tests {
     }
 
     #[test]
+    fn an_executor_interpolating_the_default_samples_stays_within_a_millimetre() {
+        use crate::executor::{Plan, SwitchPlan};
+        let lib = lab_library();
+        let period = crate::service::ServiceConfig::default().reference_period;
+        let encoder = SwitchEncoder::new(lib, period).unwrap();
+        let mut worst: f64 = 0.0;
+        for node in (0..lib.len() as u32).step_by(13) {
+            let plan = SwitchPlan::from_switch(&switch_of(&encoder, node));
+            let t_f = lib.policy(node).primitive.duration;
+            for k in 0..(t_f / 0.007) as usize {
+                let t = k as f64 * 0.007;
+                let (got, want) = (plan.reference(t), lib.reference(node, t));
+                for i in 0..2 {
+                    worst = worst.max((got[i].pos - want[i].pos).abs());
+                }
+            }
+        }
+        eprintln!("worst position error between {period} s samples: {:.3} mm", worst * 1e3);
+        assert!(worst < 1e-3, "{worst}");
+    }
+
+    #[test]
     fn every_placed_policy_can_be_encoded() {
         let lib = lab_library();
         let encoder = SwitchEncoder::new(lib, 0.01).unwrap();
