@@ -9,10 +9,13 @@
 //! 2. Disturbance: a drag mid-run gives a domain exit, a re-capture and
 //!    still an arrival.
 //! 3. Two robots with their own goals served by one navd at once.
+//! 4. Surveillance: the lab_patrol map, four moving goals, five loops; the
+//!    goals are passed in order, five times, at speed, and the robot comes to
+//!    rest after the last.
 //!
-//! Patrols (surveillance) and the baselines come later: each is one more
-//! `#[tokio::test]` below that opens a [`Stage`] with the next port block
-//! index, starts its robots and checks their logs with the same helpers.
+//! The baselines (the prepares-only composition and stop-and-go) are not
+//! here yet: each will be one more `#[tokio::test]` that opens a [`Stage`]
+//! with the next port block index.
 //!
 //! # How the simbot binary is found
 //!
@@ -71,13 +74,18 @@ impl Stage {
     /// navd serving the lab under a prefix of its own on port block `index`,
     /// ready, with the test subscribed to every robot's events.
     async fn open(name: &'static str, index: u16) -> Stage {
+        Stage::open_on(name, index, "lab.yaml").await
+    }
+
+    /// [`Stage::open`] on `maps/{map}`.
+    async fn open_on(name: &'static str, index: u16, map: &str) -> Stage {
         // Eight blocks: room for the patrol and baseline scenarios to come.
         let (navd_port, test_port) = support::ports(19000, 8, index);
         // Built before navd starts, so no clock runs while cargo works.
         simbot_exe();
         let keys = Keys::new(&format!("scenario-{}-{name}", std::process::id())).unwrap();
         let session = support::session(test_port).await;
-        let mut navd = Navd::start(keys.prefix(), navd_port, test_port);
+        let mut navd = Navd::start_on(map, keys.prefix(), navd_port, test_port);
         navd.wait_ready(&session, &keys).await;
         let events = session.declare_subscriber(keys.all_events()).await.unwrap();
         Stage {
@@ -153,10 +161,13 @@ impl Stage {
 
     /// Send `bot` to rest at `goal`.
     async fn submit(&self, bot: &Bot, goal: [f64; 2]) -> TaskStatus {
-        let payload = format!(
-            r#"{{"schema":1,"robot":"{}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
-            bot.id, goal[0], goal[1]
-        );
+        let goal = format!(r#"{{"kind":"point","x":{},"y":{}}}"#, goal[0], goal[1]);
+        self.submit_goal(bot, &goal).await
+    }
+
+    /// Give `bot` the task of `goal`, a proto `Goal` as JSON.
+    async fn submit_goal(&self, bot: &Bot, goal: &str) -> TaskStatus {
+        let payload = format!(r#"{{"schema":1,"robot":"{}","goal":{goal}}}"#, bot.id);
         let reply: Option<Reply<TaskStatus>> = query(
             &self.session,
             &self.keys.task_submit(),
@@ -315,6 +326,13 @@ fn lab() -> &'static Map {
 /// What is wrong with `bot`'s logged run toward `goal`: where it ended, how
 /// fast it still moved, and the worst clearance of its footprint.
 fn path_faults(scenario: &str, bot: &str, start: [f64; 2], goal: [f64; 2], log: &[LogLine]) -> Vec<String> {
+    let mut faults = arrival_faults(scenario, bot, start, goal, log);
+    faults.extend(clearance_faults(scenario, bot, lab(), log));
+    faults
+}
+
+/// Where `bot` ended against `goal`, and how fast it still moved.
+fn arrival_faults(scenario: &str, bot: &str, start: [f64; 2], goal: [f64; 2], log: &[LogLine]) -> Vec<String> {
     let who = format!("{scenario}: {bot} from {start:?}");
     let Some(last) = log.last() else {
         return vec![format!("{who}: empty log")];
@@ -333,18 +351,27 @@ fn path_faults(scenario: &str, bot: &str, start: [f64; 2], goal: [f64; 2], log: 
             "{who}: still moving at {speed:.3} m/s at the end (limit {ARRIVAL} m/s)"
         ));
     }
+    faults
+}
+
+/// The worst clearance of `bot`'s footprint on `map` along its log, if it
+/// touched an obstacle or a wall.
+fn clearance_faults(scenario: &str, bot: &str, map: &Map, log: &[LogLine]) -> Vec<String> {
     let radius = LibraryParams::default().robot_radius;
     let worst = log
         .iter()
-        .map(|l| (lab().exact_clearance([l.state[0], l.state[1]]) - radius, l))
+        .map(|l| (map.exact_clearance([l.state[0], l.state[1]]) - radius, l))
         .min_by(|a, b| a.0.total_cmp(&b.0));
-    if let Some((clearance, at)) = worst.filter(|(c, _)| *c < 0.0) {
-        faults.push(format!(
-            "{who}: footprint {:.3} m into an obstacle or wall at ({:.3}, {:.3}), t = {:.2} s",
-            -clearance, at.state[0], at.state[1], at.t
-        ));
-    }
-    faults
+    worst
+        .filter(|(c, _)| *c < 0.0)
+        .map(|(clearance, at)| {
+            format!(
+                "{scenario}: {bot}'s footprint {:.3} m into an obstacle or wall at ({:.3}, {:.3}), t = {:.2} s",
+                -clearance, at.state[0], at.state[1], at.t
+            )
+        })
+        .into_iter()
+        .collect()
 }
 
 /// Panic listing every fault, if there is any.
@@ -442,6 +469,64 @@ async fn two_robots_of_one_navd_each_reach_their_own_goal() {
     for (bot, goal) in [(a, GOAL), (b, [0.5, 2.5])] {
         let (id, start) = (bot.id.clone(), bot.start);
         faults.extend(path_faults(stage.name, &id, start, goal, &bot.stop()));
+    }
+    assert_no_faults(&faults);
+}
+
+/// The surveillance experiment's moving goals on lab_patrol (the cruise
+/// ends of a 2 m square loop around the box, counter-clockwise).
+const PATROL: [[f64; 4]; 4] = [
+    [2.25, 0.75, 0.5, 0.0],
+    [2.75, 2.25, 0.0, 0.5],
+    [1.25, 2.75, -0.5, 0.0],
+    [0.75, 1.25, 0.0, -0.5],
+];
+
+#[tokio::test(flavor = "multi_thread")]
+async fn surveillance_passes_four_moving_goals_in_order_five_times_then_rests() {
+    let stage = Stage::open_on("surveillance", 3, "lab_patrol.yaml").await;
+    let bot = stage.robot("patrol", [0.75, 0.75], &[]).await;
+    let goals: Vec<String> = PATROL
+        .iter()
+        .map(|g| format!(r#"{{"x":{},"y":{},"vx":{},"vy":{}}}"#, g[0], g[1], g[2], g[3]))
+        .collect();
+    let goal = format!(r#"{{"kind":"patrol","goals":[{}],"loops":5}}"#, goals.join(","));
+    let task = stage.submit_goal(&bot, &goal).await.task;
+    let deadline = Instant::now() + Duration::from_secs(150);
+    let mut kinds = Vec::new();
+    while !matches!(kinds.last(), Some(EventKind::Done)) {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(sample)) = tokio::time::timeout(left, stage.events.recv_async()).await else {
+            panic!("surveillance: not done within 150 s; events {kinds:?}\nnavd's log:\n{}", stage.navd.log());
+        };
+        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+        if event.task != task {
+            continue;
+        }
+        assert!(
+            !matches!(event.kind, EventKind::Failed { .. } | EventKind::DomainExit { .. } | EventKind::Balancing { .. }),
+            "surveillance: {:?} after {kinds:?}",
+            event.kind
+        );
+        kinds.push(event.kind);
+    }
+    let passed: Vec<(u32, u32)> = kinds
+        .iter()
+        .filter_map(|k| match k {
+            EventKind::GoalReached { goal_index, loop_index } => Some((*goal_index, *loop_index)),
+            _ => None,
+        })
+        .collect();
+    let want: Vec<(u32, u32)> = (0..5).flat_map(|l| (0..4).map(move |g| (g, l))).collect();
+    assert_eq!(passed, want, "surveillance: goals passed out of order");
+    let loops = kinds.iter().filter(|k| matches!(k, EventKind::LoopDone { .. })).count();
+    assert_eq!(loops, 5, "surveillance: {loops} loops done of 5");
+    let map = Map::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab_patrol.yaml")).unwrap();
+    let log = bot.stop();
+    let mut faults = clearance_faults(stage.name, "patrol", &map, &log);
+    let speed = log.last().map_or(f64::INFINITY, |l| l.state[2].hypot(l.state[3]));
+    if speed > ARRIVAL {
+        faults.push(format!("surveillance: still moving at {speed:.3} m/s after the last loop"));
     }
     assert_no_faults(&faults);
 }

@@ -2,7 +2,7 @@
 //! layer that reads files, calls the core and prints what it returns.
 
 mod bench;
-mod demo;
+pub(crate) mod demo;
 mod latency;
 mod library;
 mod palette;

@@ -320,14 +320,7 @@ mod tests {
     use crate::sim::Ballbot;
     use proto::{Loops, MovingGoal, Optimality};
 
-    /// The patrol of the surveillance experiment on lab_patrol: the four
-    /// cruise ends of a 2 m square loop around the box, counter-clockwise.
-    const PATROL: [[f64; 4]; 4] = [
-        [2.25, 0.75, 0.5, 0.0],
-        [2.75, 2.25, 0.0, 0.5],
-        [1.25, 2.75, -0.5, 0.0],
-        [0.75, 1.25, 0.0, -0.5],
-    ];
+    use crate::cli::demo::PATROL;
 
     fn patrol_planner() -> Planner {
         let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml"));
@@ -336,15 +329,7 @@ mod tests {
 
     fn patrol(loops: u32) -> proto::Goal {
         proto::Goal::Patrol {
-            goals: PATROL
-                .iter()
-                .map(|g| MovingGoal {
-                    x: g[0],
-                    y: g[1],
-                    vx: g[2],
-                    vy: g[3],
-                })
-                .collect(),
+            goals: PATROL.iter().map(|&g| MovingGoal::from(g)).collect(),
             loops: Loops::Count(loops),
         }
     }

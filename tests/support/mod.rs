@@ -56,8 +56,13 @@ impl Navd {
     /// `navd serve` on the lab map under `prefix`, listening on `listen` and
     /// connecting to the test session at `connect`.
     pub fn start(prefix: &str, listen: u16, connect: u16) -> Navd {
+        Navd::start_on("lab.yaml", prefix, listen, connect)
+    }
+
+    /// [`Navd::start`] on `maps/{map}`.
+    pub fn start_on(map: &str, prefix: &str, listen: u16, connect: u16) -> Navd {
         let log = tempfile::NamedTempFile::new().unwrap();
-        let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
+        let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps").join(map);
         let child = Command::new(env!("CARGO_BIN_EXE_navd"))
             .args(["serve", "--prefix", prefix, "--map"])
             .arg(map)

@@ -2,8 +2,12 @@
 
 use std::time::Duration;
 
-use clap::{Parser, Subcommand, ValueEnum};
-use gracenav_proto::{MovingGoal, Optimality, RobotId, TaskId};
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use gracenav_proto::{MovingGoal, Optimality, RobotId, Start, TaskId};
+
+use crate::when;
 
 /// Talk to navd, the gracenav navigation service, over Zenoh.
 #[derive(Debug, Parser)]
@@ -21,7 +25,7 @@ pub struct Cli {
     /// How long to wait for navd (s).
     #[arg(long, global = true, value_name = "SECS", default_value = "5", value_parser = parse_timeout)]
     pub timeout: Duration,
-    /// Print the JSON navd sent instead of text for people.
+    /// Print the JSON navd sent instead of text for people (`watch`: one event a line).
     #[arg(long, global = true)]
     pub json: bool,
     /// What to do.
@@ -47,6 +51,9 @@ pub enum Command {
         /// What the route minimises.
         #[arg(long, value_enum, default_value = "fastest")]
         criterion: Criterion,
+        /// When to start.
+        #[command(flatten)]
+        when: When,
     },
     /// Send a robot through moving goals in order; prints the new task's id.
     Patrol {
@@ -65,8 +72,11 @@ pub enum Command {
         /// What the route minimises.
         #[arg(long, value_enum, default_value = "fastest")]
         criterion: Criterion,
+        /// When to start.
+        #[command(flatten)]
+        when: When,
     },
-    /// Stop a task; prints its final status.
+    /// Stop a task, running, queued or scheduled; prints its status afterwards.
     Cancel {
         /// The task id (from `navctl goal` or `navctl status`).
         task: TaskId,
@@ -80,15 +90,72 @@ pub enum Command {
         #[arg(long)]
         robot: Option<RobotId>,
     },
-    /// Print task events as they happen, one line each, until Ctrl-C.
+    /// Follow a task live: its progress and events, until it ends (exit 0
+    /// when done, 1 when failed or cancelled). With neither --robot nor
+    /// --task, print every robot's events until Ctrl-C.
     Watch {
-        /// Only this robot's events.
+        /// Follow this robot's task: the running (or paused) one, else the
+        /// next one waiting.
         #[arg(long)]
         robot: Option<RobotId>,
+        /// Follow this task.
+        #[arg(long)]
+        task: Option<TaskId>,
         /// Stop after this many events.
         #[arg(long, value_name = "N")]
         count: Option<u64>,
     },
+    /// Get or replace the map navd plans on.
+    Map {
+        /// What to do with the map.
+        #[command(subcommand)]
+        command: MapCommand,
+    },
+}
+
+/// `navctl map …`.
+#[derive(Debug, Subcommand)]
+pub enum MapCommand {
+    /// Print the map's name, version and format; with --out, write its file.
+    Get {
+        /// Write the map file here (a ROS map's image goes beside it, under
+        /// the name its `image:` entry gives).
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
+    /// Replace navd's map with a shapes YAML or a ROS map YAML (its image is
+    /// read from the `image:` entry, relative to the YAML); prints the new
+    /// version. Tasks still to run are planned again on it.
+    Put {
+        /// The map's YAML file.
+        file: PathBuf,
+    },
+}
+
+/// `--at` / `--after-current`: when a task starts (at once by default,
+/// replacing the robot's current task).
+#[derive(Debug, Clone, Copy, Args)]
+pub struct When {
+    /// Start at TIME: RFC 3339 with a zone (2026-12-14T18:00:00Z), +90s /
+    /// +5m / +1h30m from now, or POSIX seconds; the task is `scheduled`
+    /// until then, and then replaces the robot's current task.
+    #[arg(long, value_name = "TIME", value_parser = when::parse_at)]
+    pub at: Option<f64>,
+    /// Start when the robot's current task, and those queued before this
+    /// one, have ended; the task is `queued` until then.
+    #[arg(long, conflicts_with = "at")]
+    pub after_current: bool,
+}
+
+impl When {
+    /// The protocol's `start`.
+    pub fn start(self) -> Start {
+        match (self.at, self.after_current) {
+            (Some(t), _) => Start::At(t),
+            (None, true) => Start::AfterCurrent,
+            (None, false) => Start::Now,
+        }
+    }
 }
 
 /// `--criterion`: what "best" means for the route.
@@ -169,6 +236,29 @@ mod tests {
         Cli::command().debug_assert();
         let cli = Cli::try_parse_from(["navctl", "goal", "-1", "2", "--robot", "r2"]).unwrap();
         assert!(matches!(cli.command, Command::Goal { x, y, .. } if x == -1.0 && y == 2.0));
+        let when = |args: &[&str]| match Cli::try_parse_from(args).map(|c| c.command) {
+            Ok(Command::Goal { when, .. }) => Ok(when.start()),
+            Ok(other) => panic!("{other:?}"),
+            Err(e) => Err(e.kind()),
+        };
+        assert_eq!(when(&["navctl", "goal", "1", "2"]), Ok(Start::Now));
+        assert_eq!(
+            when(&["navctl", "goal", "1", "2", "--after-current"]),
+            Ok(Start::AfterCurrent)
+        );
+        assert_eq!(
+            when(&["navctl", "goal", "1", "2", "--at", "1797271200"]),
+            Ok(Start::At(1_797_271_200.0))
+        );
+        assert_eq!(
+            when(&["navctl", "goal", "1", "2", "--at", "+5m", "--after-current"]),
+            Err(clap::error::ErrorKind::ArgumentConflict)
+        );
+        assert_eq!(
+            when(&["navctl", "goal", "1", "2", "--at", "teatime"]),
+            Err(clap::error::ErrorKind::ValueValidation)
+        );
+        assert!(Cli::try_parse_from(["navctl", "map", "put", "maps/lab.yaml"]).is_ok());
         assert!(Cli::try_parse_from([
             "navctl",
             "patrol",

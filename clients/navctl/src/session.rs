@@ -79,17 +79,32 @@ impl Client {
         &self.session
     }
 
-    /// Send `request` on `key` and decode navd's one reply. Waits first for
-    /// navd's liveliness token, so a query is not lost to a session whose
-    /// routes are not yet known; all within `--timeout`.
+    /// Send `request` on `key` and decode navd's one reply, all within
+    /// `--timeout`.
     pub async fn query<Req: Message, T>(&self, key: &str, request: &Req) -> anyhow::Result<Reply<T>>
     where
         Reply<T>: Message,
     {
-        let deadline = Instant::now() + self.timeout;
-        self.wait_navd(key, deadline).await?;
+        self.query_within(key, request, self.timeout).await
+    }
+
+    /// Send `request` on `key` and decode navd's one reply. Waits first for
+    /// navd's liveliness token (within `--timeout`), so a query is not lost
+    /// to a session whose routes are not yet known; then for the reply,
+    /// within `reply_timeout` of the start.
+    pub async fn query_within<Req: Message, T>(
+        &self,
+        key: &str,
+        request: &Req,
+        reply_timeout: Duration,
+    ) -> anyhow::Result<Reply<T>>
+    where
+        Reply<T>: Message,
+    {
+        let start = Instant::now();
+        self.wait_navd(key, start + self.timeout).await?;
         let payload = encode(request).context("encoding the request")?;
-        let remaining = deadline
+        let remaining = (start + reply_timeout)
             .saturating_duration_since(Instant::now())
             .max(Duration::from_millis(1));
         let replies = self
@@ -102,12 +117,14 @@ impl Client {
             .map_err(|e| anyhow::anyhow!("{e}"))
             .with_context(|| format!("querying {key}"))?;
         let Ok(reply) = replies.recv_async().await else {
-            return Err(self.no_answer(key).into());
+            return Err(self.no_reply(key, reply_timeout).into());
         };
         match reply.result() {
             Ok(sample) => {
                 let bytes = sample.payload().to_bytes();
-                decode(&bytes).with_context(|| format!("navd's reply on {key} does not decode"))
+                decode(&bytes).with_context(|| {
+                    format!("navd's reply on {key} does not decode: navctl and navd may be different releases; use matching ones")
+                })
             }
             Err(e) => {
                 let text = e
@@ -115,7 +132,7 @@ impl Client {
                     .try_to_string()
                     .map(|s| s.into_owned())
                     .unwrap_or_default();
-                anyhow::bail!("zenoh error reply on {key}: {text}")
+                anyhow::bail!("zenoh error reply on {key}: {text}; see navd's log")
             }
         }
     }
@@ -135,16 +152,28 @@ impl Client {
             match tokio::time::timeout(remaining, alive.recv_async()).await {
                 Ok(Ok(sample)) if sample.kind() == SampleKind::Put => return Ok(()),
                 Ok(Ok(_)) => continue,
-                Ok(Err(_)) | Err(_) => return Err(self.no_answer(key).into()),
+                Ok(Err(_)) | Err(_) => return Err(self.no_navd(key).into()),
             }
         }
     }
 
-    fn no_answer(&self, key: &str) -> Unreachable {
+    /// No navd token seen under the prefix within `--timeout`.
+    fn no_navd(&self, key: &str) -> Unreachable {
         Unreachable(format!(
-            "no navd answered on {key} within {}s: is navd running (navd serve) and reachable at {}? (try --connect)",
+            "no navd answered on {key} within {}s: is navd running (`navd serve`), under --prefix {} \
+             and reachable at {}? Start it, or pass the --prefix and --connect it uses",
             self.timeout.as_secs_f64(),
+            self.keys.prefix(),
             self.endpoint
+        ))
+    }
+
+    /// navd is there but sent no reply within `waited`.
+    fn no_reply(&self, key: &str, waited: Duration) -> Unreachable {
+        Unreachable(format!(
+            "navd is up but did not answer on {key} within {}s: it may be overloaded; see navd's log, \
+             or retry with a longer --timeout",
+            waited.as_secs_f64()
         ))
     }
 

@@ -63,6 +63,13 @@ pub struct MovingGoal {
     pub vy: f64,
 }
 
+impl From<[f64; 4]> for MovingGoal {
+    /// `[x, y, vx, vy]`.
+    fn from([x, y, vx, vy]: [f64; 4]) -> Self {
+        MovingGoal { x, y, vx, vy }
+    }
+}
+
 /// How often a patrol runs: a count (JSON integer ≥ 1) or `"forever"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Loops {

@@ -193,15 +193,7 @@ fn surveillance() -> Scenario {
         robot: "bb6",
         start: [0.75, 0.75],
         goal: Goal::Patrol {
-            goals: PATROL
-                .iter()
-                .map(|g| MovingGoal {
-                    x: g[0],
-                    y: g[1],
-                    vx: g[2],
-                    vy: g[3],
-                })
-                .collect(),
+            goals: PATROL.iter().map(|&g| MovingGoal::from(g)).collect(),
             loops: Loops::Count(1),
         },
         disturbances: Vec::new(),

@@ -1,0 +1,385 @@
+//! navd watching its executors, end to end: the real binary as a child
+//! process, a Zenoh peer in the test, and the robot on a Zenoh session of
+//! its own (so that closing it is the robot going away).
+//!
+//! 1. A robot's liveliness token goes (its simbot stopped, its session
+//!    closed): the running task pauses with `executor offline`; a new
+//!    simbot for the same robot id, standing where the first one stopped,
+//!    brings it back and the task resumes from there to its goal.
+//! 2. A robot that keeps its token but sends no pose for the pose timeout
+//!    is told to balance (`balancing`) and its task pauses; its poses
+//!    coming back resume it.
+//!
+//! Ports: a block of two per test in the 25000s (navd's and the test
+//! session's), spread by process id like every other test file's. Each test
+//! has its own key prefix, so tests run in parallel without hearing each
+//! other.
+
+mod support;
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use gracenav::service::config::session_config;
+use gracenav::service::Mode;
+use gracenav_proto::{
+    decode, encode, Event, EventKind, Keys, PoseUpdate, Reply, RobotId, TaskId, TaskList, TaskState,
+    TaskStatus,
+};
+use gracenav_simbot::{Config, SimBot};
+use zenoh::bytes::Encoding;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::Session;
+
+use support::{endpoint, query};
+
+/// The robot every test drives, where it starts and where it goes.
+const ROBOT: &str = "bb1";
+const START: [f64; 2] = [0.5, 1.0];
+const GOAL: [f64; 2] = [2.0, 2.0];
+
+type Events = Subscriber<FifoChannelHandler<Sample>>;
+
+/// navd's and the test session's ports for test `index` (of two).
+fn ports(index: u16) -> (u16, u16) {
+    support::ports(25000, 2, index)
+}
+
+fn robot() -> RobotId {
+    RobotId::new(ROBOT).unwrap()
+}
+
+/// `navd serve` as a child process with extra flags, killed when dropped
+/// (also when a test panics).
+struct Navd {
+    child: Child,
+    log: tempfile::NamedTempFile,
+}
+
+impl Navd {
+    /// navd on the lab map under `keys`, listening on `listen`, connected
+    /// to the test's session at `connect`, ready to serve.
+    async fn start(keys: &Keys, listen: u16, connect: u16, session: &Session, extra: &[&str]) -> Navd {
+        let log = tempfile::NamedTempFile::new().unwrap();
+        let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
+        let child = Command::new(env!("CARGO_BIN_EXE_navd"))
+            .args(["serve", "--prefix", keys.prefix(), "--map"])
+            .arg(map)
+            .args(["--listen", &endpoint(listen), "--connect", &endpoint(connect)])
+            .args(extra)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdout(Stdio::null())
+            .stderr(log.reopen().unwrap())
+            .spawn()
+            .expect("cannot start navd");
+        let mut navd = Navd { child, log };
+        navd.wait_ready(session, keys).await;
+        navd
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.log.path()).unwrap_or_default()
+    }
+
+    /// Until navd's liveliness token shows: it declares it once it serves.
+    async fn wait_ready(&mut self, session: &Session, keys: &Keys) {
+        let alive = session
+            .liveliness()
+            .declare_subscriber(keys.navd_alive())
+            .history(true)
+            .await
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(25);
+        loop {
+            if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_millis(200), alive.recv_async()).await {
+                if s.kind() == SampleKind::Put {
+                    return;
+                }
+            }
+            if let Ok(Some(status)) = self.child.try_wait() {
+                panic!("navd exited with {status} before serving; its log:\n{}", self.log());
+            }
+            assert!(Instant::now() < deadline, "navd not ready in 25 s:\n{}", self.log());
+        }
+    }
+}
+
+impl Drop for Navd {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The robot's own session: a peer that connects to navd and listens nowhere.
+async fn robot_session(navd_port: u16) -> Session {
+    let config = session_config(Mode::Peer, &[], &[endpoint(navd_port)]).unwrap();
+    zenoh::open(config).await.unwrap()
+}
+
+/// Wait until navd knows the robot (its status for the robot answers ok).
+async fn wait_robot_known(session: &Session, keys: &Keys) {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#).into_bytes();
+    loop {
+        let r: Option<Reply<TaskList>> =
+            query(session, &keys.task_status(), payload.clone(), Duration::from_secs(1)).await;
+        if let Some(Reply::Ok(_)) = r {
+            return;
+        }
+        assert!(Instant::now() < deadline, "navd never saw the robot's poses: {r:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// Submit the point goal; navd must accept it running.
+async fn submit(session: &Session, keys: &Keys, navd: &Navd) -> TaskId {
+    let payload = format!(
+        r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
+        GOAL[0], GOAL[1]
+    );
+    let reply: Reply<TaskStatus> =
+        query(session, &keys.task_submit(), payload.into_bytes(), Duration::from_secs(5))
+            .await
+            .expect("navd answers every submit");
+    match reply {
+        Reply::Ok(status) => {
+            assert_eq!(status.state, TaskState::Running);
+            status.task
+        }
+        Reply::Error(e) => panic!("submit refused: {e}; navd log:\n{}", navd.log()),
+    }
+}
+
+async fn state_of(session: &Session, keys: &Keys, task: &TaskId) -> TaskState {
+    let payload = format!(r#"{{"schema":1,"task":"{task}"}}"#).into_bytes();
+    let reply: Reply<TaskList> = query(session, &keys.task_status(), payload, Duration::from_secs(2))
+        .await
+        .expect("navd answers every status query");
+    reply.into_result().expect("the task is known").tasks[0].state
+}
+
+/// The next event of `task` matching `wanted` within `within`, and when it
+/// arrived; panics naming `what` and the events seen on the way.
+async fn wait_event(
+    events: &Events,
+    task: &TaskId,
+    what: &str,
+    within: Duration,
+    navd: &Navd,
+    wanted: impl Fn(&EventKind) -> bool,
+) -> (EventKind, Instant) {
+    let deadline = Instant::now() + within;
+    let mut seen = Vec::new();
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
+            panic!("no {what} within {within:?}; saw {seen:?}; navd log:\n{}", navd.log());
+        };
+        let arrived = Instant::now();
+        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+        if event.task == *task && wanted(&event.kind) {
+            return (event.kind, arrived);
+        }
+        seen.push(event.kind);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_task_pauses_when_its_executor_goes_and_resumes_when_a_new_one_comes_back() {
+    let (navd_port, test_port) = ports(0);
+    let keys = Keys::new(&format!("live-{}-offline", std::process::id())).unwrap();
+    let session = support::session(test_port).await;
+    let navd = Navd::start(&keys, navd_port, test_port, &session, &[]).await;
+    let events = session.declare_subscriber(keys.events(&robot())).await.unwrap();
+
+    let first_session = robot_session(navd_port).await;
+    let first = SimBot::spawn(first_session.clone(), Config::new(robot(), keys.clone(), START));
+    wait_robot_known(&session, &keys).await;
+    let task = submit(&session, &keys, &navd).await;
+
+    // Under way, then gone: its token with it.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while (first.status().state[0] - START[0]).hypot(first.status().state[1] - START[1]) < 0.3 {
+        assert!(Instant::now() < deadline, "the robot did not move; navd log:\n{}", navd.log());
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let left = first.stop().await.unwrap().state;
+    let gone = Instant::now();
+    first_session.close().await.unwrap();
+    let (paused, at) = wait_event(&events, &task, "paused", Duration::from_secs(5), &navd, |k| {
+        matches!(k, EventKind::Paused { .. } | EventKind::Balancing { .. })
+    })
+    .await;
+    assert_eq!(
+        paused,
+        EventKind::Paused {
+            reason: "executor offline".into()
+        }
+    );
+    let offline_after = at - gone;
+    assert_eq!(state_of(&session, &keys, &task).await, TaskState::Paused);
+
+    // The robot's state is where it was left: a new executor starts there.
+    let second_session = robot_session(navd_port).await;
+    let back = Instant::now();
+    let second = SimBot::spawn(
+        second_session.clone(),
+        Config::new(robot(), keys.clone(), [left[0], left[1]]),
+    );
+    let (_, resumed) = wait_event(&events, &task, "resumed", Duration::from_secs(5), &navd, |k| {
+        matches!(k, EventKind::Resumed)
+    })
+    .await;
+    let resumed_after = resumed - back;
+    let (_, _) = wait_event(&events, &task, "goal_reached", Duration::from_secs(30), &navd, |k| {
+        matches!(k, EventKind::GoalReached { .. })
+    })
+    .await;
+    let reached = second.status().state;
+    wait_event(&events, &task, "done", Duration::from_secs(5), &navd, |k| {
+        matches!(k, EventKind::Done)
+    })
+    .await;
+    second.stop().await.unwrap();
+    second_session.close().await.unwrap();
+
+    let error = (reached[0] - GOAL[0]).hypot(reached[1] - GOAL[1]);
+    eprintln!(
+        "left at ({:.2}, {:.2}); paused {offline_after:?} after the session closed, \
+         resumed {resumed_after:?} after the new simbot started; goal {error:.4} m off",
+        left[0], left[1]
+    );
+    assert!(error <= 0.05, "{error:.3} m from the goal at goal_reached");
+    assert_eq!(state_of(&session, &keys, &task).await, TaskState::Done);
+}
+
+/// A stand-in executor: the robot's liveliness token and, while `sending`,
+/// a pose at rest at [`START`] every 10 ms; when it last put one.
+struct PosePublisher {
+    sending: Arc<AtomicBool>,
+    last_put: Arc<Mutex<Instant>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl PosePublisher {
+    async fn spawn(session: Session, keys: &Keys) -> PosePublisher {
+        let token = session.liveliness().declare_token(keys.robot_alive(&robot())).await.unwrap();
+        let (sending, stop) = (Arc::new(AtomicBool::new(true)), Arc::new(AtomicBool::new(false)));
+        let last_put = Arc::new(Mutex::new(Instant::now()));
+        let publisher = PosePublisher {
+            sending: sending.clone(),
+            last_put: last_put.clone(),
+            stop: stop.clone(),
+        };
+        let key = keys.pose(&robot());
+        tokio::spawn(async move {
+            let _token = token;
+            let mut tick = tokio::time::interval(Duration::from_millis(10));
+            let mut t = 0.0;
+            while !stop.load(Ordering::Relaxed) {
+                tick.tick().await;
+                t += 0.01;
+                if !sending.load(Ordering::Relaxed) {
+                    continue;
+                }
+                let pose = PoseUpdate {
+                    time: t,
+                    state: [START[0], START[1], 0.0, 0.0],
+                    lean: [0.0, 0.0],
+                    executing: None,
+                };
+                // Stamped before the put: navd cannot have it any earlier.
+                *last_put.lock().unwrap() = Instant::now();
+                let put = session.put(&key, encode(&pose).unwrap()).encoding(Encoding::APPLICATION_JSON);
+                let _ = put.await;
+            }
+        });
+        publisher
+    }
+
+    /// Stop sending poses (the token stays); when the last one went.
+    async fn pause(&self) -> Instant {
+        self.sending.store(false, Ordering::Relaxed);
+        // A put under way when the flag turned finishes first.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        *self.last_put.lock().unwrap()
+    }
+
+    fn resume(&self) {
+        self.sending.store(true, Ordering::Relaxed);
+    }
+}
+
+impl Drop for PosePublisher {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_robot_without_poses_is_told_to_balance_and_its_task_pauses_until_they_are_back() {
+    const POSE_TIMEOUT: f64 = 0.3;
+    let (navd_port, test_port) = ports(1);
+    let keys = Keys::new(&format!("live-{}-silent", std::process::id())).unwrap();
+    let session = support::session(test_port).await;
+    let timeout = POSE_TIMEOUT.to_string();
+    let navd = Navd::start(&keys, navd_port, test_port, &session, &["--pose-timeout", &timeout]).await;
+    let events = session.declare_subscriber(keys.events(&robot())).await.unwrap();
+
+    let publisher = PosePublisher::spawn(robot_session(navd_port).await, &keys).await;
+    wait_robot_known(&session, &keys).await;
+    let task = submit(&session, &keys, &navd).await;
+    wait_event(&events, &task, "started", Duration::from_secs(5), &navd, |k| {
+        matches!(k, EventKind::Started)
+    })
+    .await;
+
+    let last_pose = publisher.pause().await;
+    let (balancing, balanced) = wait_event(&events, &task, "balancing", Duration::from_secs(3), &navd, |k| {
+        matches!(k, EventKind::Balancing { .. })
+    })
+    .await;
+    let (paused, paused_at) = wait_event(&events, &task, "paused", Duration::from_secs(1), &navd, |k| {
+        matches!(k, EventKind::Paused { .. })
+    })
+    .await;
+    assert_eq!(
+        balancing,
+        EventKind::Balancing {
+            state: [START[0], START[1], 0.0, 0.0]
+        },
+        "where the robot last was"
+    );
+    assert_eq!(
+        paused,
+        EventKind::Paused {
+            reason: "no pose for 0.30 s".into()
+        }
+    );
+    let (to_balance, to_pause) = (balanced - last_pose, paused_at - last_pose);
+    assert_eq!(state_of(&session, &keys, &task).await, TaskState::Paused);
+
+    publisher.resume();
+    let back = Instant::now();
+    let (_, resumed) = wait_event(&events, &task, "resumed", Duration::from_secs(3), &navd, |k| {
+        matches!(k, EventKind::Resumed)
+    })
+    .await;
+    assert_eq!(state_of(&session, &keys, &task).await, TaskState::Running);
+    eprintln!(
+        "last pose → balancing {to_balance:?}, → paused {to_pause:?}; poses back → resumed {:?}",
+        resumed - back
+    );
+    let limit = Duration::from_secs_f64(POSE_TIMEOUT + 0.3);
+    assert!(
+        to_balance >= Duration::from_secs_f64(POSE_TIMEOUT),
+        "balancing {to_balance:?} after the last pose, before the timeout"
+    );
+    assert!(to_pause <= limit, "paused {to_pause:?} after the last pose, over {limit:?}");
+}
