@@ -5,6 +5,8 @@
 //! reach the supervisor at 100 Hz, as on the robot. Tests, benchmarks and the
 //! demo's figures use it.
 
+use std::collections::HashMap;
+
 use serde::Serialize;
 
 use crate::executor::{Executor, Plan, SimExecutor};
@@ -13,7 +15,7 @@ use crate::library::Library;
 use crate::map::Map;
 use crate::primitive::AxisReference;
 use crate::sim::{Ballbot, ClosedLoop, Disturbance, Drag, PositionState};
-use crate::supervisor::{Decision, Observation, Supervisor, SwitchReason};
+use crate::supervisor::{Composition, Decision, Observation, StartWhen, Supervisor, SwitchReason};
 use crate::tree::Tree;
 
 /// A library node as something to execute.
@@ -51,6 +53,8 @@ pub struct Scenario {
     pub drag: Option<Drag>,
     /// Give up after this long (s).
     pub time_limit: f64,
+    /// How the supervisor composes policies.
+    pub composition: Composition,
 }
 
 /// A sample of the run, every pose period.
@@ -68,6 +72,62 @@ pub struct TraceSample {
     pub reference_acc: [f64; 2],
     /// The switch being executed, if any.
     pub switch: Option<u64>,
+}
+
+/// One switch from a running policy to another.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Junction {
+    /// When (s).
+    pub t: f64,
+    /// |σ̈_b(0) − σ̈_a(t)| (m/s²).
+    pub acc_jump: f64,
+    /// Not a re-capture: the composition's own switch.
+    pub nominal: bool,
+}
+
+/// Closed-loop smoothness of a run until its arrival: the ball's jerk by
+/// finite differences of its velocity at the pose rate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Smoothness {
+    /// Largest reference acceleration jump at a nominal switch (m/s²).
+    pub max_acc_jump: f64,
+    /// Peak |jerk| (m/s³).
+    pub peak_jerk: f64,
+    /// RMS |jerk| (m/s³).
+    pub rms_jerk: f64,
+}
+
+impl Outcome {
+    /// The run's [`Smoothness`].
+    pub fn smoothness(&self) -> Smoothness {
+        let end = self.arrival_time.unwrap_or(f64::INFINITY);
+        let samples: Vec<&TraceSample> = self.trace.iter().filter(|s| s.t <= end).collect();
+        let acc: Vec<(f64, [f64; 2])> = samples
+            .windows(2)
+            .map(|w| {
+                (
+                    w[1].t,
+                    [0, 1].map(|i| (w[1].state[2 + i] - w[0].state[2 + i]) / (w[1].t - w[0].t)),
+                )
+            })
+            .collect();
+        let jerk: Vec<f64> = acc
+            .windows(2)
+            .map(|w| (w[1].1[0] - w[0].1[0]).hypot(w[1].1[1] - w[0].1[1]) / (w[1].0 - w[0].0))
+            .collect();
+        let peak_jerk = jerk.iter().fold(0.0, |m: f64, &j| m.max(j));
+        let rms_jerk = (jerk.iter().map(|j| j * j).sum::<f64>() / jerk.len().max(1) as f64).sqrt();
+        let max_acc_jump = self
+            .junctions
+            .iter()
+            .filter(|j| j.nominal)
+            .fold(0.0, |m: f64, j| m.max(j.acc_jump));
+        Smoothness {
+            max_acc_jump,
+            peak_jerk,
+            rms_jerk,
+        }
+    }
 }
 
 /// What happened.
@@ -93,6 +153,10 @@ pub struct Outcome {
     pub recaptures: usize,
     /// Times the supervisor told the robot to balance.
     pub balances: usize,
+    /// At every switch of a running policy to another, the jump of the
+    /// reference acceleration |σ̈_b(0) − σ̈_a(t)| (m/s²), t being where `a`
+    /// was left; `nominal` unless the switch re-captured the robot.
+    pub junctions: Vec<Junction>,
     /// Decisions in order, with the time they were made.
     pub decisions: Vec<(f64, Decision)>,
     /// The run at the pose rate.
@@ -116,7 +180,8 @@ pub fn run(
     if let Some(drag) = scenario.drag {
         sim.disturbances.add(Disturbance::Drag(drag));
     }
-    let mut supervisor = Supervisor::default();
+    let mut supervisor = Supervisor::default().composing(scenario.composition);
+    let mut nodes: HashMap<u64, u32> = HashMap::new();
     let mut out = Outcome {
         reached: false,
         arrival_time: None,
@@ -128,6 +193,7 @@ pub fn run(
         exits: 0,
         recaptures: 0,
         balances: 0,
+        junctions: Vec::new(),
         decisions: Vec::new(),
         trace: Vec::new(),
     };
@@ -140,6 +206,12 @@ pub fn run(
             executing: sim.executor.executing(t),
         };
         for d in supervisor.observe(library, tree, &obs) {
+            if let Some(j) = junction(library, &nodes, obs.executing, t, &d) {
+                out.junctions.push(j);
+            }
+            if let Decision::Switch { id, policy, .. } = d {
+                nodes.insert(id, policy);
+            }
             apply(&mut sim.executor, &mut out, library, t, d);
         }
         record(&mut out, &mut sim, map, library.params.robot_radius);
@@ -153,6 +225,40 @@ pub fn run(
     out.final_error_m = (s[0] - goal[0]).hypot(s[1] - goal[1]);
     out.final_speed = s[2].hypot(s[3]);
     out
+}
+
+/// The reference acceleration jump `d` makes: from where the running policy
+/// is now (`start: now`) or from its end (sent ahead), to the new policy's
+/// start. `None` for a first switch or not a switch.
+fn junction(
+    library: &Library,
+    nodes: &HashMap<u64, u32>,
+    executing: Option<(u64, f64)>,
+    t: f64,
+    d: &Decision,
+) -> Option<Junction> {
+    let Decision::Switch {
+        policy, when, reason, ..
+    } = *d
+    else {
+        return None;
+    };
+    let (from, at) = match when {
+        StartWhen::Now => {
+            let (id, elapsed) = executing?;
+            (*nodes.get(&id)?, elapsed)
+        }
+        StartWhen::After(prev) => {
+            let node = *nodes.get(&prev)?;
+            (node, library.policy(node).primitive.duration)
+        }
+    };
+    let (a, b) = (library.reference(from, at), library.reference(policy, 0.0));
+    Some(Junction {
+        t,
+        acc_jump: (a[0].acc - b[0].acc).hypot(a[1].acc - b[1].acc),
+        nominal: !matches!(reason, SwitchReason::Recapture | SwitchReason::Resume),
+    })
 }
 
 fn apply<'a>(
@@ -225,6 +331,7 @@ mod tests {
                 start: [start[0], start[1], 0.0, 0.0],
                 drag: None,
                 time_limit: 60.0,
+                composition: Composition::Graceful,
             };
             let out = run(lib, tree, lab_map(), &cl, [2.0, 2.0], &scenario);
             assert!(
@@ -265,6 +372,7 @@ mod tests {
                 to: [1.6, 1.1],
             }),
             time_limit: 60.0,
+            composition: Composition::Graceful,
         };
         let out = run(lib, tree, lab_map(), &cl, [2.0, 2.0], &scenario);
         assert!(
@@ -276,5 +384,102 @@ mod tests {
         assert!(out.reached, "not reached after the drag: {:?}", out.decisions);
         assert!(out.final_error_m <= 0.05);
         assert!(out.min_clearance_m >= 0.0);
+    }
+
+    /// The same task under the graceful graph and the two baselines the
+    /// paper improves on: the prepares-only composition, and a stop-and-go
+    /// palette (hold and rest→rest moves).
+    #[test]
+    fn graceful_switches_keep_the_reference_acceleration_and_the_baselines_do_not() {
+        use crate::library::LibraryParams;
+        use crate::palette::{Palette, PaletteParams};
+        use crate::primitive::Repertoire;
+        use crate::tree::{Criterion, Goal};
+        let lib = lab_library();
+        let (_, tree) = lab_tree();
+        let cl = lib.palette.closed_loop();
+        let task = |composition| Scenario {
+            start: [0.5, 1.0, 0.0, 0.0],
+            drag: None,
+            time_limit: 60.0,
+            composition,
+        };
+        let graceful = run(
+            lib,
+            tree,
+            lab_map(),
+            &cl,
+            [2.0, 2.0],
+            &task(Composition::Graceful),
+        );
+        let prepares = run(
+            lib,
+            tree,
+            lab_map(),
+            &cl,
+            [2.0, 2.0],
+            &task(Composition::Prepares),
+        );
+        let mut params = PaletteParams::default();
+        params.primitives.repertoire = Repertoire::StopAndGo;
+        let palette = std::sync::Arc::new(Palette::build(&params).unwrap());
+        let stop_lib = Library::instantiate(palette, lab_map(), &LibraryParams::default());
+        let stop_graph = crate::graph::Graph::build(&stop_lib);
+        let stop_tree = Tree::for_goal(
+            &stop_lib,
+            &stop_graph,
+            lab_map(),
+            &Goal::Point([2.0, 2.0]),
+            Criterion::Fastest,
+        )
+        .unwrap();
+        let stop = run(
+            &stop_lib,
+            &stop_tree,
+            lab_map(),
+            &stop_lib.palette.closed_loop(),
+            [2.0, 2.0],
+            &task(Composition::Graceful),
+        );
+        // The prepares baseline is not asked to arrive: its restarted
+        // references ask for an upright robot at rest from a leaning, moving
+        // one, which leaves the new funnel (S holds the position state, not
+        // the lean), and it may end balancing.
+        for (name, o) in [
+            ("graceful", &graceful),
+            ("prepares", &prepares),
+            ("stop-and-go", &stop),
+        ] {
+            let m = o.smoothness();
+            eprintln!(
+                "{name:<12} reached {} in {:?} s; max acc jump {:.2e} m/s², peak jerk {:.2} m/s³, rms jerk {:.3} m/s³, peak lean {:.2}°, {} switches",
+                o.reached, o.arrival_time, m.max_acc_jump, m.peak_jerk, m.rms_jerk, o.max_lean_deg, o.switches
+            );
+            assert!(
+                name == "prepares" || o.reached && o.final_error_m <= 0.05,
+                "{name}: not at the goal ({:.3} m off): {:?}",
+                o.final_error_m,
+                &o.decisions[o.decisions.len().saturating_sub(6)..]
+            );
+        }
+        let (g, p) = (graceful.smoothness(), prepares.smoothness());
+        assert!(graceful.junctions.iter().filter(|j| j.nominal).count() >= 2);
+        assert!(g.max_acc_jump <= 1e-6, "graceful jump {}", g.max_acc_jump);
+        assert!(
+            p.max_acc_jump > 1e-2,
+            "the prepares baseline's reference restarts: {}",
+            p.max_acc_jump
+        );
+        assert!(
+            p.peak_jerk > g.peak_jerk,
+            "prepares peak jerk {} vs {}",
+            p.peak_jerk,
+            g.peak_jerk
+        );
+        let mut stop_junctions = stop.junctions.iter().filter(|j| j.nominal);
+        assert!(
+            stop_junctions.clone().count() >= 2 && stop_junctions.all(|j| j.acc_jump <= 1e-6),
+            "stop-and-go meets at rest"
+        );
     }
 }

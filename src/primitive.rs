@@ -282,6 +282,22 @@ pub struct PrimitiveParams {
     /// Duration of the capture trim (s): long enough to bring its wide S
     /// into a G that fits the standard S.
     pub capture_duration: f64,
+    /// Which primitives the set holds.
+    #[serde(default)]
+    pub repertoire: Repertoire,
+}
+
+/// The primitives of a set: all of them, or the stop-and-go baseline that
+/// the paper improves on (hold and rest→rest moves only, so every junction
+/// is at rest).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Repertoire {
+    /// Hold, capture, cruises and every maneuver.
+    #[default]
+    Graceful,
+    /// Hold, capture and the rest→rest moves.
+    StopAndGo,
 }
 
 impl Default for PrimitiveParams {
@@ -292,6 +308,7 @@ impl Default for PrimitiveParams {
             design_lean_deg: 6.0,
             hold_duration: 3.0,
             capture_duration: 4.0,
+            repertoire: Repertoire::Graceful,
         }
     }
 }
@@ -402,21 +419,35 @@ pub fn primitive_set(model: &BallbotParams, params: &PrimitiveParams) -> Vec<Pri
         rest(HOLD, params.hold_duration),
         rest(CAPTURE, params.capture_duration),
     ];
-    set.extend(TRIMS.iter().map(|&(name, units, heading)| {
-        let delta = scale(units);
-        let duration = delta[0].hypot(delta[1]) / v;
-        let vel = heading.velocity(v);
-        Primitive::between_trims(name, PrimitiveKind::Trim, delta, vel, vel, duration)
-    }));
+    let stop_and_go = params.repertoire == Repertoire::StopAndGo;
+    set.extend(
+        TRIMS
+            .iter()
+            .filter(|_| !stop_and_go)
+            .map(|&(name, units, heading)| {
+                let delta = scale(units);
+                let duration = delta[0].hypot(delta[1]) / v;
+                let vel = heading.velocity(v);
+                Primitive::between_trims(name, PrimitiveKind::Trim, delta, vel, vel, duration)
+            }),
+    );
     let lean_limit = params.design_lean_deg.to_radians();
-    set.extend(MANEUVERS.iter().filter_map(|&(name, units, from, to)| {
-        let (delta, v0, v1) = (scale(units), from.velocity(v), to.velocity(v));
-        let steps = (MAX_MANEUVER_DURATION / DURATION_STEP) as usize;
-        (10..=steps)
-            .map(|i| i as f64 * DURATION_STEP)
-            .map(|t| Primitive::between_trims(name, PrimitiveKind::Maneuver, delta, v0, v1, t))
-            .find(|p| p.peak_lean(model) <= lean_limit)
-    }));
+    let kept = |&&(_, _, from, to): &&(&str, [f64; 2], Heading, Heading)| {
+        !stop_and_go || matches!((from, to), (Heading::Rest, Heading::Rest))
+    };
+    set.extend(
+        MANEUVERS
+            .iter()
+            .filter(kept)
+            .filter_map(|&(name, units, from, to)| {
+                let (delta, v0, v1) = (scale(units), from.velocity(v), to.velocity(v));
+                let steps = (MAX_MANEUVER_DURATION / DURATION_STEP) as usize;
+                (10..=steps)
+                    .map(|i| i as f64 * DURATION_STEP)
+                    .map(|t| Primitive::between_trims(name, PrimitiveKind::Maneuver, delta, v0, v1, t))
+                    .find(|p| p.peak_lean(model) <= lean_limit)
+            }),
+    );
     set
 }
 

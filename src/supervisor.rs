@@ -85,6 +85,25 @@ pub enum SwitchReason {
     Recapture,
     /// From balancing, once a start domain holds the state again.
     Resume,
+    /// [`Composition::Prepares`]: the state entered the start domain of a
+    /// policy with a lower cost to go.
+    Sooner,
+}
+
+/// How policies follow each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Composition {
+    /// Gracefully prepares: the tree's next policy is sent ahead and takes
+    /// over exactly at t_f, where the two references meet in position,
+    /// velocity, acceleration and lean.
+    #[default]
+    Graceful,
+    /// The baseline of the paper's predecessor (sequential composition on
+    /// the prepares relation alone): nothing is sent ahead; as soon as the
+    /// state enters the start domain of a policy with a lower cost to go,
+    /// that policy starts, its reference from its own start state.
+    Prepares,
 }
 
 /// The supervisor's view of the executor.
@@ -105,6 +124,7 @@ enum Mode {
 #[derive(Debug, Clone)]
 pub struct Supervisor {
     mode: Mode,
+    composition: Composition,
     next_id: u64,
     goal_reported: bool,
     /// Domain exits seen so far.
@@ -115,6 +135,7 @@ impl Default for Supervisor {
     fn default() -> Self {
         Supervisor {
             mode: Mode::Idle,
+            composition: Composition::Graceful,
             next_id: 1,
             goal_reported: false,
             exits: 0,
@@ -130,6 +151,11 @@ impl Supervisor {
             next_id: first_id.max(1),
             ..Default::default()
         }
+    }
+
+    /// The same, composing policies as `composition` says.
+    pub fn composing(self, composition: Composition) -> Self {
+        Supervisor { composition, ..self }
     }
 
     /// The next switch id that will be issued.
@@ -191,6 +217,11 @@ impl Supervisor {
                 } else {
                     return out; // an older switch still reported: wait for ours
                 };
+                if self.composition == Composition::Prepares
+                    && self.sooner(library, tree, next, active.1, &obs.state, &mut out)
+                {
+                    return out;
+                }
                 self.send_ahead(tree, next, &mut out);
                 self.check(library, tree, next, active.1, elapsed, &obs.state, &mut out);
             }
@@ -228,6 +259,27 @@ impl Supervisor {
         }
         self.exits += 1;
         self.capture(library, tree, next, s, SwitchReason::Recapture, out);
+    }
+
+    /// [`Composition::Prepares`]: start the best policy whose start domain
+    /// holds `s` if it is cheaper to go from than `node`.
+    fn sooner(
+        &mut self,
+        library: &Library,
+        tree: &Tree,
+        next: Option<&Tree>,
+        node: u32,
+        s: &PositionState,
+        out: &mut Vec<Decision>,
+    ) -> bool {
+        let here = tree.cost_to_go(node).unwrap_or(f64::INFINITY);
+        match best_start(library, tree, s) {
+            Some(best) if best != node && tree.cost_to_go(best).is_some_and(|c| c < here - 1e-9) => {
+                self.start(tree, next, best, SwitchReason::Sooner, out);
+                true
+            }
+            _ => false,
+        }
     }
 
     fn capture(
@@ -277,6 +329,9 @@ impl Supervisor {
         let Mode::Running { current, ahead: None } = self.mode else {
             return;
         };
+        if self.composition == Composition::Prepares {
+            return;
+        }
         let after_goal = || next_tree.filter(|_| current.1 == tree.goal)?.next(current.1);
         let Some(next) = tree.next(current.1).or_else(after_goal) else {
             return; // the goal: it holds

@@ -15,6 +15,8 @@
 //! has its own key prefix, so tests run in parallel without hearing each
 //! other.
 
+// Its navd launcher takes no extra flags, so this file has its own.
+#[allow(dead_code)]
 mod support;
 
 use std::path::Path;
@@ -102,9 +104,16 @@ impl Navd {
                 }
             }
             if let Ok(Some(status)) = self.child.try_wait() {
-                panic!("navd exited with {status} before serving; its log:\n{}", self.log());
+                panic!(
+                    "navd exited with {status} before serving; its log:\n{}",
+                    self.log()
+                );
             }
-            assert!(Instant::now() < deadline, "navd not ready in 25 s:\n{}", self.log());
+            assert!(
+                Instant::now() < deadline,
+                "navd not ready in 25 s:\n{}",
+                self.log()
+            );
         }
     }
 }
@@ -127,12 +136,20 @@ async fn wait_robot_known(session: &Session, keys: &Keys) {
     let deadline = Instant::now() + Duration::from_secs(5);
     let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#).into_bytes();
     loop {
-        let r: Option<Reply<TaskList>> =
-            query(session, &keys.task_status(), payload.clone(), Duration::from_secs(1)).await;
+        let r: Option<Reply<TaskList>> = query(
+            session,
+            &keys.task_status(),
+            payload.clone(),
+            Duration::from_secs(1),
+        )
+        .await;
         if let Some(Reply::Ok(_)) = r {
             return;
         }
-        assert!(Instant::now() < deadline, "navd never saw the robot's poses: {r:?}");
+        assert!(
+            Instant::now() < deadline,
+            "navd never saw the robot's poses: {r:?}"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
@@ -143,10 +160,14 @@ async fn submit(session: &Session, keys: &Keys, navd: &Navd) -> TaskId {
         r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
         GOAL[0], GOAL[1]
     );
-    let reply: Reply<TaskStatus> =
-        query(session, &keys.task_submit(), payload.into_bytes(), Duration::from_secs(5))
-            .await
-            .expect("navd answers every submit");
+    let reply: Reply<TaskStatus> = query(
+        session,
+        &keys.task_submit(),
+        payload.into_bytes(),
+        Duration::from_secs(5),
+    )
+    .await
+    .expect("navd answers every submit");
     match reply {
         Reply::Ok(status) => {
             assert_eq!(status.state, TaskState::Running);
@@ -179,7 +200,10 @@ async fn wait_event(
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
         let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
-            panic!("no {what} within {within:?}; saw {seen:?}; navd log:\n{}", navd.log());
+            panic!(
+                "no {what} within {within:?}; saw {seen:?}; navd log:\n{}",
+                navd.log()
+            );
         };
         let arrived = Instant::now();
         let event: Event = decode(&sample.payload().to_bytes()).unwrap();
@@ -206,7 +230,11 @@ async fn a_task_pauses_when_its_executor_goes_and_resumes_when_a_new_one_comes_b
     // Under way, then gone: its token with it.
     let deadline = Instant::now() + Duration::from_secs(10);
     while (first.status().state[0] - START[0]).hypot(first.status().state[1] - START[1]) < 0.3 {
-        assert!(Instant::now() < deadline, "the robot did not move; navd log:\n{}", navd.log());
+        assert!(
+            Instant::now() < deadline,
+            "the robot did not move; navd log:\n{}",
+            navd.log()
+        );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     let left = first.stop().await.unwrap().state;
@@ -237,9 +265,14 @@ async fn a_task_pauses_when_its_executor_goes_and_resumes_when_a_new_one_comes_b
     })
     .await;
     let resumed_after = resumed - back;
-    let (_, _) = wait_event(&events, &task, "goal_reached", Duration::from_secs(30), &navd, |k| {
-        matches!(k, EventKind::GoalReached { .. })
-    })
+    let (_, _) = wait_event(
+        &events,
+        &task,
+        "goal_reached",
+        Duration::from_secs(30),
+        &navd,
+        |k| matches!(k, EventKind::GoalReached { .. }),
+    )
     .await;
     let reached = second.status().state;
     wait_event(&events, &task, "done", Duration::from_secs(5), &navd, |k| {
@@ -269,7 +302,11 @@ struct PosePublisher {
 
 impl PosePublisher {
     async fn spawn(session: Session, keys: &Keys) -> PosePublisher {
-        let token = session.liveliness().declare_token(keys.robot_alive(&robot())).await.unwrap();
+        let token = session
+            .liveliness()
+            .declare_token(keys.robot_alive(&robot()))
+            .await
+            .unwrap();
         let (sending, stop) = (Arc::new(AtomicBool::new(true)), Arc::new(AtomicBool::new(false)));
         let last_put = Arc::new(Mutex::new(Instant::now()));
         let publisher = PosePublisher {
@@ -296,7 +333,9 @@ impl PosePublisher {
                 };
                 // Stamped before the put: navd cannot have it any earlier.
                 *last_put.lock().unwrap() = Instant::now();
-                let put = session.put(&key, encode(&pose).unwrap()).encoding(Encoding::APPLICATION_JSON);
+                let put = session
+                    .put(&key, encode(&pose).unwrap())
+                    .encoding(Encoding::APPLICATION_JSON);
                 let _ = put.await;
             }
         });
@@ -329,7 +368,14 @@ async fn a_robot_without_poses_is_told_to_balance_and_its_task_pauses_until_they
     let keys = Keys::new(&format!("live-{}-silent", std::process::id())).unwrap();
     let session = support::session(test_port).await;
     let timeout = POSE_TIMEOUT.to_string();
-    let navd = Navd::start(&keys, navd_port, test_port, &session, &["--pose-timeout", &timeout]).await;
+    let navd = Navd::start(
+        &keys,
+        navd_port,
+        test_port,
+        &session,
+        &["--pose-timeout", &timeout],
+    )
+    .await;
     let events = session.declare_subscriber(keys.events(&robot())).await.unwrap();
 
     let publisher = PosePublisher::spawn(robot_session(navd_port).await, &keys).await;
@@ -381,5 +427,48 @@ async fn a_robot_without_poses_is_told_to_balance_and_its_task_pauses_until_they
         to_balance >= Duration::from_secs_f64(POSE_TIMEOUT),
         "balancing {to_balance:?} after the last pose, before the timeout"
     );
-    assert!(to_pause <= limit, "paused {to_pause:?} after the last pose, over {limit:?}");
+    assert!(
+        to_pause <= limit,
+        "paused {to_pause:?} after the last pose, over {limit:?}"
+    );
+}
+
+#[test]
+fn probe_rest_coverage() {
+    use gracenav::palette::{cache, PaletteParams};
+    use gracenav::service::state::Planner;
+    let (palette, _, _) =
+        cache::load_or_build(&cache::default_path(), &PaletteParams::default(), false).unwrap();
+    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
+    let planner = Planner::open(&map, Arc::new(palette), 16, 0.01).unwrap();
+    let route = planner
+        .route(
+            &gracenav_proto::Goal::Point { x: 2.0, y: 2.0 },
+            gracenav_proto::Optimality::Fastest,
+        )
+        .unwrap();
+    let tree = route.tree(Default::default());
+    let mut line = String::new();
+    for i in 0..60 {
+        let y = 1.0 + i as f64 * 0.01;
+        let r = planner.check_start(tree, &[0.5, y, 0.0, 0.0]);
+        line.push(match r {
+            Ok(()) => 'o',
+            Err(e) if e.code == gracenav_proto::ErrorCode::Unreachable => 'u',
+            Err(_) => '.',
+        });
+    }
+    eprintln!("x=0.5 y=1.00..1.60: {line}");
+    let mut ok = 0;
+    let mut n = 0;
+    for ix in 0..70 {
+        for iy in 0..70 {
+            let (x, y) = (ix as f64 * 0.05, iy as f64 * 0.05);
+            n += 1;
+            if planner.check_start(tree, &[x, y, 0.0, 0.0]).is_ok() {
+                ok += 1;
+            }
+        }
+    }
+    eprintln!("rest states reachable: {ok}/{n}");
 }

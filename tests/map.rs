@@ -4,6 +4,8 @@
 //!
 //! Ports: blocks of two from 24000 (see `support::ports`).
 
+// Each test binary uses a part of the shared support.
+#[allow(dead_code)]
 mod support;
 
 use std::time::{Duration, Instant};

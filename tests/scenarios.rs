@@ -33,6 +33,8 @@
 //! and linked. Run alone (`cargo test --test scenarios`), the first run
 //! builds the rest of the workspace's tests too.
 
+// Each test binary uses a part of the shared support.
+#[allow(dead_code)]
 mod support;
 
 use std::collections::HashMap;
@@ -332,7 +334,13 @@ fn path_faults(scenario: &str, bot: &str, start: [f64; 2], goal: [f64; 2], log: 
 }
 
 /// Where `bot` ended against `goal`, and how fast it still moved.
-fn arrival_faults(scenario: &str, bot: &str, start: [f64; 2], goal: [f64; 2], log: &[LogLine]) -> Vec<String> {
+fn arrival_faults(
+    scenario: &str,
+    bot: &str,
+    start: [f64; 2],
+    goal: [f64; 2],
+    log: &[LogLine],
+) -> Vec<String> {
     let who = format!("{scenario}: {bot} from {start:?}");
     let Some(last) = log.last() else {
         return vec![format!("{who}: empty log")];
@@ -497,14 +505,20 @@ async fn surveillance_passes_four_moving_goals_in_order_five_times_then_rests() 
     while !matches!(kinds.last(), Some(EventKind::Done)) {
         let left = deadline.saturating_duration_since(Instant::now());
         let Ok(Ok(sample)) = tokio::time::timeout(left, stage.events.recv_async()).await else {
-            panic!("surveillance: not done within 150 s; events {kinds:?}\nnavd's log:\n{}", stage.navd.log());
+            panic!(
+                "surveillance: not done within 150 s; events {kinds:?}\nnavd's log:\n{}",
+                stage.navd.log()
+            );
         };
         let event: Event = decode(&sample.payload().to_bytes()).unwrap();
         if event.task != task {
             continue;
         }
         assert!(
-            !matches!(event.kind, EventKind::Failed { .. } | EventKind::DomainExit { .. } | EventKind::Balancing { .. }),
+            !matches!(
+                event.kind,
+                EventKind::Failed { .. } | EventKind::DomainExit { .. } | EventKind::Balancing { .. }
+            ),
             "surveillance: {:?} after {kinds:?}",
             event.kind
         );
@@ -513,20 +527,28 @@ async fn surveillance_passes_four_moving_goals_in_order_five_times_then_rests() 
     let passed: Vec<(u32, u32)> = kinds
         .iter()
         .filter_map(|k| match k {
-            EventKind::GoalReached { goal_index, loop_index } => Some((*goal_index, *loop_index)),
+            EventKind::GoalReached {
+                goal_index,
+                loop_index,
+            } => Some((*goal_index, *loop_index)),
             _ => None,
         })
         .collect();
     let want: Vec<(u32, u32)> = (0..5).flat_map(|l| (0..4).map(move |g| (g, l))).collect();
     assert_eq!(passed, want, "surveillance: goals passed out of order");
-    let loops = kinds.iter().filter(|k| matches!(k, EventKind::LoopDone { .. })).count();
+    let loops = kinds
+        .iter()
+        .filter(|k| matches!(k, EventKind::LoopDone { .. }))
+        .count();
     assert_eq!(loops, 5, "surveillance: {loops} loops done of 5");
     let map = Map::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab_patrol.yaml")).unwrap();
     let log = bot.stop();
     let mut faults = clearance_faults(stage.name, "patrol", &map, &log);
     let speed = log.last().map_or(f64::INFINITY, |l| l.state[2].hypot(l.state[3]));
     if speed > ARRIVAL {
-        faults.push(format!("surveillance: still moving at {speed:.3} m/s after the last loop"));
+        faults.push(format!(
+            "surveillance: still moving at {speed:.3} m/s after the last loop"
+        ));
     }
     assert_no_faults(&faults);
 }

@@ -6,6 +6,8 @@
 //! Each test has its own key prefix and loopback ports, so tests run in
 //! parallel without hearing each other.
 
+// Each test binary uses a part of the shared support.
+#[allow(dead_code)]
 mod support;
 
 use std::time::{Duration, Instant};

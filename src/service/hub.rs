@@ -1054,7 +1054,10 @@ mod tests {
 
         let out = hub.executor_back(&robot(), planner(), 100.3);
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
-        assert!(out.iter().any(|m| matches!(m, Outgoing::Switch { .. })), "{out:?}");
+        assert!(
+            out.iter().any(|m| matches!(m, Outgoing::Switch { .. })),
+            "{out:?}"
+        );
         assert_eq!(states(&hub), [s("t1", Running)]);
         assert!(hub.executor_back(&robot(), planner(), 100.4).is_empty(), "once");
     }
@@ -1069,12 +1072,7 @@ mod tests {
         assert_eq!(
             kinds(&out),
             [
-                (
-                    "t1".into(),
-                    EventKind::Balancing {
-                        state: pose().state
-                    }
-                ),
+                ("t1".into(), EventKind::Balancing { state: pose().state }),
                 (
                     "t1".into(),
                     EventKind::Paused {

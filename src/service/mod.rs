@@ -470,7 +470,12 @@ impl Service {
         let key = sample.key_expr().as_str();
         let robot = match self.keys.parse_robot_key(key) {
             Some(k) if k.topic == RobotTopic::Alive => k.robot,
-            _ => return tracing::warn!(key, "liveliness token on a key that names no valid robot: ignored"),
+            _ => {
+                return tracing::warn!(
+                    key,
+                    "liveliness token on a key that names no valid robot: ignored"
+                )
+            }
         };
         let out = match sample.kind() {
             SampleKind::Put => self.hub.executor_back(&robot, &self.planner, now()),

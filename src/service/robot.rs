@@ -223,7 +223,7 @@ impl Robot {
                                 time_to_go,
                             });
                         }
-                        SwitchReason::Next => events.push(EventKind::Switch {
+                        SwitchReason::Next | SwitchReason::Sooner => events.push(EventKind::Switch {
                             switch: id,
                             policy: name,
                             policies_to_go,

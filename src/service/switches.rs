@@ -222,7 +222,10 @@ mod tests {
                 }
             }
         }
-        eprintln!("worst position error between {period} s samples: {:.3} mm", worst * 1e3);
+        eprintln!(
+            "worst position error between {period} s samples: {:.3} mm",
+            worst * 1e3
+        );
         assert!(worst < 1e-3, "{worst}");
     }
 

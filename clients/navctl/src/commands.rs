@@ -1,74 +1,17 @@
-//! One function per subcommand, and how their results are printed: text for
-//! people by default, navd's JSON with `--json`.
-
-use std::fmt;
+//! The task commands (goal, patrol, cancel, status), the dispatch to the
+//! others, and how results are printed: text for people by default, navd's
+//! JSON with `--json`.
 
 use anyhow::Context;
 use gracenav_proto::{
-    decode, encode_pretty, ErrorCode, Event, EventKind, Goal, Loops, Message, ProtoError, Reply, Start,
-    TaskCancel, TaskList, TaskStatus, TaskStatusRequest, TaskSubmit,
+    encode_pretty, ErrorCode, Event, EventKind, Goal, Loops, Message, Reply, Start, TaskCancel, TaskList,
+    TaskState, TaskStatus, TaskStatusRequest, TaskSubmit,
 };
 
-use crate::args::{Cli, Command};
+use crate::args::{Cli, Command, MapCommand};
+use crate::errors::{Refused, Request};
 use crate::session::Client;
-
-/// Exit status when navd refused the request.
-pub const EXIT_REFUSED: u8 = 1;
-/// Exit status when navd could not be reached (or navctl failed otherwise).
-pub const EXIT_UNREACHABLE: u8 = 3;
-
-/// navd answered with an error: its code and message, and what to do.
-#[derive(Debug)]
-pub struct Refused(pub ProtoError);
-
-impl fmt::Display for Refused {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "navd refused: {}: {}", self.0.code, self.0.message)?;
-        if let Some(hint) = hint(&self.0) {
-            write!(f, "\n  what to do: {hint}")?;
-        }
-        Ok(())
-    }
-}
-
-impl std::error::Error for Refused {}
-
-/// The exit status for an error `run` returned.
-pub fn exit_code(e: &anyhow::Error) -> u8 {
-    if e.downcast_ref::<Refused>().is_some() {
-        EXIT_REFUSED
-    } else {
-        EXIT_UNREACHABLE
-    }
-}
-
-/// What an operator can do about a refusal, by code.
-fn hint(e: &ProtoError) -> Option<&'static str> {
-    Some(match e.code {
-        ErrorCode::OutsideMap => "the goal lies outside the map's bounds; pick a point inside the map",
-        ErrorCode::InObstacle => "the goal is inside an obstacle (grown by the robot's radius); pick a free point",
-        ErrorCode::NotCovered => "the goal is not inside any goal domain; pick a point on the map's grid",
-        ErrorCode::Unreachable => "no chain of policies leads there from the robot's current policy; pick another goal",
-        ErrorCode::RobotOffline => {
-            "the robot's executor is not running or sends no poses; start it and check it reaches navd under this --prefix"
-        }
-        ErrorCode::UnknownRobot => {
-            "navd has never seen this robot; check --robot and that its executor publishes poses under this --prefix"
-        }
-        ErrorCode::UnknownTask => "no such task; list the known ones with `navctl status`",
-        ErrorCode::TooManyGoals => "give fewer goals, or raise navd's limit",
-        ErrorCode::BadRequest if e.message.contains("patrols are not served yet") => {
-            "this navd does not serve patrols yet; send point goals with `navctl goal X Y`"
-        }
-        ErrorCode::BadRequest => "a value is out of range; check the arguments",
-        ErrorCode::Busy => "navd is busy with conflicting work; retry later",
-        ErrorCode::SchemaVersion => "navctl and navd speak different protocol versions; use matching releases",
-        ErrorCode::BadJson | ErrorCode::NotFinite => {
-            "navd could not read navctl's request: a navctl bug or a protocol mismatch"
-        }
-        ErrorCode::Internal => "a fault inside navd; see navd's log",
-    })
-}
+use crate::{map, watch, when};
 
 /// Run the command `cli` names.
 pub async fn run(cli: Cli) -> anyhow::Result<()> {
@@ -85,12 +28,13 @@ async fn dispatch(cli: &Cli, client: &Client) -> anyhow::Result<()> {
             y,
             robot,
             criterion,
+            when,
         } => {
             let submit = TaskSubmit {
                 robot: robot.clone(),
                 goal: Goal::Point { x: *x, y: *y },
                 optimality: (*criterion).into(),
-                start: Start::Now,
+                start: when.start(),
             };
             submit_task(cli, client, &submit).await
         }
@@ -100,6 +44,7 @@ async fn dispatch(cli: &Cli, client: &Client) -> anyhow::Result<()> {
             loops,
             forever,
             criterion,
+            when,
         } => {
             let submit = TaskSubmit {
                 robot: robot.clone(),
@@ -112,7 +57,7 @@ async fn dispatch(cli: &Cli, client: &Client) -> anyhow::Result<()> {
                     },
                 },
                 optimality: (*criterion).into(),
-                start: Start::Now,
+                start: when.start(),
             };
             submit_task(cli, client, &submit).await
         }
@@ -120,7 +65,7 @@ async fn dispatch(cli: &Cli, client: &Client) -> anyhow::Result<()> {
             let reply: Reply<TaskStatus> = client
                 .query(&client.keys.task_cancel(), &TaskCancel { task: task.clone() })
                 .await?;
-            let status = answer(cli, reply)?;
+            let status = answer(cli, Request::Cancel, reply)?;
             if !cli.json {
                 println!("{} is {}", status.task, state_name(&status));
             }
@@ -131,48 +76,108 @@ async fn dispatch(cli: &Cli, client: &Client) -> anyhow::Result<()> {
                 task: task.clone(),
                 robot: robot.clone(),
             };
-            let reply: Reply<TaskList> = client.query(&client.keys.task_status(), &request).await?;
-            let list = answer(cli, reply)?;
+            let list = answer(cli, Request::Status, status(client, &request).await?)?;
             if !cli.json {
                 print!("{}", table(&list));
             }
             Ok(())
         }
-        Command::Watch { robot, count } => watch(cli, client, robot.as_ref(), *count).await,
+        Command::Watch { robot, task, count } => {
+            watch::watch(cli, client, robot.as_ref(), task.as_ref(), *count).await
+        }
+        Command::Map { command } => match command {
+            MapCommand::Get { out } => map::get(cli, client, out.as_deref()).await,
+            MapCommand::Put { file } => map::put(cli, client, file).await,
+        },
     }
 }
 
-/// Submit a task; print its id (or navd's JSON).
+/// Ask navd where the tasks `request` names stand.
+pub async fn status(client: &Client, request: &TaskStatusRequest) -> anyhow::Result<Reply<TaskList>> {
+    client.query(&client.keys.task_status(), request).await
+}
+
+/// Submit a task; print its id (or navd's JSON), and on stderr when a
+/// waiting task will start.
 async fn submit_task(cli: &Cli, client: &Client, submit: &TaskSubmit) -> anyhow::Result<()> {
     let reply: Reply<TaskStatus> = client.query(&client.keys.task_submit(), submit).await?;
-    let status = answer(cli, reply)?;
+    let status = match answer(cli, Request::Submit, reply) {
+        Ok(status) => status,
+        Err(e) => match e.downcast::<Refused>() {
+            Ok(refused) => return Err(with_bounds(client, refused).await.into()),
+            Err(e) => return Err(e),
+        },
+    };
     if !cli.json {
         println!("{}", status.task);
+        if let Some(note) = start_note(&status, submit.start) {
+            eprintln!("{note}");
+        }
     }
     Ok(())
 }
 
+/// An `outside_map` refusal, with the map's bounds in its hint when navd
+/// shares its map.
+async fn with_bounds(client: &Client, mut refused: Refused) -> Refused {
+    if refused.error.code == ErrorCode::OutsideMap {
+        if let Some([[x0, y0], [x1, y1]]) = map::bounds(client).await {
+            refused.hint = format!(
+                "pick a goal inside the map bounds, x in [{x0}, {x1}] and y in [{y0}, {y1}] m \
+                 (`navctl map get` names the map)"
+            );
+        }
+    }
+    refused
+}
+
+/// For a task that waits: when it starts.
+fn start_note(status: &TaskStatus, start: Start) -> Option<String> {
+    match (status.state, start) {
+        (TaskState::Scheduled, Start::At(t)) => Some(format!(
+            "{} is scheduled: it starts at {} ({})",
+            status.task,
+            when::format_time(t),
+            when::from_now(t)
+        )),
+        (TaskState::Queued, _) => Some(format!(
+            "{} is queued: it starts when {}'s current and earlier queued tasks have ended",
+            status.task, status.robot
+        )),
+        _ => None,
+    }
+}
+
 /// With `--json`, print the reply as navd sent it; then the result, or
-/// [`Refused`] for an error reply.
-fn answer<T>(cli: &Cli, reply: Reply<T>) -> anyhow::Result<T>
+/// [`Refused`] (with what to do about a refusal of `request`).
+pub fn answer<T>(cli: &Cli, request: Request, reply: Reply<T>) -> anyhow::Result<T>
 where
     Reply<T>: Message,
 {
     if cli.json {
         println!("{}", encode_pretty(&reply).context("printing the reply")?);
     }
-    reply.into_result().map_err(|e| Refused(e).into())
+    reply.into_result().map_err(|e| Refused::new(request, e).into())
+}
+
+/// A task state as the protocol spells it.
+pub fn state_text(state: TaskState) -> &'static str {
+    match state {
+        TaskState::Queued => "queued",
+        TaskState::Scheduled => "scheduled",
+        TaskState::Running => "running",
+        TaskState::Paused => "paused",
+        TaskState::Done => "done",
+        TaskState::Failed => "failed",
+        TaskState::Cancelled => "cancelled",
+    }
 }
 
 /// A task's state as text, with the failure's code when it failed.
 fn state_name(s: &TaskStatus) -> String {
-    let state = serde_json::to_value(s.state)
-        .ok()
-        .and_then(|v| v.as_str().map(str::to_owned))
-        .unwrap_or_else(|| format!("{:?}", s.state));
     match &s.error {
-        Some(e) => format!("{state} ({})", e.code),
-        None => state,
+        Some(e) => format!("{} ({})", state_text(s.state), e.code),
+        None => state_text(s.state).to_owned(),
     }
 }
 
@@ -191,25 +196,7 @@ fn table(list: &TaskList) -> String {
         "TIME_TO_GO",
         "ERROR",
     ];
-    let rows: Vec<[String; 8]> = list
-        .tasks
-        .iter()
-        .map(|t| {
-            let p = &t.progress;
-            [
-                t.task.to_string(),
-                t.robot.to_string(),
-                state_name(t).split(' ').next().unwrap_or_default().to_owned(),
-                p.goal_index.to_string(),
-                p.loop_index.to_string(),
-                p.policies_to_go.map_or("-".to_owned(), |n| n.to_string()),
-                p.time_to_go.map_or("-".to_owned(), |s| format!("{s:.1}s")),
-                t.error
-                    .as_ref()
-                    .map_or("-".to_owned(), |e| format!("{}: {}", e.code, e.message)),
-            ]
-        })
-        .collect();
+    let rows: Vec<[String; 8]> = list.tasks.iter().map(row).collect();
     let mut widths = header.map(str::len);
     for row in &rows {
         for (w, cell) in widths.iter_mut().zip(row) {
@@ -233,56 +220,46 @@ fn table(list: &TaskList) -> String {
     out
 }
 
-/// Print events until Ctrl-C or `count` of them.
-async fn watch(
-    cli: &Cli,
-    client: &Client,
-    robot: Option<&gracenav_proto::RobotId>,
-    count: Option<u64>,
-) -> anyhow::Result<()> {
-    let key = match robot {
-        Some(r) => client.keys.events(r),
-        None => client.keys.all_events(),
-    };
-    let events = client
-        .session()
-        .declare_subscriber(&key)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("subscribing to {key}"))?;
-    if !cli.json {
-        eprintln!("watching {key} (Ctrl-C to stop)");
+/// One task's cells in the status table.
+fn row(t: &TaskStatus) -> [String; 8] {
+    let p = &t.progress;
+    [
+        t.task.to_string(),
+        t.robot.to_string(),
+        state_text(t.state).to_owned(),
+        p.goal_index.to_string(),
+        p.loop_index.to_string(),
+        p.policies_to_go.map_or("-".to_owned(), |n| n.to_string()),
+        p.time_to_go.map_or("-".to_owned(), |s| format!("{s:.1}s")),
+        t.error
+            .as_ref()
+            .map_or("-".to_owned(), |e| format!("{}: {}", e.code, e.message)),
+    ]
+}
+
+/// An event's kind as the protocol spells it.
+pub fn kind_text(kind: &EventKind) -> &'static str {
+    match kind {
+        EventKind::Accepted { .. } => "accepted",
+        EventKind::Started => "started",
+        EventKind::Switch { .. } => "switch",
+        EventKind::GoalReached { .. } => "goal_reached",
+        EventKind::LoopDone { .. } => "loop_done",
+        EventKind::DomainExit { .. } => "domain_exit",
+        EventKind::Recaptured { .. } => "recaptured",
+        EventKind::Balancing { .. } => "balancing",
+        EventKind::Paused { .. } => "paused",
+        EventKind::Resumed => "resumed",
+        EventKind::Done => "done",
+        EventKind::Failed { .. } => "failed",
+        EventKind::Cancelled => "cancelled",
     }
-    let mut seen = 0u64;
-    let ctrl_c = tokio::signal::ctrl_c();
-    tokio::pin!(ctrl_c);
-    while count.is_none_or(|n| seen < n) {
-        let sample = tokio::select! {
-            s = events.recv_async() => s.map_err(|e| anyhow::anyhow!("the event subscription ended: {e}"))?,
-            _ = &mut ctrl_c => break,
-        };
-        let bytes = sample.payload().to_bytes();
-        match decode::<Event>(&bytes) {
-            // The raw payload, but only once it is known to be an event.
-            Ok(_) if cli.json => println!("{}", String::from_utf8_lossy(&bytes)),
-            Ok(event) => println!("{}", event_line(&event)),
-            Err(e) => {
-                eprintln!(
-                    "navctl: skipping an unreadable event on {}: {e}",
-                    sample.key_expr()
-                );
-                continue;
-            }
-        }
-        seen += 1;
-    }
-    Ok(())
 }
 
 /// One event as a line: time, robot, task, kind and the kind's fields.
-fn event_line(e: &Event) -> String {
+pub fn event_line(e: &Event) -> String {
     let details = match &e.kind {
-        EventKind::Accepted { state } => format!("state={}", serde_json::to_value(state).unwrap_or_default()),
+        EventKind::Accepted { state } => format!("state={}", state_text(*state)),
         EventKind::Switch {
             switch,
             policy,
@@ -308,19 +285,21 @@ fn event_line(e: &Event) -> String {
         EventKind::Failed { code, message } => format!("{code}: {message}"),
         EventKind::Started | EventKind::Resumed | EventKind::Done | EventKind::Cancelled => String::new(),
     };
-    let kind = serde_json::to_value(&e.kind)
-        .ok()
-        .and_then(|v| v.get("kind").and_then(|k| k.as_str()).map(str::to_owned))
-        .unwrap_or_default();
-    format!("{:.3} {} {} {kind} {details}", e.time, e.robot, e.task)
-        .trim_end()
-        .to_owned()
+    format!(
+        "{:.3} {} {} {} {details}",
+        e.time,
+        e.robot,
+        e.task,
+        kind_text(&e.kind)
+    )
+    .trim_end()
+    .to_owned()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use gracenav_proto::{Progress, RobotId, TaskId, TaskState};
+    use gracenav_proto::{Progress, ProtoError, RobotId, TaskId};
 
     fn status(task: &str, state: TaskState, error: Option<ProtoError>) -> TaskStatus {
         TaskStatus {
@@ -346,26 +325,50 @@ mod tests {
                     TaskState::Failed,
                     Some(ProtoError::new(ErrorCode::RobotOffline, "bb1 silent")),
                 ),
+                status("t3", TaskState::Scheduled, None),
             ],
         };
         let t = table(&list);
         let lines: Vec<&str> = t.lines().collect();
-        assert_eq!(lines.len(), 3, "{t}");
+        assert_eq!(lines.len(), 4, "{t}");
         assert!(lines[0].starts_with("TASK"));
         assert!(lines[1].contains("running") && lines[1].contains("4.2"), "{t}");
         assert!(lines[2].contains("robot_offline: bb1 silent"), "{t}");
+        assert!(lines[3].contains("scheduled"), "{t}");
         assert_eq!(table(&TaskList::default()), "no tasks\n");
     }
 
     #[test]
-    fn refusals_say_what_to_do() {
-        let r = Refused(ProtoError::new(ErrorCode::NotCovered, "goal (1, 1)"));
-        assert!(r.to_string().contains("pick a point on the map's grid"));
-        let r = Refused(ProtoError::new(
-            ErrorCode::BadRequest,
-            "patrols are not served yet",
-        ));
-        assert!(r.to_string().contains("navctl goal X Y"), "{r}");
+    fn every_state_and_kind_is_spelled_as_on_the_wire() {
+        for state in [
+            TaskState::Queued,
+            TaskState::Scheduled,
+            TaskState::Running,
+            TaskState::Paused,
+            TaskState::Done,
+            TaskState::Failed,
+            TaskState::Cancelled,
+        ] {
+            assert_eq!(serde_json::to_value(state).unwrap(), state_text(state));
+        }
+        let kind = EventKind::LoopDone { loop_index: 2 };
+        assert_eq!(serde_json::to_value(&kind).unwrap()["kind"], kind_text(&kind));
+    }
+
+    #[test]
+    fn waiting_tasks_say_when_they_start() {
+        let scheduled = status("t3", TaskState::Scheduled, None);
+        let note = start_note(&scheduled, Start::At(1_797_271_200.0)).unwrap();
+        assert!(
+            note.starts_with("t3 is scheduled: it starts at 2026-12-14T18:00:00Z"),
+            "{note}"
+        );
+        let queued = status("t4", TaskState::Queued, None);
+        assert!(start_note(&queued, Start::AfterCurrent)
+            .unwrap()
+            .contains("bb1's current"));
+        let running = status("t5", TaskState::Running, None);
+        assert_eq!(start_note(&running, Start::AfterCurrent), None);
     }
 
     #[test]

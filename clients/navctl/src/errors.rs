@@ -175,7 +175,9 @@ mod tests {
     #[test]
     fn refusals_say_what_to_do() {
         let r = refused(Request::Submit, ErrorCode::OutsideMap);
-        assert!(r.starts_with("navd refused: outside_map: why\n  what to do: pick a goal inside the map bounds"));
+        assert!(
+            r.starts_with("navd refused: outside_map: why\n  what to do: pick a goal inside the map bounds")
+        );
         assert!(refused(Request::Cancel, ErrorCode::UnknownTask).contains("`navctl status`"));
         assert!(refused(Request::MapPut, ErrorCode::BadRequest).contains("fix the map file"));
         assert!(refused(Request::MapPut, ErrorCode::Busy).contains("put the map again"));
@@ -196,7 +198,10 @@ mod tests {
             state: TaskState::Cancelled,
             error: None,
         };
-        assert!(ended.to_string().starts_with("task t3 ended cancelled"), "{ended}");
+        assert!(
+            ended.to_string().starts_with("task t3 ended cancelled"),
+            "{ended}"
+        );
         assert_eq!(exit_code(&anyhow::Error::new(ended)), EXIT_REFUSED);
     }
 }

@@ -9,7 +9,7 @@ use gracenav_proto::{Event, EventKind, ProtoError, RobotId, TaskId, TaskState, T
 use crate::commands::state_text;
 
 /// Width of the bar between its brackets, in characters.
-const BAR: usize = 24;
+const BAR: usize = 16;
 
 /// The followed task as far as its status and events tell.
 #[derive(Debug, Clone)]
@@ -138,7 +138,7 @@ impl Tracker {
     }
 
     /// The progress line at `now`, e.g.
-    /// `t3 bb1 running [##########..............]  42%  goal 0 loop 0  5 policies  3.1 s to go`.
+    /// `t3 bb1 running  [#######.........]  42%  goal 0 loop 0  5 policies  3.1 s to go`.
     pub fn line(&self, now: Instant) -> String {
         let mut parts = vec![format!("{} {} {}", self.task, self.robot, state_text(self.state))];
         let to_go = self.time_to_go_at(now);
@@ -210,14 +210,15 @@ mod tests {
         assert_eq!(tr.line(t0), "t3 bb1 scheduled  goal 0 loop 0");
         tr.apply(&event(EventKind::Started), t0);
         tr.apply(&switch(8, 8.0), t0);
-        assert!(tr.line(t0).contains("[........................]   0%"), "{}", tr.line(t0));
+        assert!(tr.line(t0).contains("[................]   0%"), "{}", tr.line(t0));
         let later = t0 + Duration::from_secs(2);
         tr.apply(&switch(4, 4.0), later);
-        let line = tr.line(later + Duration::from_secs(1));
         assert_eq!(
-            line,
-            "t3 bb1 running  [##################......]  75%  goal 0 loop 0  4 policies  3.0 s to go"
+            tr.line(later),
+            "t3 bb1 running  [########........]  50%  goal 0 loop 0  4 policies  4.0 s to go"
         );
+        let line = tr.line(later + Duration::from_secs(1));
+        assert!(line.contains("3.0 s to go"), "{line}");
     }
 
     #[test]
