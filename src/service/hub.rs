@@ -215,9 +215,13 @@ impl Hub {
 
     /// `robot`'s liveliness token went (its executor ended, or the link
     /// dropped): its running task pauses, and no task of it starts until the
-    /// token is back and a pose arrives.
+    /// token is back and a pose has arrived since it went.
     pub fn executor_gone(&mut self, robot: &RobotId, now: f64) -> Vec<Outgoing> {
-        self.links.entry(robot.clone()).or_default().offline = true;
+        // The poses before are the old executor's, not a sign of the new one.
+        *self.links.entry(robot.clone()).or_default() = Link {
+            heard: None,
+            offline: true,
+        };
         tracing::info!(%robot, "executor offline");
         match self.running_index(robot) {
             Some(i) => vec![self.pause(i, OFFLINE_PAUSE.to_owned(), now)],
@@ -225,8 +229,8 @@ impl Hub {
         }
     }
 
-    /// `robot`'s liveliness token is there (again): with a recent pose its
-    /// paused task resumes at once, else on its next pose.
+    /// `robot`'s liveliness token is there (again): with a pose since it
+    /// went, its paused task resumes at once, else on its next pose.
     pub fn executor_back(&mut self, robot: &RobotId, planner: &Planner, now: f64) -> Vec<Outgoing> {
         match self.links.get_mut(robot) {
             Some(link) if link.offline => link.offline = false,
@@ -1046,12 +1050,13 @@ mod tests {
         );
         assert_eq!(states(&hub), [s("t1", Paused)]);
 
-        // A pose still in flight when the token went resumes nothing.
+        // Poses without the token resume nothing.
         assert!(kinds(&hub.on_pose(robot(), pose(), planner(), 100.2)).is_empty());
         assert_eq!(states(&hub), [s("t1", Paused)]);
         let e = hub.precheck(&submit(r#""now""#), 100.2).unwrap_err();
         assert_eq!(e.code, ErrorCode::RobotOffline, "{e}");
 
+        // The token back, with a pose since it went: at once.
         let out = hub.executor_back(&robot(), planner(), 100.3);
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
         assert!(
@@ -1059,7 +1064,14 @@ mod tests {
             "{out:?}"
         );
         assert_eq!(states(&hub), [s("t1", Running)]);
-        assert!(hub.executor_back(&robot(), planner(), 100.4).is_empty(), "once");
+        assert!(hub.executor_back(&robot(), planner(), 100.35).is_empty(), "once");
+
+        // The token back with only the old executor's poses: on the next.
+        hub.executor_gone(&robot(), 100.4);
+        assert!(hub.executor_back(&robot(), planner(), 100.45).is_empty());
+        assert_eq!(states(&hub), [s("t1", Paused)]);
+        let out = hub.on_pose(robot(), pose(), planner(), 100.5);
+        assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
     }
 
     #[test]
