@@ -265,7 +265,7 @@ async fn a_task_pauses_when_its_executor_goes_and_resumes_when_a_new_one_comes_b
     })
     .await;
     let resumed_after = resumed - back;
-    let (_, _) = wait_event(
+    wait_event(
         &events,
         &task,
         "goal_reached",

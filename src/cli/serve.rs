@@ -1,5 +1,6 @@
 //! `navd serve`: run the navigation service until SIGINT or SIGTERM, with
 //! its settings from a TOML file (`--config`) and the flags, which win.
+//! Its logging, runtime and signal handling serve `navd router` too.
 
 use std::path::PathBuf;
 

@@ -10,8 +10,8 @@
 //! Served: point goals and patrols (every tree of a task built when it is
 //! accepted), cancel, status, every robot's poses, policy switches and
 //! events. Executors are watched: a robot whose liveliness token goes, or
-//! that sends no pose for the pose timeout (checked every
-//! [`POSE_CHECK`] at most), has its task paused until it is back.
+//! that sends no pose for the pose timeout (checked every 100 ms at most),
+//! has its task paused until it is back.
 //!
 //! - [`config`]: [`ServiceConfig`] and the Zenoh configuration.
 //! - [`state`]: the [`state::Planner`]: map, library, graph, cached trees.
@@ -103,7 +103,7 @@ const MAX_NAP: Duration = Duration::from_secs(60);
 
 /// How often the loop looks for silent robots, at most: a robot is found
 /// silent at most this long after its pose timeout.
-pub const POSE_CHECK: Duration = Duration::from_millis(100);
+const POSE_CHECK: Duration = Duration::from_millis(100);
 
 /// Counters for logs and for the shutdown summary.
 #[derive(Debug, Default)]
@@ -214,16 +214,17 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     loop {
         timer.as_mut().reset(wake_at(service.hub.next_start(now())));
         tokio::select! {
-            // In this order: the poses waiting in the channel are handled
-            // before a robot is found silent, and a token that went before
-            // the poses that were still on their way.
+            // In this order: the inputs already waiting go before a token
+            // change that came after them (the last poses of an executor
+            // that went must not count as its successor's), and before a
+            // robot is found silent.
             biased;
             () = &mut shutdown => break,
-            Some(sample) = alive_rx.recv() => service.liveliness(&sample).await,
             input = rx.recv() => match input {
                 Some(input) => service.handle(input).await,
                 None => break,
             },
+            Some(sample) = alive_rx.recv() => service.liveliness(&sample).await,
             () = &mut timer => service.handle(Input::Tick).await,
             _ = pose_check.tick() => {
                 let out = service.hub.pause_silent(now());

@@ -95,7 +95,7 @@ pub enum Command {
     /// --task, print every robot's events until Ctrl-C.
     Watch {
         /// Follow this robot's task: the running (or paused) one, else the
-        /// next one waiting.
+        /// next of its waiting ones to start.
         #[arg(long)]
         robot: Option<RobotId>,
         /// Follow this task.

@@ -256,8 +256,13 @@ pub fn kind_text(kind: &EventKind) -> &'static str {
     }
 }
 
-/// One event as a line: time, robot, task, kind and the kind's fields.
+/// One event as a line: POSIX time, robot, task, kind and the kind's fields.
 pub fn event_line(e: &Event) -> String {
+    format!("{:.3} {}", e.time, describe_event(e))
+}
+
+/// An event without its time: robot, task, kind and the kind's fields.
+pub fn describe_event(e: &Event) -> String {
     let details = match &e.kind {
         EventKind::Accepted { state } => format!("state={}", state_text(*state)),
         EventKind::Switch {
@@ -285,15 +290,9 @@ pub fn event_line(e: &Event) -> String {
         EventKind::Failed { code, message } => format!("{code}: {message}"),
         EventKind::Started | EventKind::Resumed | EventKind::Done | EventKind::Cancelled => String::new(),
     };
-    format!(
-        "{:.3} {} {} {} {details}",
-        e.time,
-        e.robot,
-        e.task,
-        kind_text(&e.kind)
-    )
-    .trim_end()
-    .to_owned()
+    format!("{} {} {} {details}", e.robot, e.task, kind_text(&e.kind))
+        .trim_end()
+        .to_owned()
 }
 
 #[cfg(test)]

@@ -28,6 +28,9 @@ pub struct Tracker {
     leg_time: f64,
     /// What the robot does besides following the tree (balancing, paused …).
     note: Option<String>,
+    /// `goal_index` was just reached: the next leg's first switch heads for
+    /// the one after it.
+    reached: bool,
     error: Option<ProtoError>,
 }
 
@@ -45,6 +48,7 @@ impl Tracker {
             time_to_go: p.time_to_go.map(|t| (t, now)),
             leg_time: p.time_to_go.unwrap_or(0.0),
             note: None,
+            reached: false,
             error: status.error.clone(),
         }
     }
@@ -72,24 +76,32 @@ impl Tracker {
                 time_to_go,
                 ..
             } => {
+                self.next_goal();
                 self.policies_to_go = Some(*policies_to_go);
                 self.set_time_to_go(*time_to_go, now);
                 self.note = None;
             }
             EventKind::Recaptured { time_to_go, .. } => {
+                self.next_goal();
                 self.set_time_to_go(*time_to_go, now);
                 self.note = Some("re-captured".to_owned());
             }
             EventKind::DomainExit { .. } => self.note = Some("left its funnel".to_owned()),
             EventKind::Balancing { .. } => self.note = Some("balancing".to_owned()),
-            EventKind::GoalReached { goal_index, .. } => {
-                self.goal_index = goal_index + 1;
-                self.next_leg();
+            EventKind::GoalReached {
+                goal_index,
+                loop_index,
+            } => {
+                self.end_leg(format!("goal {goal_index} reached"));
+                self.goal_index = *goal_index;
+                self.loop_index = *loop_index;
+                self.reached = true;
             }
             EventKind::LoopDone { loop_index } => {
+                self.end_leg(format!("loop {loop_index} done"));
                 self.goal_index = 0;
                 self.loop_index = loop_index + 1;
-                self.next_leg();
+                self.reached = false;
             }
             EventKind::Paused { reason } => {
                 self.state = TaskState::Paused;
@@ -109,12 +121,20 @@ impl Tracker {
         self.leg_time = self.leg_time.max(t);
     }
 
-    /// A goal was passed: the next leg's times come with its first switch.
-    fn next_leg(&mut self) {
+    /// A goal was passed (`note` says which): the next leg's times come
+    /// with its first switch.
+    fn end_leg(&mut self, note: String) {
         self.policies_to_go = None;
         self.time_to_go = None;
         self.leg_time = 0.0;
-        self.note = None;
+        self.note = Some(note);
+    }
+
+    /// A policy went out: if a goal was just reached, it heads for the next.
+    fn next_goal(&mut self) {
+        if std::mem::take(&mut self.reached) {
+            self.goal_index += 1;
+        }
     }
 
     fn end(&mut self, state: TaskState) {
@@ -235,8 +255,28 @@ mod tests {
             }),
             t0,
         );
+        assert_eq!(tr.line(t0), "t3 bb1 running  goal 1 loop 0  (goal 1 reached)");
+        tr.apply(&switch(5, 6.0), t0);
+        assert!(
+            tr.line(t0).contains("goal 2 loop 0  5 policies"),
+            "{}",
+            tr.line(t0)
+        );
+        tr.apply(
+            &event(EventKind::GoalReached {
+                goal_index: 2,
+                loop_index: 0,
+            }),
+            t0,
+        );
         tr.apply(&event(EventKind::LoopDone { loop_index: 0 }), t0);
-        assert_eq!(tr.line(t0), "t3 bb1 running  goal 0 loop 1");
+        assert_eq!(tr.line(t0), "t3 bb1 running  goal 0 loop 1  (loop 0 done)");
+        tr.apply(&switch(5, 6.0), t0);
+        assert!(
+            tr.line(t0).contains("goal 0 loop 1  5 policies"),
+            "{}",
+            tr.line(t0)
+        );
         tr.apply(
             &event(EventKind::Paused {
                 reason: "executor offline".into(),

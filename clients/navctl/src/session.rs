@@ -137,6 +137,13 @@ impl Client {
         }
     }
 
+    /// Wait, within `--timeout`, until navd's liveliness token is seen: the
+    /// session then reaches navd, and subscriptions declared before are
+    /// known to it. `key` names what navctl is after, for the error.
+    pub async fn await_navd(&self, key: &str) -> anyhow::Result<()> {
+        self.wait_navd(key, Instant::now() + self.timeout).await
+    }
+
     /// Wait until navd's liveliness token is seen, or fail at `deadline`.
     async fn wait_navd(&self, key: &str, deadline: Instant) -> anyhow::Result<()> {
         let alive = self

@@ -13,17 +13,18 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use gracenav_proto::{
-    decode, Event, EventKind, RobotId, TaskId, TaskList, TaskState, TaskStatus, TaskStatusRequest,
+    decode, Event, EventKind, Progress, RobotId, TaskId, TaskList, TaskState, TaskStatus, TaskStatusRequest,
 };
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
 use crate::args::Cli;
-use crate::commands::{event_line, state_text, status};
+use crate::commands::{describe_event, event_line, state_text, status};
 use crate::errors::{BadInput, Refused, Request, TaskEnded};
 use crate::progress::Tracker;
 use crate::session::Client;
+use crate::when;
 
 /// How often the live line is redrawn (its time to go counts down).
 const REDRAW: Duration = Duration::from_millis(200);
@@ -55,9 +56,8 @@ pub async fn watch(
         .map_err(|e| anyhow::anyhow!("{e}"))
         .with_context(|| format!("subscribing to {key}"))?;
     if robot.is_none() && task.is_none() {
-        if !cli.json {
-            eprintln!("watching {key} (Ctrl-C to stop)");
-        }
+        client.await_navd(&key).await?;
+        eprintln!("watching {key} (Ctrl-C to stop)");
         return stream(cli.json, &events, count).await;
     }
     let request = TaskStatusRequest {
@@ -68,35 +68,75 @@ pub async fn watch(
         .await?
         .into_result()
         .map_err(|e| Refused::new(Request::Status, e))?;
-    let followed = pick(list, robot, task)?;
+    let followed = match pick(list, robot, task)? {
+        Followed::Task(status) => status,
+        Followed::NextOf(robot) => match next_start(&events, &robot).await? {
+            Some(status) => status,
+            None => return Ok(()),
+        },
+    };
     follow(cli.json, &events, followed, count).await
 }
 
-/// The task to follow among those the status request matched.
-fn pick(mut list: TaskList, robot: Option<&RobotId>, task: Option<&TaskId>) -> Result<TaskStatus, BadInput> {
+/// What `watch` follows.
+#[derive(Debug)]
+enum Followed {
+    /// This task.
+    Task(TaskStatus),
+    /// Whichever of the robot's waiting tasks starts first (statuses carry
+    /// no start time to tell which that will be).
+    NextOf(RobotId),
+}
+
+/// What to follow among the tasks the status request matched: `task`, or
+/// `robot`'s running (or paused) task, or the next of its waiting ones.
+fn pick(list: TaskList, robot: Option<&RobotId>, task: Option<&TaskId>) -> Result<Followed, BadInput> {
+    let robot_name = || robot.map_or("the robot".to_owned(), RobotId::to_string);
     if let Some(task) = task {
-        return list.tasks.into_iter().find(|t| &t.task == task).ok_or_else(|| {
-            BadInput(format!(
+        return match list.tasks.into_iter().find(|t| &t.task == task) {
+            Some(status) => Ok(Followed::Task(status)),
+            None => Err(BadInput(format!(
                 "task {task} is not {}'s\n  what to do: drop --robot, or see `navctl status --task {task}`",
-                robot.map_or("this robot".to_owned(), RobotId::to_string)
-            ))
-        });
+                robot_name()
+            ))),
+        };
     }
     let current = |t: &TaskStatus| matches!(t.state, TaskState::Running | TaskState::Paused);
     let waiting = |t: &TaskStatus| matches!(t.state, TaskState::Queued | TaskState::Scheduled);
-    let position = list
-        .tasks
-        .iter()
-        .position(current)
-        .or_else(|| list.tasks.iter().position(waiting));
-    match position {
-        Some(i) => Ok(list.tasks.swap_remove(i)),
-        None => {
-            let robot = robot.map_or("the robot".to_owned(), RobotId::to_string);
-            Err(BadInput(format!(
-                "{robot} runs no task and has none waiting\n  what to do: give it one \
-                 (`navctl goal X Y --robot {robot}`), or follow an ended one with --task ID (`navctl status`)"
-            )))
+    if let Some(status) = list.tasks.iter().find(|t| current(t)) {
+        return Ok(Followed::Task(status.clone()));
+    }
+    match (robot, list.tasks.iter().any(waiting)) {
+        (Some(robot), true) => Ok(Followed::NextOf(robot.clone())),
+        _ => Err(BadInput(format!(
+            "{robot} runs no task and has none waiting\n  what to do: give it one \
+             (`navctl goal X Y --robot {robot}`), or follow an ended one with --task ID (`navctl status`)",
+            robot = robot_name()
+        ))),
+    }
+}
+
+/// Wait for `robot`'s next task to start: its status as it starts, or
+/// `None` at Ctrl-C.
+async fn next_start(events: &Events, robot: &RobotId) -> anyhow::Result<Option<TaskStatus>> {
+    eprintln!("waiting for {robot}'s next task to start; Ctrl-C to stop");
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
+    loop {
+        let sample = tokio::select! {
+            s = events.recv_async() => s.map_err(|e| anyhow::anyhow!("the event subscription ended: {e}"))?,
+            _ = &mut ctrl_c => return Ok(None),
+        };
+        if let Some((event, _)) = read_event(&sample) {
+            if &event.robot == robot && matches!(event.kind, EventKind::Started) {
+                return Ok(Some(TaskStatus {
+                    task: event.task,
+                    robot: event.robot,
+                    state: TaskState::Running,
+                    progress: Progress::default(),
+                    error: None,
+                }));
+            }
         }
     }
 }
@@ -123,14 +163,14 @@ async fn stream(json: bool, events: &Events, count: Option<u64>) -> anyhow::Resu
 async fn follow(json: bool, events: &Events, status: TaskStatus, count: Option<u64>) -> anyhow::Result<()> {
     let mut tracker = Tracker::new(&status, Instant::now());
     let view = View::choose(json);
-    if view != View::Json {
-        eprintln!(
-            "following {} of {} ({}); Ctrl-C to stop",
-            status.task,
-            status.robot,
-            state_text(status.state)
-        );
-    }
+    // On stderr, so it stays out of --json's lines; it also tells scripts
+    // that nothing of the task goes unseen from here on.
+    eprintln!(
+        "following {} of {} ({}); Ctrl-C to stop",
+        status.task,
+        status.robot,
+        state_text(status.state)
+    );
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
     let mut redraw = tokio::time::interval(REDRAW);
@@ -192,7 +232,7 @@ enum View {
     /// stdout is no terminal: one plain line per event.
     Lines,
     /// A terminal: the progress line redrawn in place, with every event but
-    /// switches (which the line shows) printed above it.
+    /// switches (which the line shows) printed above it, at its UTC time.
     Live,
 }
 
@@ -213,7 +253,7 @@ impl View {
             View::Lines => println!("{}", event_line(event)),
             View::Live => {
                 if !matches!(event.kind, EventKind::Switch { .. }) {
-                    print!("\r\x1b[2K{}\n", event_line(event));
+                    print!("\r\x1b[2K{} {}\n", when::clock(event.time), describe_event(event));
                 }
                 draw(tracker);
             }
@@ -269,7 +309,7 @@ mod tests {
     }
 
     #[test]
-    fn the_running_task_is_followed_else_the_next_waiting_one() {
+    fn the_running_task_is_followed_else_the_next_to_start() {
         let bb1 = RobotId::new("bb1").unwrap();
         let list = |states: &[TaskState]| TaskList {
             tasks: states
@@ -279,9 +319,11 @@ mod tests {
                 .collect(),
         };
         use TaskState::*;
-        let picked = |states: &[TaskState]| pick(list(states), Some(&bb1), None).map(|t| t.task.to_string());
-        assert_eq!(picked(&[Done, Scheduled, Running]).unwrap(), "t2");
-        assert_eq!(picked(&[Done, Queued, Scheduled]).unwrap(), "t1");
+        let picked = |states: &[TaskState]| pick(list(states), Some(&bb1), None);
+        assert!(
+            matches!(picked(&[Done, Scheduled, Running]), Ok(Followed::Task(t)) if t.task.as_str() == "t2")
+        );
+        assert!(matches!(picked(&[Done, Queued, Scheduled]), Ok(Followed::NextOf(r)) if r == bb1));
         let none = picked(&[Done, Cancelled]).unwrap_err().to_string();
         assert!(
             none.contains("bb1 runs no task") && none.contains("navctl goal"),
@@ -292,6 +334,10 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(other.contains("task t9 is not bb1's"), "{other}");
+        assert!(matches!(
+            pick(list(&[Done]), None, Some(&TaskId::new("t0").unwrap())),
+            Ok(Followed::Task(_))
+        ));
     }
 
     #[test]

@@ -26,14 +26,22 @@ fn parse_at_from(s: &str, now: f64) -> Result<f64, String> {
         now + d.as_secs_f64()
     } else if s.bytes().all(|b| b.is_ascii_digit() || b == b'.') && !s.is_empty() {
         s.parse::<f64>().map_err(|e| format!("{s:?}: {e}; {FORMS}"))?
-    } else {
+    } else if looks_like_a_date(s) {
         parse_rfc3339(s).map_err(|e| format!("{s:?}: {e}; {FORMS}"))?
+    } else {
+        return Err(format!("{s:?} is not a time; {FORMS}"));
     };
     if at.is_finite() {
         Ok(at)
     } else {
         Err(format!("{s:?} is too far in the future; {FORMS}"))
     }
+}
+
+/// Whether `s` starts as a date does, `YYYY-`.
+fn looks_like_a_date(s: &str) -> bool {
+    let b = s.as_bytes();
+    b.len() > 4 && b[..4].iter().all(u8::is_ascii_digit) && b[4] == b'-'
 }
 
 /// An RFC 3339 timestamp with a `Z` or `±HH:MM` zone, as POSIX seconds.
@@ -84,11 +92,18 @@ pub fn format_time(posix: f64) -> String {
     humantime::format_rfc3339_seconds(t).to_string()
 }
 
-/// How far `posix` lies from now, for people: `in 1h 30m`, `now`, `5s ago`.
+/// The UTC time of day of `posix`, to the second: `18:00:00`.
+pub fn clock(posix: f64) -> String {
+    format_time(posix)[11..19].to_owned()
+}
+
+/// How far `posix` lies from now, for people: `in 1h 30m`, `now`, `5s ago`;
+/// to the second under two minutes, else to the minute.
 pub fn from_now(posix: f64) -> String {
     let delta = posix - now();
     let span = |secs: f64| {
-        let whole = Duration::from_secs(secs.round() as u64);
+        let unit = if secs < 120.0 { 1.0 } else { 60.0 };
+        let whole = Duration::from_secs(((secs / unit).round() * unit) as u64);
         humantime::format_duration(whole).to_string()
     };
     match delta.round() {
@@ -135,12 +150,17 @@ mod tests {
         assert!(parse_at_from("2026-12-14T18:00:00", NOW)
             .unwrap_err()
             .contains("Z (UTC)"));
+        assert!(parse_at_from("soon", NOW)
+            .unwrap_err()
+            .starts_with("\"soon\" is not a time;"));
     }
 
     #[test]
     fn times_print_as_utc_and_relative() {
         assert_eq!(format_time(NOW), "2026-12-14T18:00:00Z");
+        assert_eq!(clock(NOW + 61.7), "18:01:01");
         assert_eq!(from_now(now() + 5400.0), "in 1h 30m");
+        assert_eq!(from_now(now() + 599.6), "in 10m");
         assert_eq!(from_now(now() - 61.0), "1m 1s ago");
     }
 }

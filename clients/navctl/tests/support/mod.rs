@@ -196,7 +196,12 @@ pub fn await_stderr(child: &mut Child, needle: &str) -> std::thread::JoinHandle<
             });
         }
     }
-    panic!("navctl's stderr ended without {needle:?}:\n{seen}");
+    let status = child.wait().expect("cannot wait for navctl");
+    let mut out = String::new();
+    if let Some(mut stdout) = child.stdout.take() {
+        let _ = std::io::Read::read_to_string(&mut stdout, &mut out);
+    }
+    panic!("navctl's stderr ended without {needle:?}: {status}\nstderr:\n{seen}\nstdout:\n{out}");
 }
 
 /// A navctl run for an assertion message.
