@@ -15,12 +15,10 @@
 //! has its own key prefix, so tests run in parallel without hearing each
 //! other.
 
-// Its navd launcher takes no extra flags, so this file has its own.
+// Each test binary uses a part of the shared support.
 #[allow(dead_code)]
 mod support;
 
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -35,10 +33,10 @@ use gracenav_simbot::{Config, SimBot};
 use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
-use zenoh::sample::{Sample, SampleKind};
+use zenoh::sample::Sample;
 use zenoh::Session;
 
-use support::{endpoint, query};
+use support::{endpoint, query, Navd};
 
 /// The robot every test drives, where it starts and where it goes.
 const ROBOT: &str = "bb1";
@@ -56,102 +54,18 @@ fn robot() -> RobotId {
     RobotId::new(ROBOT).unwrap()
 }
 
-/// `navd serve` as a child process with extra flags, killed when dropped
-/// (also when a test panics).
-struct Navd {
-    child: Child,
-    log: tempfile::NamedTempFile,
-}
-
-impl Navd {
-    /// navd on the lab map under `keys`, listening on `listen`, connected
-    /// to the test's session at `connect`, ready to serve.
-    async fn start(keys: &Keys, listen: u16, connect: u16, session: &Session, extra: &[&str]) -> Navd {
-        let log = tempfile::NamedTempFile::new().unwrap();
-        let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
-        let child = Command::new(env!("CARGO_BIN_EXE_navd"))
-            .args(["serve", "--prefix", keys.prefix(), "--map"])
-            .arg(map)
-            .args(["--listen", &endpoint(listen), "--connect", &endpoint(connect)])
-            .args(extra)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdout(Stdio::null())
-            .stderr(log.reopen().unwrap())
-            .spawn()
-            .expect("cannot start navd");
-        let mut navd = Navd { child, log };
-        navd.wait_ready(session, keys).await;
-        navd
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(self.log.path()).unwrap_or_default()
-    }
-
-    /// Until navd's liveliness token shows: it declares it once it serves.
-    async fn wait_ready(&mut self, session: &Session, keys: &Keys) {
-        let alive = session
-            .liveliness()
-            .declare_subscriber(keys.navd_alive())
-            .history(true)
-            .await
-            .unwrap();
-        let deadline = Instant::now() + Duration::from_secs(25);
-        loop {
-            if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_millis(200), alive.recv_async()).await {
-                if s.kind() == SampleKind::Put {
-                    return;
-                }
-            }
-            if let Ok(Some(status)) = self.child.try_wait() {
-                panic!(
-                    "navd exited with {status} before serving; its log:\n{}",
-                    self.log()
-                );
-            }
-            assert!(
-                Instant::now() < deadline,
-                "navd not ready in 25 s:\n{}",
-                self.log()
-            );
-        }
-    }
-}
-
-impl Drop for Navd {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+/// navd on the lab map under `keys` with `extra` flags, listening on
+/// `listen`, connected to the test's session at `connect`, ready to serve.
+async fn ready_navd(keys: &Keys, listen: u16, connect: u16, session: &Session, extra: &[&str]) -> Navd {
+    let mut navd = Navd::start_with("lab.yaml", keys.prefix(), listen, connect, extra);
+    navd.wait_ready(session, keys).await;
+    navd
 }
 
 /// The robot's own session: a peer that connects to navd and listens nowhere.
 async fn robot_session(navd_port: u16) -> Session {
     let config = session_config(Mode::Peer, &[], &[endpoint(navd_port)]).unwrap();
     zenoh::open(config).await.unwrap()
-}
-
-/// Wait until navd knows the robot (its status for the robot answers ok).
-async fn wait_robot_known(session: &Session, keys: &Keys) {
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#).into_bytes();
-    loop {
-        let r: Option<Reply<TaskList>> = query(
-            session,
-            &keys.task_status(),
-            payload.clone(),
-            Duration::from_secs(1),
-        )
-        .await;
-        if let Some(Reply::Ok(_)) = r {
-            return;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "navd never saw the robot's poses: {r:?}"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
 }
 
 /// Submit the point goal; navd must accept it running.
@@ -219,12 +133,12 @@ async fn a_task_pauses_when_its_executor_goes_and_resumes_when_a_new_one_comes_b
     let (navd_port, test_port) = ports(0);
     let keys = Keys::new(&format!("live-{}-offline", std::process::id())).unwrap();
     let session = support::session(test_port).await;
-    let navd = Navd::start(&keys, navd_port, test_port, &session, &[]).await;
+    let navd = ready_navd(&keys, navd_port, test_port, &session, &[]).await;
     let events = session.declare_subscriber(keys.events(&robot())).await.unwrap();
 
     let first_session = robot_session(navd_port).await;
     let first = SimBot::spawn(first_session.clone(), Config::new(robot(), keys.clone(), START));
-    wait_robot_known(&session, &keys).await;
+    support::wait_robot_known(&session, &keys, ROBOT).await;
     let task = submit(&session, &keys, &navd).await;
 
     // Under way, then gone: its token with it.
@@ -375,7 +289,7 @@ async fn a_robot_without_poses_is_told_to_balance_and_its_task_pauses_until_they
     let keys = Keys::new(&format!("live-{}-silent", std::process::id())).unwrap();
     let session = support::session(test_port).await;
     let timeout = POSE_TIMEOUT.to_string();
-    let navd = Navd::start(
+    let navd = ready_navd(
         &keys,
         navd_port,
         test_port,
@@ -386,7 +300,7 @@ async fn a_robot_without_poses_is_told_to_balance_and_its_task_pauses_until_they
     let events = session.declare_subscriber(keys.events(&robot())).await.unwrap();
 
     let publisher = PosePublisher::spawn(robot_session(navd_port).await, &keys).await;
-    wait_robot_known(&session, &keys).await;
+    support::wait_robot_known(&session, &keys, ROBOT).await;
     let task = submit(&session, &keys, &navd).await;
     wait_event(&events, &task, "started", Duration::from_secs(5), &navd, |k| {
         matches!(k, EventKind::Started)

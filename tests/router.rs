@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use gracenav::service::config::session_config;
 use gracenav::service::Mode;
-use gracenav_proto::{decode, Event, EventKind, Keys, Reply, RobotId, TaskList, TaskState, TaskStatus};
+use gracenav_proto::{decode, Event, EventKind, Keys, Reply, RobotId, TaskState, TaskStatus};
 use gracenav_simbot::{Config, SimBot};
 use zenoh::sample::SampleKind;
 use zenoh::Session;
@@ -122,29 +122,6 @@ async fn wait_navd(session: &Session, keys: &Keys, navd: &mut Process, router: &
     }
 }
 
-/// Until navd knows the robot (its status for the robot answers ok).
-async fn wait_robot_known(session: &Session, keys: &Keys) {
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#).into_bytes();
-    loop {
-        let r: Option<Reply<TaskList>> = query(
-            session,
-            &keys.task_status(),
-            payload.clone(),
-            Duration::from_secs(1),
-        )
-        .await;
-        if let Some(Reply::Ok(_)) = r {
-            return;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "navd never saw the robot's poses: {r:?}"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-}
-
 #[tokio::test(flavor = "multi_thread")]
 async fn a_point_goal_is_served_through_a_router_to_clients_only() {
     let started = Instant::now();
@@ -181,7 +158,7 @@ async fn a_point_goal_is_served_through_a_router_to_clients_only() {
         robot_session.clone(),
         Config::new(robot.clone(), keys.clone(), START),
     );
-    wait_robot_known(&session, &keys).await;
+    support::wait_robot_known(&session, &keys, ROBOT).await;
     assert_routed(&session, "the test's session").await;
     assert_routed(&robot_session, "the robot's session").await;
 

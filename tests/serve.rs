@@ -46,29 +46,6 @@ async fn submit_reply(session: &Session, keys: &Keys, payload: Vec<u8>) -> Reply
         .expect("navd answers every submit")
 }
 
-/// Wait until navd knows the robot (its status for the robot answers ok).
-async fn wait_robot_known(session: &Session, keys: &Keys) {
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#).into_bytes();
-    loop {
-        let r: Option<Reply<TaskList>> = query(
-            session,
-            &keys.task_status(),
-            payload.clone(),
-            Duration::from_secs(1),
-        )
-        .await;
-        if let Some(Reply::Ok(_)) = r {
-            return;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "navd never saw the robot's poses: {r:?}"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-}
-
 #[tokio::test(flavor = "multi_thread")]
 async fn point_goal_is_served_and_the_simulated_robot_reaches_it() {
     let (navd_port, test_port) = ports(0);
@@ -83,7 +60,7 @@ async fn point_goal_is_served_and_the_simulated_robot_reaches_it() {
     let robot = RobotId::new(ROBOT).unwrap();
     let events = session.declare_subscriber(keys.events(&robot)).await.unwrap();
     let bot = spawn_robot(&session, &keys, [0.5, 1.0]);
-    wait_robot_known(&session, &keys).await;
+    support::wait_robot_known(&session, &keys, ROBOT).await;
 
     let status = match submit_reply(&session, &keys, submit(2.0, 2.0)).await {
         Reply::Ok(s) => s,
@@ -171,7 +148,7 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
         session.put(&pose_key, bad.to_vec()).await.unwrap();
     }
     let bot = spawn_robot(&session, &keys, [0.5, 1.0]);
-    wait_robot_known(&session, &keys).await;
+    support::wait_robot_known(&session, &keys, ROBOT).await;
 
     let cases: [(&str, Vec<u8>, ErrorCode); 8] = [
         (

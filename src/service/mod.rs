@@ -37,7 +37,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use anyhow::Context;
 use gracenav_proto::{
     decode_with, encode, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, PoseUpdate, ProtoError,
-    Reply, RobotTopic, TaskCancel, TaskId, TaskStatusRequest, TaskSubmit,
+    Reply, RobotId, RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -606,4 +606,34 @@ where
     Ok(Some(
         gracenav_proto::decode(&sample.payload().to_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?,
     ))
+}
+
+/// Wait up to `within` until navd knows `robot`: its status query for the
+/// robot answers ok, so navd has had its poses. For clients that start a
+/// robot and then give it a task.
+pub async fn wait_robot_known(
+    session: &Session,
+    keys: &Keys,
+    robot: &RobotId,
+    within: Duration,
+) -> anyhow::Result<()> {
+    let payload = format!(r#"{{"schema":1,"robot":"{robot}"}}"#).into_bytes();
+    let deadline = std::time::Instant::now() + within;
+    loop {
+        let r: Option<Reply<TaskList>> = query(
+            session,
+            &keys.task_status(),
+            payload.clone(),
+            Duration::from_secs(1),
+        )
+        .await?;
+        if let Some(Reply::Ok(_)) = r {
+            return Ok(());
+        }
+        anyhow::ensure!(
+            std::time::Instant::now() < deadline,
+            "navd never saw robot {robot}'s poses within {within:?}: {r:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }

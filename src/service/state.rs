@@ -250,10 +250,18 @@ impl Planner {
     }
 }
 
-/// The file of a map loaded from disk, as it travels.
+/// The file of a map loaded from disk, as it travels; a map whose name is
+/// no valid map id travels as `map`.
 fn map_file(map: &Map, source: MapSource) -> MapFile {
+    let name = MapName::new(map.name()).unwrap_or_else(|_| MapName::new("map").expect("a valid name"));
+    travelling(name, source)
+}
+
+/// `source` as the map file `name` travels in: a ROS map with its image, or
+/// a shapes map.
+pub fn travelling(name: MapName, source: MapSource) -> MapFile {
     MapFile {
-        name: MapName::new(map.name()).unwrap_or_else(|_| MapName::new("map").expect("a valid name")),
+        name,
         format: if source.image.is_some() {
             MapFormat::Ros
         } else {

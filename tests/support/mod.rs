@@ -46,6 +46,14 @@ where
         .expect("navd answers errors in the envelope, and every reply it sends decodes")
 }
 
+/// Wait until navd knows `robot` (it has had its poses); panics after 5 s.
+pub async fn wait_robot_known(session: &Session, keys: &Keys, robot: &str) {
+    let robot = gracenav_proto::RobotId::new(robot).unwrap();
+    gracenav::service::wait_robot_known(session, keys, &robot, Duration::from_secs(5))
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+}
+
 /// navd as a child process.
 pub struct Navd {
     child: Child,
@@ -61,12 +69,18 @@ impl Navd {
 
     /// [`Navd::start`] on `maps/{map}`.
     pub fn start_on(map: &str, prefix: &str, listen: u16, connect: u16) -> Navd {
+        Navd::start_with(map, prefix, listen, connect, &[])
+    }
+
+    /// [`Navd::start_on`] with `extra` flags for `navd serve`.
+    pub fn start_with(map: &str, prefix: &str, listen: u16, connect: u16, extra: &[&str]) -> Navd {
         let log = tempfile::NamedTempFile::new().unwrap();
         let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps").join(map);
         let child = Command::new(env!("CARGO_BIN_EXE_navd"))
             .args(["serve", "--prefix", prefix, "--map"])
             .arg(map)
             .args(["--listen", &endpoint(listen), "--connect", &endpoint(connect)])
+            .args(extra)
             .env("RUST_LOG", "info,zenoh=warn")
             .stdout(Stdio::null())
             .stderr(log.reopen().unwrap())

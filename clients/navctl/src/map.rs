@@ -7,7 +7,8 @@ use std::time::Duration;
 
 use anyhow::Context;
 use gracenav::map::Map;
-use gracenav_proto::{Base64Bytes, MapData, MapFile, MapFormat, MapGet, MapName, MapVersion, Reply};
+use gracenav::service::state::travelling;
+use gracenav_proto::{MapData, MapFile, MapFormat, MapGet, MapName, MapVersion, Reply};
 use serde::Deserialize;
 
 use crate::args::Cli;
@@ -88,16 +89,7 @@ pub fn read(path: &Path) -> anyhow::Result<MapFile> {
             map.name()
         ))
     })?;
-    Ok(MapFile {
-        name,
-        format: if source.image.is_some() {
-            MapFormat::Ros
-        } else {
-            MapFormat::Shapes
-        },
-        text: source.text,
-        image: source.image.map(Base64Bytes),
-    })
+    Ok(travelling(name, source))
 }
 
 /// Write `map` to `out`, and a ROS map's image beside it; the paths written.

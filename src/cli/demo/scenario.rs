@@ -9,15 +9,15 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use gracenav_proto::{
-    decode, encode, Event, EventKind, Goal, Keys, PolicySwitch, Reply, RobotId, TaskList, TaskState,
-    TaskStatus, TaskSubmit,
+    decode, encode, Event, EventKind, Goal, Keys, PolicySwitch, Reply, RobotId, TaskState, TaskStatus,
+    TaskSubmit,
 };
 use serde::Serialize;
 use zenoh::Session;
 
 use crate::library::LibraryParams;
 use crate::map::Map;
-use crate::service::query;
+use crate::service::{query, wait_robot_known};
 use crate::sim::Disturbance;
 use crate::simbot::log::{self, LogLine};
 use crate::simbot::{Config, SimBot};
@@ -116,7 +116,7 @@ pub async fn run(
             ..Config::new(robot.clone(), keys.clone(), scenario.start)
         },
     );
-    wait_known(session, keys, &robot).await?;
+    wait_robot_known(session, keys, &robot, Duration::from_secs(10)).await?;
     let submit = TaskSubmit {
         robot: robot.clone(),
         goal: scenario.goal.clone(),
@@ -250,26 +250,6 @@ impl Watch {
         }
         None
     }
-}
-
-/// Wait until navd has seen the robot's poses (its status query answers).
-async fn wait_known(session: &Session, keys: &Keys, robot: &RobotId) -> anyhow::Result<()> {
-    let payload = format!(r#"{{"schema":1,"robot":"{robot}"}}"#).into_bytes();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while Instant::now() < deadline {
-        let r: Option<Reply<TaskList>> = query(
-            session,
-            &keys.task_status(),
-            payload.clone(),
-            Duration::from_secs(2),
-        )
-        .await?;
-        if let Some(Reply::Ok(_)) = r {
-            return Ok(());
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    bail!("navd never saw robot {robot}'s poses")
 }
 
 fn goal_points(goal: &Goal) -> Vec<[f64; 2]> {
