@@ -600,9 +600,14 @@ where
     let Ok(reply) = replies.recv_async().await else {
         return Ok(None);
     };
-    let sample = reply
-        .result()
-        .map_err(|e| anyhow::anyhow!("zenoh error reply: {e:?}"))?;
+    let sample = match reply.result() {
+        Ok(sample) => sample,
+        // Zenoh answers a query whose queryable went quiet (a navd that was
+        // killed, not yet forgotten) with this error once the time is up:
+        // nothing answered in time, as the contract says.
+        Err(e) if e.payload().to_bytes().as_ref() == b"Timeout" => return Ok(None),
+        Err(e) => anyhow::bail!("zenoh error reply: {e:?}"),
+    };
     Ok(Some(
         gracenav_proto::decode(&sample.payload().to_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?,
     ))
