@@ -1,19 +1,37 @@
-//! Criterion benchmarks of the offline stages: palette build and
-//! verification, library + graph on the lab map, one tree.
+//! Criterion benchmarks of the offline stages (palette build and
+//! verification, library + graph on the lab map, one tree) and of navd's
+//! own work on a re-capture, without the network.
 
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion as Bench};
+use gracenav::executor::{Executor, SwitchPlan};
 use gracenav::graph::Graph;
 use gracenav::library::{Library, LibraryParams};
 use gracenav::map::Map;
 use gracenav::palette::{Palette, PaletteParams};
+use gracenav::service::robot::{Outgoing, Robot};
+use gracenav::service::route::Leg;
+use gracenav::service::state::Planner;
 use gracenav::tree::{Criterion, Goal, Tree};
+use gracenav_proto::{decode, decode_with, encode, Limits, Optimality, PoseUpdate, RobotId, TaskId};
+
+fn palette() -> Arc<Palette> {
+    static PALETTE: OnceLock<Arc<Palette>> = OnceLock::new();
+    PALETTE
+        .get_or_init(|| Arc::new(Palette::build(&PaletteParams::default()).expect("palette")))
+        .clone()
+}
+
+fn lab() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml")
+}
 
 fn stages(c: &mut Bench) {
-    let palette = Arc::new(Palette::build(&PaletteParams::default()).expect("palette"));
-    let map = Map::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml")).expect("lab map");
+    let palette = palette();
+    let map = Map::load(&lab()).expect("lab map");
     let params = LibraryParams::default();
     let library = Library::instantiate(palette.clone(), &map, &params);
     let graph = Graph::build(&library);
@@ -40,5 +58,59 @@ fn stages(c: &mut Bench) {
     slow.finish();
 }
 
-criterion_group!(benches, stages);
+/// What navd does between a pose's arrival and its re-capture switch's
+/// put, as `navd latency` provokes it: decode a pose at rest far from the
+/// running reference, let the robot's supervisor re-capture, and splice the
+/// switches (the new one and the one sent ahead) and their events.
+fn recapture(c: &mut Bench) {
+    let planner = Planner::open(&lab(), palette(), 16, 0.05).expect("lab planner");
+    let route = Arc::new(
+        planner
+            .route(
+                &gracenav_proto::Goal::Point { x: 2.0, y: 2.0 },
+                Optimality::Fastest,
+            )
+            .expect("a route to (2, 2)"),
+    );
+    let mut executor: Executor<SwitchPlan> = Executor::default();
+    let mut robot = Robot::new(RobotId::new("bb1").expect("id"));
+    robot.on_pose(executor.pose(0.0, [0.5, 1.0, 0.0, 0.0], [0.0; 2]), &planner, 0.0);
+    let task = TaskId::new("t1").expect("id");
+    let (first, _) = robot.start(task, route, Leg::default(), &planner, 0.0);
+    let take = |executor: &mut Executor<SwitchPlan>, out: Vec<Outgoing>, t: f64| {
+        for o in out {
+            if let Outgoing::Switch { payload, .. } = o {
+                executor.accept_switch(&decode(&payload).expect("navd's switch"), t);
+            }
+        }
+    };
+    take(&mut executor, first, 0.0);
+    let away = [[1.0, 1.5, 0.0, 0.0], [1.5, 1.0, 0.0, 0.0]];
+    let limits = Limits::default();
+    let (mut t, mut i) = (0.0, 0);
+    // Timed by hand: the executor taking the switches (decoding 50 KB of
+    // JSON) is the robot's work, not navd's, and must not be counted.
+    c.bench_function("navd/pose→re-capture (no network)", |b| {
+        b.iter_custom(|iters| {
+            let mut spent = Duration::ZERO;
+            for _ in 0..iters {
+                t += 0.01;
+                i += 1;
+                let bytes = encode(&executor.pose(t, away[i % 2], [0.0; 2])).expect("pose");
+                let start = Instant::now();
+                let pose: PoseUpdate = decode_with(&bytes, &limits).expect("pose");
+                let out = robot.on_pose(pose, &planner, t).0;
+                spent += start.elapsed();
+                assert!(
+                    out.iter().any(|o| matches!(o, Outgoing::Switch { .. })),
+                    "every measured pose must be re-captured"
+                );
+                take(&mut executor, out, t);
+            }
+            spent
+        })
+    });
+}
+
+criterion_group!(benches, stages, recapture);
 criterion_main!(benches);

@@ -18,6 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use gracenav::cli::PATROL;
 use gracenav_proto::{
     decode, encode, Event, EventKind, Keys, PolicySwitch, PoseUpdate, Reply, RobotId, TaskId, TaskList,
     TaskState, TaskStatus,
@@ -25,9 +26,28 @@ use gracenav_proto::{
 use zenoh::bytes::Encoding;
 use zenoh::Session;
 
-/// The robot every test drives, and where it stands.
+/// The robot every test drives.
 const ROBOT: &str = "bb1";
-const AT: [f64; 2] = [0.5, 1.0];
+/// The point-goal tests: the lab map, the robot standing at (0.5, 1).
+const LAB: Site = Site {
+    map: "maps/lab.yaml",
+    at: [0.5, 1.0],
+};
+/// The patrol test: the surveillance map, the robot standing where the
+/// paper's surveillance run starts.
+const LAB_PATROL: Site = Site {
+    map: "maps/lab_patrol.yaml",
+    at: [0.75, 0.75],
+};
+/// A point goal (2, 2).
+const POINT: &str = r#"{"kind":"point","x":2.0,"y":2.0}"#;
+
+/// A map (relative to the crate) and where the robot stands on it.
+#[derive(Clone, Copy)]
+struct Site {
+    map: &'static str,
+    at: [f64; 2],
+}
 
 /// navd as a child process, killed when dropped (also when a test panics).
 struct Navd {
@@ -36,9 +56,9 @@ struct Navd {
 }
 
 impl Navd {
-    fn start(prefix: &str, listen: u16, connect: u16, db: &Path) -> Navd {
+    fn start(prefix: &str, map: &str, listen: u16, connect: u16, db: &Path) -> Navd {
         let log = tempfile::NamedTempFile::new().unwrap();
-        let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
+        let map = Path::new(env!("CARGO_MANIFEST_DIR")).join(map);
         let child = Command::new(env!("CARGO_BIN_EXE_navd"))
             .args(["serve", "--prefix", prefix, "--map"])
             .arg(map)
@@ -93,6 +113,7 @@ async fn session(listen: u16) -> Session {
 
 /// A test's world: its keys, session, database and robot.
 struct World {
+    site: Site,
     keys: Keys,
     session: Session,
     db: tempfile::TempDir,
@@ -101,13 +122,14 @@ struct World {
 }
 
 impl World {
-    async fn new(index: u16, name: &str) -> World {
+    async fn new(index: u16, name: &str, site: Site) -> World {
         let ports = ports(index);
         let keys = Keys::new(&format!("test-{}-{name}", std::process::id())).unwrap();
         let session = session(ports.0).await;
         let stop = Arc::new(AtomicBool::new(false));
-        stand_still(session.clone(), keys.clone(), stop.clone());
+        stand_still(session.clone(), keys.clone(), site.at, stop.clone());
         World {
+            site,
             keys,
             session,
             db: tempfile::tempdir().unwrap(),
@@ -120,7 +142,7 @@ impl World {
     async fn navd(&self, restarted: bool) -> Navd {
         let listen = if restarted { self.ports.2 } else { self.ports.1 };
         let db = self.db.path().join("navd.sqlite");
-        let mut navd = Navd::start(self.keys.prefix(), listen, self.ports.0, &db);
+        let mut navd = Navd::start(self.keys.prefix(), self.site.map, listen, self.ports.0, &db);
         self.wait_ready(&mut navd).await;
         navd
     }
@@ -180,11 +202,9 @@ impl World {
         list.remove(0)
     }
 
-    /// Submit a point goal (2, 2) with `start` (JSON); navd must accept it.
-    async fn submit(&self, start: &str, navd: &Navd) -> TaskStatus {
-        let payload = format!(
-            r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":2.0,"y":2.0}},"start":{start}}}"#
-        );
+    /// Submit `goal` with `start` (both JSON); navd must accept it.
+    async fn submit(&self, goal: &str, start: &str, navd: &Navd) -> TaskStatus {
+        let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}","goal":{goal},"start":{start}}}"#);
         match self.query(&self.keys.task_submit(), payload).await {
             Reply::Ok(status) => status,
             Reply::Error(e) => panic!("submit refused: {e}; navd log:\n{}", navd.log()),
@@ -239,9 +259,9 @@ impl Drop for World {
     }
 }
 
-/// Publish the pose of a robot standing still at [`AT`], at 100 Hz, until
+/// Publish the pose of a robot standing still at `at`, at 100 Hz, until
 /// `stop`.
-fn stand_still(session: Session, keys: Keys, stop: Arc<AtomicBool>) {
+fn stand_still(session: Session, keys: Keys, at: [f64; 2], stop: Arc<AtomicBool>) {
     tokio::spawn(async move {
         let key = keys.pose(&RobotId::new(ROBOT).unwrap());
         let mut tick = tokio::time::interval(Duration::from_millis(10));
@@ -250,7 +270,7 @@ fn stand_still(session: Session, keys: Keys, stop: Arc<AtomicBool>) {
             tick.tick().await;
             let pose = PoseUpdate {
                 time: t,
-                state: [AT[0], AT[1], 0.0, 0.0],
+                state: [at[0], at[1], 0.0, 0.0],
                 lean: [0.0, 0.0],
                 executing: None,
             };
@@ -295,11 +315,11 @@ async fn wait_event(
 #[tokio::test(flavor = "multi_thread")]
 async fn a_running_task_survives_sigkill_and_resumes_under_its_id() {
     let started = Instant::now();
-    let world = World::new(0, "resume").await;
+    let world = World::new(0, "resume", LAB).await;
     let robot = RobotId::new(ROBOT).unwrap();
     let navd = world.navd(false).await;
     world.wait_robot_known().await;
-    let running = world.submit(r#""now""#, &navd).await;
+    let running = world.submit(POINT, r#""now""#, &navd).await;
     assert_eq!(running.state, TaskState::Running);
 
     let log = navd.kill();
@@ -337,7 +357,7 @@ async fn a_running_task_survives_sigkill_and_resumes_under_its_id() {
     assert_eq!(switch.robot, robot);
 
     // A new task gets a new id, and replaces the resumed one.
-    let next = world.submit(r#""now""#, &navd).await;
+    let next = world.submit(POINT, r#""now""#, &navd).await;
     assert_ne!(next.task, running.task, "task ids are not reused after a restart");
     let tasks = world.tasks().await;
     let states: Vec<(String, TaskState)> = tasks.iter().map(|t| (t.task.to_string(), t.state)).collect();
@@ -353,8 +373,8 @@ async fn a_running_task_survives_sigkill_and_resumes_under_its_id() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_scheduled_task_survives_a_restart_and_starts_at_its_time() {
-    let world = World::new(1, "scheduled").await;
+async fn a_scheduled_patrol_survives_a_restart_and_starts_at_its_time() {
+    let world = World::new(1, "scheduled", LAB_PATROL).await;
     let t0 = Instant::now();
     let navd = world.navd(false).await;
     let ready = t0.elapsed();
@@ -363,7 +383,12 @@ async fn a_scheduled_task_survives_a_restart_and_starts_at_its_time() {
     // Far enough ahead that navd is killed and back before the start.
     let lead = 3.0 + 2.0 * ready.as_secs_f64();
     let at = posix_now() + lead;
-    let scheduled = world.submit(&format!(r#"{{"at":{at}}}"#), &navd).await;
+    let goals: Vec<String> = PATROL
+        .iter()
+        .map(|g| format!(r#"{{"x":{},"y":{},"vx":{},"vy":{}}}"#, g[0], g[1], g[2], g[3]))
+        .collect();
+    let patrol = format!(r#"{{"kind":"patrol","goals":[{}],"loops":2}}"#, goals.join(","));
+    let scheduled = world.submit(&patrol, &format!(r#"{{"at":{at}}}"#), &navd).await;
     assert_eq!(scheduled.state, TaskState::Scheduled);
 
     navd.kill();
@@ -391,12 +416,12 @@ async fn a_scheduled_task_survives_a_restart_and_starts_at_its_time() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn queued_tasks_survive_a_restart_and_start_when_the_current_one_ends() {
-    let world = World::new(2, "queued").await;
+    let world = World::new(2, "queued", LAB).await;
     let navd = world.navd(false).await;
     world.wait_robot_known().await;
-    let first = world.submit(r#""now""#, &navd).await;
-    let second = world.submit(r#""after_current""#, &navd).await;
-    let third = world.submit(r#""after_current""#, &navd).await;
+    let first = world.submit(POINT, r#""now""#, &navd).await;
+    let second = world.submit(POINT, r#""after_current""#, &navd).await;
+    let third = world.submit(POINT, r#""after_current""#, &navd).await;
     assert_eq!(
         [first.state, second.state, third.state],
         [TaskState::Running, TaskState::Queued, TaskState::Queued]

@@ -63,7 +63,7 @@ pub use messages::switch::{
 };
 pub use messages::task::{
     Goal, Loops, MovingGoal, Optimality, Progress, Start, TaskCancel, TaskList, TaskState, TaskStatus,
-    TaskStatusRequest, TaskSubmit,
+    TaskStatusRequest, TaskSubmit, TaskTimes,
 };
 pub use reply::Reply;
 pub use validate::{Limits, Validate};

@@ -1,42 +1,43 @@
-//! `navd latency`: pose → switch latency through Zenoh on loopback, beside a
-//! raw Zenoh ping-pong measured in the same run on the same machine.
+//! `navd latency`: pose → switch latency through Zenoh on loopback, beside
+//! raw Zenoh ping-pongs measured in the same run, interleaved with it.
 //!
-//! Two measurements, one process, one tokio runtime, TCP on `127.0.0.1`
+//! Three round trips, one process, one tokio runtime, TCP on `127.0.0.1`
 //! with multicast scouting off and explicit endpoints (the Zenoh
 //! configuration of [`ServiceConfig::zenoh_config`], reused):
 //!
-//! 1. **Raw ping-pong** (the baseline): two peer sessions connected over
-//!    TCP loopback. A "pong" task receives each 64-byte ping from a
-//!    subscriber and republishes it (64 bytes); the ping side times the round trip
-//!    from its put to the echo's arrival.
+//! 1. **Raw ping-pong, 64 B**: two peer sessions. A "pong" task receives
+//!    each ping from a subscriber and republishes it; the ping side times
+//!    the round trip from its put to the echo's arrival.
 //! 2. **navd pose → switch**: navd's service ([`service::run`]) runs
 //!    in-process on its own session with a fresh key prefix and ports; this
-//!    side plays the executor on a second session, with the executor's own
+//!    side plays the executor on another session, with the executor's own
 //!    bookkeeping ([`Executor`] of [`SwitchPlan`]s) but no physics. After a
 //!    point goal is submitted, each measured pose reports the switch navd last
-//!    started (one pose period into it) but a state far from its reference: at rest,
-//!    alternately at (1.0, 1.5) and (1.5, 1.0) on the lab map, each inside
-//!    some start domain. The supervisor sees a domain exit and re-captures
-//!    with a `start: now` switch; the time from the pose's put to that
-//!    switch's arrival is one sample. It covers a pose's trip to navd,
-//!    decoding, the supervisor, building and encoding the switch, and the
-//!    switch's trip back (timed on arrival, before this side decodes it).
+//!    started (one pose period into it) but a state far from its reference:
+//!    at rest, alternately at (1.0, 1.5) and (1.5, 1.0) on the lab map, each
+//!    inside some start domain. The supervisor sees a domain exit and
+//!    re-captures with a `start: now` switch; the time from the pose's put to
+//!    that switch's arrival is one sample. It covers a pose's trip to navd,
+//!    decoding, the supervisor, splicing the switch, and the switch's trip
+//!    back.
+//! 3. **Raw ping-pong, navd-sized**: as 1, but a pose-sized ping answered
+//!    with a pong the size of the median re-capture switch (a self-contained
+//!    switch carries its policy's whole reference and funnel: about 24 KB),
+//!    so that moving the bytes is told apart from navd's own work.
 //!
-//! 3. **Raw ping-pong, switch-sized**: as 1, but a pose-sized ping answered
-//!    with a pong the size of the median switch just measured, so that moving
-//!    the bytes can be told apart from navd's own work.
+//! navd's added latency is `pose_to_switch − raw_navd_sized` (what navd
+//! adds to Zenoh moving the same messages), reported with
+//! `pose_to_switch − raw_64_b` beside it, at p50 and p99.
 //!
-//! All are round trips over the same kind of link in the same run on the
-//! same machine, so navd's added latency is reported as
-//! `pose_to_switch − raw_ping_pong` at p50 and at p99 (`navd_added_us`), and
-//! `pose_to_switch − raw_switch_sized` beside it. Note the payloads differ: a
-//! ping is 64 bytes, while a re-capture switch carries its policy's full
-//! reference (hundreds of samples at the default 10 ms period) and its
-//! funnel, so it is a JSON document of about a hundred kilobytes; the sizes
-//! (`payload_bytes`) are reported beside the timings.
-//! navd shares the CPU with the measuring side (in-process), as a robot's
-//! executor would not; on a small, noisy machine compare the two figures of
-//! one run, not figures across runs.
+//! Fairness, since the figures are tens of microseconds on a noisy machine:
+//! the three run in alternating blocks of [`BLOCK`] rounds, so drift in the
+//! machine's load reaches all three alike; every arrival is timed in the
+//! subscriber's callback, before any queue or decoding; and every round is
+//! followed by the same pause (`--gap-ms`), in which navd's trailing messages
+//! (the switch sent ahead, events) arrive and are taken, so that each round
+//! measures one isolated re-capture, as after a push, not a queue behind
+//! the last one. navd shares the CPU with the measuring side (in-process),
+//! as a robot's executor would not.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -46,20 +47,24 @@ use gracenav_proto::{
     decode, encode, Keys, PolicySwitch, Reply, RobotId, SwitchId, SwitchStart, TaskList, TaskStatus,
 };
 use serde::Serialize;
+use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver};
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
 use zenoh::bytes::Encoding;
-use zenoh::handlers::FifoChannelHandler;
-use zenoh::pubsub::Subscriber;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::sample::Sample;
 use zenoh::Session;
 
 use crate::executor::{Executor, SwitchPlan};
 use crate::service::{self, query, ServiceConfig};
 
-/// Round trips before measuring, on each side.
+/// Round trips before measuring, of each kind.
 const WARMUP: usize = 100;
+/// Rounds of one kind in a row before the next kind's turn.
+const BLOCK: usize = 25;
 /// The robot this side plays.
 const ROBOT: &str = "lat1";
-/// The ping payload size (bytes).
+/// The small ping payload size (bytes).
 const PING_BYTES: usize = 64;
 /// How long one round trip may take before the run is called failed.
 const ROUND_TRIP_TIMEOUT: Duration = Duration::from_secs(2);
@@ -77,13 +82,12 @@ pub struct Args {
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
-    /// Measured round trips on each side (default: 2000 raw ping-pongs and
-    /// 500 pose → switch round trips), after a warm-up of 100 each.
-    #[arg(long, value_name = "N")]
-    samples: Option<usize>,
-    /// First of six loopback TCP ports used (P, P+1 for the ping-pong;
-    /// P+2 for navd, P+3 for the executor side; P+4, P+5 for the
-    /// switch-sized ping-pong).
+    /// Measured round trips of each kind, after a warm-up of 100 each.
+    #[arg(long, value_name = "N", default_value_t = 1000)]
+    samples: usize,
+    /// First of six loopback TCP ports used (P, P+1 for the 64 B
+    /// ping-pong; P+2 for navd, P+3 for the executor side; P+4, P+5 for
+    /// the navd-sized ping-pong).
     #[arg(long, value_name = "P", default_value_t = 7470)]
     port: u16,
     /// The map navd plans on.
@@ -92,6 +96,9 @@ pub struct Args {
     /// The palette file (default: $GRACENAV_CACHE/palette.json or ~/.cache/gracenav/palette.json).
     #[arg(long, value_name = "FILE")]
     cache: Option<PathBuf>,
+    /// The pause after every round (ms).
+    #[arg(long, value_name = "MS", default_value_t = 2.0)]
+    gap_ms: f64,
 }
 
 /// p50 and p99 of one set of round trips (µs).
@@ -123,12 +130,16 @@ impl Percentiles {
     }
 }
 
-/// Measured round trips per side.
+/// How the run was made.
 #[derive(Debug, Serialize)]
-struct Samples {
-    raw: usize,
-    navd: usize,
+struct Method {
+    /// Measured round trips of each kind.
+    samples: usize,
     warmup: usize,
+    /// Rounds of one kind in a row.
+    block: usize,
+    /// Pause after every round (ms).
+    gap_ms: f64,
 }
 
 /// Payload sizes (bytes).
@@ -143,64 +154,35 @@ struct Payloads {
 /// What `navd latency` reports.
 #[derive(Debug, Serialize)]
 struct Report {
-    raw_ping_pong_us: Percentiles,
+    /// 64 B ping, 64 B pong.
+    raw_64_b_us: Percentiles,
+    /// A pose-sized ping answered with a switch-sized pong.
+    raw_navd_sized_us: Percentiles,
     pose_to_switch_us: Percentiles,
+    /// `pose_to_switch − raw_navd_sized`: what navd adds to Zenoh moving
+    /// the same bytes.
     navd_added_us: Percentiles,
-    /// A raw round trip shaped like navd's: a pose-sized ping answered with
-    /// a switch-sized pong (measured after navd, on ports P+4 and P+5).
-    raw_switch_sized_us: Percentiles,
-    /// `pose_to_switch − raw_switch_sized`: navd's cost beyond moving the bytes.
-    navd_added_beyond_transfer_us: Percentiles,
-    samples: Samples,
+    /// `pose_to_switch − raw_64_b`: navd's work plus the cost of a
+    /// self-contained switch's size.
+    navd_and_size_added_us: Percentiles,
+    method: Method,
     payload_bytes: Payloads,
 }
 
 /// Run `navd latency` on a multi-thread runtime (zenoh needs one).
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let raw_n = args.samples.unwrap_or(2000).max(1);
-    let navd_n = args.samples.unwrap_or(500).max(1);
+    anyhow::ensure!(args.samples > 0, "--samples must be at least 1");
+    anyhow::ensure!(
+        args.gap_ms.is_finite() && args.gap_ms >= 0.0,
+        "--gap-ms must be a duration, got {}",
+        args.gap_ms
+    );
     anyhow::ensure!(args.port <= u16::MAX - 5, "--port leaves no room for six ports");
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .context("starting the tokio runtime")?;
-    let prefix = format!("gracenav-latency-{}", std::process::id());
-    let (raw, (navd, pose_bytes, mut switch_bytes), sized) = runtime.block_on(async {
-        let raw = raw_ping_pong(&prefix, args.port, raw_n, PING_BYTES, PING_BYTES)
-            .await
-            .context("raw ping-pong")?;
-        let navd = pose_to_switch(&prefix, &args, navd_n)
-            .await
-            .context("navd pose → switch")?;
-        let mut sizes = navd.2.clone();
-        sizes.sort_unstable();
-        let sized = raw_ping_pong(&prefix, args.port + 4, navd_n, navd.1, sizes[sizes.len() / 2])
-            .await
-            .context("raw switch-sized ping-pong")?;
-        anyhow::Ok((raw, navd, sized))
-    })?;
-    switch_bytes.sort_unstable();
-    let raw = Percentiles::of(raw);
-    let navd = Percentiles::of(navd);
-    let sized = Percentiles::of(sized);
-    let report = Report {
-        raw_ping_pong_us: raw,
-        pose_to_switch_us: navd,
-        navd_added_us: navd.minus(raw),
-        raw_switch_sized_us: sized,
-        navd_added_beyond_transfer_us: navd.minus(sized),
-        samples: Samples {
-            raw: raw_n,
-            navd: navd_n,
-            warmup: WARMUP,
-        },
-        payload_bytes: Payloads {
-            ping: PING_BYTES,
-            pose: pose_bytes,
-            switch_p50: switch_bytes[switch_bytes.len() / 2],
-            switch_max: switch_bytes.last().copied().unwrap_or(0),
-        },
-    };
+    let report = runtime.block_on(measure(&args))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -209,37 +191,114 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The three round trips, warmed up, then measured in alternating blocks.
+async fn measure(args: &Args) -> anyhow::Result<Report> {
+    let prefix = format!("gracenav-latency-{}", std::process::id());
+    let mut navd = NavdSide::start(&prefix, args)
+        .await
+        .context("navd pose → switch")?;
+    let mut warm_sizes = Vec::with_capacity(WARMUP);
+    for _ in 0..WARMUP {
+        warm_sizes.push(navd.round().await?.1);
+    }
+    let switch_size = median(warm_sizes);
+    let mut small = PingPong::open(&prefix, "small", args.port, PING_BYTES, PING_BYTES, gap(args))
+        .await
+        .context("raw 64 B ping-pong")?;
+    let mut sized = PingPong::open(
+        &prefix,
+        "sized",
+        args.port + 4,
+        navd.pose_bytes,
+        switch_size,
+        gap(args),
+    )
+    .await
+    .context("raw navd-sized ping-pong")?;
+    for _ in 0..WARMUP {
+        small.round().await?;
+        sized.round().await?;
+    }
+
+    let n = args.samples;
+    let (mut raw_64, mut raw_sized) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut navd_us, mut sizes) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    while navd_us.len() < n {
+        let k = BLOCK.min(n - navd_us.len());
+        for _ in 0..k {
+            raw_64.push(small.round().await?);
+        }
+        for _ in 0..k {
+            let (us, size) = navd.round().await?;
+            navd_us.push(us);
+            sizes.push(size);
+        }
+        for _ in 0..k {
+            raw_sized.push(sized.round().await?);
+        }
+    }
+    small.close().await?;
+    sized.close().await?;
+    let pose_bytes = navd.pose_bytes;
+    navd.stop().await?;
+
+    let switch_max = sizes.iter().copied().max().unwrap_or(0);
+    let (raw_64, raw_sized, navd_us) = (
+        Percentiles::of(raw_64),
+        Percentiles::of(raw_sized),
+        Percentiles::of(navd_us),
+    );
+    Ok(Report {
+        raw_64_b_us: raw_64,
+        raw_navd_sized_us: raw_sized,
+        pose_to_switch_us: navd_us,
+        navd_added_us: navd_us.minus(raw_sized),
+        navd_and_size_added_us: navd_us.minus(raw_64),
+        method: Method {
+            samples: n,
+            warmup: WARMUP,
+            block: BLOCK,
+            gap_ms: args.gap_ms,
+        },
+        payload_bytes: Payloads {
+            ping: PING_BYTES,
+            pose: pose_bytes,
+            switch_p50: median(sizes),
+            switch_max,
+        },
+    })
+}
+
+fn gap(args: &Args) -> Duration {
+    Duration::from_secs_f64(args.gap_ms / 1e3)
+}
+
+/// Sleep `gap`, or not at all: a zero gap keeps the threads hot.
+async fn pause(gap: Duration) {
+    if !gap.is_zero() {
+        tokio::time::sleep(gap).await;
+    }
+}
+
+fn median(mut v: Vec<usize>) -> usize {
+    v.sort_unstable();
+    v.get(v.len() / 2).copied().unwrap_or(0)
+}
+
 fn print_table(r: &Report) {
-    println!("round trip on tcp/127.0.0.1        p50 (µs)   p99 (µs)   samples   payload (B)");
+    let sizes = format!("{} → {}", r.payload_bytes.pose, r.payload_bytes.switch_p50);
+    println!("round trip on tcp/127.0.0.1          p50 (µs)   p99 (µs)   payload (B)");
+    let row = |what: &str, p: Percentiles, bytes: &str| {
+        println!("{what:<34} {:>10.1} {:>10.1}   {bytes}", p.p50, p.p99)
+    };
+    row("raw zenoh ping-pong, 64 B", r.raw_64_b_us, "64 → 64");
+    row("raw zenoh ping-pong, navd-sized", r.raw_navd_sized_us, &sizes);
+    row("navd pose → re-capture switch", r.pose_to_switch_us, &sizes);
+    row("navd added (vs navd-sized)", r.navd_added_us, "");
+    row("navd + switch size (vs 64 B)", r.navd_and_size_added_us, "");
     println!(
-        "raw zenoh ping-pong              {:>10.1} {:>10.1} {:>9} {:>13}",
-        r.raw_ping_pong_us.p50, r.raw_ping_pong_us.p99, r.samples.raw, r.payload_bytes.ping
-    );
-    println!(
-        "navd pose → re-capture switch    {:>10.1} {:>10.1} {:>9} {:>13}",
-        r.pose_to_switch_us.p50,
-        r.pose_to_switch_us.p99,
-        r.samples.navd,
-        format!("{} → {}", r.payload_bytes.pose, r.payload_bytes.switch_p50)
-    );
-    println!(
-        "navd added                       {:>10.1} {:>10.1}",
-        r.navd_added_us.p50, r.navd_added_us.p99
-    );
-    println!(
-        "raw ping-pong, switch-sized      {:>10.1} {:>10.1} {:>9} {:>13}",
-        r.raw_switch_sized_us.p50,
-        r.raw_switch_sized_us.p99,
-        r.samples.navd,
-        format!("{} → {}", r.payload_bytes.pose, r.payload_bytes.switch_p50)
-    );
-    println!(
-        "navd added beyond the transfer   {:>10.1} {:>10.1}",
-        r.navd_added_beyond_transfer_us.p50, r.navd_added_beyond_transfer_us.p99
-    );
-    println!(
-        "(same run, same machine; {} warm-up round trips each; largest switch {} B)",
-        r.samples.warmup, r.payload_bytes.switch_max
+        "({} round trips of each kind after {} warm-up, interleaved in blocks of {}, {} ms apart; largest switch {} B)",
+        r.method.samples, r.method.warmup, r.method.block, r.method.gap_ms, r.payload_bytes.switch_max
     );
 }
 
@@ -257,142 +316,342 @@ fn endpoint(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")
 }
 
+fn z(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!(e)
+}
+
 async fn open(config: zenoh::Config) -> anyhow::Result<Session> {
     zenoh::open(config)
         .await
-        .map_err(|e| anyhow::anyhow!(e))
+        .map_err(z)
         .context("opening a zenoh session")
 }
 
-/// `n` raw round trips (µs) between two peers on ports `port` and `port + 1`:
-/// pings of `ping_bytes` answered with pongs of `pong_bytes` (both at least 8,
-/// the sequence number).
-async fn raw_ping_pong(
-    prefix: &str,
-    port: u16,
-    n: usize,
-    ping_bytes: usize,
-    pong_bytes: usize,
-) -> anyhow::Result<Vec<f64>> {
-    let (ping_bytes, pong_bytes) = (ping_bytes.max(8), pong_bytes.max(8));
-    let ping = open(peer_config(port, None)?).await?;
-    let pong = open(peer_config(port + 1, Some(port))?).await?;
-    let ping_key = format!("{prefix}/latency/ping");
-    let pong_key = format!("{prefix}/latency/pong");
-    let z = |e: zenoh::Error| anyhow::anyhow!(e);
+/// The samples on one key, each with the instant it arrived, stamped in the
+/// subscriber's callback: before any queue, task wake-up or decoding.
+struct Arrivals {
+    _subscriber: Subscriber<()>,
+    rx: UnboundedReceiver<(Instant, Sample)>,
+}
 
-    // The pong side: no network call inside a callback (ZENOH.md), so a task
-    // receives and republishes.
-    let pings = pong.declare_subscriber(ping_key.clone()).await.map_err(z)?;
-    let echo = pong.declare_publisher(pong_key.clone()).await.map_err(z)?;
-    let echoer = tokio::spawn(async move {
-        let mut reply = vec![0u8; pong_bytes];
-        while let Ok(sample) = pings.recv_async().await {
-            let bytes = sample.payload().to_bytes();
-            let n = bytes.len().min(8);
-            reply[..n].copy_from_slice(&bytes[..n]);
-            if echo.put(reply.clone()).await.is_err() {
-                break;
-            }
-        }
-    });
-
-    let pongs = ping.declare_subscriber(&pong_key).await.map_err(z)?;
-    let publisher = ping.declare_publisher(&ping_key).await.map_err(z)?;
-    let mut payload = vec![0u8; ping_bytes];
-    // Until both sides see each other's subscriptions, pings go nowhere.
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let mut seq: u64 = 0;
-    loop {
-        seq += 1;
-        payload[..8].copy_from_slice(&seq.to_le_bytes());
-        publisher.put(payload.clone()).await.map_err(z)?;
-        if tokio::time::timeout(Duration::from_millis(100), pongs.recv_async())
+impl Arrivals {
+    async fn declare(session: &Session, key: String) -> anyhow::Result<Arrivals> {
+        let (tx, rx) = unbounded_channel();
+        let subscriber = session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                let _ = tx.send((Instant::now(), sample));
+            })
             .await
-            .is_ok()
-        {
-            break;
-        }
-        if Instant::now() > deadline {
-            bail!("no pong within 10 s: the two loopback peers did not connect");
-        }
+            .map_err(z)?;
+        Ok(Arrivals {
+            _subscriber: subscriber,
+            rx,
+        })
     }
-    while pongs.try_recv().ok().flatten().is_some() {}
 
-    let mut times = Vec::with_capacity(n);
-    for i in 0..WARMUP + n {
-        seq += 1;
-        payload[..8].copy_from_slice(&seq.to_le_bytes());
-        let sent = Instant::now();
-        publisher.put(payload.clone()).await.map_err(z)?;
+    /// The next sample, or an error saying what did not come in time.
+    async fn next(&mut self, what: impl FnOnce() -> String) -> anyhow::Result<(Instant, Sample)> {
+        tokio::time::timeout(ROUND_TRIP_TIMEOUT, self.rx.recv())
+            .await
+            .ok()
+            .flatten()
+            .with_context(|| format!("{} within {ROUND_TRIP_TIMEOUT:?}", what()))
+    }
+
+    /// A sample already here, if any.
+    fn try_next(&mut self) -> Option<(Instant, Sample)> {
+        self.rx.try_recv().ok()
+    }
+}
+
+/// A raw ping-pong between two peers on ports `port` and `port + 1`: pings
+/// of one size answered with pongs of another (both at least 8 bytes, the
+/// sequence number).
+struct PingPong {
+    ping: Session,
+    pong: Session,
+    publisher: Publisher<'static>,
+    pongs: Arrivals,
+    echoer: JoinHandle<()>,
+    payload: Vec<u8>,
+    seq: u64,
+    gap: Duration,
+}
+
+impl PingPong {
+    async fn open(
+        prefix: &str,
+        name: &str,
+        port: u16,
+        ping_bytes: usize,
+        pong_bytes: usize,
+        gap: Duration,
+    ) -> anyhow::Result<PingPong> {
+        let ping = open(peer_config(port, None)?).await?;
+        let pong = open(peer_config(port + 1, Some(port))?).await?;
+        let ping_key = format!("{prefix}/latency/{name}/ping");
+        let pong_key = format!("{prefix}/latency/{name}/pong");
+
+        // The pong side: no network call inside a callback (ZENOH.md), so a
+        // task receives and republishes, as navd's service loop does.
+        let pings = pong.declare_subscriber(ping_key.clone()).await.map_err(z)?;
+        let echo = pong.declare_publisher(pong_key.clone()).await.map_err(z)?;
+        let pong_bytes = pong_bytes.max(8);
+        let echoer = tokio::spawn(async move {
+            let mut reply = vec![0u8; pong_bytes];
+            while let Ok(sample) = pings.recv_async().await {
+                let bytes = sample.payload().to_bytes();
+                let n = bytes.len().min(8);
+                reply[..n].copy_from_slice(&bytes[..n]);
+                if echo.put(reply.clone()).await.is_err() {
+                    break;
+                }
+            }
+        });
+        let mut pp = PingPong {
+            pongs: Arrivals::declare(&ping, pong_key).await?,
+            publisher: ping.declare_publisher(ping_key).await.map_err(z)?,
+            ping,
+            pong,
+            echoer,
+            payload: vec![0u8; ping_bytes.max(8)],
+            seq: 0,
+            gap,
+        };
+        pp.until_connected().await?;
+        Ok(pp)
+    }
+
+    /// Until both sides see each other's subscriptions, pings go nowhere.
+    async fn until_connected(&mut self) -> anyhow::Result<()> {
+        let deadline = Instant::now() + Duration::from_secs(10);
         loop {
-            let sample = tokio::time::timeout(ROUND_TRIP_TIMEOUT, pongs.recv_async())
-                .await
-                .with_context(|| format!("no pong for ping {i} within {ROUND_TRIP_TIMEOUT:?}"))?
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let bytes = sample.payload().to_bytes();
-            if bytes.len() >= 8 && bytes[..8] == seq.to_le_bytes() {
-                break;
+            self.ping().await?;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            if self.pongs.try_next().is_some() {
+                while self.pongs.try_next().is_some() {}
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                bail!("no pong within 10 s: the two loopback peers did not connect");
             }
         }
-        if i >= WARMUP {
-            times.push(sent.elapsed().as_secs_f64() * 1e6);
+    }
+
+    async fn ping(&mut self) -> anyhow::Result<Instant> {
+        self.seq += 1;
+        self.payload[..8].copy_from_slice(&self.seq.to_le_bytes());
+        let sent = Instant::now();
+        self.publisher.put(self.payload.clone()).await.map_err(z)?;
+        Ok(sent)
+    }
+
+    /// One round trip (µs), then the quiet pause.
+    async fn round(&mut self) -> anyhow::Result<f64> {
+        let sent = self.ping().await?;
+        let seq = self.seq.to_le_bytes();
+        let us = loop {
+            let (arrived, sample) = self
+                .pongs
+                .next(|| format!("no pong for ping {}", self.seq))
+                .await?;
+            let bytes = sample.payload().to_bytes();
+            if bytes.len() >= 8 && bytes[..8] == seq {
+                break (arrived - sent).as_secs_f64() * 1e6;
+            }
+        };
+        pause(self.gap).await;
+        while self.pongs.try_next().is_some() {}
+        Ok(us)
+    }
+
+    async fn close(self) -> anyhow::Result<()> {
+        drop(self.publisher);
+        drop(self.pongs);
+        self.pong.close().await.map_err(z)?;
+        let _ = self.echoer.await;
+        self.ping.close().await.map_err(z)
+    }
+}
+
+/// navd's service in-process, and this side playing its robot's executor.
+struct NavdSide {
+    session: Session,
+    switches: Arrivals,
+    pose_key: String,
+    stand_in: StandIn,
+    /// The last `start: now` switch taken.
+    current: SwitchId,
+    rounds: usize,
+    /// The last pose's size (bytes).
+    pose_bytes: usize,
+    gap: Duration,
+    service: JoinHandle<anyhow::Result<()>>,
+    stop: oneshot::Sender<()>,
+}
+
+impl NavdSide {
+    /// Start navd, make it know the robot, give the robot the lab task and
+    /// take its first switch.
+    async fn start(prefix: &str, args: &Args) -> anyhow::Result<NavdSide> {
+        let (navd_port, own_port) = (args.port + 2, args.port + 3);
+        let config = ServiceConfig {
+            prefix: prefix.to_owned(),
+            map: args.map.clone(),
+            palette_cache: args.cache.clone(),
+            listen: vec![endpoint(navd_port)],
+            connect: vec![endpoint(own_port)],
+            ..ServiceConfig::default()
+        };
+        let session = open(peer_config(own_port, None)?).await?;
+        let (stop, stopped) = oneshot::channel::<()>();
+        let mut service = tokio::spawn(service::run(config, async {
+            let _ = stopped.await;
+        }));
+        let keys = Keys::new(prefix)?;
+        until_serving(&session, &keys, &mut service).await?;
+        let robot = RobotId::new(ROBOT)?;
+        let mut side = NavdSide {
+            switches: Arrivals::declare(&session, keys.switch(&robot)).await?,
+            pose_key: keys.pose(&robot),
+            session,
+            stand_in: StandIn::default(),
+            current: SwitchId(0),
+            rounds: 0,
+            pose_bytes: 0,
+            gap: gap(args),
+            service,
+            stop,
+        };
+        side.until_known(&keys).await?;
+        side.submit(&keys).await?;
+        side.current = side.next_now(None).await.context("the task's first switch")?.0;
+        Ok(side)
+    }
+
+    /// Poses until navd knows the robot.
+    async fn until_known(&mut self, keys: &Keys) -> anyhow::Result<()> {
+        let robot_status = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#).into_bytes();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            self.put_pose([START[0], START[1], 0.0, 0.0]).await?;
+            let r: Option<Reply<TaskList>> = query(
+                &self.session,
+                &keys.task_status(),
+                robot_status.clone(),
+                Duration::from_secs(1),
+            )
+            .await?;
+            if let Some(Reply::Ok(_)) = r {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                bail!("navd never saw the robot's poses: {r:?}");
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
-    drop(publisher);
-    drop(pongs);
-    pong.close().await.map_err(z)?;
-    let _ = echoer.await;
-    ping.close().await.map_err(z)?;
-    Ok(times)
-}
 
-/// Start navd in-process, play the executor, and time `n` pose → re-capture
-/// switch round trips (µs). Also returns the pose's size and every measured
-/// switch's size (bytes).
-async fn pose_to_switch(
-    prefix: &str,
-    args: &Args,
-    n: usize,
-) -> anyhow::Result<(Vec<f64>, usize, Vec<usize>)> {
-    let (navd_port, own_port) = (args.port + 2, args.port + 3);
-    let config = ServiceConfig {
-        prefix: prefix.to_owned(),
-        map: args.map.clone(),
-        palette_cache: args.cache.clone(),
-        listen: vec![endpoint(navd_port)],
-        connect: vec![endpoint(own_port)],
-        ..ServiceConfig::default()
-    };
-    let session = open(peer_config(own_port, None)?).await?;
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let mut navd = tokio::spawn(service::run(config, async {
-        let _ = stopped.await;
-    }));
-    let measured = drive(&session, prefix, n, &mut navd).await;
-    let _ = stop.send(());
-    match tokio::time::timeout(Duration::from_secs(5), &mut navd).await {
-        Ok(Ok(Ok(()))) => {}
-        Ok(Ok(Err(e))) => return Err(e.context("navd's service")),
-        Ok(Err(e)) => bail!("navd's service task failed: {e}"),
-        Err(_) => navd.abort(),
+    async fn submit(&self, keys: &Keys) -> anyhow::Result<()> {
+        let submit = format!(
+            r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
+            GOAL[0], GOAL[1]
+        );
+        let status: Option<Reply<TaskStatus>> = query(
+            &self.session,
+            &keys.task_submit(),
+            submit.into_bytes(),
+            Duration::from_secs(10),
+        )
+        .await?;
+        match status {
+            Some(Reply::Ok(_)) => Ok(()),
+            Some(Reply::Error(e)) => bail!("navd refused the task: {e}"),
+            None => bail!("navd did not answer the submit within 10 s"),
+        }
     }
-    session.close().await.map_err(|e| anyhow::anyhow!(e))?;
-    measured
+
+    /// Put the next pose, at `state`; when it was put.
+    async fn put_pose(&mut self, state: [f64; 4]) -> anyhow::Result<Instant> {
+        let bytes = self.stand_in.pose(state)?;
+        self.pose_bytes = bytes.len();
+        let sent = Instant::now();
+        self.session
+            .put(&self.pose_key, bytes)
+            .encoding(Encoding::APPLICATION_JSON)
+            .await
+            .map_err(z)?;
+        Ok(sent)
+    }
+
+    /// One pose far from the running reference → re-capture switch round
+    /// trip: its time (µs) and the switch's size, then the quiet pause.
+    async fn round(&mut self) -> anyhow::Result<(f64, usize)> {
+        let state = AWAY[self.rounds % 2];
+        self.rounds += 1;
+        let sent = self.put_pose(state).await?;
+        let (id, size, arrived) = self
+            .next_now(Some(self.current))
+            .await
+            .with_context(|| format!("round trip {}, pose at {state:?}", self.rounds))?;
+        self.current = id;
+        pause(self.gap).await;
+        while let Some((_, sample)) = self.switches.try_next() {
+            self.take(&sample)?;
+        }
+        Ok(((arrived - sent).as_secs_f64() * 1e6, size))
+    }
+
+    /// Take switches until the `start: now` one newer than `current`: its
+    /// id, size and arrival.
+    async fn next_now(&mut self, current: Option<SwitchId>) -> anyhow::Result<(SwitchId, usize, Instant)> {
+        loop {
+            let (arrived, sample) = self
+                .switches
+                .next(|| format!("no start-now switch after {current:?}"))
+                .await?;
+            let (s, size) = self.take(&sample)?;
+            if s.start == SwitchStart::Now && current.is_none_or(|c| s.switch.0 > c.0) {
+                return Ok((s.switch, size, arrived));
+            }
+        }
+    }
+
+    /// Decode a switch and hand it to the executor, as a robot would.
+    fn take(&mut self, sample: &Sample) -> anyhow::Result<(PolicySwitch, usize)> {
+        let bytes = sample.payload().to_bytes();
+        let s: PolicySwitch = decode(&bytes).map_err(|e| anyhow::anyhow!("a switch from navd: {e}"))?;
+        self.stand_in.executor.accept_switch(&s, self.stand_in.t);
+        Ok((s, bytes.len()))
+    }
+
+    async fn stop(self) -> anyhow::Result<()> {
+        let NavdSide {
+            session,
+            switches,
+            mut service,
+            stop,
+            ..
+        } = self;
+        drop(switches);
+        let _ = stop.send(());
+        match tokio::time::timeout(Duration::from_secs(5), &mut service).await {
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(e))) => return Err(e.context("navd's service")),
+            Ok(Err(e)) => bail!("navd's service task failed: {e}"),
+            Err(_) => service.abort(),
+        }
+        session.close().await.map_err(z)
+    }
 }
 
-/// The executor's side of [`pose_to_switch`] against a running navd.
-async fn drive(
+/// Until navd answers a status query: it has loaded and serves.
+async fn until_serving(
     session: &Session,
-    prefix: &str,
-    n: usize,
-    navd: &mut tokio::task::JoinHandle<anyhow::Result<()>>,
-) -> anyhow::Result<(Vec<f64>, usize, Vec<usize>)> {
-    let keys = Keys::new(prefix)?;
-    let robot = RobotId::new(ROBOT)?;
-    let z = |e: zenoh::Error| anyhow::anyhow!(e);
-
-    // navd answers a status query once it has loaded and is serving.
+    keys: &Keys,
+    service: &mut JoinHandle<anyhow::Result<()>>,
+) -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let r: Option<Reply<TaskList>> = query(
@@ -403,10 +662,10 @@ async fn drive(
         )
         .await?;
         if r.is_some() {
-            break;
+            return Ok(());
         }
-        if navd.is_finished() {
-            match navd.await {
+        if service.is_finished() {
+            match service.await {
                 Ok(Err(e)) => return Err(e.context("navd stopped before serving")),
                 other => bail!("navd stopped before serving: {other:?}"),
             }
@@ -415,82 +674,6 @@ async fn drive(
             bail!("navd did not answer a status query within 60 s");
         }
     }
-
-    let switches = session.declare_subscriber(keys.switch(&robot)).await.map_err(z)?;
-    let pose_key = keys.pose(&robot);
-    let mut stand_in = StandIn::default();
-
-    // Poses until navd knows the robot, then the task.
-    let robot_status = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#).into_bytes();
-    let at_rest = [START[0], START[1], 0.0, 0.0];
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        let bytes = stand_in.pose(at_rest)?;
-        session
-            .put(&pose_key, bytes)
-            .encoding(Encoding::APPLICATION_JSON)
-            .await
-            .map_err(z)?;
-        let r: Option<Reply<TaskList>> = query(
-            session,
-            &keys.task_status(),
-            robot_status.clone(),
-            Duration::from_secs(1),
-        )
-        .await?;
-        if let Some(Reply::Ok(_)) = r {
-            break;
-        }
-        if Instant::now() > deadline {
-            bail!("navd never saw the robot's poses: {r:?}");
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    let submit = format!(
-        r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
-        GOAL[0], GOAL[1]
-    );
-    let status: Option<Reply<TaskStatus>> = query(
-        session,
-        &keys.task_submit(),
-        submit.into_bytes(),
-        Duration::from_secs(10),
-    )
-    .await?;
-    match status {
-        Some(Reply::Ok(_)) => {}
-        Some(Reply::Error(e)) => bail!("navd refused the task: {e}"),
-        None => bail!("navd did not answer the submit within 10 s"),
-    }
-
-    let (mut current, _, _) = stand_in
-        .next_now(&switches, None)
-        .await
-        .context("the task's first switch")?;
-
-    let mut times = Vec::with_capacity(n);
-    let mut sizes = Vec::with_capacity(n);
-    let mut pose_bytes = 0;
-    for i in 0..WARMUP + n {
-        let bytes = stand_in.pose(AWAY[i % 2])?;
-        pose_bytes = bytes.len();
-        let sent = Instant::now();
-        session
-            .put(&pose_key, bytes)
-            .encoding(Encoding::APPLICATION_JSON)
-            .await
-            .map_err(z)?;
-        let (id, size, arrived) = stand_in
-            .next_now(&switches, Some(current))
-            .await
-            .with_context(|| format!("round trip {i}, pose at {:?}", AWAY[i % 2]))?;
-        if i >= WARMUP {
-            times.push((arrived - sent).as_secs_f64() * 1e6);
-            sizes.push(size);
-        }
-        current = id;
-    }
-    Ok((times, pose_bytes, sizes))
 }
 
 /// The executor this side plays: it takes navd's switches as a robot would
@@ -507,30 +690,5 @@ impl StandIn {
     fn pose(&mut self, state: [f64; 4]) -> anyhow::Result<Vec<u8>> {
         self.t += 0.01;
         encode(&self.executor.pose(self.t, state, [0.0, 0.0])).map_err(|e| anyhow::anyhow!("{e}"))
-    }
-
-    /// Wait for the `start: now` switch newer than `current`, taking every
-    /// switch on the way: its id, size and arrival (taken before decoding,
-    /// which is the executor's cost, not navd's).
-    async fn next_now(
-        &mut self,
-        switches: &Subscriber<FifoChannelHandler<Sample>>,
-        current: Option<SwitchId>,
-    ) -> anyhow::Result<(SwitchId, usize, Instant)> {
-        loop {
-            let sample = tokio::time::timeout(ROUND_TRIP_TIMEOUT, switches.recv_async())
-                .await
-                .with_context(|| {
-                    format!("no start-now switch after {current:?} within {ROUND_TRIP_TIMEOUT:?}")
-                })?
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let arrived = Instant::now();
-            let bytes = sample.payload().to_bytes();
-            let s: PolicySwitch = decode(&bytes).map_err(|e| anyhow::anyhow!("a switch from navd: {e}"))?;
-            self.executor.accept_switch(&s, self.t);
-            if s.start == SwitchStart::Now && current.is_none_or(|c| s.switch.0 > c.0) {
-                return Ok((s.switch, bytes.len(), arrived));
-            }
-        }
     }
 }

@@ -21,6 +21,8 @@ use crate::palette::cache::{self, Origin};
 use crate::palette::{Palette, PaletteParams};
 use crate::tree::{Goal, Tree};
 
+pub use demo::PATROL;
+
 /// gracenav's navigation service and offline tools.
 #[derive(Debug, Parser)]
 #[command(name = "navd", version, about)]

@@ -27,14 +27,14 @@ use std::sync::Arc;
 
 use gracenav_proto::{
     ErrorCode, Event, EventKind, PoseUpdate, ProtoError, RobotId, Start, TaskCancel, TaskId, TaskList,
-    TaskState, TaskStatus, TaskStatusRequest, TaskSubmit,
+    TaskState, TaskStatus, TaskStatusRequest, TaskSubmit, TaskTimes,
 };
 
 use super::config::ServiceConfig;
 use super::robot::{Ended, Outgoing, Robot};
 use super::route::{Leg, Route};
 use super::state::Planner;
-use super::store::{Store, StoreError, StoredTask, Times};
+use super::store::{Store, StoreError, StoredTask};
 
 /// Why a task restored after a restart is paused.
 const RESTART_PAUSE: &str = "navd restarted; the task resumes when the robot's poses arrive";
@@ -95,7 +95,7 @@ impl Task {
 
     /// A scheduled task whose start time has come.
     fn due(&self, now: f64) -> bool {
-        self.state() == TaskState::Scheduled && self.record.times.start_at.is_none_or(|t| t <= now)
+        self.state() == TaskState::Scheduled && self.record.status.times.start_at.is_none_or(|t| t <= now)
     }
 }
 
@@ -425,7 +425,7 @@ impl Hub {
         self.tasks
             .iter()
             .filter(|t| t.state() == TaskState::Scheduled)
-            .filter_map(|t| t.record.times.start_at)
+            .filter_map(|t| t.record.status.times.start_at)
             .filter(|&at| at > now)
             .min_by(f64::total_cmp)
     }
@@ -474,16 +474,16 @@ impl Hub {
                 robot: submit.robot.clone(),
                 state,
                 progress: Default::default(),
-                error: None,
-            },
-            times: Times {
-                accepted: now,
-                start_at: match submit.start {
-                    Start::At(t) => Some(t),
-                    _ => None,
+                times: TaskTimes {
+                    accepted: now,
+                    start_at: match submit.start {
+                        Start::At(t) => Some(t),
+                        _ => None,
+                    },
+                    started: None,
+                    ended: None,
                 },
-                started: None,
-                ended: None,
+                error: None,
             },
         }
     }
@@ -512,7 +512,14 @@ impl Hub {
         let due = (0..self.tasks.len())
             .filter(|&i| mine(&self.tasks[i]) && self.tasks[i].due(now))
             .min_by(|&a, &b| {
-                let at = |i: usize| self.tasks[i].record.times.start_at.unwrap_or(f64::NEG_INFINITY);
+                let at = |i: usize| {
+                    self.tasks[i]
+                        .record
+                        .status
+                        .times
+                        .start_at
+                        .unwrap_or(f64::NEG_INFINITY)
+                };
                 at(a).total_cmp(&at(b))
             });
         let next = match due {
@@ -560,7 +567,7 @@ impl Hub {
         }
         out.extend(self.replace_paused(i, now));
         let was = self.tasks[i].state();
-        self.tasks[i].record.times.started.get_or_insert(now);
+        self.tasks[i].record.status.times.started.get_or_insert(now);
         self.set_state(i, TaskState::Running);
         tracing::info!(%task, from = ?was, "task running");
         Some(out)
@@ -676,7 +683,7 @@ impl Hub {
     fn finish(&mut self, i: usize, state: TaskState, error: Option<ProtoError>, now: f64) {
         let task = &mut self.tasks[i];
         task.route = None;
-        task.record.times.ended = Some(now);
+        task.record.status.times.ended = Some(now);
         task.record.status.error = error;
         task.record.status.progress.policies_to_go = None;
         task.record.status.progress.time_to_go = None;

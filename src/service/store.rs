@@ -24,7 +24,7 @@ use std::time::Duration;
 
 use gracenav_proto::{
     decode_with, encode, ErrorCode, Limits, Progress, ProtoError, RobotId, TaskId, TaskState, TaskStatus,
-    TaskSubmit,
+    TaskSubmit, TaskTimes,
 };
 use rusqlite::{params, Connection, OptionalExtension, Row};
 use serde::de::DeserializeOwned;
@@ -129,19 +129,6 @@ pub enum StoreError {
     },
 }
 
-/// When things happened to a task (POSIX seconds).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Times {
-    /// When navd accepted it.
-    pub accepted: f64,
-    /// When a `start: {"at": …}` task is to start.
-    pub start_at: Option<f64>,
-    /// When it first ran.
-    pub started: Option<f64>,
-    /// When it reached a final state.
-    pub ended: Option<f64>,
-}
-
 /// One task as stored: the request as accepted and where it stands.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StoredTask {
@@ -150,10 +137,9 @@ pub struct StoredTask {
     /// The request, as accepted.
     pub submit: TaskSubmit,
     /// Id, robot, state, `goal_index` and `loop_index` (the to-go fields are
-    /// not stored: they are recomputed while it runs) and the error if failed.
+    /// not stored: they are recomputed while it runs), times, and the error
+    /// if failed.
     pub status: TaskStatus,
-    /// Its times.
-    pub times: Times,
 }
 
 /// What a database holds at startup.
@@ -283,10 +269,10 @@ impl Store {
                     s.progress.loop_index,
                     code,
                     message,
-                    task.times.accepted,
-                    task.times.start_at,
-                    task.times.started,
-                    task.times.ended,
+                    task.status.times.accepted,
+                    task.status.times.start_at,
+                    task.status.times.started,
+                    task.status.times.ended,
                 ])
             })
             .map_err(|e| self.sql(e))?;
@@ -311,8 +297,8 @@ impl Store {
                     s.progress.loop_index,
                     code,
                     message,
-                    task.times.started,
-                    task.times.ended,
+                    task.status.times.started,
+                    task.status.times.ended,
                 ])
             })
             .map_err(|e| self.sql(e))?;
@@ -435,7 +421,7 @@ struct RawRow {
     loop_index: u32,
     error_code: Option<String>,
     error_message: Option<String>,
-    times: Times,
+    times: TaskTimes,
 }
 
 impl RawRow {
@@ -450,7 +436,7 @@ impl RawRow {
             loop_index: r.get(6)?,
             error_code: r.get(7)?,
             error_message: r.get(8)?,
-            times: Times {
+            times: TaskTimes {
                 accepted: r.get(9)?,
                 start_at: r.get(10)?,
                 started: r.get(11)?,
@@ -493,9 +479,9 @@ impl RawRow {
                     policies_to_go: None,
                     time_to_go: None,
                 },
+                times: self.times,
                 error,
             },
-            times: self.times,
         })
     }
 }
@@ -550,13 +536,13 @@ mod tests {
                 robot: RobotId::new("bb1").unwrap(),
                 state,
                 progress: Progress::default(),
+                times: TaskTimes {
+                    accepted: 1767225590.25,
+                    start_at: Some(1767225600.5),
+                    started: None,
+                    ended: None,
+                },
                 error: None,
-            },
-            times: Times {
-                accepted: 1767225590.25,
-                start_at: Some(1767225600.5),
-                started: None,
-                ended: None,
             },
         }
     }
@@ -575,8 +561,8 @@ mod tests {
             first.status.progress.goal_index = 3;
             first.status.progress.loop_index = 7;
             first.status.error = Some(ProtoError::new(ErrorCode::Unreachable, "no chain"));
-            first.times.started = Some(1767225600.5);
-            first.times.ended = Some(1767225610.0);
+            first.status.times.started = Some(1767225600.5);
+            first.status.times.ended = Some(1767225610.0);
             store.update(&first).unwrap();
             store.forget(std::slice::from_ref(&second.status.task)).unwrap();
         }

@@ -190,13 +190,14 @@ fn table(list: &TaskList) -> String {
         "TASK",
         "ROBOT",
         "STATE",
+        "STARTS",
         "GOAL",
         "LOOP",
         "POLICIES",
         "TIME_TO_GO",
         "ERROR",
     ];
-    let rows: Vec<[String; 8]> = list.tasks.iter().map(row).collect();
+    let rows: Vec<[String; 9]> = list.tasks.iter().map(row).collect();
     let mut widths = header.map(str::len);
     for row in &rows {
         for (w, cell) in widths.iter_mut().zip(row) {
@@ -221,12 +222,13 @@ fn table(list: &TaskList) -> String {
 }
 
 /// One task's cells in the status table.
-fn row(t: &TaskStatus) -> [String; 8] {
+fn row(t: &TaskStatus) -> [String; 9] {
     let p = &t.progress;
     [
         t.task.to_string(),
         t.robot.to_string(),
         state_text(t.state).to_owned(),
+        starts(t),
         p.goal_index.to_string(),
         p.loop_index.to_string(),
         p.policies_to_go.map_or("-".to_owned(), |n| n.to_string()),
@@ -235,6 +237,16 @@ fn row(t: &TaskStatus) -> [String; 8] {
             .as_ref()
             .map_or("-".to_owned(), |e| format!("{}: {}", e.code, e.message)),
     ]
+}
+
+/// When a task starts (a scheduled one) or started, to the second in UTC;
+/// `-` for one that waits its turn in the queue.
+fn starts(t: &TaskStatus) -> String {
+    match (t.times.started, t.times.start_at) {
+        (Some(at), _) => when::format_time(at),
+        (None, Some(at)) => format!("{} ({})", when::format_time(at), when::from_now(at)),
+        (None, None) => "-".to_owned(),
+    }
 }
 
 /// An event's kind as the protocol spells it.
@@ -298,9 +310,10 @@ pub fn describe_event(e: &Event) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use gracenav_proto::{Progress, ProtoError, RobotId, TaskId};
+    use gracenav_proto::{Progress, ProtoError, RobotId, TaskId, TaskTimes};
 
     fn status(task: &str, state: TaskState, error: Option<ProtoError>) -> TaskStatus {
+        let started = (state != TaskState::Scheduled).then_some(1_797_271_100.0);
         TaskStatus {
             task: TaskId::new(task).unwrap(),
             robot: RobotId::new("bb1").unwrap(),
@@ -309,6 +322,12 @@ mod tests {
                 policies_to_go: Some(3),
                 time_to_go: Some(4.25),
                 ..Progress::default()
+            },
+            times: TaskTimes {
+                accepted: 1_797_271_000.0,
+                start_at: (state == TaskState::Scheduled).then_some(1_797_271_200.0),
+                started,
+                ended: None,
             },
             error,
         }
@@ -333,7 +352,11 @@ mod tests {
         assert!(lines[0].starts_with("TASK"));
         assert!(lines[1].contains("running") && lines[1].contains("4.2"), "{t}");
         assert!(lines[2].contains("robot_offline: bb1 silent"), "{t}");
-        assert!(lines[3].contains("scheduled"), "{t}");
+        assert!(lines[1].contains("2026-12-14T17:58:20Z"), "when t1 started: {t}");
+        assert!(
+            lines[3].contains("scheduled") && lines[3].contains("2026-12-14T18:00:00Z ("),
+            "when t3 starts: {t}"
+        );
         assert_eq!(table(&TaskList::default()), "no tasks\n");
     }
 

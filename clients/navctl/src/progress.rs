@@ -193,7 +193,7 @@ mod tests {
     use std::time::Duration;
 
     use super::*;
-    use gracenav_proto::{ErrorCode, Progress, SwitchId};
+    use gracenav_proto::{ErrorCode, Progress, SwitchId, TaskTimes};
 
     fn status(state: TaskState) -> TaskStatus {
         TaskStatus {
@@ -201,6 +201,7 @@ mod tests {
             robot: RobotId::new("bb1").unwrap(),
             state,
             progress: Progress::default(),
+            times: TaskTimes::default(),
             error: None,
         }
     }

@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use gracenav_proto::{
     decode, Event, EventKind, Progress, RobotId, TaskId, TaskList, TaskState, TaskStatus, TaskStatusRequest,
+    TaskTimes,
 };
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -129,11 +130,19 @@ async fn next_start(events: &Events, robot: &RobotId) -> anyhow::Result<Option<T
         };
         if let Some((event, _)) = read_event(&sample) {
             if &event.robot == robot && matches!(event.kind, EventKind::Started) {
+                // As far as the event tells: it was accepted by the time it
+                // started (watch shows neither time).
+                let times = TaskTimes {
+                    accepted: event.time,
+                    started: Some(event.time),
+                    ..TaskTimes::default()
+                };
                 return Ok(Some(TaskStatus {
                     task: event.task,
                     robot: event.robot,
                     state: TaskState::Running,
                     progress: Progress::default(),
+                    times,
                     error: None,
                 }));
             }
@@ -304,6 +313,7 @@ mod tests {
             robot: RobotId::new("bb1").unwrap(),
             state,
             progress: Progress::default(),
+            times: TaskTimes::default(),
             error: None,
         }
     }

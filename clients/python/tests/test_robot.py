@@ -125,8 +125,9 @@ def test_queued_and_scheduled_tasks_wait_their_turn(navd: Navd, simbot: Callable
     with navd.client() as c, c.events(ROBOT) as stream:
         first = c.submit_point(ROBOT, *here)
         queued = c.submit_point(ROBOT, *here, start="after_current")
-        later = c.submit_point(ROBOT, *GOAL, at=time.time() + 3600)
-        pending = [(t.task, t.state) for t in c.status(robot=ROBOT) if t.state.is_pending]
+        at = time.time() + 3600
+        later = c.submit_point(ROBOT, *GOAL, at=at)
+        pending = [(t.task, t.state, t.times.start_at) for t in c.status(robot=ROBOT) if t.state.is_pending]
         assert c.cancel(later.task).state == TaskState.CANCELLED
         c.wait_for(queued.task, "done", timeout=20)
         soon = c.submit_point(ROBOT, *here, at=datetime.now() + timedelta(seconds=1))
@@ -134,7 +135,7 @@ def test_queued_and_scheduled_tasks_wait_their_turn(navd: Navd, simbot: Callable
         finals = {t.task: t.state for t in c.status(robot=ROBOT)}
         events = events_until(stream, soon.task, Done)
     assert [first.state, queued.state, later.state, soon.state] == ["running", "queued", "scheduled", "scheduled"]
-    assert pending == [(queued.task, "queued"), (later.task, "scheduled")]
+    assert pending == [(queued.task, "queued", None), (later.task, "scheduled", at)]
     assert finals == {first.task: "done", queued.task: "done", later.task: "cancelled", soon.task: "done"}
     order = [(e.task, e.kind) for e in events if e.kind in ("started", "done")]
     assert order == [

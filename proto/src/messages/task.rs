@@ -203,9 +203,27 @@ pub struct TaskStatus {
     pub state: TaskState,
     /// How far it has come.
     pub progress: Progress,
+    /// When it was accepted, is to start, started and ended.
+    pub times: TaskTimes,
     /// Why it failed; present only when `state` is `failed`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<ProtoError>,
+}
+
+/// When things happened to a task: POSIX seconds on navd's clock.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct TaskTimes {
+    /// When navd accepted it.
+    pub accepted: f64,
+    /// When it is to start: present for a `start: {"at": …}` task.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_at: Option<f64>,
+    /// When it first ran; absent while it waits.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub started: Option<f64>,
+    /// When it reached `done`, `failed` or `cancelled`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ended: Option<f64>,
 }
 
 /// A task's life: `queued`/`scheduled` → `running` ⇄ `paused` → `done`,

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import fields
-from datetime import datetime
+from datetime import datetime, timezone
 
 from .client import DEFAULT_CONNECT, DEFAULT_PREFIX, Client
 from .events import EventStream
@@ -76,6 +76,9 @@ def describe_status(status: TaskStatus) -> str:
     """One line for people: task, robot, state, progress and any error."""
     p = status.progress
     text = f"{status.task} {status.robot} {status.state} goal {p.goal_index} loop {p.loop_index}"
+    if status.times.start_at is not None and status.times.started is None:
+        at = datetime.fromtimestamp(status.times.start_at, timezone.utc)
+        text += f", starts {at:%Y-%m-%dT%H:%M:%SZ}"
     if p.time_to_go is not None:
         text += f", {p.policies_to_go} policies / {p.time_to_go:.1f} s to go"
     if status.error is not None:

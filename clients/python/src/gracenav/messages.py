@@ -111,6 +111,18 @@ class Progress:
 
 
 @dataclass(frozen=True)
+class TaskTimes:
+    """When things happened to a task, in POSIX seconds on navd's clock:
+    ``start_at`` only for a task scheduled with ``at``, ``started`` once it
+    first ran, ``ended`` once it is done, failed or cancelled."""
+
+    accepted: float
+    start_at: float | None = None
+    started: float | None = None
+    ended: float | None = None
+
+
+@dataclass(frozen=True)
 class TaskStatus:
     """Where a task stands; ``error`` is set only when it ``failed``."""
 
@@ -118,6 +130,7 @@ class TaskStatus:
     robot: str
     state: TaskState
     progress: Progress
+    times: TaskTimes
     error: ProtoError | None = None
 
 
@@ -280,6 +293,7 @@ def task_status(obj: Any, what: str = "task status") -> TaskStatus:
     if not isinstance(obj, dict):
         raise ProtocolError(f"{what} is not an object")
     progress = _get(obj, "progress", dict, what)
+    times = _get(obj, "times", dict, what)
     error = _optional(obj, "error", dict, what)
     return TaskStatus(
         task=_get(obj, "task", str, what),
@@ -290,6 +304,12 @@ def task_status(obj: Any, what: str = "task status") -> TaskStatus:
             loop_index=_get(progress, "loop_index", int, what),
             policies_to_go=_optional(progress, "policies_to_go", int, what),
             time_to_go=_optional(progress, "time_to_go", (int, float), what),
+        ),
+        times=TaskTimes(
+            accepted=_get(times, "accepted", (int, float), what),
+            start_at=_optional(times, "start_at", (int, float), what),
+            started=_optional(times, "started", (int, float), what),
+            ended=_optional(times, "ended", (int, float), what),
         ),
         error=None if error is None else proto_error(error, what),
     )
