@@ -8,8 +8,13 @@
 //! [`PolicySwitch`] becomes a [`SwitchPlan`] (the one reader of a switch's
 //! reference, so its encoding can change here alone), and the executor's
 //! state becomes a [`PoseUpdate`] ([`Executor::pose`]).
+//!
+//! Every hand-over from one running switch to another is recorded as a
+//! [`Junction`], with the jump of the reference acceleration it made, so an
+//! executor's log shows how smoothly its policies were composed.
 
 use gracenav_proto::{self as proto, Executing, PolicySwitch, PoseUpdate, SwitchId, SwitchStart};
+use serde::{Deserialize, Serialize};
 
 use crate::feedback::FeedbackLaw;
 use crate::model::BallbotParams;
@@ -46,11 +51,56 @@ struct Running<P> {
     started: f64,
 }
 
+/// A hand-over the executor made from running switch `from` to `to`: at
+/// `from`'s t_f to a switch sent ahead (`start: after`), or mid-policy to a
+/// `start: now` switch. The reference acceleration jumps there by
+///
+/// Δσ̈ = ‖σ̈_to(0) − σ̈_from(t)‖ (m/s², both axes),
+///
+/// t being the time into `from` when it was left (its t_f for a hand-over
+/// to a switch sent ahead: its last reference sample). A switch that starts
+/// while the executor balances in place leaves no running switch and makes
+/// no junction.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Junction {
+    /// When (s, the executor's clock).
+    pub t: f64,
+    /// The switch left.
+    pub from: u64,
+    /// The switch that took over.
+    pub to: u64,
+    /// Whether `to` was sent ahead and took over at `from`'s t_f.
+    pub after: bool,
+    /// Δσ̈ (m/s²).
+    pub acc_jump: f64,
+}
+
+impl Junction {
+    /// The junction of leaving `from` (switch `from_id`) `elapsed` into it
+    /// for `to` (switch `to_id`) at `t`.
+    fn between<P: Plan>(
+        t: f64,
+        (from_id, from, elapsed): (u64, &P, f64),
+        (to_id, to): (u64, &P),
+        after: bool,
+    ) -> Self {
+        let (a, b) = (from.reference(elapsed), to.reference(0.0));
+        Junction {
+            t,
+            from: from_id,
+            to: to_id,
+            after,
+            acc_jump: (b[0].acc - a[0].acc).hypot(b[1].acc - a[1].acc),
+        }
+    }
+}
+
 /// The switch executor.
 #[derive(Debug, Clone)]
 pub struct Executor<P> {
     active: Option<Running<P>>,
     queued: Vec<(u64, u64, P)>,
+    junctions: Vec<Junction>,
 }
 
 impl<P> Default for Executor<P> {
@@ -58,15 +108,23 @@ impl<P> Default for Executor<P> {
         Executor {
             active: None,
             queued: Vec::new(),
+            junctions: Vec::new(),
         }
     }
 }
 
 impl<P: Plan> Executor<P> {
     /// Take switch `id`: at once, or queued behind the switch it follows.
+    /// At once, it leaves whatever runs at `now` (a [`Junction`]).
     pub fn accept(&mut self, id: u64, when: StartWhen, plan: P, now: f64) {
         match when {
             StartWhen::Now => {
+                self.advance(now);
+                if let Some(run) = &self.active {
+                    let from = (run.id, &run.plan, now - run.started);
+                    self.junctions
+                        .push(Junction::between(now, from, (id, &plan), false));
+                }
                 self.queued.clear();
                 self.active = Some(Running {
                     id,
@@ -97,12 +155,20 @@ impl<P: Plan> Executor<P> {
                 break;
             }
             let (_, id, plan) = self.queued.swap_remove(k);
+            let from = (run.id, &run.plan, run.plan.duration());
+            self.junctions
+                .push(Junction::between(end, from, (id, &plan), true));
             self.active = Some(Running {
                 id,
                 plan,
                 started: end,
             });
         }
+    }
+
+    /// The junctions made since the last call, in order.
+    pub fn take_junctions(&mut self) -> Vec<Junction> {
+        std::mem::take(&mut self.junctions)
     }
 
     /// The switch running at `now`, the time since it started (s) and its
@@ -502,6 +568,78 @@ mod tests {
         assert_eq!(id, 2);
         assert!((elapsed - 0.25).abs() < 1e-12);
         assert!((ex.reference(11.25).unwrap()[0].pos - 1.25).abs() < 1e-12);
+    }
+
+    /// Reference acceleration `a0 + k t` on both axes over [0, duration].
+    #[derive(Debug, Clone)]
+    struct Accelerating {
+        a0: f64,
+        k: f64,
+        duration: f64,
+    }
+    impl Plan for Accelerating {
+        fn duration(&self) -> f64 {
+            self.duration
+        }
+        fn reference(&self, t: f64) -> [AxisReference; 2] {
+            let r = AxisReference {
+                acc: self.a0 + self.k * t.min(self.duration),
+                ..Default::default()
+            };
+            [r, r]
+        }
+        fn law(&self) -> FeedbackLaw {
+            FeedbackLaw {
+                gains: [0.0; 4],
+                period: 0.002,
+            }
+        }
+    }
+
+    #[test]
+    fn every_hand_over_is_a_junction_with_its_reference_acceleration_jump() {
+        let plan = |a0, k| Accelerating { a0, k, duration: 1.0 };
+        let mut ex = Executor::default();
+        ex.accept(1, StartWhen::Now, plan(0.0, 1.0), 0.0);
+        ex.accept(2, StartWhen::After(1), plan(1.0, -2.0), 0.0);
+        assert!(
+            ex.take_junctions().is_empty(),
+            "a start from balancing leaves nothing"
+        );
+        assert_eq!(ex.executing(1.5).map(|e| e.0), Some(2));
+        ex.accept(3, StartWhen::Now, plan(0.5, 0.0), 1.5);
+        let j = ex.take_junctions();
+        assert_eq!(j.len(), 2, "{j:?}");
+        // At 1's t_f both accelerations are 1 m/s²: no jump.
+        assert_eq!((j[0].t, j[0].from, j[0].to, j[0].after), (1.0, 1, 2, true));
+        assert!(j[0].acc_jump.abs() < 1e-12, "{:?}", j[0]);
+        // 0.5 s into 2 its acceleration is 0 on both axes; 3 starts at 0.5.
+        assert_eq!((j[1].t, j[1].from, j[1].to, j[1].after), (1.5, 2, 3, false));
+        assert!((j[1].acc_jump - 0.5 * 2f64.sqrt()).abs() < 1e-12, "{:?}", j[1]);
+        assert!(ex.take_junctions().is_empty(), "taken once");
+        ex.balance();
+        ex.accept(4, StartWhen::Now, plan(2.0, 0.0), 2.0);
+        assert!(ex.take_junctions().is_empty(), "nothing ran while balancing");
+    }
+
+    #[test]
+    fn a_switch_now_after_a_missed_hand_over_leaves_the_switch_sent_ahead() {
+        let plan = |a0| Accelerating {
+            a0,
+            k: 0.0,
+            duration: 1.0,
+        };
+        let mut ex = Executor::default();
+        ex.accept(1, StartWhen::Now, plan(0.0), 0.0);
+        ex.accept(2, StartWhen::After(1), plan(0.0), 0.0);
+        // Nothing asked the executor between 1's t_f and this switch.
+        ex.accept(3, StartWhen::Now, plan(1.0), 1.2);
+        let j: Vec<(u64, u64, bool)> = ex
+            .take_junctions()
+            .iter()
+            .map(|j| (j.from, j.to, j.after))
+            .collect();
+        assert_eq!(j, [(1, 2, true), (2, 3, false)]);
     }
 
     #[test]

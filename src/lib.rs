@@ -33,6 +33,8 @@
 //! - [`supervisor`]: the hybrid controller that decides switches per robot.
 //! - [`executor`]: the robot's side of a switch stream.
 //! - [`offline`]: supervisor + executor + model, closed loop with no network.
+//! - [`metrics`]: time to goal, reference acceleration jumps, closed-loop
+//!   jerk and lean of a run, offline or from an executor's log.
 //!
 //! Everything above is pure and synchronous: no network, no async, no global
 //! state. Around it:
@@ -51,6 +53,7 @@ pub mod funnel;
 pub mod graph;
 pub mod library;
 pub mod map;
+pub mod metrics;
 pub mod model;
 pub mod offline;
 pub mod palette;

@@ -13,9 +13,10 @@ use crate::executor::{Executor, Plan, SimExecutor};
 use crate::feedback::FeedbackLaw;
 use crate::library::Library;
 use crate::map::Map;
+use crate::metrics::{self, ClassifiedJunction, Metrics, Sample, Window};
 use crate::primitive::AxisReference;
 use crate::sim::{Ballbot, ClosedLoop, Disturbance, Drag, PositionState};
-use crate::supervisor::{Composition, Decision, Observation, StartWhen, Supervisor, SwitchReason};
+use crate::supervisor::{Composition, Decision, Observation, Supervisor, SwitchReason};
 use crate::tree::Tree;
 
 /// A library node as something to execute.
@@ -74,59 +75,29 @@ pub struct TraceSample {
     pub switch: Option<u64>,
 }
 
-/// One switch from a running policy to another.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Junction {
-    /// When (s).
-    pub t: f64,
-    /// |σ̈_b(0) − σ̈_a(t)| (m/s²).
-    pub acc_jump: f64,
-    /// Not a re-capture: the composition's own switch.
-    pub nominal: bool,
-}
-
-/// Closed-loop smoothness of a run until its arrival: the ball's jerk by
-/// finite differences of its velocity at the pose rate.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Smoothness {
-    /// Largest reference acceleration jump at a nominal switch (m/s²).
-    pub max_acc_jump: f64,
-    /// Peak |jerk| (m/s³).
-    pub peak_jerk: f64,
-    /// RMS |jerk| (m/s³).
-    pub rms_jerk: f64,
-}
-
 impl Outcome {
-    /// The run's [`Smoothness`].
-    pub fn smoothness(&self) -> Smoothness {
-        let end = self.arrival_time.unwrap_or(f64::INFINITY);
-        let samples: Vec<&TraceSample> = self.trace.iter().filter(|s| s.t <= end).collect();
-        let acc: Vec<(f64, [f64; 2])> = samples
-            .windows(2)
-            .map(|w| {
-                (
-                    w[1].t,
-                    [0, 1].map(|i| (w[1].state[2 + i] - w[0].state[2 + i]) / (w[1].t - w[0].t)),
-                )
+    /// The run's [`Metrics`], from its first sample until its arrival or,
+    /// without one, until it last ran a switch (as
+    /// [`crate::simbot::log::metrics`] measures a robot's log).
+    pub fn metrics(&self) -> Metrics {
+        let samples: Vec<Sample> = self
+            .trace
+            .iter()
+            .map(|s| Sample {
+                t: s.t,
+                velocity: [s.state[2], s.state[3]],
+                lean: s.lean,
             })
             .collect();
-        let jerk: Vec<f64> = acc
-            .windows(2)
-            .map(|w| (w[1].1[0] - w[0].1[0]).hypot(w[1].1[1] - w[0].1[1]) / (w[1].0 - w[0].0))
-            .collect();
-        let peak_jerk = jerk.iter().fold(0.0, |m: f64, &j| m.max(j));
-        let rms_jerk = (jerk.iter().map(|j| j * j).sum::<f64>() / jerk.len().max(1) as f64).sqrt();
-        let max_acc_jump = self
-            .junctions
-            .iter()
-            .filter(|j| j.nominal)
-            .fold(0.0, |m: f64, j| m.max(j.acc_jump));
-        Smoothness {
-            max_acc_jump,
-            peak_jerk,
-            rms_jerk,
-        }
+        let window = Window {
+            start: self.trace.first().map_or(0.0, |s| s.t),
+            end: self.arrival_time.unwrap_or_else(|| {
+                let running = self.trace.iter().rev().find(|s| s.switch.is_some());
+                running.map_or(f64::NEG_INFINITY, |s| s.t)
+            }),
+            reached: self.arrival_time.is_some(),
+        };
+        metrics::measure(&samples, window, &self.junctions)
     }
 }
 
@@ -153,10 +124,10 @@ pub struct Outcome {
     pub recaptures: usize,
     /// Times the supervisor told the robot to balance.
     pub balances: usize,
-    /// At every switch of a running policy to another, the jump of the
-    /// reference acceleration |σ̈_b(0) − σ̈_a(t)| (m/s²), t being where `a`
-    /// was left; `nominal` unless the switch re-captured the robot.
-    pub junctions: Vec<Junction>,
+    /// Every hand-over of the executor from a running policy to another,
+    /// with its jump of the reference acceleration; `nominal` unless the
+    /// switch re-captured the robot.
+    pub junctions: Vec<ClassifiedJunction>,
     /// Decisions in order, with the time they were made.
     pub decisions: Vec<(f64, Decision)>,
     /// The run at the pose rate.
@@ -181,7 +152,7 @@ pub fn run(
         sim.disturbances.add(Disturbance::Drag(drag));
     }
     let mut supervisor = Supervisor::default().composing(scenario.composition);
-    let mut nodes: HashMap<u64, u32> = HashMap::new();
+    let mut reasons: HashMap<u64, SwitchReason> = HashMap::new();
     let mut out = Outcome {
         reached: false,
         arrival_time: None,
@@ -206,20 +177,19 @@ pub fn run(
             executing: sim.executor.executing(t),
         };
         for d in supervisor.observe(library, tree, &obs) {
-            if let Some(j) = junction(library, &nodes, obs.executing, t, &d) {
-                out.junctions.push(j);
-            }
-            if let Decision::Switch { id, policy, .. } = d {
-                nodes.insert(id, policy);
+            if let Decision::Switch { id, reason, .. } = d {
+                reasons.insert(id, reason);
             }
             apply(&mut sim.executor, &mut out, library, t, d);
         }
+        classify(&mut out, &mut sim.executor, &reasons);
         record(&mut out, &mut sim, map, library.params.robot_radius);
         if out.reached {
             break;
         }
         sim.advance(POSE_PERIOD);
     }
+    classify(&mut out, &mut sim.executor, &reasons);
     out.exits = supervisor.exits;
     let s = sim.state();
     out.final_error_m = (s[0] - goal[0]).hypot(s[1] - goal[1]);
@@ -227,38 +197,16 @@ pub fn run(
     out
 }
 
-/// The reference acceleration jump `d` makes: from where the running policy
-/// is now (`start: now`) or from its end (sent ahead), to the new policy's
-/// start. `None` for a first switch or not a switch.
-fn junction(
-    library: &Library,
-    nodes: &HashMap<u64, u32>,
-    executing: Option<(u64, f64)>,
-    t: f64,
-    d: &Decision,
-) -> Option<Junction> {
-    let Decision::Switch {
-        policy, when, reason, ..
-    } = *d
-    else {
-        return None;
-    };
-    let (from, at) = match when {
-        StartWhen::Now => {
-            let (id, elapsed) = executing?;
-            (*nodes.get(&id)?, elapsed)
-        }
-        StartWhen::After(prev) => {
-            let node = *nodes.get(&prev)?;
-            (node, library.policy(node).primitive.duration)
-        }
-    };
-    let (a, b) = (library.reference(from, at), library.reference(policy, 0.0));
-    Some(Junction {
-        t,
-        acc_jump: (a[0].acc - b[0].acc).hypot(a[1].acc - b[1].acc),
-        nominal: !matches!(reason, SwitchReason::Recapture | SwitchReason::Resume),
-    })
+/// Take the executor's new junctions, nominal unless the switch taking
+/// over was sent to re-capture the robot.
+fn classify<P: Plan>(out: &mut Outcome, executor: &mut Executor<P>, reasons: &HashMap<u64, SwitchReason>) {
+    for junction in executor.take_junctions() {
+        let reason = reasons.get(&junction.to);
+        out.junctions.push(ClassifiedJunction {
+            junction,
+            nominal: !matches!(reason, Some(SwitchReason::Recapture | SwitchReason::Resume)),
+        });
+    }
 }
 
 fn apply<'a>(
@@ -450,10 +398,10 @@ mod tests {
             ("prepares", &prepares),
             ("stop-and-go", &stop),
         ] {
-            let m = o.smoothness();
+            let m = o.metrics();
             eprintln!(
-                "{name:<12} reached {} in {:?} s; max acc jump {:.2e} m/s², peak jerk {:.2} m/s³, rms jerk {:.3} m/s³, peak lean {:.2}°, {} switches",
-                o.reached, o.arrival_time, m.max_acc_jump, m.peak_jerk, m.rms_jerk, o.max_lean_deg, o.switches
+                "{name:<12} reached {} in {:?} s; max acc jump {:.2e} m/s² over {} nominal junctions, peak jerk {:.2} m/s³, rms jerk {:.3} m/s³, peak lean {:.2}°, {} switches",
+                m.reached, m.time_to_goal_s, m.max_acc_jump, m.nominal_junctions, m.peak_jerk, m.rms_jerk, m.max_lean_deg, o.switches
             );
             assert!(
                 name == "prepares" || o.reached && o.final_error_m <= 0.05,
@@ -462,8 +410,8 @@ mod tests {
                 &o.decisions[o.decisions.len().saturating_sub(6)..]
             );
         }
-        let (g, p) = (graceful.smoothness(), prepares.smoothness());
-        assert!(graceful.junctions.iter().filter(|j| j.nominal).count() >= 2);
+        let (g, p, s) = (graceful.metrics(), prepares.metrics(), stop.metrics());
+        assert!(g.nominal_junctions >= 2, "{g:?}");
         assert!(g.max_acc_jump <= 1e-6, "graceful jump {}", g.max_acc_jump);
         assert!(
             p.max_acc_jump > 1e-2,
@@ -476,10 +424,9 @@ mod tests {
             p.peak_jerk,
             g.peak_jerk
         );
-        let mut stop_junctions = stop.junctions.iter().filter(|j| j.nominal);
         assert!(
-            stop_junctions.clone().count() >= 2 && stop_junctions.all(|j| j.acc_jump <= 1e-6),
-            "stop-and-go meets at rest"
+            s.nominal_junctions >= 2 && s.max_acc_jump <= 1e-6,
+            "stop-and-go meets at rest: {s:?}"
         );
     }
 }

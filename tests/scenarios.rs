@@ -13,46 +13,24 @@
 //!    goals are passed in order, five times, at speed, and the robot comes to
 //!    rest after the last.
 //!
-//! The baselines (the prepares-only composition and stop-and-go) are not
-//! here yet: each will be one more `#[tokio::test]` that opens a [`Stage`]
-//! with the next port block index.
-//!
-//! # How the simbot binary is found
-//!
-//! Cargo gives an integration test the path of its own package's binaries
-//! only (`CARGO_BIN_EXE_navd`), and simbot cannot be a binary of this
-//! package: it depends on this crate, so this crate can depend on it only as
-//! a dev-dependency, which binaries do not see (a `src/bin/simbot.rs` here
-//! could not call simbot's library). So the suite asks the cargo that runs
-//! it to build simbot once per run and starts the executable cargo reports:
-//! never a stale binary, on a clean clone too. The build selects what
-//! `cargo test --workspace --all-targets` selects (`--workspace --tests`,
-//! same profile and target directory), so it resolves the same features and
-//! reuses every artifact of that run (without the variables cargo sets for
-//! a test, so no build script reruns): only simbot's `main.rs` is compiled
-//! and linked. Run alone (`cargo test --test scenarios`), the first run
-//! builds the rest of the workspace's tests too.
+//! The baselines (the prepares-only composition and stop-and-go) are
+//! `tests/baselines.rs`. How the simbot binary is found: `tests/support`.
 
 // Each test binary uses a part of the shared support.
 #[allow(dead_code)]
 mod support;
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use gracenav::library::LibraryParams;
 use gracenav::map::Map;
-use gracenav_proto::{decode, Event, EventKind, Keys, Reply, TaskList, TaskStatus};
+use gracenav_proto::{decode, Event, EventKind};
 use gracenav_simbot::LogLine;
-use zenoh::handlers::FifoChannelHandler;
-use zenoh::pubsub::Subscriber;
-use zenoh::sample::Sample;
-use zenoh::Session;
 
-use support::{endpoint, query, Navd};
+use support::{Simbot as Bot, Stage};
 
 /// The paper's goal in the lab.
 const GOAL: [f64; 2] = [2.0, 2.0];
@@ -60,17 +38,6 @@ const GOAL: [f64; 2] = [2.0, 2.0];
 const ARRIVAL: f64 = 0.05;
 /// Wall-clock limit for every robot of a scenario to reach its goal.
 const ARRIVAL_LIMIT: Duration = Duration::from_secs(90);
-
-/// A scenario's navd, the test's session on it and a folder for the logs.
-struct Stage {
-    name: &'static str,
-    navd: Navd,
-    navd_port: u16,
-    session: Session,
-    keys: Keys,
-    dir: tempfile::TempDir,
-    events: Subscriber<FifoChannelHandler<Sample>>,
-}
 
 impl Stage {
     /// navd serving the lab under a prefix of its own on port block `index`,
@@ -81,106 +48,8 @@ impl Stage {
 
     /// [`Stage::open`] on `maps/{map}`.
     async fn open_on(name: &'static str, index: u16, map: &str) -> Stage {
-        // Eight blocks: room for the patrol and baseline scenarios to come.
-        let (navd_port, test_port) = support::ports(19000, 8, index);
-        // Built before navd starts, so no clock runs while cargo works.
-        simbot_exe();
-        let keys = Keys::new(&format!("scenario-{}-{name}", std::process::id())).unwrap();
-        let session = support::session(test_port).await;
-        let mut navd = Navd::start_on(map, keys.prefix(), navd_port, test_port);
-        navd.wait_ready(&session, &keys).await;
-        let events = session.declare_subscriber(keys.all_events()).await.unwrap();
-        Stage {
-            name,
-            navd,
-            navd_port,
-            session,
-            keys,
-            dir: tempfile::tempdir().unwrap(),
-            events,
-        }
-    }
-
-    /// A simbot process playing `robot` from `start`, with `extra` flags;
-    /// returns once navd has seen its poses.
-    async fn robot(&self, robot: &str, start: [f64; 2], extra: &[&str]) -> Bot {
-        let log = self.dir.path().join(format!("{robot}.jsonl"));
-        let stderr = std::fs::File::create(self.dir.path().join(format!("{robot}.stderr"))).unwrap();
-        let child = Command::new(simbot_exe())
-            .args(["--robot", robot, "--prefix", self.keys.prefix()])
-            .args(["--start", &format!("{},{}", start[0], start[1])])
-            .args(["--connect", &endpoint(self.navd_port), "--log"])
-            .arg(&log)
-            .args(extra)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdout(Stdio::piped())
-            .stderr(stderr)
-            .spawn()
-            .expect("cannot start simbot");
-        let mut bot = Bot {
-            id: robot.to_owned(),
-            start,
-            child,
-            log,
-        };
-        self.wait_known(&mut bot).await;
-        bot
-    }
-
-    /// Wait until navd answers a status query for `bot`: it has its poses.
-    async fn wait_known(&self, bot: &mut Bot) {
-        let deadline = Instant::now() + Duration::from_secs(20);
-        let payload = format!(r#"{{"schema":1,"robot":"{}"}}"#, bot.id).into_bytes();
-        loop {
-            let r: Option<Reply<TaskList>> = query(
-                &self.session,
-                &self.keys.task_status(),
-                payload.clone(),
-                Duration::from_secs(1),
-            )
-            .await;
-            if let Some(Reply::Ok(_)) = r {
-                return;
-            }
-            if let Ok(Some(status)) = bot.child.try_wait() {
-                panic!(
-                    "{}: simbot {} exited with {status}: {}",
-                    self.name,
-                    bot.id,
-                    self.stderr(bot)
-                );
-            }
-            assert!(
-                Instant::now() < deadline,
-                "{}: navd never saw {}'s poses: {r:?}; simbot's log:\n{}",
-                self.name,
-                bot.id,
-                self.stderr(bot)
-            );
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    }
-
-    /// Send `bot` to rest at `goal`.
-    async fn submit(&self, bot: &Bot, goal: [f64; 2]) -> TaskStatus {
-        let goal = format!(r#"{{"kind":"point","x":{},"y":{}}}"#, goal[0], goal[1]);
-        self.submit_goal(bot, &goal).await
-    }
-
-    /// Give `bot` the task of `goal`, a proto `Goal` as JSON.
-    async fn submit_goal(&self, bot: &Bot, goal: &str) -> TaskStatus {
-        let payload = format!(r#"{{"schema":1,"robot":"{}","goal":{goal}}}"#, bot.id);
-        let reply: Option<Reply<TaskStatus>> = query(
-            &self.session,
-            &self.keys.task_submit(),
-            payload.into_bytes(),
-            Duration::from_secs(10),
-        )
-        .await;
-        match reply {
-            Some(Reply::Ok(status)) => status,
-            other => panic!("{}: submit for {} to {goal:?}: {other:?}", self.name, bot.id),
-        }
+        // Eight blocks: room for scenarios to come.
+        Stage::start(name, support::ports(19000, 8, index), map, &[]).await
     }
 
     /// Every robot's events until each of `robots` has reached its goal;
@@ -212,111 +81,6 @@ impl Stage {
         }
         seen
     }
-
-    fn stderr(&self, bot: &Bot) -> String {
-        std::fs::read_to_string(self.dir.path().join(format!("{}.stderr", bot.id))).unwrap_or_default()
-    }
-}
-
-/// One simbot process; killed if dropped before it is stopped.
-struct Bot {
-    id: String,
-    start: [f64; 2],
-    child: Child,
-    log: PathBuf,
-}
-
-impl Bot {
-    /// Stop it as an operator would (SIGTERM) and read its log; its clean
-    /// exit and summary line are part of the check.
-    fn stop(mut self) -> Vec<LogLine> {
-        let pid = self.child.id().to_string();
-        let sent = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
-        assert!(sent.success(), "cannot signal simbot {}", self.id);
-        let deadline = Instant::now() + Duration::from_secs(10);
-        let status = loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                break status;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "simbot {} ignored SIGTERM for 10 s",
-                self.id
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        };
-        let mut summary = String::new();
-        std::io::Read::read_to_string(&mut self.child.stdout.take().unwrap(), &mut summary).unwrap();
-        assert!(status.success(), "simbot {} exited with {status}", self.id);
-        let summary: serde_json::Value = serde_json::from_str(summary.trim())
-            .unwrap_or_else(|e| panic!("simbot {}'s summary line {summary:?}: {e}", self.id));
-        assert_eq!(summary["robot"], self.id.as_str());
-        gracenav_simbot::log::read(&self.log).unwrap()
-    }
-}
-
-impl Drop for Bot {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// The simbot executable, built once per test run by the cargo running it.
-fn simbot_exe() -> &'static Path {
-    static EXE: OnceLock<PathBuf> = OnceLock::new();
-    EXE.get_or_init(|| {
-        let profile = if cfg!(debug_assertions) { "test" } else { "release" };
-        // `--workspace --tests` for the features of `cargo test --workspace
-        // --all-targets`; `-p gracenav-simbot` alone would resolve others
-        // and rebuild zenoh and all beneath it.
-        let out = cargo()
-            .args([
-                "build",
-                "--workspace",
-                "--tests",
-                "--bin",
-                "simbot",
-                "--profile",
-                profile,
-            ])
-            .arg("--message-format=json-render-diagnostics")
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .stderr(Stdio::inherit())
-            .output()
-            .expect("cannot run cargo to build simbot");
-        assert!(out.status.success(), "cargo could not build simbot");
-        String::from_utf8_lossy(&out.stdout)
-            .lines()
-            .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
-            .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "simbot")
-            // Not the unit-test harness of simbot's main.rs, also built by `--tests`.
-            .filter(|m| m["profile"]["test"] == false)
-            .find_map(|m| m["executable"].as_str().map(PathBuf::from))
-            .expect("cargo built simbot but reported no executable")
-    })
-}
-
-/// The cargo running this test, without the variables it sets for a test:
-/// build scripts (ring's) rerun when one differs from the outer build's,
-/// and everything above them would be rebuilt.
-fn cargo() -> Command {
-    let mut cargo = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into()));
-    const SET_FOR_TESTS: [&str; 6] = [
-        "CARGO_CRATE_NAME",
-        "CARGO_BIN_NAME",
-        "CARGO_PRIMARY_PACKAGE",
-        "CARGO_TARGET_TMPDIR",
-        "CARGO_RUSTC_CURRENT_DIR",
-        "OUT_DIR",
-    ];
-    for (name, _) in std::env::vars_os() {
-        let n = name.to_string_lossy();
-        if n.starts_with("CARGO_PKG_") || n.starts_with("CARGO_MANIFEST_") || SET_FOR_TESTS.contains(&&*n) {
-            cargo.env_remove(&name);
-        }
-    }
-    cargo
 }
 
 /// The lab map navd plans on.

@@ -530,26 +530,18 @@ impl NavdSide {
         Ok(side)
     }
 
-    /// Poses until navd knows the robot.
+    /// Poses until navd knows the robot (the first ones may go out before
+    /// navd's subscription has reached this side).
     async fn until_known(&mut self, keys: &Keys) -> anyhow::Result<()> {
-        let robot_status = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#).into_bytes();
+        let robot = RobotId::new(ROBOT)?;
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             self.put_pose([START[0], START[1], 0.0, 0.0]).await?;
-            let r: Option<Reply<TaskList>> = query(
-                &self.session,
-                &keys.task_status(),
-                robot_status.clone(),
-                Duration::from_secs(1),
-            )
-            .await?;
-            if let Some(Reply::Ok(_)) = r {
-                return Ok(());
+            match service::wait_robot_known(&self.session, keys, &robot, Duration::ZERO).await {
+                Ok(()) => return Ok(()),
+                Err(e) if Instant::now() > deadline => return Err(e),
+                Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
             }
-            if Instant::now() > deadline {
-                bail!("navd never saw the robot's poses: {r:?}");
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
 

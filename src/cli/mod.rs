@@ -1,6 +1,7 @@
 //! The `navd` command line: one subcommand per stage or job, each a thin
 //! layer that reads files, calls the core and prints what it returns.
 
+mod baselines;
 mod bench;
 pub(crate) mod demo;
 mod latency;
@@ -47,6 +48,8 @@ enum Command {
     Latency(latency::Args),
     /// The paper's experiments end to end: navd, simulated robots, figures.
     Demo(demo::Args),
+    /// Graceful navigation against the prepares-only and stop-and-go baselines, end to end.
+    Baselines(baselines::Args),
 }
 
 /// Parse the arguments and run the subcommand; errors go to stderr.
@@ -59,6 +62,7 @@ pub fn main() -> ExitCode {
         Command::Serve(args) => serve::run(args),
         Command::Router(args) => router::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Baselines(args) => baselines::run(args),
         Command::Latency(args) => latency::run(args),
     };
     match result {

@@ -5,10 +5,13 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
+use serde::de::{DeserializeOwned, IntoDeserializer};
 use tracing_subscriber::EnvFilter;
 
-use crate::service::config::{LimitSettings, Settings, ZenohSettings};
+use crate::primitive::Repertoire;
+use crate::service::config::{LimitSettings, PlannerSettings, Settings, ZenohSettings};
 use crate::service::{self, Mode};
+use crate::supervisor::Composition;
 
 /// Arguments of `navd serve`. Each flag overrides the `--config` file's key
 /// of the same name; the defaults apply where neither gives one.
@@ -39,9 +42,20 @@ pub struct Args {
     /// mode and endpoints given here or in the file go over it.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
-    /// The palette file (default: $GRACENAV_CACHE/palette.json or ~/.cache/gracenav/palette.json).
+    /// The palette file (default: $GRACENAV_CACHE/palette.json or
+    /// ~/.cache/gracenav/palette.json; palette-stop_and_go.json beside it
+    /// for the stop_and_go repertoire).
     #[arg(long, value_name = "FILE")]
     cache: Option<PathBuf>,
+    /// The primitives of the palette: graceful, or the stop_and_go baseline
+    /// (hold and rest→rest moves only) [default: graceful].
+    #[arg(long, value_name = "R", value_parser = snake_case::<Repertoire>)]
+    repertoire: Option<Repertoire>,
+    /// How supervisors compose policies: graceful (the gracefully prepares
+    /// graph), or the prepares baseline (a cheaper policy started as soon
+    /// as its start domain holds the state) [default: graceful].
+    #[arg(long, value_name = "C", value_parser = snake_case::<Composition>)]
+    composition: Option<Composition>,
     /// Spacing of the reference samples in each policy switch (s) [default: 0.05].
     #[arg(long, value_name = "S")]
     reference_period: Option<f64>,
@@ -61,6 +75,10 @@ impl Args {
             palette_cache: self.cache.clone(),
             database: self.db.clone(),
             reference_period: self.reference_period,
+            planner: PlannerSettings {
+                repertoire: self.repertoire,
+                composition: self.composition,
+            },
             limits: LimitSettings {
                 pose_timeout: self.pose_timeout,
                 ..LimitSettings::default()
@@ -82,6 +100,12 @@ impl Args {
         };
         self.settings().over(file).resolve()
     }
+}
+
+/// A flag's value as the TOML file spells it (a snake_case variant name),
+/// so the file and the flags take the same words and refuse others alike.
+fn snake_case<T: DeserializeOwned>(text: &str) -> Result<T, String> {
+    T::deserialize(text.into_deserializer()).map_err(|e: serde::de::value::Error| e.to_string())
 }
 
 /// Run `navd serve` on a multi-thread runtime (zenoh needs one).
@@ -209,6 +233,31 @@ mod tests {
         assert_eq!(c.pose_timeout, 0.3);
         let e = format!("{:#}", resolve(&["--pose-timeout", "0.001"]).unwrap_err());
         assert!(e.contains("pose_timeout"), "{e}");
+    }
+
+    #[test]
+    fn the_planner_flags_override_the_file_and_refuse_unknown_words() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("navd.toml");
+        std::fs::write(&file, "[planner]\ncomposition = \"prepares\"\n").unwrap();
+        let file = file.to_str().unwrap();
+        let c = resolve(&["--config", file, "--repertoire", "stop_and_go"]).unwrap();
+        assert_eq!(
+            (c.repertoire, c.composition),
+            (Repertoire::StopAndGo, Composition::Prepares)
+        );
+        let c = resolve(&["--config", file, "--composition", "graceful"]).unwrap();
+        assert_eq!(
+            (c.repertoire, c.composition),
+            (Repertoire::Graceful, Composition::Graceful)
+        );
+        let e = resolve(&["--repertoire", "stop-and-go"]).unwrap_err().to_string();
+        assert!(
+            e.contains("--repertoire") && e.contains("`graceful` or `stop_and_go`"),
+            "{e}"
+        );
+        let e = resolve(&["--composition", "sequential"]).unwrap_err().to_string();
+        assert!(e.contains("`graceful` or `prepares`"), "{e}");
     }
 
     #[test]

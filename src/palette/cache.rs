@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use super::{Palette, PaletteParams};
+use crate::primitive::Repertoire;
 
 /// Bump when the meaning of a palette changes without its parameters changing.
 pub const FORMAT_VERSION: u32 = 2;
@@ -232,14 +233,26 @@ pub fn load_or_build(
 /// The default palette file: `$GRACENAV_CACHE`, else
 /// `$XDG_CACHE_HOME/gracenav/palette.json`, else `~/.cache/gracenav/palette.json`.
 pub fn default_path() -> PathBuf {
+    default_path_for(Repertoire::Graceful)
+}
+
+/// The default palette file of a palette of `repertoire`: [`default_path`]
+/// for the graceful one, `palette-stop_and_go.json` beside it for the
+/// stop-and-go baseline. Each has its own file, so building one never
+/// replaces the other (a file of the other is stale, and would be rebuilt).
+pub fn default_path_for(repertoire: Repertoire) -> PathBuf {
+    let name = match repertoire {
+        Repertoire::Graceful => "palette.json",
+        Repertoire::StopAndGo => "palette-stop_and_go.json",
+    };
     if let Some(p) = std::env::var_os("GRACENAV_CACHE") {
-        return PathBuf::from(p).join("palette.json");
+        return PathBuf::from(p).join(name);
     }
     let base = std::env::var_os("XDG_CACHE_HOME")
         .map(PathBuf::from)
         .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
         .unwrap_or_else(std::env::temp_dir);
-    base.join("gracenav").join("palette.json")
+    base.join("gracenav").join(name)
 }
 
 #[cfg(test)]
@@ -290,6 +303,22 @@ mod tests {
         assert!(matches!(err, CacheError::Version { .. }), "{err}");
         let err = decode(Path::new("p.json"), "hello\nworld", &p.params).unwrap_err();
         assert!(matches!(err, CacheError::NotAPalette { .. }), "{err}");
+    }
+
+    #[test]
+    fn a_stop_and_go_palette_has_its_own_default_file_and_a_graceful_one_is_stale_for_it() {
+        let (graceful, stop) = (
+            default_path_for(Repertoire::Graceful),
+            default_path_for(Repertoire::StopAndGo),
+        );
+        assert_eq!(graceful, default_path());
+        assert_ne!(graceful, stop);
+        assert_eq!(graceful.parent(), stop.parent());
+        let p = palette();
+        let mut other = p.params;
+        other.primitives.repertoire = Repertoire::StopAndGo;
+        let err = decode(Path::new("p.json"), &encode(p, 1.0), &other).unwrap_err();
+        assert!(matches!(err, CacheError::Stale { .. }), "{err}");
     }
 
     #[test]

@@ -4,7 +4,14 @@
 //! explicit endpoints always, so a session opens in milliseconds and never
 //! listens on every interface (ZENOH.md).
 //!
-//! `navd.example.toml` at the repository root documents every key.
+//! `navd.example.toml` at the repository root documents every key. The
+//! `[planner]` table (flags `--repertoire`, `--composition`) chooses what
+//! navd plans with: `repertoire = "graceful" | "stop_and_go"` (the palette's
+//! primitives; stop-and-go keeps hold and rest→rest moves only, in a palette
+//! file of its own) and `composition = "graceful" | "prepares"` (how the
+//! supervisor chains policies: the gracefully prepares graph, or the
+//! prepares-only baseline). Both default to `"graceful"`; any other word is
+//! an error naming the choices.
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -12,6 +19,9 @@ use std::str::FromStr;
 use anyhow::Context;
 use gracenav_proto::Limits;
 use serde::Deserialize;
+
+use crate::primitive::Repertoire;
+use crate::supervisor::Composition;
 
 /// How a gracenav process (navd, navctl) joins the Zenoh network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Deserialize)]
@@ -110,8 +120,18 @@ pub struct ServiceConfig {
     pub prefix: String,
     /// The map to plan on (shapes or ROS map_server YAML).
     pub map: PathBuf,
-    /// The palette file; `None` for the default cache path.
+    /// The palette file; `None` for the default cache path of the
+    /// repertoire ([`crate::palette::cache::default_path_for`]).
     pub palette_cache: Option<PathBuf>,
+    /// The primitives the palette is built from: the graceful set, or the
+    /// stop-and-go baseline (hold and rest→rest moves only).
+    pub repertoire: Repertoire,
+    /// How each robot's supervisor composes policies: the gracefully
+    /// prepares graph (the next policy sent ahead, taking over at t_f with
+    /// σ, σ̇, σ̈ continuous), or the prepares-only baseline (a policy with a
+    /// lower cost to go started as soon as its start domain holds the
+    /// state, its reference from its own start).
+    pub composition: Composition,
     /// The task database (SQLite); `None` keeps tasks in memory only, so
     /// they do not survive a restart.
     pub database: Option<PathBuf>,
@@ -151,6 +171,8 @@ impl Default for ServiceConfig {
             prefix: gracenav_proto::keys::DEFAULT_PREFIX.to_owned(),
             map: PathBuf::from("maps/lab.yaml"),
             palette_cache: None,
+            repertoire: Repertoire::Graceful,
+            composition: Composition::Graceful,
             database: None,
             zenoh_file: None,
             listen: vec!["tcp/127.0.0.1:7447".to_owned()],
@@ -271,12 +293,26 @@ pub struct Settings {
     pub database: Option<PathBuf>,
     /// Spacing of the reference samples in each switch (s).
     pub reference_period: Option<f64>,
+    /// `[planner]`.
+    #[serde(default)]
+    pub planner: PlannerSettings,
     /// `[limits]`.
     #[serde(default)]
     pub limits: LimitSettings,
     /// `[zenoh]`.
     #[serde(default)]
     pub zenoh: ZenohSettings,
+}
+
+/// The `[planner]` table: what navd plans with, the paper's graceful
+/// navigation by default, or one of the baselines it improves on.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerSettings {
+    /// `"graceful"` or `"stop_and_go"`.
+    pub repertoire: Option<Repertoire>,
+    /// `"graceful"` or `"prepares"`.
+    pub composition: Option<Composition>,
 }
 
 /// The `[limits]` table.
@@ -345,12 +381,17 @@ impl Settings {
     pub fn over(self, base: Settings) -> Settings {
         let (l, b) = (self.limits, base.limits);
         let (z, bz) = (self.zenoh, base.zenoh);
+        let (p, bp) = (self.planner, base.planner);
         Settings {
             prefix: self.prefix.or(base.prefix),
             map: self.map.or(base.map),
             palette_cache: self.palette_cache.or(base.palette_cache),
             database: self.database.or(base.database),
             reference_period: self.reference_period.or(base.reference_period),
+            planner: PlannerSettings {
+                repertoire: p.repertoire.or(bp.repertoire),
+                composition: p.composition.or(bp.composition),
+            },
             limits: LimitSettings {
                 max_finished_tasks: l.max_finished_tasks.or(b.max_finished_tasks),
                 max_waiting_tasks: l.max_waiting_tasks.or(b.max_waiting_tasks),
@@ -387,6 +428,8 @@ impl Settings {
             prefix: self.prefix.unwrap_or(d.prefix),
             map: self.map.unwrap_or(d.map),
             palette_cache: self.palette_cache.or(d.palette_cache),
+            repertoire: self.planner.repertoire.unwrap_or(d.repertoire),
+            composition: self.planner.composition.unwrap_or(d.composition),
             database: self.database.or(d.database),
             listen: z.listen.unwrap_or_else(|| default_endpoints(d.listen)),
             connect: z.connect.unwrap_or_else(|| default_endpoints(d.connect)),
@@ -441,6 +484,10 @@ mod tests {
         assert_eq!(c.limits, Limits::default());
         assert_eq!(c.pose_timeout, 0.5);
         assert_eq!(
+            (c.repertoire, c.composition),
+            (Repertoire::Graceful, Composition::Graceful)
+        );
+        assert_eq!(
             (c.max_trees, c.max_finished_tasks, c.max_waiting_tasks),
             (d.max_trees, d.max_finished_tasks, d.max_waiting_tasks)
         );
@@ -460,6 +507,10 @@ map = "maps/depot.yaml"
 palette_cache = "/var/cache/gracenav/palette.json"
 database = "navd.sqlite"
 reference_period = 0.02
+
+[planner]
+repertoire = "stop_and_go"
+composition = "prepares"
 
 [limits]
 max_finished_tasks = 10
@@ -484,6 +535,10 @@ connect = ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
         );
         assert_eq!(c.database, Some(dir.path().join("navd.sqlite")));
         assert_eq!(c.reference_period, 0.02);
+        assert_eq!(
+            (c.repertoire, c.composition),
+            (Repertoire::StopAndGo, Composition::Prepares)
+        );
         assert_eq!(
             (c.max_finished_tasks, c.max_waiting_tasks, c.max_trees),
             (10, 5, 3)
@@ -533,6 +588,7 @@ connect = ["tcp/127.0.0.1:7002"]
             ("[limits]\nmax_tree = 3", "max_tree"),
             ("[zenoh]\nlisten_endpoints = []", "listen_endpoints"),
             ("[storage]\npath = \"x\"", "storage"),
+            ("[planner]\nrepertory = \"graceful\"", "repertory"),
         ] {
             let e = message(parse(text).unwrap_err());
             assert!(e.contains(&format!("unknown field `{key}`")), "{text}: {e}");
@@ -558,6 +614,44 @@ connect = ["tcp/127.0.0.1:7002"]
         ] {
             let e = message(parse(text).unwrap().resolve().unwrap_err());
             assert!(e.contains(needle), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_planner_table_picks_a_baseline_key_by_key_and_a_bad_value_names_the_choices() {
+        let file = parse("[planner]\nrepertoire = \"stop_and_go\"\n").unwrap();
+        let c = file.clone().resolve().unwrap();
+        assert_eq!(
+            (c.repertoire, c.composition),
+            (Repertoire::StopAndGo, Composition::Graceful)
+        );
+        let flags = Settings {
+            planner: PlannerSettings {
+                composition: Some(Composition::Prepares),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let c = flags.over(file).resolve().unwrap();
+        assert_eq!(
+            (c.repertoire, c.composition),
+            (Repertoire::StopAndGo, Composition::Prepares)
+        );
+        for (text, choices) in [
+            (
+                "[planner]\nrepertoire = \"stop-and-go\"",
+                "`graceful` or `stop_and_go`",
+            ),
+            (
+                "[planner]\ncomposition = \"sequential\"",
+                "`graceful` or `prepares`",
+            ),
+        ] {
+            let e = message(parse(text).unwrap_err());
+            assert!(
+                e.contains("unknown variant") && e.contains(choices),
+                "{text}: {e}"
+            );
         }
     }
 

@@ -99,7 +99,7 @@ impl Robot {
             task,
             route,
             leg,
-            supervisor: Supervisor::starting_at(self.next_switch),
+            supervisor: Supervisor::starting_at(self.next_switch).composing(planner.composition),
             first_switch: self.next_switch,
         });
         if let Some(pose) = self.last_pose.clone() {

@@ -18,7 +18,7 @@ use crate::map::{Map, MapSource};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
 use crate::sim::PositionState;
-use crate::supervisor::best_start;
+use crate::supervisor::{best_start, Composition};
 use crate::tree::{Criterion, Goal, GoalError, Tree};
 
 use super::config::ServiceConfig;
@@ -43,31 +43,47 @@ pub struct Planner {
     pub graph: Graph,
     /// Their switch payloads.
     pub switches: SwitchEncoder,
+    /// How every robot's supervisor composes the policies.
+    pub composition: Composition,
     trees: Mutex<VecDeque<(TreeKey, Arc<Tree>)>>,
     max_trees: usize,
 }
 
 impl Planner {
-    /// Load the palette and the map, instantiate the library and build the
-    /// graph. Blocking: seconds if the palette must be built.
+    /// Load the palette of the configured repertoire and the map,
+    /// instantiate the library and build the graph; robots' supervisors
+    /// will compose as configured. Blocking: seconds if the palette must be
+    /// built.
     pub fn load(config: &ServiceConfig) -> anyhow::Result<Planner> {
-        let path = config.palette_cache.clone().unwrap_or_else(cache::default_path);
-        let (palette, _, origin) = cache::load_or_build(&path, &PaletteParams::default(), false)
+        let mut params = PaletteParams::default();
+        params.primitives.repertoire = config.repertoire;
+        let path = config
+            .palette_cache
+            .clone()
+            .unwrap_or_else(|| cache::default_path_for(config.repertoire));
+        let (palette, _, origin) = cache::load_or_build(&path, &params, false)
             .map_err(|e| anyhow::anyhow!(e))
             .with_context(|| format!("palette {}", path.display()))?;
-        tracing::info!(palette = %path.display(), ?origin, policies = palette.policies.len(), "palette ready");
+        tracing::info!(palette = %path.display(), ?origin, repertoire = ?config.repertoire, policies = palette.policies.len(), "palette ready");
         let planner = Planner::open(
             &config.map,
             Arc::new(palette),
             config.max_trees,
             config.reference_period,
-        )?;
+        )?
+        .composing(config.composition);
         tracing::info!(
             map = planner.map.name(),
             policies = planner.library.len(),
+            composition = ?planner.composition,
             "library ready"
         );
         Ok(planner)
+    }
+
+    /// The same planner, its robots' supervisors composing as `composition` says.
+    pub fn composing(self, composition: Composition) -> Planner {
+        Planner { composition, ..self }
     }
 
     /// [`Planner::new`] on the map file at `path`.
@@ -94,19 +110,21 @@ impl Planner {
             (MapFormat::Shapes, _) => Map::from_shapes_yaml(file.name.as_str(), &file.text),
         };
         let map = parsed.map_err(|e| bad_map(&e.to_string()))?;
-        Planner::new(
+        Ok(Planner::new(
             map,
             file,
             self.library.palette.clone(),
             self.max_trees,
             self.switches.period(),
-        )
+        )?
+        .composing(self.composition))
     }
 
     /// Place `palette` on `map` (which came from `file`), build the graph
     /// and encode the switch bodies with reference samples
     /// `reference_period` apart; trees are cached up to `max_trees` (at
-    /// least one).
+    /// least one). Supervisors compose gracefully ([`Planner::composing`]
+    /// for a baseline).
     pub fn new(
         map: Map,
         file: MapFile,
@@ -126,6 +144,7 @@ impl Planner {
             library: Arc::new(library),
             graph,
             switches,
+            composition: Composition::Graceful,
             trees: Mutex::new(VecDeque::new()),
             max_trees: max_trees.max(1),
         })

@@ -1,12 +1,22 @@
 //! simbot's log: one JSON object a line, one line a pose period, written as
 //! it runs so a log cut short by a kill is still whole up to its last line.
+//!
+//! Besides the state, each line carries the hand-overs the executor made
+//! in the period (with their reference acceleration jumps) and navd's
+//! events that arrived in it, so that [`metrics`] measures a run from its
+//! log alone.
 
+use std::collections::HashSet;
 use std::fs::File;
 use std::io::{BufRead, BufReader, LineWriter, Write};
 use std::path::Path;
 
 use anyhow::Context;
+use gracenav_proto::EventKind;
 use serde::{Deserialize, Serialize};
+
+use crate::executor::Junction;
+use crate::metrics::{self, ClassifiedJunction, Metrics, Sample, Window};
 
 /// What the robot did in one pose period.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -19,6 +29,8 @@ pub struct LogLine {
     /// The reference's position state `[x, y, ẋ, ẏ]`: the running switch's,
     /// or the ball itself at rest while balancing in place.
     pub reference: [f64; 4],
+    /// The reference's acceleration `[ẍ, ÿ]` (m/s²).
+    pub reference_acc: [f64; 2],
     /// The switch running, if any.
     pub switch: Option<u64>,
     /// Its policy's name.
@@ -29,6 +41,13 @@ pub struct LogLine {
     pub torque: [f64; 2],
     /// Whether a drag is holding the robot.
     pub held: bool,
+    /// The hand-overs from one running switch to another since the last
+    /// line, in order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub junctions: Vec<Junction>,
+    /// navd's events about this robot that arrived since the last line.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub events: Vec<EventKind>,
 }
 
 /// The log file being written.
@@ -65,9 +84,73 @@ pub fn read(path: &Path) -> anyhow::Result<Vec<LogLine>> {
         .collect()
 }
 
+/// Whether the whole lines of the log at `path` so far hold an event that
+/// `pred` accepts (a line being written is not read). A robot hears navd's
+/// events about when its clients do, and logs them with its next pose
+/// period: a client that stops it should wait for the last one it heard.
+pub fn logged_event(path: &Path, pred: impl Fn(&EventKind) -> bool) -> bool {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return false;
+    };
+    let whole = text.rsplit_once('\n').map_or("", |(lines, _)| lines);
+    whole
+        .lines()
+        .filter_map(|line| serde_json::from_str::<LogLine>(line).ok())
+        .any(|line| line.events.iter().any(&pred))
+}
+
+/// The [`Metrics`] of the task a log shows: from the line with navd's
+/// `started` event (or the first line running a switch) until the line
+/// with its `done` event, or, if none came, until the last line running a
+/// switch (a robot balancing in place, stranded, follows no policy). A
+/// junction is nominal unless navd's `recaptured` event names the switch
+/// that took over (a re-capture after a domain exit, or a resumption after
+/// balancing).
+pub fn metrics(log: &[LogLine]) -> Metrics {
+    let events = || log.iter().flat_map(|l| l.events.iter().map(move |e| (l.t, e)));
+    let running = || log.iter().filter(|l| l.switch.is_some()).map(|l| l.t);
+    let start = events()
+        .find(|(_, e)| matches!(e, EventKind::Started))
+        .map(|(t, _)| t)
+        .or_else(|| running().next())
+        .unwrap_or(f64::INFINITY);
+    let arrival = events()
+        .find(|(_, e)| matches!(e, EventKind::Done))
+        .map(|(t, _)| t);
+    let window = Window {
+        start,
+        end: arrival.or_else(|| running().next_back()).unwrap_or(start),
+        reached: arrival.is_some(),
+    };
+    let recaptured: HashSet<u64> = events()
+        .filter_map(|(_, e)| match e {
+            EventKind::Recaptured { switch, .. } => Some(switch.0),
+            _ => None,
+        })
+        .collect();
+    let junctions: Vec<ClassifiedJunction> = log
+        .iter()
+        .flat_map(|l| &l.junctions)
+        .map(|&junction| ClassifiedJunction {
+            junction,
+            nominal: !recaptured.contains(&junction.to),
+        })
+        .collect();
+    let samples: Vec<Sample> = log
+        .iter()
+        .map(|l| Sample {
+            t: l.t,
+            velocity: [l.state[2], l.state[3]],
+            lean: l.lean,
+        })
+        .collect();
+    metrics::measure(&samples, window, &junctions)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use gracenav_proto::SwitchId;
 
     #[test]
     fn a_written_log_reads_back_line_by_line() {
@@ -78,11 +161,22 @@ mod tests {
                 t: i as f64 * 0.01,
                 state: [1.0, 2.0, 0.1, 0.0],
                 reference: [1.0, 2.0, 0.0, 0.0],
+                reference_acc: [0.0, 0.1],
                 switch: (i > 0).then_some(i),
                 policy: (i > 0).then(|| "hold".to_owned()),
                 lean: [0.01, 0.0],
                 torque: [0.5, -0.5],
                 held: i == 2,
+                junctions: if i == 2 {
+                    vec![junction(0.015, 2, true, 1e-9)]
+                } else {
+                    Vec::new()
+                },
+                events: if i == 1 {
+                    vec![EventKind::Started]
+                } else {
+                    Vec::new()
+                },
             })
             .collect();
         let mut log = Log::create(&path).unwrap();
@@ -91,5 +185,81 @@ mod tests {
         }
         drop(log);
         assert_eq!(read(&path).unwrap(), lines);
+        assert!(logged_event(&path, |e| *e == EventKind::Started));
+        assert!(!logged_event(&path, |e| *e == EventKind::Done));
+        let mut done = lines[2].clone();
+        done.events = vec![EventKind::Done];
+        let mut text = std::fs::read_to_string(&path).unwrap();
+        text.push_str(&serde_json::to_string(&done).unwrap());
+        std::fs::write(&path, &text).unwrap();
+        assert!(
+            !logged_event(&path, |e| *e == EventKind::Done),
+            "a line being written is not read"
+        );
+        std::fs::write(&path, text + "\n").unwrap();
+        assert!(logged_event(&path, |e| *e == EventKind::Done));
+    }
+
+    /// A line at `t` (s), at rest, running `switch`.
+    fn line(t: f64, switch: u64) -> LogLine {
+        LogLine {
+            t,
+            state: [0.0; 4],
+            reference: [0.0; 4],
+            reference_acc: [0.0; 2],
+            switch: Some(switch),
+            policy: None,
+            lean: [0.0; 2],
+            torque: [0.0; 2],
+            held: false,
+            junctions: Vec::new(),
+            events: Vec::new(),
+        }
+    }
+
+    fn junction(t: f64, to: u64, after: bool, acc_jump: f64) -> Junction {
+        Junction {
+            t,
+            from: to - 1,
+            to,
+            after,
+            acc_jump,
+        }
+    }
+
+    #[test]
+    fn a_logs_metrics_run_from_started_to_done_and_leave_recaptures_out_of_the_jump() {
+        let mut log: Vec<LogLine> = (0..=40).map(|k| line(k as f64 * 0.01, 1 + k / 10)).collect();
+        log[5].events.push(EventKind::Started);
+        log[12].junctions.push(junction(0.11, 2, true, 0.0));
+        log[22].junctions.push(junction(0.215, 3, false, 0.75));
+        log[32].junctions.push(junction(0.315, 4, false, 2.5));
+        log[33].events.push(EventKind::Recaptured {
+            switch: SwitchId(4),
+            policy: "hold".into(),
+            time_to_go: 1.0,
+        });
+        log[35].events.push(EventKind::Done);
+        // A kick in the velocity after the arrival is no part of the run.
+        log[38].state[2] = 1.0;
+        let m = metrics(&log);
+        assert!(m.reached, "{m:?}");
+        assert!((m.time_to_goal_s.unwrap() - 0.30).abs() < 1e-9, "{m:?}");
+        assert_eq!((m.nominal_junctions, m.recapture_junctions), (2, 1));
+        assert_eq!(m.max_acc_jump, 0.75, "the re-capture's 2.5 is not nominal");
+        assert_eq!(m.peak_jerk, 0.0);
+
+        log[35].events.clear();
+        let m = metrics(&log);
+        assert_eq!((m.reached, m.time_to_goal_s), (false, None));
+        assert!(
+            m.peak_jerk > 0.0,
+            "without an arrival the run lasts while a switch runs"
+        );
+        for l in &mut log[37..] {
+            l.switch = None;
+        }
+        let m = metrics(&log);
+        assert_eq!(m.peak_jerk, 0.0, "balancing in place is no part of the run");
     }
 }

@@ -14,7 +14,10 @@
 //!
 //! On command it is pushed (a velocity impulse) or dragged (held upright and
 //! carried, the paper's Fig. 7), adds noise and latency to what it publishes,
-//! and logs every pose period ([`log`]).
+//! and logs every pose period ([`log`]): the state, the reference, every
+//! hand-over between switches with its reference acceleration jump, and
+//! navd's events about the robot, so a run can be measured from its log
+//! alone ([`log::metrics`]).
 //!
 //! Before its first switch, and when navd says `balancing`, it balances in
 //! place with the robot's own law (the palette's LQR). The protocol has no
@@ -260,6 +263,8 @@ struct Bot {
     sensor: Sensor,
     outbox: mpsc::Sender<(Instant, Vec<u8>)>,
     log: Option<Log>,
+    /// navd's events since the last log line.
+    events: Vec<EventKind>,
     status: watch::Sender<Status>,
     poses: u64,
     dropped_poses: u64,
@@ -291,6 +296,7 @@ impl Bot {
             sim,
             outbox,
             log,
+            events: Vec::new(),
             status,
             poses: 0,
             dropped_poses: 0,
@@ -328,15 +334,18 @@ impl Bot {
         });
     }
 
-    /// Balance in place when navd finds no policy for the state.
+    /// Note navd's event for the log; balance in place when navd finds no
+    /// policy for the state.
     fn on_event(&mut self, sample: &Sample) {
-        if let Ok(Event {
-            kind: EventKind::Balancing { .. },
-            ..
-        }) = decode(&sample.payload().to_bytes())
-        {
+        let Ok(Event { kind, .. }) = decode(&sample.payload().to_bytes()) else {
+            return;
+        };
+        if let EventKind::Balancing { .. } = kind {
             tracing::info!("navd has no policy for the state: balancing in place");
             self.sim.executor.balance();
+        }
+        if self.log.is_some() {
+            self.events.push(kind);
         }
     }
 
@@ -357,6 +366,8 @@ impl Bot {
         }
         self.poses += 1;
         self.max_lean_deg = self.max_lean_deg.max(lean[0].hypot(lean[1]).to_degrees());
+        // Taken with or without a log: the executor keeps them until then.
+        let junctions = self.sim.executor.take_junctions();
         if let Some(log) = &mut self.log {
             let r = self.sim.reference();
             let running = self.sim.executor.running(t);
@@ -364,11 +375,14 @@ impl Bot {
                 t,
                 state,
                 reference: [r[0].pos, r[1].pos, r[0].vel, r[1].vel],
+                reference_acc: [r[0].acc, r[1].acc],
                 switch: running.map(|(id, ..)| id),
                 policy: running.map(|(.., plan)| plan.policy().to_owned()),
                 lean,
                 torque: self.sim.control().torque,
                 held: self.sim.held(),
+                junctions,
+                events: std::mem::take(&mut self.events),
             })?;
         }
         self.status.send_modify(|s| {

@@ -1,19 +1,39 @@
-//! What the multi-process tests share: navd as a child process (killed when
-//! dropped, also when a test panics), readiness by navd's liveliness token,
-//! the test's own Zenoh peer and one query with its reply.
+//! What the multi-process tests share: navd and simbot as child processes
+//! (killed when dropped, also when a test panics), readiness by navd's
+//! liveliness token, the test's own Zenoh peer and one query with its reply.
 //!
 //! Every test has its own key prefix and a block of two loopback ports
 //! (navd's and the test session's), so tests run in parallel without
 //! hearing each other.
+//!
+//! # How the simbot binary is found
+//!
+//! Cargo gives an integration test the path of its own package's binaries
+//! only (`CARGO_BIN_EXE_navd`), and simbot cannot be a binary of this
+//! package: it depends on this crate, so this crate can depend on it only as
+//! a dev-dependency, which binaries do not see (a `src/bin/simbot.rs` here
+//! could not call simbot's library). So the suite asks the cargo that runs
+//! it to build simbot once per run and starts the executable cargo reports:
+//! never a stale binary, on a clean clone too. The build selects what
+//! `cargo test --workspace --all-targets` selects (`--workspace --tests`,
+//! same profile and target directory), so it resolves the same features and
+//! reuses every artifact of that run (without the variables cargo sets for
+//! a test, so no build script reruns): only simbot's `main.rs` is compiled
+//! and linked. Run alone (`cargo test --test scenarios`), the first run
+//! builds the rest of the workspace's tests too.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use gracenav::service::config::session_config;
 use gracenav::service::Mode;
-use gracenav_proto::{Keys, Reply};
-use zenoh::sample::SampleKind;
+use gracenav_proto::{Keys, Reply, TaskList, TaskStatus};
+use gracenav_simbot::LogLine;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
 
 /// The two loopback ports of test `index` of a test binary whose tests own
@@ -132,4 +152,265 @@ impl Drop for Navd {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// A scenario's navd, the test's session on it and a folder for the logs.
+pub struct Stage {
+    /// The scenario, for failure messages.
+    pub name: &'static str,
+    /// navd.
+    pub navd: Navd,
+    /// The port navd listens on.
+    pub navd_port: u16,
+    /// The test's session.
+    pub session: Session,
+    /// The scenario's keys, under a prefix of its own.
+    pub keys: Keys,
+    /// Logs of its robots.
+    pub dir: tempfile::TempDir,
+    /// Every robot's events.
+    pub events: Subscriber<FifoChannelHandler<Sample>>,
+}
+
+impl Stage {
+    /// navd serving `maps/{map}` under a prefix of its own on `ports`
+    /// (navd's, the test session's) with `extra` flags for `navd serve`,
+    /// ready, with the test subscribed to every robot's events.
+    pub async fn start(
+        name: &'static str,
+        (navd_port, test_port): (u16, u16),
+        map: &str,
+        extra: &[&str],
+    ) -> Stage {
+        // Built before navd starts, so no clock runs while cargo works.
+        simbot_exe();
+        let keys = Keys::new(&format!("scenario-{}-{name}", std::process::id())).unwrap();
+        let session = session(test_port).await;
+        let mut navd = Navd::start_with(map, keys.prefix(), navd_port, test_port, extra);
+        navd.wait_ready(&session, &keys).await;
+        let events = session.declare_subscriber(keys.all_events()).await.unwrap();
+        Stage {
+            name,
+            navd,
+            navd_port,
+            session,
+            keys,
+            dir: tempfile::tempdir().unwrap(),
+            events,
+        }
+    }
+
+    /// A simbot process playing `robot` from `start`, with `extra` flags;
+    /// returns once navd has seen its poses.
+    pub async fn robot(&self, robot: &str, start: [f64; 2], extra: &[&str]) -> Simbot {
+        let mut bot = Simbot::spawn(
+            self.dir.path(),
+            robot,
+            self.keys.prefix(),
+            self.navd_port,
+            start,
+            extra,
+        );
+        self.wait_known(&mut bot).await;
+        bot
+    }
+
+    /// Wait until navd answers a status query for `bot`: it has its poses.
+    async fn wait_known(&self, bot: &mut Simbot) {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        let payload = format!(r#"{{"schema":1,"robot":"{}"}}"#, bot.id).into_bytes();
+        loop {
+            let r: Option<Reply<TaskList>> = query(
+                &self.session,
+                &self.keys.task_status(),
+                payload.clone(),
+                Duration::from_secs(1),
+            )
+            .await;
+            if let Some(Reply::Ok(_)) = r {
+                return;
+            }
+            if let Ok(Some(status)) = bot.child.try_wait() {
+                panic!(
+                    "{}: simbot {} exited with {status}: {}",
+                    self.name,
+                    bot.id,
+                    bot.stderr()
+                );
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{}: navd never saw {}'s poses: {r:?}; simbot's log:\n{}",
+                self.name,
+                bot.id,
+                bot.stderr()
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    /// Send `bot` to rest at `goal`.
+    pub async fn submit(&self, bot: &Simbot, goal: [f64; 2]) -> TaskStatus {
+        let goal = format!(r#"{{"kind":"point","x":{},"y":{}}}"#, goal[0], goal[1]);
+        self.submit_goal(bot, &goal).await
+    }
+
+    /// Give `bot` the task of `goal`, a proto `Goal` as JSON.
+    pub async fn submit_goal(&self, bot: &Simbot, goal: &str) -> TaskStatus {
+        let payload = format!(r#"{{"schema":1,"robot":"{}","goal":{goal}}}"#, bot.id);
+        let reply: Option<Reply<TaskStatus>> = query(
+            &self.session,
+            &self.keys.task_submit(),
+            payload.into_bytes(),
+            Duration::from_secs(10),
+        )
+        .await;
+        match reply {
+            Some(Reply::Ok(status)) => status,
+            other => panic!("{}: submit for {} to {goal:?}: {other:?}", self.name, bot.id),
+        }
+    }
+}
+
+/// One simbot process; killed if dropped before it is stopped.
+pub struct Simbot {
+    /// The robot it plays.
+    pub id: String,
+    /// Where it stood at first.
+    pub start: [f64; 2],
+    /// The process.
+    pub child: Child,
+    /// Its log (JSON lines).
+    pub log: PathBuf,
+    stderr: PathBuf,
+}
+
+impl Simbot {
+    /// simbot playing `robot` under `prefix` from `start`, connected to navd
+    /// on `navd_port`, with `extra` flags; its log and stderr go to `dir`.
+    pub fn spawn(
+        dir: &Path,
+        robot: &str,
+        prefix: &str,
+        navd_port: u16,
+        start: [f64; 2],
+        extra: &[&str],
+    ) -> Simbot {
+        let log = dir.join(format!("{robot}.jsonl"));
+        let stderr = dir.join(format!("{robot}.stderr"));
+        let child = Command::new(simbot_exe())
+            .args(["--robot", robot, "--prefix", prefix])
+            .args(["--start", &format!("{},{}", start[0], start[1])])
+            .args(["--connect", &endpoint(navd_port), "--log"])
+            .arg(&log)
+            .args(extra)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&stderr).unwrap())
+            .spawn()
+            .expect("cannot start simbot");
+        Simbot {
+            id: robot.to_owned(),
+            start,
+            child,
+            log,
+            stderr,
+        }
+    }
+
+    /// What it has logged to stderr so far.
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+
+    /// Stop it as an operator would (SIGTERM) and read its log; its clean
+    /// exit and summary line are part of the check.
+    pub fn stop(mut self) -> Vec<LogLine> {
+        let pid = self.child.id().to_string();
+        let sent = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        assert!(sent.success(), "cannot signal simbot {}", self.id);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let status = loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                break status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "simbot {} ignored SIGTERM for 10 s",
+                self.id
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let mut summary = String::new();
+        std::io::Read::read_to_string(&mut self.child.stdout.take().unwrap(), &mut summary).unwrap();
+        assert!(status.success(), "simbot {} exited with {status}", self.id);
+        let summary: serde_json::Value = serde_json::from_str(summary.trim())
+            .unwrap_or_else(|e| panic!("simbot {}'s summary line {summary:?}: {e}", self.id));
+        assert_eq!(summary["robot"], self.id.as_str());
+        gracenav_simbot::log::read(&self.log).unwrap()
+    }
+}
+
+impl Drop for Simbot {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The simbot executable, built once per test run by the cargo running it.
+pub fn simbot_exe() -> &'static Path {
+    static EXE: OnceLock<PathBuf> = OnceLock::new();
+    EXE.get_or_init(|| {
+        let profile = if cfg!(debug_assertions) { "test" } else { "release" };
+        // `--workspace --tests` for the features of `cargo test --workspace
+        // --all-targets`; `-p gracenav-simbot` alone would resolve others
+        // and rebuild zenoh and all beneath it.
+        let out = cargo()
+            .args([
+                "build",
+                "--workspace",
+                "--tests",
+                "--bin",
+                "simbot",
+                "--profile",
+                profile,
+            ])
+            .arg("--message-format=json-render-diagnostics")
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .stderr(Stdio::inherit())
+            .output()
+            .expect("cannot run cargo to build simbot");
+        assert!(out.status.success(), "cargo could not build simbot");
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
+            .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "simbot")
+            // Not the unit-test harness of simbot's main.rs, also built by `--tests`.
+            .filter(|m| m["profile"]["test"] == false)
+            .find_map(|m| m["executable"].as_str().map(PathBuf::from))
+            .expect("cargo built simbot but reported no executable")
+    })
+}
+
+/// The cargo running this test, without the variables it sets for a test:
+/// build scripts (ring's) rerun when one differs from the outer build's,
+/// and everything above them would be rebuilt.
+fn cargo() -> Command {
+    let mut cargo = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into()));
+    const SET_FOR_TESTS: [&str; 6] = [
+        "CARGO_CRATE_NAME",
+        "CARGO_BIN_NAME",
+        "CARGO_PRIMARY_PACKAGE",
+        "CARGO_TARGET_TMPDIR",
+        "CARGO_RUSTC_CURRENT_DIR",
+        "OUT_DIR",
+    ];
+    for (name, _) in std::env::vars_os() {
+        let n = name.to_string_lossy();
+        if n.starts_with("CARGO_PKG_") || n.starts_with("CARGO_MANIFEST_") || SET_FOR_TESTS.contains(&&*n) {
+            cargo.env_remove(&name);
+        }
+    }
+    cargo
 }

@@ -18,9 +18,9 @@
 //! `--json`); the figures and the robots' logs into `--out`.
 
 mod figures;
-mod scenario;
+pub(crate) mod scenario;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -35,7 +35,7 @@ use crate::sim::{Disturbance, Drag};
 
 use scenario::{Outcome, Scenario};
 
-const LAB: &str = include_str!("../../../maps/lab.yaml");
+pub(crate) const LAB: &str = include_str!("../../../maps/lab.yaml");
 const LAB_PATROL: &str = include_str!("../../../maps/lab_patrol.yaml");
 
 /// The surveillance experiment's moving goals on lab_patrol: the ends of
@@ -65,14 +65,24 @@ pub struct Args {
     cache: Option<PathBuf>,
 }
 
-/// Run `navd demo`.
-pub fn run(args: Args) -> anyhow::Result<()> {
+/// What `navd demo` and `navd baselines` start with: logs on stderr at
+/// `warn` (or as `RUST_LOG` says), the output folder `out`, and the
+/// multi-thread runtime zenoh needs.
+pub(crate) fn prepare(out: &Path) -> anyhow::Result<tokio::runtime::Runtime> {
     tracing_subscriber::fmt()
         .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("warn")))
         .with_writer(std::io::stderr)
         .init();
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")
+}
+
+/// Run `navd demo`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let runtime = prepare(&args.out)?;
     let outcomes = runtime.block_on(demo(&args))?;
     let figures = figures::write(&outcomes, &args.out)?;
     if args.json {
@@ -97,53 +107,90 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 async fn demo(args: &Args) -> anyhow::Result<Vec<(Outcome, Map)>> {
     let lab_path = args.out.join("lab.yaml");
     std::fs::write(&lab_path, LAB)?;
-    let prefix = format!("gracenav-demo-{}", std::process::id());
-    let keys = Keys::new(&prefix)?;
-    let navd_endpoint = format!("tcp/127.0.0.1:{}", args.port);
     let config = ServiceConfig {
-        prefix: prefix.clone(),
         map: lab_path,
         palette_cache: args.cache.clone(),
-        listen: vec![navd_endpoint.clone()],
         ..ServiceConfig::default()
     };
     eprintln!(
-        "starting navd on {navd_endpoint} (the palette is built and cached on the first run: a few seconds)"
+        "starting navd on tcp/127.0.0.1:{} (the palette is built and cached on the first run: a few seconds)",
+        args.port
     );
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let navd = tokio::spawn(service::run(config, async {
-        let _ = stopped.await;
-    }));
-    let robots = format!("tcp/127.0.0.1:{}", args.port + 1);
-    let session = zenoh::open(session_config(Mode::Peer, &[robots], &[navd_endpoint])?)
-        .await
-        .map_err(|e| anyhow::anyhow!(e))
-        .context("opening the robots' Zenoh session")?;
-    wait_for_navd(&session, &keys, &navd).await?;
+    let deployment = Deployment::start("demo", config, args.port).await?;
+    let (session, keys) = (&deployment.session, &deployment.keys);
 
     let mut outcomes = Vec::new();
     let lab = Map::from_shapes_yaml("lab.yaml", LAB)?;
     let starts = point_to_point();
     let runs = starts
         .iter()
-        .map(|s| scenario::run(&session, &keys, &lab, s, &args.out));
+        .map(|s| scenario::run(session, keys, &lab, s, &args.out));
     for outcome in futures::future::join_all(runs).await {
         outcomes.push((outcome?, lab.clone()));
     }
-    outcomes.push((
-        scenario::run(&session, &keys, &lab, &drag(), &args.out).await?,
-        lab,
-    ));
-    put_map(&session, &keys, "lab_patrol", LAB_PATROL).await?;
+    outcomes.push((scenario::run(session, keys, &lab, &drag(), &args.out).await?, lab));
+    put_map(session, keys, "lab_patrol", LAB_PATROL).await?;
     let patrol_map = Map::from_shapes_yaml("lab_patrol.yaml", LAB_PATROL)?;
     outcomes.push((
-        scenario::run(&session, &keys, &patrol_map, &surveillance(), &args.out).await?,
+        scenario::run(session, keys, &patrol_map, &surveillance(), &args.out).await?,
         patrol_map,
     ));
 
-    let _ = stop.send(());
-    navd.await.context("navd panicked")??;
+    deployment.stop().await?;
     Ok(outcomes)
+}
+
+/// navd ([`service::run`]) in this process on a Zenoh peer listening on
+/// `tcp/127.0.0.1:{port}`, and the robots' Zenoh peer listening on the next
+/// port and connected to it: every message crosses loopback TCP.
+pub(crate) struct Deployment {
+    /// The robots' session.
+    pub session: Session,
+    /// navd's keys.
+    pub keys: Keys,
+    stop: tokio::sync::oneshot::Sender<()>,
+    navd: tokio::task::JoinHandle<anyhow::Result<()>>,
+}
+
+impl Deployment {
+    /// Start navd with `config` under a prefix of its own (`gracenav-{name}-{pid}`)
+    /// on `port`, and wait until it serves.
+    pub async fn start(name: &str, config: ServiceConfig, port: u16) -> anyhow::Result<Deployment> {
+        let prefix = format!("gracenav-{name}-{}", std::process::id());
+        let keys = Keys::new(&prefix)?;
+        let navd_endpoint = format!("tcp/127.0.0.1:{port}");
+        let config = ServiceConfig {
+            prefix,
+            listen: vec![navd_endpoint.clone()],
+            ..config
+        };
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let navd = tokio::spawn(service::run(config, async {
+            let _ = stopped.await;
+        }));
+        let robots = format!("tcp/127.0.0.1:{}", port + 1);
+        let session = zenoh::open(session_config(
+            Mode::Peer,
+            &[robots],
+            std::slice::from_ref(&navd_endpoint),
+        )?)
+        .await
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("opening the robots' Zenoh session")?;
+        wait_for_navd(&session, &keys, &navd, &navd_endpoint).await?;
+        Ok(Deployment {
+            session,
+            keys,
+            stop,
+            navd,
+        })
+    }
+
+    /// Stop navd and wait for it.
+    pub async fn stop(self) -> anyhow::Result<()> {
+        let _ = self.stop.send(());
+        self.navd.await.context("navd panicked")?
+    }
 }
 
 /// The point-to-point starts of DESIGN §7 (goal (2, 2), two obstacles):
@@ -165,6 +212,7 @@ fn point_to_point() -> Vec<Scenario> {
             goal: Goal::Point { x: 2.0, y: 2.0 },
             disturbances: Vec::new(),
             limit: Duration::from_secs(60),
+            end_when_stranded: false,
         })
         .collect()
 }
@@ -183,6 +231,7 @@ fn drag() -> Scenario {
             to: [1.6, 1.1],
         })],
         limit: Duration::from_secs(60),
+        end_when_stranded: false,
     }
 }
 
@@ -198,19 +247,21 @@ fn surveillance() -> Scenario {
         },
         disturbances: Vec::new(),
         limit: Duration::from_secs(90),
+        end_when_stranded: false,
     }
 }
 
-/// Wait for navd's liveliness token; fail with navd's error if it stops.
+/// Wait for navd's liveliness token; fail if navd stops first.
 async fn wait_for_navd(
     session: &Session,
     keys: &Keys,
     navd: &tokio::task::JoinHandle<anyhow::Result<()>>,
+    endpoint: &str,
 ) -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs(120);
     while Instant::now() < deadline {
         if navd.is_finished() {
-            bail!("navd stopped before serving (is port 7447 taken? try --port)");
+            bail!("navd stopped before serving (is {endpoint} taken? try --port)");
         }
         let replies = session
             .liveliness()

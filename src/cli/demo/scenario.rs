@@ -40,6 +40,12 @@ pub struct Scenario {
     pub disturbances: Vec<Disturbance>,
     /// Longest it may take.
     pub limit: Duration,
+    /// Stop watching when the robot is stranded (navd tells it to balance
+    /// in place right after a domain exit: no start domain holds its state,
+    /// the fate of a baseline) rather than wait out `limit`; the task has
+    /// not ended, so it is not reached. A pause's `balancing` (no pose for
+    /// the pose timeout) follows no domain exit and does not count.
+    pub end_when_stranded: bool,
 }
 
 /// What the summary reports for a scenario.
@@ -140,6 +146,7 @@ pub async fn run(
     let goals = goal_points(&scenario.goal);
     let mut watch = Watch::default();
     let deadline = submitted + scenario.limit;
+    let mut exited = false;
     let end = loop {
         let left = deadline.saturating_duration_since(Instant::now());
         let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
@@ -151,8 +158,17 @@ pub async fn run(
         if event.task != status.task {
             continue;
         }
-        if let Some(end) = watch.see(scenario, &event.kind, &bot, &goals) {
-            break Some(end);
+        let end = watch.see(scenario, &event.kind, &bot, &goals);
+        let stranded = exited && matches!(event.kind, EventKind::Balancing { .. });
+        exited = matches!(event.kind, EventKind::DomainExit { .. });
+        if end.is_some() || scenario.end_when_stranded && stranded {
+            // The robot hears navd's last word about when we do: let it log
+            // it (with its next pose period) before it stops.
+            let logged = Instant::now() + Duration::from_secs(2);
+            while !log::logged_event(&log_path, |k| *k == event.kind) && Instant::now() < logged {
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+            break end;
         }
     };
     let duration_s = submitted.elapsed().as_secs_f64();
@@ -213,7 +229,12 @@ impl Watch {
                 policies_to_go,
                 time_to_go,
             } => eprintln!(
-                "[{name}] switch {switch}: {policy}, {policies_to_go} policies and {time_to_go:.1} s to go"
+                "[{name}] switch {switch}: {policy}, {policies_to_go} {} and {time_to_go:.1} s to go",
+                if *policies_to_go == 1 {
+                    "policy"
+                } else {
+                    "policies"
+                }
             ),
             EventKind::DomainExit { state, .. } => {
                 self.exits.push([state[0], state[1]]);
