@@ -20,6 +20,18 @@ pub struct Sample {
     pub lean: [f64; 2],
 }
 
+impl Sample {
+    /// The sample at `t` of a ball in position state `[x, y, ẋ, ẏ]` with
+    /// body lean `lean`.
+    pub fn of_state(t: f64, state: [f64; 4], lean: [f64; 2]) -> Sample {
+        Sample {
+            t,
+            velocity: [state[2], state[3]],
+            lean,
+        }
+    }
+}
+
 /// A [`Junction`] of a run and whether it was nominal: the composition's
 /// own switch (a hand-over to a switch sent ahead, or the prepares-only
 /// baseline's mid-policy start of a policy with a lower cost to go), not a

@@ -83,11 +83,7 @@ impl Outcome {
         let samples: Vec<Sample> = self
             .trace
             .iter()
-            .map(|s| Sample {
-                t: s.t,
-                velocity: [s.state[2], s.state[3]],
-                lean: s.lean,
-            })
+            .map(|s| Sample::of_state(s.t, s.state, s.lean))
             .collect();
         let window = Window {
             start: self.trace.first().map_or(0.0, |s| s.t),

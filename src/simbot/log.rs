@@ -138,11 +138,7 @@ pub fn metrics(log: &[LogLine]) -> Metrics {
         .collect();
     let samples: Vec<Sample> = log
         .iter()
-        .map(|l| Sample {
-            t: l.t,
-            velocity: [l.state[2], l.state[3]],
-            lean: l.lean,
-        })
+        .map(|l| Sample::of_state(l.t, l.state, l.lean))
         .collect();
     metrics::measure(&samples, window, &junctions)
 }
