@@ -77,14 +77,21 @@ fn recapture(c: &mut Bench) {
     robot.on_pose(executor.pose(0.0, [0.5, 1.0, 0.0, 0.0], [0.0; 2]), &planner, 0.0);
     let task = TaskId::new("t1").expect("id");
     let (first, _) = robot.start(task, route, Leg::default(), &planner, 0.0);
-    let take = |executor: &mut Executor<SwitchPlan>, out: Vec<Outgoing>, t: f64| {
-        for o in out {
-            if let Outgoing::Switch { payload, .. } = o {
-                executor.accept_switch(&decode(&payload).expect("navd's switch"), t);
-            }
+    // What navd's outbox does before each put: splice the payloads.
+    let splice = |out: &[Outgoing]| -> Vec<Vec<u8>> {
+        out.iter()
+            .filter_map(|o| match o {
+                Outgoing::Switch(order) => Some(order.payload(&planner).expect("a finite library").to_vec()),
+                Outgoing::Event(_) => None,
+            })
+            .collect()
+    };
+    let take = |executor: &mut Executor<SwitchPlan>, payloads: Vec<Vec<u8>>, t: f64| {
+        for payload in payloads {
+            executor.accept_switch(&decode(&payload).expect("navd's switch"), t);
         }
     };
-    take(&mut executor, first, 0.0);
+    take(&mut executor, splice(&first), 0.0);
     let away = [[1.0, 1.5, 0.0, 0.0], [1.5, 1.0, 0.0, 0.0]];
     let limits = Limits::default();
     let (mut t, mut i) = (0.0, 0);
@@ -100,12 +107,13 @@ fn recapture(c: &mut Bench) {
                 let start = Instant::now();
                 let pose: PoseUpdate = decode_with(&bytes, &limits).expect("pose");
                 let out = robot.on_pose(pose, &planner, t).0;
+                let payloads = splice(&out);
                 spent += start.elapsed();
                 assert!(
-                    out.iter().any(|o| matches!(o, Outgoing::Switch { .. })),
+                    out.iter().any(|o| matches!(o, Outgoing::Switch(_))),
                     "every measured pose must be re-captured"
                 );
-                take(&mut executor, out, t);
+                take(&mut executor, payloads, t);
             }
             spent
         })

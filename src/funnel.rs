@@ -125,9 +125,7 @@ impl Funnel {
     /// ‖e‖, the funnel norm of a position state error.
     #[inline]
     pub fn norm(&self, e: &PositionState) -> f64 {
-        ((e[0] * e[0] + e[1] * e[1]) / (self.pos_radius * self.pos_radius)
-            + (e[2] * e[2] + e[3] * e[3]) / (self.vel_radius * self.vel_radius))
-            .sqrt()
+        ellipse_norm(e, self.pos_radius, self.vel_radius)
     }
 
     /// Whether the error lies in the start domain S.
@@ -470,3 +468,10 @@ fn tube_holding(runs: &[Run], k: usize, funnel: &Funnel) -> [f64; 2] {
 /// The tubes never pinch below this fraction of G's radii: a run that passes
 /// through the reference exactly must not make the tube vanish there.
 const MIN_TUBE_FRACTION: f64 = 0.25;
+
+/// `sqrt(|e_p|²/pos² + |e_v|²/vel²)`: the norm of a start domain with
+/// radii `pos` and `vel`; [`Funnel::norm`] for its own.
+#[inline]
+pub fn ellipse_norm(e: &PositionState, pos: f64, vel: f64) -> f64 {
+    ((e[0] * e[0] + e[1] * e[1]) / (pos * pos) + (e[2] * e[2] + e[3] * e[3]) / (vel * vel)).sqrt()
+}

@@ -24,6 +24,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::funnel::{ellipse_norm, Funnel};
 use crate::map::Map;
 use crate::palette::{Palette, Policy};
 use crate::primitive::{AxisReference, Orientation};
@@ -118,10 +119,10 @@ impl Library {
             let first_new = policies.len();
             place_round(map, &stencils, round, spacing, &mut policies);
             for (id, placed) in policies.iter().enumerate().skip(first_new) {
-                let reach = palette.policies[placed.palette as usize].funnel.pos_radius;
-                index.insert(id as u32, start_of(&palette, placed), reach);
+                let funnel = &palette.policies[placed.palette as usize].funnel;
+                index.insert(id as u32, start_of(&palette, placed), funnel);
             }
-            let coverage = covered_fraction(&palette, &policies, &index, &samples);
+            let coverage = covered_fraction(&index, &samples);
             rounds.push(CoverageRound {
                 round,
                 spacing,
@@ -195,7 +196,8 @@ impl Library {
         let mut ids: Vec<u32> = self
             .index
             .candidates(s)
-            .filter(|&id| self.in_start(id, s))
+            .filter(|entry| entry.holds(s))
+            .map(|entry| entry.id)
             .collect();
         ids.sort_unstable();
         ids
@@ -204,7 +206,7 @@ impl Library {
     /// Nodes whose start domain's position disk may hold `s` (a superset of
     /// the start domains containing it).
     pub(crate) fn start_candidates<'a>(&'a self, s: &PositionState) -> impl Iterator<Item = u32> + 'a {
-        self.index.candidates(s)
+        self.index.candidates(s).map(|entry| entry.id)
     }
 
     /// The covered fraction after the last round.
@@ -396,7 +398,10 @@ fn place_round(map: &Map, stencils: &[Stencil], round: usize, spacing: f64, out:
 /// A bucket grid over start states: (position cell, trim velocity). A
 /// state's candidates are the policies whose S can reach its cell, among the
 /// trim velocities within reach of its velocity, so a query costs
-/// O(policies nearby) whatever the library's size.
+/// O(policies nearby) whatever the library's size. A bucket holds each
+/// start domain whole, so a query reads its buckets and nothing else: on
+/// a re-capture, with a few hundred candidates and caches gone cold, that
+/// is most of the supervisor's time.
 #[derive(Debug, Clone)]
 struct StartIndex {
     min: [f64; 2],
@@ -405,7 +410,25 @@ struct StartIndex {
     rows: usize,
     velocities: Vec<[f64; 2]>,
     vel_reach: f64,
-    buckets: Vec<Vec<u32>>,
+    buckets: Vec<Vec<StartEntry>>,
+}
+
+/// A start domain S as the index files it.
+#[derive(Debug, Clone, Copy)]
+struct StartEntry {
+    id: u32,
+    /// σ(0) in world coordinates.
+    start: PositionState,
+    pos_radius: f64,
+    vel_radius: f64,
+}
+
+impl StartEntry {
+    /// Whether S holds `s`: [`crate::funnel::Funnel::in_start`] of its
+    /// policy, to the bit.
+    fn holds(&self, s: &PositionState) -> bool {
+        ellipse_norm(&diff(s, &self.start), self.pos_radius, self.vel_radius) <= 1.0
+    }
 }
 
 impl StartIndex {
@@ -450,8 +473,16 @@ impl StartIndex {
         (r * self.cols + c) * self.velocities.len() + v
     }
 
-    /// File `id` under every cell its start disk of radius `reach` touches.
-    fn insert(&mut self, id: u32, start: PositionState, reach: f64) {
+    /// File node `id`, starting at `start` with `funnel`'s S, under every
+    /// cell its start disk touches.
+    fn insert(&mut self, id: u32, start: PositionState, funnel: &Funnel) {
+        let entry = StartEntry {
+            id,
+            start,
+            pos_radius: funnel.pos_radius,
+            vel_radius: funnel.vel_radius,
+        };
+        let reach = funnel.pos_radius;
         let v = Palette::trim_velocity_index(&self.velocities, [start[2], start[3]])
             .expect("start velocities are the palette's");
         let lo = self.clamped_cell([start[0] - reach, start[1] - reach]);
@@ -459,12 +490,12 @@ impl StartIndex {
         for r in lo.1..=hi.1 {
             for c in lo.0..=hi.0 {
                 let b = self.bucket((c, r), v);
-                self.buckets[b].push(id);
+                self.buckets[b].push(entry);
             }
         }
     }
 
-    fn candidates<'a>(&'a self, s: &PositionState) -> impl Iterator<Item = u32> + 'a {
+    fn candidates<'a>(&'a self, s: &PositionState) -> impl Iterator<Item = &'a StartEntry> + 'a {
         let cell = self.cell_of([s[0], s[1]]);
         let vel = [s[2], s[3]];
         let reach = self.vel_reach;
@@ -476,7 +507,6 @@ impl StartIndex {
                 cell.map(|c| self.buckets[self.bucket(c, v)].as_slice())
                     .unwrap_or(&[])
             })
-            .copied()
     }
 }
 
@@ -501,24 +531,13 @@ fn coverage_samples(map: &Map, params: &LibraryParams) -> Vec<PositionState> {
     out
 }
 
-fn covered_fraction(
-    palette: &Palette,
-    policies: &[PlacedPolicy],
-    index: &StartIndex,
-    samples: &[PositionState],
-) -> f64 {
+fn covered_fraction(index: &StartIndex, samples: &[PositionState]) -> f64 {
     if samples.is_empty() {
         return 0.0;
     }
     let covered = samples
         .iter()
-        .filter(|s| {
-            index.candidates(s).any(|id| {
-                let placed = &policies[id as usize];
-                let f = &palette.policies[placed.palette as usize].funnel;
-                f.in_start(&diff(s, &start_of(palette, placed)))
-            })
-        })
+        .filter(|s| index.candidates(s).any(|entry| entry.holds(s)))
         .count();
     covered as f64 / samples.len() as f64
 }

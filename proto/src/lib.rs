@@ -59,7 +59,7 @@ pub use messages::map::{Base64Bytes, MapData, MapFile, MapFormat, MapGet, MapVer
 pub use messages::pose::{Executing, PoseUpdate};
 pub use messages::switch::{
     encode_switch, AxisReference, EncodedBody, Feedback, Funnel, PolicySwitch, Radii, Reference,
-    ReferencePoint, ReferenceSample, SwitchHeader, SwitchStart, TubeSample,
+    ReferencePoint, ReferenceSample, SwitchHeader, SwitchPayload, SwitchStart, TubeSample,
 };
 pub use messages::task::{
     Goal, Loops, MovingGoal, Optimality, Progress, Start, TaskCancel, TaskList, TaskState, TaskStatus,

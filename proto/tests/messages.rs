@@ -261,7 +261,7 @@ fn a_spliced_switch_decodes_as_the_switch_it_was_made_of() {
         start: s.start,
         origin: s.origin,
     };
-    let bytes = encode_switch(&header, &body).unwrap();
+    let bytes = encode_switch(&header, &body).unwrap().to_vec();
     assert!(
         bytes.starts_with(br#"{"schema":1,"#),
         "{}",
@@ -270,6 +270,25 @@ fn a_spliced_switch_decodes_as_the_switch_it_was_made_of() {
     assert_eq!(decode::<PolicySwitch>(&bytes).unwrap(), s);
     let whole: Value = serde_json::from_slice(&encode(&s).unwrap()).unwrap();
     assert_eq!(serde_json::from_slice::<Value>(&bytes).unwrap(), whole);
+}
+
+#[test]
+fn spliced_switches_share_their_body_rather_than_copy_it() {
+    let s = fixtures::policy_switch();
+    let body = EncodedBody::new(s.duration, &s.reference, &s.feedback, &s.funnel).unwrap();
+    let header = |switch| SwitchHeader {
+        robot: &s.robot,
+        switch,
+        task: &s.task,
+        policy: &s.policy,
+        start: s.start,
+        origin: s.origin,
+    };
+    let a = encode_switch(&header(SwitchId(1)), &body).unwrap();
+    let b = encode_switch(&header(SwitchId(2)), &body).unwrap();
+    assert_eq!(a.body.as_ptr(), b.body.as_ptr());
+    assert_ne!(a.head, b.head);
+    assert_eq!(a.len(), a.to_vec().len());
 }
 
 #[test]

@@ -5,9 +5,11 @@
 //! with multicast scouting off and explicit endpoints (the Zenoh
 //! configuration of [`ServiceConfig::zenoh_config`], reused):
 //!
-//! 1. **Raw ping-pong, 64 B**: two peer sessions. A "pong" task receives
-//!    each ping from a subscriber and republishes it; the ping side times
-//!    the round trip from its put to the echo's arrival.
+//! 1. **Raw ping-pong, 64 B**: two peer sessions. The "pong" side echoes
+//!    each ping from its subscriber's callback, as Zenoh's `z_pong` does
+//!    (and as navd answers a pose), reliably and express as navd sends a
+//!    switch; the ping side times the round trip from its put to the echo's
+//!    arrival.
 //! 2. **navd pose → switch**: navd's service ([`service::run`]) runs
 //!    in-process on its own session with a fresh key prefix and ports; this
 //!    side plays the executor on another session, with the executor's own
@@ -52,8 +54,9 @@ use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 use zenoh::bytes::Encoding;
 use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
-use zenoh::Session;
+use zenoh::{Session, Wait};
 
 use crate::executor::{Executor, SwitchPlan};
 use crate::service::{self, query, ServiceConfig};
@@ -373,7 +376,8 @@ struct PingPong {
     pong: Session,
     publisher: Publisher<'static>,
     pongs: Arrivals,
-    echoer: JoinHandle<()>,
+    /// The pong side's subscriber, which echoes.
+    pings: Subscriber<()>,
     payload: Vec<u8>,
     seq: u64,
     gap: Duration,
@@ -393,28 +397,36 @@ impl PingPong {
         let ping_key = format!("{prefix}/latency/{name}/ping");
         let pong_key = format!("{prefix}/latency/{name}/pong");
 
-        // The pong side: no network call inside a callback (ZENOH.md), so a
-        // task receives and republishes, as navd's service loop does.
-        let pings = pong.declare_subscriber(ping_key.clone()).await.map_err(z)?;
-        let echo = pong.declare_publisher(pong_key.clone()).await.map_err(z)?;
+        // The pong side echoes in its subscriber's callback, as Zenoh's own
+        // z_pong does and as navd answers a pose: a put from a callback
+        // only queues bytes for the transmit task. Its publisher has the
+        // QoS of navd's switch publisher, so that the two move alike.
+        let echo = pong
+            .declare_publisher(pong_key.clone())
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .await
+            .map_err(z)?;
         let pong_bytes = pong_bytes.max(8);
-        let echoer = tokio::spawn(async move {
-            let mut reply = vec![0u8; pong_bytes];
-            while let Ok(sample) = pings.recv_async().await {
+        let pings = pong
+            .declare_subscriber(ping_key.clone())
+            .callback(move |sample| {
+                let mut reply = vec![0u8; pong_bytes];
                 let bytes = sample.payload().to_bytes();
                 let n = bytes.len().min(8);
                 reply[..n].copy_from_slice(&bytes[..n]);
-                if echo.put(reply.clone()).await.is_err() {
-                    break;
+                if let Err(e) = echo.put(reply).wait() {
+                    tracing::warn!(error = %e, "pong not sent");
                 }
-            }
-        });
+            })
+            .await
+            .map_err(z)?;
         let mut pp = PingPong {
             pongs: Arrivals::declare(&ping, pong_key).await?,
             publisher: ping.declare_publisher(ping_key).await.map_err(z)?,
             ping,
             pong,
-            echoer,
+            pings,
             payload: vec![0u8; ping_bytes.max(8)],
             seq: 0,
             gap,
@@ -469,8 +481,8 @@ impl PingPong {
     async fn close(self) -> anyhow::Result<()> {
         drop(self.publisher);
         drop(self.pongs);
+        drop(self.pings);
         self.pong.close().await.map_err(z)?;
-        let _ = self.echoer.await;
         self.ping.close().await.map_err(z)
     }
 }

@@ -542,23 +542,34 @@ impl Hub {
 
     /// Start task `i` on its robot: every `Robot::start` goes through here.
     /// It starts from its stored leg, from the robot's actual state; a task
-    /// whose goal that state no longer leads to fails. `None` if the task
-    /// has no route or its robot is not live.
+    /// whose goal that state no longer leads to fails. A paused task whose
+    /// robot is in no start domain waits instead: the robot is between
+    /// funnels on the switches it had (after a map put, say) and comes to
+    /// rest in one; each pose tries again. `None` if the task has no route,
+    /// its robot is not live, or it waits so.
     fn launch(&mut self, i: usize, planner: &Planner, now: f64) -> Option<Vec<Outgoing>> {
         if self.check_live(self.tasks[i].robot(), now).is_err() {
             return None;
         }
         let route = self.tasks[i].route.clone()?;
         let (task, leg) = (self.tasks[i].id().clone(), self.tasks[i].leg());
+        let paused = self.tasks[i].state() == TaskState::Paused;
         let robot = self.robots.get_mut(self.tasks[i].robot())?;
         let pose = robot.last_pose.as_ref()?;
-        if let Err(e) = planner.check_start(route.tree(leg), &pose.state) {
-            tracing::info!(%task, code = %e.code, message = e.message, "a waiting task cannot start");
-            return Some(vec![self.fail(i, e, now)]);
+        match planner.check_start(route.tree(leg), &pose.state) {
+            Ok(()) => {}
+            Err(e) if paused && e.code == ErrorCode::NotCovered => {
+                tracing::debug!(%task, message = e.message, "a paused task waits for its robot to reach a start domain");
+                return None;
+            }
+            Err(e) => {
+                tracing::info!(%task, code = %e.code, message = e.message, "a waiting task cannot start");
+                return Some(vec![self.fail(i, e, now)]);
+            }
         }
         let (started, replaced) = robot.start(task.clone(), route, leg, planner, now);
         let mut out = Vec::new();
-        if self.tasks[i].state() == TaskState::Paused {
+        if paused {
             out.push(self.event(i, now, EventKind::Resumed));
         }
         out.extend(started);
@@ -1011,6 +1022,34 @@ mod tests {
     }
 
     #[test]
+    fn a_task_paused_by_a_map_put_waits_for_its_moving_robot_to_reach_a_start_domain() {
+        use TaskState::*;
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
+        accept(&mut hub, r#""now""#, 100.0);
+        hub.map_changed(100.1);
+        assert_eq!(states(&hub), [s("t1", Paused)]);
+        // Between funnels on the switches it had: in no start domain.
+        let moving = PoseUpdate {
+            state: [0.5, 1.0, 0.0, -0.37],
+            ..pose()
+        };
+        assert!(planner()
+            .library
+            .start_domains_containing(&moving.state)
+            .is_empty());
+        hub.on_pose(robot(), moving.clone(), planner(), 100.2);
+        let (task, submit) = hub.unplanned().remove(0);
+        let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), 100.3);
+        assert!(kinds(&out).is_empty(), "{out:?}");
+        assert!(kinds(&hub.on_pose(robot(), moving, planner(), 100.4)).is_empty());
+        assert_eq!(states(&hub), [s("t1", Paused)]);
+
+        let out = hub.on_pose(robot(), pose(), planner(), 100.5);
+        assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
+        assert_eq!(states(&hub), [s("t1", Running)]);
+    }
+
+    #[test]
     fn waiting_tasks_are_bounded_and_status_knows_a_restored_robot() {
         let config = ServiceConfig {
             max_waiting_tasks: 1,
@@ -1066,10 +1105,7 @@ mod tests {
         // The token back, with a pose since it went: at once.
         let out = hub.executor_back(&robot(), planner(), 100.3);
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
-        assert!(
-            out.iter().any(|m| matches!(m, Outgoing::Switch { .. })),
-            "{out:?}"
-        );
+        assert!(out.iter().any(|m| matches!(m, Outgoing::Switch(_))), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Running)]);
         assert!(hub.executor_back(&robot(), planner(), 100.35).is_empty(), "once");
 

@@ -1,11 +1,14 @@
 //! `navd serve`: the navigation service on Zenoh (DESIGN §6).
 //!
-//! The service is a thin async shell around the pure core: zenoh callbacks
-//! only push what arrives into one channel (network calls inside a callback
-//! can deadlock, ZENOH.md), and a single loop owns the [`hub::Hub`], decodes
-//! with the protocol crate, lets the supervisors decide and publishes what
-//! they return. Loading the library and building trees run on tokio's
-//! blocking pool so the loop keeps serving poses meanwhile.
+//! The service is a thin async shell around the pure core. Poses are
+//! handled where they arrive, in zenoh's subscriber callback: decoded, given
+//! to the robot's supervisor, and the switch it decides published at once
+//! ([`shared`] says why that is safe there). Everything else (queries,
+//! liveliness, timers) goes through one loop, since answering may need
+//! work off the thread (queries inside a callback can deadlock, ZENOH.md).
+//! Both decide on the one [`hub::Hub`] behind one lock. Loading the library
+//! and building trees run on tokio's blocking pool, so poses are served
+//! meanwhile.
 //!
 //! Served: point goals and patrols (every tree of a task built when it is
 //! accepted), cancel, status, every robot's poses, policy switches and
@@ -19,30 +22,31 @@
 //! - [`route`]: a task's trees, one per goal, and the order of its goals.
 //! - [`switches`]: library nodes as switch payloads, bodies encoded once.
 //! - [`hub`]: robots and the task registry: when each task starts.
+//! - [`shared`]: the hub and planner under their lock; the pose path.
 //! - [`store`]: the task database that lets a restarted navd resume.
 
 pub mod config;
 pub mod hub;
 pub mod robot;
 pub mod route;
+pub mod shared;
 pub mod state;
 pub mod store;
 pub mod switches;
 
 use std::future::Future;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use gracenav_proto::{
-    decode_with, encode, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, PoseUpdate, ProtoError,
-    Reply, RobotId, RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
+    decode_with, encode, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, ProtoError, Reply, RobotId,
+    RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
 use zenoh::bytes::Encoding;
-use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
@@ -52,12 +56,13 @@ pub use config::{Mode, ServiceConfig};
 use hub::Hub;
 use robot::Outgoing;
 use route::Route;
+use shared::{Core, Shared};
 use state::Planner;
 use store::Store;
 
-/// Inputs waiting for the loop. Bounded: when the loop falls behind, poses
-/// are dropped in the callback (a newer one follows within 10 ms) rather
-/// than blocking zenoh's threads.
+/// Inputs waiting for the loop. Bounded: when the loop falls behind, queries
+/// are dropped in the callback (their clients time out) rather than
+/// blocking zenoh's threads.
 const INPUT_CAPACITY: usize = 4096;
 
 /// Which queryable a query came in on.
@@ -72,7 +77,6 @@ enum Kind {
 
 /// What the loop handles.
 enum Input {
-    Pose(Sample),
     /// A map put whose planner was built (or refused) on the blocking pool.
     MapBuilt {
         query: Query,
@@ -105,14 +109,6 @@ const MAX_NAP: Duration = Duration::from_secs(60);
 /// silent at most this long after its pose timeout.
 const POSE_CHECK: Duration = Duration::from_millis(100);
 
-/// Counters for logs and for the shutdown summary.
-#[derive(Debug, Default)]
-struct Counters {
-    poses: AtomicU64,
-    bad_poses: AtomicU64,
-    dropped_inputs: AtomicU64,
-}
-
 /// Run the service until `shutdown` resolves, then close the session.
 pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
     config.validate()?;
@@ -134,17 +130,17 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .map_err(|e| anyhow::anyhow!(e))
         .context("opening the zenoh session")?;
     let (tx, mut rx) = mpsc::channel::<Input>(INPUT_CAPACITY);
-    let counters = Arc::new(Counters::default());
+    let shared = Arc::new(Shared::new(
+        Core { hub, planner },
+        session.clone(),
+        keys.clone(),
+        config.limits,
+    ));
 
-    let pose_tx = tx.clone();
-    let pose_counters = counters.clone();
+    let on_pose = shared.clone();
     let _poses = session
         .declare_subscriber(keys.all_poses())
-        .callback(move |sample| {
-            if pose_tx.try_send(Input::Pose(sample)).is_err() {
-                pose_counters.dropped_inputs.fetch_add(1, Ordering::Relaxed);
-            }
-        })
+        .callback(move |sample| on_pose.pose(&sample))
         .await
         .map_err(|e| anyhow::anyhow!(e))
         .context("subscribing to poses")?;
@@ -171,14 +167,14 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         (Kind::MapPut, keys.map_put()),
     ] {
         let tx = tx.clone();
-        let counters = counters.clone();
+        let on_query = shared.clone();
         let queryable = session
             .declare_queryable(&key)
             .callback(move |query| {
                 // A query dropped here gets no reply: the client times out,
                 // as if navd were overloaded, which it is.
                 if tx.try_send(Input::Query(kind, query)).is_err() {
-                    counters.dropped_inputs.fetch_add(1, Ordering::Relaxed);
+                    on_query.counters.dropped_inputs.fetch_add(1, Ordering::Relaxed);
                 }
             })
             .await
@@ -197,42 +193,38 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     let mut pose_check = tokio::time::interval(pose_check_period(config.pose_timeout));
     pose_check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
 
-    let mut service = Service {
-        session: session.clone(),
+    let service = Service {
         keys,
         config,
-        planner,
-        hub,
+        shared,
         tx,
-        counters,
     };
-    service.publish(restored).await;
+    service.shared.act(|_| ((), restored));
     service.rebuild_restored();
     tokio::pin!(shutdown);
     let timer = tokio::time::sleep(Duration::ZERO);
     tokio::pin!(timer);
     loop {
-        timer.as_mut().reset(wake_at(service.hub.next_start(now())));
+        let next = service
+            .shared
+            .act(|core| (core.hub.next_start(now()), Vec::new()));
+        timer.as_mut().reset(wake_at(next));
         tokio::select! {
-            // In this order: the inputs already waiting go before a token
-            // change that came after them (the last poses of an executor
-            // that went must not count as its successor's), and before a
-            // robot is found silent.
+            // In this order: the queries already waiting go before a token
+            // change that came after them, and before a robot is found
+            // silent.
             biased;
             () = &mut shutdown => break,
             input = rx.recv() => match input {
                 Some(input) => service.handle(input).await,
                 None => break,
             },
-            Some(sample) = alive_rx.recv() => service.liveliness(&sample).await,
+            Some(sample) = alive_rx.recv() => service.liveliness(&sample),
             () = &mut timer => service.handle(Input::Tick).await,
-            _ = pose_check.tick() => {
-                let out = service.hub.pause_silent(now());
-                service.publish(out).await;
-            }
+            _ = pose_check.tick() => service.shared.act(|core| ((), core.hub.pause_silent(now()))),
         }
     }
-    let c = &service.counters;
+    let c = &service.shared.counters;
     tracing::info!(
         poses = c.poses.load(Ordering::Relaxed),
         bad_poses = c.bad_poses.load(Ordering::Relaxed),
@@ -279,35 +271,30 @@ fn wake_at(next: Option<f64>) -> tokio::time::Instant {
 
 /// The loop's state.
 struct Service {
-    session: Session,
     keys: Keys,
     config: ServiceConfig,
-    planner: Arc<Planner>,
-    hub: Hub,
+    shared: Arc<Shared>,
     tx: mpsc::Sender<Input>,
-    counters: Arc<Counters>,
 }
 
 impl Service {
-    async fn handle(&mut self, input: Input) {
+    async fn handle(&self, input: Input) {
         match input {
-            Input::Pose(sample) => self.pose(&sample).await,
             Input::Query(Kind::Submit, query) => self.submit(query).await,
             Input::Query(Kind::Cancel, query) => {
-                let result = self
-                    .decode::<TaskCancel>(&query)
-                    .and_then(|c| self.hub.cancel(&c, &self.planner, now()));
-                let result = match result {
-                    Ok((status, out)) => {
-                        self.publish(out).await;
-                        Ok(status)
-                    }
-                    Err(e) => Err(e),
-                };
+                let result = self.decode::<TaskCancel>(&query).and_then(|c| {
+                    self.shared
+                        .act(|core| match core.hub.cancel(&c, &core.planner, now()) {
+                            Ok((status, out)) => (Ok(status), out),
+                            Err(e) => (Err(e), Vec::new()),
+                        })
+                });
                 reply(&query, result).await;
             }
             Input::Query(Kind::MapGet, query) => {
-                let result = self.decode::<MapGet>(&query).map(|_| self.planner.map_data());
+                let result = self
+                    .decode::<MapGet>(&query)
+                    .map(|_| self.shared.planner().map_data());
                 reply(&query, result).await;
             }
             Input::Query(Kind::MapPut, query) => self.map_put(query).await,
@@ -319,53 +306,74 @@ impl Service {
                 }
             },
             Input::Query(Kind::Status, query) => {
-                let result = self
-                    .decode::<TaskStatusRequest>(&query)
-                    .and_then(|r| self.hub.status(&r, &self.planner));
+                let result = self.decode::<TaskStatusRequest>(&query).and_then(|r| {
+                    self.shared
+                        .act(|core| (core.hub.status(&r, &core.planner), Vec::new()))
+                });
                 reply(&query, result).await;
             }
-            // Planned before a map put: the rebuild after the swap brings it.
-            Input::Rebuilt { on, .. } if !Arc::ptr_eq(&on, &self.planner) => {}
-            Input::Rebuilt { task, route, .. } => {
-                let out = self.hub.rebuilt(&task, route, &self.planner, now());
-                self.publish(out).await;
-            }
-            Input::Tick => {
-                let out = self.hub.start_due(&self.planner, now());
-                self.publish(out).await;
-            }
+            Input::Rebuilt { task, route, on } => self.shared.act(|core| {
+                // Planned before a map put: the rebuild after the swap brings it.
+                if !Arc::ptr_eq(&on, &core.planner) {
+                    return ((), Vec::new());
+                }
+                ((), core.hub.rebuilt(&task, route, &core.planner, now()))
+            }),
+            Input::Tick => self
+                .shared
+                .act(|core| ((), core.hub.start_due(&core.planner, now()))),
             Input::Planned {
-                query, submit, on, ..
-            } if !Arc::ptr_eq(&on, &self.planner) => self.plan(query, submit),
-            Input::Planned {
-                query, submit, route, ..
-            } => {
-                let result =
-                    route.and_then(|route| self.hub.submit(&submit, Arc::new(route), &self.planner, now()));
-                let result = match result {
-                    Ok((status, out)) => {
-                        tracing::info!(task = %status.task, robot = %status.robot, goal = ?submit.goal, "task accepted");
-                        self.publish(out).await;
-                        Ok(status)
-                    }
-                    Err(e) => {
-                        tracing::info!(robot = %submit.robot, code = %e.code, message = e.message, "task refused");
-                        Err(e)
-                    }
-                };
-                reply(&query, result).await;
+                query,
+                submit,
+                route,
+                on,
+            } => self.planned(query, submit, route, &on).await,
+        }
+    }
+
+    /// Accept a submit whose route was built, unless it was built on a
+    /// planner a map put has replaced since: then plan it again.
+    async fn planned(
+        &self,
+        query: Query,
+        submit: TaskSubmit,
+        route: Result<Route, ProtoError>,
+        on: &Arc<Planner>,
+    ) {
+        let result = self.shared.act(|core| {
+            if !Arc::ptr_eq(on, &core.planner) {
+                return (None, Vec::new());
+            }
+            let accepted =
+                route.and_then(|route| core.hub.submit(&submit, Arc::new(route), &core.planner, now()));
+            match accepted {
+                Ok((status, out)) => (Some(Ok(status)), out),
+                Err(e) => (Some(Err(e)), Vec::new()),
+            }
+        });
+        let Some(result) = result else {
+            return self.plan(query, submit);
+        };
+        match &result {
+            Ok(status) => {
+                tracing::info!(task = %status.task, robot = %status.robot, goal = ?submit.goal, "task accepted")
+            }
+            Err(e) => {
+                tracing::info!(robot = %submit.robot, code = %e.code, message = e.message, "task refused")
             }
         }
+        reply(&query, result).await;
     }
 
     /// Rebuild the routes of the tasks restored from the store, one after
     /// the other on the blocking pool; each comes back as [`Input::Rebuilt`].
     fn rebuild_restored(&self) {
-        let unplanned = self.hub.unplanned();
+        let (unplanned, planner) = self
+            .shared
+            .act(|core| ((core.hub.unplanned(), core.planner.clone()), Vec::new()));
         if unplanned.is_empty() {
             return;
         }
-        let planner = self.planner.clone();
         let tx = self.tx.clone();
         tokio::task::spawn_blocking(move || {
             for (task, submit) in unplanned {
@@ -381,11 +389,12 @@ impl Service {
 
     /// Decode and precheck a submit here; build its tree on the blocking pool
     /// and come back as [`Input::Planned`].
-    async fn submit(&mut self, query: Query) {
-        let submit = match self
-            .decode::<TaskSubmit>(&query)
-            .and_then(|s| self.hub.precheck(&s, now()).map(|()| s))
-        {
+    async fn submit(&self, query: Query) {
+        let submit = match self.decode::<TaskSubmit>(&query).and_then(|s| {
+            self.shared
+                .act(|core| (core.hub.precheck(&s, now()), Vec::new()))
+                .map(|()| s)
+        }) {
             Ok(s) => s,
             Err(e) => {
                 tracing::info!(code = %e.code, message = e.message, "submit refused");
@@ -398,7 +407,8 @@ impl Service {
     /// Build a submit's route on the blocking pool; it comes back as
     /// [`Input::Planned`].
     fn plan(&self, query: Query, submit: TaskSubmit) {
-        let (planner, on) = (self.planner.clone(), self.planner.clone());
+        let planner = self.shared.planner();
+        let on = planner.clone();
         let tx = self.tx.clone();
         let (goal, optimality) = (submit.goal.clone(), submit.optimality);
         tokio::spawn(async move {
@@ -424,12 +434,12 @@ impl Service {
 
     /// Decode a map put here; build its library and graph on the blocking
     /// pool and come back as [`Input::MapBuilt`].
-    async fn map_put(&mut self, query: Query) {
+    async fn map_put(&self, query: Query) {
         let file = match self.decode::<MapFile>(&query) {
             Ok(file) => file,
             Err(e) => return reply::<MapVersion>(&query, Err(e)).await,
         };
-        let planner = self.planner.clone();
+        let planner = self.shared.planner();
         let tx = self.tx.clone();
         tokio::spawn(async move {
             let built = tokio::task::spawn_blocking(move || planner.with_map(file).map(Box::new))
@@ -452,22 +462,23 @@ impl Service {
     /// Plan on `planner` from now on. Every task still to run is planned
     /// again on it: robots follow their self-contained switches meanwhile,
     /// then are re-captured from wherever they are, or balance.
-    async fn swap(&mut self, query: Query, planner: Planner) {
+    async fn swap(&self, query: Query, planner: Planner) {
         let version = MapVersion {
             name: planner.file.name.clone(),
             version: planner.map.version().to_owned(),
         };
         tracing::info!(map = %version.name, version = version.version, policies = planner.library.len(), "map replaced");
-        self.planner = Arc::new(planner);
-        let out = self.hub.map_changed(now());
-        self.publish(out).await;
+        self.shared.act(|core| {
+            core.planner = Arc::new(planner);
+            ((), core.hub.map_changed(now()))
+        });
         self.rebuild_restored();
         reply(&query, Ok(version)).await;
     }
 
     /// An executor's liveliness token appeared (also those alive when navd
     /// started) or went.
-    async fn liveliness(&mut self, sample: &Sample) {
+    fn liveliness(&self, sample: &Sample) {
         let key = sample.key_expr().as_str();
         let robot = match self.keys.parse_robot_key(key) {
             Some(k) if k.topic == RobotTopic::Alive => k.robot,
@@ -478,73 +489,18 @@ impl Service {
                 )
             }
         };
-        let out = match sample.kind() {
-            SampleKind::Put => self.hub.executor_back(&robot, &self.planner, now()),
-            SampleKind::Delete => self.hub.executor_gone(&robot, now()),
-        };
-        self.publish(out).await;
-    }
-
-    async fn pose(&mut self, sample: &Sample) {
-        let key = sample.key_expr().as_str();
-        let Some(robot_key) = self.keys.parse_robot_key(key) else {
-            tracing::warn!(key, "pose on a key that names no valid robot: dropped");
-            self.counters.bad_poses.fetch_add(1, Ordering::Relaxed);
-            return;
-        };
-        if robot_key.topic != RobotTopic::Pose {
-            return;
-        }
-        let bytes = sample.payload().to_bytes();
-        let pose = match decode_with::<PoseUpdate>(&bytes, &self.config.limits) {
-            Ok(pose) => pose,
-            Err(e) => {
-                let count = self.counters.bad_poses.fetch_add(1, Ordering::Relaxed) + 1;
-                tracing::warn!(robot = %robot_key.robot, code = %e.code, message = e.message, count, "bad pose dropped");
-                return;
-            }
-        };
-        self.counters.poses.fetch_add(1, Ordering::Relaxed);
-        let out = self.hub.on_pose(robot_key.robot, pose, &self.planner, now());
-        self.publish(out).await;
+        self.shared.act(|core| {
+            let out = match sample.kind() {
+                SampleKind::Put => core.hub.executor_back(&robot, &core.planner, now()),
+                SampleKind::Delete => core.hub.executor_gone(&robot, now()),
+            };
+            ((), out)
+        });
     }
 
     fn decode<T: Message>(&self, query: &Query) -> Result<T, ProtoError> {
         let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
         decode_with(&bytes, &self.config.limits)
-    }
-
-    /// Send switches (reliably, blocking on congestion: a lost switch strands
-    /// the robot) and events, in order.
-    async fn publish(&self, out: Vec<Outgoing>) {
-        for msg in out {
-            let (key, bytes, congestion) = match msg {
-                Outgoing::Switch { robot, id, payload } => {
-                    tracing::debug!(%robot, switch = %id, bytes = payload.len(), "switch");
-                    (self.keys.switch(&robot), payload, CongestionControl::Block)
-                }
-                Outgoing::Event(e) => {
-                    tracing::debug!(robot = %e.robot, task = %e.task, kind = ?e.kind, "event");
-                    let key = self.keys.events(&e.robot);
-                    match encode(&e) {
-                        Ok(bytes) => (key, bytes, CongestionControl::Drop),
-                        Err(err) => {
-                            tracing::error!(key, error = %err, "cannot encode an event");
-                            continue;
-                        }
-                    }
-                }
-            };
-            let put = self
-                .session
-                .put(&key, bytes)
-                .encoding(Encoding::APPLICATION_JSON)
-                .congestion_control(congestion)
-                .await;
-            if let Err(e) = put {
-                tracing::warn!(key, error = %e, "publishing failed");
-            }
-        }
     }
 }
 

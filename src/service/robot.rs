@@ -9,7 +9,7 @@ use gracenav_proto as proto;
 use proto::{Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, TaskState};
 
 use crate::library::Library;
-use crate::supervisor::{Decision, Observation, Supervisor, SwitchReason};
+use crate::supervisor::{Decision, Observation, StartWhen, Supervisor, SwitchReason};
 use crate::tree::Tree;
 
 use super::route::{Leg, Route};
@@ -18,17 +18,43 @@ use super::state::Planner;
 /// A message for the network, in the order it must go out.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outgoing {
-    /// On the robot's switch key, reliably: a [`proto::PolicySwitch`] payload.
-    Switch {
-        /// The robot it is for.
-        robot: RobotId,
-        /// Its id.
-        id: SwitchId,
-        /// The encoded switch.
-        payload: Vec<u8>,
-    },
+    /// On the robot's switch key, reliably: a [`proto::PolicySwitch`].
+    Switch(SwitchOrder),
     /// On the robot's events key.
     Event(Event),
+}
+
+/// A policy switch decided for a robot, spliced into its payload only when
+/// it is sent: a re-capture's switch leaves before the one sent ahead of it
+/// is spliced (a body copy each, tens of kilobytes).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SwitchOrder {
+    /// The robot it is for.
+    pub robot: RobotId,
+    /// The task it belongs to.
+    pub task: TaskId,
+    /// Its id.
+    pub id: SwitchId,
+    /// The library node it runs.
+    pub node: u32,
+    /// When the robot starts it.
+    pub when: StartWhen,
+}
+
+impl SwitchOrder {
+    /// The [`proto::PolicySwitch`] payload, on the planner it was decided on.
+    /// Fails only for a library with non-finite numbers, which loading
+    /// refuses.
+    pub fn payload(&self, planner: &Planner) -> Result<proto::SwitchPayload, proto::ProtoError> {
+        planner.switches.encode(
+            &planner.library,
+            &self.robot,
+            &self.task,
+            self.id,
+            self.node,
+            self.when,
+        )
+    }
 }
 
 /// How a task ended, for the task registry.
@@ -196,21 +222,13 @@ impl Robot {
                     reason,
                 } => {
                     let id = SwitchId(id);
-                    match planner
-                        .switches
-                        .encode(library, &self.id, &run.task, id, policy, when)
-                    {
-                        Ok(payload) => out.push(Outgoing::Switch {
-                            robot: self.id.clone(),
-                            id,
-                            payload,
-                        }),
-                        // Only a library with non-finite numbers can fail here,
-                        // and load would have refused it; never the network.
-                        Err(e) => {
-                            tracing::error!(robot = %self.id, code = %e.code, message = e.message, "switch not sent")
-                        }
-                    }
+                    out.push(Outgoing::Switch(SwitchOrder {
+                        robot: self.id.clone(),
+                        task: run.task.clone(),
+                        id,
+                        node: policy,
+                        when,
+                    }));
                     let (policies_to_go, time_to_go) = to_go(library, run.route.tree(run.leg), policy);
                     let name = library.policy(policy).name().to_owned();
                     match reason {
@@ -358,8 +376,9 @@ mod tests {
         while sim.time() < limit {
             for o in out.drain(..) {
                 match o {
-                    Outgoing::Switch { payload, .. } => {
-                        let switch = proto::decode(&payload).expect("navd's switches decode");
+                    Outgoing::Switch(order) => {
+                        let payload = order.payload(planner).expect("the lab library is finite");
+                        let switch = proto::decode(&payload.to_vec()).expect("navd's switches decode");
                         sim.executor.accept_switch(&switch, sim.time())
                     }
                     Outgoing::Event(e) => events.push((e.kind, sim.state())),

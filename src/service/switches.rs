@@ -11,7 +11,7 @@
 
 use gracenav_proto::{
     encode_switch, AxisReference, EncodedBody, Feedback, Funnel, ProtoError, Radii, Reference,
-    ReferencePoint, RobotId, SwitchHeader, SwitchId, SwitchStart, TaskId, TubeSample,
+    ReferencePoint, RobotId, SwitchHeader, SwitchId, SwitchPayload, SwitchStart, TaskId, TubeSample,
 };
 use rayon::prelude::*;
 
@@ -62,7 +62,7 @@ impl SwitchEncoder {
         id: SwitchId,
         node: u32,
         when: StartWhen,
-    ) -> Result<Vec<u8>, ProtoError> {
+    ) -> Result<SwitchPayload, ProtoError> {
         let placed = &library.policies[node as usize];
         let body = self.bodies[slot(placed.palette, placed.orientation)]
             .as_ref()
@@ -169,7 +169,7 @@ mod tests {
                 StartWhen::After(6),
             )
             .unwrap();
-        decode(&bytes).unwrap()
+        decode(&bytes.to_vec()).unwrap()
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! travel with it, so an executor needs no copy of navd's library, only this
 //! message and its own state estimate.
 
+use bytes::Bytes;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -117,8 +118,9 @@ fn single<S: serde::Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
 /// orientation, not on where it is placed or for whom: encoded once and
 /// reused for every switch to such a policy ([`encode_switch`]), so that a
 /// re-capture costs a copy of bytes, not an encoding of a hundred kilobytes.
+/// Shared, not copied, by every [`SwitchPayload`] made of it.
 #[derive(Debug, Clone, PartialEq)]
-pub struct EncodedBody(Vec<u8>);
+pub struct EncodedBody(Bytes);
 
 #[derive(Serialize)]
 struct Body<'a> {
@@ -144,11 +146,10 @@ impl EncodedBody {
             funnel,
         };
         check_finite(&body)?;
-        let mut bytes = serde_json::to_vec(&body).map_err(cannot_encode)?;
-        // Keep the members only: `{…}` → `…`, to splice after the header's.
-        bytes.pop();
-        bytes.remove(0);
-        Ok(EncodedBody(bytes))
+        let bytes = serde_json::to_vec(&body).map_err(cannot_encode)?;
+        // The members and the closing brace: `{…}` → `…}`, to follow the
+        // header's members.
+        Ok(EncodedBody(Bytes::from(bytes).slice(1..)))
     }
 
     /// Its size (bytes).
@@ -179,9 +180,38 @@ pub struct SwitchHeader<'a> {
     pub origin: [f64; 2],
 }
 
-/// The payload of the [`PolicySwitch`] made of `header` and `body`: the
-/// same bytes a client decodes as one, written without re-encoding `body`.
-pub fn encode_switch(header: &SwitchHeader<'_>, body: &EncodedBody) -> Result<Vec<u8>, ProtoError> {
+/// A [`PolicySwitch`] payload in two parts, `head` then `body`: the same
+/// bytes a client decodes as one. The body is shared with the
+/// [`EncodedBody`] it came from, so a sender that can send the parts as
+/// they are (a Zenoh payload of two slices) copies only the head.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SwitchPayload {
+    /// `{"schema":1,` and the header's members, then `,`.
+    pub head: Vec<u8>,
+    /// The body's members and the closing `}`.
+    pub body: Bytes,
+}
+
+impl SwitchPayload {
+    /// The whole payload in one buffer.
+    pub fn to_vec(&self) -> Vec<u8> {
+        [self.head.as_slice(), &self.body].concat()
+    }
+
+    /// Its size (bytes).
+    pub fn len(&self) -> usize {
+        self.head.len() + self.body.len()
+    }
+
+    /// Whether it is empty (never, for a payload of [`encode_switch`]).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// The payload of the [`PolicySwitch`] made of `header` and `body`, written
+/// without re-encoding or copying `body`.
+pub fn encode_switch(header: &SwitchHeader<'_>, body: &EncodedBody) -> Result<SwitchPayload, ProtoError> {
     check_finite(header)?;
     #[derive(Serialize)]
     struct Versioned<'a> {
@@ -193,13 +223,14 @@ pub fn encode_switch(header: &SwitchHeader<'_>, body: &EncodedBody) -> Result<Ve
         schema: crate::SCHEMA_VERSION,
         header,
     };
-    let mut bytes = Vec::with_capacity(body.0.len() + 256);
-    serde_json::to_writer(&mut bytes, &head).map_err(cannot_encode)?;
+    let mut bytes = serde_json::to_vec(&head).map_err(cannot_encode)?;
+    // `{…}` → `{…,`: the body's members follow.
     bytes.pop();
     bytes.push(b',');
-    bytes.extend_from_slice(&body.0);
-    bytes.push(b'}');
-    Ok(bytes)
+    Ok(SwitchPayload {
+        head: bytes,
+        body: body.0.clone(),
+    })
 }
 
 /// The state feedback of a policy, the same for both axes:
