@@ -174,7 +174,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
                 // A query dropped here gets no reply: the client times out,
                 // as if navd were overloaded, which it is.
                 if tx.try_send(Input::Query(kind, query)).is_err() {
-                    on_query.counters.dropped_inputs.fetch_add(1, Ordering::Relaxed);
+                    on_query.counters.dropped_queries.fetch_add(1, Ordering::Relaxed);
                 }
             })
             .await
@@ -228,7 +228,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     tracing::info!(
         poses = c.poses.load(Ordering::Relaxed),
         bad_poses = c.bad_poses.load(Ordering::Relaxed),
-        dropped = c.dropped_inputs.load(Ordering::Relaxed),
+        dropped_queries = c.dropped_queries.load(Ordering::Relaxed),
         "navd shutting down"
     );
     drop(token);

@@ -54,7 +54,7 @@ pub struct Counters {
     /// Poses dropped: an unknown key, or a payload that does not decode.
     pub bad_poses: AtomicU64,
     /// Queries dropped because the loop's queue was full.
-    pub dropped_inputs: AtomicU64,
+    pub dropped_queries: AtomicU64,
 }
 
 /// The [`Core`] under its lock, with what publishes its decisions.
