@@ -36,11 +36,17 @@ use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
 
-/// The two loopback ports of test `index` of a test binary whose tests own
-/// `tests_per_binary` blocks from `first`: navd's and the test session's.
-/// Spread by process id so concurrent runs of the binary do not collide.
+/// Ports a test binary may use from its `first`: each binary owns a block
+/// of this many, and the blocks do not overlap.
+pub const PORT_BLOCK: u16 = 1000;
+
+/// The two loopback ports of test `index` of a test binary whose
+/// `tests_per_binary` tests share the block from `first`: navd's and the
+/// test session's. Spread by process id within the block so that
+/// concurrent runs of the binary seldom collide.
 pub fn ports(first: u16, tests_per_binary: u16, index: u16) -> (u16, u16) {
-    let base = first + (std::process::id() % 240) as u16 * 2 * tests_per_binary + index * 2;
+    let run = 2 * tests_per_binary;
+    let base = first + (std::process::id() % u32::from(PORT_BLOCK / run)) as u16 * run + index * 2;
     (base, base + 1)
 }
 
