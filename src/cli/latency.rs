@@ -549,11 +549,14 @@ impl NavdSide {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             self.put_pose([START[0], START[1], 0.0, 0.0]).await?;
-            match service::wait_robot_known(&self.session, keys, &robot, Duration::ZERO).await {
-                Ok(()) => return Ok(()),
-                Err(e) if Instant::now() > deadline => return Err(e),
-                Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
+            let r = service::robot_status(&self.session, keys, &robot).await?;
+            if let Some(Reply::Ok(_)) = r {
+                return Ok(());
             }
+            if Instant::now() > deadline {
+                bail!("navd never saw robot {robot}'s poses within 10 s: {r:?}");
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
         }
     }
 

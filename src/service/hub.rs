@@ -543,10 +543,12 @@ impl Hub {
     /// Start task `i` on its robot: every `Robot::start` goes through here.
     /// It starts from its stored leg, from the robot's actual state; a task
     /// whose goal that state no longer leads to fails. A paused task whose
-    /// robot is in no start domain waits instead: the robot is between
-    /// funnels on the switches it had (after a map put, say) and comes to
-    /// rest in one; each pose tries again. `None` if the task has no route,
-    /// its robot is not live, or it waits so.
+    /// robot still executes a switch waits instead: the robot follows the
+    /// self-contained switches it had (after a map put, say), between the
+    /// new library's funnels or in ones that lead elsewhere, and comes to
+    /// rest where the last one ends; each pose tries again, and once the
+    /// robot holds no switch the task starts or fails. `None` if the task
+    /// has no route, its robot is not live, or it waits so.
     fn launch(&mut self, i: usize, planner: &Planner, now: f64) -> Option<Vec<Outgoing>> {
         if self.check_live(self.tasks[i].robot(), now).is_err() {
             return None;
@@ -558,8 +560,8 @@ impl Hub {
         let pose = robot.last_pose.as_ref()?;
         match planner.check_start(route.tree(leg), &pose.state) {
             Ok(()) => {}
-            Err(e) if paused && e.code == ErrorCode::NotCovered => {
-                tracing::debug!(%task, message = e.message, "a paused task waits for its robot to reach a start domain");
+            Err(e) if paused && pose.executing.is_some() => {
+                tracing::debug!(%task, code = %e.code, message = e.message, "a paused task waits for its robot to end its switches");
                 return None;
             }
             Err(e) => {
@@ -776,7 +778,7 @@ fn unknown_robot(robot: &RobotId) -> ProtoError {
 mod tests {
     use std::sync::OnceLock;
 
-    use gracenav_proto::{decode, Optimality};
+    use gracenav_proto::{decode, Executing, Optimality, SwitchId};
 
     use super::*;
     use crate::palette::tests::palette;
@@ -1022,7 +1024,7 @@ mod tests {
     }
 
     #[test]
-    fn a_task_paused_by_a_map_put_waits_for_its_moving_robot_to_reach_a_start_domain() {
+    fn a_task_paused_by_a_map_put_waits_while_its_robot_ends_its_switches() {
         use TaskState::*;
         let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
         accept(&mut hub, r#""now""#, 100.0);
@@ -1031,6 +1033,10 @@ mod tests {
         // Between funnels on the switches it had: in no start domain.
         let moving = PoseUpdate {
             state: [0.5, 1.0, 0.0, -0.37],
+            executing: Some(Executing {
+                switch: SwitchId(2),
+                elapsed: 0.4,
+            }),
             ..pose()
         };
         assert!(planner()
@@ -1047,6 +1053,36 @@ mod tests {
         let out = hub.on_pose(robot(), pose(), planner(), 100.5);
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Running)]);
+    }
+
+    #[test]
+    fn a_paused_task_fails_once_its_robot_holds_no_switch_where_no_start_leads_to_the_goal() {
+        use TaskState::*;
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
+        accept(&mut hub, r#""now""#, 100.0);
+        hub.map_changed(100.1);
+        // Balancing in place, its switches over, in no start domain.
+        let stranded = PoseUpdate {
+            state: [0.5, 1.0, 0.0, -0.37],
+            ..pose()
+        };
+        hub.on_pose(robot(), stranded, planner(), 100.2);
+        let (task, submit) = hub.unplanned().remove(0);
+        let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), 100.3);
+        assert!(
+            matches!(
+                &kinds(&out)[..],
+                [(
+                    _,
+                    EventKind::Failed {
+                        code: ErrorCode::NotCovered,
+                        ..
+                    }
+                )]
+            ),
+            "{out:?}"
+        );
+        assert_eq!(states(&hub), [s("t1", Failed)]);
     }
 
     #[test]

@@ -569,25 +569,33 @@ where
     ))
 }
 
-/// Wait up to `within` until navd knows `robot`: its status query for the
-/// robot answers ok, so navd has had its poses. For clients that start a
-/// robot and then give it a task.
+/// One status query for `robot`'s tasks, with a 1 s timeout: `Reply::Ok`
+/// once navd knows the robot (it has had its poses), `None` if nothing
+/// answered in time.
+pub async fn robot_status(
+    session: &Session,
+    keys: &Keys,
+    robot: &RobotId,
+) -> anyhow::Result<Option<Reply<TaskList>>> {
+    let request = TaskStatusRequest {
+        task: None,
+        robot: Some(robot.clone()),
+    };
+    let payload = encode(&request).map_err(|e| anyhow::anyhow!("{e}"))?;
+    query(session, &keys.task_status(), payload, Duration::from_secs(1)).await
+}
+
+/// Wait up to `within` until navd knows `robot` ([`robot_status`]). For
+/// clients that start a robot and then give it a task.
 pub async fn wait_robot_known(
     session: &Session,
     keys: &Keys,
     robot: &RobotId,
     within: Duration,
 ) -> anyhow::Result<()> {
-    let payload = format!(r#"{{"schema":1,"robot":"{robot}"}}"#).into_bytes();
     let deadline = std::time::Instant::now() + within;
     loop {
-        let r: Option<Reply<TaskList>> = query(
-            session,
-            &keys.task_status(),
-            payload.clone(),
-            Duration::from_secs(1),
-        )
-        .await?;
+        let r = robot_status(session, keys, robot).await?;
         if let Some(Reply::Ok(_)) = r {
             return Ok(());
         }

@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 
 use gracenav::service::config::session_config;
 use gracenav::service::Mode;
-use gracenav_proto::{Keys, Reply, TaskList, TaskStatus};
+use gracenav_proto::{Keys, Reply, RobotId, TaskStatus};
 use gracenav_simbot::LogLine;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -224,15 +224,11 @@ impl Stage {
     /// Wait until navd answers a status query for `bot`: it has its poses.
     async fn wait_known(&self, bot: &mut Simbot) {
         let deadline = Instant::now() + Duration::from_secs(20);
-        let payload = format!(r#"{{"schema":1,"robot":"{}"}}"#, bot.id).into_bytes();
+        let robot = RobotId::new(&bot.id).expect("a valid robot id");
         loop {
-            let r: Option<Reply<TaskList>> = query(
-                &self.session,
-                &self.keys.task_status(),
-                payload.clone(),
-                Duration::from_secs(1),
-            )
-            .await;
+            let r = gracenav::service::robot_status(&self.session, &self.keys, &robot)
+                .await
+                .expect("navd answers errors in the envelope, and every reply it sends decodes");
             if let Some(Reply::Ok(_)) = r {
                 return;
             }
