@@ -434,6 +434,12 @@ mod tests {
     use crate::feedback::LqrWeights;
     use gracenav_proto::{Feedback, Funnel, Radii, Reference, ReferencePoint, RobotId, TaskId, TubeSample};
 
+    /// No feedback: the stubs' references alone are under test.
+    const OPEN_LOOP: FeedbackLaw = FeedbackLaw {
+        gains: [0.0; 4],
+        period: 0.002,
+    };
+
     #[derive(Debug, Clone)]
     struct Ramp(f64, f64);
     impl Plan for Ramp {
@@ -448,10 +454,7 @@ mod tests {
             [r, r]
         }
         fn law(&self) -> FeedbackLaw {
-            FeedbackLaw {
-                gains: [0.0; 4],
-                period: 0.002,
-            }
+            OPEN_LOOP
         }
     }
 
@@ -589,10 +592,7 @@ mod tests {
             [r, r]
         }
         fn law(&self) -> FeedbackLaw {
-            FeedbackLaw {
-                gains: [0.0; 4],
-                period: 0.002,
-            }
+            OPEN_LOOP
         }
     }
 

@@ -93,7 +93,8 @@ async fn run(stage: &Stage) -> Run {
         Some(kind) => {
             // simbot hears it about when we do and logs it with its next pose.
             let logged = Instant::now() + Duration::from_secs(5);
-            while !log::logged_event(&bot.log, |k| k == kind) && Instant::now() < logged {
+            let mut tail = log::Tail::new(&bot.log);
+            while !tail.logged(|k| k == kind) && Instant::now() < logged {
                 tokio::time::sleep(Duration::from_millis(10)).await;
             }
             format!("{kind:?}")

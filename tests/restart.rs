@@ -18,10 +18,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use gracenav::cli::PATROL;
+use gracenav::cli::surveillance_patrol;
+use gracenav::service;
 use gracenav_proto::{
-    decode, encode, Event, EventKind, Keys, PolicySwitch, PoseUpdate, Reply, RobotId, TaskId, TaskList,
-    TaskState, TaskStatus,
+    decode, encode, Event, EventKind, Keys, Loops, PolicySwitch, PoseUpdate, Reply, RobotId, TaskId,
+    TaskList, TaskState, TaskStatus,
 };
 use zenoh::bytes::Encoding;
 use zenoh::Session;
@@ -219,19 +220,10 @@ impl World {
 
     /// Wait until navd has seen the robot's poses.
     async fn wait_robot_known(&self) {
-        let deadline = Instant::now() + Duration::from_secs(5);
-        let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}"}}"#);
-        loop {
-            let r: Reply<TaskList> = self.query(&self.keys.task_status(), payload.clone()).await;
-            if let Reply::Ok(_) = r {
-                return;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "navd never saw the robot's poses: {r:?}"
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        let robot = RobotId::new(ROBOT).unwrap();
+        service::wait_robot_known(&self.session, &self.keys, &robot, Duration::from_secs(5))
+            .await
+            .unwrap();
     }
 
     /// Poll `task` until it is in `state`; the time it was first seen so.
@@ -383,11 +375,7 @@ async fn a_scheduled_patrol_survives_a_restart_and_starts_at_its_time() {
     // Far enough ahead that navd is killed and back before the start.
     let lead = 3.0 + 2.0 * ready.as_secs_f64();
     let at = posix_now() + lead;
-    let goals: Vec<String> = PATROL
-        .iter()
-        .map(|g| format!(r#"{{"x":{},"y":{},"vx":{},"vy":{}}}"#, g[0], g[1], g[2], g[3]))
-        .collect();
-    let patrol = format!(r#"{{"kind":"patrol","goals":[{}],"loops":2}}"#, goals.join(","));
+    let patrol = serde_json::to_string(&surveillance_patrol(Loops::Count(2))).unwrap();
     let scheduled = world.submit(&patrol, &format!(r#"{{"at":{at}}}"#), &navd).await;
     assert_eq!(scheduled.state, TaskState::Scheduled);
 

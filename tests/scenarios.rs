@@ -25,9 +25,10 @@ use std::path::Path;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+use gracenav::cli::surveillance_patrol;
 use gracenav::library::LibraryParams;
 use gracenav::map::Map;
-use gracenav_proto::{decode, Event, EventKind};
+use gracenav_proto::{decode, Event, EventKind, Loops};
 use gracenav_simbot::LogLine;
 
 use support::{Simbot as Bot, Stage};
@@ -245,24 +246,11 @@ async fn two_robots_of_one_navd_each_reach_their_own_goal() {
     assert_no_faults(&faults);
 }
 
-/// The surveillance experiment's moving goals on lab_patrol (the cruise
-/// ends of a 2 m square loop around the box, counter-clockwise).
-const PATROL: [[f64; 4]; 4] = [
-    [2.25, 0.75, 0.5, 0.0],
-    [2.75, 2.25, 0.0, 0.5],
-    [1.25, 2.75, -0.5, 0.0],
-    [0.75, 1.25, 0.0, -0.5],
-];
-
 #[tokio::test(flavor = "multi_thread")]
 async fn surveillance_passes_four_moving_goals_in_order_five_times_then_rests() {
     let stage = Stage::open_on("surveillance", 3, "lab_patrol.yaml").await;
     let bot = stage.robot("patrol", [0.75, 0.75], &[]).await;
-    let goals: Vec<String> = PATROL
-        .iter()
-        .map(|g| format!(r#"{{"x":{},"y":{},"vx":{},"vy":{}}}"#, g[0], g[1], g[2], g[3]))
-        .collect();
-    let goal = format!(r#"{{"kind":"patrol","goals":[{}],"loops":5}}"#, goals.join(","));
+    let goal = serde_json::to_string(&surveillance_patrol(Loops::Count(5))).unwrap();
     let task = stage.submit_goal(&bot, &goal).await.task;
     let deadline = Instant::now() + Duration::from_secs(150);
     let mut kinds = Vec::new();

@@ -22,7 +22,7 @@ use crate::palette::cache::{self, Origin};
 use crate::palette::{Palette, PaletteParams};
 use crate::tree::{Goal, Tree};
 
-pub use demo::PATROL;
+pub use demo::surveillance_patrol;
 
 /// gracenav's navigation service and offline tools.
 #[derive(Debug, Parser)]

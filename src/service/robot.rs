@@ -338,18 +338,11 @@ mod tests {
     use crate::sim::Ballbot;
     use proto::{Loops, MovingGoal, Optimality};
 
-    use crate::cli::demo::PATROL;
+    use crate::cli::surveillance_patrol;
 
     fn patrol_planner() -> Planner {
         let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml"));
         Planner::open(map, Arc::new(palette().clone()), 16, 0.01).unwrap()
-    }
-
-    fn patrol(loops: u32) -> proto::Goal {
-        proto::Goal::Patrol {
-            goals: PATROL.iter().map(|&g| MovingGoal::from(g)).collect(),
-            loops: Loops::Count(loops),
-        }
     }
 
     /// Run `robot` on the nonlinear model from `start` at rest, poses at
@@ -398,7 +391,11 @@ mod tests {
     #[test]
     fn a_patrol_passes_its_goals_in_order_at_speed_loop_after_loop_then_rests() {
         let planner = patrol_planner();
-        let events = closed_loop(&planner, &patrol(2), [0.75, 0.75], 60.0);
+        let patrol = surveillance_patrol(Loops::Count(2));
+        let proto::Goal::Patrol { goals, .. } = &patrol else {
+            unreachable!("the surveillance goal is a patrol")
+        };
+        let events = closed_loop(&planner, &patrol, [0.75, 0.75], 60.0);
         let reached: Vec<(u32, u32)> = events
             .iter()
             .filter_map(|(k, _)| match k {
@@ -413,8 +410,8 @@ mod tests {
         assert_eq!(reached, want, "events: {events:?}");
         for (kind, s) in &events {
             if let EventKind::GoalReached { goal_index, .. } = kind {
-                let g = PATROL[*goal_index as usize];
-                let (dp, dv) = ((s[0] - g[0]).hypot(s[1] - g[1]), (s[2] - g[2]).hypot(s[3] - g[3]));
+                let g = &goals[*goal_index as usize];
+                let (dp, dv) = ((s[0] - g.x).hypot(s[1] - g.y), (s[2] - g.vx).hypot(s[3] - g.vy));
                 assert!(
                     dp < 0.1 && dv < 0.1,
                     "goal {goal_index} passed {dp:.3} m, {dv:.3} m/s off"

@@ -9,7 +9,7 @@
 use std::collections::HashSet;
 use std::fs::File;
 use std::io::{BufRead, BufReader, LineWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use gracenav_proto::EventKind;
@@ -84,19 +84,55 @@ pub fn read(path: &Path) -> anyhow::Result<Vec<LogLine>> {
         .collect()
 }
 
-/// Whether the whole lines of the log at `path` so far hold an event that
-/// `pred` accepts (a line being written is not read). A robot hears navd's
-/// events about when its clients do, and logs them with its next pose
-/// period: a client that stops it should wait for the last one it heard.
-pub fn logged_event(path: &Path, pred: impl Fn(&EventKind) -> bool) -> bool {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return false;
-    };
-    let whole = text.rsplit_once('\n').map_or("", |(lines, _)| lines);
-    whole
-        .lines()
-        .filter_map(|line| serde_json::from_str::<LogLine>(line).ok())
-        .any(|line| line.events.iter().any(&pred))
+/// A reader of a log being written, for a client waiting for navd's events
+/// to be logged: each poll reads only the whole lines written since the
+/// last (a line being written is read once it is whole). A robot hears
+/// navd's events about when its clients do, and logs them with its next
+/// pose period: a client that stops it should wait for the last one it
+/// heard.
+#[derive(Debug)]
+pub struct Tail {
+    path: PathBuf,
+    file: Option<BufReader<File>>,
+    partial: String,
+    events: Vec<EventKind>,
+}
+
+impl Tail {
+    /// A tail of the log at `path`, which need not exist yet.
+    pub fn new(path: &Path) -> Tail {
+        Tail {
+            path: path.to_owned(),
+            file: None,
+            partial: String::new(),
+            events: Vec::new(),
+        }
+    }
+
+    /// Whether the whole lines of the log so far hold an event that `pred`
+    /// accepts.
+    pub fn logged(&mut self, pred: impl Fn(&EventKind) -> bool) -> bool {
+        self.read_new_lines();
+        self.events.iter().any(pred)
+    }
+
+    fn read_new_lines(&mut self) {
+        if self.file.is_none() {
+            self.file = File::open(&self.path).ok().map(BufReader::new);
+        }
+        let Some(file) = self.file.as_mut() else {
+            return;
+        };
+        while matches!(file.read_line(&mut self.partial), Ok(n) if n > 0) {
+            if !self.partial.ends_with('\n') {
+                return;
+            }
+            if let Ok(line) = serde_json::from_str::<LogLine>(&self.partial) {
+                self.events.extend(line.events);
+            }
+            self.partial.clear();
+        }
+    }
 }
 
 /// The [`Metrics`] of the task a log shows: from the line with navd's
@@ -149,7 +185,7 @@ mod tests {
     use gracenav_proto::SwitchId;
 
     #[test]
-    fn a_written_log_reads_back_line_by_line() {
+    fn a_written_log_reads_back_line_by_line_and_a_tail_sees_each_whole_line_once() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("bot.jsonl");
         let lines: Vec<LogLine> = (0..3)
@@ -181,19 +217,25 @@ mod tests {
         }
         drop(log);
         assert_eq!(read(&path).unwrap(), lines);
-        assert!(logged_event(&path, |e| *e == EventKind::Started));
-        assert!(!logged_event(&path, |e| *e == EventKind::Done));
+        let mut tail = Tail::new(&path);
+        assert!(tail.logged(|e| *e == EventKind::Started));
+        assert!(!tail.logged(|e| *e == EventKind::Done));
         let mut done = lines[2].clone();
         done.events = vec![EventKind::Done];
-        let mut text = std::fs::read_to_string(&path).unwrap();
-        text.push_str(&serde_json::to_string(&done).unwrap());
-        std::fs::write(&path, &text).unwrap();
+        let done = serde_json::to_string(&done).unwrap();
+        let (head, rest) = done.split_at(done.len() / 2);
+        let mut file = std::fs::OpenOptions::new().append(true).open(&path).unwrap();
+        file.write_all(head.as_bytes()).unwrap();
         assert!(
-            !logged_event(&path, |e| *e == EventKind::Done),
+            !tail.logged(|e| *e == EventKind::Done),
             "a line being written is not read"
         );
-        std::fs::write(&path, text + "\n").unwrap();
-        assert!(logged_event(&path, |e| *e == EventKind::Done));
+        writeln!(file, "{rest}").unwrap();
+        assert!(tail.logged(|e| *e == EventKind::Done));
+        assert!(
+            tail.logged(|e| *e == EventKind::Started),
+            "what was read stays seen"
+        );
     }
 
     /// A line at `t` (s), at rest, running `switch`.

@@ -38,15 +38,22 @@ use scenario::{Outcome, Scenario};
 pub(crate) const LAB: &str = include_str!("../../../maps/lab.yaml");
 const LAB_PATROL: &str = include_str!("../../../maps/lab_patrol.yaml");
 
-/// The surveillance experiment's moving goals on lab_patrol: the ends of
-/// the four cruises of a 2 m square around the box, counter-clockwise
-/// (each a trim state of the library's half-grid, which the patrol keeps to).
-pub const PATROL: [[f64; 4]; 4] = [
-    [2.25, 0.75, 0.5, 0.0],
-    [2.75, 2.25, 0.0, 0.5],
-    [1.25, 2.75, -0.5, 0.0],
-    [0.75, 1.25, 0.0, -0.5],
-];
+/// The surveillance experiment's goal on lab_patrol (DESIGN §7), `loops`
+/// times: the ends of the four cruises of a 2 m square around the box,
+/// counter-clockwise, each a moving goal at a trim state of the library's
+/// half-grid, which the patrol keeps to.
+pub fn surveillance_patrol(loops: Loops) -> Goal {
+    const CRUISE_ENDS: [[f64; 4]; 4] = [
+        [2.25, 0.75, 0.5, 0.0],
+        [2.75, 2.25, 0.0, 0.5],
+        [1.25, 2.75, -0.5, 0.0],
+        [0.75, 1.25, 0.0, -0.5],
+    ];
+    Goal::Patrol {
+        goals: CRUISE_ENDS.map(MovingGoal::from).to_vec(),
+        loops,
+    }
+}
 
 /// Arguments of `navd demo`.
 #[derive(Debug, clap::Args)]
@@ -241,10 +248,7 @@ fn surveillance() -> Scenario {
         name: "surveillance",
         robot: "bb6",
         start: [0.75, 0.75],
-        goal: Goal::Patrol {
-            goals: PATROL.iter().map(|&g| MovingGoal::from(g)).collect(),
-            loops: Loops::Count(1),
-        },
+        goal: surveillance_patrol(Loops::Count(1)),
         disturbances: Vec::new(),
         limit: Duration::from_secs(90),
         end_when_stranded: false,

@@ -165,7 +165,8 @@ pub async fn run(
             // The robot hears navd's last word about when we do: let it log
             // it (with its next pose period) before it stops.
             let logged = Instant::now() + Duration::from_secs(2);
-            while !log::logged_event(&log_path, |k| *k == event.kind) && Instant::now() < logged {
+            let mut tail = log::Tail::new(&log_path);
+            while !tail.logged(|k| *k == event.kind) && Instant::now() < logged {
                 tokio::time::sleep(Duration::from_millis(10)).await;
             }
             break end;
