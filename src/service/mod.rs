@@ -205,9 +205,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     let timer = tokio::time::sleep(Duration::ZERO);
     tokio::pin!(timer);
     loop {
-        let next = service
-            .shared
-            .act(|core| (core.hub.next_start(now()), Vec::new()));
+        let next = service.shared.read(|core| core.hub.next_start(now()));
         timer.as_mut().reset(wake_at(next));
         tokio::select! {
             // In this order: the queries already waiting go before a token
@@ -284,10 +282,7 @@ impl Service {
             Input::Query(Kind::Cancel, query) => {
                 let result = self.decode::<TaskCancel>(&query).and_then(|c| {
                     self.shared
-                        .act(|core| match core.hub.cancel(&c, &core.planner, now()) {
-                            Ok((status, out)) => (Ok(status), out),
-                            Err(e) => (Err(e), Vec::new()),
-                        })
+                        .act(|core| split_answer(core.hub.cancel(&c, &core.planner, now())))
                 });
                 reply(&query, result).await;
             }
@@ -306,10 +301,9 @@ impl Service {
                 }
             },
             Input::Query(Kind::Status, query) => {
-                let result = self.decode::<TaskStatusRequest>(&query).and_then(|r| {
-                    self.shared
-                        .act(|core| (core.hub.status(&r, &core.planner), Vec::new()))
-                });
+                let result = self
+                    .decode::<TaskStatusRequest>(&query)
+                    .and_then(|r| self.shared.read(|core| core.hub.status(&r, &core.planner)));
                 reply(&query, result).await;
             }
             Input::Rebuilt { task, route, on } => self.shared.act(|core| {
@@ -346,10 +340,8 @@ impl Service {
             }
             let accepted =
                 route.and_then(|route| core.hub.submit(&submit, Arc::new(route), &core.planner, now()));
-            match accepted {
-                Ok((status, out)) => (Some(Ok(status)), out),
-                Err(e) => (Some(Err(e)), Vec::new()),
-            }
+            let (answer, out) = split_answer(accepted);
+            (Some(answer), out)
         });
         let Some(result) = result else {
             return self.plan(query, submit);
@@ -370,7 +362,7 @@ impl Service {
     fn rebuild_restored(&self) {
         let (unplanned, planner) = self
             .shared
-            .act(|core| ((core.hub.unplanned(), core.planner.clone()), Vec::new()));
+            .read(|core| (core.hub.unplanned(), core.planner.clone()));
         if unplanned.is_empty() {
             return;
         }
@@ -390,11 +382,10 @@ impl Service {
     /// Decode and precheck a submit here; build its tree on the blocking pool
     /// and come back as [`Input::Planned`].
     async fn submit(&self, query: Query) {
-        let submit = match self.decode::<TaskSubmit>(&query).and_then(|s| {
-            self.shared
-                .act(|core| (core.hub.precheck(&s, now()), Vec::new()))
-                .map(|()| s)
-        }) {
+        let submit = match self
+            .decode::<TaskSubmit>(&query)
+            .and_then(|s| self.shared.read(|core| core.hub.precheck(&s, now())).map(|()| s))
+        {
             Ok(s) => s,
             Err(e) => {
                 tracing::info!(code = %e.code, message = e.message, "submit refused");
@@ -501,6 +492,14 @@ impl Service {
     fn decode<T: Message>(&self, query: &Query) -> Result<T, ProtoError> {
         let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
         decode_with(&bytes, &self.config.limits)
+    }
+}
+
+/// A hub call's answer, and what it publishes: nothing if it refused.
+fn split_answer<S>(r: Result<(S, Vec<Outgoing>), ProtoError>) -> (Result<S, ProtoError>, Vec<Outgoing>) {
+    match r {
+        Ok((answer, out)) => (Ok(answer), out),
+        Err(e) => (Err(e), Vec::new()),
     }
 }
 

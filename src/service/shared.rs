@@ -95,9 +95,15 @@ impl Shared {
         result
     }
 
+    /// Run `f` on the core to read it: nothing is decided, so nothing is
+    /// published.
+    pub fn read<R>(&self, f: impl FnOnce(&Core) -> R) -> R {
+        f(&self.locked.lock().unwrap_or_else(PoisonError::into_inner).core)
+    }
+
     /// The planner as it is now.
     pub fn planner(&self) -> Arc<Planner> {
-        self.act(|core| (core.planner.clone(), Vec::new()))
+        self.read(|core| core.planner.clone())
     }
 
     /// A sample on a robot's pose key: decoded, then given to the robot's
