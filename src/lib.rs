@@ -30,6 +30,8 @@
 //! - [`library`]: policies placed on a map's grid where D' is clear; coverage.
 //! - [`graph`]: the gracefully prepares graph, by hashing trim states.
 //! - [`tree`]: single-goal Dijkstra trees: cost to go and next policy.
+//! - [`connector`]: connector policies computed on demand, from any measured
+//!   state into a tree and from the library to rest exactly at a goal.
 //! - [`supervisor`]: the hybrid controller that decides switches per robot.
 //! - [`executor`]: the robot's side of a switch stream.
 //! - [`offline`]: supervisor + executor + model, closed loop with no network.
@@ -47,6 +49,7 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod connector;
 pub mod executor;
 pub mod feedback;
 pub mod funnel;

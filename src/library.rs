@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::funnel::{ellipse_norm, Funnel};
 use crate::map::Map;
+use crate::model::BallbotParams;
 use crate::palette::{Palette, Policy};
 use crate::primitive::{AxisReference, Orientation};
 use crate::sim::PositionState;
@@ -209,9 +210,62 @@ impl Library {
         self.index.candidates(s).map(|entry| entry.id)
     }
 
+    /// Every node whose start position lies within `radius` of `p`, each
+    /// once, in no particular order. Costs O(cells in the disk), not
+    /// O(library).
+    pub fn starts_within(&self, p: [f64; 2], radius: f64) -> impl Iterator<Item = u32> + '_ {
+        self.index.entries_within(p, radius).map(|entry| entry.id)
+    }
+
     /// The covered fraction after the last round.
     pub fn coverage(&self) -> f64 {
         self.rounds.last().map_or(0.0, |r| r.coverage)
+    }
+}
+
+/// A connector policy (DESIGN §4b): a policy computed on demand for one
+/// state of one robot and placed where that state is, off the grid, in the
+/// map's own axes. It hands over to a library node at its end, gracefully
+/// (it ends at that node's start trim state, upright, with the same law, and
+/// its G lies in the node's S), or it ends at rest at a goal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Connector {
+    /// σ (its start at the local origin), the feedback law and the verified funnel.
+    pub policy: Policy,
+    /// World position of σ(0) (m).
+    pub origin: [f64; 2],
+    /// The node it hands over to at t_f; `None` when it ends at rest at the goal.
+    pub successor: Option<u32>,
+}
+
+impl Connector {
+    /// The world-frame reference at time `t` since it started.
+    pub fn reference(&self, model: &BallbotParams, t: f64) -> [AxisReference; 2] {
+        let mut r = self.policy.primitive.reference(model, t);
+        for (axis, origin) in r.iter_mut().zip(self.origin) {
+            axis.pos += origin;
+        }
+        r
+    }
+
+    /// World position state σ(0).
+    pub fn start_state(&self) -> PositionState {
+        let v = self.policy.primitive.start_velocity;
+        [self.origin[0], self.origin[1], v[0], v[1]]
+    }
+
+    /// World position state σ(t_f): a trim state.
+    pub fn end_state(&self) -> PositionState {
+        let (d, v) = (
+            self.policy.primitive.displacement,
+            self.policy.primitive.end_velocity,
+        );
+        [self.origin[0] + d[0], self.origin[1] + d[1], v[0], v[1]]
+    }
+
+    /// Whether state `s` lies in its start domain S.
+    pub fn in_start(&self, s: &PositionState) -> bool {
+        self.policy.funnel.in_start(&diff(s, &self.start_state()))
     }
 }
 
@@ -495,6 +549,23 @@ impl StartIndex {
         }
     }
 
+    /// Entries whose start position lies within `radius` of `p`: each is
+    /// read from its home bucket (the cell of its own start) only, so none
+    /// comes twice.
+    fn entries_within(&self, p: [f64; 2], radius: f64) -> impl Iterator<Item = &StartEntry> + '_ {
+        let lo = self.clamped_cell([p[0] - radius, p[1] - radius]);
+        let hi = self.clamped_cell([p[0] + radius, p[1] + radius]);
+        (lo.1..=hi.1)
+            .flat_map(move |r| (lo.0..=hi.0).map(move |c| (c, r)))
+            .flat_map(move |cell| (0..self.velocities.len()).map(move |v| (cell, v)))
+            .flat_map(move |(cell, v)| {
+                self.buckets[self.bucket(cell, v)]
+                    .iter()
+                    .filter(move |e| self.clamped_cell([e.start[0], e.start[1]]) == cell)
+            })
+            .filter(move |e| (e.start[0] - p[0]).hypot(e.start[1] - p[1]) <= radius)
+    }
+
     fn candidates<'a>(&'a self, s: &PositionState) -> impl Iterator<Item = &'a StartEntry> + 'a {
         let cell = self.cell_of([s[0], s[1]]);
         let vel = [s[2], s[3]];
@@ -634,6 +705,25 @@ pub(crate) mod tests {
         let c = lib.coverage();
         assert!(c > 0.0 && c <= 1.0, "coverage {c}");
         assert!(lib.rounds.len() == lib.params.max_rounds || c >= lib.params.coverage_target);
+    }
+
+    #[test]
+    fn starts_within_a_disk_agree_with_a_scan_of_the_whole_library() {
+        let lib = lab_library();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..50 {
+            let p = [rng.random_range(-0.5..4.0), rng.random_range(-0.5..4.0)];
+            let radius = rng.random_range(0.0..1.5);
+            let mut fast: Vec<u32> = lib.starts_within(p, radius).collect();
+            fast.sort_unstable();
+            let slow: Vec<u32> = (0..lib.len() as u32)
+                .filter(|&id| {
+                    let s = lib.start_state(id);
+                    (s[0] - p[0]).hypot(s[1] - p[1]) <= radius
+                })
+                .collect();
+            assert_eq!(fast, slow, "around {p:?} within {radius}");
+        }
     }
 
     #[test]

@@ -16,32 +16,32 @@ use crate::map::Map;
 use crate::metrics::{self, ClassifiedJunction, Metrics, Sample, Window};
 use crate::primitive::AxisReference;
 use crate::sim::{Ballbot, ClosedLoop, Disturbance, Drag, PositionState};
-use crate::supervisor::{Composition, Decision, Observation, Supervisor, SwitchReason};
+use crate::supervisor::{Composition, Decision, Observation, Planning, Step, Supervisor, SwitchReason};
 use crate::tree::Tree;
 
-/// A library node as something to execute.
-#[derive(Debug, Clone, Copy)]
-pub struct NodePlan<'a> {
+/// A step (a library node or a connector) as something to execute.
+#[derive(Debug, Clone)]
+pub struct StepPlan<'a> {
     library: &'a Library,
-    node: u32,
+    step: Step,
 }
 
-impl<'a> NodePlan<'a> {
-    /// Node `node` of `library`.
-    pub fn new(library: &'a Library, node: u32) -> Self {
-        NodePlan { library, node }
+impl<'a> StepPlan<'a> {
+    /// `step` of `library`.
+    pub fn new(library: &'a Library, step: Step) -> Self {
+        StepPlan { library, step }
     }
 }
 
-impl Plan for NodePlan<'_> {
+impl Plan for StepPlan<'_> {
     fn duration(&self) -> f64 {
-        self.library.policy(self.node).primitive.duration
+        self.step.policy(self.library).primitive.duration
     }
     fn reference(&self, t: f64) -> [AxisReference; 2] {
-        self.library.reference(self.node, t)
+        self.step.reference(self.library, t)
     }
     fn law(&self) -> FeedbackLaw {
-        self.library.policy(self.node).law
+        self.step.policy(self.library).law
     }
 }
 
@@ -135,13 +135,13 @@ const POSE_PERIOD: f64 = 0.01;
 
 /// Run `scenario` toward the goal of `tree`.
 pub fn run(
-    library: &Library,
+    planning: &Planning,
     tree: &Tree,
-    map: &Map,
     closed_loop: &ClosedLoop,
     goal: [f64; 2],
     scenario: &Scenario,
 ) -> Outcome {
+    let (library, map) = (planning.library, planning.map);
     let model = closed_loop.model;
     let mut sim = SimExecutor::new(*closed_loop, Ballbot::upright(&model, &scenario.start));
     if let Some(drag) = scenario.drag {
@@ -170,9 +170,10 @@ pub fn run(
         let obs = Observation {
             t,
             state: sim.state(),
+            lean: sim.robot.lean(),
             executing: sim.executor.executing(t),
         };
-        for d in supervisor.observe(library, tree, &obs) {
+        for d in supervisor.observe(planning, tree, &obs) {
             if let Decision::Switch { id, reason, .. } = d {
                 reasons.insert(id, reason);
             }
@@ -206,7 +207,7 @@ fn classify<P: Plan>(out: &mut Outcome, executor: &mut Executor<P>, reasons: &Ha
 }
 
 fn apply<'a>(
-    executor: &mut Executor<NodePlan<'a>>,
+    executor: &mut Executor<StepPlan<'a>>,
     out: &mut Outcome,
     library: &'a Library,
     t: f64,
@@ -215,11 +216,11 @@ fn apply<'a>(
     match d {
         Decision::Switch {
             id,
-            policy,
+            ref step,
             when,
             reason,
         } => {
-            executor.accept(id, when, NodePlan::new(library, policy), t);
+            executor.accept(id, when, StepPlan::new(library, step.clone()), t);
             out.switches += 1;
             if matches!(reason, SwitchReason::Recapture | SwitchReason::Resume) {
                 out.recaptures += 1;
@@ -229,7 +230,7 @@ fn apply<'a>(
             executor.balance();
             out.balances += 1;
         }
-        Decision::GoalReached { .. } => {
+        Decision::GoalReached => {
             out.reached = true;
             out.arrival_time = Some(t);
         }
@@ -237,7 +238,7 @@ fn apply<'a>(
     out.decisions.push((t, d));
 }
 
-fn record(out: &mut Outcome, sim: &mut SimExecutor<NodePlan<'_>>, map: &Map, robot_radius: f64) {
+fn record(out: &mut Outcome, sim: &mut SimExecutor<StepPlan<'_>>, map: &Map, robot_radius: f64) {
     let t = sim.time();
     let state = sim.state();
     let lean = sim.robot.lean();
@@ -258,6 +259,8 @@ fn record(out: &mut Outcome, sim: &mut SimExecutor<NodePlan<'_>>, map: &Map, rob
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::connector::tests::lab_planning;
+    use crate::connector::Connectors;
     use crate::library::tests::{lab_library, lab_map};
     use crate::tree::tests::lab_tree;
 
@@ -277,7 +280,7 @@ mod tests {
                 time_limit: 60.0,
                 composition: Composition::Graceful,
             };
-            let out = run(lib, tree, lab_map(), &cl, [2.0, 2.0], &scenario);
+            let out = run(&lab_planning(), tree, &cl, [2.0, 2.0], &scenario);
             assert!(
                 out.reached,
                 "from {start:?}: not reached; decisions {:?}",
@@ -318,7 +321,7 @@ mod tests {
             time_limit: 60.0,
             composition: Composition::Graceful,
         };
-        let out = run(lib, tree, lab_map(), &cl, [2.0, 2.0], &scenario);
+        let out = run(&lab_planning(), tree, &cl, [2.0, 2.0], &scenario);
         assert!(
             out.exits >= 1,
             "the drag must force a domain exit: {:?}",
@@ -349,17 +352,15 @@ mod tests {
             composition,
         };
         let graceful = run(
-            lib,
+            &lab_planning(),
             tree,
-            lab_map(),
             &cl,
             [2.0, 2.0],
             &task(Composition::Graceful),
         );
         let prepares = run(
-            lib,
+            &lab_planning(),
             tree,
-            lab_map(),
             &cl,
             [2.0, 2.0],
             &task(Composition::Prepares),
@@ -377,10 +378,19 @@ mod tests {
             Criterion::Fastest,
         )
         .unwrap();
+        let stop_connectors = Connectors::new(
+            &stop_lib.palette,
+            stop_lib.params.robot_radius,
+            Default::default(),
+        );
+        let stop_planning = Planning {
+            library: &stop_lib,
+            map: lab_map(),
+            connectors: &stop_connectors,
+        };
         let stop = run(
-            &stop_lib,
+            &stop_planning,
             &stop_tree,
-            lab_map(),
             &stop_lib.palette.closed_loop(),
             [2.0, 2.0],
             &task(Composition::Graceful),

@@ -32,20 +32,25 @@ impl FlatAxis {
     /// The nonic with `y(0) = p0`, `ẏ(0) = v0`, `y(T) = p1`, `ẏ(T) = v1` and
     /// `ÿ = y⁽³⁾ = y⁽⁴⁾ = 0` at both ends: rest or cruise at both trim conditions.
     pub fn between_trims(p0: f64, v0: f64, p1: f64, v1: f64, duration: f64) -> Self {
+        Self::hermite(&[p0, v0, 0.0, 0.0, 0.0], &[p1, v1, 0.0, 0.0, 0.0], duration)
+    }
+
+    /// The nonic with `y⁽ᵏ⁾(0) = start[k]` and `y⁽ᵏ⁾(T) = end[k]` for
+    /// k = 0 … 4: ten conditions for ten coefficients (Hermite
+    /// interpolation), so any flat state, a measured one included, can be
+    /// joined to any other.
+    pub fn hermite(start: &[f64; 5], end: &[f64; 5], duration: f64) -> Self {
         let mut m = SMatrix::<f64, NONIC, NONIC>::zeros();
         let mut rhs = SVector::<f64, NONIC>::zeros();
-        for (end, t) in [(0, 0.0), (1, duration)] {
+        for (e, (t, values)) in [(0.0, start), (duration, end)].into_iter().enumerate() {
             for k in 0..5 {
-                let row = end * 5 + k;
+                let row = e * 5 + k;
                 for i in k..NONIC {
                     m[(row, i)] = falling_factorial(i, k) * t.powi((i - k) as i32);
                 }
+                rhs[row] = values[k];
             }
         }
-        rhs[0] = p0;
-        rhs[1] = v0;
-        rhs[5] = p1;
-        rhs[6] = v1;
         let c = m
             .lu()
             .solve(&rhs)
@@ -144,6 +149,23 @@ impl AxisReference {
     }
 }
 
+/// The flat output `y` and its first four derivatives of one axis whose
+/// ball is at `pos` with velocity `vel`, leaning `lean` at rate `lean_rate`:
+/// `y = x + L_f φ`, `ẏ = ẋ + L_f φ̇`, `ÿ = φ/k`, `y⁽³⁾ = φ̇/k`, and
+/// `y⁽⁴⁾ = 0` (the lean acceleration is not measured). The inverse of
+/// [`AxisReference::from_flat`] on the linearised model, so a reference built
+/// from it starts where the robot is.
+pub fn flat_state(model: &BallbotParams, pos: f64, vel: f64, lean: f64, lean_rate: f64) -> [f64; 5] {
+    let (k, lf) = (model.lean_per_accel(), model.flat_length());
+    [
+        pos + lf * lean,
+        vel + lf * lean_rate,
+        lean / k,
+        lean_rate / k,
+        0.0,
+    ]
+}
+
 /// Whether a primitive holds a trim condition or moves between two of them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -162,9 +184,10 @@ pub struct Primitive {
     pub name: String,
     /// Trim or maneuver.
     pub kind: PrimitiveKind,
-    /// Net motion Δ = σ(T) − σ(0) (m), a whole multiple of d per axis.
+    /// Net motion Δ = σ(T) − σ(0) (m): a whole multiple of d per axis in the
+    /// primitive set; anything for a connector.
     pub displacement: [f64; 2],
-    /// Trim velocity at the start (m/s).
+    /// Velocity at the start (m/s): a trim's, except for a connector.
     pub start_velocity: [f64; 2],
     /// Trim velocity at the end (m/s).
     pub end_velocity: [f64; 2],
@@ -198,19 +221,56 @@ impl Primitive {
         }
     }
 
+    /// A maneuver from any flat state to a trim condition: axis `i` starts
+    /// at `start[i]` (`y` and four derivatives in the local frame, as
+    /// [`flat_state`] gives them) and ends at `(end_position[i],
+    /// end_velocity[i])` at rest or cruise, upright. Its start need not be
+    /// a trim, so its reference at t = 0 is the flat state's, not a trim's.
+    pub fn connecting(
+        model: &BallbotParams,
+        name: impl Into<String>,
+        start: &[[f64; 5]; 2],
+        end_position: [f64; 2],
+        end_velocity: [f64; 2],
+        duration: f64,
+    ) -> Self {
+        let axis = |i: usize| {
+            FlatAxis::hermite(
+                &start[i],
+                &[end_position[i], end_velocity[i], 0.0, 0.0, 0.0],
+                duration,
+            )
+        };
+        let axes = [axis(0), axis(1)];
+        Primitive {
+            name: name.into(),
+            kind: PrimitiveKind::Maneuver,
+            displacement: end_position,
+            // ẋ = ẏ − L_f φ̇ with φ̇ = k y⁽³⁾, from the flat state itself.
+            start_velocity: [0, 1]
+                .map(|i| start[i][1] - model.flat_length() * model.lean_per_accel() * start[i][3]),
+            end_velocity,
+            duration,
+            axes,
+        }
+    }
+
     /// The reference at time `t`; before 0 it is the start trim condition and
     /// after T the end trim condition carried on (a cruise keeps cruising).
     pub fn reference(&self, model: &BallbotParams, t: f64) -> [AxisReference; 2] {
-        std::array::from_fn(|i| {
-            if t <= 0.0 {
-                AxisReference::trim(model, 0.0, self.start_velocity[i])
-            } else if t >= self.duration {
-                let v = self.end_velocity[i];
-                AxisReference::trim(model, self.displacement[i] + v * (t - self.duration), v)
-            } else {
-                AxisReference::from_flat(model, &self.axes[i].derivatives(t))
-            }
-        })
+        std::array::from_fn(|i| self.axis_reference(model, i, t))
+    }
+
+    /// [`Primitive::reference`] of axis `i` alone.
+    pub fn axis_reference(&self, model: &BallbotParams, i: usize, t: f64) -> AxisReference {
+        if t < 0.0 {
+            AxisReference::trim(model, 0.0, self.start_velocity[i])
+        } else if t >= self.duration {
+            let v = self.end_velocity[i];
+            AxisReference::trim(model, self.displacement[i] + v * (t - self.duration), v)
+        } else {
+            AxisReference::from_flat(model, &self.axes[i].derivatives(t))
+        }
     }
 
     /// Sample times 0, h, 2h, …, T (the last one exactly T).

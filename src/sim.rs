@@ -236,6 +236,35 @@ impl ClosedLoop {
     }
 }
 
+impl ClosedLoop {
+    /// [`ClosedLoop::follow`] for one axis alone: the two axes of the model
+    /// are independent planar ballbots with their own torque, so a two-axis
+    /// run is exactly two one-axis runs, and a verification can combine the
+    /// runs of either axis freely. `observe` sees the time, the axis state
+    /// before each control period and the command before saturation.
+    pub fn follow_axis(
+        &self,
+        state: &mut AxisState,
+        duration: f64,
+        reference: impl Fn(f64) -> AxisReference,
+        mut observe: impl FnMut(f64, &AxisState, f64) -> bool,
+    ) {
+        let periods = (duration / self.law.period).round() as usize;
+        let substeps = self.substeps();
+        for n in 0..=periods {
+            let t = n as f64 * self.law.period;
+            let command = self.law.torque(&reference(t), &self.model.to_control(state));
+            if !observe(t, state, command) || n == periods {
+                return;
+            }
+            let torque = command.clamp(-self.torque_limit, self.torque_limit);
+            for _ in 0..substeps {
+                *state = self.model.rk4_step(state, torque, self.sim_step);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -329,6 +358,26 @@ mod tests {
         moved.push(&model, [0.1, 0.0]);
         assert!(!d.apply(&mut moved, &model, 4.0), "done: it acts no more");
         assert!(moved.position_state(&model)[2] > 0.0);
+    }
+
+    #[test]
+    fn a_two_axis_run_is_two_one_axis_runs() {
+        let cl = closed_loop();
+        let model = cl.model;
+        let mut robot = Ballbot::upright(&model, &[0.1, -0.2, 0.3, 0.05]);
+        robot.axes[1][1] = 0.02;
+        let axes = robot.axes;
+        let reference = |t: f64| {
+            [
+                AxisReference::trim(&model, 0.2 * t, 0.2),
+                AxisReference::trim(&model, 0.0, 0.0),
+            ]
+        };
+        cl.follow(&mut robot, 1.5, reference, |_| true);
+        for (i, mut axis) in axes.into_iter().enumerate() {
+            cl.follow_axis(&mut axis, 1.5, |t| reference(t)[i], |_, _, _| true);
+            assert_eq!(axis, robot.axes[i], "axis {i}");
+        }
     }
 
     #[test]

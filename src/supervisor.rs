@@ -8,8 +8,16 @@
 //! of the next policy makes the hand-over natural). While a policy runs the
 //! state must stay in D'(t); if it leaves (a push, a drag) the supervisor
 //! re-captures: it starts the policy with the lowest cost to go among the
-//! start domains that contain the state, or, if none does, tells the executor
-//! to balance in place, and tries again on every later pose.
+//! start domains that contain the state, or, if none does, a connector
+//! computed for the measured state (DESIGN §4b, [`crate::connector`]) that
+//! joins the tree gracefully. Only when no connector verifies does it tell
+//! the executor to balance in place, and it tries again as the state
+//! changes ([`RETRY_PERIOD`]), so a stranded robot recovers by itself. The
+//! same holds for the first pose of a task, wherever the robot stands.
+//!
+//! A tree that ends with an arrival (an approach connector to a goal point
+//! no hold's G contains) has its goal node replaced by the arrival: every
+//! policy that would hand over to the goal node hands over to the arrival.
 //!
 //! The supervisor owns switch ids (increasing from 1); the executor reports
 //! which one it is executing and for how long, so no clocks need to agree.
@@ -19,11 +27,29 @@
 //! policy the *next* tree takes from there, so the robot passes the goal
 //! without slowing down; the goal counts as reached when that hand-over runs.
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
-use crate::library::{diff, Library};
+use crate::connector::{ConnectorError, Connectors, Measured};
+use crate::library::{diff, Connector, Library};
+use crate::map::Map;
+use crate::palette::Policy;
+use crate::primitive::AxisReference;
 use crate::sim::PositionState;
 use crate::tree::Tree;
+
+/// What a supervisor plans with: the library, the map it was placed on, and
+/// the connector planner for states that no start domain holds.
+#[derive(Debug, Clone, Copy)]
+pub struct Planning<'a> {
+    /// The placed policies.
+    pub library: &'a Library,
+    /// Their map: connectors are checked against it.
+    pub map: &'a Map,
+    /// Connectors computed on demand.
+    pub connectors: &'a Connectors,
+}
 
 /// What the executor reports with every pose.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -32,6 +58,8 @@ pub struct Observation {
     pub t: f64,
     /// Ball position state (x, y, ẋ, ẏ).
     pub state: PositionState,
+    /// Body lean about each axis (rad): a connector's reference starts there.
+    pub lean: [f64; 2],
     /// The switch being executed and the time since it started (s), if any.
     pub executing: Option<(u64, f64)>,
 }
@@ -45,32 +73,77 @@ pub enum StartWhen {
     After(u64),
 }
 
+/// What a switch runs: a library node, or a connector computed for this
+/// robot's state (shared, not copied, between the decision, the supervisor
+/// and the message it becomes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Step {
+    /// Library node `n`.
+    Node(u32),
+    /// A connector policy.
+    Connector(Arc<Connector>),
+}
+
+impl Step {
+    /// Its policy: σ, law and funnel.
+    pub fn policy<'a>(&'a self, library: &'a Library) -> &'a Policy {
+        match self {
+            Step::Node(n) => library.policy(*n),
+            Step::Connector(c) => &c.policy,
+        }
+    }
+
+    /// Its world-frame reference `t` after it started.
+    pub fn reference(&self, library: &Library, t: f64) -> [AxisReference; 2] {
+        match self {
+            Step::Node(n) => library.reference(*n, t),
+            Step::Connector(c) => c.reference(&library.palette.params.model, t),
+        }
+    }
+
+    /// The library node, if it is one.
+    pub fn node(&self) -> Option<u32> {
+        match self {
+            Step::Node(n) => Some(*n),
+            Step::Connector(_) => None,
+        }
+    }
+
+    /// The library node it leads to next on `tree` (itself for a node).
+    pub fn lead(&self) -> Option<u32> {
+        match self {
+            Step::Node(n) => Some(*n),
+            Step::Connector(c) => c.successor,
+        }
+    }
+}
+
 /// A decision for the executor (and the events it implies).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Decision {
-    /// Execute library node `policy` as switch `id`.
+    /// Execute `step` as switch `id`.
     Switch {
         /// Switch id.
         id: u64,
-        /// Library node.
-        policy: u32,
+        /// A library node or a connector.
+        step: Step,
         /// Now, or after another switch ends.
         when: StartWhen,
         /// Why it was sent.
         reason: SwitchReason,
     },
-    /// No start domain holds the state: balance in place.
+    /// No start domain holds the state and no connector could be had:
+    /// balance in place (the supervisor keeps trying).
     Balance {
         /// The state that no start domain holds.
         state: PositionState,
+        /// Why no connector was sent.
+        why: Option<ConnectorError>,
     },
     /// The goal policy ran to t_f and the state is in its goal domain, or,
     /// toward a next goal, the executor handed over from the goal policy to
     /// the next tree's policy. The caller moves on to the next tree.
-    GoalReached {
-        /// The goal node.
-        policy: u32,
-    },
+    GoalReached,
 }
 
 /// Why a switch was sent.
@@ -107,16 +180,16 @@ pub enum Composition {
 }
 
 /// The supervisor's view of the executor.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 enum Mode {
     /// Nothing sent yet.
     Idle,
-    /// Told to balance.
-    Balancing,
+    /// Told to balance; a connector was last tried at executor time `tried`.
+    Balancing { tried: f64 },
     /// `current` sent; `ahead` is the next switch sent for after it.
     Running {
-        current: (u64, u32),
-        ahead: Option<(u64, u32)>,
+        current: (u64, Step),
+        ahead: Option<(u64, Step)>,
     },
 }
 
@@ -163,34 +236,40 @@ impl Supervisor {
         self.next_id
     }
 
-    /// The node the executor should be running now, if any.
-    pub fn current_policy(&self) -> Option<u32> {
-        match self.mode {
-            Mode::Running { current, .. } => Some(current.1),
+    /// What the executor should be running now, if anything.
+    pub fn current_step(&self) -> Option<&Step> {
+        match &self.mode {
+            Mode::Running { current, .. } => Some(&current.1),
             _ => None,
         }
     }
 
     /// Take one observation and decide, toward the goal of `tree`.
-    pub fn observe(&mut self, library: &Library, tree: &Tree, obs: &Observation) -> Vec<Decision> {
-        self.observe_toward(library, tree, None, obs)
+    pub fn observe(&mut self, planning: &Planning, tree: &Tree, obs: &Observation) -> Vec<Decision> {
+        self.observe_toward(planning, tree, None, obs)
     }
 
     /// Take one observation and decide, toward the goal of `tree` and then,
     /// without stopping there, toward the goal of `next`.
     pub fn observe_toward(
         &mut self,
-        library: &Library,
+        planning: &Planning,
         tree: &Tree,
         next: Option<&Tree>,
         obs: &Observation,
     ) -> Vec<Decision> {
         let mut out = Vec::new();
-        match self.mode {
-            Mode::Idle => self.capture(library, tree, next, &obs.state, SwitchReason::Start, &mut out),
-            Mode::Balancing => {
-                if let Some(best) = best_start(library, tree, &obs.state) {
-                    self.start(tree, next, best, SwitchReason::Resume, &mut out);
+        match self.mode.clone() {
+            Mode::Idle => self.capture(planning, tree, next, obs, SwitchReason::Start, true, &mut out),
+            Mode::Balancing { tried } => {
+                let retry = obs.t - tried >= RETRY_PERIOD || obs.t < tried;
+                self.capture(planning, tree, next, obs, SwitchReason::Resume, retry, &mut out);
+                if matches!(self.mode, Mode::Balancing { .. }) {
+                    // Balancing goes on; say so once, not every pose.
+                    out.clear();
+                    if !retry {
+                        self.mode = Mode::Balancing { tried };
+                    }
                 }
             }
             Mode::Running { current, ahead } => {
@@ -199,17 +278,17 @@ impl Supervisor {
                 };
                 let (active, tree, next) = if id == current.0 {
                     (current, tree, next)
-                } else if ahead.map(|a| a.0) == Some(id) {
+                } else if ahead.as_ref().map(|a| a.0) == Some(id) {
                     let a = ahead.expect("matched above");
                     self.mode = Mode::Running {
-                        current: a,
+                        current: a.clone(),
                         ahead: None,
                     };
                     match next {
                         // Handed over past the goal: from here on the next
                         // tree leads, and the caller brings the one after it.
-                        Some(next) if current.1 == tree.goal => {
-                            out.push(Decision::GoalReached { policy: current.1 });
+                        Some(next) if current.1 == Step::Node(tree.goal) => {
+                            out.push(Decision::GoalReached);
                             (a, next, None)
                         }
                         _ => (a, tree, next),
@@ -217,39 +296,42 @@ impl Supervisor {
                 } else {
                     return out; // an older switch still reported: wait for ours
                 };
-                if self.composition == Composition::Prepares
-                    && self.sooner(library, tree, next, active.1, &obs.state, &mut out)
-                {
-                    return out;
+                if self.composition == Composition::Prepares {
+                    if let Some(node) = active.1.node() {
+                        if self.sooner(planning.library, tree, next, node, &obs.state, &mut out) {
+                            return out;
+                        }
+                    }
                 }
                 self.send_ahead(tree, next, &mut out);
-                self.check(library, tree, next, active.1, elapsed, &obs.state, &mut out);
+                self.check(planning, tree, next, &active.1, elapsed, obs, &mut out);
             }
         }
         out
     }
 
-    /// Check the running node against its funnel; re-capture on an exit. A
+    /// Check the running step against its funnel; re-capture on an exit. A
     /// goal passed on the way to `next` is checked like any other policy.
     #[allow(clippy::too_many_arguments)]
     fn check(
         &mut self,
-        library: &Library,
+        planning: &Planning,
         tree: &Tree,
         next: Option<&Tree>,
-        node: u32,
+        step: &Step,
         elapsed: f64,
-        s: &PositionState,
+        obs: &Observation,
         out: &mut Vec<Decision>,
     ) {
-        let policy = library.policy(node);
-        let r = library.reference(node, elapsed);
-        let e = diff(s, &[r[0].pos, r[1].pos, r[0].vel, r[1].vel]);
+        let library = planning.library;
+        let policy = step.policy(library);
+        let r = step.reference(library, elapsed);
+        let e = diff(&obs.state, &[r[0].pos, r[1].pos, r[0].vel, r[1].vel]);
         let t_f = policy.primitive.duration;
-        if node == tree.goal && next.is_none() && elapsed >= t_f {
+        if next.is_none() && ends_at_goal(tree, step) && elapsed >= t_f {
             if !self.goal_reported && policy.funnel.in_goal(&e) {
                 self.goal_reported = true;
-                out.push(Decision::GoalReached { policy: node });
+                out.push(Decision::GoalReached);
             }
             if policy.funnel.in_outer(t_f, &e) {
                 return;
@@ -258,7 +340,7 @@ impl Supervisor {
             return;
         }
         self.exits += 1;
-        self.capture(library, tree, next, s, SwitchReason::Recapture, out);
+        self.capture(planning, tree, next, obs, SwitchReason::Recapture, true, out);
     }
 
     /// [`Composition::Prepares`]: start the best policy whose start domain
@@ -275,75 +357,111 @@ impl Supervisor {
         let here = tree.cost_to_go(node).unwrap_or(f64::INFINITY);
         match best_start(library, tree, s) {
             Some(best) if best != node && tree.cost_to_go(best).is_some_and(|c| c < here - 1e-9) => {
-                self.start(tree, next, best, SwitchReason::Sooner, out);
+                self.start(tree, next, Step::Node(best), SwitchReason::Sooner, out);
                 true
             }
             _ => false,
         }
     }
 
+    /// Start what leads from the observed state: the tree's arrival if its
+    /// S holds the state, else the start domain with the lowest cost to go,
+    /// else (when `connect`) a connector computed for the state, else
+    /// balance in place.
+    #[allow(clippy::too_many_arguments)]
     fn capture(
         &mut self,
-        library: &Library,
+        planning: &Planning,
         tree: &Tree,
         next: Option<&Tree>,
-        s: &PositionState,
+        obs: &Observation,
         reason: SwitchReason,
+        connect: bool,
         out: &mut Vec<Decision>,
     ) {
-        match best_start(library, tree, s) {
-            Some(best) => self.start(tree, next, best, reason, out),
-            None => {
-                self.mode = Mode::Balancing;
-                out.push(Decision::Balance { state: *s });
-            }
+        let s = &obs.state;
+        if let Some(arrival) = tree.arrival().filter(|a| next.is_none() && a.in_start(s)) {
+            return self.start(tree, next, Step::Connector(arrival.clone()), reason, out);
         }
+        if let Some(best) = best_start(planning.library, tree, s) {
+            return self.start(tree, next, Step::Node(best), reason, out);
+        }
+        let why = if connect {
+            let at = Measured {
+                state: *s,
+                lean: obs.lean,
+            };
+            match planning
+                .connectors
+                .start(planning.library, planning.map, tree, &at)
+            {
+                Ok(c) => return self.start(tree, next, Step::Connector(Arc::new(c)), reason, out),
+                Err(e) => Some(e),
+            }
+        } else {
+            None
+        };
+        self.mode = Mode::Balancing { tried: obs.t };
+        out.push(Decision::Balance { state: *s, why });
     }
 
     fn start(
         &mut self,
         tree: &Tree,
         next: Option<&Tree>,
-        node: u32,
+        step: Step,
         reason: SwitchReason,
         out: &mut Vec<Decision>,
     ) {
         let id = self.issue();
         self.mode = Mode::Running {
-            current: (id, node),
+            current: (id, step.clone()),
             ahead: None,
         };
         self.goal_reported = false;
         out.push(Decision::Switch {
             id,
-            policy: node,
+            step,
             when: StartWhen::Now,
             reason,
         });
         self.send_ahead(tree, next, out);
     }
 
-    /// Send the tree's next node after the current one, if there is one and
-    /// none was sent yet; past the goal, the next tree's.
+    /// Send what follows the current step, if anything does and nothing
+    /// was sent yet: the tree's next node (the arrival in place of the goal
+    /// node), a connector's successor, or past the goal the next tree's.
     fn send_ahead(&mut self, tree: &Tree, next_tree: Option<&Tree>, out: &mut Vec<Decision>) {
-        let Mode::Running { current, ahead: None } = self.mode else {
+        let Mode::Running { current, ahead: None } = &self.mode else {
             return;
         };
         if self.composition == Composition::Prepares {
             return;
         }
-        let after_goal = || next_tree.filter(|_| current.1 == tree.goal)?.next(current.1);
-        let Some(next) = tree.next(current.1).or_else(after_goal) else {
+        let arrival = || tree.arrival().filter(|_| next_tree.is_none()).cloned();
+        let toward = |n: u32| match arrival() {
+            Some(a) if n == tree.goal => Step::Connector(a),
+            _ => Step::Node(n),
+        };
+        let follow = match &current.1 {
+            Step::Node(n) if *n == tree.goal => arrival()
+                .map(Step::Connector)
+                .or_else(|| next_tree?.next(*n).map(Step::Node)),
+            Step::Node(n) => tree.next(*n).map(toward),
+            Step::Connector(c) => c.successor.map(toward),
+        };
+        let Some(follow) = follow else {
             return; // the goal: it holds
         };
+        let current = current.clone();
         let id = self.issue();
         self.mode = Mode::Running {
-            current,
-            ahead: Some((id, next)),
+            current: current.clone(),
+            ahead: Some((id, follow.clone())),
         };
         out.push(Decision::Switch {
             id,
-            policy: next,
+            step: follow,
             when: StartWhen::After(current.0),
             reason: SwitchReason::Next,
         });
@@ -356,10 +474,24 @@ impl Supervisor {
     }
 }
 
+/// Whether `step` is the last of `tree`: its goal node when it has no
+/// arrival, or a connector that ends at rest at the goal.
+fn ends_at_goal(tree: &Tree, step: &Step) -> bool {
+    match step {
+        Step::Node(n) => *n == tree.goal && tree.arrival().is_none(),
+        Step::Connector(c) => c.successor.is_none(),
+    }
+}
+
 /// How long past t_f a non-goal policy may still be reported before the
 /// supervisor treats the missing hand-over as an exit (s): one pose period
 /// and a little network delay.
 const HAND_OVER_GRACE: f64 = 0.05;
+
+/// While balancing, a connector is tried again at most this often (s of
+/// executor time): the state changes little in between, and each try
+/// costs milliseconds.
+pub const RETRY_PERIOD: f64 = 0.25;
 
 /// The node with the lowest cost to go whose start domain contains `s`
 /// (ties to the lowest id, so decisions are deterministic).
@@ -375,34 +507,45 @@ pub fn best_start(library: &Library, tree: &Tree, s: &PositionState) -> Option<u
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::connector::tests::lab_planning;
     use crate::library::tests::lab_library;
     use crate::tree::tests::lab_tree;
 
-    fn setup() -> (&'static Library, &'static Tree) {
-        (lab_library(), &lab_tree().1)
+    fn setup() -> (Planning<'static>, &'static Library, &'static Tree) {
+        (lab_planning(), lab_library(), &lab_tree().1)
     }
 
     fn obs(state: PositionState, executing: Option<(u64, f64)>) -> Observation {
+        at(0.0, state, executing)
+    }
+
+    fn at(t: f64, state: PositionState, executing: Option<(u64, f64)>) -> Observation {
         Observation {
-            t: 0.0,
+            t,
             state,
+            lean: [0.0; 2],
             executing,
         }
     }
 
+    fn on_track(lib: &Library, node: u32, t: f64) -> PositionState {
+        let r = lib.reference(node, t);
+        [r[0].pos, r[1].pos, r[0].vel, r[1].vel]
+    }
+
     #[test]
     fn first_pose_starts_the_best_policy_and_sends_the_next_ahead() {
-        let (lib, tree) = setup();
+        let (planning, lib, tree) = setup();
         let mut sup = Supervisor::default();
-        let d = sup.observe(lib, tree, &obs([1.0, 0.5, 0.0, 0.0], None));
+        let d = sup.observe(&planning, tree, &obs([1.0, 0.5, 0.0, 0.0], None));
         let [Decision::Switch {
             id: 1,
-            policy: first,
+            step: Step::Node(first),
             when: StartWhen::Now,
             reason: SwitchReason::Start,
         }, Decision::Switch {
             id: 2,
-            policy: next,
+            step: Step::Node(next),
             when: StartWhen::After(1),
             reason: SwitchReason::Next,
         }] = d[..]
@@ -412,16 +555,11 @@ mod tests {
         assert_eq!(Some(first), best_start(lib, tree, &[1.0, 0.5, 0.0, 0.0]));
         assert_eq!(tree.next(first), Some(next));
         // While the first runs nominally, nothing more is said.
-        let r = lib.reference(first, 0.5);
-        let on_track = [r[0].pos, r[1].pos, r[0].vel, r[1].vel];
-        assert!(sup.observe(lib, tree, &obs(on_track, Some((1, 0.5)))).is_empty());
+        assert!(sup
+            .observe(&planning, tree, &obs(on_track(lib, first, 0.5), Some((1, 0.5))))
+            .is_empty());
         // Once the executor reports the switch sent ahead, the one after it goes out.
-        let r = lib.reference(next, 0.1);
-        let d = sup.observe(
-            lib,
-            tree,
-            &obs([r[0].pos, r[1].pos, r[0].vel, r[1].vel], Some((2, 0.1))),
-        );
+        let d = sup.observe(&planning, tree, &obs(on_track(lib, next, 0.1), Some((2, 0.1))));
         assert!(
             matches!(
                 d[..],
@@ -437,15 +575,18 @@ mod tests {
     }
 
     #[test]
-    fn a_state_no_start_domain_holds_makes_the_robot_balance_then_resume() {
-        let (lib, tree) = setup();
+    fn a_state_no_connector_can_serve_makes_the_robot_balance_say_why_then_resume() {
+        let (planning, _, tree) = setup();
         let mut sup = Supervisor::default();
         let fast = [1.7, 1.3, 1.5, -1.5];
-        assert_eq!(
-            sup.observe(lib, tree, &obs(fast, None)),
-            vec![Decision::Balance { state: fast }]
-        );
-        let d = sup.observe(lib, tree, &obs([1.0, 0.5, 0.0, 0.0], None));
+        let d = sup.observe(&planning, tree, &obs(fast, None));
+        let [Decision::Balance { state, why: Some(_) }] = &d[..] else {
+            panic!("{d:?}");
+        };
+        assert_eq!(*state, fast);
+        // Still there a moment later: balancing goes on without a word.
+        assert!(sup.observe(&planning, tree, &at(0.01, fast, None)).is_empty());
+        let d = sup.observe(&planning, tree, &at(0.02, [1.0, 0.5, 0.0, 0.0], None));
         assert!(
             matches!(
                 d[0],
@@ -460,15 +601,58 @@ mod tests {
     }
 
     #[test]
-    fn leaving_the_outer_funnel_recaptures_with_the_lowest_cost_to_go() {
-        let (lib, tree) = setup();
+    fn a_robot_off_every_start_domain_gets_a_connector_that_joins_the_tree_gracefully() {
+        let (planning, lib, tree) = setup();
         let mut sup = Supervisor::default();
-        sup.observe(lib, tree, &obs([1.0, 0.5, 0.0, 0.0], None));
+        // Between grid points, at rest: no S holds it.
+        let s = [1.2, 0.62, 0.0, 0.0];
+        assert!(best_start(lib, tree, &s).is_none());
+        let d = sup.observe(&planning, tree, &obs(s, None));
+        let [Decision::Switch {
+            id: 1,
+            step: Step::Connector(c),
+            when: StartWhen::Now,
+            reason: SwitchReason::Start,
+        }, Decision::Switch {
+            id: 2,
+            step: Step::Node(next),
+            when: StartWhen::After(1),
+            reason: SwitchReason::Next,
+        }] = &d[..]
+        else {
+            panic!("{d:?}");
+        };
+        assert_eq!(c.successor, Some(*next));
+        assert!(c.policy.verification.verified);
+        assert!(tree.cost_to_go(*next).is_some());
+        let model = lib.palette.params.model;
+        let start = c.reference(&model, 0.0);
+        assert!((start[0].pos - s[0]).abs() < 1e-9 && (start[1].pos - s[1]).abs() < 1e-9);
+        // It ends exactly where its successor starts, at the same
+        // acceleration (zero: a trim state) and lean.
+        let (end, then) = (
+            c.reference(&model, c.policy.primitive.duration),
+            lib.reference(*next, 0.0),
+        );
+        for i in 0..2 {
+            assert!((end[i].pos - then[i].pos).abs() < 1e-9, "{end:?} vs {then:?}");
+            assert!((end[i].vel - then[i].vel).abs() < 1e-9);
+            assert!(end[i].acc.abs() < 1e-9 && then[i].acc.abs() < 1e-9);
+            assert!(end[i].lean.abs() < 1e-9);
+        }
+        assert!(c.policy.funnel.goal_inside_start_of(&lib.policy(*next).funnel));
+    }
+
+    #[test]
+    fn leaving_the_outer_funnel_recaptures_with_the_lowest_cost_to_go() {
+        let (planning, lib, tree) = setup();
+        let mut sup = Supervisor::default();
+        sup.observe(&planning, tree, &obs([1.0, 0.5, 0.0, 0.0], None));
         let pushed = [1.5, 1.0, 0.0, 0.0];
-        let d = sup.observe(lib, tree, &obs(pushed, Some((1, 0.2))));
+        let d = sup.observe(&planning, tree, &obs(pushed, Some((1, 0.2))));
         let Decision::Switch {
             id: 3,
-            policy,
+            step: Step::Node(policy),
             when: StartWhen::Now,
             reason: SwitchReason::Recapture,
         } = d[0]

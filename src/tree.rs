@@ -16,11 +16,12 @@
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
 use crate::graph::Graph;
-use crate::library::{diff, Library};
+use crate::library::{diff, Connector, Library};
 use crate::map::Map;
 use crate::primitive::{PrimitiveKind, HOLD};
 use crate::sim::PositionState;
@@ -67,6 +68,9 @@ pub enum GoalError {
     /// No trim policy's goal domain holds it.
     #[error("goal {0:?} is not covered: no {1} policy's goal domain contains it")]
     NotCovered(PositionState, &'static str),
+    /// No hold's G holds the goal and no approach connector to it verified.
+    #[error("goal {0:?} is not covered: no approach connector to it could be verified ({1})")]
+    NoApproach(PositionState, String),
     /// The goal policy exists but no other policy leads to it.
     #[error("goal {0:?} is unreachable: no policy leads to its goal policy")]
     Unreachable(PositionState),
@@ -114,6 +118,7 @@ pub struct Tree {
     cost: Vec<f64>,
     next: Vec<u32>,
     reachable: usize,
+    arrival: Option<Arc<Connector>>,
 }
 
 const NONE: u32 = u32::MAX;
@@ -173,6 +178,7 @@ impl Tree {
             cost,
             next,
             reachable,
+            arrival: None,
         }
     }
 
@@ -217,6 +223,7 @@ impl Tree {
             cost,
             next,
             reachable,
+            arrival: None,
         }
     }
 
@@ -235,6 +242,24 @@ impl Tree {
             return Err(GoalError::Unreachable(goal.state()));
         }
         Ok(tree)
+    }
+
+    /// The same tree ending past its goal node with `arrival`, an approach
+    /// connector from the goal node's start state to rest exactly at a goal
+    /// point that no hold's G contains. Every node whose next is the goal
+    /// node goes on to the arrival instead (their G lies in its S), and so
+    /// does the goal node itself; costs to go stay those until the goal
+    /// node would start, one constant short of the arrival's end.
+    pub fn with_arrival(self, arrival: Arc<Connector>) -> Tree {
+        Tree {
+            arrival: Some(arrival),
+            ..self
+        }
+    }
+
+    /// The approach connector past the goal node, if the tree has one.
+    pub fn arrival(&self) -> Option<&Arc<Connector>> {
+        self.arrival.as_ref()
     }
 
     /// Cost to go from node `id`, or `None` if the goal cannot be reached from it.

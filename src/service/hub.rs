@@ -30,6 +30,8 @@ use gracenav_proto::{
     TaskState, TaskStatus, TaskStatusRequest, TaskSubmit, TaskTimes,
 };
 
+use crate::connector::Measured;
+
 use super::config::ServiceConfig;
 use super::robot::{Ended, Outgoing, Robot};
 use super::route::{Leg, Route};
@@ -258,7 +260,7 @@ impl Hub {
         let mut out = Vec::new();
         for (i, state) in silent {
             tracing::info!(task = %self.tasks[i].id(), robot = %self.tasks[i].robot(), "robot silent");
-            out.push(self.event(i, now, EventKind::Balancing { state }));
+            out.push(self.event(i, now, EventKind::Balancing { state, why: None }));
             out.push(self.pause(i, reason.clone(), now));
         }
         out
@@ -302,7 +304,7 @@ impl Hub {
         let state = self.initial_state(submit, now);
         if state == TaskState::Running {
             if let Some(pose) = self.robots.get(&submit.robot).and_then(|r| r.last_pose.as_ref()) {
-                planner.check_start(route.tree(Leg::default()), &pose.state)?;
+                planner.check_start(route.tree(Leg::default()), &measured(pose))?;
             }
         }
         let record = self.record(submit, state, now);
@@ -558,7 +560,7 @@ impl Hub {
         let paused = self.tasks[i].state() == TaskState::Paused;
         let robot = self.robots.get_mut(self.tasks[i].robot())?;
         let pose = robot.last_pose.as_ref()?;
-        match planner.check_start(route.tree(leg), &pose.state) {
+        match planner.check_start(route.tree(leg), &measured(pose)) {
             Ok(()) => {}
             Err(e) if paused && pose.executing.is_some() => {
                 tracing::debug!(%task, code = %e.code, message = e.message, "a paused task waits for its robot to end its switches");
@@ -760,6 +762,14 @@ impl Hub {
         if let Err(e) = self.store.forget(&forgotten) {
             tracing::error!(error = %e, "cannot delete forgotten tasks from the store");
         }
+    }
+}
+
+/// What a pose says a connector would start from.
+fn measured(pose: &PoseUpdate) -> Measured {
+    Measured {
+        state: pose.state,
+        lean: pose.lean,
     }
 }
 
@@ -1024,7 +1034,7 @@ mod tests {
     }
 
     #[test]
-    fn a_task_paused_by_a_map_put_waits_while_its_robot_ends_its_switches() {
+    fn a_task_paused_by_a_map_put_resumes_from_its_moving_robot_through_a_connector() {
         use TaskState::*;
         let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
         accept(&mut hub, r#""now""#, 100.0);
@@ -1046,24 +1056,56 @@ mod tests {
         hub.on_pose(robot(), moving.clone(), planner(), 100.2);
         let (task, submit) = hub.unplanned().remove(0);
         let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), 100.3);
-        assert!(kinds(&out).is_empty(), "{out:?}");
-        assert!(kinds(&hub.on_pose(robot(), moving, planner(), 100.4)).is_empty());
-        assert_eq!(states(&hub), [s("t1", Paused)]);
+        assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
+        let switch = out
+            .iter()
+            .find_map(|o| match o {
+                Outgoing::Switch(order) => Some(order),
+                _ => None,
+            })
+            .expect("a switch");
+        assert!(
+            matches!(switch.step, crate::supervisor::Step::Connector(_)),
+            "{switch:?}"
+        );
+        assert_eq!(switch.when, crate::supervisor::StartWhen::Now);
+        assert_eq!(states(&hub), [s("t1", Running)]);
+    }
 
+    #[test]
+    fn a_paused_task_waits_while_its_robot_ends_its_switches_where_no_connector_serves_it() {
+        use TaskState::*;
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
+        accept(&mut hub, r#""now""#, 100.0);
+        hub.map_changed(100.1);
+        // Heading for the wall at 1.5 m/s, 1 m from it: nothing stops it in time.
+        let fast = PoseUpdate {
+            state: [0.5, 1.0, 0.0, -1.5],
+            executing: Some(Executing {
+                switch: SwitchId(2),
+                elapsed: 0.4,
+            }),
+            ..pose()
+        };
+        hub.on_pose(robot(), fast.clone(), planner(), 100.2);
+        let (task, submit) = hub.unplanned().remove(0);
+        let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), 100.3);
+        assert!(kinds(&out).is_empty(), "{out:?}");
+        assert_eq!(states(&hub), [s("t1", Paused)]);
         let out = hub.on_pose(robot(), pose(), planner(), 100.5);
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Running)]);
     }
 
     #[test]
-    fn a_paused_task_fails_once_its_robot_holds_no_switch_where_no_start_leads_to_the_goal() {
+    fn a_paused_task_fails_once_its_robot_holds_no_switch_where_nothing_leads_to_the_goal() {
         use TaskState::*;
         let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
         accept(&mut hub, r#""now""#, 100.0);
         hub.map_changed(100.1);
-        // Balancing in place, its switches over, in no start domain.
+        // Its switches over, heading for the wall faster than anything stops it.
         let stranded = PoseUpdate {
-            state: [0.5, 1.0, 0.0, -0.37],
+            state: [0.5, 1.0, 0.0, -1.5],
             ..pose()
         };
         hub.on_pose(robot(), stranded, planner(), 100.2);
@@ -1163,7 +1205,13 @@ mod tests {
         assert_eq!(
             kinds(&out),
             [
-                ("t1".into(), EventKind::Balancing { state: pose().state }),
+                (
+                    "t1".into(),
+                    EventKind::Balancing {
+                        state: pose().state,
+                        why: None
+                    }
+                ),
                 (
                     "t1".into(),
                     EventKind::Paused {

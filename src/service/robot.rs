@@ -9,7 +9,7 @@ use gracenav_proto as proto;
 use proto::{Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, TaskState};
 
 use crate::library::Library;
-use crate::supervisor::{Decision, Observation, StartWhen, Supervisor, SwitchReason};
+use crate::supervisor::{Decision, Observation, StartWhen, Step, Supervisor, SwitchReason};
 use crate::tree::Tree;
 
 use super::route::{Leg, Route};
@@ -35,8 +35,8 @@ pub struct SwitchOrder {
     pub task: TaskId,
     /// Its id.
     pub id: SwitchId,
-    /// The library node it runs.
-    pub node: u32,
+    /// The library node or connector it runs.
+    pub step: Step,
     /// When the robot starts it.
     pub when: StartWhen,
 }
@@ -51,7 +51,7 @@ impl SwitchOrder {
             &self.robot,
             &self.task,
             self.id,
-            self.node,
+            &self.step,
             self.when,
         )
     }
@@ -177,8 +177,8 @@ impl Robot {
         if let Some(run) = &self.running {
             progress.goal_index = run.leg.goal_index;
             progress.loop_index = run.leg.loop_index;
-            if let Some(node) = run.supervisor.current_policy() {
-                let (policies, time) = to_go(library, run.route.tree(run.leg), node);
+            if let Some(step) = run.supervisor.current_step() {
+                let (policies, time) = to_go(library, run.route.tree(run.leg), step);
                 progress.policies_to_go = Some(policies);
                 progress.time_to_go = Some(time);
             }
@@ -198,6 +198,7 @@ impl Robot {
         let obs = Observation {
             t: pose.time,
             state: pose.state,
+            lean: pose.lean,
             executing: pose.executing.map(|e| (e.switch.0, e.elapsed)),
         };
         // The switch of this task the robot reports running: the one a
@@ -208,29 +209,32 @@ impl Robot {
             .filter(|s| s.0 >= run.first_switch);
         let next = run.route.after(run.leg);
         let tree = run.route.tree(run.leg).clone();
-        let decisions =
-            run.supervisor
-                .observe_toward(library, &tree, next.map(|l| &**run.route.tree(l)), &obs);
+        let decisions = run.supervisor.observe_toward(
+            &planner.planning(),
+            &tree,
+            next.map(|l| &**run.route.tree(l)),
+            &obs,
+        );
         let mut reached = false;
         let mut events = Vec::new();
         for d in decisions {
             match d {
                 Decision::Switch {
                     id,
-                    policy,
+                    step,
                     when,
                     reason,
                 } => {
                     let id = SwitchId(id);
+                    let (policies_to_go, time_to_go) = to_go(library, run.route.tree(run.leg), &step);
+                    let name = step.policy(library).name().to_owned();
                     out.push(Outgoing::Switch(SwitchOrder {
                         robot: self.id.clone(),
                         task: run.task.clone(),
                         id,
-                        node: policy,
+                        step,
                         when,
                     }));
-                    let (policies_to_go, time_to_go) = to_go(library, run.route.tree(run.leg), policy);
-                    let name = library.policy(policy).name().to_owned();
                     match reason {
                         SwitchReason::Start => {
                             events.push(EventKind::Started);
@@ -262,13 +266,19 @@ impl Robot {
                         }
                     }
                 }
-                Decision::Balance { state } => {
+                Decision::Balance { state, why } => {
                     if let Some(left) = ours {
                         events.push(EventKind::DomainExit { switch: left, state });
                     }
-                    events.push(EventKind::Balancing { state });
+                    if let Some(why) = &why {
+                        tracing::info!(robot = %self.id, ?state, %why, "no connector: balancing");
+                    }
+                    events.push(EventKind::Balancing {
+                        state,
+                        why: why.map(|e| e.to_string()),
+                    });
                 }
-                Decision::GoalReached { .. } => {
+                Decision::GoalReached => {
                     let leg = run.leg;
                     if !leg.resting {
                         events.push(EventKind::GoalReached {
@@ -321,12 +331,22 @@ impl Robot {
     }
 }
 
-/// Policies after `node` and the time to run `node` and all of them (s): the
-/// durations along the tree, whatever it minimises.
-fn to_go(library: &Library, tree: &Tree, node: u32) -> (u32, f64) {
-    let path = tree.path_from(node);
-    let time = path.iter().map(|&n| library.policy(n).primitive.duration).sum();
-    (path.len().saturating_sub(1) as u32, time)
+/// Policies after `step` and the time to run `step` and all of them (s):
+/// the durations along the tree, whatever it minimises, and the arrival's.
+fn to_go(library: &Library, tree: &Tree, step: &Step) -> (u32, f64) {
+    let path = step.lead().map_or_else(Vec::new, |n| tree.path_from(n));
+    let arrival = tree.arrival().map(|a| a.policy.primitive.duration);
+    let mut time: f64 = path.iter().map(|&n| library.policy(n).primitive.duration).sum();
+    let mut policies = path.len();
+    if let Step::Connector(c) = step {
+        time += c.policy.primitive.duration;
+        policies += 1;
+    }
+    // With an arrival the goal node does not run: the arrival does.
+    if let Some(a) = arrival.filter(|_| path.last() == Some(&tree.goal)) {
+        time += a - library.policy(tree.goal).primitive.duration;
+    }
+    (policies.saturating_sub(1) as u32, time)
 }
 
 #[cfg(test)]

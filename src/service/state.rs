@@ -12,13 +12,13 @@ use gracenav_proto::{
     self as proto, Base64Bytes, ErrorCode, MapData, MapFile, MapFormat, MapName, Optimality, ProtoError,
 };
 
+use crate::connector::{ConnectorParams, Connectors, Measured};
 use crate::graph::Graph;
 use crate::library::{Library, LibraryParams};
 use crate::map::{Map, MapSource};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
-use crate::sim::PositionState;
-use crate::supervisor::{best_start, Composition};
+use crate::supervisor::{best_start, Composition, Planning};
 use crate::tree::{Criterion, Goal, GoalError, Tree};
 
 use super::config::ServiceConfig;
@@ -43,6 +43,9 @@ pub struct Planner {
     pub graph: Graph,
     /// Their switch payloads.
     pub switches: SwitchEncoder,
+    /// Connectors for robots that no start domain holds, and approaches to
+    /// goals that no hold's G holds.
+    pub connectors: Connectors,
     /// How every robot's supervisor composes the policies.
     pub composition: Composition,
     trees: Mutex<VecDeque<(TreeKey, Arc<Tree>)>>,
@@ -138,12 +141,18 @@ impl Planner {
         }
         let graph = Graph::build(&library);
         let switches = SwitchEncoder::new(&library, reference_period)?;
+        let connectors = Connectors::new(
+            &library.palette,
+            library.params.robot_radius,
+            ConnectorParams::default(),
+        );
         Ok(Planner {
             map,
             file,
             library: Arc::new(library),
             graph,
             switches,
+            connectors,
             composition: Composition::Graceful,
             trees: Mutex::new(VecDeque::new()),
             max_trees: max_trees.max(1),
@@ -228,8 +237,10 @@ impl Planner {
         }
         // Built outside the lock: two submits of one new goal may both build
         // it, which costs a little time but never blocks the other goals.
-        let tree =
-            Tree::for_goal(&self.library, &self.graph, &self.map, goal, criterion).map_err(goal_error)?;
+        let tree = self
+            .connectors
+            .destination(&self.library, &self.graph, &self.map, goal, criterion)
+            .map_err(goal_error)?;
         let tree = Arc::new(tree);
         let mut trees = self.trees.lock().unwrap_or_else(|p| p.into_inner());
         trees.retain(|(k, _)| *k != key);
@@ -247,23 +258,39 @@ impl Planner {
         Some(tree)
     }
 
-    /// Whether a robot in state `s` can start toward the goal of `tree`: some
-    /// start domain holds it (`not_covered` otherwise) and one of those leads
-    /// to the goal (`unreachable` otherwise).
-    pub fn check_start(&self, tree: &Tree, s: &PositionState) -> Result<(), ProtoError> {
-        if best_start(&self.library, tree, s).is_some() {
+    /// What the supervisors of this planner plan with.
+    pub fn planning(&self) -> Planning<'_> {
+        Planning {
+            library: &self.library,
+            map: &self.map,
+            connectors: &self.connectors,
+        }
+    }
+
+    /// Whether a robot measured `at` can start toward the goal of `tree`:
+    /// some start domain holds it and leads to the goal, or a connector
+    /// from there verifies. Else `not_covered` when no start domain holds
+    /// the state, `unreachable` when those that do lead elsewhere, each
+    /// with why no connector was had.
+    pub fn check_start(&self, tree: &Tree, at: &Measured) -> Result<(), ProtoError> {
+        let s = &at.state;
+        if best_start(&self.library, tree, s).is_some() || tree.arrival().is_some_and(|a| a.in_start(s)) {
             return Ok(());
         }
+        let why = match self.connectors.start(&self.library, &self.map, tree, at) {
+            Ok(_) => return Ok(()),
+            Err(e) => e,
+        };
         let state = format!("[{:.3}, {:.3}, {:.3}, {:.3}]", s[0], s[1], s[2], s[3]);
         if self.library.start_domains_containing(s).is_empty() {
             Err(ProtoError::new(
                 ErrorCode::NotCovered,
-                format!("no policy's start domain holds the robot's state {state}"),
+                format!("no policy's start domain holds the robot's state {state}, and {why}"),
             ))
         } else {
             Err(ProtoError::new(
                 ErrorCode::Unreachable,
-                format!("no policy chain leads from the robot's state {state} to the goal"),
+                format!("no policy chain leads from the robot's state {state} to the goal, and {why}"),
             ))
         }
     }
@@ -300,7 +327,7 @@ pub fn goal_error(e: GoalError) -> ProtoError {
     let code = match e {
         GoalError::OutsideMap(..) => ErrorCode::OutsideMap,
         GoalError::InObstacle(..) => ErrorCode::InObstacle,
-        GoalError::NotCovered(..) => ErrorCode::NotCovered,
+        GoalError::NotCovered(..) | GoalError::NoApproach(..) => ErrorCode::NotCovered,
         GoalError::Unreachable(..) => ErrorCode::Unreachable,
     };
     ProtoError::new(code, e.to_string())

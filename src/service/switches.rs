@@ -16,8 +16,9 @@ use gracenav_proto::{
 use rayon::prelude::*;
 
 use crate::library::Library;
+use crate::palette::Policy;
 use crate::primitive::Orientation;
-use crate::supervisor::StartWhen;
+use crate::supervisor::{StartWhen, Step};
 
 /// The encoded bodies of every (palette policy, orientation) the library uses.
 #[derive(Debug)]
@@ -38,7 +39,13 @@ impl SwitchEncoder {
         }
         let bodies = representative
             .into_par_iter()
-            .map(|node| node.map(|n| body(library, n, period)).transpose())
+            .map(|node| {
+                node.map(|n| {
+                    let origin = library.policies[n as usize].origin;
+                    body(library.policy(n), |t| library.reference(n, t), origin, period)
+                })
+                .transpose()
+            })
             .collect::<Result<Vec<_>, _>>()?;
         Ok(SwitchEncoder { bodies, period })
     }
@@ -53,32 +60,52 @@ impl SwitchEncoder {
         self.bodies.iter().flatten().map(EncodedBody::len).sum()
     }
 
-    /// The payload of switch `id` for `robot` running library node `node`.
+    /// The payload of switch `id` for `robot` running `step`: a library
+    /// node's body is spliced from the encoded ones, a connector's (made
+    /// for this robot alone) is encoded here.
     pub fn encode(
         &self,
         library: &Library,
         robot: &RobotId,
         task: &TaskId,
         id: SwitchId,
-        node: u32,
+        step: &Step,
         when: StartWhen,
     ) -> Result<SwitchPayload, ProtoError> {
-        let placed = &library.policies[node as usize];
-        let body = self.bodies[slot(placed.palette, placed.orientation)]
-            .as_ref()
-            .expect("every placed (policy, orientation) has a body");
-        let header = SwitchHeader {
-            robot,
-            switch: id,
-            task,
-            policy: library.policy(node).name(),
-            start: match when {
-                StartWhen::Now => SwitchStart::Now,
-                StartWhen::After(n) => SwitchStart::After(SwitchId(n)),
-            },
-            origin: placed.origin,
+        let start = match when {
+            StartWhen::Now => SwitchStart::Now,
+            StartWhen::After(n) => SwitchStart::After(SwitchId(n)),
         };
-        encode_switch(&header, body)
+        match step {
+            Step::Node(node) => {
+                let placed = &library.policies[*node as usize];
+                let body = self.bodies[slot(placed.palette, placed.orientation)]
+                    .as_ref()
+                    .expect("every placed (policy, orientation) has a body");
+                let header = SwitchHeader {
+                    robot,
+                    switch: id,
+                    task,
+                    policy: library.policy(*node).name(),
+                    start,
+                    origin: placed.origin,
+                };
+                encode_switch(&header, body)
+            }
+            Step::Connector(c) => {
+                let model = library.palette.params.model;
+                let body = body(&c.policy, |t| c.reference(&model, t), c.origin, self.period)?;
+                let header = SwitchHeader {
+                    robot,
+                    switch: id,
+                    task,
+                    policy: c.policy.name(),
+                    start,
+                    origin: c.origin,
+                };
+                encode_switch(&header, &body)
+            }
+        }
     }
 }
 
@@ -90,13 +117,16 @@ fn slot(palette: u16, orientation: Orientation) -> usize {
             .unwrap_or(0)
 }
 
-/// Node `node`'s body: its reference sampled every `period` over
-/// [0, duration] (the last sample exactly at the duration), positions
-/// relative to its start; its feedback law; its funnel with the outer tube
-/// at the funnel's own sample step.
-fn body(library: &Library, node: u32, period: f64) -> Result<EncodedBody, ProtoError> {
-    let policy = library.policy(node);
-    let origin = library.policies[node as usize].origin;
+/// A policy's body: its world reference (`reference`) sampled every
+/// `period` over [0, duration] (the last sample exactly at the duration),
+/// positions relative to `origin`, where it starts; its feedback law; its
+/// funnel with the outer tube at the funnel's own sample step.
+fn body(
+    policy: &Policy,
+    reference: impl Fn(f64) -> [crate::primitive::AxisReference; 2],
+    origin: [f64; 2],
+    period: f64,
+) -> Result<EncodedBody, ProtoError> {
     let duration = policy.primitive.duration;
     // The tolerance keeps a duration that is a whole number of periods from
     // getting a second, nearly coincident last sample.
@@ -105,7 +135,7 @@ fn body(library: &Library, node: u32, period: f64) -> Result<EncodedBody, ProtoE
         .map(|k| k as f64 * period)
         .chain(std::iter::once(duration))
         .map(|t| {
-            let r = library.reference(node, t);
+            let r = reference(t);
             let axis = |i: usize| AxisReference {
                 pos: r[i].pos - origin[i],
                 vel: r[i].vel,
@@ -165,7 +195,7 @@ mod tests {
                 &robot,
                 &task,
                 SwitchId(7),
-                node,
+                &Step::Node(node),
                 StartWhen::After(6),
             )
             .unwrap();
@@ -236,7 +266,7 @@ mod tests {
         let (robot, task) = (RobotId::new("bb1").unwrap(), TaskId::new("t1").unwrap());
         for node in 0..lib.len() as u32 {
             assert!(encoder
-                .encode(lib, &robot, &task, SwitchId(1), node, StartWhen::Now)
+                .encode(lib, &robot, &task, SwitchId(1), &Step::Node(node), StartWhen::Now)
                 .is_ok());
         }
         assert!(encoder.bytes() > 0);

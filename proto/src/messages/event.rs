@@ -75,11 +75,15 @@ pub enum EventKind {
         /// Time left to the current goal from there (s).
         time_to_go: f64,
     },
-    /// No policy's start domain holds the state: the robot balances in place
-    /// until one does.
+    /// No policy's start domain holds the state and no connector from it
+    /// verified (or the robot went silent): the robot balances in place
+    /// while navd keeps trying.
     Balancing {
         /// The position state, `[x, y, ẋ, ẏ]` (m, m/s).
         state: [f64; 4],
+        /// Why no connector was sent, for people; absent when none was tried.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        why: Option<String>,
     },
     /// navd suspended the task.
     Paused {

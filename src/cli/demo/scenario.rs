@@ -247,7 +247,7 @@ impl Watch {
                 self.recaptures += 1;
                 eprintln!("[{name}] re-captured by {policy}, {time_to_go:.1} s to go");
             }
-            EventKind::Balancing { state } => {
+            EventKind::Balancing { state, .. } => {
                 eprintln!("[{name}] balancing at ({:.2}, {:.2})", state[0], state[1])
             }
             EventKind::GoalReached {

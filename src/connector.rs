@@ -1,0 +1,1124 @@
+//! Connector policies, computed on demand (DESIGN §4b): the policies that
+//! take a robot from wherever it stands into the library, and from the
+//! library to rest exactly at a goal point, so that navd serves every
+//! standable place and not only the grid's start domains.
+//!
+//! A connector is a palette-like policy built for one state:
+//!
+//! - **σ(t)**: per axis the nonic flat output ([`FlatAxis::hermite`]) from a
+//!   measured flat state `y, ẏ, ÿ = φ/k, y⁽³⁾ = φ̇/k` (so the reference
+//!   starts where the robot is, lean included) to a trim state: the start
+//!   state of a library node with a cost to go, or rest at the goal. Its
+//!   duration T is the shortest on a 50 ms grid whose reference lean stays
+//!   within the palette's design lean, and never shorter than the time the
+//!   closed loop needs to bring S into G.
+//! - **the feedback law**: the palette's, so that at the trim state where it
+//!   hands over the gains are equal (condition iii), and with (ii) by
+//!   construction the acceleration jump at the junction is zero.
+//! - **the funnel**: S is a small ellipsoid around σ(0) (what a measurement
+//!   and a pose period can be off by), G = g·S inside the successor's S
+//!   (condition i). D(t) is the exact image of S under the closed loop
+//!   linearised about upright ([`ErrorTube`], the same for every connector of
+//!   a shape, computed once), D'(t) = margin × D(t); D' grown by the robot's
+//!   radius must be clear on the map like any placed policy's.
+//! - **verification**: closed-loop simulation of the nonlinear model from an
+//!   independent, seeded sample set around σ(0) (the palette's checks: stay
+//!   in D'(t), end in G, lean and torque within limits). The two axes of the
+//!   model are independent planar ballbots, so a two-axis run is exactly a
+//!   pair of one-axis runs: 2n + 1 runs per axis cover every pair of them
+//!   whose amplitudes make a start in S, (2n + 1)² − … ≈ 4n² + 4n + 1 start
+//!   states on and inside S for the price of 2(2n + 1) one-axis runs.
+//!
+//! Candidates are bounded: the trim states within [`ConnectorParams::reach`]
+//! of the robot, ranked by an estimate of T plus the successor's cost to go;
+//! exact durations for the best few, then verification in order of
+//! T + cost to go until one passes. A connector that cannot be verified is
+//! never returned; the error says why.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use nalgebra::{Matrix2, Matrix4, RowVector4, Vector4};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::feedback::discretise;
+use crate::funnel::{Funnel, FunnelShape, Verification};
+use crate::graph::Graph;
+use crate::library::{Connector, Library};
+use crate::map::Map;
+use crate::palette::{Palette, Policy};
+use crate::primitive::{flat_state, AxisReference, FlatAxis, Primitive, HOLD};
+use crate::sim::{ClosedLoop, PositionState};
+use crate::tree::{goal_node, Criterion, Goal, GoalError, Tree};
+
+/// How connectors are shaped, searched and verified.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ConnectorParams {
+    /// S and G of a connector from a measured state. S is what a
+    /// measurement and the time until the switch arrives can be off by (at
+    /// 0.5 m/s, 20 ms move the ball 1 cm); its position radius keeps D'
+    /// inside the standable margin (0.05 m) at the start. G = g·S must fit
+    /// in the S of every library node (0.06 m, 0.04 m/s at the smallest).
+    pub start: FunnelShape,
+    /// S and G of an approach to a goal point: S holds the G of every
+    /// library policy (0.06 m, 0.04 m/s), G ends within 3 cm of the goal.
+    pub approach: FunnelShape,
+    /// Trim states within this distance of the robot (m) are candidates.
+    pub reach: f64,
+    /// Candidates whose exact duration is computed, best estimates first.
+    pub candidates: usize,
+    /// Candidates verified by simulation per request at most.
+    pub verifications: usize,
+    /// Longest connector (s).
+    pub max_duration: f64,
+    /// Sample directions per amplitude and axis in the verification set.
+    pub directions: usize,
+    /// D'(t) = margin × D(t).
+    pub outer_margin: f64,
+    /// T is at least the time at which the linear worst case is within
+    /// this fraction of g, leaving the rest to the nonlinear model.
+    pub contraction_slack: f64,
+    /// Seed of the verification sets (each connector mixes in its start).
+    pub seed: u64,
+}
+
+impl Default for ConnectorParams {
+    fn default() -> Self {
+        ConnectorParams {
+            start: FunnelShape {
+                start_pos_radius: 0.02,
+                start_vel_radius: 0.04,
+                goal_ratio: 0.6,
+            },
+            approach: FunnelShape {
+                start_pos_radius: 0.06,
+                start_vel_radius: 0.04,
+                goal_ratio: 0.5,
+            },
+            reach: 1.0,
+            candidates: 16,
+            verifications: 4,
+            max_duration: 8.0,
+            directions: 8,
+            outer_margin: 1.1,
+            contraction_slack: 0.85,
+            seed: 0x636f_6e6e_6563_7421,
+        }
+    }
+}
+
+/// What the executor measured, as a connector starts from it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Measured {
+    /// Ball position state (x, y, ẋ, ẏ).
+    pub state: PositionState,
+    /// Body lean about each axis (rad); its rate is taken as zero (poses do
+    /// not carry it, and the law absorbs what is left).
+    pub lean: [f64; 2],
+}
+
+impl Measured {
+    /// At rest and upright at `p`.
+    pub fn at_rest(p: [f64; 2]) -> Self {
+        Measured {
+            state: [p[0], p[1], 0.0, 0.0],
+            lean: [0.0; 2],
+        }
+    }
+}
+
+/// Why no connector could be had.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, Deserialize)]
+pub enum ConnectorError {
+    /// No node with a cost to go starts near the robot.
+    #[error("no policy that leads to the goal starts within {0:.2} m")]
+    NoCandidate(f64),
+    /// Every candidate's outer funnel, grown by the robot's radius, meets an
+    /// obstacle, or needs a lean or a time beyond the limits.
+    #[error("no connector fits: {0}")]
+    Infeasible(String),
+    /// Candidates fitted but none passed closed-loop verification.
+    #[error("no connector verified: {0}")]
+    NotVerified(String),
+}
+
+/// The linear image of a start domain S through the closed loop: per funnel
+/// sample, the radii `[a, b]` of the smallest tube of D's shape that holds
+/// it, and the worst funnel norm ‖e‖ (in S's metric) of any error that
+/// started in S.
+///
+/// The error `e = z − z_ref` of the law `τ = τ_ref + K(z_ref − z)` on the
+/// model linearised about upright evolves as `e⁺ = (A_d − B_d K) e` whatever
+/// the reference, so one table serves every connector of the shape. With
+/// `N(t)` the 2×2 map from an S-normalised start error `(u_p, u_v)` to
+/// `(e_p, e_v)(t)` (the same for both axes), the tube's aspect is that of
+/// N's row norms and its stretch `sqrt(1 + |cos ∠(rows)|)` makes it hold
+/// the whole image; the worst norm is `‖diag(1/ρ_p, 1/ρ_v) N(t)‖₂`.
+#[derive(Debug, Clone, PartialEq)]
+struct ErrorTube {
+    shape: FunnelShape,
+    step: f64,
+    radii: Vec<[f64; 2]>,
+    /// The earliest time from which the worst norm stays within
+    /// `slack × g` (s).
+    contraction: f64,
+}
+
+impl ErrorTube {
+    fn new(cl: &ClosedLoop, shape: FunnelShape, step: f64, horizon: f64, slack: f64) -> ErrorTube {
+        let (a, b) = cl.model.linearise();
+        let (ad, bd) = discretise(&a, &b, cl.law.period);
+        let k = RowVector4::from(cl.law.gains);
+        let acl: Matrix4<f64> = ad - bd * k;
+        let (rp, rv) = (shape.start_pos_radius, shape.start_vel_radius);
+        let mut cols = [Vector4::new(rp, 0.0, 0.0, 0.0), Vector4::new(0.0, 0.0, rv, 0.0)];
+        let periods = (horizon / cl.law.period).ceil() as usize;
+        let bins = (horizon / step).ceil() as usize + 2;
+        let mut radii = vec![[0.0f64; 2]; bins];
+        let mut contraction = 0.0;
+        for n in 0..=periods {
+            let t = n as f64 * cl.law.period;
+            let row = |i: usize| [cols[0][i], cols[1][i]];
+            let (r0, r1) = (row(0), row(2));
+            let (n0, n1) = (r0[0].hypot(r0[1]), r1[0].hypot(r1[1]));
+            let cos = if n0 > 0.0 && n1 > 0.0 {
+                ((r0[0] * r1[0] + r0[1] * r1[1]) / (n0 * n1)).abs()
+            } else {
+                0.0
+            };
+            let stretch = (1.0 + cos).sqrt();
+            let here = [n0 * stretch, n1 * stretch];
+            let kbin = ((t / step).floor() as usize).min(bins - 1);
+            // An interval's maximum bounds both of its ends, so the
+            // interpolated tube holds the whole interval.
+            for slot in &mut radii[kbin..(kbin + 2).min(bins)] {
+                slot[0] = slot[0].max(here[0]);
+                slot[1] = slot[1].max(here[1]);
+            }
+            let scaled = Matrix2::new(r0[0] / rp, r0[1] / rp, r1[0] / rv, r1[1] / rv);
+            let worst = scaled.singular_values().max();
+            if worst > slack * shape.goal_ratio {
+                contraction = t + cl.law.period;
+            }
+            cols = [acl * cols[0], acl * cols[1]];
+        }
+        ErrorTube {
+            shape,
+            step,
+            radii,
+            contraction,
+        }
+    }
+
+    /// The funnel of a connector with this S whose nominal runs are
+    /// `runs`: D(t) the linear image of S, and D'(t) the margin times D(t)
+    /// widened by the nominal runs' deviation `d(t)` from the reference
+    /// (what the linearisation leaves out: the cos φ and sin φ terms):
+    /// `D'(t) = m (1 + ‖d(t)‖_D(t)) D(t)`, which holds `e_lin + d` for every
+    /// `e_lin` in `m D(t)` by the triangle inequality of D's norm.
+    fn funnel(&self, runs: &Runs, margin: f64) -> Funnel {
+        let periods = runs.periods();
+        let period = runs.period;
+        let bins =
+            (((periods - 1) as f64 * period / self.step).ceil() as usize + 1).min(self.radii.len() - 1);
+        let nominal = self.radii[..=bins].to_vec();
+        let mut widen = vec![0.0f64; bins + 1];
+        for k in 0..periods {
+            let t = k as f64 * period;
+            let r = interpolate_radii(&self.radii, self.step, t);
+            let [dx, dy] = [0, 1].map(|i| runs.nominal[i].errors[k]);
+            let d = ((dx[0] * dx[0] + dy[0] * dy[0]) / (r[0] * r[0])
+                + (dx[1] * dx[1] + dy[1] * dy[1]) / (r[1] * r[1]))
+                .sqrt();
+            let kbin = ((t / self.step).floor() as usize).min(bins);
+            for slot in &mut widen[kbin..(kbin + 2).min(bins + 1)] {
+                *slot = slot.max(d);
+            }
+        }
+        Funnel {
+            pos_radius: self.shape.start_pos_radius,
+            vel_radius: self.shape.start_vel_radius,
+            goal_ratio: self.shape.goal_ratio,
+            step: self.step,
+            outer: nominal
+                .iter()
+                .zip(&widen)
+                .map(|(r, w)| r.map(|x| x * margin * (1.0 + w)))
+                .collect(),
+            nominal,
+        }
+    }
+}
+
+/// `[a, b]` at `t`, linear between samples `step` apart.
+fn interpolate_radii(radii: &[[f64; 2]], step: f64, t: f64) -> [f64; 2] {
+    let u = (t / step).max(0.0);
+    let k = (u.floor() as usize).min(radii.len() - 2);
+    let w = (u - k as f64).min(1.0);
+    [0, 1].map(|i| radii[k][i] * (1.0 - w) + radii[k + 1][i] * w)
+}
+
+/// Second derivatives of the ten Hermite basis nonics on [0, 1] at a grid of
+/// τ, so that the peak lean of any connector of any duration is a few
+/// hundred multiply-adds: with `y(t) = Σ_k (s_k H₀ₖ(t/T) + e_k H₁ₖ(t/T)) Tᵏ`,
+/// `ÿ(t) = T⁻² Σ_k (s_k H₀ₖ''(τ) + e_k H₁ₖ''(τ)) Tᵏ` and `φ = k ÿ`.
+#[derive(Debug, Clone, PartialEq)]
+struct LeanBasis {
+    /// `[end][k][j]`: H''_{end,k}(τ_j).
+    second: [[Vec<f64>; 5]; 2],
+}
+
+/// τ grid points of [`LeanBasis`]; a peak between them is missed by well
+/// under a per cent, and verification checks the closed loop's lean anyway.
+const LEAN_GRID: usize = 200;
+
+impl LeanBasis {
+    fn new() -> Self {
+        let unit = |k: usize| std::array::from_fn::<f64, 5, _>(|i| f64::from(u8::from(i == k)));
+        let zero = [0.0; 5];
+        let second = |end: usize, k: usize| -> Vec<f64> {
+            let f = if end == 0 {
+                FlatAxis::hermite(&unit(k), &zero, 1.0)
+            } else {
+                FlatAxis::hermite(&zero, &unit(k), 1.0)
+            };
+            (0..=LEAN_GRID)
+                .map(|j| f.derivatives(j as f64 / LEAN_GRID as f64)[2])
+                .collect()
+        };
+        LeanBasis {
+            second: [0, 1].map(|e| std::array::from_fn(|k| second(e, k))),
+        }
+    }
+
+    /// Peak |ÿ| of the nonic from `start` to `end` (flat states) in `t_f`.
+    fn peak_accel(&self, start: &[f64; 5], end: &[f64; 5], t_f: f64) -> f64 {
+        let mut w = [[0.0; 5]; 2];
+        let mut scale = t_f.powi(-2);
+        for k in 0..5 {
+            w[0][k] = start[k] * scale;
+            w[1][k] = end[k] * scale;
+            scale *= t_f;
+        }
+        (0..=LEAN_GRID)
+            .map(|j| {
+                (0..5)
+                    .map(|k| w[0][k] * self.second[0][k][j] + w[1][k] * self.second[1][k][j])
+                    .sum::<f64>()
+                    .abs()
+            })
+            .fold(0.0, f64::max)
+    }
+}
+
+/// Where a connector ends: a library node's start trim state, or rest at a goal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Target {
+    state: PositionState,
+    successor: Option<u32>,
+    /// Cost to go from the end (s).
+    cost: f64,
+}
+
+/// The connector planner of a palette: its closed loop, the connector
+/// shapes' error tubes and the lean basis, all computed once.
+#[derive(Debug, Clone)]
+pub struct Connectors {
+    closed_loop: ClosedLoop,
+    params: ConnectorParams,
+    robot_radius: f64,
+    design_lean: f64,
+    lean_limit: f64,
+    sample_step: f64,
+    start_tube: ErrorTube,
+    approach_tube: ErrorTube,
+    basis: LeanBasis,
+}
+
+impl Connectors {
+    /// The planner for `palette`'s policies and a robot of `robot_radius`.
+    pub fn new(palette: &Palette, robot_radius: f64, params: ConnectorParams) -> Connectors {
+        let closed_loop = palette.closed_loop();
+        let f = &palette.params.funnel;
+        let tube = |shape| {
+            ErrorTube::new(
+                &closed_loop,
+                shape,
+                f.sample_step,
+                params.max_duration,
+                params.contraction_slack,
+            )
+        };
+        Connectors {
+            start_tube: tube(params.start),
+            approach_tube: tube(params.approach),
+            closed_loop,
+            params,
+            robot_radius,
+            design_lean: palette.params.primitives.design_lean_deg.to_radians(),
+            lean_limit: f.lean_limit_deg.to_radians(),
+            sample_step: f.sample_step,
+            basis: LeanBasis::new(),
+        }
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &ConnectorParams {
+        &self.params
+    }
+
+    /// A connector from the measured state `at` into `tree`: to the start
+    /// state of a node with a cost to go, or (when the tree ends with an
+    /// arrival and the goal is near) straight to rest at the goal,
+    /// minimising its duration plus the cost to go after it.
+    pub fn start(
+        &self,
+        library: &Library,
+        map: &Map,
+        tree: &Tree,
+        at: &Measured,
+    ) -> Result<Connector, ConnectorError> {
+        let s = at.state;
+        let mut best: HashMap<[u64; 4], Target> = HashMap::new();
+        for id in library.starts_within([s[0], s[1]], self.params.reach) {
+            let Some(cost) = tree.cost_to_go(id) else {
+                continue;
+            };
+            let state = library.start_state(id);
+            let key = state.map(f64::to_bits);
+            let candidate = Target {
+                state,
+                successor: Some(id),
+                cost,
+            };
+            best.entry(key)
+                .and_modify(|t| {
+                    if (cost, id) < (t.cost, t.successor.unwrap_or(u32::MAX)) {
+                        *t = candidate;
+                    }
+                })
+                .or_insert(candidate);
+        }
+        let mut targets: Vec<Target> = best.into_values().collect();
+        if let Some(arrival) = tree.arrival() {
+            let goal = arrival.end_state();
+            let arrival_time = arrival.policy.primitive.duration;
+            // Costs to go end where the arrival starts: one constant for
+            // every node, which a direct connector must pay in its own time.
+            if (goal[0] - s[0]).hypot(goal[1] - s[1]) <= self.params.reach {
+                targets.push(Target {
+                    state: goal,
+                    successor: None,
+                    cost: -arrival_time,
+                });
+            }
+        }
+        if targets.is_empty() {
+            return Err(ConnectorError::NoCandidate(self.params.reach));
+        }
+        self.best_connector(library, map, at, targets, &self.start_tube)
+    }
+
+    /// An approach connector from rest at `from` (a hold's start state) to
+    /// rest at `goal`.
+    pub fn approach(
+        &self,
+        library: &Library,
+        map: &Map,
+        from: [f64; 2],
+        goal: [f64; 2],
+    ) -> Result<Connector, ConnectorError> {
+        let target = Target {
+            state: [goal[0], goal[1], 0.0, 0.0],
+            successor: None,
+            cost: 0.0,
+        };
+        self.best_connector(
+            library,
+            map,
+            &Measured::at_rest(from),
+            vec![target],
+            &self.approach_tube,
+        )
+    }
+
+    /// The tree toward `goal`. A point goal that a hold's G holds within a
+    /// centimetre is the hold's, as [`Tree::for_goal`] builds it; any other
+    /// standable point goal ends with an approach connector from the
+    /// nearest hold that leads somewhere (coarse grid first: it joins the
+    /// most of the library). Moving goals are [`Tree::for_goal`]'s.
+    pub fn destination(
+        &self,
+        library: &Library,
+        graph: &Graph,
+        map: &Map,
+        goal: &Goal,
+        criterion: Criterion,
+    ) -> Result<Tree, GoalError> {
+        let Goal::Point(p) = *goal else {
+            return Tree::for_goal(library, graph, map, goal, criterion);
+        };
+        match goal_node(library, map, goal) {
+            Ok(node) => {
+                let s = library.start_state(node);
+                if (s[0] - p[0]).hypot(s[1] - p[1]) <= EXACT_GOAL {
+                    return Tree::for_goal(library, graph, map, goal, criterion);
+                }
+            }
+            Err(e @ (GoalError::OutsideMap(..) | GoalError::InObstacle(..))) => return Err(e),
+            Err(_) => {}
+        }
+        let mut holds: Vec<(u8, f64, u32)> = library
+            .starts_within(p, self.params.reach)
+            .filter(|&id| library.policy(id).name() == HOLD)
+            .map(|id| {
+                let s = library.start_state(id);
+                (
+                    library.policies[id as usize].round,
+                    (s[0] - p[0]).hypot(s[1] - p[1]),
+                    id,
+                )
+            })
+            .collect();
+        holds.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
+        let mut why = None;
+        for &(_, _, hold) in holds.iter().take(self.params.candidates) {
+            let tree = Tree::build(library, graph, hold, criterion);
+            if tree.reachable() <= 1 {
+                continue;
+            }
+            let s = library.start_state(hold);
+            match self.approach(library, map, [s[0], s[1]], p) {
+                Ok(arrival) => return Ok(tree.with_arrival(Arc::new(arrival))),
+                Err(e) => why = Some(e),
+            }
+        }
+        Err(match why {
+            Some(e) => GoalError::NoApproach(goal.state(), e.to_string()),
+            None => GoalError::NotCovered(goal.state(), "hold"),
+        })
+    }
+
+    /// The verified connector to the best of `targets` from `at`, with S
+    /// and the tube of `tube`.
+    fn best_connector(
+        &self,
+        library: &Library,
+        map: &Map,
+        at: &Measured,
+        targets: Vec<Target>,
+        tube: &ErrorTube,
+    ) -> Result<Connector, ConnectorError> {
+        let model = &self.closed_loop.model;
+        let s = at.state;
+        let start: [[f64; 5]; 2] = [0, 1].map(|i| flat_state(model, 0.0, s[i + 2], at.lean[i], 0.0));
+        let lean_cap = self.design_lean.max(at.lean[0].abs().max(at.lean[1].abs()));
+        let t_min = tube.contraction.max(MIN_DURATION);
+        let end_flat = |t: &Target, i: usize| [t.state[i] - s[i], t.state[i + 2], 0.0, 0.0, 0.0];
+        // Rank by an estimate, then take exact durations for the best few.
+        let mut ranked: Vec<(f64, Target)> = targets
+            .into_iter()
+            .map(|t| {
+                (
+                    self.estimate(&start, &[end_flat(&t, 0), end_flat(&t, 1)], t_min, lean_cap) + t.cost,
+                    t,
+                )
+            })
+            .collect();
+        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut exact: Vec<(f64, f64, Target)> = ranked
+            .into_iter()
+            .take(self.params.candidates)
+            .filter_map(|(_, t)| {
+                let end = [end_flat(&t, 0), end_flat(&t, 1)];
+                let t_f = self.fastest(&start, &end, t_min, lean_cap)?;
+                Some((t_f + t.cost, t_f, t))
+            })
+            .collect();
+        if exact.is_empty() {
+            return Err(ConnectorError::Infeasible(format!(
+                "every candidate needs more than {:.1} s or {:.1}° of lean",
+                self.params.max_duration,
+                lean_cap.to_degrees()
+            )));
+        }
+        exact.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let seed = self.params.seed ^ s.iter().fold(0u64, |h, v| h.rotate_left(13) ^ v.to_bits());
+        let mut verified = 0;
+        let mut last_failure = String::new();
+        for (_, t_f, target) in exact {
+            if verified == self.params.verifications {
+                break;
+            }
+            let end = [0, 1].map(|i| target.state[i] - s[i]);
+            let name = if target.successor.is_some() {
+                CONNECTOR
+            } else {
+                APPROACH
+            };
+            let primitive =
+                Primitive::connecting(model, name, &start, end, [target.state[2], target.state[3]], t_f);
+            if primitive.peak_torque(model) > self.closed_loop.torque_limit {
+                last_failure = "its feed-forward torque exceeds the motor's".into();
+                continue;
+            }
+            let runs = Runs::new(&self.closed_loop, &primitive);
+            let funnel = tube.funnel(&runs, self.params.outer_margin);
+            if let Some(b) = target.successor {
+                if !funnel.goal_inside_start_of(&library.policy(b).funnel) {
+                    last_failure = format!("its G does not fit in the S of {}", library.policy(b).name());
+                    continue;
+                }
+            }
+            let origin = [s[0], s[1]];
+            if let Err(why) = self.clear(map, &primitive, &funnel, origin) {
+                last_failure = why;
+                continue;
+            }
+            verified += 1;
+            let verification = self.verify(&runs, &funnel, seed);
+            if verification.verified {
+                return Ok(Connector {
+                    policy: Policy {
+                        primitive,
+                        law: self.closed_loop.law,
+                        funnel,
+                        verification,
+                    },
+                    origin,
+                    successor: target.successor,
+                });
+            }
+            last_failure = verification.reason.unwrap_or_default();
+        }
+        if verified == 0 {
+            Err(ConnectorError::Infeasible(last_failure))
+        } else {
+            Err(ConnectorError::NotVerified(last_failure))
+        }
+    }
+
+    /// A duration estimate for ranking: the time a rest-to-rest nonic over
+    /// the distance, or a velocity change alone, needs at the lean cap.
+    fn estimate(&self, start: &[[f64; 5]; 2], end: &[[f64; 5]; 2], t_min: f64, lean_cap: f64) -> f64 {
+        let k = self.closed_loop.model.lean_per_accel();
+        let accel = lean_cap / k;
+        let distance = (end[0][0] - start[0][0]).hypot(end[1][0] - start[1][0]);
+        let dv = (end[0][1] - start[0][1]).hypot(end[1][1] - start[1][1]);
+        // Peak |s''| of the nonic smoothstep is 5.0 per unit distance and
+        // unit time², peak |s'| 2.46: the rest-to-rest and velocity-step bounds.
+        let by_distance = (5.0 * distance / accel).sqrt();
+        let by_speed = 2.46 * dv / accel;
+        t_min.max(by_distance).max(by_speed)
+    }
+
+    /// The shortest duration from `t_min` on a 50 ms grid whose reference
+    /// lean stays within `lean_cap`: a coarse scan, then back to the
+    /// shortest that still fits.
+    fn fastest(&self, start: &[[f64; 5]; 2], end: &[[f64; 5]; 2], t_min: f64, lean_cap: f64) -> Option<f64> {
+        let k = self.closed_loop.model.lean_per_accel();
+        let fits = |t: f64| (0..2).all(|i| k * self.basis.peak_accel(&start[i], &end[i], t) <= lean_cap);
+        let coarse = (0..)
+            .map(|n| t_min + n as f64 * COARSE_STEP)
+            .take_while(|&t| t <= self.params.max_duration)
+            .find(|&t| fits(t))?;
+        let mut t = coarse;
+        while t - FINE_STEP >= t_min - 1e-12 && fits(t - FINE_STEP) {
+            t -= FINE_STEP;
+        }
+        Some(t)
+    }
+
+    /// Whether D' grown by the robot's radius is clear along the reference:
+    /// the clearance field first (one array read), exact geometry where the
+    /// field's lower bound is too low.
+    fn clear(
+        &self,
+        map: &Map,
+        primitive: &Primitive,
+        funnel: &Funnel,
+        origin: [f64; 2],
+    ) -> Result<(), String> {
+        let model = &self.closed_loop.model;
+        let mut previous: Option<[f64; 2]> = None;
+        for t in primitive.sample_times(CLEARANCE_STEP) {
+            let r = primitive.reference(model, t);
+            let p = [origin[0] + r[0].pos, origin[1] + r[1].pos];
+            // Half the gap to the previous sample covers the path between them.
+            let gap = previous.map_or(0.0, |q| 0.5 * (p[0] - q[0]).hypot(p[1] - q[1]));
+            let need = self.robot_radius + funnel.outer_radii(t)[0] + gap;
+            if map.clearance(p) < need {
+                let have = map.exact_clearance(p);
+                if have < need {
+                    return Err(format!(
+                        "its outer funnel meets an obstacle at ({:.2}, {:.2}), t = {t:.2} s (clearance {have:.3} m < {need:.3} m)",
+                        p[0], p[1]
+                    ));
+                }
+            }
+            previous = Some(p);
+        }
+        Ok(())
+    }
+
+    /// Closed-loop verification of a connector on the nonlinear model:
+    /// one-axis runs from `n` seeded directions at amplitudes 1 and √½ per
+    /// axis (and the nominal runs already in `runs`), combined in every
+    /// pair that starts in S: each pair must stay in D'(t), end in G, and
+    /// keep lean and torque within limits.
+    fn verify(&self, runs: &Runs, funnel: &Funnel, seed: u64) -> Verification {
+        let cl = &self.closed_loop;
+        let n = self.params.directions.max(1);
+        let amplitudes = [1.0, std::f64::consts::FRAC_1_SQRT_2];
+        let starts: Vec<(usize, f64, [f64; 2])> = (0..2)
+            .flat_map(|i| {
+                let phase =
+                    unit_fraction(seed.rotate_left(7 * i as u32 + 1)) * std::f64::consts::TAU / n as f64;
+                amplitudes.into_iter().flat_map(move |a| {
+                    (0..n).map(move |j| {
+                        let theta = phase + std::f64::consts::TAU * j as f64 / n as f64;
+                        (
+                            i,
+                            a,
+                            [
+                                a * funnel.pos_radius * theta.cos(),
+                                a * funnel.vel_radius * theta.sin(),
+                            ],
+                        )
+                    })
+                })
+            })
+            .collect();
+        let sampled: Vec<(usize, AxisRun)> = starts
+            .par_iter()
+            .map(|&(i, a, e)| (i, runs.run(cl, i, a, e)))
+            .collect();
+        let mut by_axis: [Vec<&AxisRun>; 2] = [vec![&runs.nominal[0]], vec![&runs.nominal[1]]];
+        for (i, run) in &sampled {
+            by_axis[*i].push(run);
+        }
+        let mut v = Verification {
+            verified: true,
+            samples: 0,
+            scale: 1.0,
+            reason: None,
+            peak_lean_deg: 0.0,
+            peak_torque: 0.0,
+            worst_final_norm: 0.0,
+        };
+        for run in by_axis.iter().flatten() {
+            v.peak_lean_deg = v.peak_lean_deg.max(run.peak_lean.to_degrees());
+            v.peak_torque = v.peak_torque.max(run.peak_torque);
+        }
+        let fail = |v: &mut Verification, why: String| {
+            if v.verified {
+                v.verified = false;
+                v.reason = Some(why);
+            }
+        };
+        if v.peak_lean_deg > self.lean_limit.to_degrees() {
+            let why = format!(
+                "lean {:.1}° > {:.1}°",
+                v.peak_lean_deg,
+                self.lean_limit.to_degrees()
+            );
+            fail(&mut v, why);
+        }
+        if v.peak_torque > cl.torque_limit {
+            let why = format!("torque {:.1} N m > {:.1} N m", v.peak_torque, cl.torque_limit);
+            fail(&mut v, why);
+        }
+        let outer: Vec<[f64; 2]> = (0..runs.periods())
+            .map(|k| funnel.outer_radii(k as f64 * cl.law.period))
+            .collect();
+        let (rp, rv) = (funnel.pos_radius, funnel.vel_radius);
+        'pairs: for x in &by_axis[0] {
+            for y in &by_axis[1] {
+                if x.amplitude.powi(2) + y.amplitude.powi(2) > 1.0 + 1e-9 {
+                    continue;
+                }
+                v.samples += 1;
+                for (k, (ex, ey)) in x.errors.iter().zip(&y.errors).enumerate() {
+                    let (p2, v2) = (ex[0] * ex[0] + ey[0] * ey[0], ex[1] * ex[1] + ey[1] * ey[1]);
+                    let o = outer[k];
+                    let norm = (p2 / (o[0] * o[0]) + v2 / (o[1] * o[1])).sqrt();
+                    if norm > 1.0 {
+                        let t = k as f64 * cl.law.period;
+                        fail(
+                            &mut v,
+                            format!("left D' at t = {t:.2} s ({norm:.3} × its radius)"),
+                        );
+                        break 'pairs;
+                    }
+                }
+                let (ex, ey) = (x.errors[x.errors.len() - 1], y.errors[y.errors.len() - 1]);
+                let final_norm = ((ex[0] * ex[0] + ey[0] * ey[0]) / (rp * rp)
+                    + (ex[1] * ex[1] + ey[1] * ey[1]) / (rv * rv))
+                    .sqrt();
+                v.worst_final_norm = v.worst_final_norm.max(final_norm);
+            }
+        }
+        if v.worst_final_norm > funnel.goal_ratio {
+            let why = format!(
+                "ended outside G (‖e‖ = {:.3} > {:.3})",
+                v.worst_final_norm, funnel.goal_ratio
+            );
+            fail(&mut v, why);
+        }
+        v
+    }
+
+    /// The funnel sample step (s).
+    pub fn sample_step(&self) -> f64 {
+        self.sample_step
+    }
+}
+
+/// A connector's reference at every control period, per axis, and the
+/// nominal one-axis runs from its exact start: what the outer funnel is
+/// sized around and what every sampled run follows.
+struct Runs {
+    references: [Vec<AxisReference>; 2],
+    nominal: [AxisRun; 2],
+    /// The control period (s).
+    period: f64,
+}
+
+impl Runs {
+    fn new(cl: &ClosedLoop, primitive: &Primitive) -> Runs {
+        let periods = (primitive.duration / cl.law.period).round() as usize;
+        let references = [0, 1].map(|i| {
+            (0..=periods)
+                .map(|n| primitive.axis_reference(&cl.model, i, n as f64 * cl.law.period))
+                .collect::<Vec<_>>()
+        });
+        let mut runs = Runs {
+            references,
+            nominal: [AxisRun::default(), AxisRun::default()],
+            period: cl.law.period,
+        };
+        runs.nominal = [0, 1].map(|i| runs.run(cl, i, 0.0, [0.0, 0.0]));
+        runs
+    }
+
+    fn periods(&self) -> usize {
+        self.references[0].len()
+    }
+
+    /// The run of axis `i` from start error `e = (e_p, e_v)` (norm
+    /// `amplitude` in S), the lean and its rate the reference's.
+    fn run(&self, cl: &ClosedLoop, i: usize, amplitude: f64, e: [f64; 2]) -> AxisRun {
+        let model = &cl.model;
+        let refs = &self.references[i];
+        let r0 = refs[0].control_state();
+        let mut state = model.from_control(&[r0[0] + e[0], r0[1], r0[2] + e[1], r0[3]]);
+        let mut run = AxisRun {
+            amplitude,
+            errors: Vec::with_capacity(refs.len()),
+            peak_lean: 0.0,
+            peak_torque: 0.0,
+        };
+        let period = cl.law.period;
+        let at = |t: f64| ((t / period).round() as usize).min(refs.len() - 1);
+        let duration = (refs.len() - 1) as f64 * period;
+        cl.follow_axis(
+            &mut state,
+            duration,
+            |t| refs[at(t)],
+            |t, x, command| {
+                let r = &refs[at(t)];
+                let z = model.to_control(x);
+                run.errors.push([z[0] - r.pos, z[2] - r.vel]);
+                run.peak_lean = run.peak_lean.max(x[1].abs());
+                run.peak_torque = run.peak_torque.max(command.abs());
+                true
+            },
+        );
+        run
+    }
+}
+
+/// One one-axis closed-loop run.
+#[derive(Debug, Clone, Default)]
+struct AxisRun {
+    /// Its start error's norm in S (0, √½ or 1).
+    amplitude: f64,
+    /// `(e_p, e_v)` at every control period.
+    errors: Vec<[f64; 2]>,
+    peak_lean: f64,
+    peak_torque: f64,
+}
+
+/// A number in [0, 1) from a seed (splitmix64's finaliser).
+fn unit_fraction(seed: u64) -> f64 {
+    let mut z = seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// The name of a connector into the library.
+pub const CONNECTOR: &str = "connector";
+/// The name of a connector that ends at rest at the goal.
+pub const APPROACH: &str = "approach";
+
+/// A point goal this close to a hold's rest position is that hold's (m).
+const EXACT_GOAL: f64 = 0.01;
+/// No connector is shorter (s): below it the nonic asks for jerks the loop
+/// cannot follow.
+const MIN_DURATION: f64 = 1.0;
+const COARSE_STEP: f64 = 0.25;
+const FINE_STEP: f64 = 0.05;
+const CLEARANCE_STEP: f64 = 0.01;
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use std::sync::OnceLock;
+    use std::time::Instant;
+
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::StandardNormal;
+
+    use super::*;
+    use crate::library::tests::{lab_library, lab_map};
+    use crate::palette::tests::palette;
+    use crate::sim::Ballbot;
+    use crate::supervisor::Planning;
+    use crate::tree::tests::lab_tree;
+
+    /// The connector planner of the default palette, built once.
+    pub(crate) fn lab_connectors() -> &'static Connectors {
+        static C: OnceLock<Connectors> = OnceLock::new();
+        C.get_or_init(|| {
+            Connectors::new(
+                palette(),
+                lab_library().params.robot_radius,
+                ConnectorParams::default(),
+            )
+        })
+    }
+
+    /// What the lab's supervisors plan with.
+    pub(crate) fn lab_planning() -> Planning<'static> {
+        Planning {
+            library: lab_library(),
+            map: lab_map(),
+            connectors: lab_connectors(),
+        }
+    }
+
+    #[test]
+    fn the_linear_tube_holds_every_linear_error_from_s_and_contracts_into_g() {
+        let c = lab_connectors();
+        let cl = palette().closed_loop();
+        let (a, b) = cl.model.linearise();
+        let (ad, bd) = discretise(&a, &b, cl.law.period);
+        let acl = ad - bd * RowVector4::from(cl.law.gains);
+        let tube = &c.start_tube;
+        let (rp, rv) = (tube.shape.start_pos_radius, tube.shape.start_vel_radius);
+        assert!(
+            tube.radii[0][0] >= rp && tube.radii[0][1] >= rv,
+            "S ⊂ D(0): {:?}",
+            tube.radii[0]
+        );
+        assert!(
+            tube.contraction > 0.5 && tube.contraction < c.params.max_duration,
+            "{}",
+            tube.contraction
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..200 {
+            let theta: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            let mut e = Vector4::new(rp * theta.cos(), 0.0, rv * theta.sin(), 0.0);
+            let periods = (4.0 / cl.law.period) as usize;
+            for n in 0..=periods {
+                let t = n as f64 * cl.law.period;
+                let r = interpolated(&tube.radii, tube.step, t);
+                let norm = ((e[0] / r[0]).powi(2) + (e[2] / r[1]).powi(2)).sqrt();
+                assert!(norm <= 1.0 + 1e-9, "t = {t}: {norm}");
+                if t >= tube.contraction {
+                    let g = ((e[0] / rp).powi(2) + (e[2] / rv).powi(2)).sqrt();
+                    assert!(
+                        g <= c.params.contraction_slack * tube.shape.goal_ratio + 1e-9,
+                        "t = {t}: ‖e‖ = {g}"
+                    );
+                }
+                e = acl * e;
+            }
+        }
+    }
+
+    fn interpolated(radii: &[[f64; 2]], step: f64, t: f64) -> [f64; 2] {
+        let k = (t / step).floor() as usize;
+        let w = t / step - k as f64;
+        [0, 1].map(|i| radii[k][i] * (1.0 - w) + radii[k + 1][i] * w)
+    }
+
+    #[test]
+    fn the_lean_basis_gives_the_peak_lean_of_the_reference() {
+        let c = lab_connectors();
+        let model = palette().params.model;
+        let start = [
+            flat_state(&model, 0.0, 0.3, 0.02, 0.0),
+            flat_state(&model, 0.0, -0.1, 0.0, 0.0),
+        ];
+        for t_f in [1.5, 2.5, 4.0] {
+            let p = Primitive::connecting(&model, "c", &start, [0.7, -0.4], [0.0, 0.35], t_f);
+            let fast = (0..2)
+                .map(|i| {
+                    model.lean_per_accel()
+                        * c.basis.peak_accel(
+                            &start[i],
+                            &[[0.7, 0.0, 0.0, 0.0, 0.0], [-0.4, 0.35, 0.0, 0.0, 0.0]][i],
+                            t_f,
+                        )
+                })
+                .fold(0.0, f64::max);
+            let exact = p.peak_lean(&model);
+            assert!(
+                (fast - exact).abs() <= 0.01 * exact,
+                "T = {t_f}: {fast} vs {exact}"
+            );
+        }
+    }
+
+    /// Seeded random states at rest on the lab, standable (footprint with a
+    /// 5 cm margin clear), printed so that a failure can be replayed.
+    fn standable_states(seed: u64, n: usize) -> Vec<[f64; 2]> {
+        let map = lab_map();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::new();
+        while out.len() < n {
+            let p = [rng.random_range(0.0..3.5), rng.random_range(0.0..3.5)];
+            if map.exact_clearance(p) >= 0.30 {
+                out.push(p);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn connectors_from_random_standable_states_verify_fit_and_hold_fresh_starts() {
+        let c = lab_connectors();
+        let (lib, map, tree) = (lab_library(), lab_map(), &lab_tree().1);
+        let model = palette().params.model;
+        let cl = palette().closed_loop();
+        let seed = 2026;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 1);
+        let mut times = Vec::new();
+        let mut served = 0;
+        let starts = standable_states(seed, 24);
+        for p in &starts {
+            let at = Measured::at_rest(*p);
+            let clock = Instant::now();
+            let result = c.start(lib, map, tree, &at);
+            times.push(clock.elapsed().as_secs_f64() * 1e3);
+            let Ok(conn) = result else {
+                eprintln!("seed {seed}: no connector from {p:?}: {}", result.unwrap_err());
+                continue;
+            };
+            served += 1;
+            let f = &conn.policy.funnel;
+            let t_f = conn.policy.primitive.duration;
+            // Independent of the planner's own check: exact clearance along
+            // the reference at 10 ms.
+            for t in conn.policy.primitive.sample_times(0.01) {
+                let r = conn.reference(&model, t);
+                let need = f.outer_radii(t)[0] + lib.params.robot_radius;
+                let have = map.exact_clearance([r[0].pos, r[1].pos]);
+                assert!(have >= need - 1e-9, "from {p:?} at t={t}: {have:.3} < {need:.3}");
+            }
+            // Fresh two-axis runs from another seed's starts in S stay in D'
+            // and end in G.
+            for _ in 0..6 {
+                let g: [f64; 4] = std::array::from_fn(|_| rng.sample(StandardNormal));
+                let len = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+                let u = g.map(|v| v / len);
+                let s0 = conn.start_state();
+                let e0 = [
+                    u[0] * f.pos_radius,
+                    u[1] * f.pos_radius,
+                    u[2] * f.vel_radius,
+                    u[3] * f.vel_radius,
+                ];
+                let mut robot = Ballbot::upright(
+                    &model,
+                    &[s0[0] + e0[0], s0[1] + e0[1], s0[2] + e0[2], s0[3] + e0[3]],
+                );
+                let mut last = 0.0;
+                cl.follow(
+                    &mut robot,
+                    t_f,
+                    |t| conn.reference(&model, t),
+                    |sample| {
+                        let e = crate::funnel::tracking_error(&model, sample);
+                        assert!(f.in_outer(sample.t, &e), "from {p:?}: left D' at {}", sample.t);
+                        last = f.norm(&e);
+                        true
+                    },
+                );
+                assert!(last <= f.goal_ratio, "from {p:?}: ended at ‖e‖ = {last}");
+            }
+            let after = conn.successor.expect("into the tree");
+            assert!(tree.cost_to_go(after).is_some());
+        }
+        times.sort_by(f64::total_cmp);
+        eprintln!(
+            "seed {seed}: {served} of {} random lab states got a connector; compute p50 {:.2} ms, max {:.2} ms",
+            starts.len(),
+            times[times.len() / 2],
+            times[times.len() - 1]
+        );
+        assert!(
+            served * 10 >= starts.len() * 9,
+            "only {served} of {}",
+            starts.len()
+        );
+    }
+
+    #[test]
+    fn a_goal_no_hold_holds_gets_an_approach_that_ends_at_rest_exactly_there() {
+        let (lib, map) = (lab_library(), lab_map());
+        let graph = &lab_tree().0;
+        let c = lab_connectors();
+        // 0.35 m from the box and 0.7 m from the wall: refused before connectors.
+        let goal = [1.2, 2.8];
+        assert!(Tree::for_goal(lib, graph, map, &Goal::Point(goal), Criterion::Fastest).is_err());
+        let tree = c
+            .destination(lib, graph, map, &Goal::Point(goal), Criterion::Fastest)
+            .unwrap();
+        let arrival = tree.arrival().expect("an approach");
+        let end = arrival.end_state();
+        assert!(
+            (end[0] - goal[0]).abs() < 1e-9
+                && (end[1] - goal[1]).abs() < 1e-9
+                && end[2] == 0.0
+                && end[3] == 0.0
+        );
+        assert!(arrival.policy.verification.verified);
+        assert!(arrival.successor.is_none());
+        // It starts at rest where the goal node starts, holding that node's
+        // predecessors' G.
+        let s = lib.start_state(tree.goal);
+        assert_eq!(arrival.start_state(), s);
+        assert!(tree.reachable() > 100, "{}", tree.reachable());
+        let g = lib.policy(tree.goal).funnel.clone();
+        assert!(g.goal_inside_start_of(&arrival.policy.funnel));
+        // G ends within 5 cm of the goal.
+        let f = &arrival.policy.funnel;
+        assert!(f.pos_radius * f.goal_ratio <= 0.05);
+        // A goal on a hold's rest position keeps the plain tree.
+        let plain = c
+            .destination(lib, graph, map, &Goal::Point([2.0, 2.0]), Criterion::Fastest)
+            .unwrap();
+        assert!(plain.arrival().is_none());
+        // Bad goals are refused as before.
+        assert!(matches!(
+            c.destination(lib, graph, map, &Goal::Point([9.0, 1.0]), Criterion::Fastest),
+            Err(GoalError::OutsideMap(..))
+        ));
+    }
+}
