@@ -15,7 +15,7 @@ use crate::library::Library;
 use crate::map::Map;
 use crate::metrics::{self, ClassifiedJunction, Metrics, Sample, Window};
 use crate::primitive::AxisReference;
-use crate::sim::{Ballbot, ClosedLoop, Disturbance, Drag, PositionState};
+use crate::sim::{Ballbot, ClosedLoop, Disturbance, PositionState};
 use crate::supervisor::{Composition, Decision, Observation, Planning, Step, Supervisor, SwitchReason};
 use crate::tree::Tree;
 
@@ -46,12 +46,12 @@ impl Plan for StepPlan<'_> {
 }
 
 /// One offline run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Scenario {
     /// The robot's initial position state (upright).
     pub start: PositionState,
-    /// An optional drag.
-    pub drag: Option<Drag>,
+    /// Pushes and drags, on the run's clock.
+    pub disturbances: Vec<Disturbance>,
     /// Give up after this long (s).
     pub time_limit: f64,
     /// How the supervisor composes policies.
@@ -144,8 +144,8 @@ pub fn run(
     let (library, map) = (planning.library, planning.map);
     let model = closed_loop.model;
     let mut sim = SimExecutor::new(*closed_loop, Ballbot::upright(&model, &scenario.start));
-    if let Some(drag) = scenario.drag {
-        sim.disturbances.add(Disturbance::Drag(drag));
+    for &d in &scenario.disturbances {
+        sim.disturbances.add(d);
     }
     let mut supervisor = Supervisor::default().composing(scenario.composition);
     let mut reasons: HashMap<u64, SwitchReason> = HashMap::new();
@@ -262,6 +262,7 @@ mod tests {
     use crate::connector::tests::lab_planning;
     use crate::connector::Connectors;
     use crate::library::tests::{lab_library, lab_map};
+    use crate::sim::Drag;
     use crate::tree::tests::lab_tree;
 
     /// Four starts around the lab, each a hold the robot can leave: nearer
@@ -276,7 +277,7 @@ mod tests {
         for start in STARTS {
             let scenario = Scenario {
                 start: [start[0], start[1], 0.0, 0.0],
-                drag: None,
+                disturbances: Vec::new(),
                 time_limit: 60.0,
                 composition: Composition::Graceful,
             };
@@ -313,11 +314,11 @@ mod tests {
         let cl = lib.palette.closed_loop();
         let scenario = Scenario {
             start: [0.5, 1.0, 0.0, 0.0],
-            drag: Some(Drag {
+            disturbances: vec![Disturbance::Drag(Drag {
                 start: 3.0,
                 duration: 1.5,
                 to: [1.6, 1.1],
-            }),
+            })],
             time_limit: 60.0,
             composition: Composition::Graceful,
         };
@@ -347,7 +348,7 @@ mod tests {
         let cl = lib.palette.closed_loop();
         let task = |composition| Scenario {
             start: [0.5, 1.0, 0.0, 0.0],
-            drag: None,
+            disturbances: Vec::new(),
             time_limit: 60.0,
             composition,
         };

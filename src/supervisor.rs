@@ -379,30 +379,19 @@ impl Supervisor {
         connect: bool,
         out: &mut Vec<Decision>,
     ) {
-        let s = &obs.state;
-        if let Some(arrival) = tree.arrival().filter(|a| next.is_none() && a.in_start(s)) {
-            return self.start(tree, next, Step::Connector(arrival.clone()), reason, out);
-        }
-        if let Some(best) = best_start(planning.library, tree, s) {
-            return self.start(tree, next, Step::Node(best), reason, out);
-        }
-        let why = if connect {
-            let at = Measured {
-                state: *s,
-                lean: obs.lean,
-            };
-            match planning
-                .connectors
-                .start(planning.library, planning.map, tree, &at)
-            {
-                Ok(c) => return self.start(tree, next, Step::Connector(Arc::new(c)), reason, out),
-                Err(e) => Some(e),
-            }
-        } else {
-            None
+        let at = Measured {
+            state: obs.state,
+            lean: obs.lean,
+        };
+        let why = match entry(planning, tree, next, &at, connect) {
+            Ok(step) => return self.start(tree, next, step, reason, out),
+            Err(why) => why,
         };
         self.mode = Mode::Balancing { tried: obs.t };
-        out.push(Decision::Balance { state: *s, why });
+        out.push(Decision::Balance {
+            state: obs.state,
+            why,
+        });
     }
 
     fn start(
@@ -492,6 +481,35 @@ const HAND_OVER_GRACE: f64 = 0.05;
 /// executor time): the state changes little in between, and each try
 /// costs milliseconds.
 pub const RETRY_PERIOD: f64 = 0.25;
+
+/// What a robot measured `at` starts toward the goal of `tree` with (and
+/// then `next`'s, if it passes that goal): the tree's arrival if its S
+/// holds the state, else the node with the lowest cost to go whose S holds
+/// it, else (when `connect`) a connector computed for the state. `Err`
+/// says why no connector could be had, or nothing when none was tried.
+pub fn entry(
+    planning: &Planning,
+    tree: &Tree,
+    next: Option<&Tree>,
+    at: &Measured,
+    connect: bool,
+) -> Result<Step, Option<ConnectorError>> {
+    let s = &at.state;
+    if let Some(arrival) = tree.arrival().filter(|a| next.is_none() && a.in_start(s)) {
+        return Ok(Step::Connector(arrival.clone()));
+    }
+    if let Some(best) = best_start(planning.library, tree, s) {
+        return Ok(Step::Node(best));
+    }
+    if !connect {
+        return Err(None);
+    }
+    planning
+        .connectors
+        .start(planning.library, planning.map, tree, at)
+        .map(|c| Step::Connector(Arc::new(c)))
+        .map_err(Some)
+}
 
 /// The node with the lowest cost to go whose start domain contains `s`
 /// (ties to the lowest id, so decisions are deterministic).

@@ -319,7 +319,8 @@ async fn a_robot_without_poses_is_told_to_balance_and_its_task_pauses_until_they
     assert_eq!(
         balancing,
         EventKind::Balancing {
-            state: [START[0], START[1], 0.0, 0.0]
+            state: [START[0], START[1], 0.0, 0.0],
+            why: None
         },
         "where the robot last was"
     );

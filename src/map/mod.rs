@@ -80,6 +80,7 @@ mod field;
 mod geometry;
 mod ros;
 mod shapes;
+pub mod standable;
 mod synthetic;
 mod yaml;
 

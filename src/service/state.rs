@@ -18,7 +18,7 @@ use crate::library::{Library, LibraryParams};
 use crate::map::{Map, MapSource};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
-use crate::supervisor::{best_start, Composition, Planning};
+use crate::supervisor::{entry, Composition, Planning};
 use crate::tree::{Criterion, Goal, GoalError, Tree};
 
 use super::config::ServiceConfig;
@@ -273,14 +273,11 @@ impl Planner {
     /// the state, `unreachable` when those that do lead elsewhere, each
     /// with why no connector was had.
     pub fn check_start(&self, tree: &Tree, at: &Measured) -> Result<(), ProtoError> {
-        let s = &at.state;
-        if best_start(&self.library, tree, s).is_some() || tree.arrival().is_some_and(|a| a.in_start(s)) {
-            return Ok(());
-        }
-        let why = match self.connectors.start(&self.library, &self.map, tree, at) {
+        let why = match entry(&self.planning(), tree, None, at, true) {
             Ok(_) => return Ok(()),
-            Err(e) => e,
+            Err(why) => why.map_or_else(String::new, |e| e.to_string()),
         };
+        let s = &at.state;
         let state = format!("[{:.3}, {:.3}, {:.3}, {:.3}]", s[0], s[1], s[2], s[3]);
         if self.library.start_domains_containing(s).is_empty() {
             Err(ProtoError::new(

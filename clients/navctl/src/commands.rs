@@ -297,7 +297,11 @@ pub fn describe_event(e: &Event) -> String {
             policy,
             time_to_go,
         } => format!("switch={} policy={policy} time_to_go={time_to_go:.2}s", switch.0),
-        EventKind::Balancing { state } => format!("state={state:?}"),
+        EventKind::Balancing { state, why: None } => format!("state={state:?}"),
+        EventKind::Balancing {
+            state,
+            why: Some(why),
+        } => format!("state={state:?} why={why:?}"),
         EventKind::Paused { reason } => format!("reason={reason:?}"),
         EventKind::Failed { code, message } => format!("{code}: {message}"),
         EventKind::Started | EventKind::Resumed | EventKind::Done | EventKind::Cancelled => String::new(),

@@ -247,7 +247,13 @@ mod tests {
         let t0 = Instant::now();
         let mut tr = Tracker::new(&status(TaskState::Running), t0);
         tr.apply(&switch(3, 2.0), t0);
-        tr.apply(&event(EventKind::Balancing { state: [0.0; 4] }), t0);
+        tr.apply(
+            &event(EventKind::Balancing {
+                state: [0.0; 4],
+                why: None,
+            }),
+            t0,
+        );
         assert!(tr.line(t0).ends_with("(balancing)"), "{}", tr.line(t0));
         tr.apply(
             &event(EventKind::GoalReached {
