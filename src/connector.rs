@@ -64,8 +64,14 @@ pub struct ConnectorParams {
     /// S and G of an approach to a goal point: S holds the G of every
     /// library policy (0.06 m, 0.04 m/s), G ends within 3 cm of the goal.
     pub approach: FunnelShape,
-    /// Trim states within this distance of the robot (m) are candidates.
+    /// Trim states within this distance of where the robot would stop (m)
+    /// are candidates; where none verifies, the next rings out (two and
+    /// three times as far) are tried.
     pub reach: f64,
+    /// The reference lean a connector from a moving state may ask for (deg):
+    /// more than the palette's design lean, to brake a pushed robot before
+    /// a wall.
+    pub recovery_lean_deg: f64,
     /// Candidates whose exact duration is computed, best estimates first.
     pub candidates: usize,
     /// Candidates verified by simulation per request at most.
@@ -79,6 +85,10 @@ pub struct ConnectorParams {
     /// T is at least the time at which the linear worst case is within
     /// this fraction of g, leaving the rest to the nonlinear model.
     pub contraction_slack: f64,
+    /// How long after its pose a connector's switch reaches the robot (s):
+    /// a pose period and the network. The connector starts from the state
+    /// predicted that far ahead ([`Connectors::ahead`]).
+    pub lead_time: f64,
     /// Seed of the verification sets (each connector mixes in its start).
     pub seed: u64,
 }
@@ -97,12 +107,14 @@ impl Default for ConnectorParams {
                 goal_ratio: 0.5,
             },
             reach: 1.0,
+            recovery_lean_deg: 7.5,
             candidates: 16,
             verifications: 4,
             max_duration: 8.0,
             directions: 8,
             outer_margin: 1.1,
             contraction_slack: 0.85,
+            lead_time: 0.015,
             seed: 0x636f_6e6e_6563_7421,
         }
     }
@@ -113,9 +125,12 @@ impl Default for ConnectorParams {
 pub struct Measured {
     /// Ball position state (x, y, ẋ, ẏ).
     pub state: PositionState,
-    /// Body lean about each axis (rad); its rate is taken as zero (poses do
-    /// not carry it, and the law absorbs what is left).
+    /// Body lean about each axis (rad).
     pub lean: [f64; 2],
+    /// Its rate (rad/s): a pushed or re-captured robot's lean swings fast,
+    /// and a reference that starts with the wrong rate leaves S at once.
+    /// Poses do not carry it; navd differentiates successive poses.
+    pub lean_rate: [f64; 2],
 }
 
 impl Measured {
@@ -124,6 +139,7 @@ impl Measured {
         Measured {
             state: [p[0], p[1], 0.0, 0.0],
             lean: [0.0; 2],
+            lean_rate: [0.0; 2],
         }
     }
 }
@@ -329,6 +345,7 @@ pub struct Connectors {
     params: ConnectorParams,
     robot_radius: f64,
     design_lean: f64,
+    recovery_lean: f64,
     lean_limit: f64,
     sample_step: f64,
     start_tube: ErrorTube,
@@ -357,6 +374,7 @@ impl Connectors {
             params,
             robot_radius,
             design_lean: palette.params.primitives.design_lean_deg.to_radians(),
+            recovery_lean: params.recovery_lean_deg.to_radians(),
             lean_limit: f.lean_limit_deg.to_radians(),
             sample_step: f.sample_step,
             basis: LeanBasis::new(),
@@ -379,45 +397,98 @@ impl Connectors {
         tree: &Tree,
         at: &Measured,
     ) -> Result<Connector, ConnectorError> {
+        let at = &self.ahead(at);
         let s = at.state;
-        let mut best: HashMap<[u64; 4], Target> = HashMap::new();
-        for id in library.starts_within([s[0], s[1]], self.params.reach) {
-            let Some(cost) = tree.cost_to_go(id) else {
+        // Where the robot would come to rest if it braked at once: a moving
+        // robot's candidates lie ahead of it, not around it.
+        let k = self.closed_loop.model.lean_per_accel();
+        let speed = s[2].hypot(s[3]);
+        let braking = 2.46 * speed * k / self.lean_cap(at) * 0.5;
+        let centre = [s[0] + s[2] * braking, s[1] + s[3] * braking];
+        let mut seen: HashMap<[u64; 4], ()> = HashMap::new();
+        let mut why = ConnectorError::NoCandidate(self.params.reach * REACH_RINGS as f64);
+        for ring in 1..=REACH_RINGS {
+            let reach = self.params.reach * ring as f64;
+            let mut best: HashMap<[u64; 4], Target> = HashMap::new();
+            for id in library.starts_within(centre, reach) {
+                let Some(cost) = tree.cost_to_go(id) else {
+                    continue;
+                };
+                let state = library.start_state(id);
+                let key = state.map(f64::to_bits);
+                if seen.contains_key(&key) {
+                    continue; // a nearer ring's
+                }
+                let candidate = Target {
+                    state,
+                    successor: Some(id),
+                    cost,
+                };
+                best.entry(key)
+                    .and_modify(|t| {
+                        if (cost, id) < (t.cost, t.successor.unwrap_or(u32::MAX)) {
+                            *t = candidate;
+                        }
+                    })
+                    .or_insert(candidate);
+            }
+            seen.extend(best.keys().map(|k| (*k, ())));
+            let mut targets: Vec<Target> = best.into_values().collect();
+            if let Some(arrival) = tree.arrival() {
+                let goal = arrival.end_state();
+                let arrival_time = arrival.policy.primitive.duration;
+                // Costs to go end where the arrival starts: one constant for
+                // every node, which a direct connector must pay in its own time.
+                let d = (goal[0] - centre[0]).hypot(goal[1] - centre[1]);
+                if d <= reach && (ring == 1 || d > reach - self.params.reach) {
+                    targets.push(Target {
+                        state: goal,
+                        successor: None,
+                        cost: -arrival_time,
+                    });
+                }
+            }
+            if targets.is_empty() {
                 continue;
-            };
-            let state = library.start_state(id);
-            let key = state.map(f64::to_bits);
-            let candidate = Target {
-                state,
-                successor: Some(id),
-                cost,
-            };
-            best.entry(key)
-                .and_modify(|t| {
-                    if (cost, id) < (t.cost, t.successor.unwrap_or(u32::MAX)) {
-                        *t = candidate;
-                    }
-                })
-                .or_insert(candidate);
-        }
-        let mut targets: Vec<Target> = best.into_values().collect();
-        if let Some(arrival) = tree.arrival() {
-            let goal = arrival.end_state();
-            let arrival_time = arrival.policy.primitive.duration;
-            // Costs to go end where the arrival starts: one constant for
-            // every node, which a direct connector must pay in its own time.
-            if (goal[0] - s[0]).hypot(goal[1] - s[1]) <= self.params.reach {
-                targets.push(Target {
-                    state: goal,
-                    successor: None,
-                    cost: -arrival_time,
-                });
+            }
+            match self.best_connector(library, map, at, targets, &self.start_tube) {
+                Ok(c) => return Ok(c),
+                Err(e) => why = e,
             }
         }
-        if targets.is_empty() {
-            return Err(ConnectorError::NoCandidate(self.params.reach));
+        Err(why)
+    }
+
+    /// Where a robot measured `at` will be when a switch computed now
+    /// reaches it, [`ConnectorParams::lead_time`] later: carried on at its
+    /// velocity and the acceleration its lean implies (ẍ ≈ φ/k on the
+    /// linearised model), so that a connector from a moving state starts
+    /// near the robot and not behind it. At rest it stays where it is.
+    pub fn ahead(&self, at: &Measured) -> Measured {
+        let k = self.closed_loop.model.lean_per_accel();
+        let dt = self.params.lead_time;
+        let mut out = *at;
+        for i in 0..2 {
+            let (lean, rate) = (at.lean[i], at.lean_rate[i]);
+            let acc = (lean + 0.5 * rate * dt) / k;
+            out.state[i] += at.state[i + 2] * dt + 0.5 * acc * dt * dt;
+            out.state[i + 2] += acc * dt;
+            out.lean[i] = lean + rate * dt;
         }
-        self.best_connector(library, map, at, targets, &self.start_tube)
+        out
+    }
+
+    /// The lean a connector from `at` may ask for: the palette's design
+    /// lean from rest, more to recover a moving robot, and never less than
+    /// the robot leans already.
+    fn lean_cap(&self, at: &Measured) -> f64 {
+        let moving = at.state[2].hypot(at.state[3]) > MOVING;
+        let cap = if moving {
+            self.recovery_lean
+        } else {
+            self.design_lean
+        };
+        cap.max(at.lean[0].abs().max(at.lean[1].abs()))
     }
 
     /// An approach connector from rest at `from` (a hold's start state) to
@@ -441,6 +512,31 @@ impl Connectors {
             vec![target],
             &self.approach_tube,
         )
+    }
+
+    /// A stopping connector from the measured state `at` (a cancel): to
+    /// rest ahead of the robot, at a fraction of where a symmetric braking
+    /// profile of the shortest duration would end (`x + v T/2`), shorter
+    /// stops preferred; anywhere that D' is clear. It hands over to nothing:
+    /// the executor holds its end.
+    pub fn stop(&self, library: &Library, map: &Map, at: &Measured) -> Result<Connector, ConnectorError> {
+        let at = &self.ahead(at);
+        let s = at.state;
+        let t = self.start_tube.contraction.max(MIN_DURATION);
+        let targets = STOP_FRACTIONS
+            .iter()
+            .map(|&c| {
+                let d = [s[2] * c * t, s[3] * c * t];
+                Target {
+                    state: [s[0] + d[0], s[1] + d[1], 0.0, 0.0],
+                    successor: None,
+                    // Ten seconds per metre: the shortest stop that fits
+                    // and verifies, however long it takes.
+                    cost: 10.0 * d[0].hypot(d[1]),
+                }
+            })
+            .collect();
+        self.best_connector(library, map, at, targets, &self.start_tube)
     }
 
     /// The tree toward `goal`. A point goal that a hold's G holds within a
@@ -470,7 +566,7 @@ impl Connectors {
             Err(_) => {}
         }
         let mut holds: Vec<(u8, f64, u32)> = library
-            .starts_within(p, self.params.reach)
+            .starts_within(p, self.params.reach * REACH_RINGS as f64)
             .filter(|&id| library.policy(id).name() == HOLD)
             .map(|id| {
                 let s = library.start_state(id);
@@ -512,8 +608,9 @@ impl Connectors {
     ) -> Result<Connector, ConnectorError> {
         let model = &self.closed_loop.model;
         let s = at.state;
-        let start: [[f64; 5]; 2] = [0, 1].map(|i| flat_state(model, 0.0, s[i + 2], at.lean[i], 0.0));
-        let lean_cap = self.design_lean.max(at.lean[0].abs().max(at.lean[1].abs()));
+        let start: [[f64; 5]; 2] =
+            [0, 1].map(|i| flat_state(model, 0.0, s[i + 2], at.lean[i], at.lean_rate[i]));
+        let lean_cap = self.lean_cap(at);
         let t_min = tube.contraction.max(MIN_DURATION);
         let end_flat = |t: &Target, i: usize| [t.state[i] - s[i], t.state[i + 2], 0.0, 0.0, 0.0];
         // Rank by an estimate, then take exact durations for the best few.
@@ -864,6 +961,14 @@ pub const CONNECTOR: &str = "connector";
 /// The name of a connector that ends at rest at the goal.
 pub const APPROACH: &str = "approach";
 
+/// Rings of candidates tried at most, each [`ConnectorParams::reach`] wider.
+const REACH_RINGS: usize = 3;
+/// Faster than this (m/s), a robot is moving.
+const MOVING: f64 = 0.05;
+
+/// Where a stop may end, as fractions of `v T` at the shortest duration T.
+const STOP_FRACTIONS: [f64; 4] = [0.35, 0.42, 0.5, 0.6];
+
 /// A point goal this close to a hold's rest position is that hold's (m).
 const EXACT_GOAL: f64 = 0.01;
 /// No connector is shorter (s): below it the nonic asks for jerks the loop
@@ -1077,6 +1182,45 @@ pub(crate) mod tests {
             "only {served} of {}",
             starts.len()
         );
+    }
+
+    #[test]
+    fn a_moving_robot_gets_a_stop_that_ends_at_rest_within_half_a_metre() {
+        let c = lab_connectors();
+        let (lib, map) = (lab_library(), lab_map());
+        let model = palette().params.model;
+        eprintln!(
+            "connector S→G contraction: start {:.2} s, approach {:.2} s",
+            c.start_tube.contraction, c.approach_tube.contraction
+        );
+        for (state, lean) in [
+            ([1.0, 1.5, 0.5, 0.0], [0.0, 0.0]),
+            ([2.0, 1.2, 0.0, -0.5], [0.0, 0.03]),
+            ([0.6, 0.6, 0.35, 0.35], [0.02, 0.02]),
+        ] {
+            let at = Measured {
+                state,
+                lean,
+                lean_rate: [0.0; 2],
+            };
+            let stop = c.stop(lib, map, &at).unwrap();
+            assert!(stop.successor.is_none());
+            let end = stop.end_state();
+            let travel = (end[0] - state[0]).hypot(end[1] - state[1]);
+            assert!(travel <= 0.5, "from {state:?}: stops {travel:.2} m on");
+            assert_eq!([end[2], end[3]], [0.0, 0.0]);
+            // It starts where the robot will be when the switch arrives.
+            let r0 = stop.reference(&model, 0.0);
+            let ahead = c.ahead(&at).state;
+            for i in 0..2 {
+                assert!((r0[i].pos - ahead[i]).abs() < 1e-9 && (r0[i].vel - ahead[i + 2]).abs() < 1e-9);
+                assert!((r0[i].lean - lean[i]).abs() < 1e-9);
+            }
+            eprintln!(
+                "from {state:?}: rest {travel:.2} m on after {:.2} s",
+                stop.policy.primitive.duration
+            );
+        }
     }
 
     #[test]

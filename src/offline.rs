@@ -171,6 +171,7 @@ pub fn run(
             t,
             state: sim.state(),
             lean: sim.robot.lean(),
+            lean_rate: sim.robot.axes.map(|a| a[3]),
             executing: sim.executor.executing(t),
         };
         for d in supervisor.observe(planning, tree, &obs) {

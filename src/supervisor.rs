@@ -60,6 +60,8 @@ pub struct Observation {
     pub state: PositionState,
     /// Body lean about each axis (rad): a connector's reference starts there.
     pub lean: [f64; 2],
+    /// Its rate (rad/s), measured or estimated from successive poses.
+    pub lean_rate: [f64; 2],
     /// The switch being executed and the time since it started (s), if any.
     pub executing: Option<(u64, f64)>,
 }
@@ -161,6 +163,8 @@ pub enum SwitchReason {
     /// [`Composition::Prepares`]: the state entered the start domain of a
     /// policy with a lower cost to go.
     Sooner,
+    /// The task was cancelled: a stopping connector, at once.
+    Stop,
 }
 
 /// How policies follow each other.
@@ -310,6 +314,38 @@ impl Supervisor {
         out
     }
 
+    /// Stop the robot where it is (a cancel): a stopping connector from the
+    /// measured state at once, if the executor is running anything. `None`
+    /// when it runs nothing; an error when no stop verifies (the executor
+    /// then ends the switches it has).
+    pub fn halt(
+        &mut self,
+        planning: &Planning,
+        obs: &Observation,
+    ) -> Option<Result<Decision, ConnectorError>> {
+        obs.executing?;
+        let at = Measured {
+            state: obs.state,
+            lean: obs.lean,
+            lean_rate: obs.lean_rate,
+        };
+        let stop = match planning.connectors.stop(planning.library, planning.map, &at) {
+            Ok(stop) => Step::Connector(Arc::new(stop)),
+            Err(e) => return Some(Err(e)),
+        };
+        let id = self.issue();
+        self.mode = Mode::Running {
+            current: (id, stop.clone()),
+            ahead: None,
+        };
+        Some(Ok(Decision::Switch {
+            id,
+            step: stop,
+            when: StartWhen::Now,
+            reason: SwitchReason::Stop,
+        }))
+    }
+
     /// Check the running step against its funnel; re-capture on an exit. A
     /// goal passed on the way to `next` is checked like any other policy.
     #[allow(clippy::too_many_arguments)]
@@ -382,6 +418,7 @@ impl Supervisor {
         let at = Measured {
             state: obs.state,
             lean: obs.lean,
+            lean_rate: obs.lean_rate,
         };
         let why = match entry(planning, tree, next, &at, connect) {
             Ok(step) => return self.start(tree, next, step, reason, out),
@@ -542,6 +579,7 @@ mod tests {
             t,
             state,
             lean: [0.0; 2],
+            lean_rate: [0.0; 2],
             executing,
         }
     }

@@ -20,25 +20,19 @@
 #[allow(dead_code)]
 mod support;
 
-use std::collections::HashMap;
 use std::path::Path;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use gracenav::cli::surveillance_patrol;
-use gracenav::library::LibraryParams;
 use gracenav::map::Map;
 use gracenav_proto::{decode, Event, EventKind, Loops};
 use gracenav_simbot::LogLine;
 
-use support::{Simbot as Bot, Stage};
+use support::{arrival_faults, assert_no_faults, clearance_faults, Stage, ARRIVAL};
 
 /// The paper's goal in the lab.
 const GOAL: [f64; 2] = [2.0, 2.0];
-/// How close to its goal a robot must end (m), and how slowly (m/s).
-const ARRIVAL: f64 = 0.05;
-/// Wall-clock limit for every robot of a scenario to reach its goal.
-const ARRIVAL_LIMIT: Duration = Duration::from_secs(90);
 
 impl Stage {
     /// navd serving the lab under a prefix of its own on port block `index`,
@@ -51,36 +45,6 @@ impl Stage {
     async fn open_on(name: &'static str, index: u16, map: &str) -> Stage {
         // Eight blocks: room for scenarios to come.
         Stage::start(name, support::ports(19000, 8, index), map, &[]).await
-    }
-
-    /// Every robot's events until each of `robots` has reached its goal;
-    /// panics (with the events so far and navd's log) on a failed task or
-    /// when [`ARRIVAL_LIMIT`] passes.
-    async fn until_arrived(&self, robots: &[&Bot]) -> HashMap<String, Vec<EventKind>> {
-        let mut seen: HashMap<String, Vec<EventKind>> = HashMap::new();
-        let deadline = Instant::now() + ARRIVAL_LIMIT;
-        let arrived = |seen: &HashMap<String, Vec<EventKind>>| {
-            robots.iter().all(|b| {
-                seen.get(&b.id)
-                    .is_some_and(|k| k.iter().any(|k| matches!(k, EventKind::GoalReached { .. })))
-            })
-        };
-        while !arrived(&seen) {
-            let left = deadline.saturating_duration_since(Instant::now());
-            let Ok(Ok(sample)) = tokio::time::timeout(left, self.events.recv_async()).await else {
-                panic!(
-                    "{}: not every robot arrived within {ARRIVAL_LIMIT:?}; events {seen:#?}\nnavd's log:\n{}",
-                    self.name,
-                    self.navd.log()
-                );
-            };
-            let event: Event = decode(&sample.payload().to_bytes()).unwrap();
-            if let EventKind::Failed { code, message } = &event.kind {
-                panic!("{}: {}'s task failed: {code}: {message}", self.name, event.robot);
-            }
-            seen.entry(event.robot.to_string()).or_default().push(event.kind);
-        }
-        seen
     }
 }
 
@@ -96,60 +60,6 @@ fn path_faults(scenario: &str, bot: &str, start: [f64; 2], goal: [f64; 2], log: 
     let mut faults = arrival_faults(scenario, bot, start, goal, log);
     faults.extend(clearance_faults(scenario, bot, lab(), log));
     faults
-}
-
-/// Where `bot` ended against `goal`, and how fast it still moved.
-fn arrival_faults(
-    scenario: &str,
-    bot: &str,
-    start: [f64; 2],
-    goal: [f64; 2],
-    log: &[LogLine],
-) -> Vec<String> {
-    let who = format!("{scenario}: {bot} from {start:?}");
-    let Some(last) = log.last() else {
-        return vec![format!("{who}: empty log")];
-    };
-    let mut faults = Vec::new();
-    let s = last.state;
-    let off = (s[0] - goal[0]).hypot(s[1] - goal[1]);
-    if off > ARRIVAL {
-        faults.push(format!(
-            "{who}: ended {off:.3} m from {goal:?} (limit {ARRIVAL} m)"
-        ));
-    }
-    let speed = s[2].hypot(s[3]);
-    if speed > ARRIVAL {
-        faults.push(format!(
-            "{who}: still moving at {speed:.3} m/s at the end (limit {ARRIVAL} m/s)"
-        ));
-    }
-    faults
-}
-
-/// The worst clearance of `bot`'s footprint on `map` along its log, if it
-/// touched an obstacle or a wall.
-fn clearance_faults(scenario: &str, bot: &str, map: &Map, log: &[LogLine]) -> Vec<String> {
-    let radius = LibraryParams::default().robot_radius;
-    let worst = log
-        .iter()
-        .map(|l| (map.exact_clearance([l.state[0], l.state[1]]) - radius, l))
-        .min_by(|a, b| a.0.total_cmp(&b.0));
-    worst
-        .filter(|(c, _)| *c < 0.0)
-        .map(|(clearance, at)| {
-            format!(
-                "{scenario}: {bot}'s footprint {:.3} m into an obstacle or wall at ({:.3}, {:.3}), t = {:.2} s",
-                -clearance, at.state[0], at.state[1], at.t
-            )
-        })
-        .into_iter()
-        .collect()
-}
-
-/// Panic listing every fault, if there is any.
-fn assert_no_faults(faults: &[String]) {
-    assert!(faults.is_empty(), "{}", faults.join("\n"));
 }
 
 /// Whether `kinds` has `first`, then later `second`.

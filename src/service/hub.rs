@@ -352,7 +352,7 @@ impl Hub {
             match self
                 .robots
                 .get_mut(&robot)
-                .and_then(|r| r.cancel(&cancel.task, now))
+                .and_then(|r| r.cancel(&cancel.task, planner, now))
             {
                 Some((msgs, ended)) => {
                     out = msgs;
@@ -770,6 +770,7 @@ fn measured(pose: &PoseUpdate) -> Measured {
     Measured {
         state: pose.state,
         lean: pose.lean,
+        lean_rate: [0.0; 2],
     }
 }
 

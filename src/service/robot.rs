@@ -84,6 +84,8 @@ pub struct Robot {
     id: RobotId,
     /// The last valid pose received.
     pub last_pose: Option<PoseUpdate>,
+    /// The lean rate, from the last two poses (rad/s).
+    lean_rate: [f64; 2],
     /// The first switch id of the next task: ids count up for the robot's
     /// whole life in this navd, across tasks.
     next_switch: u64,
@@ -96,6 +98,7 @@ impl Robot {
         Robot {
             id,
             last_pose: None,
+            lean_rate: [0.0; 2],
             next_switch: 1,
             running: None,
         }
@@ -144,11 +147,34 @@ impl Robot {
     }
 
     /// Stop the running task if it is `task`; `None` if it is not running.
-    pub fn cancel(&mut self, task: &TaskId, now: f64) -> Option<(Vec<Outgoing>, Ended)> {
+    /// A robot that executes a switch is sent a stopping connector at once,
+    /// so it comes to rest within its braking distance instead of after the
+    /// switches it holds; where none verifies, it ends those.
+    pub fn cancel(&mut self, task: &TaskId, planner: &Planner, now: f64) -> Option<(Vec<Outgoing>, Ended)> {
         if self.running_task() != Some(task) {
             return None;
         }
         let mut out = Vec::new();
+        if let (Some(run), Some(pose)) = (self.running.as_mut(), &self.last_pose) {
+            match run
+                .supervisor
+                .halt(&planner.planning(), &observation(pose, self.lean_rate))
+            {
+                Some(Ok(Decision::Switch { id, step, when, .. })) => {
+                    out.push(Outgoing::Switch(SwitchOrder {
+                        robot: self.id.clone(),
+                        task: run.task.clone(),
+                        id: SwitchId(id),
+                        step,
+                        when,
+                    }))
+                }
+                Some(Err(why)) => {
+                    tracing::info!(robot = %self.id, %why, "cancelled: no stop verified, the robot ends its switches")
+                }
+                _ => {}
+            }
+        }
         let ended = self.end(TaskState::Cancelled, now, &mut out)?;
         Some((out, ended))
     }
@@ -165,6 +191,13 @@ impl Robot {
         if let Some(e) = pose.executing.filter(|_| self.running.is_none()) {
             self.next_switch = self.next_switch.max(e.switch.0 + 1);
         }
+        self.lean_rate = match &self.last_pose {
+            Some(prev) if pose.time > prev.time && pose.time - prev.time <= LEAN_RATE_GAP => {
+                let dt = pose.time - prev.time;
+                [0, 1].map(|i| (pose.lean[i] - prev.lean[i]) / dt)
+            }
+            _ => [0.0; 2],
+        };
         let mut out = Vec::new();
         let ended = self.observe(&pose, planner, now, &mut out);
         self.last_pose = Some(pose);
@@ -195,12 +228,7 @@ impl Robot {
     ) -> Option<Ended> {
         let library = &*planner.library;
         let run = self.running.as_mut()?;
-        let obs = Observation {
-            t: pose.time,
-            state: pose.state,
-            lean: pose.lean,
-            executing: pose.executing.map(|e| (e.switch.0, e.elapsed)),
-        };
+        let obs = observation(pose, self.lean_rate);
         // The switch of this task the robot reports running: the one a
         // domain exit leaves.
         let ours = pose
@@ -245,12 +273,14 @@ impl Robot {
                                 time_to_go,
                             });
                         }
-                        SwitchReason::Next | SwitchReason::Sooner => events.push(EventKind::Switch {
-                            switch: id,
-                            policy: name,
-                            policies_to_go,
-                            time_to_go,
-                        }),
+                        SwitchReason::Next | SwitchReason::Sooner | SwitchReason::Stop => {
+                            events.push(EventKind::Switch {
+                                switch: id,
+                                policy: name,
+                                policies_to_go,
+                                time_to_go,
+                            })
+                        }
                         SwitchReason::Recapture | SwitchReason::Resume => {
                             if let (SwitchReason::Recapture, Some(left)) = (reason, ours) {
                                 events.push(EventKind::DomainExit {
@@ -328,6 +358,21 @@ impl Robot {
             time: now,
             kind,
         })
+    }
+}
+
+/// Poses further apart than this (s) give no lean rate: the robot may have
+/// done anything in between.
+const LEAN_RATE_GAP: f64 = 0.1;
+
+/// What the supervisor sees of a pose, with the lean rate estimated.
+fn observation(pose: &PoseUpdate, lean_rate: [f64; 2]) -> Observation {
+    Observation {
+        t: pose.time,
+        state: pose.state,
+        lean: pose.lean,
+        lean_rate,
+        executing: pose.executing.map(|e| (e.switch.0, e.elapsed)),
     }
 }
 

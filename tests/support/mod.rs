@@ -29,7 +29,11 @@ use std::time::{Duration, Instant};
 
 use gracenav::service::config::session_config;
 use gracenav::service::Mode;
-use gracenav_proto::{Keys, Reply, RobotId, TaskStatus};
+use std::collections::HashMap;
+
+use gracenav::library::LibraryParams;
+use gracenav::map::Map;
+use gracenav_proto::{decode, Event, EventKind, Keys, Reply, RobotId, TaskStatus};
 use gracenav_simbot::LogLine;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -272,6 +276,97 @@ impl Stage {
             other => panic!("{}: submit for {} to {goal:?}: {other:?}", self.name, bot.id),
         }
     }
+}
+
+/// How close to its goal a robot must end (m), and how slowly (m/s).
+pub const ARRIVAL: f64 = 0.05;
+/// Wall-clock limit for every robot of a scenario to reach its goal.
+pub const ARRIVAL_LIMIT: Duration = Duration::from_secs(90);
+
+impl Stage {
+    /// Every robot's events until each of `robots` has reached its goal;
+    /// panics (with the events so far and navd's log) on a failed task or
+    /// when [`ARRIVAL_LIMIT`] passes.
+    pub async fn until_arrived(&self, robots: &[&Simbot]) -> HashMap<String, Vec<EventKind>> {
+        let mut seen: HashMap<String, Vec<EventKind>> = HashMap::new();
+        let deadline = Instant::now() + ARRIVAL_LIMIT;
+        let arrived = |seen: &HashMap<String, Vec<EventKind>>| {
+            robots.iter().all(|b| {
+                seen.get(&b.id)
+                    .is_some_and(|k| k.iter().any(|k| matches!(k, EventKind::GoalReached { .. })))
+            })
+        };
+        while !arrived(&seen) {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let Ok(Ok(sample)) = tokio::time::timeout(left, self.events.recv_async()).await else {
+                panic!(
+                    "{}: not every robot arrived within {ARRIVAL_LIMIT:?}; events {seen:#?}\nnavd's log:\n{}",
+                    self.name,
+                    self.navd.log()
+                );
+            };
+            let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+            if let EventKind::Failed { code, message } = &event.kind {
+                panic!("{}: {}'s task failed: {code}: {message}", self.name, event.robot);
+            }
+            seen.entry(event.robot.to_string()).or_default().push(event.kind);
+        }
+        seen
+    }
+}
+
+/// Where `bot` ended against `goal`, and how fast it still moved.
+pub fn arrival_faults(
+    scenario: &str,
+    bot: &str,
+    start: [f64; 2],
+    goal: [f64; 2],
+    log: &[LogLine],
+) -> Vec<String> {
+    let who = format!("{scenario}: {bot} from {start:?}");
+    let Some(last) = log.last() else {
+        return vec![format!("{who}: empty log")];
+    };
+    let mut faults = Vec::new();
+    let s = last.state;
+    let off = (s[0] - goal[0]).hypot(s[1] - goal[1]);
+    if off > ARRIVAL {
+        faults.push(format!(
+            "{who}: ended {off:.3} m from {goal:?} (limit {ARRIVAL} m)"
+        ));
+    }
+    let speed = s[2].hypot(s[3]);
+    if speed > ARRIVAL {
+        faults.push(format!(
+            "{who}: still moving at {speed:.3} m/s at the end (limit {ARRIVAL} m/s)"
+        ));
+    }
+    faults
+}
+
+/// The worst clearance of `bot`'s footprint on `map` along its log, if it
+/// touched an obstacle or a wall.
+pub fn clearance_faults(scenario: &str, bot: &str, map: &Map, log: &[LogLine]) -> Vec<String> {
+    let radius = LibraryParams::default().robot_radius;
+    let worst = log
+        .iter()
+        .map(|l| (map.exact_clearance([l.state[0], l.state[1]]) - radius, l))
+        .min_by(|a, b| a.0.total_cmp(&b.0));
+    worst
+        .filter(|(c, _)| *c < 0.0)
+        .map(|(clearance, at)| {
+            format!(
+                "{scenario}: {bot}'s footprint {:.3} m into an obstacle or wall at ({:.3}, {:.3}), t = {:.2} s",
+                -clearance, at.state[0], at.state[1], at.t
+            )
+        })
+        .into_iter()
+        .collect()
+}
+
+/// Panic listing every fault, if there is any.
+pub fn assert_no_faults(faults: &[String]) {
+    assert!(faults.is_empty(), "{}", faults.join("\n"));
 }
 
 /// One simbot process; killed if dropped before it is stopped.
