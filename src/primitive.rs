@@ -43,12 +43,12 @@ impl FlatAxis {
         let mut m = SMatrix::<f64, NONIC, NONIC>::zeros();
         let mut rhs = SVector::<f64, NONIC>::zeros();
         for (e, (t, values)) in [(0.0, start), (duration, end)].into_iter().enumerate() {
-            for k in 0..5 {
+            for (k, &value) in values.iter().enumerate() {
                 let row = e * 5 + k;
                 for i in k..NONIC {
                     m[(row, i)] = falling_factorial(i, k) * t.powi((i - k) as i32);
                 }
-                rhs[row] = values[k];
+                rhs[row] = value;
             }
         }
         let c = m
