@@ -168,7 +168,9 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
         ),
         ("outside the map", submit(5.0, 1.0), ErrorCode::OutsideMap),
         ("in an obstacle", submit(1.25, 2.25), ErrorCode::InObstacle),
-        ("not covered", submit(2.06, 2.06), ErrorCode::NotCovered),
+        // 0.26 m from the wall: the footprint fits, but no approach's outer
+        // funnel does.
+        ("not covered", submit(0.26, 1.75), ErrorCode::NotCovered),
         (
             "an empty patrol",
             br#"{"schema":1,"robot":"bb1","goal":{"kind":"patrol","goals":[],"loops":1}}"#.to_vec(),
