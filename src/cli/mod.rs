@@ -3,6 +3,7 @@
 
 mod baselines;
 mod bench;
+mod coverage;
 pub(crate) mod demo;
 mod latency;
 mod library;
@@ -40,6 +41,8 @@ enum Command {
     Library(library::Args),
     /// Measure the offline stages (medians) beside the paper and scipy.
     Bench(bench::Args),
+    /// How much of a map navd serves: seeded servable pairs, the offline closed loop, pushes.
+    Coverage(coverage::Args),
     /// Run the navigation service: serve tasks to robots over Zenoh.
     Serve(serve::Args),
     /// Run a Zenoh router for a site: navd, robots and clients join it as clients.
@@ -59,6 +62,7 @@ pub fn main() -> ExitCode {
         Command::Palette(args) => palette::run(args),
         Command::Library(args) => library::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Coverage(args) => coverage::run(args),
         Command::Serve(args) => serve::run(args),
         Command::Router(args) => router::run(args),
         Command::Demo(args) => demo::run(args),
