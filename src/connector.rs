@@ -43,7 +43,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::feedback::discretise;
-use crate::funnel::{Funnel, FunnelShape, Verification};
+use crate::funnel::{interpolate, Funnel, FunnelShape, Verification};
 use crate::graph::Graph;
 use crate::library::{Connector, Library};
 use crate::map::Map;
@@ -242,7 +242,7 @@ impl ErrorTube {
         let mut widen = vec![0.0f64; bins + 1];
         for k in 0..periods {
             let t = k as f64 * period;
-            let r = interpolate_radii(&self.radii, self.step, t);
+            let r = interpolate(&self.radii, self.step, t);
             let [dx, dy] = [0, 1].map(|i| runs.nominal[i].errors[k]);
             let d = ((dx[0] * dx[0] + dy[0] * dy[0]) / (r[0] * r[0])
                 + (dx[1] * dx[1] + dy[1] * dy[1]) / (r[1] * r[1]))
@@ -265,14 +265,6 @@ impl ErrorTube {
             nominal,
         }
     }
-}
-
-/// `[a, b]` at `t`, linear between samples `step` apart.
-fn interpolate_radii(radii: &[[f64; 2]], step: f64, t: f64) -> [f64; 2] {
-    let u = (t / step).max(0.0);
-    let k = (u.floor() as usize).min(radii.len() - 2);
-    let w = (u - k as f64).min(1.0);
-    [0, 1].map(|i| radii[k][i] * (1.0 - w) + radii[k + 1][i] * w)
 }
 
 /// Second derivatives of the ten Hermite basis nonics on [0, 1] at a grid of
@@ -347,7 +339,6 @@ pub struct Connectors {
     design_lean: f64,
     recovery_lean: f64,
     lean_limit: f64,
-    sample_step: f64,
     start_tube: ErrorTube,
     approach_tube: ErrorTube,
     basis: LeanBasis,
@@ -376,14 +367,8 @@ impl Connectors {
             design_lean: palette.params.primitives.design_lean_deg.to_radians(),
             recovery_lean: params.recovery_lean_deg.to_radians(),
             lean_limit: f.lean_limit_deg.to_radians(),
-            sample_step: f.sample_step,
             basis: LeanBasis::new(),
         }
-    }
-
-    /// The parameters.
-    pub fn params(&self) -> &ConnectorParams {
-        &self.params
     }
 
     /// A connector from the measured state `at` into `tree`: to the start
@@ -865,11 +850,6 @@ impl Connectors {
         }
         v
     }
-
-    /// The funnel sample step (s).
-    pub fn sample_step(&self) -> f64 {
-        self.sample_step
-    }
 }
 
 /// A connector's reference at every control period, per axis, and the
@@ -1041,7 +1021,7 @@ pub(crate) mod tests {
             let periods = (4.0 / cl.law.period) as usize;
             for n in 0..=periods {
                 let t = n as f64 * cl.law.period;
-                let r = interpolated(&tube.radii, tube.step, t);
+                let r = interpolate(&tube.radii, tube.step, t);
                 let norm = ((e[0] / r[0]).powi(2) + (e[2] / r[1]).powi(2)).sqrt();
                 assert!(norm <= 1.0 + 1e-9, "t = {t}: {norm}");
                 if t >= tube.contraction {
@@ -1054,12 +1034,6 @@ pub(crate) mod tests {
                 e = acl * e;
             }
         }
-    }
-
-    fn interpolated(radii: &[[f64; 2]], step: f64, t: f64) -> [f64; 2] {
-        let k = (t / step).floor() as usize;
-        let w = t / step - k as f64;
-        [0, 1].map(|i| radii[k][i] * (1.0 - w) + radii[k + 1][i] * w)
     }
 
     #[test]

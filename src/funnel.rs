@@ -193,7 +193,9 @@ fn split_error(e: &PositionState) -> (f64, f64) {
     (e[0] * e[0] + e[1] * e[1], e[2] * e[2] + e[3] * e[3])
 }
 
-fn interpolate(samples: &[[f64; 2]], step: f64, t: f64) -> [f64; 2] {
+/// Radii `[a, b]` at `t` from samples `step` apart: linear between
+/// samples, held after the last one.
+pub(crate) fn interpolate(samples: &[[f64; 2]], step: f64, t: f64) -> [f64; 2] {
     let last = samples.len() - 1;
     let u = (t / step).max(0.0);
     let k = (u.floor() as usize).min(last);
