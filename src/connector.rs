@@ -59,10 +59,14 @@ pub struct ConnectorParams {
     /// measurement and the time until the switch arrives can be off by (at
     /// 0.5 m/s, 20 ms move the ball 1 cm); its position radius keeps D'
     /// inside the standable margin (0.05 m) at the start. G = g·S must fit
-    /// in the S of every library node (0.06 m, 0.04 m/s at the smallest).
+    /// in the S of the node it hands over to: (0.01 m, 0.02 m/s) fits every
+    /// unshrunk S down to the quarter scale's (0.03 m, 0.02 m/s); a node
+    /// whose S it does not fit is not a candidate.
     pub start: FunnelShape,
-    /// S and G of an approach to a goal point: S holds the G of every
-    /// library policy (0.06 m, 0.04 m/s), G ends within 3 cm of the goal.
+    /// S and G of an approach to a goal point from a full-size hold: S
+    /// holds the G of every full-size policy (0.06 m, 0.04 m/s), G ends
+    /// within 3 cm of the goal. From a hold of narrow scale k, S and G are
+    /// 2⁻ᵏ of these, so that D' fits where the hold does.
     pub approach: FunnelShape,
     /// Trim states within this distance of where the robot would stop (m)
     /// are candidates; where none verifies, the next rings out (two and
@@ -99,7 +103,7 @@ impl Default for ConnectorParams {
             start: FunnelShape {
                 start_pos_radius: 0.02,
                 start_vel_radius: 0.04,
-                goal_ratio: 0.6,
+                goal_ratio: 0.5,
             },
             approach: FunnelShape {
                 start_pos_radius: 0.06,
@@ -329,6 +333,18 @@ struct Target {
     cost: f64,
 }
 
+/// Whether every point of the segment a–b has clearance ≥ `need`: samples
+/// 2 cm apart, each within 1 cm of the segment's points between them.
+fn segment_clear(map: &Map, a: [f64; 2], b: [f64; 2], need: f64) -> bool {
+    const STEP: f64 = 0.02;
+    let n = ((b[0] - a[0]).hypot(b[1] - a[1]) / STEP).ceil().max(1.0) as usize;
+    (0..=n).all(|i| {
+        let u = i as f64 / n as f64;
+        let p = [a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])];
+        map.clearance(p) >= need + 0.5 * STEP || map.exact_clearance(p) >= need + 0.5 * STEP
+    })
+}
+
 /// The connector planner of a palette: its closed loop, the connector
 /// shapes' error tubes and the lean basis, all computed once.
 #[derive(Debug, Clone)]
@@ -340,7 +356,8 @@ pub struct Connectors {
     recovery_lean: f64,
     lean_limit: f64,
     start_tube: ErrorTube,
-    approach_tube: ErrorTube,
+    /// One per scale of the palette: an approach from a hold of scale k.
+    approach_tubes: Vec<ErrorTube>,
     basis: LeanBasis,
 }
 
@@ -360,7 +377,9 @@ impl Connectors {
         };
         Connectors {
             start_tube: tube(params.start),
-            approach_tube: tube(params.approach),
+            approach_tubes: (0..=palette.params.narrow.scales)
+                .map(|k| tube(params.approach.scaled(0.5f64.powi(i32::from(k)))))
+                .collect(),
             closed_loop,
             params,
             robot_radius,
@@ -476,13 +495,14 @@ impl Connectors {
         cap.max(at.lean[0].abs().max(at.lean[1].abs()))
     }
 
-    /// An approach connector from rest at `from` (a hold's start state) to
-    /// rest at `goal`.
+    /// An approach connector from rest at `from` (the start state of a hold
+    /// of narrow scale `scale`) to rest at `goal`.
     pub fn approach(
         &self,
         library: &Library,
         map: &Map,
         from: [f64; 2],
+        scale: u8,
         goal: [f64; 2],
     ) -> Result<Connector, ConnectorError> {
         let target = Target {
@@ -495,7 +515,7 @@ impl Connectors {
             map,
             &Measured::at_rest(from),
             vec![target],
-            &self.approach_tube,
+            &self.approach_tubes[usize::from(scale)],
         )
     }
 
@@ -570,7 +590,7 @@ impl Connectors {
                 continue;
             }
             let s = library.start_state(hold);
-            match self.approach(library, map, [s[0], s[1]], p) {
+            match self.approach(library, map, [s[0], s[1]], library.policy(hold).scale, p) {
                 Ok(arrival) => return Ok(tree.with_arrival(Arc::new(arrival))),
                 Err(e) => why = Some(e),
             }
@@ -598,21 +618,32 @@ impl Connectors {
         let lean_cap = self.lean_cap(at);
         let t_min = tube.contraction.max(MIN_DURATION);
         let end_flat = |t: &Target, i: usize| [t.state[i] - s[i], t.state[i + 2], 0.0, 0.0, 0.0];
+        let goal = tube.shape.scaled(tube.shape.goal_ratio);
         // Rank by an estimate, then take exact durations for the best few.
-        let mut ranked: Vec<(f64, Target)> = targets
+        // A target whose straight line from the robot comes closer to an
+        // obstacle than S allows goes after every clear one: from rest the
+        // connector runs along that line (beside a pillar, the nearest trim
+        // states are often behind its curve).
+        let need = self.robot_radius + self.params.outer_margin * tube.shape.start_pos_radius;
+        let mut ranked: Vec<(bool, f64, Target)> = targets
             .into_iter()
+            .filter(|t| {
+                t.successor
+                    .is_none_or(|b| library.policy(b).funnel.holds_shape(&goal))
+            })
             .map(|t| {
                 (
+                    !segment_clear(map, [s[0], s[1]], [t.state[0], t.state[1]], need),
                     self.estimate(&start, &[end_flat(&t, 0), end_flat(&t, 1)], t_min, lean_cap) + t.cost,
                     t,
                 )
             })
             .collect();
-        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+        ranked.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
         let mut exact: Vec<(f64, f64, Target)> = ranked
             .into_iter()
             .take(self.params.candidates)
-            .filter_map(|(_, t)| {
+            .filter_map(|(_, _, t)| {
                 let end = [end_flat(&t, 0), end_flat(&t, 1)];
                 let t_f = self.fastest(&start, &end, t_min, lean_cap)?;
                 Some((t_f + t.cost, t_f, t))
@@ -649,7 +680,7 @@ impl Connectors {
             let funnel = tube.funnel(&runs, self.params.outer_margin);
             if let Some(b) = target.successor {
                 if !funnel.goal_inside_start_of(&library.policy(b).funnel) {
-                    last_failure = format!("its G does not fit in the S of {}", library.policy(b).name());
+                    last_failure = format!("its G does not fit in the S of {}", library.policy(b).label());
                     continue;
                 }
             }
@@ -667,6 +698,7 @@ impl Connectors {
                         law: self.closed_loop.law,
                         funnel,
                         verification,
+                        scale: 0,
                     },
                     origin,
                     successor: target.successor,
@@ -1165,7 +1197,7 @@ pub(crate) mod tests {
         let model = palette().params.model;
         eprintln!(
             "connector S→G contraction: start {:.2} s, approach {:.2} s",
-            c.start_tube.contraction, c.approach_tube.contraction
+            c.start_tube.contraction, c.approach_tubes[0].contraction
         );
         for (state, lean) in [
             ([1.0, 1.5, 0.5, 0.0], [0.0, 0.0]),

@@ -46,6 +46,17 @@ pub struct FunnelShape {
     pub goal_ratio: f64,
 }
 
+impl FunnelShape {
+    /// S scaled by `k` in position and velocity; g kept.
+    pub fn scaled(&self, k: f64) -> FunnelShape {
+        FunnelShape {
+            start_pos_radius: self.start_pos_radius * k,
+            start_vel_radius: self.start_vel_radius * k,
+            goal_ratio: self.goal_ratio,
+        }
+    }
+}
+
 /// How funnels are shaped, sized and verified.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FunnelParams {
@@ -168,6 +179,12 @@ impl Funnel {
     pub fn start_matrix(&self) -> [f64; 4] {
         let (p, v) = (self.pos_radius.powi(-2), self.vel_radius.powi(-2));
         [p, p, v, v]
+    }
+
+    /// Whether S holds the ellipsoid of `shape`'s S around the same state
+    /// (g ignored): its radii are no larger than S's.
+    pub fn holds_shape(&self, shape: &FunnelShape) -> bool {
+        shape.start_pos_radius <= self.pos_radius + 1e-12 && shape.start_vel_radius <= self.vel_radius + 1e-12
     }
 
     /// `G₁ ⊂ S₂` for two funnels around the same state: `P_G₁ − P_S₂ ⪰ 0`,

@@ -76,6 +76,11 @@ pub struct Graph {
     ending: Csr,
     graceful: Vec<bool>,
     palette_len: usize,
+    /// Each palette policy's junction class: the index of its row of
+    /// `graceful` among the distinct rows.
+    class: Vec<u8>,
+    /// A palette policy of each class.
+    class_rep: Vec<u16>,
     edges: usize,
 }
 
@@ -129,6 +134,7 @@ impl Graph {
         let graceful: Vec<bool> = (0..m * m)
             .map(|ab| prepares_at_trim(palette, &palette.policies[ab / m], &palette.policies[ab % m]))
             .collect();
+        let (class, class_rep) = junction_classes(&graceful, m);
         let mut graph = Graph {
             start_state,
             end_state,
@@ -136,6 +142,8 @@ impl Graph {
             ending,
             graceful,
             palette_len: m,
+            class,
+            class_rep,
             edges: 0,
         };
         graph.edges = graph.count_edges(library);
@@ -194,22 +202,30 @@ impl Graph {
             .filter(move |&a| self.prepares(library, a, b))
     }
 
-    /// Whether the palette table allows every junction, so that any policy
-    /// ending at a trim state gracefully prepares every policy leaving it.
-    pub fn every_junction_graceful(&self) -> bool {
-        self.graceful.iter().all(|&g| g)
+    /// Number of junction classes: sets of palette policies that gracefully
+    /// prepare the same palette policies (one when every junction is
+    /// graceful; one per G size with the narrow scales).
+    pub fn junction_classes(&self) -> usize {
+        self.class_rep.len()
+    }
+
+    /// The junction class of palette policy `palette`.
+    #[inline]
+    pub fn junction_class(&self, palette: usize) -> usize {
+        usize::from(self.class[palette])
+    }
+
+    /// Whether policies of junction class `class` gracefully prepare
+    /// palette policy `palette` where they meet.
+    #[inline]
+    pub fn class_prepares(&self, class: usize, palette: usize) -> bool {
+        self.graceful[usize::from(self.class_rep[class]) * self.palette_len + palette]
     }
 
     /// Nodes that end at trim state `s`.
     #[inline]
     pub(crate) fn ending_at(&self, s: u32) -> &[u32] {
         self.ending.row(s)
-    }
-
-    /// Nodes that end at the trim state where `b` starts (before the table).
-    #[inline]
-    pub(crate) fn ending_where_starts(&self, b: u32) -> &[u32] {
-        self.ending.row(self.start_state[b as usize])
     }
 
     /// The trim state id where node `b` starts.
@@ -241,6 +257,26 @@ impl Graph {
     pub fn bytes(&self) -> usize {
         4 * (self.start_state.len() + self.end_state.len()) + self.starting.bytes() + self.ending.bytes()
     }
+}
+
+/// Each palette policy's class (its row of the m × m table among the
+/// distinct rows, in order of first appearance) and a representative of
+/// each class.
+fn junction_classes(graceful: &[bool], m: usize) -> (Vec<u8>, Vec<u16>) {
+    let mut class = Vec::with_capacity(m);
+    let mut rep: Vec<u16> = Vec::new();
+    let row = |a: usize| &graceful[a * m..(a + 1) * m];
+    for a in 0..m {
+        let c = rep
+            .iter()
+            .position(|&r| row(usize::from(r)) == row(a))
+            .unwrap_or_else(|| {
+                rep.push(a as u16);
+                rep.len() - 1
+            });
+        class.push(u8::try_from(c).expect("at most 256 junction classes"));
+    }
+    (class, rep)
 }
 
 /// Direct addressing of trim states: the finest grid lattice × the distinct

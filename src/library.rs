@@ -4,8 +4,9 @@
 //! grid (spacing d, then d/2, d/4 … in later coverage rounds) in each of the
 //! four orientations, and kept only where its outer funnel D', grown by the
 //! robot's radius, stays inside the map and clear of obstacles. Placement
-//! uses the map's conservative clearance field, so a kept policy is clear by
-//! construction (tests check it independently with exact geometry).
+//! uses the map's conservative clearance field, and exact geometry where
+//! the field is too low to tell, so a kept policy is clear by construction
+//! (tests check it independently with exact geometry).
 //!
 //! Coverage is the fraction of the bounded position state space (free x, y
 //! and |ẋ|, |ẏ| ≤ v_max) inside the union of start domains, by uniform
@@ -28,7 +29,7 @@ use crate::funnel::{ellipse_norm, Funnel};
 use crate::map::Map;
 use crate::model::BallbotParams;
 use crate::palette::{Palette, Policy};
-use crate::primitive::{AxisReference, Orientation};
+use crate::primitive::{AxisReference, Orientation, CAPTURE};
 use crate::sim::PositionState;
 
 /// How a library is instantiated and its coverage measured.
@@ -77,8 +78,10 @@ pub struct PlacedPolicy {
 /// One coverage round as reported.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CoverageRound {
-    /// 0 for the d grid, 1 for d/2, …
+    /// 0 for the d grid, 1 for d/2, … then one round per narrow scale.
     pub round: usize,
+    /// The narrow scale it placed (0 = full size).
+    pub scale: u8,
     /// Grid spacing of this round (m).
     pub spacing: f64,
     /// Library size after this round.
@@ -105,8 +108,10 @@ pub struct Library {
 }
 
 impl Library {
-    /// Instantiate `palette` on `map`, halving the grid until the coverage
-    /// target or the round limit is reached.
+    /// Instantiate `palette` on `map`: its full-size policies on the d grid,
+    /// halving the grid until the coverage target or the round limit is
+    /// reached, then each narrow scale k on its own grid d/2ᵏ, in the band
+    /// where scale k − 1 does not fit ([`narrow_band`]).
     pub fn instantiate(palette: Arc<Palette>, map: &Map, params: &LibraryParams) -> Library {
         let stencils = Stencil::all(&palette, params.robot_radius);
         let samples = coverage_samples(map, params);
@@ -114,32 +119,56 @@ impl Library {
         let mut policies = Vec::new();
         let mut rounds = Vec::new();
         let mut index = StartIndex::new(map, &palette);
-        let mut spacing = d;
+        let mut finest = d;
+        let mut add_round =
+            |grid: Grid, policies: &mut Vec<PlacedPolicy>, rounds: &mut Vec<CoverageRound>| {
+                let first_new = policies.len();
+                let round = rounds.len();
+                place(map, &stencils, &grid, round, policies);
+                for (id, placed) in policies.iter().enumerate().skip(first_new) {
+                    let funnel = &palette.policies[placed.palette as usize].funnel;
+                    index.insert(id as u32, start_of(&palette, placed), funnel);
+                }
+                let coverage = covered_fraction(&index, &samples);
+                rounds.push(CoverageRound {
+                    round,
+                    scale: grid.scale,
+                    spacing: grid.spacing,
+                    policies: policies.len(),
+                    coverage,
+                });
+                coverage
+            };
         for round in 0..params.max_rounds.max(1) {
-            spacing = d / f64::from(1u32 << round);
-            let first_new = policies.len();
-            place_round(map, &stencils, round, spacing, &mut policies);
-            for (id, placed) in policies.iter().enumerate().skip(first_new) {
-                let funnel = &palette.policies[placed.palette as usize].funnel;
-                index.insert(id as u32, start_of(&palette, placed), funnel);
-            }
-            let coverage = covered_fraction(&index, &samples);
-            rounds.push(CoverageRound {
-                round,
+            let spacing = d / f64::from(1u32 << round);
+            finest = finest.min(spacing);
+            let grid = Grid {
+                scale: 0,
                 spacing,
-                policies: policies.len(),
-                coverage,
-            });
-            if coverage >= params.coverage_target {
+                skip_coarse: round > 0,
+                band: f64::INFINITY,
+            };
+            if add_round(grid, &mut policies, &mut rounds) >= params.coverage_target {
                 break;
             }
+        }
+        for scale in 1..=palette.params.narrow.scales {
+            let spacing = d / f64::from(1u32 << scale);
+            finest = finest.min(spacing);
+            let grid = Grid {
+                scale,
+                spacing,
+                skip_coarse: false,
+                band: narrow_band(&palette, &stencils, scale, spacing),
+            };
+            add_round(grid, &mut policies, &mut rounds);
         }
         Library {
             palette,
             params: *params,
             policies,
             rounds,
-            finest_spacing: spacing,
+            finest_spacing: finest,
             index,
         }
     }
@@ -315,6 +344,7 @@ const STENCIL_WINDOW: usize = 3;
 /// [`STENCIL_WINDOW`] fine disks.
 struct Stencil {
     palette: u16,
+    scale: u8,
     orientation: Orientation,
     disks: Vec<([f64; 2], f64)>,
     /// Radius of a disk around the origin that holds every disk.
@@ -392,6 +422,7 @@ impl Stencil {
                     .fold(0.0, f64::max);
                 out.push(Stencil {
                     palette: i as u16,
+                    scale: policy.scale,
                     orientation: o,
                     disks,
                     reach,
@@ -402,19 +433,52 @@ impl Stencil {
     }
 
     /// Whether every disk is clear at `origin`: one field lookup when the
-    /// whole stencil fits in the clearance around the origin.
+    /// whole stencil fits in the clearance around the origin, else the
+    /// field per disk and exact geometry where the field is too low (it
+    /// may be up to two cells low, which in a narrow place is the
+    /// difference between fitting and not).
     fn fits(&self, map: &Map, origin: [f64; 2], clearance_at_origin: f64) -> bool {
         if clearance_at_origin >= self.reach {
             return true;
         }
-        self.disks
-            .iter()
-            .all(|&(c, r)| map.clearance([origin[0] + c[0], origin[1] + c[1]]) >= r)
+        self.disks.iter().all(|&(c, r)| {
+            let p = [origin[0] + c[0], origin[1] + c[1]];
+            map.clearance(p) >= r || map.exact_clearance(p) >= r
+        })
     }
 }
 
-/// Place every stencil at the grid points of `round` that no coarser round has.
-fn place_round(map: &Map, stencils: &[Stencil], round: usize, spacing: f64, out: &mut Vec<PlacedPolicy>) {
+/// The grid of one placement round.
+#[derive(Debug, Clone, Copy)]
+struct Grid {
+    /// Which scale's stencils it places.
+    scale: u8,
+    /// Grid spacing (m).
+    spacing: f64,
+    /// Skip the points of the coarser grid (a halving round of the full size).
+    skip_coarse: bool,
+    /// Only origins whose clearance is below this (m).
+    band: f64,
+}
+
+/// Where scale k is placed: origins whose clearance is below what the
+/// coarser scale's widest stencil needs, plus one grid step, so that the
+/// band overlaps the coarser scale's policies by a row of shared rest
+/// states (where the two join). Off the band the coarser scale fits and
+/// the finer one would only cost memory.
+fn narrow_band(palette: &Palette, stencils: &[Stencil], scale: u8, spacing: f64) -> f64 {
+    // The capture's wide funnel is no measure of where the scale fits.
+    let coarser = stencils
+        .iter()
+        .filter(|s| s.scale + 1 == scale && palette.policies[s.palette as usize].name() != CAPTURE)
+        .flat_map(|s| s.disks.iter().map(|&(_, r)| r))
+        .fold(0.0, f64::max);
+    coarser + spacing
+}
+
+/// Place the grid's stencils at every point of `grid`.
+fn place(map: &Map, stencils: &[Stencil], grid: &Grid, round: usize, out: &mut Vec<PlacedPolicy>) {
+    let spacing = grid.spacing;
     let [min, max] = map.bounds();
     let (i0, i1) = (
         (min[0] / spacing).ceil() as i64,
@@ -424,14 +488,15 @@ fn place_round(map: &Map, stencils: &[Stencil], round: usize, spacing: f64, out:
         (min[1] / spacing).ceil() as i64,
         (max[1] / spacing).floor() as i64,
     );
+    let stencils: Vec<&Stencil> = stencils.iter().filter(|s| s.scale == grid.scale).collect();
     for j in j0..=j1 {
         for i in i0..=i1 {
-            if round > 0 && i % 2 == 0 && j % 2 == 0 {
+            if grid.skip_coarse && i % 2 == 0 && j % 2 == 0 {
                 continue; // a point of a coarser round
             }
             let origin = [i as f64 * spacing, j as f64 * spacing];
             let clearance = map.clearance(origin);
-            if clearance <= 0.0 {
+            if clearance <= 0.0 || clearance >= grid.band {
                 continue;
             }
             out.extend(
@@ -488,9 +553,16 @@ impl StartEntry {
 impl StartIndex {
     fn new(map: &Map, palette: &Palette) -> Self {
         let [min, max] = map.bounds();
-        let radii = |f: fn(&crate::funnel::Funnel) -> f64| palette.policies.iter().map(move |p| f(&p.funnel));
-        // Cells the size of the smallest S: wide funnels span a few cells,
-        // narrow ones share a cell with few others.
+        let radii = |f: fn(&crate::funnel::Funnel) -> f64| {
+            palette
+                .policies
+                .iter()
+                .filter(|p| p.scale == 0)
+                .map(move |p| f(&p.funnel))
+        };
+        // Cells the size of the smallest full-size S: wide funnels span a
+        // few cells, narrow ones share a cell with few others (the narrow
+        // scales' a cell with a few dozen, only in narrow places).
         let cell = (2.0 * radii(|f| f.pos_radius).fold(f64::INFINITY, f64::min)).max(1e-3);
         let velocities = palette.trim_velocities();
         let cols = ((max[0] - min[0]) / cell).ceil() as usize + 1;
@@ -697,14 +769,16 @@ pub(crate) mod tests {
     fn coverage_is_reported_every_round_and_grows() {
         let lib = lab_library();
         assert!(!lib.rounds.is_empty());
-        for w in lib.rounds.windows(2) {
+        let full: Vec<&CoverageRound> = lib.rounds.iter().filter(|r| r.scale == 0).collect();
+        for w in full.windows(2) {
             assert!(w[1].policies > w[0].policies);
             assert!(w[1].coverage >= w[0].coverage);
             assert!((w[1].spacing - w[0].spacing / 2.0).abs() < 1e-12);
         }
         let c = lib.coverage();
         assert!(c > 0.0 && c <= 1.0, "coverage {c}");
-        assert!(lib.rounds.len() == lib.params.max_rounds || c >= lib.params.coverage_target);
+        let full_coverage = full.last().unwrap().coverage;
+        assert!(full.len() == lib.params.max_rounds || full_coverage >= lib.params.coverage_target);
     }
 
     #[test]

@@ -221,6 +221,24 @@ impl Primitive {
         }
     }
 
+    /// The primitive scaled in space by `k` and kept in time: σ_k(t) = k σ(t).
+    /// Positions, velocities and accelerations scale by k, so on the
+    /// linearised model the reference lean and torque do too; a funnel
+    /// scaled by k around it is the same funnel in the error's own units.
+    /// This is how the narrow scales are made (DESIGN §3): Σ(k d) at k times
+    /// the speeds, every maneuver as long as its full-size original.
+    pub fn scaled(&self, k: f64) -> Primitive {
+        let mul = |v: [f64; 2]| [v[0] * k, v[1] * k];
+        Primitive::between_trims(
+            self.name.clone(),
+            self.kind,
+            mul(self.displacement),
+            mul(self.start_velocity),
+            mul(self.end_velocity),
+            self.duration,
+        )
+    }
+
     /// A maneuver from any flat state to a trim condition: axis `i` starts
     /// at `start[i]` (`y` and four derivatives in the local frame, as
     /// [`flat_state`] gives them) and ends at `(end_position[i],

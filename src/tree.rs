@@ -124,98 +124,58 @@ pub struct Tree {
 const NONE: u32 = u32::MAX;
 
 impl Tree {
-    /// Dijkstra from `goal` over reversed edges of `graph`: over trim states
-    /// when the palette table allows every junction (then a policy's best
-    /// successor is the best policy leaving its end state), else over policies.
+    /// Dijkstra from `goal` over reversed edges of `graph`, over (trim
+    /// state, junction class) pairs. Policies whose rows of the palette
+    /// table are equal form a junction class ([`Graph::junction_class`]):
+    /// whichever of them ends at a trim state may go on with the same
+    /// policies. So with C(s, c) = min over policies b leaving s that class
+    /// c prepares of C(b), and C(a) = w(a) + C(end(a), class(a)), each
+    /// policy's cost is final when its (end state, class) is settled, and
+    /// the heap holds a few entries per trim state, not one per policy
+    /// (dozens per grid point). With one class, when the table allows every
+    /// junction, this is Dijkstra over trim states alone. The goal policy's
+    /// cost is 0.
     pub fn build(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Tree {
-        if graph.every_junction_graceful() {
-            Self::build_by_state(library, graph, goal, criterion)
-        } else {
-            Self::build_by_policy(library, graph, goal, criterion)
-        }
-    }
-
-    /// Dijkstra over trim states: C(s) = min over policies b leaving s of
-    /// w(b) + C(end(b)), with the goal policy's cost fixed at 0. The heap holds
-    /// states (a few per grid point), not policies (dozens per grid point).
-    /// Exact only when every junction is graceful; [`Tree::build`] checks.
-    pub fn build_by_state(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Tree {
         let weights = edge_weights(library, criterion);
+        let classes = graph.junction_classes();
+        let palette_of = |id: u32| library.policies[id as usize].palette as usize;
         let mut cost = vec![f64::INFINITY; library.len()];
         let mut next = vec![NONE; library.len()];
-        let mut state_cost = vec![f64::INFINITY; graph.state_count()];
-        let mut best_leaving = vec![NONE; graph.state_count()];
+        let mut state_cost = vec![f64::INFINITY; graph.state_count() * classes];
+        let mut best_leaving = vec![NONE; graph.state_count() * classes];
         let mut heap = BinaryHeap::new();
-        let s0 = graph.start_state_of(goal);
+        // A policy b reached at cost `via`: the best way on from its start
+        // state for every class that may take it.
+        let offer =
+            |b: u32, via: f64, state_cost: &mut [f64], best_leaving: &mut [u32], heap: &mut BinaryHeap<_>| {
+                let t = graph.start_state_of(b) as usize;
+                for c in 0..classes {
+                    let k = t * classes + c;
+                    if via < state_cost[k] && graph.class_prepares(c, palette_of(b)) {
+                        state_cost[k] = via;
+                        best_leaving[k] = b;
+                        heap.push(Reverse((Cost(via), k as u32)));
+                    }
+                }
+            };
         cost[goal as usize] = 0.0;
-        state_cost[s0 as usize] = 0.0;
-        best_leaving[s0 as usize] = goal;
-        heap.push(Reverse((Cost(0.0), s0)));
+        offer(goal, 0.0, &mut state_cost, &mut best_leaving, &mut heap);
         let mut reachable = 1;
-        while let Some(Reverse((Cost(c), s))) = heap.pop() {
-            if c > state_cost[s as usize] {
+        while let Some(Reverse((Cost(c), k))) = heap.pop() {
+            if c > state_cost[k as usize] {
                 continue; // a stale entry
             }
-            for &a in graph.ending_at(s) {
-                if a == goal || next[a as usize] != NONE {
+            let (s, class) = (k as usize / classes, k as usize % classes);
+            for &a in graph.ending_at(s as u32) {
+                if a == goal || next[a as usize] != NONE || graph.junction_class(palette_of(a)) != class {
                     continue;
                 }
-                let via = c + weights[library.policies[a as usize].palette as usize];
+                let via = c + weights[palette_of(a)];
                 cost[a as usize] = via;
-                next[a as usize] = best_leaving[s as usize];
+                next[a as usize] = best_leaving[k as usize];
                 reachable += 1;
-                let t = graph.start_state_of(a) as usize;
-                if via < state_cost[t] {
-                    state_cost[t] = via;
-                    best_leaving[t] = a;
-                    heap.push(Reverse((Cost(via), t as u32)));
-                }
+                offer(a, via, &mut state_cost, &mut best_leaving, &mut heap);
             }
-        }
-        Tree {
-            goal,
-            criterion,
-            cost,
-            next,
-            reachable,
-            arrival: None,
-        }
-    }
-
-    /// Dijkstra over policies, for any palette table: the first successor
-    /// settled at a trim state is the best one for every predecessor the
-    /// table allows there, so each node is pushed once.
-    pub fn build_by_policy(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Tree {
-        let n = library.len();
-        let weights = edge_weights(library, criterion);
-        let mut cost = vec![f64::INFINITY; n];
-        let mut next = vec![NONE; n];
-        let mut state_closed = vec![false; graph.state_count()];
-        let mut heap = BinaryHeap::new();
-        cost[goal as usize] = 0.0;
-        heap.push(Reverse((Cost(0.0), goal)));
-        let mut reachable = 0;
-        while let Some(Reverse((Cost(c), b))) = heap.pop() {
-            reachable += 1;
-            let state = graph.start_state_of(b) as usize;
-            if state_closed[state] {
-                continue;
-            }
-            let mut all_assigned = true;
-            for &a in graph.ending_where_starts(b) {
-                if a == goal || next[a as usize] != NONE {
-                    continue;
-                }
-                if !graph.prepares(library, a, b) {
-                    all_assigned = false;
-                    continue;
-                }
-                let via = c + weights[library.policies[a as usize].palette as usize];
-                cost[a as usize] = via;
-                next[a as usize] = b;
-                heap.push(Reverse((Cost(via), a)));
-            }
-            state_closed[state] = all_assigned;
         }
         Tree {
             goal,
@@ -345,6 +305,7 @@ pub(crate) mod tests {
 
     use super::*;
     use crate::library::tests::{lab_library, lab_map, small_library};
+    use crate::palette::tests::palette;
 
     /// The lab library's graph and its fastest tree to (2, 2), built once.
     pub(crate) fn lab_tree() -> &'static (Graph, Tree) {
@@ -454,5 +415,53 @@ pub(crate) mod tests {
             goal_node(lib, map, &Goal::Point([2.06, 2.06])),
             Err(GoalError::NotCovered(..))
         ));
+    }
+
+    #[test]
+    fn a_goal_in_an_alcove_that_only_the_narrow_scales_stand_in_gets_a_tree() {
+        // A 0.64 m wide alcove, 1 m deep: 0.32 m of clearance at its axis,
+        // where the robot can stand but no full-size hold fits (its D'
+        // needs 0.47 m while it holds; a move through would fit, since its
+        // funnel contracts to 2 cm by then).
+        let yaml = "name: alcove\nbounds: {min: [0.0, 0.0], max: [4.0, 3.0]}\nobstacles:\n  \
+                    - box: {center: [3.5, 0.59], half_extents: [0.5, 0.59]}\n  \
+                    - box: {center: [3.5, 2.41], half_extents: [0.5, 0.59]}\n";
+        let map = Map::from_shapes_yaml("alcove.yaml", yaml).unwrap();
+        let goal = Goal::Point([3.5, 1.5]);
+        let mut full_size_only = palette().clone();
+        full_size_only.policies.retain(|p| p.scale == 0);
+        full_size_only.params.narrow.scales = 0;
+        let params = crate::library::LibraryParams::default();
+        let build = |palette: &crate::palette::Palette| {
+            let lib = Library::instantiate(std::sync::Arc::new(palette.clone()), &map, &params);
+            let graph = Graph::build(&lib);
+            let tree = Tree::for_goal(&lib, &graph, &map, &goal, Criterion::Fastest);
+            (lib, tree)
+        };
+        let (_, refused) = build(&full_size_only);
+        assert!(matches!(refused, Err(GoalError::NotCovered(..))), "{refused:?}");
+        let (lib, tree) = build(palette());
+        let tree = tree.expect("a narrow hold at the goal");
+        assert!(lib.policy(tree.goal).scale > 0);
+        let start = lib
+            .start_domains_containing(&[1.0, 1.5, 0.0, 0.0])
+            .into_iter()
+            .filter(|&id| tree.cost_to_go(id).is_some())
+            .min_by(|&a, &b| {
+                tree.cost_to_go(a)
+                    .unwrap()
+                    .total_cmp(&tree.cost_to_go(b).unwrap())
+            })
+            .expect("the room leads into the alcove");
+        let path = tree.path_from(start);
+        let scales: Vec<u8> = path.iter().map(|&n| lib.policy(n).scale).collect();
+        // Full size across the room, narrow into the alcove.
+        assert_eq!(scales[0], 0, "{scales:?}");
+        assert!(scales.iter().any(|&k| k > 0), "{scales:?}");
+        assert!(path.windows(2).all(|w| graph_prepares(&lib, w[0], w[1])));
+    }
+
+    fn graph_prepares(lib: &Library, a: u32, b: u32) -> bool {
+        crate::graph::prepares_at_trim(&lib.palette, lib.policy(a), lib.policy(b))
     }
 }

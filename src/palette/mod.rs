@@ -31,6 +31,35 @@ pub struct PaletteParams {
     pub funnel: FunnelParams,
     /// The actuator and the verification integrator.
     pub plant: PlantParams,
+    /// The scaled-down copies for narrow places.
+    #[serde(default)]
+    pub narrow: NarrowParams,
+}
+
+/// Scaled-down copies of the palette for places where the full-size funnels
+/// do not fit (the paper's future work). Copy k, for 1 ≤ k ≤ `scales`, is
+/// every primitive but the capture scaled in space by 2⁻ᵏ and kept in time
+/// ([`Primitive::scaled`]): Σ(d/2ᵏ) at 2⁻ᵏ the speeds, with S (and so G and,
+/// about, D') scaled by 2⁻ᵏ. Scaling keeps the error dynamics of the
+/// linearised loop, so each copy verifies like its original.
+///
+/// Scales meet at rest, the one trim state they share, and there the
+/// gracefully prepares relation joins them both ways: G of scale k is
+/// g·2⁻ᵏ S₀ ⊂ 2⁻ᵏ⁻¹ S₀ = S of scale k + 1 for g ≤ 1/2, and G of a finer
+/// scale lies in S of every coarser one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NarrowParams {
+    /// Scaled copies (0 = the full-size palette only).
+    pub scales: u8,
+}
+
+impl Default for NarrowParams {
+    fn default() -> Self {
+        // d = 0.25 m and 0.125 m: the quarter scale's D' (about 5.5 cm)
+        // with the robot's 0.25 m fits wherever the robot can stand
+        // (clearance ≥ 0.30 m), the half scale's fills the wall bands.
+        NarrowParams { scales: 2 }
+    }
 }
 
 /// How the closed loop is simulated during verification.
@@ -62,12 +91,24 @@ pub struct Policy {
     pub funnel: Funnel,
     /// How the funnel was verified.
     pub verification: Verification,
+    /// Its narrow scale k: σ and S are 2⁻ᵏ of the full-size policy's (0 =
+    /// full size, and every connector).
+    #[serde(default)]
+    pub scale: u8,
 }
 
 impl Policy {
-    /// The policy's name (its primitive's).
+    /// The policy's name (its primitive's), the same at every scale.
     pub fn name(&self) -> &str {
         &self.primitive.name
+    }
+
+    /// The name with the scale, for reports and switches: `hold`, `hold/4`.
+    pub fn label(&self) -> String {
+        match self.scale {
+            0 => self.primitive.name.clone(),
+            k => format!("{}/{}", self.primitive.name, 1u32 << k),
+        }
     }
 }
 
@@ -100,20 +141,28 @@ impl Palette {
             torque_limit: params.plant.torque_limit,
         };
         let primitives = unique_up_to_rotation(primitive_set(&params.model, &params.primitives));
-        let policies = primitives
+        let scaled = (1..=params.narrow.scales).flat_map(|scale| {
+            primitives
+                .iter()
+                .filter(|p| p.name != CAPTURE)
+                .map(move |p| (scale, p.scaled(0.5f64.powi(i32::from(scale)))))
+        });
+        let all: Vec<(u8, Primitive)> = primitives.iter().cloned().map(|p| (0, p)).chain(scaled).collect();
+        let policies = all
             .into_par_iter()
-            .map(|primitive| {
+            .map(|(scale, primitive)| {
                 let shape = if primitive.name == CAPTURE {
-                    &params.funnel.capture
+                    params.funnel.capture
                 } else {
-                    &params.funnel.standard
+                    params.funnel.standard.scaled(0.5f64.powi(i32::from(scale)))
                 };
-                let (funnel, verification) = funnel::verify(&primitive, &closed_loop, &params.funnel, shape);
+                let (funnel, verification) = funnel::verify(&primitive, &closed_loop, &params.funnel, &shape);
                 Policy {
                     primitive,
                     law,
                     funnel,
                     verification,
+                    scale,
                 }
             })
             .collect();
@@ -241,7 +290,7 @@ impl PolicySummary {
     fn of(p: &Policy, model: &BallbotParams) -> Self {
         let (f, pr, v) = (&p.funnel, &p.primitive, &p.verification);
         PolicySummary {
-            name: pr.name.clone(),
+            name: p.label(),
             kind: pr.kind,
             dx: pr.displacement[0],
             dy: pr.displacement[1],
@@ -279,11 +328,12 @@ pub(crate) mod tests {
     #[test]
     fn default_palette_is_fully_verified_within_lean_limits() {
         let p = palette();
-        assert!(
-            (30..=60).contains(&p.policies.len()),
-            "{} policies",
-            p.policies.len()
-        );
+        let full = p.policies.iter().filter(|x| x.scale == 0).count();
+        assert!((30..=60).contains(&full), "{full} full-size policies");
+        // Every narrow scale holds every full-size policy but the capture.
+        let scales = usize::from(p.params.narrow.scales);
+        assert!(scales >= 1);
+        assert_eq!(p.policies.len(), full + scales * (full - 1));
         for row in p.summaries() {
             assert!(row.verified, "{}: {:?}", row.name, row.reason);
             assert!(row.max_lean_deg <= 8.0, "{}: {:.2}°", row.name, row.max_lean_deg);
@@ -299,17 +349,112 @@ pub(crate) mod tests {
     #[test]
     fn palette_holds_no_two_policies_that_are_rotations_of_each_other() {
         let p = palette();
-        let unique = unique_up_to_rotation(p.policies.iter().map(|x| x.primitive.clone()).collect());
-        assert_eq!(unique.len(), p.policies.len());
+        // Within a scale: the holds of two scales are the same primitive.
+        for k in 0..=p.params.narrow.scales {
+            let of_scale: Vec<Primitive> = p
+                .policies
+                .iter()
+                .filter(|x| x.scale == k)
+                .map(|x| x.primitive.clone())
+                .collect();
+            assert_eq!(
+                unique_up_to_rotation(of_scale.clone()).len(),
+                of_scale.len(),
+                "scale {k}"
+            );
+        }
         // And the filter does drop a rotated copy.
-        let mut with_copy: Vec<Primitive> = p.policies.iter().map(|x| x.primitive.clone()).collect();
+        let mut with_copy: Vec<Primitive> = p
+            .policies
+            .iter()
+            .filter(|x| x.scale == 0)
+            .map(|x| x.primitive.clone())
+            .collect();
+        let full = with_copy.len();
         let mut rotated = with_copy[5].clone();
         let o = Orientation(1);
         rotated.displacement = o.rotate(rotated.displacement);
         rotated.start_velocity = o.rotate(rotated.start_velocity);
         rotated.end_velocity = o.rotate(rotated.end_velocity);
         with_copy.push(rotated);
-        assert_eq!(unique_up_to_rotation(with_copy).len(), p.policies.len());
+        assert_eq!(unique_up_to_rotation(with_copy).len(), full);
+    }
+
+    #[test]
+    fn each_narrow_policy_is_its_full_size_original_scaled_and_verifies_as_well() {
+        let p = palette();
+        let model = p.params.model;
+        for policy in p.policies.iter().filter(|x| x.scale > 0) {
+            let k = 0.5f64.powi(i32::from(policy.scale));
+            let original = p
+                .policies
+                .iter()
+                .find(|x| x.scale == 0 && x.name() == policy.name())
+                .expect("a full-size original");
+            let (a, b) = (&policy.primitive, &original.primitive);
+            assert_eq!(a.duration, b.duration, "{}", policy.label());
+            for t in a.sample_times(0.1) {
+                let (ra, rb) = (a.reference(&model, t), b.reference(&model, t));
+                for i in 0..2 {
+                    assert!(
+                        (ra[i].pos - k * rb[i].pos).abs() < 1e-9,
+                        "{} pos at {t}",
+                        policy.label()
+                    );
+                    assert!(
+                        (ra[i].vel - k * rb[i].vel).abs() < 1e-9,
+                        "{} vel at {t}",
+                        policy.label()
+                    );
+                    // Lean is k times the original's on the linearised model,
+                    // so within a rounding of it on the nonlinear one.
+                    assert!(
+                        (ra[i].lean - k * rb[i].lean).abs() < 1e-6,
+                        "{} lean at {t}",
+                        policy.label()
+                    );
+                }
+            }
+            assert!(
+                policy.verification.verified,
+                "{}: {:?}",
+                policy.label(),
+                policy.verification.reason
+            );
+            // S is 2⁻ᵏ of the full-size shape (shrunk or not), never larger.
+            let full = p.params.funnel.standard;
+            assert!(policy.funnel.pos_radius <= k * full.start_pos_radius + 1e-12);
+            assert!(policy.funnel.vel_radius <= k * full.start_vel_radius + 1e-12);
+            assert!(policy.funnel.outer_pos_radius() <= k * original.funnel.outer_pos_radius() * 1.2);
+        }
+    }
+
+    #[test]
+    fn the_scales_join_at_rest_both_ways_and_one_step_at_a_time_downwards() {
+        let p = palette();
+        let hold = |k: u8| {
+            p.policies
+                .iter()
+                .find(|x| x.scale == k && x.name() == crate::primitive::HOLD)
+                .expect("a hold at every scale")
+        };
+        for k in 0..p.params.narrow.scales {
+            let (coarse, fine) = (hold(k), hold(k + 1));
+            assert!(
+                crate::graph::prepares_at_trim(p, coarse, fine),
+                "hold/{k} ⪰ hold/{}",
+                k + 1
+            );
+            assert!(
+                crate::graph::prepares_at_trim(p, fine, coarse),
+                "hold/{} ⪰ hold/{k}",
+                k + 1
+            );
+        }
+        // Two scales down at once, G is twice S: not a graceful junction.
+        if p.params.narrow.scales >= 2 {
+            assert!(!crate::graph::prepares_at_trim(p, hold(0), hold(2)));
+        }
     }
 
     #[test]

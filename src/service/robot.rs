@@ -255,7 +255,7 @@ impl Robot {
                 } => {
                     let id = SwitchId(id);
                     let (policies_to_go, time_to_go) = to_go(library, run.route.tree(run.leg), &step);
-                    let name = step.policy(library).name().to_owned();
+                    let name = step.policy(library).label();
                     out.push(Outgoing::Switch(SwitchOrder {
                         robot: self.id.clone(),
                         task: run.task.clone(),

@@ -127,7 +127,6 @@ impl Route {
 mod tests {
     use super::*;
     use crate::library::tests::lab_library;
-    use crate::primitive::HOLD;
     use crate::tree::tests::lab_tree;
     use crate::tree::Criterion;
 
@@ -182,14 +181,17 @@ mod tests {
 
     #[test]
     fn a_goal_that_does_not_lead_on_is_refused() {
-        // A hold off the d grid: policies keep to their lattice coset, so
-        // nothing leads from the (2, 2) hold to it.
-        let (graph, _) = lab_tree();
+        // A node that nothing leads to from the (2, 2) hold: a full-size
+        // policy keeps to its lattice coset, but the narrow scales join
+        // the cosets at rest, so search for one (a cruise near a wall).
+        let (graph, first) = lab_tree();
         let lib = lab_library();
-        let off_grid = (0..lib.len() as u32)
-            .find(|&id| lib.policy(id).name() == HOLD && (lib.start_state(id)[0] / 0.5).fract().abs() > 1e-6)
-            .expect("the coverage rounds place holds between grid points");
-        let elsewhere = Arc::new(Tree::build(lib, graph, off_grid, Criterion::Fastest));
+        let elsewhere = (0..lib.len() as u32)
+            .step_by(97)
+            .map(|id| Tree::build(lib, graph, id, Criterion::Fastest))
+            .find(|t| t.reachable() > 1 && t.cost_to_go(first.goal).is_none())
+            .expect("a node with a tree that the (2, 2) hold is not in");
+        let elsewhere = Arc::new(elsewhere);
         let err = Route::patrol(vec![tree(), elsewhere], Loops::Count(1), None).unwrap_err();
         assert_eq!(err.code, ErrorCode::Unreachable, "{}", err.message);
         assert!(err.message.contains("goal 1"), "{}", err.message);

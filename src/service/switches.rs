@@ -82,11 +82,12 @@ impl SwitchEncoder {
                 let body = self.bodies[slot(placed.palette, placed.orientation)]
                     .as_ref()
                     .expect("every placed (policy, orientation) has a body");
+                let label = library.policy(*node).label();
                 let header = SwitchHeader {
                     robot,
                     switch: id,
                     task,
-                    policy: library.policy(*node).name(),
+                    policy: &label,
                     start,
                     origin: placed.origin,
                 };
@@ -209,7 +210,7 @@ mod tests {
         // Nodes that share a body but stand elsewhere, in every orientation.
         for node in (0..lib.len() as u32).step_by(97) {
             let s = switch_of(&encoder, node);
-            assert_eq!(s.policy, lib.policy(node).name());
+            assert_eq!(s.policy, lib.policy(node).label());
             assert_eq!(s.start, SwitchStart::After(SwitchId(6)));
             assert_eq!(s.duration, lib.policy(node).primitive.duration);
             let last = s.reference.samples.last().unwrap();
