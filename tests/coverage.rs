@@ -2,13 +2,13 @@
 //! processes: `navd serve` and `simbot`, talking Zenoh on loopback.
 //!
 //! 1. Seeded random servable pairs (start at rest, goal at rest, both
-//!    standable and in one component) on the lab and lab_patrol: every
-//!    robot arrives at rest within 5 cm of its goal and
-//!    its footprint never touches an obstacle. The pairs are printed, and
-//!    `GRACENAV_SEED` replays another draw. tb3_sandbox is not here yet:
-//!    its narrow rooms need the scaled-down palettes (`navd coverage`
-//!    measures how far it falls short).
-//! 2. A robot cancelled mid-motion comes to rest within 0.5 m, and is then
+//!    standable and in one component) on the lab, lab_patrol and
+//!    tb3_sandbox (narrow: most of it is served by the narrow scales):
+//!    every robot arrives at rest within 5 cm of its goal and its
+//!    footprint never touches an obstacle. The pairs are printed, and
+//!    `GRACENAV_SEED` replays another draw.
+//! 2. A robot cancelled mid-motion comes to rest within its braking
+//!    distance (0.5 m, or more from above 0.67 m/s), and is then
 //!    served a new goal from where it stopped.
 //! 3. Seeded random pushes mid-run: the robot leaves its funnel and still
 //!    arrives.
@@ -111,6 +111,11 @@ async fn seeded_random_servable_pairs_arrive_on_lab_patrol() {
     serve_random_pairs("lab_patrol pairs", 1, "lab_patrol.yaml", 13).await;
 }
 
+#[tokio::test(flavor = "multi_thread")]
+async fn seeded_random_servable_pairs_arrive_on_tb3_sandbox() {
+    serve_random_pairs("tb3_sandbox pairs", 5, "tb3_sandbox.yaml", 14).await;
+}
+
 /// Wait for `bot`'s task event satisfying `want`, panicking on a failure
 /// or after `limit`.
 async fn wait_for(
@@ -144,18 +149,24 @@ async fn wait_for(
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_robot_cancelled_mid_motion_stops_within_half_a_metre_then_reaches_a_new_goal() {
+async fn a_robot_cancelled_mid_motion_stops_within_its_braking_distance_then_reaches_a_new_goal() {
     let stage = Stage::start("cancel", ports(3), "lab.yaml", &[]).await;
-    let bot = stage.robot("stopper", [0.5, 1.0], &[]).await;
+    let bot = stage.robot("stopper", [1.0, 1.0], &[]).await;
     let first = stage.submit(&bot, [2.0, 2.0]).await;
-    // Under way: the second policy has started (the first is a start).
-    let mut switches = 0;
+    // Under way: 2 s into the first policy (a 3.3 s move from rest to
+    // rest, braking from its peak); the assertion below checks the speed.
     wait_for(&stage, &bot, Duration::from_secs(30), |k| {
-        switches += usize::from(matches!(k, EventKind::Switch { .. }));
-        switches >= 3
+        if let EventKind::Switch {
+            policy, time_to_go, ..
+        } = k
+        {
+            eprintln!("cancel: switch to {policy}, {time_to_go:.2} s to go");
+            return true;
+        }
+        false
     })
     .await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    tokio::time::sleep(Duration::from_millis(2000)).await;
     let cancel = encode(&TaskCancel {
         task: first.task.clone(),
     })
@@ -210,7 +221,16 @@ async fn a_robot_cancelled_mid_motion_stops_within_half_a_metre_then_reaches_a_n
         still < 0.02,
         "cancel: still moving at {still:.3} m/s when the next task started"
     );
-    assert!(travel <= 0.5, "cancel: went {travel:.3} m on after the cancel");
+    // Half a metre, or the braking distance of the planner's own stop
+    // when that is longer: a symmetric nonic from v to rest at the 7.5°
+    // recovery lean (a = g tan 7.5°) needs T = 2.46 v / a and covers v T / 2.
+    let a = 9.81 * 7.5f64.to_radians().tan();
+    let braking = 0.5 * speed * 2.46 * speed / a;
+    let bound = braking.max(0.5);
+    assert!(
+        travel <= bound,
+        "cancel: went {travel:.3} m on after the cancel (bound {bound:.3} m)"
+    );
     let mut faults = arrival_faults("cancel", "stopper", start, goal, &log);
     faults.extend(clearance_faults("cancel", "stopper", &map("lab.yaml"), &log));
     assert_no_faults(&faults);
