@@ -47,7 +47,7 @@ use crate::funnel::{interpolate, Funnel, FunnelShape, Verification};
 use crate::graph::Graph;
 use crate::library::{Connector, Library};
 use crate::map::Map;
-use crate::palette::{Palette, Policy};
+use crate::palette::{NarrowParams, Palette, Policy};
 use crate::primitive::{flat_state, AxisReference, FlatAxis, Primitive, HOLD};
 use crate::sim::{ClosedLoop, PositionState};
 use crate::tree::{goal_node, Criterion, Goal, GoalError, Tree};
@@ -378,7 +378,7 @@ impl Connectors {
         Connectors {
             start_tube: tube(params.start),
             approach_tubes: (0..=palette.params.narrow.scales)
-                .map(|k| tube(params.approach.scaled(0.5f64.powi(i32::from(k)))))
+                .map(|k| tube(params.approach.scaled(NarrowParams::factor(k))))
                 .collect(),
             closed_loop,
             params,
@@ -618,32 +618,45 @@ impl Connectors {
         let lean_cap = self.lean_cap(at);
         let t_min = tube.contraction.max(MIN_DURATION);
         let end_flat = |t: &Target, i: usize| [t.state[i] - s[i], t.state[i + 2], 0.0, 0.0, 0.0];
-        let goal = tube.shape.scaled(tube.shape.goal_ratio);
         // Rank by an estimate, then take exact durations for the best few.
         // A target whose straight line from the robot comes closer to an
         // obstacle than S allows goes after every clear one: from rest the
         // connector runs along that line (beside a pillar, the nearest trim
-        // states are often behind its curve).
+        // states are often behind its curve). Lines are checked in order of
+        // the estimate, only until enough clear ones are found. A successor
+        // whose S does not hold the connector's G (the tube's, whatever the
+        // run) is no candidate at all.
         let need = self.robot_radius + self.params.outer_margin * tube.shape.start_pos_radius;
-        let mut ranked: Vec<(bool, f64, Target)> = targets
+        let mut by_estimate: Vec<(f64, Target)> = targets
             .into_iter()
             .filter(|t| {
                 t.successor
-                    .is_none_or(|b| library.policy(b).funnel.holds_shape(&goal))
+                    .is_none_or(|b| tube.shape.goal_inside(&library.policy(b).funnel))
             })
             .map(|t| {
                 (
-                    !segment_clear(map, [s[0], s[1]], [t.state[0], t.state[1]], need),
                     self.estimate(&start, &[end_flat(&t, 0), end_flat(&t, 1)], t_min, lean_cap) + t.cost,
                     t,
                 )
             })
             .collect();
-        ranked.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        by_estimate.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (mut ranked, mut blocked) = (Vec::new(), Vec::new());
+        for (_, t) in by_estimate {
+            if ranked.len() == self.params.candidates {
+                break;
+            }
+            if segment_clear(map, [s[0], s[1]], [t.state[0], t.state[1]], need) {
+                ranked.push(t);
+            } else {
+                blocked.push(t);
+            }
+        }
+        ranked.extend(blocked);
         let mut exact: Vec<(f64, f64, Target)> = ranked
             .into_iter()
             .take(self.params.candidates)
-            .filter_map(|(_, _, t)| {
+            .filter_map(|t| {
                 let end = [end_flat(&t, 0), end_flat(&t, 1)];
                 let t_f = self.fastest(&start, &end, t_min, lean_cap)?;
                 Some((t_f + t.cost, t_f, t))
@@ -678,12 +691,6 @@ impl Connectors {
             }
             let runs = Runs::new(&self.closed_loop, &primitive);
             let funnel = tube.funnel(&runs, self.params.outer_margin);
-            if let Some(b) = target.successor {
-                if !funnel.goal_inside_start_of(&library.policy(b).funnel) {
-                    last_failure = format!("its G does not fit in the S of {}", library.policy(b).label());
-                    continue;
-                }
-            }
             let origin = [s[0], s[1]];
             if let Err(why) = self.clear(map, &primitive, &funnel, origin) {
                 last_failure = why;

@@ -47,6 +47,17 @@ pub struct FunnelShape {
 }
 
 impl FunnelShape {
+    /// Whether its G = g·S lies in the S of `next` around the same state:
+    /// `P_G − P_S ⪰ 0` for the ellipsoid matrices `{e: eᵀ P e ≤ 1}`,
+    /// which for these diagonal ones (ρ⁻² per position and velocity axis)
+    /// is entrywise.
+    pub fn goal_inside(&self, next: &Funnel) -> bool {
+        let g2 = self.goal_ratio * self.goal_ratio;
+        let goal = [self.start_pos_radius, self.start_vel_radius].map(|r| r.powi(-2) / g2);
+        let start = [next.pos_radius, next.vel_radius].map(|r| r.powi(-2));
+        goal.iter().zip(start).all(|(a, b)| a - b >= -1e-12)
+    }
+
     /// S scaled by `k` in position and velocity; g kept.
     pub fn scaled(&self, k: f64) -> FunnelShape {
         FunnelShape {
@@ -175,25 +186,19 @@ impl Funnel {
         self.outer.iter().fold(0.0, |a: f64, r| a.max(r[0]))
     }
 
-    /// The ellipsoid matrix P of S, `{e: eᵀ P e ≤ 1}`, as its diagonal.
-    pub fn start_matrix(&self) -> [f64; 4] {
-        let (p, v) = (self.pos_radius.powi(-2), self.vel_radius.powi(-2));
-        [p, p, v, v]
+    /// Its S and g as a shape.
+    pub fn shape(&self) -> FunnelShape {
+        FunnelShape {
+            start_pos_radius: self.pos_radius,
+            start_vel_radius: self.vel_radius,
+            goal_ratio: self.goal_ratio,
+        }
     }
 
-    /// Whether S holds the ellipsoid of `shape`'s S around the same state
-    /// (g ignored): its radii are no larger than S's.
-    pub fn holds_shape(&self, shape: &FunnelShape) -> bool {
-        shape.start_pos_radius <= self.pos_radius + 1e-12 && shape.start_vel_radius <= self.vel_radius + 1e-12
-    }
-
-    /// `G₁ ⊂ S₂` for two funnels around the same state: `P_G₁ − P_S₂ ⪰ 0`,
-    /// which for these diagonal matrices is entrywise.
+    /// `G₁ ⊂ S₂` for two funnels around the same state
+    /// ([`FunnelShape::goal_inside`]).
     pub fn goal_inside_start_of(&self, next: &Funnel) -> bool {
-        let g = self
-            .start_matrix()
-            .map(|p| p / (self.goal_ratio * self.goal_ratio));
-        g.iter().zip(next.start_matrix()).all(|(a, b)| a - b >= -1e-12)
+        self.shape().goal_inside(next)
     }
 }
 

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::funnel::{ellipse_norm, Funnel};
 use crate::map::Map;
 use crate::model::BallbotParams;
-use crate::palette::{Palette, Policy};
+use crate::palette::{NarrowParams, Palette, Policy};
 use crate::primitive::{AxisReference, Orientation, CAPTURE};
 use crate::sim::PositionState;
 
@@ -153,7 +153,7 @@ impl Library {
             }
         }
         for scale in 1..=palette.params.narrow.scales {
-            let spacing = d / f64::from(1u32 << scale);
+            let spacing = d * NarrowParams::factor(scale);
             finest = finest.min(spacing);
             let grid = Grid {
                 scale,

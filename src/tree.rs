@@ -436,11 +436,11 @@ pub(crate) mod tests {
             let lib = Library::instantiate(std::sync::Arc::new(palette.clone()), &map, &params);
             let graph = Graph::build(&lib);
             let tree = Tree::for_goal(&lib, &graph, &map, &goal, Criterion::Fastest);
-            (lib, tree)
+            (lib, graph, tree)
         };
-        let (_, refused) = build(&full_size_only);
+        let (_, _, refused) = build(&full_size_only);
         assert!(matches!(refused, Err(GoalError::NotCovered(..))), "{refused:?}");
-        let (lib, tree) = build(palette());
+        let (lib, graph, tree) = build(palette());
         let tree = tree.expect("a narrow hold at the goal");
         assert!(lib.policy(tree.goal).scale > 0);
         let start = lib
@@ -458,10 +458,6 @@ pub(crate) mod tests {
         // Full size across the room, narrow into the alcove.
         assert_eq!(scales[0], 0, "{scales:?}");
         assert!(scales.iter().any(|&k| k > 0), "{scales:?}");
-        assert!(path.windows(2).all(|w| graph_prepares(&lib, w[0], w[1])));
-    }
-
-    fn graph_prepares(lib: &Library, a: u32, b: u32) -> bool {
-        crate::graph::prepares_at_trim(&lib.palette, lib.policy(a), lib.policy(b))
+        assert!(path.windows(2).all(|w| graph.prepares(&lib, w[0], w[1])));
     }
 }

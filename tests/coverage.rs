@@ -8,7 +8,8 @@
 //!    footprint never touches an obstacle. The pairs are printed, and
 //!    `GRACENAV_SEED` replays another draw.
 //! 2. A robot cancelled mid-motion comes to rest within its braking
-//!    distance (0.5 m, or more from above 0.67 m/s), and is then
+//!    distance (0.5 m, or the planner's braking distance from above
+//!    0.72 m/s), and is then
 //!    served a new goal from where it stopped.
 //! 3. Seeded random pushes mid-run: the robot leaves its funnel and still
 //!    arrives.

@@ -53,6 +53,13 @@ pub struct NarrowParams {
     pub scales: u8,
 }
 
+impl NarrowParams {
+    /// The factor of scale k: 2⁻ᵏ.
+    pub fn factor(scale: u8) -> f64 {
+        0.5f64.powi(i32::from(scale))
+    }
+}
+
 impl Default for NarrowParams {
     fn default() -> Self {
         // d = 0.25 m and 0.125 m: the quarter scale's D' (about 5.5 cm)
@@ -145,7 +152,7 @@ impl Palette {
             primitives
                 .iter()
                 .filter(|p| p.name != CAPTURE)
-                .map(move |p| (scale, p.scaled(0.5f64.powi(i32::from(scale)))))
+                .map(move |p| (scale, p.scaled(NarrowParams::factor(scale))))
         });
         let all: Vec<(u8, Primitive)> = primitives.iter().cloned().map(|p| (0, p)).chain(scaled).collect();
         let policies = all
@@ -154,7 +161,7 @@ impl Palette {
                 let shape = if primitive.name == CAPTURE {
                     params.funnel.capture
                 } else {
-                    params.funnel.standard.scaled(0.5f64.powi(i32::from(scale)))
+                    params.funnel.standard.scaled(NarrowParams::factor(scale))
                 };
                 let (funnel, verification) = funnel::verify(&primitive, &closed_loop, &params.funnel, &shape);
                 Policy {
@@ -385,7 +392,7 @@ pub(crate) mod tests {
         let p = palette();
         let model = p.params.model;
         for policy in p.policies.iter().filter(|x| x.scale > 0) {
-            let k = 0.5f64.powi(i32::from(policy.scale));
+            let k = NarrowParams::factor(policy.scale);
             let original = p
                 .policies
                 .iter()
