@@ -284,6 +284,9 @@ struct LeanBasis {
 /// τ grid points of [`LeanBasis`]; a peak between them is missed by well
 /// under a per cent, and verification checks the closed loop's lean anyway.
 const LEAN_GRID: usize = 200;
+/// Golden-section steps of [`LeanBasis::least_peak_stop`]: 0.618⁵⁰ of
+/// its bracket, far below a millimetre.
+const GOLDEN_STEPS: usize = 50;
 
 impl LeanBasis {
     fn new() -> Self {
@@ -302,6 +305,53 @@ impl LeanBasis {
         LeanBasis {
             second: [0, 1].map(|e| std::array::from_fn(|k| second(e, k))),
         }
+    }
+
+    /// The stop of duration `t_f` from `start` that leans least: the end
+    /// position e (relative, at rest) minimising the peak |ÿ|, and that
+    /// peak. ÿ(τ_j) = h_j + e u_j is affine in e, so the peak
+    /// max_j |h_j + e u_j| is convex in e and a golden-section search finds
+    /// its minimum. A robot leaning into a turn or braking already stops
+    /// where its own acceleration takes it, not where its velocity alone
+    /// points (where the unwinding of that acceleration costs lean).
+    fn least_peak_stop(&self, start: &[f64; 5], t_f: f64) -> (f64, f64) {
+        let mut h = vec![0.0; LEAN_GRID + 1];
+        let mut scale = t_f.powi(-2);
+        let mut bound = 1e-3;
+        for (s_k, basis) in start.iter().zip(&self.second[0]) {
+            let w = s_k * scale;
+            for (h, b) in h.iter_mut().zip(basis) {
+                *h += w * b;
+            }
+            bound += s_k.abs() * scale * t_f * t_f;
+            scale *= t_f;
+        }
+        let u: Vec<f64> = self.second[1][0].iter().map(|v| v * t_f.powi(-2)).collect();
+        let peak = |e: f64| {
+            h.iter()
+                .zip(&u)
+                .map(|(h, u)| (h + e * u).abs())
+                .fold(0.0, f64::max)
+        };
+        let (mut lo, mut hi) = (-bound, bound);
+        let phi = 0.5 * (5f64.sqrt() - 1.0);
+        let (mut a, mut b) = (hi - phi * (hi - lo), lo + phi * (hi - lo));
+        let (mut fa, mut fb) = (peak(a), peak(b));
+        for _ in 0..GOLDEN_STEPS {
+            if fa <= fb {
+                hi = b;
+                (b, fb) = (a, fa);
+                a = hi - phi * (hi - lo);
+                fa = peak(a);
+            } else {
+                lo = a;
+                (a, fa) = (b, fb);
+                b = lo + phi * (hi - lo);
+                fb = peak(b);
+            }
+        }
+        let e = 0.5 * (lo + hi);
+        (e, peak(e))
     }
 
     /// Peak |ÿ| of the nonic from `start` to `end` (flat states) in `t_f`.
@@ -331,6 +381,9 @@ struct Target {
     successor: Option<u32>,
     /// Cost to go from the end (s).
     cost: f64,
+    /// Its duration where it was chosen for one (a least-lean stop); else
+    /// the shortest that fits the lean cap.
+    duration: Option<f64>,
 }
 
 /// Whether every point of the segment a–b has clearance ≥ `need`: samples
@@ -427,6 +480,7 @@ impl Connectors {
                     state,
                     successor: Some(id),
                     cost,
+                    duration: None,
                 };
                 best.entry(key)
                     .and_modify(|t| {
@@ -449,6 +503,7 @@ impl Connectors {
                         state: goal,
                         successor: None,
                         cost: -arrival_time,
+                        duration: None,
                     });
                 }
             }
@@ -509,6 +564,7 @@ impl Connectors {
             state: [goal[0], goal[1], 0.0, 0.0],
             successor: None,
             cost: 0.0,
+            duration: None,
         };
         self.best_connector(
             library,
@@ -519,29 +575,59 @@ impl Connectors {
         )
     }
 
-    /// A stopping connector from the measured state `at` (a cancel): to
-    /// rest ahead of the robot, at a fraction of where a symmetric braking
-    /// profile of the shortest duration would end (`x + v T/2`), shorter
-    /// stops preferred; anywhere that D' is clear. It hands over to nothing:
-    /// the executor holds its end.
+    /// A stopping connector from the measured state `at` (a cancel, or a
+    /// robot no connector into the tree verifies from): to rest where the
+    /// stop of each duration that leans least ends
+    /// ([`LeanBasis::least_peak_stop`], the shortest few that fit the lean
+    /// cap), or at a fraction of where a symmetric braking profile of the
+    /// shortest duration would end (`x + v T/2`); shorter stops preferred,
+    /// anywhere that D' is clear. It hands over to nothing: the executor
+    /// holds its end.
     pub fn stop(&self, library: &Library, map: &Map, at: &Measured) -> Result<Connector, ConnectorError> {
         let at = &self.ahead(at);
         let s = at.state;
+        let model = &self.closed_loop.model;
+        let k = model.lean_per_accel();
+        let lean_cap = self.lean_cap(at);
+        let start: [[f64; 5]; 2] =
+            [0, 1].map(|i| flat_state(model, 0.0, s[i + 2], at.lean[i], at.lean_rate[i]));
         let t = self.start_tube.contraction.max(MIN_DURATION);
-        let targets = STOP_FRACTIONS
-            .iter()
-            .map(|&c| {
-                let d = [s[2] * c * t, s[3] * c * t];
-                Target {
-                    state: [s[0] + d[0], s[1] + d[1], 0.0, 0.0],
-                    successor: None,
-                    // Ten seconds per metre: the shortest stop that fits
-                    // and verifies, however long it takes.
-                    cost: 10.0 * d[0].hypot(d[1]),
-                }
+        let to = |d: [f64; 2], duration| Target {
+            state: [s[0] + d[0], s[1] + d[1], 0.0, 0.0],
+            successor: None,
+            // Ten seconds per metre: the shortest stop that fits
+            // and verifies, however long it takes.
+            cost: 10.0 * d[0].hypot(d[1]),
+            duration,
+        };
+        // Beside a wall, a stop straight on may leave too little room for
+        // its funnel; the same stop bent away from the wall (either side of
+        // the velocity) may not.
+        let speed = s[2].hypot(s[3]).max(1e-9);
+        let side = [-s[3] / speed, s[2] / speed];
+        let least: Vec<([f64; 2], f64)> = (0..)
+            .map(|n| t + n as f64 * COARSE_STEP)
+            .take_while(|&t_f| t_f <= self.params.max_duration)
+            .filter_map(|t_f| {
+                let [(ex, px), (ey, py)] = [0, 1].map(|i| self.basis.least_peak_stop(&start[i], t_f));
+                (k * px.max(py) <= lean_cap).then_some(([ex, ey], t_f))
             })
+            .take(LEAST_STOPS)
             .collect();
-        self.best_connector(library, map, at, targets, &self.start_tube)
+        let bent = least.iter().flat_map(|&(e, t_f)| {
+            STOP_SIDESTEPS.iter().map(move |&o| {
+                let mut bent = to([e[0] + o * side[0], e[1] + o * side[1]], Some(t_f));
+                bent.cost += SIDESTEP_COST * o.abs();
+                bent
+            })
+        });
+        let along = STOP_FRACTIONS
+            .iter()
+            .map(|&c| to([s[2] * c * t, s[3] * c * t], None));
+        let targets = bent.chain(along).collect();
+        let mut stop = self.best_connector(library, map, at, targets, &self.start_tube)?;
+        stop.policy.primitive.name = STOP.into();
+        Ok(stop)
     }
 
     /// The tree toward `goal`. A point goal that a hold's G holds within a
@@ -658,7 +744,10 @@ impl Connectors {
             .take(self.params.candidates)
             .filter_map(|t| {
                 let end = [end_flat(&t, 0), end_flat(&t, 1)];
-                let t_f = self.fastest(&start, &end, t_min, lean_cap)?;
+                let t_f = match t.duration {
+                    Some(t_f) => t_f,
+                    None => self.fastest(&start, &end, t_min, lean_cap)?,
+                };
                 Some((t_f + t.cost, t_f, t))
             })
             .collect();
@@ -979,6 +1068,9 @@ fn unit_fraction(seed: u64) -> f64 {
 pub const CONNECTOR: &str = "connector";
 /// The name of a connector that ends at rest at the goal.
 pub const APPROACH: &str = "approach";
+/// The name of a connector that ends at rest where the robot can stop
+/// ([`Connectors::stop`]): not a goal, and nothing follows it.
+pub const STOP: &str = "stop";
 
 /// Rings of candidates tried at most, each [`ConnectorParams::reach`] wider.
 const REACH_RINGS: usize = 3;
@@ -987,6 +1079,15 @@ const MOVING: f64 = 0.05;
 
 /// Where a stop may end, as fractions of `v T` at the shortest duration T.
 const STOP_FRACTIONS: [f64; 4] = [0.35, 0.42, 0.5, 0.6];
+/// Least-lean stops tried, at the shortest durations that fit.
+const LEAST_STOPS: usize = 3;
+/// Offsets across the velocity of the least-lean stops' ends (m): the
+/// stop straight on first.
+const STOP_SIDESTEPS: [f64; 5] = [0.0, 0.05, -0.05, 0.1, -0.1];
+/// What a sidestep costs (s per m of offset): enough that every straight
+/// stop is verified first, and a bent one is tried only where the straight
+/// ones meet an obstacle.
+const SIDESTEP_COST: f64 = 100.0;
 
 /// A point goal this close to a hold's rest position is that hold's (m).
 const EXACT_GOAL: f64 = 0.01;
@@ -1234,6 +1335,56 @@ pub(crate) mod tests {
                 stop.policy.primitive.duration
             );
         }
+    }
+
+    #[test]
+    fn stops_from_seeded_states_along_the_library_moves_verify_and_end_at_rest() {
+        let c = lab_connectors();
+        let (lib, map) = (lab_library(), lab_map());
+        let model = palette().params.model;
+        let seed = 12;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let moves: Vec<u32> = (0..lib.policies.len() as u32)
+            .filter(|&id| lib.policy(id).scale == 0 && lib.policy(id).name() != HOLD)
+            .collect();
+        let (n, mut stopped, mut failures) = (120, 0, Vec::new());
+        for _ in 0..n {
+            let id = moves[rng.random_range(0..moves.len())];
+            let t = rng.random_range(0.1..0.9) * lib.policy(id).primitive.duration;
+            let r = lib.reference(id, t);
+            let at = Measured {
+                state: [r[0].pos, r[1].pos, r[0].vel, r[1].vel],
+                lean: [r[0].lean, r[1].lean],
+                lean_rate: [r[0].lean_rate, r[1].lean_rate],
+            };
+            match c.stop(lib, map, &at) {
+                Ok(stop) => {
+                    stopped += 1;
+                    assert_eq!(stop.policy.name(), STOP);
+                    assert!(stop.successor.is_none() && stop.policy.verification.verified);
+                    let end = stop.end_state();
+                    assert_eq!([end[2], end[3]], [0.0, 0.0]);
+                    // Never further on than its velocity and the
+                    // acceleration its lean implies would carry it over the
+                    // stop's duration.
+                    let travel = (end[0] - at.state[0]).hypot(end[1] - at.state[1]);
+                    let speed = at.state[2].hypot(at.state[3]);
+                    let accel = at.lean[0].hypot(at.lean[1]) / model.lean_per_accel();
+                    let t_f = stop.policy.primitive.duration;
+                    assert!(
+                        travel <= speed * t_f + 0.5 * accel * t_f * t_f,
+                        "{at:?}: {travel:.2} m"
+                    );
+                }
+                Err(e) => failures.push(format!("{} at {t:.2} s: {e}", lib.policy(id).name())),
+            }
+        }
+        eprintln!("seed {seed}: {stopped} of {n} stopped; failures {failures:#?}");
+        // Measured: 0.89 of 595 states along every 97th library move.
+        assert!(
+            stopped as f64 >= 0.8 * n as f64,
+            "seed {seed}: only {stopped} of {n}"
+        );
     }
 
     #[test]

@@ -31,7 +31,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::connector::{ConnectorError, Connectors, Measured};
+use crate::connector::{ConnectorError, Connectors, Measured, STOP};
 use crate::library::{diff, Connector, Library};
 use crate::map::Map;
 use crate::palette::Policy;
@@ -364,6 +364,10 @@ impl Supervisor {
         let r = step.reference(library, elapsed);
         let e = diff(&obs.state, &[r[0].pos, r[1].pos, r[0].vel, r[1].vel]);
         let t_f = policy.primitive.duration;
+        if is_stop(step) && elapsed >= t_f {
+            // At rest where the stop ended: on into the tree from there.
+            return self.capture(planning, tree, next, obs, SwitchReason::Resume, true, out);
+        }
         if next.is_none() && ends_at_goal(tree, step) && elapsed >= t_f {
             if !self.goal_reported && policy.funnel.in_goal(&e) {
                 self.goal_reported = true;
@@ -424,6 +428,23 @@ impl Supervisor {
             Ok(step) => return self.start(tree, next, step, reason, out),
             Err(why) => why,
         };
+        // A moving robot that no connector into the tree verifies from
+        // (pushed toward a wall, leaning hard) comes to rest first, and is
+        // connected from rest when the stop ends: that is where the library
+        // is densest and the connectors' lean least. A robot that left a
+        // stop, or balances already, is being moved by something else (a
+        // hand, a second push): it balances and is retried, rather than
+        // sent stop after stop.
+        let stopping = match &self.mode {
+            Mode::Balancing { .. } => true,
+            Mode::Running { current, .. } => is_stop(&current.1),
+            Mode::Idle => false,
+        };
+        if why.is_some() && !stopping && at.state[2].hypot(at.state[3]) > STOP_FIRST {
+            if let Ok(stop) = planning.connectors.stop(planning.library, planning.map, &at) {
+                return self.start(tree, next, Step::Connector(Arc::new(stop)), reason, out);
+            }
+        }
         self.mode = Mode::Balancing { tried: obs.t };
         out.push(Decision::Balance {
             state: obs.state,
@@ -505,14 +526,24 @@ impl Supervisor {
 fn ends_at_goal(tree: &Tree, step: &Step) -> bool {
     match step {
         Step::Node(n) => *n == tree.goal && tree.arrival().is_none(),
-        Step::Connector(c) => c.successor.is_none(),
+        Step::Connector(c) => c.successor.is_none() && !is_stop(step),
     }
+}
+
+/// Whether `step` is a stop ([`Connectors::stop`]): it ends at rest short
+/// of the goal, with nothing to follow.
+fn is_stop(step: &Step) -> bool {
+    matches!(step, Step::Connector(c) if c.policy.name() == STOP)
 }
 
 /// How long past t_f a non-goal policy may still be reported before the
 /// supervisor treats the missing hand-over as an exit (s): one pose period
 /// and a little network delay.
 const HAND_OVER_GRACE: f64 = 0.05;
+
+/// Faster than this (m/s), a robot no connector verifies from is stopped
+/// before it is connected again; slower, it balances and is retried.
+const STOP_FIRST: f64 = 0.05;
 
 /// While balancing, a connector is tried again at most this often (s of
 /// executor time): the state changes little in between, and each try
@@ -721,5 +752,49 @@ mod tests {
         for other in lib.start_domains_containing(&pushed) {
             assert!(tree.cost_to_go(other).is_none_or(|c| c >= chosen));
         }
+    }
+
+    #[test]
+    fn a_stop_ends_short_of_the_goal_and_the_robot_is_connected_on_from_its_rest() {
+        let (planning, lib, tree) = setup();
+        let mut sup = Supervisor::default();
+        let d = sup.observe(&planning, tree, &obs([1.0, 0.5, 0.0, 0.0], None));
+        let Decision::Switch {
+            step: Step::Node(first),
+            ..
+        } = d[0]
+        else {
+            panic!("{d:?}");
+        };
+        // Stopped half-way through its first policy.
+        let t = 0.5 * lib.policy(first).primitive.duration;
+        let moving = obs(on_track(lib, first, t), Some((1, t)));
+        let Some(Ok(Decision::Switch {
+            id,
+            step: stop,
+            when: StartWhen::Now,
+            reason: SwitchReason::Stop,
+        })) = sup.halt(&planning, &moving)
+        else {
+            panic!("no stop");
+        };
+        assert!(is_stop(&stop) && !ends_at_goal(tree, &stop));
+        let t_f = stop.policy(lib).primitive.duration;
+        let end = stop.reference(lib, t_f);
+        let rest = [end[0].pos, end[1].pos, 0.0, 0.0];
+        // At its end the robot is not at the goal: it goes on from there.
+        let d = sup.observe(&planning, tree, &at(10.0, rest, Some((id, t_f))));
+        assert!(!d.iter().any(|d| matches!(d, Decision::GoalReached)), "{d:?}");
+        assert!(
+            matches!(
+                d.first(),
+                Some(Decision::Switch {
+                    when: StartWhen::Now,
+                    reason: SwitchReason::Resume,
+                    ..
+                })
+            ),
+            "{d:?}"
+        );
     }
 }

@@ -1,6 +1,7 @@
 //! Map get and put against the real navd: a put during a task swaps the
 //! library under a moving robot, which is planned again and still arrives;
-//! a bad put changes nothing.
+//! a robot standing off the library's lattice when a map is put reaches a
+//! new goal off the lattice too; a bad put changes nothing.
 //!
 //! Ports: blocks of two from 24000 (see `support::ports`).
 
@@ -8,8 +9,12 @@
 #[allow(dead_code)]
 mod support;
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
+use gracenav::library::LibraryParams;
+use gracenav::map::standable::{self, Standable};
+use gracenav::map::Map;
 use gracenav_proto::{
     decode, encode, Event, EventKind, Keys, MapData, MapFile, MapFormat, MapName, MapVersion, Reply, RobotId,
     TaskState, TaskStatus,
@@ -17,12 +22,12 @@ use gracenav_proto::{
 use gracenav_simbot::{Config, SimBot};
 use zenoh::Session;
 
-use support::{query, Navd};
+use support::{arrival_faults, assert_no_faults, clearance_faults, query, Navd};
 
 const ROBOT: &str = "bb1";
 
 fn ports(index: u16) -> (u16, u16) {
-    support::ports(24000, 2, index)
+    support::ports(24000, 3, index)
 }
 
 /// The lab with its round obstacle moved out of the way of the run to (2, 2).
@@ -201,4 +206,132 @@ async fn a_bad_map_put_is_refused_and_changes_nothing() {
         "{r:?}"
     );
     assert_eq!(map_get(&session, &keys).await, before);
+}
+
+/// The finest grid the library places policies on (m): d = 0.5 m halved
+/// twice (`LibraryParams::max_rounds`).
+const LATTICE: f64 = 0.125;
+
+/// How far `v` is from the nearest multiple of [`LATTICE`] (m).
+fn off_lattice(v: f64) -> f64 {
+    let r = v.rem_euclid(LATTICE);
+    r.min(LATTICE - r)
+}
+
+/// The seed of this run's draw: `GRACENAV_SEED`, or a fixed one.
+fn seed(default: u64) -> u64 {
+    std::env::var("GRACENAV_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_robot_left_off_the_lattice_by_a_map_put_reaches_a_new_goal() {
+    let lab = Map::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml")).unwrap();
+    let moved = Map::from_shapes_yaml("lab_moved", MOVED).unwrap();
+    let radius = LibraryParams::default().robot_radius;
+    let (on_lab, on_moved) = (
+        Standable::new(&lab, radius, standable::MARGIN),
+        Standable::new(&moved, radius, standable::MARGIN),
+    );
+    // The first of the seeded random pairs servable on the new map whose
+    // start is standable on the old one too (where the robot first stands),
+    // both ends off the lattice by 3 cm or more in both coordinates, and at
+    // least 1 m apart.
+    let seed = seed(5);
+    let off = |p: [f64; 2]| off_lattice(p[0]) >= 0.03 && off_lattice(p[1]) >= 0.03;
+    let (from, goal) = on_moved
+        .sample_pairs(&moved, 100, seed)
+        .into_iter()
+        .find(|&(s, g)| {
+            on_lab.is_standable(&lab, s) && off(s) && off(g) && (s[0] - g[0]).hypot(s[1] - g[1]) >= 1.0
+        })
+        .unwrap_or_else(|| panic!("seed {seed}: no off-lattice pair drawn"));
+    eprintln!(
+        "seed {seed} (GRACENAV_SEED replays it): start ({:.3}, {:.3}), goal ({:.3}, {:.3})",
+        from[0], from[1], goal[0], goal[1]
+    );
+    assert!(on_moved.is_servable(&moved, from, goal));
+
+    let prefix = format!("test-{}-map-off-lattice", std::process::id());
+    let (session, keys, navd) = start(&prefix, 2).await;
+    let robot = RobotId::new(ROBOT).unwrap();
+    let events = session.declare_subscriber(keys.events(&robot)).await.unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("bb1.jsonl");
+    let bot = SimBot::spawn(
+        session.clone(),
+        Config {
+            log: Some(log.clone()),
+            ..Config::new(robot, keys.clone(), from)
+        },
+    );
+    support::wait_robot_known(&session, &keys, ROBOT).await;
+
+    // The map goes in while the robot stands there with no task.
+    let version = map_put(&session, &keys, &shapes("lab_moved", MOVED))
+        .await
+        .into_result()
+        .unwrap_or_else(|e| panic!("put refused: {e}"));
+    assert_eq!(version.name.as_str(), "lab_moved");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let before = bot.status();
+    let s = before.state;
+    let drift = (s[0] - from[0]).hypot(s[1] - from[1]);
+    assert!(
+        drift <= 0.02 && s[2].hypot(s[3]) <= 0.02 && before.switches == 0,
+        "the robot did not stand at rest at its start with no task: {before:?}"
+    );
+
+    let task = submit(&session, &keys, goal[0], goal[1]).await;
+    assert_eq!(task.state, TaskState::Running);
+    let mut kinds = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(40);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
+            panic!(
+                "seed {seed}: the task did not end within 40 s; events {kinds:?}; navd log:\n{}",
+                navd.log()
+            );
+        };
+        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+        let end = matches!(
+            event.kind,
+            EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
+        );
+        kinds.push(event.kind);
+        if end {
+            break;
+        }
+    }
+    let summary = bot.stop().await.unwrap();
+    assert_eq!(
+        kinds.last(),
+        Some(&EventKind::Done),
+        "seed {seed}: events {kinds:?}; navd log:\n{}",
+        navd.log()
+    );
+    assert!(
+        kinds.iter().any(|k| matches!(k, EventKind::GoalReached { .. })),
+        "{kinds:?}"
+    );
+    assert!(summary.switches > 0, "{summary:?}");
+    // Where it ended and how slowly; its footprint on the new map from the
+    // submit on.
+    let lines = gracenav_simbot::log::read(&log).unwrap();
+    let task_lines: Vec<_> = lines.into_iter().filter(|l| l.t >= before.time).collect();
+    let who = format!("off-lattice seed {seed}");
+    let mut faults = arrival_faults(&who, ROBOT, from, goal, &task_lines);
+    faults.extend(clearance_faults(&who, ROBOT, &moved, &task_lines));
+    let s = summary.state;
+    let error = (s[0] - goal[0]).hypot(s[1] - goal[1]);
+    if error > 0.05 {
+        faults.push(format!("{who}: {error:.3} m from the goal at the end"));
+    }
+    if !faults.is_empty() {
+        eprintln!("events {kinds:?}; navd log:\n{}", navd.log());
+    }
+    assert_no_faults(&faults);
 }

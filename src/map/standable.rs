@@ -60,7 +60,8 @@
 //! grid-standable set (a uniform marked cell, then a uniform point in it) and
 //! the goal uniformly over the start's component; every point is confirmed
 //! with the exact clearance, and a point that fails is redrawn a bounded
-//! number of times. Seeded [`ChaCha8Rng`]: the same map, parameters, `n` and
+//! number of times. [`Standable::sample_pairs_to`] fixes the goal and draws
+//! the start uniformly over the goal's component. Seeded [`ChaCha8Rng`]: the same map, parameters, `n` and
 //! seed give the same pairs on any machine.
 //!
 //! Everything here is pure and synchronous. Building is one field lookup per
@@ -278,16 +279,51 @@ impl Standable {
     /// fewer than `n` only if some point fails the exact check 64 times
     /// running (never seen on the shipped maps). Never loops forever. `map` must be the map this set was built from.
     pub fn sample_pairs(&self, map: &Map, n: usize, seed: u64) -> Vec<([f64; 2], [f64; 2])> {
+        self.sample(map, n, seed, None)
+    }
+
+    /// Up to `n` servable (start, `goal`) pairs with the goal fixed, seeded:
+    /// the start uniform over the goal's component, confirmed by the exact
+    /// check (the demo's point-to-point starts). Empty when `goal` is not
+    /// standable or lies in no marked cell; otherwise as
+    /// [`Standable::sample_pairs`]. `map` must be the map this set was
+    /// built from.
+    pub fn sample_pairs_to(
+        &self,
+        map: &Map,
+        goal: [f64; 2],
+        n: usize,
+        seed: u64,
+    ) -> Vec<([f64; 2], [f64; 2])> {
+        self.sample(map, n, seed, Some(goal))
+    }
+
+    /// The sampler of [`Standable::sample_pairs`] (`goal` `None`: each
+    /// goal drawn over its start's component) and
+    /// [`Standable::sample_pairs_to`] (the start drawn over the fixed
+    /// goal's component).
+    fn sample(&self, map: &Map, n: usize, seed: u64, goal: Option<[f64; 2]>) -> Vec<([f64; 2], [f64; 2])> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut out = Vec::with_capacity(n.min(1 << 20));
         if self.members.is_empty() {
             return out;
         }
+        let fixed = match goal {
+            None => None,
+            Some(g) => match self.component(g).filter(|_| self.is_standable(map, g)) {
+                Some(label) => Some((g, label)),
+                None => return out,
+            },
+        };
         for _ in 0..n {
-            let Some((start, label)) = self.draw(map, &mut rng, None) else {
+            let Some((start, label)) = self.draw(map, &mut rng, fixed.map(|(_, label)| label)) else {
                 continue;
             };
-            if let Some((goal, _)) = self.draw(map, &mut rng, Some(label)) {
+            let goal = match fixed {
+                Some((g, _)) => Some(g),
+                None => self.draw(map, &mut rng, Some(label)).map(|(g, _)| g),
+            };
+            if let Some(goal) = goal {
                 out.push((start, goal));
             }
         }
@@ -601,6 +637,37 @@ mod tests {
         assert!(p
             .iter()
             .all(|&q| set.is_standable(&lab, q) && set.component(q) == Some(0)));
+    }
+
+    #[test]
+    fn pairs_to_a_fixed_goal_start_in_its_component() {
+        let lab = load("lab.yaml");
+        let set = Standable::new(&lab, R, MARGIN);
+        let goal = [2.0, 2.0];
+        let pairs = set.sample_pairs_to(&lab, goal, 200, 1);
+        assert_eq!(pairs.len(), 200);
+        assert!(pairs.iter().all(|&(_, g)| g == goal));
+        assert_servable(&lab, &set, &pairs);
+        assert_eq!(pairs, set.sample_pairs_to(&lab, goal, 200, 1));
+        assert_ne!(pairs, set.sample_pairs_to(&lab, goal, 200, 2));
+        // The starts spread over the room, not around the goal.
+        let far = pairs
+            .iter()
+            .filter(|(s, _)| (s[0] - goal[0]).hypot(s[1] - goal[1]) > 1.0)
+            .count();
+        assert!(far > 100, "{far} of 200 starts more than 1 m from the goal");
+        // Beside a wall in one of two rooms: the starts stay in that room.
+        let rooms = two_rooms(0.0);
+        let set = Standable::new(&rooms, R, MARGIN);
+        let pairs = set.sample_pairs_to(&rooms, [3.0, 1.0], 100, 3);
+        assert_eq!(pairs.len(), 100);
+        assert!(pairs.iter().all(|(s, _)| s[0] > 2.0), "{pairs:?}");
+        // A goal where the robot cannot stand has no pairs.
+        let lab = load("lab.yaml");
+        let set = Standable::new(&lab, R, MARGIN);
+        for goal in [[0.2, 1.0], [1.25, 2.25], [-1.0, 1.0], [f64::NAN, 1.0]] {
+            assert!(set.sample_pairs_to(&lab, goal, 10, 1).is_empty(), "{goal:?}");
+        }
     }
 
     #[test]

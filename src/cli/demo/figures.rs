@@ -8,12 +8,12 @@ use crate::plot::{lean_figure, path_figure, RunTrace};
 
 use super::scenario::Outcome;
 
-/// The figures: (file, which scenarios by name prefix, title).
+/// The path figures: (file, which scenarios by name prefix, title).
 const PATHS: [(&str, &str, &str); 3] = [
     (
         "fig5_point_to_point.svg",
         "point_to_point",
-        "Fig. 5 — point to point from four starts, lab",
+        "Fig. 5 — point to point from four seeded random starts, lab",
     ),
     (
         "fig7_drag.svg",
@@ -26,16 +26,21 @@ const PATHS: [(&str, &str, &str); 3] = [
         "Fig. 8 — surveillance of four moving goals, lab_patrol",
     ),
 ];
-const LEANS: [(&str, &str, &str); 2] = [
+/// The body-angle figures: (file, which scenario by name, title, whether
+/// the title ends with the robot's start, read from its log: the
+/// point-to-point starts are drawn at random).
+const LEANS: [(&str, &str, &str, bool); 2] = [
     (
         "fig6_body_angles.svg",
         "point_to_point_a",
-        "Fig. 6 — body angles, point to point from (0.5, 1)",
+        "Fig. 6 — body angles, point to point",
+        true,
     ),
     (
         "fig9_body_angles_surveillance.svg",
         "surveillance",
         "Fig. 9 — body angles, surveillance",
+        false,
     ),
 ];
 
@@ -70,13 +75,19 @@ pub fn write(outcomes: &[(Outcome, Map)], dir: &Path) -> anyhow::Result<Vec<Path
         path_figure(&trace, &path)?;
         files.push(path);
     }
-    for (file, name, title) in LEANS {
+    for (file, name, title, with_start) in LEANS {
         let Some((o, _)) = outcomes.iter().find(|(o, _)| o.scenario == name) else {
             continue;
         };
         let leans: Vec<(f64, [f64; 2])> = o.trace.log.iter().map(|l| (l.t, l.lean)).collect();
+        let title = match o.trace.log.first() {
+            Some(first) if with_start => {
+                format!("{title} from ({:.2}, {:.2})", first.state[0], first.state[1])
+            }
+            _ => title.to_owned(),
+        };
         let path = dir.join(file);
-        lean_figure(title, &leans, &path)?;
+        lean_figure(&title, &leans, &path)?;
         files.push(path);
     }
     Ok(files)

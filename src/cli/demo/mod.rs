@@ -8,13 +8,15 @@
 //! crosses Zenoh as it would between machines. Two scenarios run in turn:
 //!
 //! 1. point to point on the lab map (two obstacles): four robots at once,
-//!    from four starts to the goal (2, 2) (Fig. 5);
-//! 2. the same from (0.5, 1.0), dragged sideways mid-run as in the paper's
-//!    Fig. 7, so that navd re-captures the robot;
+//!    from four seeded random servable starts (`--seed`, printed; standable
+//!    and in the goal's component, [`Standable::sample_pairs_to`]) to the
+//!    goal (2, 2) (Fig. 5);
+//! 2. toward (2, 2) from (0.5, 1.0), dragged sideways mid-run as in the
+//!    paper's Fig. 7, so that navd re-captures the robot;
 //! 3. surveillance: a map put replaces the map with lab_patrol (one
 //!    obstacle), and a second robot patrols four moving goals around it once.
 //!
-//! Progress goes to stderr; the summary to stdout (a table, or JSON with
+//! Progress (the seed and the starts too) goes to stderr; the summary to stdout (a table, or JSON with
 //! `--json`); the figures and the robots' logs into `--out`.
 
 mod figures;
@@ -28,6 +30,8 @@ use gracenav_proto::{encode, Goal, Keys, Loops, MapFile, MapFormat, MapName, Map
 use tracing_subscriber::EnvFilter;
 use zenoh::Session;
 
+use crate::library::LibraryParams;
+use crate::map::standable::{self, Standable};
 use crate::map::Map;
 use crate::service::config::session_config;
 use crate::service::{self, query, Mode, ServiceConfig};
@@ -70,6 +74,9 @@ pub struct Args {
     /// The palette file (default: $GRACENAV_CACHE/palette.json or ~/.cache/gracenav/palette.json).
     #[arg(long, value_name = "FILE")]
     cache: Option<PathBuf>,
+    /// The seed of the point-to-point starts (printed, to replay a run).
+    #[arg(long, value_name = "S", default_value_t = 1)]
+    seed: u64,
 }
 
 /// What `navd demo` and `navd baselines` start with: logs on stderr at
@@ -90,16 +97,27 @@ pub(crate) fn prepare(out: &Path) -> anyhow::Result<tokio::runtime::Runtime> {
 /// Run `navd demo`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let runtime = prepare(&args.out)?;
-    let outcomes = runtime.block_on(demo(&args))?;
+    let lab = Map::from_shapes_yaml("lab.yaml", LAB)?;
+    let starts = point_to_point(&lab, args.seed)?;
+    let outcomes = runtime.block_on(demo(&args, &lab, &starts))?;
     let figures = figures::write(&outcomes, &args.out)?;
     if args.json {
         let scenarios: Vec<&Outcome> = outcomes.iter().map(|(o, _)| o).collect();
+        let starts: Vec<_> = starts
+            .iter()
+            .map(|s| serde_json::json!({ "scenario": s.name, "robot": s.robot, "start": s.start }))
+            .collect();
         println!(
             "{}",
-            serde_json::to_string_pretty(&serde_json::json!({ "scenarios": scenarios }))?
+            serde_json::to_string_pretty(&serde_json::json!({
+                "seed": args.seed,
+                "point_to_point_starts": starts,
+                "scenarios": scenarios,
+            }))?
         );
     } else {
         print_table(&outcomes);
+        println!("\n{}", starts_line(&starts, args.seed));
         println!("\nfigures and logs in {}:", args.out.display());
         for f in figures {
             println!("  {}", f.display());
@@ -111,7 +129,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-async fn demo(args: &Args) -> anyhow::Result<Vec<(Outcome, Map)>> {
+async fn demo(args: &Args, lab: &Map, starts: &[Scenario]) -> anyhow::Result<Vec<(Outcome, Map)>> {
     let lab_path = args.out.join("lab.yaml");
     std::fs::write(&lab_path, LAB)?;
     let config = ServiceConfig {
@@ -127,15 +145,17 @@ async fn demo(args: &Args) -> anyhow::Result<Vec<(Outcome, Map)>> {
     let (session, keys) = (&deployment.session, &deployment.keys);
 
     let mut outcomes = Vec::new();
-    let lab = Map::from_shapes_yaml("lab.yaml", LAB)?;
-    let starts = point_to_point();
+    eprintln!("{}", starts_line(starts, args.seed));
     let runs = starts
         .iter()
-        .map(|s| scenario::run(session, keys, &lab, s, &args.out));
+        .map(|s| scenario::run(session, keys, lab, s, &args.out));
     for outcome in futures::future::join_all(runs).await {
         outcomes.push((outcome?, lab.clone()));
     }
-    outcomes.push((scenario::run(session, keys, &lab, &drag(), &args.out).await?, lab));
+    outcomes.push((
+        scenario::run(session, keys, lab, &drag(), &args.out).await?,
+        lab.clone(),
+    ));
     put_map(session, keys, "lab_patrol", LAB_PATROL).await?;
     let patrol_map = Map::from_shapes_yaml("lab_patrol.yaml", LAB_PATROL)?;
     outcomes.push((
@@ -200,28 +220,72 @@ impl Deployment {
     }
 }
 
-/// The point-to-point starts of DESIGN §7 (goal (2, 2), two obstacles):
-/// four robots at once, one from each.
-const STARTS: [(&str, &str, [f64; 2]); 4] = [
-    ("point_to_point_a", "bb1", [0.5, 1.0]),
-    ("point_to_point_b", "bb2", [2.5, 0.5]),
-    ("point_to_point_c", "bb3", [0.5, 2.5]),
-    ("point_to_point_d", "bb4", [1.5, 0.5]),
+/// The point-to-point experiment's goal on the lab (DESIGN §7).
+const POINT_TO_POINT_GOAL: [f64; 2] = [2.0, 2.0];
+
+/// How far from the goal a point-to-point start is at least (m).
+const MIN_START_DISTANCE: f64 = 1.0;
+/// Starts drawn, of which the first four that far from the goal are taken.
+const DRAWN_STARTS: usize = 64;
+
+/// The point-to-point scenarios and their robots, one start each.
+const POINT_TO_POINT: [(&str, &str); 4] = [
+    ("point_to_point_a", "bb1"),
+    ("point_to_point_b", "bb2"),
+    ("point_to_point_c", "bb3"),
+    ("point_to_point_d", "bb4"),
 ];
 
-fn point_to_point() -> Vec<Scenario> {
-    STARTS
+/// The point-to-point experiment of DESIGN §7 on `lab` (goal (2, 2), two
+/// obstacles): four robots at once, from four seeded random servable starts
+/// (standable for navd's robot and in the goal's component, drawn as `navd
+/// coverage` draws its pairs, [`Standable::sample_pairs_to`]) a metre or
+/// more from the goal.
+fn point_to_point(lab: &Map, seed: u64) -> anyhow::Result<Vec<Scenario>> {
+    let standable = Standable::new(lab, LibraryParams::default().robot_radius, standable::MARGIN);
+    // Starts a metre or more from the goal, so that each run moves.
+    let [x, y] = POINT_TO_POINT_GOAL;
+    let pairs: Vec<_> = standable
+        .sample_pairs_to(lab, POINT_TO_POINT_GOAL, DRAWN_STARTS, seed)
+        .into_iter()
+        .filter(|(s, _)| (s[0] - x).hypot(s[1] - y) >= MIN_START_DISTANCE)
+        .take(POINT_TO_POINT.len())
+        .collect();
+    if pairs.len() < POINT_TO_POINT.len() {
+        bail!(
+            "only {} servable starts to {:?} drawn on {} (seed {seed})",
+            pairs.len(),
+            POINT_TO_POINT_GOAL,
+            lab.name()
+        );
+    }
+    Ok(POINT_TO_POINT
         .iter()
-        .map(|&(name, robot, start)| Scenario {
+        .zip(pairs)
+        .map(|(&(name, robot), (start, _))| Scenario {
             name,
             robot,
             start,
-            goal: Goal::Point { x: 2.0, y: 2.0 },
+            goal: Goal::Point { x, y },
             disturbances: Vec::new(),
             limit: Duration::from_secs(60),
             end_when_stranded: false,
         })
-        .collect()
+        .collect())
+}
+
+/// One line naming the seed and the point-to-point starts, to replay a run.
+fn starts_line(starts: &[Scenario], seed: u64) -> String {
+    let starts: Vec<String> = starts
+        .iter()
+        .map(|s| format!("{} ({:.3}, {:.3})", s.robot, s.start[0], s.start[1]))
+        .collect();
+    format!(
+        "point to point: seed {seed} (--seed {seed} replays it), starts {}, goal ({}, {})",
+        starts.join(", "),
+        POINT_TO_POINT_GOAL[0],
+        POINT_TO_POINT_GOAL[1]
+    )
 }
 
 /// The disturbance experiment: toward (2, 2) from (0.5, 1), held and
@@ -318,5 +382,33 @@ fn print_table(outcomes: &[(Outcome, Map)]) {
             o.recaptures,
             o.duration_s
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn point_to_point_starts_are_seeded_servable_and_named() {
+        let lab = Map::from_shapes_yaml("lab.yaml", LAB).unwrap();
+        let standable = Standable::new(&lab, LibraryParams::default().robot_radius, standable::MARGIN);
+        let a = point_to_point(&lab, 1).unwrap();
+        let names: Vec<_> = a.iter().map(|s| (s.name, s.robot)).collect();
+        assert_eq!(names, POINT_TO_POINT);
+        for s in &a {
+            assert!(standable.is_servable(&lab, s.start, POINT_TO_POINT_GOAL), "{s:?}");
+            let [x, y] = POINT_TO_POINT_GOAL;
+            assert!(
+                (s.start[0] - x).hypot(s.start[1] - y) >= MIN_START_DISTANCE,
+                "{s:?}"
+            );
+            assert_eq!(s.goal, Goal::Point { x: 2.0, y: 2.0 });
+        }
+        let starts = |v: &[Scenario]| v.iter().map(|s| s.start).collect::<Vec<_>>();
+        assert_eq!(starts(&a), starts(&point_to_point(&lab, 1).unwrap()));
+        assert_ne!(starts(&a), starts(&point_to_point(&lab, 2).unwrap()));
+        let line = starts_line(&a, 1);
+        assert!(line.contains("seed 1") && line.contains("bb4 ("), "{line}");
     }
 }
