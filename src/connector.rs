@@ -518,6 +518,16 @@ impl Connectors {
         Err(why)
     }
 
+    /// A lower bound on how far a robot moving at `speed` rolls before it
+    /// can be at rest: braking at once at the recovery lean, as if the lean
+    /// took no time to build, `v² / (2 a)` with `a = φ_max / k`. A push
+    /// that leaves less room than this before the footprint meets an
+    /// obstacle cannot be survived by any connector.
+    pub fn least_braking_distance(&self, speed: f64) -> f64 {
+        let accel = self.recovery_lean / self.closed_loop.model.lean_per_accel();
+        speed * speed / (2.0 * accel)
+    }
+
     /// Where a robot measured `at` will be when a switch computed now
     /// reaches it, [`ConnectorParams::lead_time`] later: carried on at its
     /// velocity and the acceleration its lean implies (ẍ ≈ φ/k on the

@@ -316,6 +316,11 @@ pub struct Run {
     pub balances: usize,
     /// Why the last balance was ordered (no connector could be had), if any.
     pub balance_why: Option<String>,
+    /// For a pushed run: whether the push left less room along its velocity
+    /// before the footprint meets an obstacle than the least braking
+    /// distance ([`Connectors::least_braking_distance`]), so that no
+    /// planner could have kept it clear.
+    pub no_room_to_brake: Option<bool>,
 }
 
 /// Run from rest at `start` toward the goal of `tree`, with `disturbances`.
@@ -326,6 +331,10 @@ pub fn run_closed_loop(
     goal: [f64; 2],
     disturbances: Vec<Disturbance>,
 ) -> Run {
+    let push_at = disturbances.iter().find_map(|d| match d {
+        Disturbance::Push { at, .. } => Some(*at),
+        Disturbance::Drag(_) => None,
+    });
     let scenario = Scenario {
         start: [start[0], start[1], 0.0, 0.0],
         disturbances,
@@ -353,7 +362,30 @@ pub fn run_closed_loop(
             ),
             _ => None,
         }),
+        no_room_to_brake: push_at.map(|at| {
+            let pushed = out.trace.iter().find(|s| s.t > at).map_or(scenario.start, |s| s.state);
+            no_room_to_brake(setup, &pushed)
+        }),
     }
+}
+
+/// Whether a robot in state `s` rolls into an obstacle before it can
+/// possibly stop: the footprint's clearance along its velocity, in 1 cm
+/// steps, drops below zero within the least braking distance.
+fn no_room_to_brake(setup: &Setup, s: &[f64; 4]) -> bool {
+    const STEP: f64 = 0.01;
+    let speed = s[2].hypot(s[3]);
+    if speed == 0.0 {
+        return false;
+    }
+    let braking = setup.connectors.least_braking_distance(speed);
+    let radius = setup.library.params.robot_radius;
+    let direction = [s[2] / speed, s[3] / speed];
+    (0..=(braking / STEP).ceil() as usize).any(|n| {
+        let d = (n as f64 * STEP).min(braking);
+        let p = [s[0] + d * direction[0], s[1] + d * direction[1]];
+        setup.map.exact_clearance(p) < radius
+    })
 }
 
 impl Run {
@@ -591,6 +623,7 @@ fn unreachable_run() -> Run {
         exits: 0,
         balances: 0,
         balance_why: None,
+        no_room_to_brake: None,
     }
 }
 
@@ -669,6 +702,8 @@ pub struct Report {
     pub pushes_max_lean_deg: Option<f64>,
     /// Pushed runs that did not arrive, by [`Run::failure`].
     pub push_failure_kinds: BTreeMap<&'static str, usize>,
+    /// Of them, those the push left no room to brake ([`Run::no_room_to_brake`]).
+    pub push_failures_no_room: usize,
     /// Up to [`EXAMPLES`] pushed runs that did not arrive.
     pub push_failures: Vec<Failure>,
     /// Policies in the library.
@@ -800,6 +835,10 @@ impl Report {
             pushes_max_lean_deg: (!pushed.is_empty())
                 .then(|| pushed.iter().map(|p| p.run.max_lean_deg).fold(0.0, f64::max)),
             push_failure_kinds: failure_kinds(pushed.iter().map(|p| &p.run)),
+            push_failures_no_room: pushed
+                .iter()
+                .filter(|p| !p.run.arrived && p.run.no_room_to_brake == Some(true))
+                .count(),
             push_failures,
             library_policies: setup.library.len(),
             build_s: library_s + graph_s + connectors_s,
@@ -939,6 +978,11 @@ fn run_line(r: &Run) -> String {
         .balance_why
         .as_ref()
         .map_or_else(String::new, |w| format!(" ({w})"))
+        + if r.no_room_to_brake == Some(true) {
+            "; the push left no room to brake"
+        } else {
+            ""
+        }
 }
 
 /// The report as a table.
@@ -1028,7 +1072,15 @@ pub fn text(r: &Report) -> String {
             ),
         );
         if !r.push_failure_kinds.is_empty() {
-            row(&mut s, "  not arrived", counts(&r.push_failure_kinds));
+            row(
+                &mut s,
+                "  not arrived",
+                format!(
+                    "{}; {} with less room along the push than the least braking distance",
+                    counts(&r.push_failure_kinds),
+                    r.push_failures_no_room
+                ),
+            );
         }
     }
     if let Some(b) = &r.baseline {
