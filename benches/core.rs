@@ -63,7 +63,7 @@ fn stages(c: &mut Bench) {
 /// running reference, let the robot's supervisor re-capture, and splice the
 /// switches (the new one and the one sent ahead) and their events.
 fn recapture(c: &mut Bench) {
-    let planner = Planner::open(&lab(), palette(), 16, 0.05).expect("lab planner");
+    let planner = Planner::open(&lab(), palette(), 16, 0.05, Default::default()).expect("lab planner");
     let route = Arc::new(
         planner
             .route(

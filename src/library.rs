@@ -113,6 +113,22 @@ impl Library {
     /// reached, then each narrow scale k on its own grid d/2ᵏ, in the band
     /// where scale k − 1 does not fit ([`narrow_band`]).
     pub fn instantiate(palette: Arc<Palette>, map: &Map, params: &LibraryParams) -> Library {
+        match Library::instantiate_within(palette, map, params, usize::MAX) {
+            Ok(library) => library,
+            Err(e) => unreachable!("no Vec holds more than usize::MAX policies: {e}"),
+        }
+    }
+
+    /// [`Library::instantiate`], refused once more than `max_policies` are
+    /// placed: placement stops at the first grid row past the budget, so a
+    /// map too large for the service costs at most that many policies of
+    /// memory (24 B each) before it is refused, never the whole site's.
+    pub fn instantiate_within(
+        palette: Arc<Palette>,
+        map: &Map,
+        params: &LibraryParams,
+        max_policies: usize,
+    ) -> Result<Library, TooManyPolicies> {
         let stencils = Stencil::all(&palette, params.robot_radius);
         let samples = coverage_samples(map, params);
         let d = palette.params.primitives.d;
@@ -124,7 +140,7 @@ impl Library {
             |grid: Grid, policies: &mut Vec<PlacedPolicy>, rounds: &mut Vec<CoverageRound>| {
                 let first_new = policies.len();
                 let round = rounds.len();
-                place(map, &stencils, &grid, round, policies);
+                place(map, &stencils, &grid, round, policies, max_policies)?;
                 for (id, placed) in policies.iter().enumerate().skip(first_new) {
                     let funnel = &palette.policies[placed.palette as usize].funnel;
                     index.insert(id as u32, start_of(&palette, placed), funnel);
@@ -137,7 +153,7 @@ impl Library {
                     policies: policies.len(),
                     coverage,
                 });
-                coverage
+                Ok(coverage)
             };
         for round in 0..params.max_rounds.max(1) {
             let spacing = d / f64::from(1u32 << round);
@@ -148,7 +164,7 @@ impl Library {
                 skip_coarse: round > 0,
                 band: f64::INFINITY,
             };
-            if add_round(grid, &mut policies, &mut rounds) >= params.coverage_target {
+            if add_round(grid, &mut policies, &mut rounds)? >= params.coverage_target {
                 break;
             }
         }
@@ -161,16 +177,16 @@ impl Library {
                 skip_coarse: false,
                 band: narrow_band(&palette, &stencils, scale, spacing),
             };
-            add_round(grid, &mut policies, &mut rounds);
+            add_round(grid, &mut policies, &mut rounds)?;
         }
-        Library {
+        Ok(Library {
             palette,
             params: *params,
             policies,
             rounds,
             finest_spacing: finest,
             index,
-        }
+        })
     }
 
     /// Number of placed policies.
@@ -477,7 +493,14 @@ fn narrow_band(palette: &Palette, stencils: &[Stencil], scale: u8, spacing: f64)
 }
 
 /// Place the grid's stencils at every point of `grid`.
-fn place(map: &Map, stencils: &[Stencil], grid: &Grid, round: usize, out: &mut Vec<PlacedPolicy>) {
+fn place(
+    map: &Map,
+    stencils: &[Stencil],
+    grid: &Grid,
+    round: usize,
+    out: &mut Vec<PlacedPolicy>,
+    max_policies: usize,
+) -> Result<(), TooManyPolicies> {
     let spacing = grid.spacing;
     let [min, max] = map.bounds();
     let (i0, i1) = (
@@ -511,7 +534,25 @@ fn place(map: &Map, stencils: &[Stencil], grid: &Grid, round: usize, out: &mut V
                     }),
             );
         }
+        if out.len() > max_policies {
+            return Err(TooManyPolicies {
+                limit: max_policies,
+                placed: out.len(),
+            });
+        }
     }
+    Ok(())
+}
+
+/// A library refused by [`Library::instantiate_within`]: its map needs more
+/// policies than the budget.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the map needs more than {limit} policies ({placed} placed when placement stopped)")]
+pub struct TooManyPolicies {
+    /// The budget.
+    pub limit: usize,
+    /// Policies placed when placement stopped (more than the budget).
+    pub placed: usize,
 }
 
 /// A bucket grid over start states: (position cell, trim velocity). A
@@ -707,6 +748,19 @@ pub(crate) mod tests {
             )))
             .unwrap()
         })
+    }
+
+    #[test]
+    fn a_library_over_its_policy_budget_is_refused_and_one_within_it_is_the_same() {
+        let (map, lib) = small_library();
+        let n = lib.len();
+        let again = Library::instantiate_within(lib.palette.clone(), map, &lib.params, n).unwrap();
+        assert_eq!(again.policies, lib.policies);
+        let budget = n / 10;
+        let e = Library::instantiate_within(lib.palette.clone(), map, &lib.params, budget).unwrap_err();
+        assert_eq!(e.limit, budget);
+        // Placement stopped within a grid row of the budget, not at the end.
+        assert!(e.placed > budget && e.placed < n, "{e:?} of {n}");
     }
 
     /// The small map's library on the d grid only.

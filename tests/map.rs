@@ -179,19 +179,85 @@ async fn a_bad_map_put_is_refused_and_changes_nothing() {
         format: MapFormat::Ros,
         ..shapes("lab", MOVED)
     };
+    let ros = |image: &[u8]| {
+        MapFile {
+        name: MapName::new("scan").unwrap(),
+        format: MapFormat::Ros,
+        text: "image: scan.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n".to_owned(),
+        image: Some(gracenav_proto::Base64Bytes(image.to_vec())),
+    }
+    };
+    let huge_value = shapes(
+        "lab",
+        &MOVED.replace("min: [0.0, 0.0]", &format!("min: {}", "n".repeat(1 << 20))),
+    );
     for (what, file) in [
         ("not yaml", shapes("junk", "bounds: [[[")),
         ("no free space", shapes("full", no_free_space)),
         ("a shapes map with an image", with_image),
         ("a ros map without its image", no_image),
+        // Once a panic in a worker thread, answered `internal`.
+        ("a 0 × 0 PGM", ros(b"P5\n0 0\n255\n")),
+        ("a truncated PGM", ros(b"P5\n4 4\n255\n\xfe\xfe")),
+        ("a PGM with maxval 0", ros(b"P5\n1 1\n0\n\x00")),
+        ("a PGM of 10⁶ × 10⁶ pixels", ros(b"P5\n1000000 1000000\n255\n")),
+        ("a YAML value of 1 MB", huge_value),
     ] {
         match map_put(&session, &keys, &file).await {
             Reply::Error(e) => {
                 assert_eq!(e.code, gracenav_proto::ErrorCode::BadRequest, "{what}: {e}");
                 assert!(!e.message.is_empty(), "{what}: {e}");
+                assert!(e.message.len() < 1000, "{what}: {} bytes", e.message.len());
             }
             Reply::Ok(v) => panic!("{what} was accepted as {v:?}"),
         }
+    }
+    // Raw payloads: what a typed client cannot write.
+    let ros_text = serde_json::to_string(&ros(b"").text).unwrap();
+    for (what, payload, code) in [
+        (
+            "an image that is not base64",
+            format!(r#"{{"schema":1,"name":"scan","format":"ros","text":{ros_text},"image":"UDUK!!!!"}}"#),
+            gracenav_proto::ErrorCode::BadRequest,
+        ),
+        (
+            "an image with a line break",
+            format!(r#"{{"schema":1,"name":"scan","format":"ros","text":{ros_text},"image":"UDUK\nMCAw"}}"#),
+            gracenav_proto::ErrorCode::BadRequest,
+        ),
+        (
+            "a format of 1 MB",
+            format!(
+                r#"{{"schema":1,"name":"scan","format":"{}","text":"x"}}"#,
+                "f".repeat(1 << 20)
+            ),
+            gracenav_proto::ErrorCode::BadJson,
+        ),
+    ] {
+        let r: Reply<MapVersion> = query(
+            &session,
+            &keys.map_put(),
+            payload.into_bytes(),
+            Duration::from_secs(5),
+        )
+        .await
+        .unwrap();
+        match r {
+            Reply::Error(e) => {
+                assert_eq!(e.code, code, "{what}: {e}");
+                assert!(e.message.len() < 1000, "{what}: {} bytes", e.message.len());
+            }
+            Reply::Ok(v) => panic!("{what} was accepted as {v:?}"),
+        }
+    }
+    // A few bytes describing a 400 m square: once 17 GB within a minute.
+    let huge_site = shapes("huge", "bounds: {min: [0, 0], max: [400, 400]}\nobstacles: []\n");
+    match map_put(&session, &keys, &huge_site).await {
+        Reply::Error(e) => {
+            assert_eq!(e.code, gracenav_proto::ErrorCode::TooLarge, "{e}");
+            assert!(e.message.contains("max_map_cells"), "{e}");
+        }
+        Reply::Ok(v) => panic!("a 400 m square was accepted as {v:?}"),
     }
     let r: Reply<MapVersion> = query(
         &session,

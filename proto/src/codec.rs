@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::error::Category;
 use serde_json::Value;
 
+use crate::echo::{clip_message, echo};
 use crate::error::{ErrorCode, ProtoError};
 use crate::finite::first_non_finite;
 use crate::validate::{Limits, Validate};
@@ -80,7 +81,8 @@ pub fn decode<T: Message>(bytes: &[u8]) -> Result<T, ProtoError> {
 /// 2. JSON syntax, else `bad_json` (`not_finite` for a number that overflows
 ///    to infinity, such as `1e999`, and for `NaN` or `Infinity` tokens);
 /// 3. `"schema": 1`, else `schema_version`;
-/// 4. the message's shape, else `bad_json`;
+/// 4. the message's shape, else `bad_json` (`bad_request` for a value of
+///    the right type that cannot be used: an image that is not base64);
 /// 5. every float finite, else `not_finite`;
 /// 6. the message's own [`Validate`] checks (`bad_request`, `too_many_goals`).
 ///
@@ -100,7 +102,10 @@ pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, Proto
     // first reads only `schema` (skipping the rest, which still checks the
     // syntax), the second the message itself; a tenth of the allocations.
     let envelope: Envelope = serde_json::from_slice(bytes).map_err(|e| match e.classify() {
-        Category::Data => ProtoError::new(ErrorCode::BadJson, format!("a message is a JSON object: {e}")),
+        Category::Data => ProtoError::new(
+            ErrorCode::BadJson,
+            format!("a message is a JSON object: {}", clip_message(&e.to_string())),
+        ),
         _ => syntax_error(e, bytes),
     })?;
     match envelope.schema {
@@ -108,7 +113,10 @@ pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, Proto
         Some(v) => {
             return Err(ProtoError::new(
                 ErrorCode::SchemaVersion,
-                format!("message has schema {v}, this side speaks {SCHEMA_VERSION}"),
+                format!(
+                    "message has schema {}, this side speaks {SCHEMA_VERSION}",
+                    echo(&v.to_string())
+                ),
             ))
         }
         None => {
@@ -121,7 +129,10 @@ pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, Proto
     let msg: T = serde_json::from_slice(bytes).map_err(|e| match syntax_error(e, bytes) {
         // The first pass skipped over numbers without reading them.
         err if err.code == ErrorCode::NotFinite => err,
-        err => ProtoError::new(ErrorCode::BadJson, err.message),
+        err => match err.message.strip_prefix(BAD_REQUEST_MARK) {
+            Some(message) => ProtoError::new(ErrorCode::BadRequest, message),
+            None => ProtoError::new(ErrorCode::BadJson, err.message),
+        },
     })?;
     check_finite(&msg)?;
     msg.validate(limits)?;
@@ -147,7 +158,20 @@ fn syntax_error(e: serde_json::Error, bytes: &[u8]) -> ProtoError {
     } else {
         ErrorCode::BadJson
     };
-    ProtoError::new(code, e.to_string())
+    ProtoError::new(code, clip_message(&e.to_string()))
+}
+
+/// Starts the message of a deserialisation error that [`decode_with`]
+/// reports as `bad_request` rather than `bad_json`: the JSON has the
+/// message's shape, but a value in it is unusable (an image that is not
+/// base64). No serde or serde_json message starts with it, and a peer
+/// cannot make one start with it: only this crate's own custom errors do.
+const BAD_REQUEST_MARK: &str = "\u{1}bad_request\u{1}";
+
+/// A deserialisation error that [`decode_with`] reports as `bad_request`
+/// with `message` (see [`BAD_REQUEST_MARK`]).
+pub(crate) fn bad_request_de<E: serde::de::Error>(message: impl std::fmt::Display) -> E {
+    E::custom(format_args!("{BAD_REQUEST_MARK}{message}"))
 }
 
 /// Whether the syntax error sits on `NaN` or `Infinity`: not JSON, but what

@@ -50,11 +50,14 @@ pub enum ErrorCode {
     Busy,
     /// A fault inside navd; the message says what. Not the client's fault.
     Internal,
+    /// A map is larger than navd's budget for one (grid cells or placed
+    /// policies); the message names the limit and the map's figure.
+    TooLarge,
 }
 
 impl ErrorCode {
     /// Every code, in declaration order: for documentation and tests.
-    pub const ALL: [ErrorCode; 14] = [
+    pub const ALL: [ErrorCode; 15] = [
         ErrorCode::BadJson,
         ErrorCode::SchemaVersion,
         ErrorCode::NotFinite,
@@ -69,6 +72,7 @@ impl ErrorCode {
         ErrorCode::BadRequest,
         ErrorCode::Busy,
         ErrorCode::Internal,
+        ErrorCode::TooLarge,
     ];
 
     /// The code as it is spelled on the wire.
@@ -88,6 +92,7 @@ impl ErrorCode {
             ErrorCode::BadRequest => "bad_request",
             ErrorCode::Busy => "busy",
             ErrorCode::Internal => "internal",
+            ErrorCode::TooLarge => "too_large",
         }
     }
 }

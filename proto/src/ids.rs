@@ -19,11 +19,12 @@ pub const ID_PATTERN: &str = "^[A-Za-z0-9_-]{1,64}$";
 
 /// An id that breaks the `[A-Za-z0-9_-]{1,64}` rule.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("invalid {kind} {value:?}: use 1 to 64 characters from A-Z, a-z, 0-9, '_' and '-'")]
+#[error("invalid {kind} {value}: use 1 to 64 characters from A-Z, a-z, 0-9, '_' and '-'")]
 pub struct IdError {
     /// What the id was for ("robot id", "task id", "map name").
     pub kind: &'static str,
-    /// The rejected text, cut to a readable length.
+    /// The rejected text as [`Echo`](crate::Echo) quotes it: in quotes,
+    /// cut to a readable length.
     pub value: String,
 }
 
@@ -38,7 +39,7 @@ fn check_id(kind: &'static str, s: &str) -> Result<(), IdError> {
         // An attacker's megabyte-long id should not become a megabyte-long log line.
         Err(IdError {
             kind,
-            value: s.chars().take(ID_MAX_LEN + 8).collect(),
+            value: crate::echo(s),
         })
     }
 }

@@ -16,6 +16,7 @@
 //! - [`messages`]: every message, one module per concern (pose, switch,
 //!   event, task, map).
 //! - [`reply`]: the `ok`/`error` envelope of query replies.
+//! - [`echo`]: bounded quotes of a peer's values in errors and logs.
 //! - [`error`]: the stable [`ErrorCode`]s and [`ProtoError`].
 //! - [`codec`]: [`encode`] and [`decode`] with the version check.
 //! - [`validate`]: [`Limits`] and the [`Validate`] checks beyond shape.
@@ -41,6 +42,7 @@
 #![warn(missing_docs)]
 
 pub mod codec;
+pub mod echo;
 pub mod error;
 mod finite;
 pub mod ids;
@@ -51,6 +53,7 @@ pub mod schema;
 pub mod validate;
 
 pub use codec::{decode, decode_with, encode, encode_pretty, Message, ENCODING, SCHEMA_VERSION};
+pub use echo::{clip_message, echo, Echo};
 pub use error::{ErrorCode, ProtoError};
 pub use ids::{IdError, MapName, RobotId, SwitchId, TaskId};
 pub use keys::{KeyError, Keys, Query, RobotKey, RobotTopic};

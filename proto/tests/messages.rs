@@ -398,9 +398,11 @@ fn map_images_must_be_valid_base64_and_match_the_format() {
         map("ros", Some("UDU=")).unwrap().image,
         Some(Base64Bytes(b"P5".to_vec()))
     );
+    // Well-formed JSON of the right shape, but an unusable map: bad_request,
+    // like any map navd cannot read (issue 16).
     assert_eq!(
         map("ros", Some("not base64!")).unwrap_err().code,
-        ErrorCode::BadJson
+        ErrorCode::BadRequest
     );
     assert_eq!(map("ros", None).unwrap_err().code, ErrorCode::BadRequest);
     assert_eq!(

@@ -363,7 +363,11 @@ pub fn run_closed_loop(
             _ => None,
         }),
         no_room_to_brake: push_at.map(|at| {
-            let pushed = out.trace.iter().find(|s| s.t > at).map_or(scenario.start, |s| s.state);
+            let pushed = out
+                .trace
+                .iter()
+                .find(|s| s.t > at)
+                .map_or(scenario.start, |s| s.state);
             no_room_to_brake(setup, &pushed)
         }),
     }

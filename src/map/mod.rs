@@ -52,8 +52,10 @@
 //! code them. Unknown cells are not free. Image row 0 is the top of the map.
 //! `mode: trinary` (the default) and `mode: scale` are read alike, since they
 //! agree on which cells are free for an image without alpha; `mode: raw` is
-//! refused. Images are grayscale PGM (P2 or P5, 8 or 16 bit) or PBM of at
-//! most 2²⁴ pixels (4096 × 4096); colour and alpha are refused.
+//! refused. Images are grayscale PGM (P2 or P5, 8 or 16 bit, maxval 1 to
+//! 65535) or PBM of at least one and at most 2²⁴ pixels (4096 × 4096),
+//! checked from the header before the pixels are read; colour, alpha, and
+//! data shorter than the header declares are refused.
 //! `resolution` is at most 100 m and `origin` within ±10⁶ m. Points on a
 //! cell's lower or left edge belong to that cell.
 //!
@@ -248,6 +250,26 @@ impl Map {
             });
         }
         Ok(map)
+    }
+
+    /// How many cells a shapes map's grid has, from its text alone (before
+    /// its field is computed): the bounds' area over the field resolution
+    /// squared. A budget check, so that a few bytes describing a huge site
+    /// are refused before any work.
+    pub fn shapes_cells(source: &str, text: &str) -> Result<f64, MapError> {
+        let doc = shapes::parse(source, text)?;
+        let r = doc.field_resolution.unwrap_or(DEFAULT_FIELD_RESOLUTION);
+        let [lo, hi] = doc.bounds;
+        Ok((hi[0] - lo[0]) * (hi[1] - lo[1]) / (r * r))
+    }
+
+    /// How many cells the map's grid has: a ROS map's pixels; for a shapes
+    /// map, [`Map::shapes_cells`] of its text.
+    pub fn grid_cells(&self, source: &MapSource) -> Result<f64, MapError> {
+        match &self.grid {
+            Some(grid) => Ok(grid.width as f64 * grid.height as f64),
+            None => Map::shapes_cells(&self.name, &source.text),
+        }
     }
 
     /// Parses the ROS map_server format (see the [module doc](self)) from the

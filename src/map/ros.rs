@@ -8,6 +8,8 @@ use image::{DynamicImage, ImageFormat, ImageReader, Limits};
 use serde::de::{self, Deserializer, Unexpected, Visitor};
 use serde::Deserialize;
 
+use gracenav_proto::{clip_message, Echo};
+
 use super::{yaml, MapError};
 
 /// Largest image accepted, in pixels (4096 × 4096): building the map takes
@@ -197,7 +199,7 @@ pub(crate) fn parse(file: &str, text: &str, image_bytes: &[u8]) -> Result<Grid, 
     };
     let rule = validate(&doc).map_err(|(field, m)| invalid(field, m))?;
     let (width, height, pixels, max) =
-        decode(image_bytes).map_err(|m| invalid("image", format!("`{}` {m}", doc.image)))?;
+        decode(image_bytes).map_err(|m| invalid("image", format!("{} {m}", Echo(&doc.image))))?;
     // Image row 0 is the top of the map; grid row 0 is the bottom.
     let cells: Vec<Cell> = pixels
         .chunks_exact(width)
@@ -209,8 +211,8 @@ pub(crate) fn parse(file: &str, text: &str, image_bytes: &[u8]) -> Result<Grid, 
         return Err(invalid(
             "image",
             format!(
-                "`{}` has no free cell (free_thresh {}, negate {}): there is nowhere to go",
-                doc.image,
+                "{} has no free cell (free_thresh {}, negate {}): there is nowhere to go",
+                Echo(&doc.image),
                 doc.free_thresh,
                 u8::from(doc.negate)
             ),
@@ -292,19 +294,31 @@ fn decode(bytes: &[u8]) -> Result<(usize, usize, Vec<u16>, u16), String> {
     if !(bytes.len() >= 2 && bytes[0] == b'P' && (b'1'..=b'7').contains(&bytes[1])) {
         return Err("is not a PGM image: no `P2`/`P5` magic number at its start".to_owned());
     }
-    let mut reader = ImageReader::with_format(Cursor::new(bytes), ImageFormat::Pnm);
-    let mut limits = Limits::default();
-    limits.max_alloc = Some(2 * MAX_GRID_CELLS as u64);
-    reader.limits(limits);
-    let image = reader
-        .decode()
-        .map_err(|e| format!("is not a readable PGM image: {e}"))?;
-    let (width, height) = (image.width() as usize, image.height() as usize);
-    if width * height > MAX_GRID_CELLS {
+    let unreadable = |e: image::ImageError| {
+        format!(
+            "is not a readable PGM image ({}): check that the header (magic number, width, height, maxval from 1 to 65535) matches the pixel data that follows it",
+            clip_message(&e.to_string())
+        )
+    };
+    let reader = || {
+        let mut reader = ImageReader::with_format(Cursor::new(bytes), ImageFormat::Pnm);
+        let mut limits = Limits::default();
+        limits.max_alloc = Some(2 * MAX_GRID_CELLS as u64);
+        reader.limits(limits);
+        reader
+    };
+    // The header alone first: its size decides what decoding allocates.
+    let (w, h) = reader().into_dimensions().map_err(unreadable)?;
+    check_size(w, h)?;
+    let image = reader().decode().map_err(unreadable)?;
+    if (image.width(), image.height()) != (w, h) {
         return Err(format!(
-            "is {width} × {height} pixels, more than the {MAX_GRID_CELLS} supported"
+            "decodes to {} × {} pixels where its header says {w} × {h}",
+            image.width(),
+            image.height()
         ));
     }
+    let (width, height) = (w as usize, h as usize);
     let (samples, max) = match image {
         DynamicImage::ImageLuma8(img) => (img.into_raw().into_iter().map(u16::from).collect(), 255),
         DynamicImage::ImageLuma16(img) => (img.into_raw(), u16::MAX),
@@ -316,6 +330,23 @@ fn decode(bytes: &[u8]) -> Result<(usize, usize, Vec<u16>, u16), String> {
         }
     };
     Ok((width, height, samples, max))
+}
+
+/// A PGM header's size, before anything is allocated for the pixels: at
+/// least one pixel, at most [`MAX_GRID_CELLS`].
+fn check_size(width: u32, height: u32) -> Result<(), String> {
+    if width == 0 || height == 0 {
+        return Err(format!(
+            "is {width} × {height} pixels: a map image needs at least one pixel (a positive width and height in its header)"
+        ));
+    }
+    let pixels = u64::from(width) * u64::from(height);
+    if pixels > MAX_GRID_CELLS as u64 {
+        return Err(format!(
+            "is {width} × {height} pixels, more than the {MAX_GRID_CELLS} (4096 × 4096) supported: crop the map or save it at a coarser resolution"
+        ));
+    }
+    Ok(())
 }
 
 /// ROS files write `negate` as 0 or 1; YAML booleans are accepted too.
@@ -415,5 +446,93 @@ mod tests {
         for (cell, count) in grid.cells.iter().zip(covered) {
             assert_eq!(count, usize::from(*cell != Cell::Free));
         }
+    }
+
+    /// The message of the error `image` gives with [`YAML`].
+    fn refusal(image: &[u8]) -> String {
+        match parse("tiny.yaml", YAML, image) {
+            Err(e @ MapError::Invalid { .. }) => e.to_string(),
+            Err(e) => panic!("not an invalid-field error: {e}"),
+            Ok(grid) => panic!("accepted as {} × {}", grid.width, grid.height),
+        }
+    }
+
+    #[test]
+    fn an_empty_image_is_refused_not_a_panic() {
+        // A 0 × 0 PGM once reached `chunks_exact(0)`, which panics.
+        for image in [
+            &b"P5\n0 0\n255\n"[..],
+            b"P5\n0 3\n255\n",
+            b"P5\n4 0\n255\n",
+            b"P2\n0 0\n255\n",
+        ] {
+            let m = refusal(image);
+            assert!(m.contains("needs at least one pixel"), "{m}");
+            assert!(m.starts_with("tiny.yaml: field `image`: \"tiny.pgm\""), "{m}");
+        }
+    }
+
+    #[test]
+    fn malformed_pgm_headers_and_data_are_refused() {
+        let mut short = tiny_pgm();
+        short.truncate(short.len() - 1);
+        let mut long_header = b"P5\n5 3\n255\n".to_vec();
+        long_header.extend_from_slice(&tiny_pgm()[11..]);
+        for (what, image, says) in [
+            ("truncated data", short, "not a readable PGM image"),
+            (
+                "a header larger than the data",
+                long_header,
+                "not a readable PGM image",
+            ),
+            ("maxval 0", b"P5\n1 1\n0\n\x00".to_vec(), "MAXVAL is zero"),
+            (
+                "maxval over 65535",
+                b"P5\n1 1\n65536\n\x00\x00".to_vec(),
+                "MAXVAL exceeds",
+            ),
+            ("no maxval", b"P5\n1 1\n".to_vec(), "not a readable PGM image"),
+            (
+                "a non-number size",
+                b"P5\nx 1\n255\n\x00".to_vec(),
+                "not a readable PGM image",
+            ),
+            ("an empty file", Vec::new(), "no `P2`/`P5` magic"),
+            ("a PNG", b"\x89PNG\r\n".to_vec(), "no `P2`/`P5` magic"),
+            ("colour", b"P6\n1 1\n255\n\x00\x00\x00".to_vec(), "only grayscale"),
+        ] {
+            let m = refusal(&image);
+            assert!(m.contains(says), "{what}: {m}");
+            assert!(m.len() < 600, "{what}: {} bytes", m.len());
+        }
+    }
+
+    #[test]
+    fn huge_declared_dimensions_are_refused_before_allocating() {
+        for header in [
+            "P5\n4097 4097\n255\n",
+            "P5\n4294967295 4294967295\n255\n",
+            "P2\n16777217 1\n255\n",
+        ] {
+            let m = refusal(header.as_bytes());
+            assert!(
+                m.contains("more than the 16777216 (4096 × 4096) supported"),
+                "{header:?}: {m}"
+            );
+        }
+        // The largest size accepted gets past the size check to the data.
+        let m = refusal(b"P5\n4096 4096\n255\n");
+        assert!(m.contains("not a readable PGM image"), "{m}");
+    }
+
+    #[test]
+    fn a_huge_image_name_is_echoed_short() {
+        let yaml = YAML.replace("tiny.pgm", &"p".repeat(1 << 20));
+        let e = parse("tiny.yaml", &yaml, b"P5\n0 0\n255\n")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.len() < 400, "{} bytes: {}", e.len(), &e[..200]);
+        assert!(e.contains("… (1048576 bytes)"), "{e}");
     }
 }

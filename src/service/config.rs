@@ -156,9 +156,36 @@ pub struct ServiceConfig {
     /// Queued, scheduled and paused tasks at most, over all robots; a submit
     /// that would wait beyond this is refused with `busy`.
     pub max_waiting_tasks: usize,
+    /// What a map (the startup map or a map put) may cost: over it, the map
+    /// is refused with `too_large` and the running map stays.
+    pub map_budget: MapBudget,
     /// How long a robot may go without a pose (s, navd's clock of receipt)
     /// before its running task pauses and it is told to balance in place.
     pub pose_timeout: f64,
+}
+
+/// What a map may cost navd (`[limits] max_map_cells`, `max_policies`). A
+/// map whose grid has more cells is refused before anything is built; one
+/// that needs more policies is refused as soon as placement passes the
+/// budget, so a small file describing a huge site cannot exhaust memory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MapBudget {
+    /// Cells of the map's grid at most: the image's pixels for a ROS map,
+    /// the bounds' area over the field resolution squared for a shapes map.
+    /// 25 M: 100 m × 100 m at 2 cm, 250 m × 250 m at 5 cm.
+    pub max_map_cells: usize,
+    /// Policies placed at most. 8 M: about 4.5 GB with the graph and a
+    /// tree at today's ~570 B per policy (depot serves 2.7 M in 1.4 GB).
+    pub max_policies: usize,
+}
+
+impl Default for MapBudget {
+    fn default() -> Self {
+        MapBudget {
+            max_map_cells: 25_000_000,
+            max_policies: 8_000_000,
+        }
+    }
 }
 
 /// The shortest pose timeout accepted (s): poses come every 10 ms, and a
@@ -183,6 +210,7 @@ impl Default for ServiceConfig {
             max_trees: 64,
             max_finished_tasks: 1024,
             max_waiting_tasks: 1024,
+            map_budget: MapBudget::default(),
             pose_timeout: 0.5,
         }
     }
@@ -228,6 +256,10 @@ impl ServiceConfig {
             self.pose_timeout
         );
         anyhow::ensure!(self.max_trees >= 1, "max_trees: keep at least one tree");
+        anyhow::ensure!(
+            self.map_budget.max_map_cells >= 1 && self.map_budget.max_policies >= 1,
+            "max_map_cells, max_policies: allow at least one"
+        );
         anyhow::ensure!(self.limits.max_goals >= 1, "max_goals: allow at least one goal");
         anyhow::ensure!(
             self.limits.max_payload_bytes >= 1024,
@@ -331,6 +363,10 @@ pub struct LimitSettings {
     pub max_payload_bytes: Option<usize>,
     /// Seconds without a pose before a running task pauses.
     pub pose_timeout: Option<f64>,
+    /// Cells of a map's grid at most.
+    pub max_map_cells: Option<usize>,
+    /// Policies placed on a map at most.
+    pub max_policies: Option<usize>,
 }
 
 /// The `[zenoh]` table.
@@ -399,6 +435,8 @@ impl Settings {
                 max_trees: l.max_trees.or(b.max_trees),
                 max_payload_bytes: l.max_payload_bytes.or(b.max_payload_bytes),
                 pose_timeout: l.pose_timeout.or(b.pose_timeout),
+                max_map_cells: l.max_map_cells.or(b.max_map_cells),
+                max_policies: l.max_policies.or(b.max_policies),
             },
             zenoh: ZenohSettings {
                 mode: z.mode.or(bz.mode),
@@ -444,6 +482,10 @@ impl Settings {
             max_trees: l.max_trees.unwrap_or(d.max_trees),
             max_finished_tasks: l.max_finished_tasks.unwrap_or(d.max_finished_tasks),
             max_waiting_tasks: l.max_waiting_tasks.unwrap_or(d.max_waiting_tasks),
+            map_budget: MapBudget {
+                max_map_cells: l.max_map_cells.unwrap_or(d.map_budget.max_map_cells),
+                max_policies: l.max_policies.unwrap_or(d.map_budget.max_policies),
+            },
             pose_timeout: l.pose_timeout.unwrap_or(d.pose_timeout),
         };
         config.validate()?;
@@ -491,6 +533,7 @@ mod tests {
             (c.max_trees, c.max_finished_tasks, c.max_waiting_tasks),
             (d.max_trees, d.max_finished_tasks, d.max_waiting_tasks)
         );
+        assert_eq!(c.map_budget, d.map_budget);
         let z = c.zenoh_config().unwrap();
         assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
     }

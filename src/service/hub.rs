@@ -802,6 +802,7 @@ mod tests {
                 Arc::new(palette().clone()),
                 16,
                 0.01,
+                Default::default(),
             )
             .unwrap()
         })

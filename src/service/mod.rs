@@ -41,8 +41,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use gracenav_proto::{
-    decode_with, encode, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, ProtoError, Reply, RobotId,
-    RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
+    decode_with, encode, Echo, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, ProtoError, Reply,
+    RobotId, RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -475,7 +475,7 @@ impl Service {
             Some(k) if k.topic == RobotTopic::Alive => k.robot,
             _ => {
                 return tracing::warn!(
-                    key,
+                    key = %Echo(key),
                     "liveliness token on a key that names no valid robot: ignored"
                 )
             }
@@ -523,7 +523,7 @@ where
         .encoding(Encoding::APPLICATION_JSON)
         .await;
     if let Err(e) = sent {
-        tracing::warn!(key = %query.key_expr(), error = %e, "reply failed");
+        tracing::warn!(key = %Echo(query.key_expr().as_str()), error = %e, "reply failed");
     }
 }
 

@@ -407,7 +407,7 @@ mod tests {
 
     fn patrol_planner() -> Planner {
         let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml"));
-        Planner::open(map, Arc::new(palette().clone()), 16, 0.01).unwrap()
+        Planner::open(map, Arc::new(palette().clone()), 16, 0.01, Default::default()).unwrap()
     }
 
     /// Run `robot` on the nonlinear model from `start` at rest, poses at

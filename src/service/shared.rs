@@ -25,7 +25,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
 use gracenav_proto::{
-    decode_with, encode, Event, Keys, Limits, PoseUpdate, RobotId, RobotTopic, SwitchPayload,
+    decode_with, encode, Echo, Event, Keys, Limits, PoseUpdate, RobotId, RobotTopic, SwitchPayload,
 };
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::pubsub::Publisher;
@@ -111,7 +111,7 @@ impl Shared {
     pub fn pose(&self, sample: &Sample) {
         let key = sample.key_expr().as_str();
         let Some(robot_key) = self.keys.parse_robot_key(key) else {
-            tracing::warn!(key, "pose on a key that names no valid robot: dropped");
+            tracing::warn!(key = %Echo(key), "pose on a key that names no valid robot: dropped");
             self.counters.bad_poses.fetch_add(1, Ordering::Relaxed);
             return;
         };

@@ -21,7 +21,7 @@ use crate::palette::{Palette, PaletteParams};
 use crate::supervisor::{entry, Composition, Planning};
 use crate::tree::{Criterion, Goal, GoalError, Tree};
 
-use super::config::ServiceConfig;
+use super::config::{MapBudget, ServiceConfig};
 use super::route::Route;
 use super::switches::SwitchEncoder;
 
@@ -50,6 +50,7 @@ pub struct Planner {
     pub composition: Composition,
     trees: Mutex<VecDeque<(TreeKey, Arc<Tree>)>>,
     max_trees: usize,
+    budget: MapBudget,
 }
 
 impl Planner {
@@ -73,6 +74,7 @@ impl Planner {
             Arc::new(palette),
             config.max_trees,
             config.reference_period,
+            config.map_budget,
         )?
         .composing(config.composition);
         tracing::info!(
@@ -95,10 +97,15 @@ impl Planner {
         palette: Arc<Palette>,
         max_trees: usize,
         reference_period: f64,
+        budget: MapBudget,
     ) -> anyhow::Result<Planner> {
         let (map, source) = Map::load_with_source(path).with_context(|| format!("map {}", path.display()))?;
+        let cells = map
+            .grid_cells(&source)
+            .with_context(|| format!("map {}", path.display()))?;
         let file = map_file(&map, source);
-        Planner::new(map, file, palette, max_trees, reference_period)
+        within_cells(cells, map.name(), &budget)
+            .and_then(|()| Planner::new(map, file, palette, max_trees, reference_period, budget))
             .map_err(|e| anyhow::anyhow!("map {}: {}", path.display(), e.message))
     }
 
@@ -107,18 +114,35 @@ impl Planner {
     /// or that no policy fits is a `bad_request` naming why.
     pub fn with_map(&self, file: MapFile) -> Result<Planner, ProtoError> {
         // The protocol's validation already paired formats and images.
+        let name = file.name.as_str();
+        // A ROS map's pixels came in the payload, so parsing it costs no
+        // more than its bytes; a shapes map's area is checked before its
+        // field is computed.
         let parsed = match (file.format, &file.image) {
-            (MapFormat::Ros, Some(image)) => Map::from_ros(file.name.as_str(), &file.text, &image.0),
+            (MapFormat::Ros, Some(image)) => Map::from_ros(name, &file.text, &image.0),
             (MapFormat::Ros, None) => return Err(bad_map("a ros map needs its image")),
-            (MapFormat::Shapes, _) => Map::from_shapes_yaml(file.name.as_str(), &file.text),
+            (MapFormat::Shapes, _) => {
+                let cells = Map::shapes_cells(name, &file.text).map_err(|e| bad_map(&e.to_string()))?;
+                within_cells(cells, name, &self.budget)?;
+                Map::from_shapes_yaml(name, &file.text)
+            }
         };
         let map = parsed.map_err(|e| bad_map(&e.to_string()))?;
+        if let Some(image) = &file.image {
+            let source = MapSource {
+                text: file.text.clone(),
+                image: Some(image.0.clone()),
+            };
+            let cells = map.grid_cells(&source).map_err(|e| bad_map(&e.to_string()))?;
+            within_cells(cells, name, &self.budget)?;
+        }
         Ok(Planner::new(
             map,
             file,
             self.library.palette.clone(),
             self.max_trees,
             self.switches.period(),
+            self.budget,
         )?
         .composing(self.composition))
     }
@@ -134,8 +158,20 @@ impl Planner {
         palette: Arc<Palette>,
         max_trees: usize,
         reference_period: f64,
+        budget: MapBudget,
     ) -> Result<Planner, ProtoError> {
-        let library = Library::instantiate(palette, &map, &LibraryParams::default());
+        let library = Library::instantiate_within(
+            palette,
+            &map,
+            &LibraryParams::default(),
+            budget.max_policies,
+        )
+        .map_err(|e| {
+            too_large(format!(
+                "map {}: {e}, navd's limit (`[limits] max_policies`): send a smaller map, or raise the limit",
+                map.name()
+            ))
+        })?;
         if library.is_empty() {
             return Err(bad_map(&format!("no policy fits on map {}", map.name())));
         }
@@ -156,6 +192,7 @@ impl Planner {
             composition: Composition::Graceful,
             trees: Mutex::new(VecDeque::new()),
             max_trees: max_trees.max(1),
+            budget,
         })
     }
 
@@ -315,8 +352,33 @@ pub fn travelling(name: MapName, source: MapSource) -> MapFile {
     }
 }
 
+/// A map put's refusal; `why` may quote the client's YAML, so its quotes are
+/// cut short.
 fn bad_map(why: &str) -> ProtoError {
-    ProtoError::new(ErrorCode::BadRequest, format!("map refused: {why}"))
+    ProtoError::new(
+        ErrorCode::BadRequest,
+        format!("map refused: {}", proto::clip_message(why)),
+    )
+}
+
+/// A map over navd's budget ([`MapBudget`]).
+fn too_large(why: String) -> ProtoError {
+    ProtoError::new(
+        ErrorCode::TooLarge,
+        format!("map refused: {}", proto::clip_message(&why)),
+    )
+}
+
+/// Whether a map of `cells` grid cells is within `budget`; if not,
+/// `too_large` naming both.
+fn within_cells(cells: f64, name: &str, budget: &MapBudget) -> Result<(), ProtoError> {
+    if cells <= budget.max_map_cells as f64 {
+        return Ok(());
+    }
+    Err(too_large(format!(
+        "map {name} has {cells:.0} grid cells, more than navd's limit of {} (`[limits] max_map_cells`): send a smaller map or a coarser resolution, or raise the limit",
+        budget.max_map_cells
+    )))
 }
 
 /// A core goal error as the protocol's error.
@@ -328,4 +390,70 @@ pub fn goal_error(e: GoalError) -> ProtoError {
         GoalError::Unreachable(..) => ErrorCode::Unreachable,
     };
     ProtoError::new(code, e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Instant;
+
+    use super::*;
+    use crate::palette::tests::palette;
+
+    fn lab(budget: MapBudget) -> Planner {
+        let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml"));
+        Planner::open(path, Arc::new(palette().clone()), 4, 0.05, budget).unwrap()
+    }
+
+    fn shapes(name: &str, text: &str) -> MapFile {
+        MapFile {
+            name: MapName::new(name).unwrap(),
+            format: MapFormat::Shapes,
+            text: text.to_owned(),
+            image: None,
+        }
+    }
+
+    #[test]
+    fn a_few_bytes_describing_a_huge_site_are_refused_too_large_before_any_work() {
+        let planner = lab(MapBudget::default());
+        let t = Instant::now();
+        let e = planner
+            .with_map(shapes(
+                "huge",
+                "bounds: {min: [0, 0], max: [400, 400]}\nobstacles: []\n",
+            ))
+            .unwrap_err();
+        eprintln!("refused in {:.2} ms: {e}", t.elapsed().as_secs_f64() * 1e3);
+        assert_eq!(e.code, ErrorCode::TooLarge, "{e}");
+        assert!(
+            e.message.contains("400000000 grid cells") && e.message.contains("max_map_cells"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_map_that_needs_more_policies_than_the_budget_is_refused_too_large() {
+        let budget = MapBudget {
+            max_policies: 50_000,
+            ..MapBudget::default()
+        };
+        // The lab's 33,033 fit; an empty 10 m square at a coarse field
+        // resolution has few cells but needs several hundred thousand.
+        let planner = lab(budget);
+        let e = planner
+            .with_map(shapes(
+                "square",
+                "bounds: {min: [0, 0], max: [10, 10]}\nfield_resolution: 0.1\nobstacles: []\n",
+            ))
+            .unwrap_err();
+        assert_eq!(e.code, ErrorCode::TooLarge, "{e}");
+        assert!(
+            e.message.contains("more than 50000 policies") && e.message.contains("max_policies"),
+            "{e}"
+        );
+        // Within the budget the same planner takes a map as before.
+        let lab_text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml")).unwrap();
+        assert!(planner.with_map(shapes("lab_again", &lab_text)).is_ok());
+    }
 }

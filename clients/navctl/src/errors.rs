@@ -161,6 +161,10 @@ fn hint(request: Request, e: &ProtoError) -> &'static str {
             "navd could not read navctl's request: a navctl bug or a protocol mismatch; use matching releases"
         }
         (C::Internal, _) => "a fault inside navd: see navd's log",
+        (C::TooLarge, _) => {
+            "the map is larger than navd's budget for one: split the site, use a coarser resolution, or raise \
+             max_map_cells / max_policies in navd's [limits]; the map in use is unchanged"
+        }
     }
 }
 

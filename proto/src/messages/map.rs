@@ -12,7 +12,7 @@ use std::borrow::Cow;
 use schemars::{json_schema, JsonSchema, Schema, SchemaGenerator};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::codec::Message;
+use crate::codec::{bad_request_de, Message};
 use crate::error::ProtoError;
 use crate::ids::MapName;
 use crate::validate::{at_most, ensure, Limits, Validate};
@@ -89,10 +89,11 @@ impl Serialize for Base64Bytes {
 impl<'de> Deserialize<'de> for Base64Bytes {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         let text = Cow::<str>::deserialize(d)?;
-        STANDARD
-            .decode(text.as_bytes())
-            .map(Base64Bytes)
-            .map_err(serde::de::Error::custom)
+        STANDARD.decode(text.as_bytes()).map(Base64Bytes).map_err(|e| {
+            bad_request_de(format_args!(
+                "the image is not base64 ({e}): encode the file's bytes with RFC 4648's standard alphabet, padded, on one line (e.g. Python's base64.b64encode)"
+            ))
+        })
     }
 }
 

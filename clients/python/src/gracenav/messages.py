@@ -77,6 +77,7 @@ class ErrorCode(_StrEnum):
     BAD_REQUEST = "bad_request"
     BUSY = "busy"
     INTERNAL = "internal"
+    TOO_LARGE = "too_large"
 
 
 Optimality = Literal["fastest", "shortest"]
