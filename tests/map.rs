@@ -16,13 +16,13 @@ use gracenav::library::LibraryParams;
 use gracenav::map::standable::{self, Standable};
 use gracenav::map::Map;
 use gracenav_proto::{
-    decode, encode, Event, EventKind, Keys, MapData, MapFile, MapFormat, MapName, MapVersion, Reply, RobotId,
-    TaskState, TaskStatus,
+    encode, EventKind, Keys, MapData, MapFile, MapFormat, MapName, MapVersion, Reply, RobotId, TaskState,
+    TaskStatus,
 };
 use gracenav_simbot::{Config, SimBot};
 use zenoh::Session;
 
-use support::{arrival_faults, assert_no_faults, clearance_faults, query, Navd};
+use support::{arrival_faults, assert_no_faults, clearance_faults, next_event, query, Navd};
 
 const ROBOT: &str = "bb1";
 
@@ -34,12 +34,15 @@ fn ports(index: u16) -> (u16, u16) {
 const MOVED: &str = "name: lab_moved\nbounds: {min: [0.0, 0.0], max: [3.5, 3.5]}\nobstacles:\n  - box: {center: [1.25, 2.25], half_extents: [0.2, 0.2]}\n  - circle: {center: [3.0, 0.5], radius: 0.2}\n";
 
 fn shapes(name: &str, text: &str) -> MapFile {
-    MapFile {
-        name: MapName::new(name).unwrap(),
-        format: MapFormat::Shapes,
-        text: text.to_owned(),
-        image: None,
-    }
+    MapFile::shapes(MapName::new(name).unwrap(), text)
+}
+
+/// Whether an event ends its task.
+fn ends_task(kind: &EventKind) -> bool {
+    matches!(
+        kind,
+        EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
+    )
 }
 
 async fn start(prefix: &str, index: u16) -> (Session, Keys, Navd) {
@@ -117,14 +120,10 @@ async fn a_map_put_during_a_task_replans_it_and_the_robot_still_arrives() {
     let mut put_done = false;
     let deadline = Instant::now() + Duration::from_secs(40);
     loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
-            panic!(
-                "the task did not end within 40 s; events {kinds:?}; navd log:\n{}",
-                navd.log()
-            );
-        };
-        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+        let event = next_event(&events, deadline, &navd, || {
+            format!("the task did not end within 40 s; events {kinds:?}")
+        })
+        .await;
         // The map goes in under the moving robot, at its second policy.
         if !put_done && matches!(event.kind, EventKind::Switch { .. }) && kinds.len() >= 3 {
             let version = map_put(&session, &keys, &shapes("lab_moved", MOVED)).await;
@@ -135,10 +134,7 @@ async fn a_map_put_during_a_task_replans_it_and_the_robot_still_arrives() {
             assert_eq!(version.name.as_str(), "lab_moved");
             put_done = true;
         }
-        let end = matches!(
-            event.kind,
-            EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
-        );
+        let end = ends_task(&event.kind);
         kinds.push(event.kind);
         if end {
             break;
@@ -180,12 +176,11 @@ async fn a_bad_map_put_is_refused_and_changes_nothing() {
         ..shapes("lab", MOVED)
     };
     let ros = |image: &[u8]| {
-        MapFile {
-        name: MapName::new("scan").unwrap(),
-        format: MapFormat::Ros,
-        text: "image: scan.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n".to_owned(),
-        image: Some(gracenav_proto::Base64Bytes(image.to_vec())),
-    }
+        MapFile::ros(
+            MapName::new("scan").unwrap(),
+            "image: scan.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+            image.to_vec(),
+        )
     };
     let huge_value = shapes(
         "lab",
@@ -355,18 +350,11 @@ async fn a_robot_left_off_the_lattice_by_a_map_put_reaches_a_new_goal() {
     let mut kinds = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(40);
     loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
-            panic!(
-                "seed {seed}: the task did not end within 40 s; events {kinds:?}; navd log:\n{}",
-                navd.log()
-            );
-        };
-        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
-        let end = matches!(
-            event.kind,
-            EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
-        );
+        let event = next_event(&events, deadline, &navd, || {
+            format!("seed {seed}: the task did not end within 40 s; events {kinds:?}")
+        })
+        .await;
+        let end = ends_task(&event.kind);
         kinds.push(event.kind);
         if end {
             break;

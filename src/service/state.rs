@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 
 use anyhow::Context;
 use gracenav_proto::{
-    self as proto, Base64Bytes, ErrorCode, MapData, MapFile, MapFormat, MapName, Optimality, ProtoError,
+    self as proto, ErrorCode, MapData, MapFile, MapFormat, MapName, Optimality, ProtoError,
 };
 
 use crate::connector::{ConnectorParams, Connectors, Measured};
@@ -160,18 +160,14 @@ impl Planner {
         reference_period: f64,
         budget: MapBudget,
     ) -> Result<Planner, ProtoError> {
-        let library = Library::instantiate_within(
-            palette,
-            &map,
-            &LibraryParams::default(),
-            budget.max_policies,
-        )
-        .map_err(|e| {
-            too_large(format!(
+        let library =
+            Library::instantiate_within(palette, &map, &LibraryParams::default(), budget.max_policies)
+                .map_err(|e| {
+                    too_large(format!(
                 "map {}: {e}, navd's limit (`[limits] max_policies`): send a smaller map, or raise the limit",
                 map.name()
             ))
-        })?;
+                })?;
         if library.is_empty() {
             return Err(bad_map(&format!("no policy fits on map {}", map.name())));
         }
@@ -340,15 +336,9 @@ fn map_file(map: &Map, source: MapSource) -> MapFile {
 /// `source` as the map file `name` travels in: a ROS map with its image, or
 /// a shapes map.
 pub fn travelling(name: MapName, source: MapSource) -> MapFile {
-    MapFile {
-        name,
-        format: if source.image.is_some() {
-            MapFormat::Ros
-        } else {
-            MapFormat::Shapes
-        },
-        text: source.text,
-        image: source.image.map(Base64Bytes),
+    match source.image {
+        Some(image) => MapFile::ros(name, source.text, image),
+        None => MapFile::shapes(name, source.text),
     }
 }
 
@@ -405,12 +395,7 @@ mod tests {
     }
 
     fn shapes(name: &str, text: &str) -> MapFile {
-        MapFile {
-            name: MapName::new(name).unwrap(),
-            format: MapFormat::Shapes,
-            text: text.to_owned(),
-            image: None,
-        }
+        MapFile::shapes(MapName::new(name).unwrap(), text)
     }
 
     #[test]

@@ -278,6 +278,21 @@ impl Stage {
     }
 }
 
+/// The next event on `events` before `deadline`; when none comes, panics
+/// with `what` went wrong (the events seen so far, say) and navd's log.
+pub async fn next_event(
+    events: &Subscriber<FifoChannelHandler<Sample>>,
+    deadline: Instant,
+    navd: &Navd,
+    what: impl FnOnce() -> String,
+) -> Event {
+    let left = deadline.saturating_duration_since(Instant::now());
+    let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
+        panic!("{}\nnavd's log:\n{}", what(), navd.log());
+    };
+    decode(&sample.payload().to_bytes()).unwrap()
+}
+
 /// How close to its goal a robot must end (m), and how slowly (m/s).
 pub const ARRIVAL: f64 = 0.05;
 /// Wall-clock limit for every robot of a scenario to reach its goal.
@@ -297,15 +312,13 @@ impl Stage {
             })
         };
         while !arrived(&seen) {
-            let left = deadline.saturating_duration_since(Instant::now());
-            let Ok(Ok(sample)) = tokio::time::timeout(left, self.events.recv_async()).await else {
-                panic!(
-                    "{}: not every robot arrived within {ARRIVAL_LIMIT:?}; events {seen:#?}\nnavd's log:\n{}",
-                    self.name,
-                    self.navd.log()
-                );
-            };
-            let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+            let event = next_event(&self.events, deadline, &self.navd, || {
+                format!(
+                    "{}: not every robot arrived within {ARRIVAL_LIMIT:?}; events {seen:#?}",
+                    self.name
+                )
+            })
+            .await;
             if let EventKind::Failed { code, message } = &event.kind {
                 panic!("{}: {}'s task failed: {code}: {message}", self.name, event.robot);
             }

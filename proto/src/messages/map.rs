@@ -38,6 +38,28 @@ pub struct MapFile {
     pub image: Option<Base64Bytes>,
 }
 
+impl MapFile {
+    /// A shapes map named `name` of YAML `text`.
+    pub fn shapes(name: MapName, text: impl Into<String>) -> MapFile {
+        MapFile {
+            name,
+            format: MapFormat::Shapes,
+            text: text.into(),
+            image: None,
+        }
+    }
+
+    /// A ROS map named `name`: its YAML `text` and its PGM image's bytes.
+    pub fn ros(name: MapName, text: impl Into<String>, image: Vec<u8>) -> MapFile {
+        MapFile {
+            name,
+            format: MapFormat::Ros,
+            text: text.into(),
+            image: Some(Base64Bytes(image)),
+        }
+    }
+}
+
 /// The formats a map can travel in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]

@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use gracenav_proto::{encode, Goal, Keys, Loops, MapFile, MapFormat, MapName, MapVersion, MovingGoal, Reply};
+use gracenav_proto::{encode, Goal, Keys, Loops, MapFile, MapName, MapVersion, MovingGoal, Reply};
 use tracing_subscriber::EnvFilter;
 use zenoh::Session;
 
@@ -347,12 +347,7 @@ async fn wait_for_navd(
 }
 
 async fn put_map(session: &Session, keys: &Keys, name: &str, text: &str) -> anyhow::Result<()> {
-    let file = MapFile {
-        name: MapName::new(name)?,
-        format: MapFormat::Shapes,
-        text: text.to_owned(),
-        image: None,
-    };
+    let file = MapFile::shapes(MapName::new(name)?, text);
     let reply: Option<Reply<MapVersion>> =
         query(session, &keys.map_put(), encode(&file)?, Duration::from_secs(60)).await?;
     match reply {
