@@ -156,6 +156,11 @@ pub struct ServiceConfig {
     /// Queued, scheduled and paused tasks at most, over all robots; a submit
     /// that would wait beyond this is refused with `busy`.
     pub max_waiting_tasks: usize,
+    /// Robots navd keeps at most. Robots that hold no task and have sent
+    /// nothing for [`FORGET_AFTER`] are forgotten first; beyond the limit a
+    /// new robot's poses are dropped and counted, so a flood of made-up ids
+    /// costs bounded memory and never touches a known robot.
+    pub max_robots: usize,
     /// What a map (the startup map or a map put) may cost: over it, the map
     /// is refused with `too_large` and the running map stays.
     pub map_budget: MapBudget,
@@ -188,6 +193,10 @@ impl Default for MapBudget {
     }
 }
 
+/// How long a robot that holds no task and sends nothing (no pose, no
+/// liveliness token) is remembered (s of navd's clock).
+pub const FORGET_AFTER: f64 = 60.0;
+
 /// The shortest pose timeout accepted (s): poses come every 10 ms, and a
 /// shorter timeout would pause tasks on ordinary scheduling jitter.
 pub const MIN_POSE_TIMEOUT: f64 = 0.05;
@@ -210,6 +219,7 @@ impl Default for ServiceConfig {
             max_trees: 64,
             max_finished_tasks: 1024,
             max_waiting_tasks: 1024,
+            max_robots: 4096,
             map_budget: MapBudget::default(),
             pose_timeout: 0.5,
         }
@@ -256,6 +266,7 @@ impl ServiceConfig {
             self.pose_timeout
         );
         anyhow::ensure!(self.max_trees >= 1, "max_trees: keep at least one tree");
+        anyhow::ensure!(self.max_robots >= 1, "max_robots: allow at least one robot");
         anyhow::ensure!(
             self.map_budget.max_map_cells >= 1 && self.map_budget.max_policies >= 1,
             "max_map_cells, max_policies: allow at least one"
@@ -363,6 +374,8 @@ pub struct LimitSettings {
     pub max_payload_bytes: Option<usize>,
     /// Seconds without a pose before a running task pauses.
     pub pose_timeout: Option<f64>,
+    /// Robots kept at most.
+    pub max_robots: Option<usize>,
     /// Cells of a map's grid at most.
     pub max_map_cells: Option<usize>,
     /// Policies placed on a map at most.
@@ -435,6 +448,7 @@ impl Settings {
                 max_trees: l.max_trees.or(b.max_trees),
                 max_payload_bytes: l.max_payload_bytes.or(b.max_payload_bytes),
                 pose_timeout: l.pose_timeout.or(b.pose_timeout),
+                max_robots: l.max_robots.or(b.max_robots),
                 max_map_cells: l.max_map_cells.or(b.max_map_cells),
                 max_policies: l.max_policies.or(b.max_policies),
             },
@@ -482,6 +496,7 @@ impl Settings {
             max_trees: l.max_trees.unwrap_or(d.max_trees),
             max_finished_tasks: l.max_finished_tasks.unwrap_or(d.max_finished_tasks),
             max_waiting_tasks: l.max_waiting_tasks.unwrap_or(d.max_waiting_tasks),
+            max_robots: l.max_robots.unwrap_or(d.max_robots),
             map_budget: MapBudget {
                 max_map_cells: l.max_map_cells.unwrap_or(d.map_budget.max_map_cells),
                 max_policies: l.max_policies.unwrap_or(d.map_budget.max_policies),
@@ -533,7 +548,7 @@ mod tests {
             (c.max_trees, c.max_finished_tasks, c.max_waiting_tasks),
             (d.max_trees, d.max_finished_tasks, d.max_waiting_tasks)
         );
-        assert_eq!(c.map_budget, d.map_budget);
+        assert_eq!((c.map_budget, c.max_robots), (d.map_budget, d.max_robots));
         let z = c.zenoh_config().unwrap();
         assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
     }

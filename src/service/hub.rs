@@ -32,7 +32,7 @@ use gracenav_proto::{
 
 use crate::connector::Measured;
 
-use super::config::ServiceConfig;
+use super::config::{ServiceConfig, FORGET_AFTER};
 use super::robot::{Ended, Outgoing, Robot};
 use super::route::{Leg, Route};
 use super::state::Planner;
@@ -114,6 +114,7 @@ pub struct Hub {
     store: Store,
     max_finished_tasks: usize,
     max_waiting_tasks: usize,
+    max_robots: usize,
     /// Seconds without a pose after which a robot is not live.
     pose_timeout: f64,
 }
@@ -136,6 +137,7 @@ impl Hub {
             store,
             max_finished_tasks: config.max_finished_tasks,
             max_waiting_tasks: config.max_waiting_tasks,
+            max_robots: config.max_robots,
             pose_timeout: config.pose_timeout,
         };
         let mut out = Vec::new();
@@ -391,6 +393,43 @@ impl Hub {
             return Err(unknown_task(id));
         }
         Ok(TaskList { tasks })
+    }
+
+    /// Whether a pose from `robot` may be taken: a known robot's always; a
+    /// new one's while fewer than `max_robots` are known, after forgetting
+    /// idle ones ([`Hub::forget_idle`]) if that makes room.
+    pub fn admits(&mut self, robot: &RobotId, now: f64) -> bool {
+        if self.robots.contains_key(robot) || self.robots.len() < self.max_robots {
+            return true;
+        }
+        self.forget_idle(now);
+        self.robots.len() < self.max_robots
+    }
+
+    /// Forget robots that hold no task (running, queued, scheduled or
+    /// paused) and have not been heard from for [`FORGET_AFTER`] s: their
+    /// supervisor and link go, their finished tasks' records stay. A robot
+    /// that comes back is new again; its executor's switch ids carry on as
+    /// after a restart.
+    pub fn forget_idle(&mut self, now: f64) {
+        let busy: HashSet<&RobotId> = self
+            .tasks
+            .iter()
+            .filter(|t| !t.state().is_final())
+            .map(Task::robot)
+            .collect();
+        let stale = |link: Option<&Link>| link.and_then(|l| l.heard).is_none_or(|h| now - h > FORGET_AFTER);
+        let forgotten: Vec<RobotId> = self
+            .robots
+            .keys()
+            .chain(self.links.keys())
+            .filter(|id| !busy.contains(id) && stale(self.links.get(*id)))
+            .cloned()
+            .collect();
+        for id in &forgotten {
+            self.robots.remove(id);
+            self.links.remove(id);
+        }
     }
 
     /// A valid pose from `robot`: the robot becomes known, its supervisor
@@ -1127,6 +1166,40 @@ mod tests {
             "{out:?}"
         );
         assert_eq!(states(&hub), [s("t1", Failed)]);
+    }
+
+    #[test]
+    fn robots_beyond_max_robots_are_refused_until_idle_ones_are_forgotten_and_a_busy_one_never_is() {
+        let config = ServiceConfig {
+            max_robots: 2,
+            ..patient()
+        };
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &config);
+        accept(&mut hub, r#"{"at":10000.0}"#, 100.0); // bb1 holds a scheduled task
+        let (bb2, bb3) = (RobotId::new("bb2").unwrap(), RobotId::new("bb3").unwrap());
+        assert!(hub.admits(&bb2, 100.0));
+        hub.on_pose(bb2.clone(), pose(), planner(), 100.0);
+        // Full, and nobody idle long enough: the new robot is refused, the
+        // known ones are still taken.
+        assert!(!hub.admits(&bb3, 100.0 + FORGET_AFTER));
+        assert!(hub.admits(&robot(), 100.0 + FORGET_AFTER) && hub.admits(&bb2, 100.0 + FORGET_AFTER));
+        // bb2 has been silent past FORGET_AFTER with no task: it goes, bb1
+        // (with its task) stays, and bb3 is taken.
+        let later = 101.0 + FORGET_AFTER;
+        assert!(hub.admits(&bb3, later));
+        hub.on_pose(bb3.clone(), pose(), planner(), later);
+        let by = |r: &RobotId| TaskStatusRequest {
+            task: None,
+            robot: Some(r.clone()),
+        };
+        assert_eq!(
+            hub.status(&by(&bb2), planner()).unwrap_err().code,
+            ErrorCode::UnknownRobot
+        );
+        assert_eq!(hub.status(&by(&robot()), planner()).unwrap().tasks.len(), 1);
+        hub.forget_idle(later + 10.0 * FORGET_AFTER);
+        assert_eq!(hub.status(&by(&robot()), planner()).unwrap().tasks.len(), 1);
+        assert!(hub.robots.contains_key(&robot()) && !hub.robots.contains_key(&bb3));
     }
 
     #[test]

@@ -219,7 +219,11 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
             },
             Some(sample) = alive_rx.recv() => service.liveliness(&sample),
             () = &mut timer => service.handle(Input::Tick).await,
-            _ = pose_check.tick() => service.shared.act(|core| ((), core.hub.pause_silent(now()))),
+            _ = pose_check.tick() => service.shared.act(|core| {
+                let now = now();
+                core.hub.forget_idle(now);
+                ((), core.hub.pause_silent(now))
+            }),
         }
     }
     let c = &service.shared.counters;
@@ -227,6 +231,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         poses = c.poses.load(Ordering::Relaxed),
         bad_poses = c.bad_poses.load(Ordering::Relaxed),
         dropped_queries = c.dropped_queries.load(Ordering::Relaxed),
+        refused_robots = c.refused_robots.load(Ordering::Relaxed),
         "navd shutting down"
     );
     drop(token);

@@ -55,6 +55,9 @@ pub struct Counters {
     pub bad_poses: AtomicU64,
     /// Queries dropped because the loop's queue was full.
     pub dropped_queries: AtomicU64,
+    /// Poses dropped because they came from a new robot while navd knew
+    /// `max_robots` robots that could not be forgotten.
+    pub refused_robots: AtomicU64,
 }
 
 /// The [`Core`] under its lock, with what publishes its decisions.
@@ -127,12 +130,23 @@ impl Shared {
             }
         };
         self.counters.poses.fetch_add(1, Ordering::Relaxed);
-        self.act(|core| {
+        let now = super::now();
+        let admitted = self.act(|core| {
+            if !core.hub.admits(&robot_key.robot, now) {
+                return (false, Vec::new());
+            }
             let out = core
                 .hub
-                .on_pose(robot_key.robot, pose, &core.planner, super::now());
-            ((), out)
+                .on_pose(robot_key.robot.clone(), pose, &core.planner, now);
+            (true, out)
         });
+        if !admitted {
+            let count = self.counters.refused_robots.fetch_add(1, Ordering::Relaxed) + 1;
+            // A flood of new ids logs a line at 1, 2, 4, 8, … drops, not one each.
+            if count.is_power_of_two() {
+                tracing::warn!(robot = %robot_key.robot, count, "pose from a new robot dropped: navd knows max_robots robots, none idle");
+            }
+        }
     }
 }
 
