@@ -47,6 +47,7 @@ use crate::funnel::{interpolate, Funnel, FunnelShape, Verification};
 use crate::graph::Graph;
 use crate::library::{Connector, Library};
 use crate::map::Map;
+use crate::model::BallbotParams;
 use crate::palette::{NarrowParams, Palette, Policy};
 use crate::primitive::{flat_state, AxisReference, FlatAxis, Primitive, HOLD};
 use crate::sim::{ClosedLoop, PositionState};
@@ -145,6 +146,17 @@ impl Measured {
             lean: [0.0; 2],
             lean_rate: [0.0; 2],
         }
+    }
+
+    /// Whether it moves faster than [`MOVING`].
+    pub fn moving(&self) -> bool {
+        self.state[2].hypot(self.state[3]) > MOVING
+    }
+
+    /// Each axis's flat state relative to the ball's position
+    /// ([`flat_state`] at position 0): where a connector's nonic starts.
+    fn flat(&self, model: &BallbotParams) -> [[f64; 5]; 2] {
+        [0, 1].map(|i| flat_state(model, 0.0, self.state[i + 2], self.lean[i], self.lean_rate[i]))
     }
 }
 
@@ -551,8 +563,7 @@ impl Connectors {
     /// lean from rest, more to recover a moving robot, and never less than
     /// the robot leans already.
     fn lean_cap(&self, at: &Measured) -> f64 {
-        let moving = at.state[2].hypot(at.state[3]) > MOVING;
-        let cap = if moving {
+        let cap = if at.moving() {
             self.recovery_lean
         } else {
             self.design_lean
@@ -599,8 +610,7 @@ impl Connectors {
         let model = &self.closed_loop.model;
         let k = model.lean_per_accel();
         let lean_cap = self.lean_cap(at);
-        let start: [[f64; 5]; 2] =
-            [0, 1].map(|i| flat_state(model, 0.0, s[i + 2], at.lean[i], at.lean_rate[i]));
+        let start = at.flat(model);
         let t = self.start_tube.contraction.max(MIN_DURATION);
         let to = |d: [f64; 2], duration| Target {
             state: [s[0] + d[0], s[1] + d[1], 0.0, 0.0],
@@ -709,8 +719,7 @@ impl Connectors {
     ) -> Result<Connector, ConnectorError> {
         let model = &self.closed_loop.model;
         let s = at.state;
-        let start: [[f64; 5]; 2] =
-            [0, 1].map(|i| flat_state(model, 0.0, s[i + 2], at.lean[i], at.lean_rate[i]));
+        let start = at.flat(model);
         let lean_cap = self.lean_cap(at);
         let t_min = tube.contraction.max(MIN_DURATION);
         let end_flat = |t: &Target, i: usize| [t.state[i] - s[i], t.state[i + 2], 0.0, 0.0, 0.0];
@@ -1084,8 +1093,9 @@ pub const STOP: &str = "stop";
 
 /// Rings of candidates tried at most, each [`ConnectorParams::reach`] wider.
 const REACH_RINGS: usize = 3;
-/// Faster than this (m/s), a robot is moving.
-const MOVING: f64 = 0.05;
+/// Faster than this (m/s), a robot is moving: a connector from it may lean
+/// more, and one that none verifies from is stopped first.
+pub const MOVING: f64 = 0.05;
 
 /// Where a stop may end, as fractions of `v T` at the shortest duration T.
 const STOP_FRACTIONS: [f64; 4] = [0.35, 0.42, 0.5, 0.6];

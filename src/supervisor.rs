@@ -440,7 +440,7 @@ impl Supervisor {
             Mode::Running { current, .. } => is_stop(&current.1),
             Mode::Idle => false,
         };
-        if why.is_some() && !stopping && at.state[2].hypot(at.state[3]) > STOP_FIRST {
+        if why.is_some() && !stopping && at.moving() {
             if let Ok(stop) = planning.connectors.stop(planning.library, planning.map, &at) {
                 return self.start(tree, next, Step::Connector(Arc::new(stop)), reason, out);
             }
@@ -540,10 +540,6 @@ fn is_stop(step: &Step) -> bool {
 /// supervisor treats the missing hand-over as an exit (s): one pose period
 /// and a little network delay.
 const HAND_OVER_GRACE: f64 = 0.05;
-
-/// Faster than this (m/s), a robot no connector verifies from is stopped
-/// before it is connected again; slower, it balances and is retried.
-const STOP_FIRST: f64 = 0.05;
 
 /// While balancing, a connector is tried again at most this often (s of
 /// executor time): the state changes little in between, and each try

@@ -264,11 +264,11 @@ impl Map {
     }
 
     /// How many cells the map's grid has: a ROS map's pixels; for a shapes
-    /// map, [`Map::shapes_cells`] of its text.
-    pub fn grid_cells(&self, source: &MapSource) -> Result<f64, MapError> {
+    /// map, [`Map::shapes_cells`] of `text`, the YAML it was read from.
+    pub fn grid_cells(&self, text: &str) -> Result<f64, MapError> {
         match &self.grid {
             Some(grid) => Ok(grid.width as f64 * grid.height as f64),
-            None => Map::shapes_cells(&self.name, &source.text),
+            None => Map::shapes_cells(&self.name, text),
         }
     }
 

@@ -396,14 +396,11 @@ impl Hub {
     }
 
     /// Whether a pose from `robot` may be taken: a known robot's always; a
-    /// new one's while fewer than `max_robots` are known, after forgetting
-    /// idle ones ([`Hub::forget_idle`]) if that makes room.
-    pub fn admits(&mut self, robot: &RobotId, now: f64) -> bool {
-        if self.robots.contains_key(robot) || self.robots.len() < self.max_robots {
-            return true;
-        }
-        self.forget_idle(now);
-        self.robots.len() < self.max_robots
+    /// new one's while fewer than `max_robots` are known. Idle robots make
+    /// room when [`Hub::forget_idle`] runs on the service's pose check, not
+    /// here: in a flood of new ids this runs on every pose, under the lock.
+    pub fn admits(&self, robot: &RobotId) -> bool {
+        self.robots.contains_key(robot) || self.robots.len() < self.max_robots
     }
 
     /// Forget robots that hold no task (running, queued, scheduled or
@@ -1177,16 +1174,18 @@ mod tests {
         let mut hub = hub_with_robot(Store::in_memory().unwrap(), &config);
         accept(&mut hub, r#"{"at":10000.0}"#, 100.0); // bb1 holds a scheduled task
         let (bb2, bb3) = (RobotId::new("bb2").unwrap(), RobotId::new("bb3").unwrap());
-        assert!(hub.admits(&bb2, 100.0));
+        assert!(hub.admits(&bb2));
         hub.on_pose(bb2.clone(), pose(), planner(), 100.0);
         // Full, and nobody idle long enough: the new robot is refused, the
         // known ones are still taken.
-        assert!(!hub.admits(&bb3, 100.0 + FORGET_AFTER));
-        assert!(hub.admits(&robot(), 100.0 + FORGET_AFTER) && hub.admits(&bb2, 100.0 + FORGET_AFTER));
-        // bb2 has been silent past FORGET_AFTER with no task: it goes, bb1
-        // (with its task) stays, and bb3 is taken.
+        hub.forget_idle(100.0 + FORGET_AFTER);
+        assert!(!hub.admits(&bb3));
+        assert!(hub.admits(&robot()) && hub.admits(&bb2));
+        // bb2 has been silent past FORGET_AFTER with no task: the pose
+        // check forgets it, bb1 (with its task) stays, and bb3 is taken.
         let later = 101.0 + FORGET_AFTER;
-        assert!(hub.admits(&bb3, later));
+        hub.forget_idle(later);
+        assert!(hub.admits(&bb3));
         hub.on_pose(bb3.clone(), pose(), planner(), later);
         let by = |r: &RobotId| TaskStatusRequest {
             task: None,

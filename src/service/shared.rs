@@ -132,7 +132,7 @@ impl Shared {
         self.counters.poses.fetch_add(1, Ordering::Relaxed);
         let now = super::now();
         let admitted = self.act(|core| {
-            if !core.hub.admits(&robot_key.robot, now) {
+            if !core.hub.admits(&robot_key.robot) {
                 return (false, Vec::new());
             }
             let out = core

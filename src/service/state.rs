@@ -101,7 +101,7 @@ impl Planner {
     ) -> anyhow::Result<Planner> {
         let (map, source) = Map::load_with_source(path).with_context(|| format!("map {}", path.display()))?;
         let cells = map
-            .grid_cells(&source)
+            .grid_cells(&source.text)
             .with_context(|| format!("map {}", path.display()))?;
         let file = map_file(&map, source);
         within_cells(cells, map.name(), &budget)
@@ -128,12 +128,8 @@ impl Planner {
             }
         };
         let map = parsed.map_err(|e| bad_map(&e.to_string()))?;
-        if let Some(image) = &file.image {
-            let source = MapSource {
-                text: file.text.clone(),
-                image: Some(image.0.clone()),
-            };
-            let cells = map.grid_cells(&source).map_err(|e| bad_map(&e.to_string()))?;
+        if file.image.is_some() {
+            let cells = map.grid_cells(&file.text).map_err(|e| bad_map(&e.to_string()))?;
             within_cells(cells, name, &self.budget)?;
         }
         Ok(Planner::new(
