@@ -108,7 +108,7 @@ async fn wait_navd(session: &Session, keys: &Keys, navd: &mut Process, router: &
     let deadline = Instant::now() + Duration::from_secs(25);
     loop {
         if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_millis(200), alive.recv_async()).await {
-            if s.kind() == SampleKind::Put {
+            if s.kind() == SampleKind::Put && s.key_expr().as_str() == keys.navd_alive() {
                 return;
             }
         }

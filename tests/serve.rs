@@ -13,9 +13,12 @@ mod support;
 use std::time::{Duration, Instant};
 
 use gracenav_proto::{
-    decode, ErrorCode, Event, EventKind, Keys, Reply, RobotId, SwitchStart, TaskList, TaskState, TaskStatus,
+    decode, ErrorCode, Event, EventKind, Keys, MapData, Reply, RobotId, SwitchStart, TaskList, TaskState,
+    TaskStatus,
 };
 use gracenav_simbot::{Config, SimBot};
+use zenoh::bytes::Encoding;
+use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Session;
 
 use support::{query, Navd};
@@ -23,9 +26,9 @@ use support::{query, Navd};
 /// The robot every test drives.
 const ROBOT: &str = "bb1";
 
-/// navd's and the test session's ports for test `index` (of two), in the 17000s.
+/// navd's and the test session's ports for test `index` (of three), in the 17000s.
 fn ports(index: u16) -> (u16, u16) {
-    support::ports(17000, 2, index)
+    support::ports(17000, 3, index)
 }
 
 /// simbot as the robot, standing at rest at `start`.
@@ -241,5 +244,148 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
     .await
     .unwrap();
     assert_eq!(cancelled.into_result().unwrap().state, TaskState::Cancelled);
+    bot.stop().await.unwrap();
+}
+
+/// Every reply to one query, with the key each came on.
+async fn replies(
+    session: &Session,
+    key: &str,
+    payload: &[u8],
+    encoding: Encoding,
+) -> Vec<(String, Reply<serde_json::Value>)> {
+    let replies = session
+        .get(key)
+        .payload(payload.to_vec())
+        .encoding(encoding)
+        // Every queryable, each reply kept: what a peer listing the prefix gets.
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(Duration::from_secs(3))
+        .await
+        .unwrap();
+    let mut all = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        let sample = reply.result().expect("navd answers errors in the envelope");
+        let key = sample.key_expr().as_str().to_owned();
+        all.push((key, serde_json::from_slice(&sample.payload().to_bytes()).unwrap()));
+    }
+    all
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn wildcards_and_foreign_encodings_are_refused_and_change_nothing() {
+    let (navd_port, test_port) = ports(2);
+    let prefix = format!("test-{}-wire", std::process::id());
+    let keys = Keys::new(&prefix).unwrap();
+    let session = support::session(test_port).await;
+    // A peer's wildcard liveliness token, declared before navd starts: a
+    // client that took any token under the prefix for navd would think it
+    // up already. wait_ready takes navd's exact key only.
+    let _impostor = session
+        .liveliness()
+        .declare_token(format!("{prefix}/**"))
+        .await
+        .unwrap();
+    let mut navd = Navd::start(&prefix, navd_port, test_port);
+    navd.wait_ready(&session, &keys).await;
+    let bot = spawn_robot(&session, &keys, [0.5, 1.0]);
+    support::wait_robot_known(&session, &keys, ROBOT).await;
+
+    // A submit sent to every key under the prefix: the acting queryables
+    // (submit, cancel, map put) refuse it by name; the read-only ones may
+    // answer, and do not act.
+    let all = format!("{prefix}/**");
+    let answers = replies(&session, &all, &submit(2.0, 2.0), Encoding::APPLICATION_JSON).await;
+    let refused: Vec<&str> = answers
+        .iter()
+        .filter_map(|(key, r)| match r {
+            Reply::Error(e) if e.code == ErrorCode::BadRequest && e.message.contains("exactly") => {
+                Some(key.as_str())
+            }
+            _ => None,
+        })
+        .collect();
+    for acting in [keys.task_submit(), keys.task_cancel(), keys.map_put()] {
+        assert!(
+            refused.contains(&acting.as_str()),
+            "{acting} not refused: {answers:?}"
+        );
+    }
+    let map_put = format!("{prefix}/map/*");
+    let answers = replies(
+        &session,
+        &map_put,
+        br#"{"schema":1,"name":"empty","format":"shapes","text":"width: 1\nheight: 1\n"}"#,
+        Encoding::APPLICATION_JSON,
+    )
+    .await;
+    assert!(
+        answers
+            .iter()
+            .any(|(k, r)| *k == keys.map_put()
+                && matches!(r, Reply::Error(e) if e.code == ErrorCode::BadRequest)),
+        "a wildcard map put was not refused: {answers:?}"
+    );
+
+    // A submit on the exact key but in an encoding navd does not read.
+    for encoding in [Encoding::TEXT_PLAIN, Encoding::APPLICATION_CBOR] {
+        let answers = replies(&session, &keys.task_submit(), &submit(2.0, 2.0), encoding.clone()).await;
+        match answers.as_slice() {
+            [(_, Reply::Error(e))] => {
+                assert_eq!(e.code, ErrorCode::BadRequest, "{e}");
+                assert!(e.message.contains(&encoding.to_string()), "{e}");
+            }
+            other => panic!("{encoding}: {other:?}"),
+        }
+    }
+    // A pose in CBOR is dropped and counted, not read as JSON.
+    let pose = r#"{"schema":1,"time":0.0,"state":[0.5,1.0,0.0,0.0],"lean":[0.0,0.0]}"#;
+    session
+        .put(keys.pose(&RobotId::new(ROBOT).unwrap()), pose)
+        .encoding(Encoding::APPLICATION_CBOR)
+        .await
+        .unwrap();
+
+    // Nothing changed: no task, the map is the one navd started with.
+    let list: Reply<TaskList> = query(
+        &session,
+        &keys.task_status(),
+        br#"{"schema":1}"#.to_vec(),
+        Duration::from_secs(2),
+    )
+    .await
+    .unwrap();
+    assert!(list.into_result().unwrap().tasks.is_empty());
+    let map: Reply<MapData> = query(
+        &session,
+        &keys.map_get(),
+        br#"{"schema":1}"#.to_vec(),
+        Duration::from_secs(2),
+    )
+    .await
+    .unwrap();
+    assert_ne!(map.into_result().unwrap().map.name.as_str(), "empty");
+    assert_eq!(bot.status().switches, 0);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while !navd.log().contains("application/cbor") {
+        assert!(
+            Instant::now() < deadline,
+            "the CBOR pose was not logged:\n{}",
+            navd.log()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+
+    // The exact key in JSON still works.
+    let status = submit_reply(&session, &keys, submit(2.0, 2.0))
+        .await
+        .into_result()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while bot.status().first_switch.map(|s| s.task) != Some(status.task.clone()) {
+        assert!(Instant::now() < deadline, "no switch after the good submit");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     bot.stop().await.unwrap();
 }

@@ -403,6 +403,11 @@ impl Hub {
         self.robots.contains_key(robot) || self.robots.len() < self.max_robots
     }
 
+    /// Whether `robot` is known: it has been heard from, or holds a task.
+    pub fn knows(&self, robot: &RobotId) -> bool {
+        self.robots.contains_key(robot) || self.links.contains_key(robot)
+    }
+
     /// Forget robots that hold no task (running, queued, scheduled or
     /// paused) and have not been heard from for [`FORGET_AFTER`] s: their
     /// supervisor and link go, their finished tasks' records stay. A robot

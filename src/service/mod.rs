@@ -27,12 +27,14 @@
 
 pub mod config;
 pub mod hub;
+pub mod outbox;
 pub mod robot;
 pub mod route;
 pub mod shared;
 pub mod state;
 pub mod store;
 pub mod switches;
+mod wire;
 
 use std::future::Future;
 use std::sync::atomic::Ordering;
@@ -75,6 +77,34 @@ enum Kind {
     MapPut,
 }
 
+impl Kind {
+    /// Every queryable navd declares.
+    const ALL: [Kind; 5] = [
+        Kind::Submit,
+        Kind::Cancel,
+        Kind::Status,
+        Kind::MapGet,
+        Kind::MapPut,
+    ];
+
+    /// Its key under `keys`.
+    fn key(self, keys: &Keys) -> String {
+        match self {
+            Kind::Submit => keys.task_submit(),
+            Kind::Cancel => keys.task_cancel(),
+            Kind::Status => keys.task_status(),
+            Kind::MapGet => keys.map_get(),
+            Kind::MapPut => keys.map_put(),
+        }
+    }
+
+    /// Whether a query of this kind changes something: then it is taken
+    /// only on its exact key ([`wire::exact`]).
+    fn acts(self) -> bool {
+        matches!(self, Kind::Submit | Kind::Cancel | Kind::MapPut)
+    }
+}
+
 /// What the loop handles.
 enum Input {
     /// A map put whose planner was built (or refused) on the blocking pool.
@@ -104,6 +134,9 @@ enum Input {
 /// The longest the loop sleeps without looking at the clock again: bounds
 /// how late a scheduled task starts if the wall clock is stepped meanwhile.
 const MAX_NAP: Duration = Duration::from_secs(60);
+
+/// How long shutdown waits for a robot's lane to put what it holds.
+const LANE_FLUSH: Duration = Duration::from_secs(1);
 
 /// How often the loop looks for silent robots, at most: a robot is found
 /// silent at most this long after its pose timeout.
@@ -159,13 +192,8 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .map_err(|e| anyhow::anyhow!(e))
         .context("subscribing to the executors' liveliness tokens")?;
     let mut queryables = Vec::new();
-    for (kind, key) in [
-        (Kind::Submit, keys.task_submit()),
-        (Kind::Cancel, keys.task_cancel()),
-        (Kind::Status, keys.task_status()),
-        (Kind::MapGet, keys.map_get()),
-        (Kind::MapPut, keys.map_put()),
-    ] {
+    for kind in Kind::ALL {
+        let key = kind.key(&keys);
         let tx = tx.clone();
         let on_query = shared.clone();
         let queryable = session
@@ -219,11 +247,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
             },
             Some(sample) = alive_rx.recv() => service.liveliness(&sample),
             () = &mut timer => service.handle(Input::Tick).await,
-            _ = pose_check.tick() => service.shared.act(|core| {
-                let now = now();
-                core.hub.forget_idle(now);
-                ((), core.hub.pause_silent(now))
-            }),
+            _ = pose_check.tick() => service.shared.check_robots(now()),
         }
     }
     let c = &service.shared.counters;
@@ -232,8 +256,17 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         bad_poses = c.bad_poses.load(Ordering::Relaxed),
         dropped_queries = c.dropped_queries.load(Ordering::Relaxed),
         refused_robots = c.refused_robots.load(Ordering::Relaxed),
+        dropped_messages = c.dropped_messages.load(Ordering::Relaxed),
         "navd shutting down"
     );
+    // What the lanes still hold goes out before the session closes.
+    drop(_poses);
+    for lane in service.shared.close_lanes() {
+        if tokio::time::timeout(LANE_FLUSH, lane).await.is_err() {
+            tracing::warn!("a robot's lane did not flush before shutdown");
+            break;
+        }
+    }
     drop(token);
     drop(queryables);
     session
@@ -285,31 +318,31 @@ impl Service {
         match input {
             Input::Query(Kind::Submit, query) => self.submit(query).await,
             Input::Query(Kind::Cancel, query) => {
-                let result = self.decode::<TaskCancel>(&query).and_then(|c| {
+                let result = self.decode::<TaskCancel>(Kind::Cancel, &query).and_then(|c| {
                     self.shared
                         .act(|core| split_answer(core.hub.cancel(&c, &core.planner, now())))
                 });
-                reply(&query, result).await;
+                self.reply(Kind::Cancel, &query, result).await;
             }
             Input::Query(Kind::MapGet, query) => {
                 let result = self
-                    .decode::<MapGet>(&query)
+                    .decode::<MapGet>(Kind::MapGet, &query)
                     .map(|_| self.shared.planner().map_data());
-                reply(&query, result).await;
+                self.reply(Kind::MapGet, &query, result).await;
             }
             Input::Query(Kind::MapPut, query) => self.map_put(query).await,
             Input::MapBuilt { query, planner } => match planner {
                 Ok(planner) => self.swap(query, *planner).await,
                 Err(e) => {
                     tracing::info!(code = %e.code, message = e.message, "map put refused");
-                    reply::<MapVersion>(&query, Err(e)).await;
+                    self.reply::<MapVersion>(Kind::MapPut, &query, Err(e)).await;
                 }
             },
             Input::Query(Kind::Status, query) => {
                 let result = self
-                    .decode::<TaskStatusRequest>(&query)
+                    .decode::<TaskStatusRequest>(Kind::Status, &query)
                     .and_then(|r| self.shared.read(|core| core.hub.status(&r, &core.planner)));
-                reply(&query, result).await;
+                self.reply(Kind::Status, &query, result).await;
             }
             Input::Rebuilt { task, route, on } => self.shared.act(|core| {
                 // Planned before a map put: the rebuild after the swap brings it.
@@ -359,7 +392,7 @@ impl Service {
                 tracing::info!(robot = %submit.robot, code = %e.code, message = e.message, "task refused")
             }
         }
-        reply(&query, result).await;
+        self.reply(Kind::Submit, &query, result).await;
     }
 
     /// Rebuild the routes of the tasks restored from the store, one after
@@ -388,13 +421,15 @@ impl Service {
     /// and come back as [`Input::Planned`].
     async fn submit(&self, query: Query) {
         let submit = match self
-            .decode::<TaskSubmit>(&query)
+            .decode::<TaskSubmit>(Kind::Submit, &query)
             .and_then(|s| self.shared.read(|core| core.hub.precheck(&s, now())).map(|()| s))
         {
             Ok(s) => s,
             Err(e) => {
                 tracing::info!(code = %e.code, message = e.message, "submit refused");
-                return reply::<gracenav_proto::TaskStatus>(&query, Err(e)).await;
+                return self
+                    .reply::<gracenav_proto::TaskStatus>(Kind::Submit, &query, Err(e))
+                    .await;
             }
         };
         self.plan(query, submit);
@@ -431,9 +466,9 @@ impl Service {
     /// Decode a map put here; build its library and graph on the blocking
     /// pool and come back as [`Input::MapBuilt`].
     async fn map_put(&self, query: Query) {
-        let file = match self.decode::<MapFile>(&query) {
+        let file = match self.decode::<MapFile>(Kind::MapPut, &query) {
             Ok(file) => file,
-            Err(e) => return reply::<MapVersion>(&query, Err(e)).await,
+            Err(e) => return self.reply::<MapVersion>(Kind::MapPut, &query, Err(e)).await,
         };
         let planner = self.shared.planner();
         let tx = self.tx.clone();
@@ -469,7 +504,7 @@ impl Service {
             ((), core.hub.map_changed(now()))
         });
         self.rebuild_restored();
-        reply(&query, Ok(version)).await;
+        self.reply(Kind::MapPut, &query, Ok(version)).await;
     }
 
     /// An executor's liveliness token appeared (also those alive when navd
@@ -494,9 +529,29 @@ impl Service {
         });
     }
 
-    fn decode<T: Message>(&self, query: &Query) -> Result<T, ProtoError> {
+    /// A query of `kind` decoded, once its key and encoding are ones navd
+    /// takes ([`wire`]).
+    fn decode<T: Message>(&self, kind: Kind, query: &Query) -> Result<T, ProtoError> {
+        if kind.acts() {
+            wire::exact(query.key_expr().as_str(), &kind.key(&self.keys))?;
+        }
+        if let Some(encoding) = query.encoding() {
+            wire::readable(encoding)?;
+        }
         let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
         decode_with(&bytes, &self.config.limits)
+    }
+
+    /// Answer `query`, which reached navd's queryable of `kind`, on that
+    /// queryable's own key: a query on a wildcard (`{p}/**`) so gets one
+    /// reply per queryable, each saying which key answered, rather than
+    /// replies that Zenoh would consolidate into one on the query's key.
+    async fn reply<T>(&self, kind: Kind, query: &Query, result: Result<T, ProtoError>)
+    where
+        T: Serialize,
+        Reply<T>: Message,
+    {
+        reply(&kind.key(&self.keys), query, result).await
     }
 }
 
@@ -508,8 +563,8 @@ fn split_answer<S>(r: Result<(S, Vec<Outgoing>), ProtoError>) -> (Result<S, Prot
     }
 }
 
-/// Answer `query` with one reply on its own key, errors in the envelope.
-async fn reply<T>(query: &Query, result: Result<T, ProtoError>)
+/// Answer `query` with one reply on `on`, errors in the envelope.
+async fn reply<T>(on: &str, query: &Query, result: Result<T, ProtoError>)
 where
     T: Serialize,
     Reply<T>: Message,
@@ -523,10 +578,7 @@ where
             return;
         }
     };
-    let sent = query
-        .reply(query.key_expr().clone(), bytes)
-        .encoding(Encoding::APPLICATION_JSON)
-        .await;
+    let sent = query.reply(on, bytes).encoding(Encoding::APPLICATION_JSON).await;
     if let Err(e) = sent {
         tracing::warn!(key = %Echo(query.key_expr().as_str()), error = %e, "reply failed");
     }

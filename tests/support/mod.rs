@@ -138,7 +138,8 @@ impl Navd {
         loop {
             if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(200), alive.recv_async()).await
             {
-                if sample.kind() == SampleKind::Put {
+                // Only navd's exact key: a wildcard token is not navd.
+                if sample.kind() == SampleKind::Put && sample.key_expr().as_str() == keys.navd_alive() {
                     return;
                 }
             }

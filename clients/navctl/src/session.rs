@@ -157,7 +157,14 @@ impl Client {
         loop {
             let remaining = deadline.saturating_duration_since(Instant::now());
             match tokio::time::timeout(remaining, alive.recv_async()).await {
-                Ok(Ok(sample)) if sample.kind() == SampleKind::Put => return Ok(()),
+                // A peer's wildcard token (`gracenav/**`) matches the
+                // subscription too but is not navd: only its exact key counts.
+                Ok(Ok(sample))
+                    if sample.kind() == SampleKind::Put
+                        && sample.key_expr().as_str() == self.keys.navd_alive() =>
+                {
+                    return Ok(())
+                }
                 Ok(Ok(_)) => continue,
                 Ok(Err(_)) | Err(_) => return Err(self.no_navd(key).into()),
             }

@@ -126,11 +126,17 @@ class Client:
             ) from None
         self._streams: weakref.WeakSet[EventStream] = weakref.WeakSet()
         self._navd_alive = threading.Event()
+        self._navd_key = f"{self.prefix}/navd/alive"
         self._alive = self._session.liveliness().declare_subscriber(
-            f"{self.prefix}/navd/alive", self._on_navd_alive, history=True
+            self._navd_key, self._on_navd_alive, history=True
         )
 
     def _on_navd_alive(self, sample: zenoh.Sample) -> None:
+        # The subscription also matches any peer's wildcard token
+        # ("gracenav/**"), which says nothing about navd: only navd's own
+        # key counts.
+        if str(sample.key_expr) != self._navd_key:
+            return
         if sample.kind == zenoh.SampleKind.PUT:
             self._navd_alive.set()
         else:
