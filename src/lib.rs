@@ -37,6 +37,8 @@
 //! - [`offline`]: supervisor + executor + model, closed loop with no network.
 //! - [`metrics`]: time to goal, reference acceleration jumps, closed-loop
 //!   jerk and lean of a run, offline or from an executor's log.
+//! - [`record`]: MCAP recordings of a run, a channel per key with its
+//!   message's JSON Schema, and reading them back.
 //!
 //! Everything above is pure and synchronous: no network, no async, no global
 //! state. Around it:
@@ -61,6 +63,7 @@ pub mod model;
 pub mod offline;
 pub mod palette;
 pub mod primitive;
+pub mod record;
 pub mod sim;
 pub mod supervisor;
 pub mod tree;

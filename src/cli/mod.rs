@@ -8,8 +8,11 @@ pub(crate) mod demo;
 mod latency;
 mod library;
 mod palette;
+mod record;
+mod replay;
 mod router;
 mod serve;
+mod zenoh_args;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -47,9 +50,13 @@ enum Command {
     Serve(serve::Args),
     /// Run a Zenoh router for a site: navd, robots and clients join it as clients.
     Router(router::Args),
+    /// Record every key of a deployment (poses, switches, references, events, map versions) into an MCAP file, until SIGINT or SIGTERM.
+    Record(record::Args),
+    /// Publish an MCAP recording back onto Zenoh, on its keys and at its pace.
+    Replay(replay::Args),
     /// Measure pose → switch latency through Zenoh on loopback beside a raw Zenoh ping-pong.
     Latency(latency::Args),
-    /// The paper's experiments end to end: navd, simulated robots, figures.
+    /// The paper's experiments end to end: navd, simulated robots, figures, a recording (demo.mcap).
     Demo(demo::Args),
     /// Graceful navigation against the prepares-only and stop-and-go baselines, end to end.
     Baselines(baselines::Args),
@@ -65,6 +72,8 @@ pub fn main() -> ExitCode {
         Command::Coverage(args) => coverage::run(args),
         Command::Serve(args) => serve::run(args),
         Command::Router(args) => router::run(args),
+        Command::Record(args) => record::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Demo(args) => demo::run(args),
         Command::Baselines(args) => baselines::run(args),
         Command::Latency(args) => latency::run(args),

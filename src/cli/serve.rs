@@ -8,9 +8,10 @@ use anyhow::Context;
 use serde::de::{DeserializeOwned, IntoDeserializer};
 use tracing_subscriber::EnvFilter;
 
+use super::zenoh_args::ZenohArgs;
 use crate::primitive::Repertoire;
-use crate::service::config::{LimitSettings, PlannerSettings, Settings, ZenohSettings};
-use crate::service::{self, Mode};
+use crate::service;
+use crate::service::config::{LimitSettings, PlannerSettings, Settings};
 use crate::supervisor::Composition;
 
 /// Arguments of `navd serve`. Each flag overrides the `--config` file's key
@@ -29,19 +30,11 @@ pub struct Args {
     /// The task database (SQLite), so tasks survive a restart [default: none, tasks are kept in memory].
     #[arg(long, value_name = "FILE")]
     db: Option<PathBuf>,
-    /// Zenoh endpoint to listen on (repeatable; peer mode) [default: tcp/127.0.0.1:7447].
-    #[arg(long = "listen", value_name = "EP")]
-    listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable): peers, or routers in client mode.
-    #[arg(long = "connect", value_name = "EP")]
-    connect: Vec<String>,
-    /// Join as an embedded peer or as a client of zenohd routers [default: peer].
-    #[arg(long, value_enum)]
-    mode: Option<Mode>,
-    /// A Zenoh JSON5 configuration to start from (TLS, access control); the
-    /// mode and endpoints given here or in the file go over it.
+    /// Record every key of the prefix (poses, switches, references, events, map versions) into this MCAP file, finished on SIGINT or SIGTERM [default: none].
     #[arg(long, value_name = "FILE")]
-    zenoh_config: Option<PathBuf>,
+    record: Option<PathBuf>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
     /// The palette file (default: $GRACENAV_CACHE/palette.json or
     /// ~/.cache/gracenav/palette.json; palette-stop_and_go.json beside it
     /// for the stop_and_go repertoire).
@@ -68,12 +61,12 @@ pub struct Args {
 impl Args {
     /// The settings the flags give, to lay over the file's.
     fn settings(&self) -> Settings {
-        let given = |v: &Vec<String>| (!v.is_empty()).then(|| v.clone());
         Settings {
             prefix: self.prefix.clone(),
             map: self.map.clone(),
             palette_cache: self.cache.clone(),
             database: self.db.clone(),
+            record: self.record.clone(),
             reference_period: self.reference_period,
             planner: PlannerSettings {
                 repertoire: self.repertoire,
@@ -83,12 +76,7 @@ impl Args {
                 pose_timeout: self.pose_timeout,
                 ..LimitSettings::default()
             },
-            zenoh: ZenohSettings {
-                mode: self.mode,
-                listen: given(&self.listen),
-                connect: given(&self.connect),
-                config: self.zenoh_config.clone(),
-            },
+            zenoh: self.zenoh.settings(),
         }
     }
 
@@ -217,7 +205,7 @@ mod tests {
     fn no_flags_and_no_file_are_the_defaults() {
         let c = resolve(&[]).unwrap();
         assert_eq!(c.listen, ["tcp/127.0.0.1:7447"]);
-        assert_eq!(c.mode, Mode::Peer);
+        assert_eq!(c.mode, service::Mode::Peer);
         assert_eq!(c.database, None);
         assert_eq!(c.pose_timeout, 0.5);
     }

@@ -135,6 +135,9 @@ pub struct ServiceConfig {
     /// The task database (SQLite); `None` keeps tasks in memory only, so
     /// they do not survive a restart.
     pub database: Option<PathBuf>,
+    /// An MCAP file navd records its prefix's keys into
+    /// ([`super::recorder`]); `None` records nothing.
+    pub record: Option<PathBuf>,
     /// A Zenoh JSON5 configuration to start from (TLS, access control,
     /// router lists). `mode` is set over it; `listen` and `connect` only
     /// when not empty, so the file's own endpoints are used otherwise.
@@ -210,6 +213,7 @@ impl Default for ServiceConfig {
             repertoire: Repertoire::Graceful,
             composition: Composition::Graceful,
             database: None,
+            record: None,
             zenoh_file: None,
             listen: vec!["tcp/127.0.0.1:7447".to_owned()],
             connect: Vec::new(),
@@ -334,6 +338,8 @@ pub struct Settings {
     pub palette_cache: Option<PathBuf>,
     /// The task database.
     pub database: Option<PathBuf>,
+    /// The MCAP recording.
+    pub record: Option<PathBuf>,
     /// Spacing of the reference samples in each switch (s).
     pub reference_period: Option<f64>,
     /// `[planner]`.
@@ -414,6 +420,7 @@ impl Settings {
             &mut self.map,
             &mut self.palette_cache,
             &mut self.database,
+            &mut self.record,
             &mut self.zenoh.config,
         ]
         .into_iter()
@@ -436,6 +443,7 @@ impl Settings {
             map: self.map.or(base.map),
             palette_cache: self.palette_cache.or(base.palette_cache),
             database: self.database.or(base.database),
+            record: self.record.or(base.record),
             reference_period: self.reference_period.or(base.reference_period),
             planner: PlannerSettings {
                 repertoire: p.repertoire.or(bp.repertoire),
@@ -483,6 +491,7 @@ impl Settings {
             repertoire: self.planner.repertoire.unwrap_or(d.repertoire),
             composition: self.planner.composition.unwrap_or(d.composition),
             database: self.database.or(d.database),
+            record: self.record.or(d.record),
             listen: z.listen.unwrap_or_else(|| default_endpoints(d.listen)),
             connect: z.connect.unwrap_or_else(|| default_endpoints(d.connect)),
             mode: z.mode.or(file_mode).unwrap_or(d.mode),

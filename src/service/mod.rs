@@ -2,8 +2,9 @@
 //!
 //! The service is a thin async shell around the pure core. Poses are
 //! handled where they arrive, in zenoh's subscriber callback: decoded, given
-//! to the robot's supervisor, and the switch it decides published at once
-//! ([`shared`] says why that is safe there). Everything else (queries,
+//! to the robot's supervisor, and the switch it decides queued at once on
+//! the robot's lane ([`outbox`]), which puts it outside the lock
+//! ([`shared`] says why deciding there is safe). Everything else (queries,
 //! liveliness, timers) goes through one loop, since answering may need
 //! work off the thread (queries inside a callback can deadlock, ZENOH.md).
 //! Both decide on the one [`hub::Hub`] behind one lock. Loading the library
@@ -23,11 +24,17 @@
 //! - [`switches`]: library nodes as switch payloads, bodies encoded once.
 //! - [`hub`]: robots and the task registry: when each task starts.
 //! - [`shared`]: the hub and planner under their lock; the pose path.
+//! - [`outbox`]: each robot's ordered lane of switches and events, put
+//!   outside the lock.
+//! - [`recorder`]: an MCAP recording of the prefix's keys (`--record`,
+//!   `navd record`, the demo).
 //! - [`store`]: the task database that lets a restarted navd resume.
+//! - `wire`: what a query or pose must be (exact key, JSON) to be read.
 
 pub mod config;
 pub mod hub;
 pub mod outbox;
+pub mod recorder;
 pub mod robot;
 pub mod route;
 pub mod shared;
@@ -56,6 +63,7 @@ use zenoh::Session;
 pub use config::{Mode, ServiceConfig};
 
 use hub::Hub;
+use recorder::Recorder;
 use robot::Outgoing;
 use route::Route;
 use shared::{Core, Shared};
@@ -210,6 +218,16 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
             .with_context(|| format!("declaring the queryable {key}"))?;
         queryables.push(queryable);
     }
+    // After the queryables, since it asks map/get; before the token, so the
+    // recording holds everything navd does once it serves.
+    let recorder = match &config.record {
+        Some(path) => {
+            let recorder = Recorder::start(&session, keys.clone(), path).await?;
+            tracing::info!(file = %path.display(), "recording");
+            Some(recorder)
+        }
+        None => None,
+    };
     // Declared last: once a client sees navd alive, its queries are served.
     let token = session
         .liveliness()
@@ -265,6 +283,16 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         if tokio::time::timeout(LANE_FLUSH, lane).await.is_err() {
             tracing::warn!("a robot's lane did not flush before shutdown");
             break;
+        }
+    }
+    if let Some(recorder) = recorder {
+        match recorder.stop().await {
+            Ok(stats) => tracing::info!(
+                messages = stats.messages,
+                channels = stats.per_channel.len(),
+                "recording finished"
+            ),
+            Err(e) => tracing::error!(error = %format!("{e:#}"), "the recording could not be finished"),
         }
     }
     drop(token);

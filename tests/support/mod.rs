@@ -158,6 +158,28 @@ impl Navd {
     }
 }
 
+impl Navd {
+    /// Stop navd as an operator would (SIGTERM) and wait for it to exit
+    /// (10 s at most); its exit status.
+    pub fn terminate(&mut self) -> std::process::ExitStatus {
+        let pid = self.child.id().to_string();
+        let sent = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        assert!(sent.success(), "cannot signal navd");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "navd ignored SIGTERM for 10 s:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
 impl Drop for Navd {
     fn drop(&mut self) {
         let _ = self.child.kill();

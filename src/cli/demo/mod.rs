@@ -17,7 +17,11 @@
 //!    obstacle), and a second robot patrols four moving goals around it once.
 //!
 //! Progress (the seed and the starts too) goes to stderr; the summary to stdout (a table, or JSON with
-//! `--json`); the figures and the robots' logs into `--out`.
+//! `--json`); the figures, the robots' logs and `demo.mcap` into `--out`.
+//! `demo.mcap` is what `navd record` would have written beside the run: a
+//! recorder on the robots' session subscribed to every key of the demo's
+//! navd, so it holds every pose, switch and event of every scenario as it
+//! crossed Zenoh, and each map navd planned on.
 
 mod figures;
 pub(crate) mod scenario;
@@ -33,7 +37,9 @@ use zenoh::Session;
 use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
+use crate::record::Stats;
 use crate::service::config::session_config;
+use crate::service::recorder::Recorder;
 use crate::service::{self, query, Mode, ServiceConfig};
 use crate::sim::{Disturbance, Drag};
 
@@ -99,8 +105,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let runtime = prepare(&args.out)?;
     let lab = Map::from_shapes_yaml("lab.yaml", LAB)?;
     let starts = point_to_point(&lab, args.seed)?;
-    let outcomes = runtime.block_on(demo(&args, &lab, &starts))?;
+    let recording = args.out.join(RECORDING);
+    let (outcomes, recorded) = runtime.block_on(demo(&args, &lab, &starts, &recording))?;
     let figures = figures::write(&outcomes, &args.out)?;
+    let bytes = std::fs::metadata(&recording).map(|m| m.len()).unwrap_or(0);
     if args.json {
         let scenarios: Vec<&Outcome> = outcomes.iter().map(|(o, _)| o).collect();
         let starts: Vec<_> = starts
@@ -113,6 +121,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "seed": args.seed,
                 "point_to_point_starts": starts,
                 "scenarios": scenarios,
+                "recording": {
+                    "file": recording,
+                    "bytes": bytes,
+                    "messages": recorded.messages,
+                    "channels": recorded.per_channel.len(),
+                },
             }))?
         );
     } else {
@@ -122,6 +136,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for f in figures {
             println!("  {}", f.display());
         }
+        println!(
+            "  {} ({} messages on {} channels, {bytes} bytes: open it in Foxglove, or navd replay it)",
+            recording.display(),
+            recorded.messages,
+            recorded.per_channel.len()
+        );
     }
     if outcomes.iter().any(|(o, _)| !o.reached) {
         bail!("a scenario did not reach its goal; see the summary");
@@ -129,7 +149,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-async fn demo(args: &Args, lab: &Map, starts: &[Scenario]) -> anyhow::Result<Vec<(Outcome, Map)>> {
+/// The recording of every scenario's messages, in `--out`.
+const RECORDING: &str = "demo.mcap";
+
+/// Run the scenarios, recorded into `recording` as `navd record` would
+/// record them; their outcomes and what the recording holds.
+async fn demo(
+    args: &Args,
+    lab: &Map,
+    starts: &[Scenario],
+    recording: &Path,
+) -> anyhow::Result<(Vec<(Outcome, Map)>, Stats)> {
     let lab_path = args.out.join("lab.yaml");
     std::fs::write(&lab_path, LAB)?;
     let config = ServiceConfig {
@@ -143,6 +173,7 @@ async fn demo(args: &Args, lab: &Map, starts: &[Scenario]) -> anyhow::Result<Vec
     );
     let deployment = Deployment::start("demo", config, args.port).await?;
     let (session, keys) = (&deployment.session, &deployment.keys);
+    let recorder = Recorder::start(session, keys.clone(), recording).await?;
 
     let mut outcomes = Vec::new();
     eprintln!("{}", starts_line(starts, args.seed));
@@ -163,8 +194,9 @@ async fn demo(args: &Args, lab: &Map, starts: &[Scenario]) -> anyhow::Result<Vec
         patrol_map,
     ));
 
+    let recorded = recorder.stop().await?;
     deployment.stop().await?;
-    Ok(outcomes)
+    Ok((outcomes, recorded))
 }
 
 /// navd ([`service::run`]) in this process on a Zenoh peer listening on
@@ -337,7 +369,11 @@ async fn wait_for_navd(
             .await
             .map_err(|e| anyhow::anyhow!(e))?;
         if let Ok(Ok(reply)) = tokio::time::timeout(Duration::from_millis(500), replies.recv_async()).await {
-            if reply.result().is_ok() {
+            // Only navd's exact key: a peer's wildcard token is not navd.
+            if reply
+                .result()
+                .is_ok_and(|s| s.key_expr().as_str() == keys.navd_alive())
+            {
                 return Ok(());
             }
         }

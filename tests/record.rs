@@ -1,0 +1,260 @@
+//! `navd record` beside a run, as a user would start it: `navd serve`, a
+//! `simbot` and the recorder as separate processes on loopback Zenoh. The
+//! file is read back with the `mcap` crate's readers.
+//!
+//! 1. A run to a goal, the recorder stopped with SIGTERM: a finished file
+//!    (summary and footer) whose every channel is a key of the run with its
+//!    message's JSON Schema, every message decodes as its schema's message,
+//!    and log times never go back on a channel.
+//! 2. A recorder killed with SIGKILL: the file reads up to its last chunk,
+//!    at most about a second before the kill.
+//! 3. `navd serve --record`: navd records its own run on its own session,
+//!    and SIGTERM finishes the file.
+//!
+//! Ports: each of the three tests takes two blocks of two from 23000 (`support::ports`,
+//! a range no other test binary uses): navd's, the test session's, and the
+//! recorder's listen port.
+
+// Each test binary uses a part of the shared support.
+#[allow(dead_code)]
+mod support;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use gracenav::record::{Playback, Recorded, MESSAGE_ENCODING, SCHEMA_ENCODING};
+use gracenav_proto::Keys;
+
+use support::{endpoint, Stage};
+
+/// Ports of test `index` (of three): navd's, the test session's, the recorder's.
+fn ports(index: u16) -> (u16, u16, u16) {
+    let (navd, session) = support::ports(23000, 6, 2 * index);
+    (navd, session, support::ports(23000, 6, 2 * index + 1).0)
+}
+
+/// `navd record` as a child process, killed if dropped while it runs.
+struct Recorder {
+    child: Child,
+    stderr: PathBuf,
+}
+
+impl Recorder {
+    /// Record `keys`' prefix into `out`, connected to navd on `navd_port`
+    /// and listening on `listen`; returns once it records.
+    fn start(out: &Path, keys: &Keys, navd_port: u16, listen: u16) -> Recorder {
+        let stderr = out.with_extension("stderr");
+        let child = Command::new(env!("CARGO_BIN_EXE_navd"))
+            .arg("record")
+            .arg("--out")
+            .arg(out)
+            .args(["--prefix", keys.prefix()])
+            .args(["--connect", &endpoint(navd_port), "--listen", &endpoint(listen)])
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&stderr).unwrap())
+            .spawn()
+            .expect("cannot start navd record");
+        let mut recorder = Recorder { child, stderr };
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !recorder.log().contains("recording") {
+            if let Ok(Some(status)) = recorder.child.try_wait() {
+                panic!("navd record exited with {status}: {}", recorder.log());
+            }
+            assert!(
+                Instant::now() < deadline,
+                "navd record did not start: {}",
+                recorder.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        recorder
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+
+    /// Send `signal` and wait (10 s at most) for the recorder to exit.
+    fn signal(&mut self, signal: &str) -> ExitStatus {
+        let sent = Command::new("kill")
+            .args([signal, &self.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success(), "cannot signal navd record");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "navd record ignored {signal}: {}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The messages of the file at `path`, each channel's log times checked
+/// never to go back and each payload to decode as its schema's message;
+/// the count per topic.
+fn checked(messages: &[Recorded]) -> BTreeMap<String, u64> {
+    let mut last: BTreeMap<String, u64> = BTreeMap::new();
+    let mut counts = BTreeMap::new();
+    for m in messages {
+        let c = &m.channel;
+        let schema = c
+            .schema
+            .as_ref()
+            .unwrap_or_else(|| panic!("{} has no schema", c.topic));
+        assert_eq!(
+            (c.message_encoding.as_str(), schema.encoding.as_str()),
+            (MESSAGE_ENCODING, SCHEMA_ENCODING)
+        );
+        let name = schema.name.strip_prefix("gracenav.").expect("a gracenav schema");
+        let spec = gracenav_proto::schema::find(name).unwrap_or_else(|| panic!("unknown schema {name}"));
+        let data: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+        assert_eq!(data, (spec.schema)(), "{}: the protocol's schema", c.topic);
+        if let Err(e) = (spec.check)(&m.data) {
+            panic!("{}: a message that is not {name}: {e}", c.topic);
+        }
+        let previous = last.insert(c.topic.clone(), m.log_time).unwrap_or(0);
+        assert!(m.log_time >= previous, "{}: log time went back", c.topic);
+        *counts.entry(c.topic.clone()).or_insert(0) += 1;
+    }
+    counts
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_recorded_run_has_every_key_with_its_schema_and_times_that_never_go_back() {
+    let (navd_port, test_port, recorder_port) = ports(0);
+    let stage = Stage::start("record", (navd_port, test_port), "lab.yaml", &[]).await;
+    let out = stage.dir.path().join("run.mcap");
+    let mut recorder = Recorder::start(&out, &stage.keys, navd_port, recorder_port);
+    let started = Instant::now();
+    let bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
+    stage.submit(&bot, [2.0, 2.0]).await;
+    stage.until_arrived(&[&bot]).await;
+    // The arrival's event and a few poses at rest after it.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let status = recorder.signal("-TERM");
+    let recorded_for = started.elapsed();
+    assert!(
+        status.success(),
+        "navd record exited with {status}: {}",
+        recorder.log()
+    );
+
+    let playback = Playback::open(&out).unwrap();
+    assert!(playback.finished(), "SIGTERM finishes the file");
+    let summary = mcap::Summary::read(&std::fs::read(&out).unwrap())
+        .unwrap()
+        .expect("a finished file has a summary");
+    let messages: Vec<Recorded> = playback.messages().map(Result::unwrap).collect();
+    let counts = checked(&messages);
+    let key = |topic: &str| format!("{}/robot/bb1/{topic}", stage.keys.prefix());
+    for topic in [key("pose"), key("switch"), key("events"), stage.keys.map_get()] {
+        assert!(counts.contains_key(&topic), "no {topic} in {counts:?}");
+    }
+    assert!(
+        counts.keys().all(|t| t.starts_with(stage.keys.prefix())),
+        "{counts:?}"
+    );
+    let stats = summary.stats.expect("statistics in the summary");
+    assert_eq!(stats.message_count, messages.len() as u64);
+    assert_eq!(summary.channels.len(), counts.len());
+    // 100 Hz poses over the run, less the start-up before navd knew the robot.
+    let poses = counts[&key("pose")] as f64;
+    assert!(
+        poses >= 50.0 * recorded_for.as_secs_f64(),
+        "{poses} poses in {recorded_for:?}"
+    );
+    let minutes = recorded_for.as_secs_f64() / 60.0;
+    eprintln!(
+        "recorded {} messages ({counts:?}) in {} bytes over {recorded_for:?}: {:.0} kB per robot-minute",
+        messages.len(),
+        playback.len(),
+        playback.len() as f64 / minutes / 1e3
+    );
+    assert!(
+        playback.len() as f64 / minutes <= 2e6,
+        "the issue's budget is 2 MB per robot-minute"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_killed_recorder_leaves_a_file_read_up_to_its_last_chunk() {
+    let (navd_port, test_port, recorder_port) = ports(1);
+    let stage = Stage::start("record-kill", (navd_port, test_port), "lab.yaml", &[]).await;
+    let out = stage.dir.path().join("killed.mcap");
+    let mut recorder = Recorder::start(&out, &stage.keys, navd_port, recorder_port);
+    // A robot standing still still sends its poses at 100 Hz.
+    let _bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let killed_at = SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_nanos() as u64;
+    let status = recorder.signal("-KILL");
+    assert!(!status.success());
+
+    let playback = Playback::open(&out).unwrap();
+    assert!(!playback.finished(), "a killed recorder writes no summary");
+    let messages: Vec<Recorded> = playback
+        .messages()
+        .take_while(Result::is_ok)
+        .map(Result::unwrap)
+        .collect();
+    let counts = checked(&messages);
+    let poses = format!("{}/robot/bb1/pose", stage.keys.prefix());
+    assert!(counts.get(&poses).is_some_and(|&n| n >= 100), "{counts:?}");
+    let last = messages.iter().map(|m| m.log_time).max().unwrap();
+    let lost = Duration::from_nanos(killed_at.saturating_sub(last));
+    // A chunk is flushed at least every second, and checked every 0.1 s.
+    assert!(
+        lost < Duration::from_millis(1500),
+        "the file ends {lost:?} before the kill"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn navd_serve_records_its_own_run_and_sigterm_finishes_the_file() {
+    let (navd_port, test_port, _) = ports(2);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("navd.mcap");
+    let flags = ["--record", out.to_str().unwrap()];
+    let mut stage = Stage::start("record-serve", (navd_port, test_port), "lab.yaml", &flags).await;
+    let bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
+    stage.submit(&bot, [2.0, 2.0]).await;
+    stage.until_arrived(&[&bot]).await;
+    let status = stage.navd.terminate();
+    assert!(
+        status.success(),
+        "navd exited with {status}: {}",
+        stage.navd.log()
+    );
+
+    let playback = Playback::open(&out).unwrap();
+    assert!(playback.finished(), "SIGTERM finishes navd's recording");
+    let messages: Vec<Recorded> = playback.messages().map(Result::unwrap).collect();
+    let counts = checked(&messages);
+    let key = |topic: &str| format!("{}/robot/bb1/{topic}", stage.keys.prefix());
+    // navd's own switches and events, heard on its own session, beside
+    // the robot's poses and the map it served.
+    for topic in [key("pose"), key("switch"), key("events"), stage.keys.map_get()] {
+        assert!(counts.contains_key(&topic), "no {topic} in {counts:?}");
+    }
+    assert!(
+        stage.navd.log().contains("recording finished"),
+        "{}",
+        stage.navd.log()
+    );
+}
