@@ -79,23 +79,8 @@ impl Recorder {
 
     /// Send `signal` and wait (10 s at most) for the recorder to exit.
     fn signal(&mut self, signal: &str) -> ExitStatus {
-        let sent = Command::new("kill")
-            .args([signal, &self.child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(sent.success(), "cannot signal navd record");
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                return status;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "navd record ignored {signal}: {}",
-                self.log()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        support::signal(&mut self.child, signal)
+            .unwrap_or_else(|| panic!("navd record ignored {signal}: {}", self.log()))
     }
 }
 
@@ -136,6 +121,21 @@ fn checked(messages: &[Recorded]) -> BTreeMap<String, u64> {
     counts
 }
 
+/// The finished recording at `out` of bb1's run under `keys`, checked
+/// ([`checked`]) and holding bb1's poses, switches and events and the map:
+/// the file, its messages and their count per topic.
+fn finished_run(out: &Path, keys: &Keys) -> (Playback, Vec<Recorded>, BTreeMap<String, u64>) {
+    let playback = Playback::open(out).unwrap();
+    assert!(playback.finished(), "SIGTERM finishes the file");
+    let messages: Vec<Recorded> = playback.messages().map(Result::unwrap).collect();
+    let counts = checked(&messages);
+    let key = |topic: &str| format!("{}/robot/bb1/{topic}", keys.prefix());
+    for topic in [key("pose"), key("switch"), key("events"), keys.map_get()] {
+        assert!(counts.contains_key(&topic), "no {topic} in {counts:?}");
+    }
+    (playback, messages, counts)
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_recorded_run_has_every_key_with_its_schema_and_times_that_never_go_back() {
     let (navd_port, test_port, recorder_port) = ports(0);
@@ -156,17 +156,11 @@ async fn a_recorded_run_has_every_key_with_its_schema_and_times_that_never_go_ba
         recorder.log()
     );
 
-    let playback = Playback::open(&out).unwrap();
-    assert!(playback.finished(), "SIGTERM finishes the file");
+    let (playback, messages, counts) = finished_run(&out, &stage.keys);
     let summary = mcap::Summary::read(&std::fs::read(&out).unwrap())
         .unwrap()
         .expect("a finished file has a summary");
-    let messages: Vec<Recorded> = playback.messages().map(Result::unwrap).collect();
-    let counts = checked(&messages);
     let key = |topic: &str| format!("{}/robot/bb1/{topic}", stage.keys.prefix());
-    for topic in [key("pose"), key("switch"), key("events"), stage.keys.map_get()] {
-        assert!(counts.contains_key(&topic), "no {topic} in {counts:?}");
-    }
     assert!(
         counts.keys().all(|t| t.starts_with(stage.keys.prefix())),
         "{counts:?}"
@@ -242,16 +236,9 @@ async fn navd_serve_records_its_own_run_and_sigterm_finishes_the_file() {
         stage.navd.log()
     );
 
-    let playback = Playback::open(&out).unwrap();
-    assert!(playback.finished(), "SIGTERM finishes navd's recording");
-    let messages: Vec<Recorded> = playback.messages().map(Result::unwrap).collect();
-    let counts = checked(&messages);
-    let key = |topic: &str| format!("{}/robot/bb1/{topic}", stage.keys.prefix());
     // navd's own switches and events, heard on its own session, beside
     // the robot's poses and the map it served.
-    for topic in [key("pose"), key("switch"), key("events"), stage.keys.map_get()] {
-        assert!(counts.contains_key(&topic), "no {topic} in {counts:?}");
-    }
+    finished_run(&out, &stage.keys);
     assert!(
         stage.navd.log().contains("recording finished"),
         "{}",

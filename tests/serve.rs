@@ -49,6 +49,19 @@ async fn submit_reply(session: &Session, keys: &Keys, payload: Vec<u8>) -> Reply
         .expect("navd answers every submit")
 }
 
+/// Every task navd knows.
+async fn tasks(session: &Session, keys: &Keys) -> TaskList {
+    let list: Reply<TaskList> = query(
+        session,
+        &keys.task_status(),
+        br#"{"schema":1}"#.to_vec(),
+        Duration::from_secs(2),
+    )
+    .await
+    .unwrap();
+    list.into_result().unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn point_goal_is_served_and_the_simulated_robot_reaches_it() {
     let (navd_port, test_port) = ports(0);
@@ -112,15 +125,7 @@ async fn point_goal_is_served_and_the_simulated_robot_reaches_it() {
     assert!(kinds.iter().any(|k| matches!(k, EventKind::Started)), "{kinds:?}");
     assert!(switches >= 2);
 
-    let list: Reply<TaskList> = query(
-        &session,
-        &keys.task_status(),
-        br#"{"schema":1}"#.to_vec(),
-        Duration::from_secs(2),
-    )
-    .await
-    .unwrap();
-    let list = list.into_result().unwrap();
+    let list = tasks(&session, &keys).await;
     assert_eq!(list.tasks.len(), 1);
     assert_eq!(list.tasks[0].state, TaskState::Done);
 }
@@ -202,15 +207,7 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
     assert_eq!(unknown.into_result().unwrap_err().code, ErrorCode::UnknownTask);
 
     // Nothing changed: no task, no switch.
-    let list: Reply<TaskList> = query(
-        &session,
-        &keys.task_status(),
-        br#"{"schema":1}"#.to_vec(),
-        Duration::from_secs(2),
-    )
-    .await
-    .unwrap();
-    assert!(list.into_result().unwrap().tasks.is_empty());
+    assert!(tasks(&session, &keys).await.tasks.is_empty());
     assert_eq!(bot.status().switches, 0);
 
     // A good task still works: accepted, and its first switch reaches the robot.
@@ -348,15 +345,7 @@ async fn wildcards_and_foreign_encodings_are_refused_and_change_nothing() {
         .unwrap();
 
     // Nothing changed: no task, the map is the one navd started with.
-    let list: Reply<TaskList> = query(
-        &session,
-        &keys.task_status(),
-        br#"{"schema":1}"#.to_vec(),
-        Duration::from_secs(2),
-    )
-    .await
-    .unwrap();
-    assert!(list.into_result().unwrap().tasks.is_empty());
+    assert!(tasks(&session, &keys).await.tasks.is_empty());
     let map: Reply<MapData> = query(
         &session,
         &keys.map_get(),

@@ -6,8 +6,10 @@
 //! `schema_version` before its shape is even looked at, instead of as a
 //! confusing `bad_json`.
 
+use std::fmt;
+
 use schemars::JsonSchema;
-use serde::de::DeserializeOwned;
+use serde::de::{self, DeserializeOwned, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::{Deserialize, Serialize};
 use serde_json::error::Category;
 use serde_json::Value;
@@ -31,11 +33,132 @@ pub const SCHEMA_FIELD: &str = "schema";
 /// message). Only these can be [`encode`]d and [`decode`]d.
 pub trait Message: Serialize + DeserializeOwned + JsonSchema + Validate {}
 
-/// What the first pass of [`decode_with`] reads.
-#[derive(Deserialize)]
+/// What the first pass of [`decode_with`] reads: the `schema` field, after
+/// reading every other value through [`Scan`].
 struct Envelope {
-    #[serde(default)]
     schema: Option<Value>,
+}
+
+impl<'de> Deserialize<'de> for Envelope {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct EnvelopeVisitor;
+
+        impl<'de> Visitor<'de> for EnvelopeVisitor {
+            type Value = Envelope;
+
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a JSON object")
+            }
+
+            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Envelope, A::Error> {
+                let mut schema = None;
+                while let Some(key) = map.next_key::<Key>()? {
+                    match key {
+                        Key::Schema if schema.is_some() => {
+                            return Err(de::Error::duplicate_field(SCHEMA_FIELD))
+                        }
+                        Key::Schema => schema = Some(map.next_value::<Value>()?),
+                        Key::Other => {
+                            map.next_value::<Scan>()?;
+                        }
+                    }
+                }
+                Ok(Envelope { schema })
+            }
+        }
+
+        d.deserialize_map(EnvelopeVisitor)
+    }
+}
+
+/// A top-level field name of a payload, without allocating it.
+enum Key {
+    Schema,
+    Other,
+}
+
+impl<'de> Deserialize<'de> for Key {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct KeyVisitor;
+
+        impl Visitor<'_> for KeyVisitor {
+            type Value = Key;
+
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a field name")
+            }
+
+            fn visit_str<E: de::Error>(self, s: &str) -> Result<Key, E> {
+                Ok(if s == SCHEMA_FIELD {
+                    Key::Schema
+                } else {
+                    Key::Other
+                })
+            }
+        }
+
+        d.deserialize_identifier(KeyVisitor)
+    }
+}
+
+/// Any JSON value, read and dropped, with every number parsed: serde's
+/// `IgnoredAny` would skip numbers unread, so that `1e999` in a field the
+/// message does not know would pass where the README promises `not_finite`.
+struct Scan;
+
+impl<'de> Deserialize<'de> for Scan {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_any(ScanVisitor)
+    }
+}
+
+struct ScanVisitor;
+
+impl<'de> Visitor<'de> for ScanVisitor {
+    type Value = Scan;
+
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("any JSON value")
+    }
+
+    fn visit_bool<E: de::Error>(self, _: bool) -> Result<Scan, E> {
+        Ok(Scan)
+    }
+
+    fn visit_i64<E: de::Error>(self, _: i64) -> Result<Scan, E> {
+        Ok(Scan)
+    }
+
+    fn visit_u64<E: de::Error>(self, _: u64) -> Result<Scan, E> {
+        Ok(Scan)
+    }
+
+    fn visit_f64<E: de::Error>(self, _: f64) -> Result<Scan, E> {
+        // serde_json refuses a literal that overflows before it gets here.
+        Ok(Scan)
+    }
+
+    fn visit_str<E: de::Error>(self, _: &str) -> Result<Scan, E> {
+        Ok(Scan)
+    }
+
+    fn visit_unit<E: de::Error>(self) -> Result<Scan, E> {
+        Ok(Scan)
+    }
+
+    fn visit_none<E: de::Error>(self) -> Result<Scan, E> {
+        Ok(Scan)
+    }
+
+    fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Scan, A::Error> {
+        while seq.next_element::<Scan>()?.is_some() {}
+        Ok(Scan)
+    }
+
+    fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Scan, A::Error> {
+        while map.next_entry::<Scan, Scan>()?.is_some() {}
+        Ok(Scan)
+    }
 }
 
 #[derive(Serialize)]
@@ -86,7 +209,9 @@ pub fn decode<T: Message>(bytes: &[u8]) -> Result<T, ProtoError> {
 /// 5. every float finite, else `not_finite`;
 /// 6. the message's own [`Validate`] checks (`bad_request`, `too_many_goals`).
 ///
-/// Unknown fields are ignored (see the README's versioning policy).
+/// Unknown fields are ignored (see the README's versioning policy), once
+/// step 2 has checked their syntax and numbers. Integer fields (`schema`,
+/// loop counts, switch ids) accept integral floats such as `1.0`.
 pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, ProtoError> {
     if bytes.len() > limits.max_payload_bytes {
         return Err(ProtoError::new(
@@ -99,8 +224,9 @@ pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, Proto
         ));
     }
     // Two passes over the bytes rather than one through a `Value` tree: the
-    // first reads only `schema` (skipping the rest, which still checks the
-    // syntax), the second the message itself; a tenth of the allocations.
+    // first keeps only `schema` (reading the rest without allocating, which
+    // checks the syntax and that every number, in known fields or not, fits
+    // a float), the second the message itself; a tenth of the allocations.
     let envelope: Envelope = serde_json::from_slice(bytes).map_err(|e| match e.classify() {
         Category::Data => ProtoError::new(
             ErrorCode::BadJson,
@@ -109,7 +235,8 @@ pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, Proto
         _ => syntax_error(e, bytes),
     })?;
     match envelope.schema {
-        Some(v) if v.as_u64() == Some(SCHEMA_VERSION) => {}
+        // `1.0` too: JSON Schema's integers include it.
+        Some(v) if is_version(&v) => {}
         Some(v) => {
             return Err(ProtoError::new(
                 ErrorCode::SchemaVersion,
@@ -137,6 +264,12 @@ pub fn decode_with<T: Message>(bytes: &[u8], limits: &Limits) -> Result<T, Proto
     check_finite(&msg)?;
     msg.validate(limits)?;
     Ok(msg)
+}
+
+/// Whether `v` is [`SCHEMA_VERSION`], written as an integer or as an
+/// integral float.
+fn is_version(v: &Value) -> bool {
+    v.as_u64() == Some(SCHEMA_VERSION) || v.as_f64() == Some(SCHEMA_VERSION as f64)
 }
 
 pub(crate) fn check_finite<T: Serialize>(msg: &T) -> Result<(), ProtoError> {

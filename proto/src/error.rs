@@ -45,8 +45,9 @@ pub enum ErrorCode {
     /// Well-formed but not acceptable: a value out of range, a size over a
     /// limit, an unsupported map format, an empty patrol.
     BadRequest,
-    /// The request conflicts with work in progress (e.g. a map put while tasks
-    /// run); retrying later may succeed.
+    /// navd has no room for the request now: a task submit that would wait
+    /// (queued or scheduled) while navd's limit of waiting tasks is reached.
+    /// Retrying after some tasks have started or ended may succeed.
     Busy,
     /// A fault inside navd; the message says what. Not the client's fault.
     Internal,

@@ -127,9 +127,45 @@ string_id!(
 
 /// A policy switch's id: counts up per robot from 1, so "after switch N" and
 /// "executing switch N" are unambiguous for the life of a navd.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, JsonSchema)]
+/// A JSON integer; an integral float such as `42.0` is read as one (JSON
+/// Schema's integers include it), `42.5` is refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, JsonSchema)]
 #[serde(transparent)]
 pub struct SwitchId(pub u64);
+
+impl<'de> Deserialize<'de> for SwitchId {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::{Error, Unexpected, Visitor};
+
+        struct SwitchIdVisitor;
+
+        impl Visitor<'_> for SwitchIdVisitor {
+            type Value = SwitchId;
+
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("a switch id (a whole number ≥ 0)")
+            }
+
+            fn visit_u64<E: Error>(self, n: u64) -> Result<SwitchId, E> {
+                Ok(SwitchId(n))
+            }
+
+            fn visit_i64<E: Error>(self, n: i64) -> Result<SwitchId, E> {
+                u64::try_from(n)
+                    .map(SwitchId)
+                    .map_err(|_| E::invalid_value(Unexpected::Signed(n), &self))
+            }
+
+            fn visit_f64<E: Error>(self, v: f64) -> Result<SwitchId, E> {
+                crate::messages::whole_number(v, u64::MAX)
+                    .map(SwitchId)
+                    .ok_or_else(|| E::invalid_value(Unexpected::Float(v), &self))
+            }
+        }
+
+        d.deserialize_u64(SwitchIdVisitor)
+    }
+}
 
 impl fmt::Display for SwitchId {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -156,6 +192,15 @@ mod tests {
         assert!(serde_json::from_str::<TaskId>("\"ok-1\"").is_ok());
         let err = serde_json::from_str::<TaskId>("\"no/slash\"").unwrap_err();
         assert!(err.to_string().contains("invalid task id"), "{err}");
+    }
+
+    #[test]
+    fn switch_ids_are_whole_numbers() {
+        assert_eq!(serde_json::from_str::<SwitchId>("42").unwrap(), SwitchId(42));
+        assert_eq!(serde_json::from_str::<SwitchId>("42.0").unwrap(), SwitchId(42));
+        for bad in ["42.5", "-1", "-1.0", "\"42\"", "1e300"] {
+            assert!(serde_json::from_str::<SwitchId>(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]

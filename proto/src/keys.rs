@@ -17,25 +17,27 @@
 
 use std::fmt;
 
+use crate::echo::Echo;
 use crate::ids::RobotId;
 
 /// The prefix used when none is configured.
 pub const DEFAULT_PREFIX: &str = "gracenav";
 
-/// A prefix that cannot start a gracenav key expression.
+/// A prefix that cannot start a gracenav key expression. Its message quotes
+/// the prefix as [`Echo`] does: cut to a readable length.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum KeyError {
     /// The prefix is empty.
     #[error("the key prefix is empty")]
     Empty,
     /// The prefix starts or ends with `/`, which Zenoh forbids in a key expression.
-    #[error("the key prefix {0:?} starts or ends with '/'")]
+    #[error("the key prefix {} starts or ends with '/'", Echo(.0))]
     Slash(String),
     /// The prefix has an empty chunk (`a//b`), which Zenoh forbids.
-    #[error("the key prefix {0:?} has an empty chunk ('//')")]
+    #[error("the key prefix {} has an empty chunk ('//')", Echo(.0))]
     EmptyChunk(String),
     /// The prefix contains a character Zenoh reserves for wildcards or selectors.
-    #[error("the key prefix {0:?} contains {1:?}, which Zenoh reserves for wildcards and selectors")]
+    #[error("the key prefix {prefix} contains {c:?}, which Zenoh reserves for wildcards and selectors", prefix = Echo(.0), c = .1)]
     Reserved(String, char),
 }
 
@@ -320,6 +322,14 @@ mod tests {
         ] {
             assert_eq!(Keys::new(p), Err(KeyError::Reserved(p.to_owned(), c)));
         }
+    }
+
+    #[test]
+    fn a_huge_prefix_is_cut_in_the_error() {
+        let huge = format!("{}/", "x".repeat(1 << 20));
+        let message = Keys::new(&huge).unwrap_err().to_string();
+        assert!(message.len() < 200, "{message:.300}");
+        assert!(message.contains("(1048577 bytes)"), "{message:.300}");
     }
 
     #[test]

@@ -267,3 +267,163 @@ fn the_schemas_reject_what_the_decoder_rejects_by_shape() {
     );
     check("task_cancel_reply", serde_json::json!({"schema": 1}));
 }
+
+// ---- the README's promises (issue 16) -----------------------------------------
+
+/// The README's text from the heading `start` to the next heading of the
+/// same or a higher level.
+fn section(text: &str, start: &str) -> String {
+    let level = start.chars().take_while(|&c| c == '#').count();
+    let mut lines = text.lines().skip_while(|l| *l != start);
+    let first = lines
+        .next()
+        .unwrap_or_else(|| panic!("README has no heading {start:?}"));
+    let rest = lines.take_while(|l| {
+        let hashes = l.chars().take_while(|&c| c == '#').count();
+        !(hashes > 0 && hashes <= level && l[hashes..].starts_with(' '))
+    });
+    std::iter::once(first).chain(rest).collect::<Vec<_>>().join("\n")
+}
+
+#[test]
+fn the_schemas_and_the_decoder_agree_on_integral_floats() {
+    let submit = |schema: Value, loops: Value| {
+        serde_json::json!({
+            "schema": schema,
+            "robot": "bb1",
+            "goal": {"kind": "patrol", "goals": [{"x": 1.0, "y": 1.0, "vx": 0.0, "vy": 0.0}], "loops": loops},
+            "start": {"at": -5.0, "added_later": 1}
+        })
+    };
+    let spec = schema::find("task_submit").unwrap();
+    let validator = jsonschema::validator_for(&(spec.schema)()).unwrap();
+    for (instance, ok) in [
+        (submit(1.into(), 2.into()), true),
+        (submit(1.0.into(), 2.0.into()), true),
+        (submit(1.into(), 1.5.into()), false),
+        (submit(1.5.into(), 2.into()), false),
+    ] {
+        let decoded = (spec.check)(&serde_json::to_vec(&instance).unwrap());
+        assert_eq!(validator.is_valid(&instance), ok, "schema on {instance}");
+        assert_eq!(decoded.is_ok(), ok, "decoder on {instance}: {decoded:?}");
+    }
+    let switch = fixtures::all()
+        .into_iter()
+        .find(|e| e.id() == "policy_switch/after")
+        .unwrap();
+    let mut instance: Value = serde_json::from_str(&switch.pretty).unwrap();
+    instance["start"] = serde_json::json!({"after": 42.0, "added_later": true});
+    let spec = schema::find("policy_switch").unwrap();
+    assert!(jsonschema::validator_for(&(spec.schema)())
+        .unwrap()
+        .is_valid(&instance));
+    (spec.check)(&serde_json::to_vec(&instance).unwrap()).unwrap();
+}
+
+#[test]
+fn every_error_example_uses_a_code_its_query_documents() {
+    let text = readme();
+    // What every query may fail with, listed once above the queries.
+    let common = ["bad_json", "schema_version", "bad_request", "internal"];
+    for (reply, heading) in [
+        ("task_submit_reply", "### `{p}/task/submit`"),
+        ("task_cancel_reply", "### `{p}/task/cancel`"),
+        ("task_status_reply", "### `{p}/task/status`"),
+        ("map_put_reply", "### `{p}/map/put`"),
+        ("map_get_reply", "### `{p}/map/get`"),
+    ] {
+        let section = section(&text, heading);
+        let errors = section
+            .split("\n\n")
+            .find(|p| p.starts_with("Errors:"))
+            .unwrap_or_else(|| panic!("{heading} lists no errors"));
+        for example in fixtures::all().iter().filter(|e| e.message == reply) {
+            let v: Value = serde_json::from_str(&example.pretty).unwrap();
+            let Some(code) = v["error"]["code"].as_str() else {
+                continue;
+            };
+            assert!(
+                common.contains(&code) || errors.contains(&format!("`{code}`")),
+                "{}: `{code}` is not among the errors of {heading}: {errors}",
+                example.id()
+            );
+        }
+    }
+    // `busy` comes from one place only: a submit over navd's waiting limit.
+    let busy = section(&text, "### `{p}/map/put`");
+    assert!(!busy.contains("`busy`"), "map put does not answer busy");
+    let submit = section(&text, "### `{p}/task/submit`");
+    assert!(submit.contains("`busy` (navd's limit of waiting tasks"));
+}
+
+#[test]
+fn map_versions_are_shown_as_sha256_hex() {
+    let text = readme();
+    assert!(!text.contains("changes exactly when the map does"));
+    let mut seen = 0;
+    for example in fixtures::all() {
+        let v: Value = serde_json::from_str(&example.pretty).unwrap();
+        if let Some(version) = v["ok"]["version"].as_str() {
+            assert_eq!(version.len(), 64, "{}: {version}", example.id());
+            assert!(
+                version
+                    .bytes()
+                    .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)),
+                "{}: {version}",
+                example.id()
+            );
+            seen += 1;
+        }
+    }
+    assert!(seen >= 2, "no map version examples");
+    assert!(section(&text, "### `{p}/map/get`").contains("SHA-256"));
+}
+
+#[test]
+fn the_limits_table_lists_every_limit_navd_configures() {
+    let text = readme();
+    let limits = section(&text, "## Limits");
+    // navd's `[limits]` table, as its example configuration documents it.
+    let example = fs::read_to_string(proto_dir().join("../navd.example.toml")).expect("navd.example.toml");
+    let keys: Vec<&str> = example
+        .lines()
+        .skip_while(|l| l.trim() != "[limits]")
+        .skip(1)
+        .take_while(|l| !l.trim_start().starts_with('['))
+        .filter_map(|l| l.split_once('=').map(|(k, _)| k.trim()))
+        .filter(|k| !k.starts_with('#'))
+        .collect();
+    assert!(keys.len() >= 9, "found only {keys:?} in navd.example.toml");
+    for key in keys {
+        assert!(
+            limits.contains(&format!("`[limits] {key}`")),
+            "README's Limits table lacks navd's `[limits] {key}`"
+        );
+    }
+    let d = gracenav_proto::Limits::default();
+    for (what, figure) in [
+        ("goals per patrol", d.max_goals.to_string()),
+        ("reference samples", "20 000".to_owned()),
+        ("outer-tube samples", "20 000".to_owned()),
+    ] {
+        let row = limits
+            .lines()
+            .find(|l| l.starts_with(&format!("| {what}")))
+            .unwrap_or_else(|| panic!("no row for {what}"));
+        assert!(row.contains(&format!("| {figure} |")), "{row}");
+    }
+    assert_eq!((d.max_reference_samples, d.max_tube_samples), (20_000, 20_000));
+    assert_eq!((d.max_payload_bytes, d.max_map_bytes), (32 << 20, 16 << 20));
+}
+
+#[test]
+fn the_shapes_format_is_documented_where_the_readme_points() {
+    let text = readme();
+    assert!(
+        !text.contains("robot radius,\n"),
+        "a shapes map has no robot radius"
+    );
+    assert!(text.contains("](../maps/README.md#the-shapes-format)"));
+    let maps = fs::read_to_string(proto_dir().join("../maps/README.md")).expect("maps/README.md");
+    assert!(maps.contains("\n## The shapes format\n"));
+}

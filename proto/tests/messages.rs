@@ -450,3 +450,173 @@ fn a_reply_has_exactly_one_of_ok_and_error_and_may_grow_fields() {
     let extra = br#"{"schema":1,"ok":{"name":"m","version":"v"},"took":0.2}"#;
     assert!(matches!(decode::<Reply<MapVersion>>(extra), Ok(Reply::Ok(_))));
 }
+
+// ---- the README's promises (issue 16) -----------------------------------------
+
+fn submit_json(start: Value) -> Value {
+    json!({"schema": 1, "robot": "bb1", "goal": {"kind": "point", "x": 2.0, "y": 2.0}, "start": start})
+}
+
+fn patrol_json(loops: Value) -> Value {
+    let goal =
+        json!({"kind": "patrol", "goals": [{"x": 1.0, "y": 1.0, "vx": 0.0, "vy": 0.0}], "loops": loops});
+    json!({"schema": 1, "robot": "bb1", "goal": goal})
+}
+
+#[test]
+fn unknown_fields_inside_start_are_ignored() {
+    let start = json!({"at": 1767225600.0, "extra": 1, "note": {"why": [1, "two"]}});
+    let t = decode::<TaskSubmit>(&json_bytes(submit_json(start))).unwrap();
+    assert_eq!(t.start, Start::At(1767225600.0));
+    for (start, expected) in [
+        (json!("now"), Start::Now),
+        (json!("after_current"), Start::AfterCurrent),
+        (json!({"at": 5.0}), Start::At(5.0)),
+    ] {
+        let t = decode::<TaskSubmit>(&json_bytes(submit_json(start.clone()))).unwrap();
+        assert_eq!(t.start, expected, "{start}");
+    }
+    for bad in [
+        json!("later"),
+        json!({}),
+        json!({"at": "soon"}),
+        json!(5),
+        json!(null),
+    ] {
+        let err = decode::<TaskSubmit>(&json_bytes(submit_json(bad.clone()))).unwrap_err();
+        assert_eq!(err.code, ErrorCode::BadJson, "{bad}: {err}");
+    }
+    let err = decode::<TaskSubmit>(&json_bytes(submit_json(json!({"extra": 1})))).unwrap_err();
+    assert!(err.message.contains("`at`"), "{err}");
+
+    // The same holds for a switch's `start`.
+    let mut switch: Value = serde_json::from_slice(&encode(&fixtures::policy_switch()).unwrap()).unwrap();
+    switch["start"] = json!({"after": 42, "why": "sent ahead"});
+    let s = decode::<PolicySwitch>(&json_bytes(switch)).unwrap();
+    assert_eq!(s.start, SwitchStart::After(SwitchId(42)));
+}
+
+#[test]
+fn an_overflowing_number_in_an_unknown_field_is_not_finite() {
+    let mut top = pose_json();
+    top["zz"] = json!(0.0);
+    let nested =
+        json!({"schema": 1, "robot": "bb1", "goal": {"kind": "point", "x": 2.0, "y": 2.0, "zz": 0.0}});
+    let deep = json!({"schema": 1, "zz": {"a": [true, null, "s", {"b": 0.0}]}});
+    for literal in ["1e999", "-1e999", "1.5e400"] {
+        let write = |v: &Value| {
+            serde_json::to_string(v)
+                .unwrap()
+                .replace("0.0}", &format!("{literal}}}"))
+        };
+        let top = write(&top);
+        let err = decode::<PoseUpdate>(top.as_bytes()).unwrap_err();
+        assert_eq!(err.code, ErrorCode::NotFinite, "{top}: {err}");
+        let nested = serde_json::to_string(&nested)
+            .unwrap()
+            .replace("\"zz\":0.0", &format!("\"zz\":{literal}"));
+        let err = decode::<TaskSubmit>(nested.as_bytes()).unwrap_err();
+        assert_eq!(err.code, ErrorCode::NotFinite, "{nested}: {err}");
+        let deep = write(&deep);
+        let err = decode::<MapGet>(deep.as_bytes()).unwrap_err();
+        assert_eq!(err.code, ErrorCode::NotFinite, "{deep}: {err}");
+    }
+    // Big but finite numbers in unknown fields stay ignored.
+    let ok = br#"{"schema":1,"zz":[1e300,-1e300,123456789012345678901234567890]}"#;
+    assert!(decode::<MapGet>(ok).is_ok());
+    // NaN and Infinity are not JSON anywhere.
+    let nan = br#"{"schema":1,"zz":{"a":NaN}}"#;
+    assert_eq!(code_of::<MapGet>(nan), ErrorCode::NotFinite);
+}
+
+#[test]
+fn a_start_time_in_the_past_means_now() {
+    // The decoder keeps the time; navd starts a task whose time has come
+    // (`at <= now`) at once, as the README says.
+    for at in [-1.0, -1767225600.0, 0.0, 1.0] {
+        let t = decode::<TaskSubmit>(&json_bytes(submit_json(json!({"at": at})))).unwrap();
+        assert_eq!(t.start, Start::At(at));
+    }
+    let err = decode::<TaskSubmit>(
+        br#"{"schema":1,"robot":"bb1","goal":{"kind":"point","x":2.0,"y":2.0},"start":{"at":-1e999}}"#,
+    )
+    .unwrap_err();
+    assert_eq!(err.code, ErrorCode::NotFinite, "{err}");
+}
+
+#[test]
+fn integer_fields_accept_integral_floats() {
+    let mut v = pose_json();
+    v["schema"] = json!(1.0);
+    v["executing"] = json!({"switch": 42.0, "elapsed": 0.5});
+    let pose = decode::<PoseUpdate>(&json_bytes(v)).unwrap();
+    assert_eq!(pose.executing.unwrap().switch, SwitchId(42));
+
+    let loops_of = |v: Value| match decode::<TaskSubmit>(&json_bytes(v)).unwrap().goal {
+        Goal::Patrol { loops, .. } => loops,
+        Goal::Point { .. } => unreachable!(),
+    };
+    assert_eq!(loops_of(patrol_json(json!(3.0))), Loops::Count(3));
+    assert_eq!(loops_of(patrol_json(json!(4294967295.0))), Loops::Count(u32::MAX));
+    let mut v = patrol_json(json!(1.0));
+    v["schema"] = json!(1.0);
+    assert_eq!(loops_of(v), Loops::Count(1));
+
+    let mut switch: Value = serde_json::from_slice(&encode(&fixtures::policy_switch()).unwrap()).unwrap();
+    switch["switch"] = json!(43.0);
+    switch["start"] = json!({"after": 42.0});
+    let s = decode::<PolicySwitch>(&json_bytes(switch)).unwrap();
+    assert_eq!(
+        (s.switch, s.start),
+        (SwitchId(43), SwitchStart::After(SwitchId(42)))
+    );
+}
+
+#[test]
+fn integer_fields_refuse_fractions_clearly() {
+    for loops in [json!(1.5), json!(-1.0), json!(4294967296.0), json!(1e300)] {
+        let err = decode::<TaskSubmit>(&json_bytes(patrol_json(loops.clone()))).unwrap_err();
+        assert_eq!(err.code, ErrorCode::BadJson, "{loops}: {err}");
+        assert!(err.message.contains("whole number"), "{loops}: {err}");
+    }
+    let err = decode::<TaskSubmit>(&json_bytes(patrol_json(json!(0.0)))).unwrap_err();
+    assert_eq!(err.code, ErrorCode::BadRequest, "{err}");
+
+    let mut v = pose_json();
+    v["schema"] = json!(1.5);
+    let err = decode::<PoseUpdate>(&json_bytes(v)).unwrap_err();
+    assert_eq!(err.code, ErrorCode::SchemaVersion);
+    assert!(err.message.contains("1.5"), "{err}");
+
+    let mut v = pose_json();
+    v["executing"] = json!({"switch": 42.5, "elapsed": 0.5});
+    let err = decode::<PoseUpdate>(&json_bytes(v)).unwrap_err();
+    assert_eq!(err.code, ErrorCode::BadJson);
+    assert!(err.message.contains("42.5"), "{err}");
+}
+
+#[test]
+fn errors_quote_a_bounded_prefix_of_any_value() {
+    let huge = "x".repeat(1 << 20);
+    let payloads = [
+        submit_json(json!(huge)),
+        submit_json(json!({"at": huge})),
+        patrol_json(json!(huge)),
+        json!({"schema": huge}),
+        json!({"schema": 1, "robot": huge, "goal": {"kind": "point", "x": 0.0, "y": 0.0}}),
+        json!({"schema": 1, "robot": "bb1", "goal": {"kind": huge}}),
+    ];
+    for v in payloads {
+        let bytes = json_bytes(v);
+        for spec in MESSAGES {
+            if let Err(e) = (spec.check)(&bytes) {
+                assert!(
+                    e.message.chars().count() < 700,
+                    "{}: {:.200}",
+                    spec.name,
+                    e.message
+                );
+            }
+        }
+    }
+}

@@ -30,12 +30,8 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     init_logging();
     let keys = Keys::new(&args.prefix).with_context(|| format!("--prefix {:?}", args.prefix))?;
-    let config = args.zenoh.participant_config()?;
     runtime()?.block_on(async {
-        let session = zenoh::open(config)
-            .await
-            .map_err(|e| anyhow::anyhow!(e))
-            .context("opening the zenoh session")?;
+        let session = args.zenoh.open_participant().await?;
         let mut recorder = Recorder::start(&session, keys, &args.out).await?;
         tracing::info!(out = %args.out.display(), prefix = %args.prefix, "recording");
         tokio::select! {

@@ -58,12 +58,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => Some(Keys::new(p).with_context(|| format!("--prefix {p:?}"))?),
         None => None,
     };
-    let config = args.zenoh.participant_config()?;
     runtime()?.block_on(async {
-        let session = zenoh::open(config)
-            .await
-            .map_err(|e| anyhow::anyhow!(e))
-            .context("opening the zenoh session")?;
+        let session = args.zenoh.open_participant().await?;
         tokio::time::sleep(SETTLE).await;
         let replayed = tokio::select! {
             r = replay(&session, &playback, to.as_ref(), args.speed) => r.map(Some),

@@ -4,6 +4,8 @@
 
 use std::path::PathBuf;
 
+use anyhow::Context;
+
 use crate::service::config::ZenohSettings;
 use crate::service::{Mode, ServiceConfig};
 
@@ -59,6 +61,15 @@ impl ZenohArgs {
             ..navd
         }
         .zenoh_config()
+    }
+
+    /// Open the session of [`participant_config`](Self::participant_config).
+    pub async fn open_participant(&self) -> anyhow::Result<zenoh::Session> {
+        let config = self.participant_config()?;
+        zenoh::open(config)
+            .await
+            .map_err(|e| anyhow::anyhow!(e))
+            .context("opening the zenoh session")
     }
 }
 

@@ -23,7 +23,7 @@
 //! builds the rest of the workspace's tests too.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
@@ -82,6 +82,24 @@ pub async fn wait_robot_known(session: &Session, keys: &Keys, robot: &str) {
     gracenav::service::wait_robot_known(session, keys, &robot, Duration::from_secs(5))
         .await
         .unwrap_or_else(|e| panic!("{e}"));
+}
+
+/// Send `signal` (`-TERM`, `-KILL`) to `child` and wait for it to exit;
+/// its exit status, or `None` if it still runs after 10 s.
+pub fn signal(child: &mut Child, signal: &str) -> Option<ExitStatus> {
+    let sent = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success(), "cannot send {signal} to process {}", child.id());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        if let Some(status) = child.try_wait().unwrap() {
+            return Some(status);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
 }
 
 /// navd as a child process.
@@ -161,22 +179,9 @@ impl Navd {
 impl Navd {
     /// Stop navd as an operator would (SIGTERM) and wait for it to exit
     /// (10 s at most); its exit status.
-    pub fn terminate(&mut self) -> std::process::ExitStatus {
-        let pid = self.child.id().to_string();
-        let sent = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
-        assert!(sent.success(), "cannot signal navd");
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                return status;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "navd ignored SIGTERM for 10 s:\n{}",
-                self.log()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
+    pub fn terminate(&mut self) -> ExitStatus {
+        signal(&mut self.child, "-TERM")
+            .unwrap_or_else(|| panic!("navd ignored SIGTERM for 10 s:\n{}", self.log()))
     }
 }
 
@@ -459,21 +464,8 @@ impl Simbot {
     /// Stop it as an operator would (SIGTERM) and read its log; its clean
     /// exit and summary line are part of the check.
     pub fn stop(mut self) -> Vec<LogLine> {
-        let pid = self.child.id().to_string();
-        let sent = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
-        assert!(sent.success(), "cannot signal simbot {}", self.id);
-        let deadline = Instant::now() + Duration::from_secs(10);
-        let status = loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                break status;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "simbot {} ignored SIGTERM for 10 s",
-                self.id
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        };
+        let status = signal(&mut self.child, "-TERM")
+            .unwrap_or_else(|| panic!("simbot {} ignored SIGTERM for 10 s", self.id));
         let mut summary = String::new();
         std::io::Read::read_to_string(&mut self.child.stdout.take().unwrap(), &mut summary).unwrap();
         assert!(status.success(), "simbot {} exited with {status}", self.id);

@@ -148,9 +148,6 @@ fn hint(request: Request, e: &ProtoError) -> &'static str {
         }
         (C::BadRequest, R::MapGet) => "navd has no map: give it one with `navctl map put FILE`",
         (C::BadRequest, _) => "a value is out of range: check the arguments (`navctl help`)",
-        (C::Busy, R::MapPut) => {
-            "tasks are running: wait for them to end or cancel them (`navctl status`, `navctl cancel ID`), then put the map again"
-        }
         (C::Busy, R::Submit) => {
             "navd's limit of waiting (queued, scheduled or paused) tasks is reached: wait, or cancel some \
              (`navctl status`, `navctl cancel ID`)"
@@ -184,7 +181,8 @@ mod tests {
         );
         assert!(refused(Request::Cancel, ErrorCode::UnknownTask).contains("`navctl status`"));
         assert!(refused(Request::MapPut, ErrorCode::BadRequest).contains("fix the map file"));
-        assert!(refused(Request::MapPut, ErrorCode::Busy).contains("put the map again"));
+        // navd never refuses a map put as busy: a put gets the generic hint.
+        assert!(refused(Request::MapPut, ErrorCode::Busy).contains("retry later"));
         assert!(refused(Request::Submit, ErrorCode::Busy).contains("waiting"));
     }
 

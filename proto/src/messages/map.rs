@@ -64,8 +64,8 @@ impl MapFile {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum MapFormat {
-    /// gracenav's YAML of bounds, obstacle shapes and robot radius (see the
-    /// core's `map` module for its fields).
+    /// gracenav's YAML of bounds and obstacle shapes, documented in
+    /// `maps/README.md` (no robot radius: navd adds its own).
     Shapes,
     /// A ROS map_server map: the YAML (resolution, origin, thresholds, negate)
     /// and a PGM occupancy image.
@@ -75,7 +75,11 @@ pub enum MapFormat {
 /// navd → client: the map navd plans on, with its version.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct MapData {
-    /// Changes exactly when the map does; trees are cached per version.
+    /// A hex SHA-256 (64 digits) of the map's bytes: of a shapes map's YAML
+    /// text; of a ROS map's YAML length (8 bytes, little-endian), YAML text
+    /// and image. Any change to those bytes (a comment, a space) gives a new
+    /// version, and the same bytes always the same one. Trees are cached
+    /// per version.
     pub version: String,
     /// The map file.
     #[serde(flatten)]
@@ -87,7 +91,8 @@ pub struct MapData {
 pub struct MapVersion {
     /// The map's name.
     pub name: MapName,
-    /// Its version (a content hash chosen by navd, hex).
+    /// Its version, as a map get reply gives it: a hex SHA-256 (64 digits)
+    /// of the map's bytes.
     pub version: String,
 }
 

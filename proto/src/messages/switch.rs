@@ -6,13 +6,17 @@
 //! travel with it, so an executor needs no copy of navd's library, only this
 //! message and its own state estimate.
 
+use std::fmt;
+
 use bytes::Bytes;
 use schemars::JsonSchema;
+use serde::de::{self, Deserializer, Visitor};
 use serde::{Deserialize, Serialize};
 
 use crate::codec::{cannot_encode, check_finite, Message};
 use crate::error::ProtoError;
 use crate::ids::{RobotId, SwitchId, TaskId};
+use crate::messages::open_variants;
 use crate::validate::{at_most, ensure, increasing_times, positive, Limits, Validate};
 
 /// navd → executor: run this motion policy.
@@ -46,15 +50,52 @@ pub struct PolicySwitch {
     pub funnel: Funnel,
 }
 
-/// When a switch takes effect.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+/// When a switch takes effect: `"now"` or `{"after": N}`. Unknown fields
+/// beside `after` are ignored, as everywhere in the protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
+#[schemars(transform = open_variants)]
 pub enum SwitchStart {
     /// On receipt, abandoning whatever runs (navd re-captured the robot).
     Now,
     /// When switch N's `duration` ends; sent ahead so a nominal run never
     /// waits on the network. Dropped if switch N is not running then.
     After(SwitchId),
+}
+
+impl<'de> Deserialize<'de> for SwitchStart {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        /// `{"after": N, …}`: serde's own enum decoding would refuse any
+        /// field beside `after`.
+        #[derive(Deserialize)]
+        struct After {
+            after: SwitchId,
+        }
+
+        struct StartVisitor;
+
+        impl<'de> Visitor<'de> for StartVisitor {
+            type Value = SwitchStart;
+
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("\"now\" or {\"after\": a switch id}")
+            }
+
+            fn visit_str<E: de::Error>(self, s: &str) -> Result<SwitchStart, E> {
+                match s {
+                    "now" => Ok(SwitchStart::Now),
+                    _ => Err(E::unknown_variant(s, &["now", "after"])),
+                }
+            }
+
+            fn visit_map<A: de::MapAccess<'de>>(self, map: A) -> Result<SwitchStart, A::Error> {
+                let After { after } = After::deserialize(de::value::MapAccessDeserializer::new(map))?;
+                Ok(SwitchStart::After(after))
+            }
+        }
+
+        d.deserialize_any(StartVisitor)
+    }
 }
 
 /// The reference, sampled at a fixed period from t = 0.

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::codec::Message;
 use crate::error::{ErrorCode, ProtoError};
 use crate::ids::{RobotId, TaskId};
+use crate::messages::{open_variants, whole_number};
 use crate::validate::{ensure, Limits, Validate};
 
 /// Client → navd on `{p}/task/submit`: give a robot a task. The reply is the
@@ -96,7 +97,7 @@ impl<'de> Deserialize<'de> for Loops {
             type Value = Loops;
 
             fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.write_str("a loop count or \"forever\"")
+                f.write_str("a whole number of loops (1, 2, …; 1.0 too) or \"forever\"")
             }
 
             fn visit_u64<E: de::Error>(self, n: u64) -> Result<Loops, E> {
@@ -109,6 +110,14 @@ impl<'de> Deserialize<'de> for Loops {
                 u64::try_from(n)
                     .map_err(|_| E::invalid_value(de::Unexpected::Signed(n), &self))
                     .and_then(|n| self.visit_u64(n))
+            }
+
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<Loops, E> {
+                // JSON Schema's integers include 1.0, so a client's JSON
+                // library may well write one.
+                whole_number(v, u32::MAX.into())
+                    .map(|n| Loops::Count(n as u32))
+                    .ok_or_else(|| E::invalid_value(de::Unexpected::Float(v), &self))
             }
 
             fn visit_str<E: de::Error>(self, s: &str) -> Result<Loops, E> {
@@ -150,9 +159,11 @@ pub enum Optimality {
     Shortest,
 }
 
-/// When a task starts.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+/// When a task starts: `"now"`, `"after_current"` or `{"at": t}`. Unknown
+/// fields beside `at` are ignored, as everywhere in the protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
+#[schemars(transform = open_variants)]
 pub enum Start {
     /// At once, replacing the robot's current task (which ends `cancelled`).
     #[default]
@@ -160,8 +171,47 @@ pub enum Start {
     /// When the robot's last queued task ends (state `queued` until then).
     AfterCurrent,
     /// At a UTC time, as POSIX seconds since 1970-01-01T00:00:00Z (s); state
-    /// `scheduled` until then, then as `now`. A time in the past means now.
+    /// `scheduled` until then, then as `now`. A time in the past (negative
+    /// ones included) means now.
     At(f64),
+}
+
+impl<'de> Deserialize<'de> for Start {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        const VARIANTS: &[&str] = &["now", "after_current", "at"];
+
+        /// `{"at": t, …}`: serde's own enum decoding would refuse any field
+        /// beside `at`.
+        #[derive(Deserialize)]
+        struct At {
+            at: f64,
+        }
+
+        struct StartVisitor;
+
+        impl<'de> Visitor<'de> for StartVisitor {
+            type Value = Start;
+
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("\"now\", \"after_current\" or {\"at\": POSIX seconds}")
+            }
+
+            fn visit_str<E: de::Error>(self, s: &str) -> Result<Start, E> {
+                match s {
+                    "now" => Ok(Start::Now),
+                    "after_current" => Ok(Start::AfterCurrent),
+                    _ => Err(E::unknown_variant(s, VARIANTS)),
+                }
+            }
+
+            fn visit_map<A: de::MapAccess<'de>>(self, map: A) -> Result<Start, A::Error> {
+                let At { at } = At::deserialize(de::value::MapAccessDeserializer::new(map))?;
+                Ok(Start::At(at))
+            }
+        }
+
+        d.deserialize_any(StartVisitor)
+    }
 }
 
 /// Client → navd on `{p}/task/cancel`: stop a task (running, queued or
@@ -287,9 +337,6 @@ impl Validate for TaskSubmit {
                 ));
             }
             ensure(*loops != Loops::Count(0), || "loops must be at least 1".into())?;
-        }
-        if let Start::At(t) = self.start {
-            ensure(t >= 0.0, || format!("start.at must be a POSIX time ≥ 0, got {t}"))?;
         }
         Ok(())
     }
