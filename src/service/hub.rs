@@ -519,8 +519,11 @@ impl Hub {
                 progress: Default::default(),
                 times: TaskTimes {
                     accepted: now,
+                    // A time in the past means now (proto/README.md), so
+                    // that is when it is to start: a negative or stale time
+                    // is not shown as if it were.
                     start_at: match submit.start {
-                        Start::At(t) => Some(t),
+                        Start::At(t) => Some(t.max(now)),
                         _ => None,
                     },
                     started: None,
@@ -918,6 +921,21 @@ mod tests {
 
     fn s(task: &str, state: TaskState) -> (String, TaskState) {
         (task.to_owned(), state)
+    }
+
+    #[test]
+    fn a_start_time_in_the_past_starts_now_and_says_so() {
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
+        for at in ["-5.0", "50.0", "100.0"] {
+            let (status, _) = accept(&mut hub, &format!(r#"{{"at":{at}}}"#), 100.0);
+            assert_eq!(status.state, TaskState::Running, "at {at}");
+            assert_eq!(status.times.start_at, Some(100.0), "at {at}");
+        }
+        let (status, _) = accept(&mut hub, r#"{"at":150.0}"#, 100.0);
+        assert_eq!(
+            (status.state, status.times.start_at),
+            (TaskState::Scheduled, Some(150.0))
+        );
     }
 
     #[test]

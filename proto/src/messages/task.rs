@@ -265,7 +265,8 @@ pub struct TaskStatus {
 pub struct TaskTimes {
     /// When navd accepted it.
     pub accepted: f64,
-    /// When it is to start: present for a `start: {"at": …}` task.
+    /// When it is to start: present for a `start: {"at": …}` task; a time
+    /// that was already past when navd accepted it shows as `accepted`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_at: Option<f64>,
     /// When it first ran; absent while it waits.
