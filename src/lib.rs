@@ -29,7 +29,10 @@
 //!   clearance field.
 //! - [`library`]: policies placed on a map's grid where D' is clear; coverage.
 //! - [`graph`]: the gracefully prepares graph, by hashing trim states.
-//! - [`tree`]: single-goal Dijkstra trees: cost to go and next policy.
+//! - [`tree`]: single-goal Dijkstra trees: cost to go and next policy, and
+//!   their repair when obstacles block or free nodes.
+//! - [`obstacle`]: dynamic obstacles, swept over a horizon, and the library
+//!   nodes they block.
 //! - [`connector`]: connector policies computed on demand, from any measured
 //!   state into a tree and from the library to rest exactly at a goal.
 //! - [`supervisor`]: the hybrid controller that decides switches per robot.
@@ -60,6 +63,7 @@ pub mod library;
 pub mod map;
 pub mod metrics;
 pub mod model;
+pub mod obstacle;
 pub mod offline;
 pub mod palette;
 pub mod primitive;

@@ -105,6 +105,7 @@ pub struct Library {
     /// Spacing of the finest grid used (m).
     pub finest_spacing: f64,
     index: StartIndex,
+    stencils: Stencils,
 }
 
 impl Library {
@@ -186,6 +187,7 @@ impl Library {
             rounds,
             finest_spacing: finest,
             index,
+            stencils: Stencils::new(stencils),
         })
     }
 
@@ -265,6 +267,34 @@ impl Library {
     /// The covered fraction after the last round.
     pub fn coverage(&self) -> f64 {
         self.rounds.last().map_or(0.0, |r| r.coverage)
+    }
+
+    /// Every node whose outer funnel D', grown by the robot's radius, meets
+    /// a region that lies within `radius` of `center`, in id order:
+    /// `meets(c, r)` says whether the disk of centre c and radius r meets
+    /// the region. The disks are the ones placement found clear (the
+    /// stencil's), so a node is reported exactly when placement, run again
+    /// with the region as an obstacle, would not have kept it. Candidates
+    /// come from the start index (a node's origin is σ(0)), so the cost is
+    /// O(nodes within the region's reach), not O(library).
+    pub fn meeting(&self, center: [f64; 2], radius: f64, meets: impl Fn([f64; 2], f64) -> bool) -> Vec<u32> {
+        let mut ids: Vec<u32> = self
+            .index
+            .entries_within(center, radius + self.stencils.reach)
+            .filter(|entry| {
+                let placed = &self.policies[entry.id as usize];
+                let stencil = self.stencils.of(placed);
+                let o = placed.origin;
+                (o[0] - center[0]).hypot(o[1] - center[1]) <= radius + stencil.reach
+                    && stencil
+                        .disks
+                        .iter()
+                        .any(|&(c, r)| meets([o[0] + c[0], o[1] + c[1]], r))
+            })
+            .map(|entry| entry.id)
+            .collect();
+        ids.sort_unstable();
+        ids
     }
 }
 
@@ -358,6 +388,7 @@ const STENCIL_WINDOW: usize = 3;
 /// position radius plus the robot's along the reference (plus the slack for
 /// the tube between fine samples), bounded in windows of
 /// [`STENCIL_WINDOW`] fine disks.
+#[derive(Debug, Clone)]
 struct Stencil {
     palette: u16,
     scale: u8,
@@ -461,6 +492,40 @@ impl Stencil {
             let p = [origin[0] + c[0], origin[1] + c[1]];
             map.clearance(p) >= r || map.exact_clearance(p) >= r
         })
+    }
+}
+
+/// The stencils placement used, kept to tell later which nodes a dynamic
+/// obstacle meets ([`Library::meeting`]).
+#[derive(Debug, Clone)]
+struct Stencils {
+    stencils: Vec<Stencil>,
+    /// Index into `stencils` by `palette * 4 + orientation`. A hold is
+    /// placed in one orientation only; the others stay [`u32::MAX`].
+    by_placement: Vec<u32>,
+    /// The largest stencil reach (m).
+    reach: f64,
+}
+
+impl Stencils {
+    fn new(stencils: Vec<Stencil>) -> Stencils {
+        let slots = stencils.iter().map(|s| s.palette as usize + 1).max().unwrap_or(0) * 4;
+        let mut by_placement = vec![u32::MAX; slots];
+        for (k, s) in stencils.iter().enumerate() {
+            by_placement[s.palette as usize * 4 + s.orientation.0 as usize] = k as u32;
+        }
+        let reach = stencils.iter().map(|s| s.reach).fold(0.0, f64::max);
+        Stencils {
+            stencils,
+            by_placement,
+            reach,
+        }
+    }
+
+    /// The stencil that placed `placed`.
+    fn of(&self, placed: &PlacedPolicy) -> &Stencil {
+        let k = self.by_placement[placed.palette as usize * 4 + placed.orientation.0 as usize];
+        &self.stencils[k as usize]
     }
 }
 

@@ -13,6 +13,11 @@
 //! leaving its end state, so Dijkstra runs over trim states, a few per grid
 //! point; otherwise it runs over policies, each pushed once. Both are checked
 //! against a brute-force shortest path.
+//!
+//! When dynamic obstacles block nodes or free them ([`crate::obstacle`]), a
+//! tree is repaired, not rebuilt ([`Tree::repaired`]): only the nodes whose
+//! way to the goal went through a newly blocked node, and those a freed node
+//! gives a cheaper way, are looked at again.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -23,6 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::graph::Graph;
 use crate::library::{diff, Connector, Library};
 use crate::map::Map;
+use crate::obstacle::Blocked;
 use crate::primitive::{PrimitiveKind, HOLD};
 use crate::sim::PositionState;
 
@@ -222,6 +228,88 @@ impl Tree {
         self.arrival.as_ref()
     }
 
+    /// This tree with the nodes of `blocked` taken out of the graph, where
+    /// `changed` lists the nodes blocked now and not when this tree was
+    /// built or last repaired, or the other way round
+    /// ([`Blocked::changes_from`]). A bounded re-run of Dijkstra:
+    ///
+    /// 1. every node whose way to the goal passes through a newly blocked
+    ///    node loses its cost (found by walking back from each along the
+    ///    predecessors whose next it is);
+    /// 2. each of those that is not blocked, and each freed node, takes
+    ///    min over unblocked successors b with a cost of w(a) + C(b);
+    /// 3. Dijkstra from them over reversed edges lowers C wherever it
+    ///    improves, and carries each decrease on.
+    ///
+    /// Taking nodes out only raises costs, so a cost kept in step 1 is still
+    /// optimal; freeing one only lowers them, which step 3 spreads. The
+    /// costs are those of a tree built on the library without the blocked
+    /// nodes (checked against a brute-force shortest path), and no node
+    /// outside the two sets and their predecessors is read.
+    pub fn repaired(&self, library: &Library, graph: &Graph, blocked: &Blocked, changed: &[u32]) -> Tree {
+        let weights = edge_weights(library, self.criterion);
+        let w = |id: u32| weights[library.policies[id as usize].palette as usize];
+        let mut tree = self.clone();
+        let mut lost = Vec::new();
+        let mut stack: Vec<u32> = changed
+            .iter()
+            .copied()
+            .filter(|&id| blocked.contains(id))
+            .collect();
+        while let Some(b) = stack.pop() {
+            if tree.cost[b as usize].is_infinite() {
+                continue; // unreachable already, and so is every node through it
+            }
+            tree.cost[b as usize] = f64::INFINITY;
+            tree.next[b as usize] = NONE;
+            tree.reachable -= 1;
+            lost.push(b);
+            stack.extend(
+                graph
+                    .predecessors(library, b)
+                    .filter(|&a| tree.next[a as usize] == b),
+            );
+        }
+        let mut heap = BinaryHeap::new();
+        let seeds = lost
+            .into_iter()
+            .chain(changed.iter().copied())
+            .filter(|&a| !blocked.contains(a));
+        for a in seeds {
+            let best = if a == tree.goal {
+                Some((0.0, NONE))
+            } else {
+                graph
+                    .successors(library, a)
+                    .filter(|&b| tree.cost[b as usize].is_finite())
+                    .map(|b| (w(a) + tree.cost[b as usize], b))
+                    .min_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)))
+            };
+            if let Some((via, b)) = best.filter(|&(via, _)| via < tree.cost[a as usize]) {
+                tree.reachable += usize::from(tree.cost[a as usize].is_infinite());
+                tree.cost[a as usize] = via;
+                tree.next[a as usize] = b;
+                heap.push(Reverse((Cost(via), a)));
+            }
+        }
+        while let Some(Reverse((Cost(c), b))) = heap.pop() {
+            if c > tree.cost[b as usize] {
+                continue; // a stale entry
+            }
+            for a in graph.predecessors(library, b) {
+                let via = c + w(a);
+                if a == tree.goal || blocked.contains(a) || via >= tree.cost[a as usize] {
+                    continue;
+                }
+                tree.reachable += usize::from(tree.cost[a as usize].is_infinite());
+                tree.cost[a as usize] = via;
+                tree.next[a as usize] = b;
+                heap.push(Reverse((Cost(via), a)));
+            }
+        }
+        tree
+    }
+
     /// Cost to go from node `id`, or `None` if the goal cannot be reached from it.
     pub fn cost_to_go(&self, id: u32) -> Option<f64> {
         let c = self.cost[id as usize];
@@ -326,13 +414,26 @@ pub(crate) mod tests {
 
     /// Bellman–Ford on the explicit edge list: the brute-force reference.
     fn brute_force(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Vec<f64> {
+        brute_force_avoiding(library, graph, goal, criterion, &Blocked::default())
+    }
+
+    /// [`brute_force`] on the graph without the nodes of `blocked`.
+    fn brute_force_avoiding(
+        library: &Library,
+        graph: &Graph,
+        goal: u32,
+        criterion: Criterion,
+        blocked: &Blocked,
+    ) -> Vec<f64> {
         let csr = graph.to_csr(library);
         let w = edge_weights(library, criterion);
         let mut cost = vec![f64::INFINITY; library.len()];
-        cost[goal as usize] = 0.0;
+        if !blocked.contains(goal) {
+            cost[goal as usize] = 0.0;
+        }
         loop {
             let mut changed = false;
-            for a in 0..library.len() as u32 {
+            for a in (0..library.len() as u32).filter(|&a| !blocked.contains(a)) {
                 let wa = w[library.policies[a as usize].palette as usize];
                 for &b in csr.row(a) {
                     let via = cost[b as usize] + wa;
@@ -365,6 +466,59 @@ pub(crate) mod tests {
             }
             assert!(tree.reachable() > 10);
         }
+    }
+
+    /// Checks `tree` against the brute force without `blocked`: equal costs,
+    /// next pointers that add up and never enter a blocked node.
+    fn assert_avoids(lib: &Library, graph: &Graph, tree: &Tree, blocked: &Blocked, what: &str) {
+        let want = brute_force_avoiding(lib, graph, tree.goal, tree.criterion, blocked);
+        let w = edge_weights(lib, tree.criterion);
+        for (id, want) in want.iter().enumerate() {
+            let id = id as u32;
+            let got = tree.cost_to_go(id).unwrap_or(f64::INFINITY);
+            assert!(
+                got == *want || (got - want).abs() < 1e-9,
+                "{what}: node {id}: {got} vs {want}"
+            );
+            if let Some(n) = tree.next(id) {
+                assert!(!blocked.contains(n), "{what}: node {id} leads into blocked {n}");
+                assert!(graph.prepares(lib, id, n));
+                let via = w[lib.policies[id as usize].palette as usize] + tree.cost[n as usize];
+                assert!((via - got).abs() < 1e-9, "{what}: node {id}");
+            }
+        }
+        let finite = want.iter().filter(|c| c.is_finite()).count();
+        assert_eq!(tree.reachable(), finite, "{what}");
+    }
+
+    #[test]
+    fn a_repaired_tree_has_the_costs_of_the_graph_without_the_blocked_nodes() {
+        use crate::obstacle::{tests::random_obstacles, Obstacles};
+        let lib = lab_library();
+        let (graph, tree) = lab_tree();
+        let mut before = Blocked::default();
+        let mut repaired = tree.clone();
+        // Obstacles come, move and go: each step repairs the last tree.
+        for seed in 0..5u64 {
+            let n = (seed % 3) as usize;
+            let obstacles = random_obstacles(100 + seed, n);
+            let blocked = Obstacles::new(&obstacles, 1.5).blocked(lib);
+            let what = format!("seed {} ({} obstacles: {obstacles:?})", 100 + seed, n);
+            let fresh = tree.repaired(lib, graph, &blocked, blocked.ids());
+            assert_avoids(lib, graph, &fresh, &blocked, &what);
+            repaired = repaired.repaired(lib, graph, &blocked, &blocked.changes_from(&before));
+            assert_avoids(
+                lib,
+                graph,
+                &repaired,
+                &blocked,
+                &format!("{what}, repaired in turn"),
+            );
+            before = blocked;
+        }
+        let cleared = repaired.repaired(lib, graph, &Blocked::default(), before.ids());
+        assert_avoids(lib, graph, &cleared, &Blocked::default(), "every obstacle gone");
+        assert_eq!(cleared.reachable(), tree.reachable());
     }
 
     #[test]

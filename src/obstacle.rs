@@ -1,0 +1,334 @@
+//! Dynamic obstacles (DESIGN §4c): people, carts and open doors that the
+//! map does not have, reported while robots run.
+//!
+//! An obstacle is a circle or an axis-aligned box moving at a constant
+//! velocity v. Over the horizon [0, h] it may be anywhere in its shape swept
+//! along v·t: a capsule for a circle, the convex hull of the box at both
+//! ends for a box. Planning treats that swept region W as an obstacle of
+//! the map:
+//!
+//! - a node is **blocked** when its outer funnel D', grown by the robot's
+//!   radius, meets W: exactly the test placement applied to the map, so a
+//!   node that is not blocked keeps the guarantee it was placed with
+//!   (D' obstacle-free), now against W too;
+//! - a blocked node has no cost to go in any tree ([`crate::tree::Tree::repaired`]),
+//!   so no robot is sent into it, and no tree edge leads through it;
+//! - connectors are checked against W as against the map
+//!   ([`Obstacles::distance`]).
+//!
+//! Blocked nodes are found through the library's start index
+//! ([`crate::library::Library::meeting`]), never by scanning the library.
+//! Everything here is pure: which obstacles exist, and for how long, is the
+//! service's business.
+
+use parry2d_f64::math::{Pose, Vector};
+use parry2d_f64::shape::SharedShape;
+
+use crate::library::Library;
+
+/// An obstacle's shape at the time it was reported.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shape {
+    /// A disk.
+    Circle {
+        /// Centre (m, map frame).
+        center: [f64; 2],
+        /// Radius (m, > 0).
+        radius: f64,
+    },
+    /// An axis-aligned box.
+    Box {
+        /// Centre (m, map frame).
+        center: [f64; 2],
+        /// Half the side lengths (m, > 0).
+        half_extents: [f64; 2],
+    },
+}
+
+/// One reported obstacle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Obstacle {
+    /// Who it is, for people and events (e.g. `lidar/person-1`).
+    pub label: String,
+    /// Where it is now.
+    pub shape: Shape,
+    /// How it moves (m/s, map frame).
+    pub velocity: [f64; 2],
+}
+
+/// An obstacle's swept region W over the horizon, as a parry shape, with a
+/// disk that holds it (for the grid lookup).
+#[derive(Clone)]
+struct Swept {
+    label: String,
+    shape: SharedShape,
+    center: [f64; 2],
+    radius: f64,
+}
+
+impl std::fmt::Debug for Swept {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Swept")
+            .field("label", &self.label)
+            .field("center", &self.center)
+            .field("radius", &self.radius)
+            .finish()
+    }
+}
+
+impl Swept {
+    fn new(obstacle: &Obstacle, horizon: f64) -> Swept {
+        let d = [obstacle.velocity[0] * horizon, obstacle.velocity[1] * horizon];
+        let (center, reach, shape) = match obstacle.shape {
+            Shape::Circle { center, radius } => {
+                let a = Vector::new(center[0], center[1]);
+                let b = Vector::new(center[0] + d[0], center[1] + d[1]);
+                (center, radius, SharedShape::capsule(a, b, radius))
+            }
+            Shape::Box {
+                center,
+                half_extents: h,
+            } => {
+                let corners: Vec<Vector> = [0.0, 1.0]
+                    .into_iter()
+                    .flat_map(|s| {
+                        [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]].map(|[u, v]| {
+                            Vector::new(center[0] + u * h[0] + s * d[0], center[1] + v * h[1] + s * d[1])
+                        })
+                    })
+                    .collect();
+                let hull =
+                    SharedShape::convex_hull(&corners).expect("a box with positive extents has a hull");
+                (center, h[0].hypot(h[1]), hull)
+            }
+        };
+        Swept {
+            label: obstacle.label.clone(),
+            shape,
+            center: [center[0] + 0.5 * d[0], center[1] + 0.5 * d[1]],
+            radius: reach + 0.5 * d[0].hypot(d[1]),
+        }
+    }
+
+    /// Distance from `p` to W, 0 inside.
+    fn distance(&self, p: [f64; 2]) -> f64 {
+        self.shape
+            .distance_to_point(&Pose::IDENTITY, Vector::new(p[0], p[1]), true)
+    }
+}
+
+/// The obstacles planning avoids: each swept over the horizon.
+#[derive(Debug, Clone, Default)]
+pub struct Obstacles {
+    swept: Vec<Swept>,
+}
+
+impl Obstacles {
+    /// `obstacles`, each swept over `horizon` seconds of its motion.
+    pub fn new(obstacles: &[Obstacle], horizon: f64) -> Obstacles {
+        Obstacles {
+            swept: obstacles
+                .iter()
+                .map(|o| Swept::new(o, horizon.max(0.0)))
+                .collect(),
+        }
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.swept.is_empty()
+    }
+
+    /// How many there are.
+    pub fn len(&self) -> usize {
+        self.swept.len()
+    }
+
+    /// Distance from `p` to the nearest swept region (0 inside one; ∞ when
+    /// there are none): what connectors add to the map's clearance.
+    pub fn distance(&self, p: [f64; 2]) -> f64 {
+        self.swept
+            .iter()
+            .map(|w| w.distance(p))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The label of obstacle `k`.
+    pub fn label(&self, k: usize) -> &str {
+        &self.swept[k].label
+    }
+
+    /// The nodes of `library` the obstacles block.
+    pub fn blocked(&self, library: &Library) -> Blocked {
+        let by_obstacle: Vec<Vec<u32>> = self
+            .swept
+            .iter()
+            .map(|w| library.meeting(w.center, w.radius, |c, r| w.distance(c) < r))
+            .collect();
+        let mut ids: Vec<u32> = by_obstacle.iter().flatten().copied().collect();
+        ids.sort_unstable();
+        ids.dedup();
+        Blocked { ids, by_obstacle }
+    }
+}
+
+/// The nodes blocked by a set of [`Obstacles`], and by which.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Blocked {
+    /// Sorted, each once.
+    ids: Vec<u32>,
+    /// For obstacle k, the nodes it blocks (sorted).
+    by_obstacle: Vec<Vec<u32>>,
+}
+
+impl Blocked {
+    /// Whether node `id` is blocked.
+    pub fn contains(&self, id: u32) -> bool {
+        self.ids.binary_search(&id).is_ok()
+    }
+
+    /// The blocked nodes, sorted.
+    pub fn ids(&self) -> &[u32] {
+        &self.ids
+    }
+
+    /// Nodes blocked here and not in `before`, or the other way round:
+    /// what a tree repaired for `before` must look at again (sorted).
+    pub fn changes_from(&self, before: &Blocked) -> Vec<u32> {
+        let (a, b) = (&self.ids, &before.ids);
+        let (mut i, mut j, mut out) = (0, 0, Vec::new());
+        while i < a.len() || j < b.len() {
+            match (a.get(i), b.get(j)) {
+                (Some(x), Some(y)) if x == y => (i, j) = (i + 1, j + 1),
+                (Some(x), Some(y)) if x < y => {
+                    out.push(*x);
+                    i += 1;
+                }
+                (Some(_), Some(y)) | (None, Some(y)) => {
+                    out.push(*y);
+                    j += 1;
+                }
+                (Some(x), None) => {
+                    out.push(*x);
+                    i += 1;
+                }
+                (None, None) => unreachable!("the loop condition"),
+            }
+        }
+        out
+    }
+
+    /// The obstacles (indices into the [`Obstacles`] this came from) that
+    /// block any of `nodes`, each once, in order.
+    pub fn blocking(&self, nodes: &[u32]) -> Vec<usize> {
+        (0..self.by_obstacle.len())
+            .filter(|&k| nodes.iter().any(|n| self.by_obstacle[k].binary_search(n).is_ok()))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::library::tests::lab_library;
+
+    /// Seeded obstacles inside the lab, printed so a failure can be replayed.
+    pub(crate) fn random_obstacles(seed: u64, n: usize) -> Vec<Obstacle> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|k| {
+                let center = [rng.random_range(0.3..3.2), rng.random_range(0.3..3.2)];
+                let shape = if rng.random_bool(0.5) {
+                    Shape::Circle {
+                        center,
+                        radius: rng.random_range(0.05..0.3),
+                    }
+                } else {
+                    Shape::Box {
+                        center,
+                        half_extents: [rng.random_range(0.05..0.3), rng.random_range(0.05..0.3)],
+                    }
+                };
+                let velocity = if rng.random_bool(0.5) {
+                    [rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6)]
+                } else {
+                    [0.0; 2]
+                };
+                Obstacle {
+                    label: format!("test/o{k}"),
+                    shape,
+                    velocity,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_node_is_blocked_exactly_when_its_outer_funnel_meets_a_swept_region() {
+        let lib = lab_library();
+        for seed in 0..6 {
+            let obstacles = random_obstacles(seed, 3);
+            let set = Obstacles::new(&obstacles, 2.0);
+            let blocked = set.blocked(lib);
+            // Independently of the stencils: D' along each node's reference
+            // every 10 ms (the stencils' own step), against the swept regions.
+            let mut missed = 0;
+            for id in 0..lib.len() as u32 {
+                let policy = lib.policy(id);
+                let meets = policy.primitive.sample_times(0.01).any(|t| {
+                    let r = lib.reference(id, t);
+                    let need = policy.funnel.outer_radii(t)[0] + lib.params.robot_radius;
+                    set.distance([r[0].pos, r[1].pos]) < need
+                });
+                if meets && !blocked.contains(id) {
+                    missed += 1;
+                }
+            }
+            assert_eq!(missed, 0, "seed {seed}: {obstacles:?}");
+            assert!(
+                !blocked.ids().is_empty(),
+                "seed {seed}: obstacles in the lab block something"
+            );
+            assert!(blocked.ids().len() < lib.len(), "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn a_moving_obstacle_blocks_where_it_goes_and_a_still_one_only_where_it_is() {
+        let lib = lab_library();
+        let at = |velocity| Obstacle {
+            label: "test/person".into(),
+            shape: Shape::Circle {
+                center: [0.8, 1.75],
+                radius: 0.2,
+            },
+            velocity,
+        };
+        let still = Obstacles::new(&[at([0.0, 0.0])], 2.0).blocked(lib);
+        let walking = Obstacles::new(&[at([0.8, 0.0])], 2.0).blocked(lib);
+        assert!(still.ids().iter().all(|&id| walking.contains(id)));
+        assert!(walking.ids().len() > still.ids().len());
+        let ahead = Obstacles::new(&[at([0.8, 0.0])], 2.0);
+        assert_eq!(ahead.distance([2.4, 1.75]), 0.0, "where it will be in 2 s");
+        assert!(Obstacles::new(&[at([0.0, 0.0])], 2.0).distance([2.4, 1.75]) > 1.0);
+    }
+
+    #[test]
+    fn changes_are_the_symmetric_difference() {
+        let lib = lab_library();
+        let a = Obstacles::new(&random_obstacles(11, 2), 1.0).blocked(lib);
+        let b = Obstacles::new(&random_obstacles(12, 2), 1.0).blocked(lib);
+        let changes = b.changes_from(&a);
+        for id in 0..lib.len() as u32 {
+            assert_eq!(
+                changes.binary_search(&id).is_ok(),
+                a.contains(id) != b.contains(id)
+            );
+        }
+        assert!(b.changes_from(&b).is_empty());
+        assert_eq!(Blocked::default().changes_from(&b), b.ids());
+    }
+}
