@@ -48,6 +48,7 @@ use crate::graph::Graph;
 use crate::library::{Connector, Library};
 use crate::map::Map;
 use crate::model::BallbotParams;
+use crate::obstacle::World;
 use crate::palette::{NarrowParams, Palette, Policy};
 use crate::primitive::{flat_state, AxisReference, FlatAxis, Primitive, HOLD};
 use crate::sim::{ClosedLoop, PositionState};
@@ -400,13 +401,13 @@ struct Target {
 
 /// Whether every point of the segment a–b has clearance ≥ `need`: samples
 /// 2 cm apart, each within 1 cm of the segment's points between them.
-fn segment_clear(map: &Map, a: [f64; 2], b: [f64; 2], need: f64) -> bool {
+fn segment_clear(world: &World, a: [f64; 2], b: [f64; 2], need: f64) -> bool {
     const STEP: f64 = 0.02;
     let n = ((b[0] - a[0]).hypot(b[1] - a[1]) / STEP).ceil().max(1.0) as usize;
     (0..=n).all(|i| {
         let u = i as f64 / n as f64;
         let p = [a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])];
-        map.clearance(p) >= need + 0.5 * STEP || map.exact_clearance(p) >= need + 0.5 * STEP
+        world.clearance(p) >= need + 0.5 * STEP || world.exact_clearance(p) >= need + 0.5 * STEP
     })
 }
 
@@ -462,7 +463,7 @@ impl Connectors {
     pub fn start(
         &self,
         library: &Library,
-        map: &Map,
+        world: &World,
         tree: &Tree,
         at: &Measured,
     ) -> Result<Connector, ConnectorError> {
@@ -522,7 +523,7 @@ impl Connectors {
             if targets.is_empty() {
                 continue;
             }
-            match self.best_connector(library, map, at, targets, &self.start_tube) {
+            match self.best_connector(library, world, at, targets, &self.start_tube) {
                 Ok(c) => return Ok(c),
                 Err(e) => why = e,
             }
@@ -589,7 +590,7 @@ impl Connectors {
         };
         self.best_connector(
             library,
-            map,
+            &World::of(map),
             &Measured::at_rest(from),
             vec![target],
             &self.approach_tubes[usize::from(scale)],
@@ -604,7 +605,7 @@ impl Connectors {
     /// shortest duration would end (`x + v T/2`); shorter stops preferred,
     /// anywhere that D' is clear. It hands over to nothing: the executor
     /// holds its end.
-    pub fn stop(&self, library: &Library, map: &Map, at: &Measured) -> Result<Connector, ConnectorError> {
+    pub fn stop(&self, library: &Library, world: &World, at: &Measured) -> Result<Connector, ConnectorError> {
         let at = &self.ahead(at);
         let s = at.state;
         let model = &self.closed_loop.model;
@@ -645,7 +646,7 @@ impl Connectors {
             .iter()
             .map(|&c| to([s[2] * c * t, s[3] * c * t], None));
         let targets = bent.chain(along).collect();
-        let mut stop = self.best_connector(library, map, at, targets, &self.start_tube)?;
+        let mut stop = self.best_connector(library, world, at, targets, &self.start_tube)?;
         stop.policy.primitive.name = STOP.into();
         Ok(stop)
     }
@@ -712,7 +713,7 @@ impl Connectors {
     fn best_connector(
         &self,
         library: &Library,
-        map: &Map,
+        world: &World,
         at: &Measured,
         targets: Vec<Target>,
         tube: &ErrorTube,
@@ -751,7 +752,7 @@ impl Connectors {
             if ranked.len() == self.params.candidates {
                 break;
             }
-            if segment_clear(map, [s[0], s[1]], [t.state[0], t.state[1]], need) {
+            if segment_clear(world, [s[0], s[1]], [t.state[0], t.state[1]], need) {
                 ranked.push(t);
             } else {
                 blocked.push(t);
@@ -800,7 +801,7 @@ impl Connectors {
             let runs = Runs::new(&self.closed_loop, &primitive);
             let funnel = tube.funnel(&runs, self.params.outer_margin);
             let origin = [s[0], s[1]];
-            if let Err(why) = self.clear(map, &primitive, &funnel, origin) {
+            if let Err(why) = self.clear(world, &primitive, &funnel, origin) {
                 last_failure = why;
                 continue;
             }
@@ -859,12 +860,18 @@ impl Connectors {
         Some(t)
     }
 
+    /// Whether connector `c`'s D', grown by the robot's radius, is clear of
+    /// `world` along its reference; if not, where it meets what.
+    pub fn clear_of(&self, world: &World, c: &Connector) -> Result<(), String> {
+        self.clear(world, &c.policy.primitive, &c.policy.funnel, c.origin)
+    }
+
     /// Whether D' grown by the robot's radius is clear along the reference:
     /// the clearance field first (one array read), exact geometry where the
     /// field's lower bound is too low.
     fn clear(
         &self,
-        map: &Map,
+        world: &World,
         primitive: &Primitive,
         funnel: &Funnel,
         origin: [f64; 2],
@@ -877,8 +884,8 @@ impl Connectors {
             // Half the gap to the previous sample covers the path between them.
             let gap = previous.map_or(0.0, |q| 0.5 * (p[0] - q[0]).hypot(p[1] - q[1]));
             let need = self.robot_radius + funnel.outer_radii(t)[0] + gap;
-            if map.clearance(p) < need {
-                let have = map.exact_clearance(p);
+            if world.clearance(p) < need {
+                let have = world.exact_clearance(p);
                 if have < need {
                     return Err(format!(
                         "its outer funnel meets an obstacle at ({:.2}, {:.2}), t = {t:.2} s (clearance {have:.3} m < {need:.3} m)",
@@ -1129,6 +1136,7 @@ pub(crate) mod tests {
 
     use super::*;
     use crate::library::tests::{lab_library, lab_map};
+    use crate::obstacle::Obstacles;
     use crate::palette::tests::palette;
     use crate::sim::Ballbot;
     use crate::supervisor::Planning;
@@ -1151,6 +1159,7 @@ pub(crate) mod tests {
         Planning {
             library: lab_library(),
             map: lab_map(),
+            obstacles: Obstacles::none(),
             connectors: lab_connectors(),
         }
     }
@@ -1253,7 +1262,7 @@ pub(crate) mod tests {
         for p in &starts {
             let at = Measured::at_rest(*p);
             let clock = Instant::now();
-            let result = c.start(lib, map, tree, &at);
+            let result = c.start(lib, &World::of(map), tree, &at);
             times.push(clock.elapsed().as_secs_f64() * 1e3);
             let Ok(conn) = result else {
                 eprintln!("seed {seed}: no connector from {p:?}: {}", result.unwrap_err());
@@ -1337,7 +1346,7 @@ pub(crate) mod tests {
                 lean,
                 lean_rate: [0.0; 2],
             };
-            let stop = c.stop(lib, map, &at).unwrap();
+            let stop = c.stop(lib, &World::of(map), &at).unwrap();
             assert!(stop.successor.is_none());
             let end = stop.end_state();
             let travel = (end[0] - state[0]).hypot(end[1] - state[1]);
@@ -1377,7 +1386,7 @@ pub(crate) mod tests {
                 lean: [r[0].lean, r[1].lean],
                 lean_rate: [r[0].lean_rate, r[1].lean_rate],
             };
-            match c.stop(lib, map, &at) {
+            match c.stop(lib, &World::of(map), &at) {
                 Ok(stop) => {
                     stopped += 1;
                     assert_eq!(stop.policy.name(), STOP);

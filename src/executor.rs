@@ -114,8 +114,9 @@ impl<P> Default for Executor<P> {
 }
 
 impl<P: Plan> Executor<P> {
-    /// Take switch `id`: at once, or queued behind the switch it follows.
-    /// At once, it leaves whatever runs at `now` (a [`Junction`]).
+    /// Take switch `id`: at once, or queued behind the switch it follows,
+    /// in place of any queued behind that one before. At once, it leaves
+    /// whatever runs at `now` (a [`Junction`]).
     pub fn accept(&mut self, id: u64, when: StartWhen, plan: P, now: f64) {
         match when {
             StartWhen::Now => {
@@ -132,7 +133,12 @@ impl<P: Plan> Executor<P> {
                     started: now,
                 });
             }
-            StartWhen::After(prev) => self.queued.push((prev, id, plan)),
+            StartWhen::After(prev) => {
+                // The last switch sent ahead of `prev` is the one to take:
+                // navd re-routes by sending another.
+                self.queued.retain(|(p, ..)| *p != prev);
+                self.queued.push((prev, id, plan));
+            }
         }
     }
 

@@ -25,6 +25,7 @@ use parry2d_f64::math::{Pose, Vector};
 use parry2d_f64::shape::SharedShape;
 
 use crate::library::Library;
+use crate::map::Map;
 
 /// An obstacle's shape at the time it was reported.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -121,17 +122,26 @@ impl Swept {
 #[derive(Debug, Clone, Default)]
 pub struct Obstacles {
     swept: Vec<Swept>,
+    generation: u64,
 }
 
 impl Obstacles {
-    /// `obstacles`, each swept over `horizon` seconds of its motion.
-    pub fn new(obstacles: &[Obstacle], horizon: f64) -> Obstacles {
+    /// `obstacles`, each swept over `horizon` seconds of its motion, as the
+    /// caller's update number `generation` (greater than 0, counting up):
+    /// what was checked against one generation need not be checked again.
+    pub fn new(obstacles: &[Obstacle], horizon: f64, generation: u64) -> Obstacles {
         Obstacles {
             swept: obstacles
                 .iter()
                 .map(|o| Swept::new(o, horizon.max(0.0)))
                 .collect(),
+            generation,
         }
+    }
+
+    /// The update number these came with (0 for [`Obstacles::none`]).
+    pub fn generation(&self) -> u64 {
+        self.generation
     }
 
     /// Whether there are none.
@@ -169,6 +179,52 @@ impl Obstacles {
         ids.sort_unstable();
         ids.dedup();
         Blocked { ids, by_obstacle }
+    }
+}
+
+/// No obstacles: what the static parts of planning (trees, approaches to a
+/// goal) are checked against.
+static NONE: Obstacles = Obstacles {
+    swept: Vec::new(),
+    generation: 0,
+};
+
+impl Obstacles {
+    /// No obstacles.
+    pub fn none() -> &'static Obstacles {
+        &NONE
+    }
+}
+
+/// What a connector must keep D' clear of: the map and the obstacles
+/// reported since it was loaded.
+#[derive(Debug, Clone, Copy)]
+pub struct World<'a> {
+    /// The map.
+    pub map: &'a Map,
+    /// The dynamic obstacles, swept.
+    pub obstacles: &'a Obstacles,
+}
+
+impl<'a> World<'a> {
+    /// The map alone.
+    pub fn of(map: &'a Map) -> World<'a> {
+        World {
+            map,
+            obstacles: Obstacles::none(),
+        }
+    }
+
+    /// A lower bound on the distance from `p` to anything not free: the
+    /// map's field ([`Map::clearance`]) and the exact distance to the
+    /// obstacles.
+    pub fn clearance(&self, p: [f64; 2]) -> f64 {
+        self.map.clearance(p).min(self.obstacles.distance(p))
+    }
+
+    /// The exact distance from `p` to anything not free.
+    pub fn exact_clearance(&self, p: [f64; 2]) -> f64 {
+        self.map.exact_clearance(p).min(self.obstacles.distance(p))
     }
 }
 
@@ -271,7 +327,7 @@ pub(crate) mod tests {
         let lib = lab_library();
         for seed in 0..6 {
             let obstacles = random_obstacles(seed, 3);
-            let set = Obstacles::new(&obstacles, 2.0);
+            let set = Obstacles::new(&obstacles, 2.0, 1);
             let blocked = set.blocked(lib);
             // Independently of the stencils: D' along each node's reference
             // every 10 ms (the stencils' own step), against the swept regions.
@@ -307,20 +363,20 @@ pub(crate) mod tests {
             },
             velocity,
         };
-        let still = Obstacles::new(&[at([0.0, 0.0])], 2.0).blocked(lib);
-        let walking = Obstacles::new(&[at([0.8, 0.0])], 2.0).blocked(lib);
+        let still = Obstacles::new(&[at([0.0, 0.0])], 2.0, 1).blocked(lib);
+        let walking = Obstacles::new(&[at([0.8, 0.0])], 2.0, 1).blocked(lib);
         assert!(still.ids().iter().all(|&id| walking.contains(id)));
         assert!(walking.ids().len() > still.ids().len());
-        let ahead = Obstacles::new(&[at([0.8, 0.0])], 2.0);
+        let ahead = Obstacles::new(&[at([0.8, 0.0])], 2.0, 1);
         assert_eq!(ahead.distance([2.4, 1.75]), 0.0, "where it will be in 2 s");
-        assert!(Obstacles::new(&[at([0.0, 0.0])], 2.0).distance([2.4, 1.75]) > 1.0);
+        assert!(Obstacles::new(&[at([0.0, 0.0])], 2.0, 1).distance([2.4, 1.75]) > 1.0);
     }
 
     #[test]
     fn changes_are_the_symmetric_difference() {
         let lib = lab_library();
-        let a = Obstacles::new(&random_obstacles(11, 2), 1.0).blocked(lib);
-        let b = Obstacles::new(&random_obstacles(12, 2), 1.0).blocked(lib);
+        let a = Obstacles::new(&random_obstacles(11, 2), 1.0, 1).blocked(lib);
+        let b = Obstacles::new(&random_obstacles(12, 2), 1.0, 1).blocked(lib);
         let changes = b.changes_from(&a);
         for id in 0..lib.len() as u32 {
             assert_eq!(

@@ -263,6 +263,7 @@ mod tests {
     use crate::connector::tests::lab_planning;
     use crate::connector::Connectors;
     use crate::library::tests::{lab_library, lab_map};
+    use crate::obstacle::Obstacles;
     use crate::sim::Drag;
     use crate::tree::tests::lab_tree;
 
@@ -388,6 +389,7 @@ mod tests {
         let stop_planning = Planning {
             library: &stop_lib,
             map: lab_map(),
+            obstacles: Obstacles::none(),
             connectors: &stop_connectors,
         };
         let stop = run(

@@ -34,21 +34,37 @@ use serde::{Deserialize, Serialize};
 use crate::connector::{ConnectorError, Connectors, Measured, STOP};
 use crate::library::{diff, Connector, Library};
 use crate::map::Map;
+use crate::obstacle::{Obstacles, World};
 use crate::palette::Policy;
 use crate::primitive::AxisReference;
 use crate::sim::PositionState;
 use crate::tree::Tree;
 
-/// What a supervisor plans with: the library, the map it was placed on, and
-/// the connector planner for states that no start domain holds.
+/// What a supervisor plans with: the library, the map it was placed on, the
+/// dynamic obstacles, and the connector planner for states that no start
+/// domain holds.
 #[derive(Debug, Clone, Copy)]
 pub struct Planning<'a> {
     /// The placed policies.
     pub library: &'a Library,
     /// Their map: connectors are checked against it.
     pub map: &'a Map,
+    /// Obstacles reported since: connectors are checked against them too.
+    /// (The trees the supervisor is given already avoid the nodes they
+    /// block.)
+    pub obstacles: &'a Obstacles,
     /// Connectors computed on demand.
     pub connectors: &'a Connectors,
+}
+
+impl Planning<'_> {
+    /// The map and the obstacles: what connectors keep clear of.
+    pub fn world(&self) -> World<'_> {
+        World {
+            map: self.map,
+            obstacles: self.obstacles,
+        }
+    }
 }
 
 /// What the executor reports with every pose.
@@ -165,6 +181,11 @@ pub enum SwitchReason {
     Sooner,
     /// The task was cancelled: a stopping connector, at once.
     Stop,
+    /// Obstacles changed the tree: a new switch sent ahead in place of one
+    /// whose way they block, or, when they hit the running step's own D'
+    /// or left no way on from it, a new step at once (a stop when no
+    /// unblocked way is left).
+    Reroute,
 }
 
 /// How policies follow each other.
@@ -190,10 +211,13 @@ enum Mode {
     Idle,
     /// Told to balance; a connector was last tried at executor time `tried`.
     Balancing { tried: f64 },
-    /// `current` sent; `ahead` is the next switch sent for after it.
+    /// `current` sent; `ahead` is the next switch sent for after it, and
+    /// `replaced` those sent ahead before it that re-routes took back (the
+    /// executor may have handed over to one already).
     Running {
         current: (u64, Step),
         ahead: Option<(u64, Step)>,
+        replaced: Vec<(u64, Step)>,
     },
 }
 
@@ -204,6 +228,9 @@ pub struct Supervisor {
     composition: Composition,
     next_id: u64,
     goal_reported: bool,
+    /// The obstacles' generation the running connector was last checked
+    /// against ([`Obstacles::generation`]).
+    checked: u64,
     /// Domain exits seen so far.
     pub exits: usize,
 }
@@ -215,6 +242,7 @@ impl Default for Supervisor {
             composition: Composition::Graceful,
             next_id: 1,
             goal_reported: false,
+            checked: 0,
             exits: 0,
         }
     }
@@ -276,17 +304,22 @@ impl Supervisor {
                     }
                 }
             }
-            Mode::Running { current, ahead } => {
+            Mode::Running {
+                current,
+                ahead,
+                replaced,
+            } => {
                 let Some((id, elapsed)) = obs.executing else {
                     return out; // the executor has not started our switch yet
                 };
+                let taken = ahead.into_iter().chain(replaced).find(|a| a.0 == id);
                 let (active, tree, next) = if id == current.0 {
                     (current, tree, next)
-                } else if ahead.as_ref().map(|a| a.0) == Some(id) {
-                    let a = ahead.expect("matched above");
+                } else if let Some(a) = taken {
                     self.mode = Mode::Running {
                         current: a.clone(),
                         ahead: None,
+                        replaced: Vec::new(),
                     };
                     match next {
                         // Handed over past the goal: from here on the next
@@ -307,6 +340,11 @@ impl Supervisor {
                         }
                     }
                 }
+                if self.cut_off(planning, tree, next, &active.1) {
+                    self.capture(planning, tree, next, obs, SwitchReason::Reroute, true, &mut out);
+                    return out;
+                }
+                self.reroute_ahead(tree, next, &mut out);
                 self.send_ahead(tree, next, &mut out);
                 self.check(planning, tree, next, &active.1, elapsed, obs, &mut out);
             }
@@ -329,7 +367,7 @@ impl Supervisor {
             lean: obs.lean,
             lean_rate: obs.lean_rate,
         };
-        let stop = match planning.connectors.stop(planning.library, planning.map, &at) {
+        let stop = match planning.connectors.stop(planning.library, &planning.world(), &at) {
             Ok(stop) => Step::Connector(Arc::new(stop)),
             Err(e) => return Some(Err(e)),
         };
@@ -337,6 +375,7 @@ impl Supervisor {
         self.mode = Mode::Running {
             current: (id, stop.clone()),
             ahead: None,
+            replaced: Vec::new(),
         };
         Some(Ok(Decision::Switch {
             id,
@@ -441,7 +480,7 @@ impl Supervisor {
             Mode::Idle => false,
         };
         if why.is_some() && !stopping && at.moving() {
-            if let Ok(stop) = planning.connectors.stop(planning.library, planning.map, &at) {
+            if let Ok(stop) = planning.connectors.stop(planning.library, &planning.world(), &at) {
                 return self.start(tree, next, Step::Connector(Arc::new(stop)), reason, out);
             }
         }
@@ -464,6 +503,7 @@ impl Supervisor {
         self.mode = Mode::Running {
             current: (id, step.clone()),
             ahead: None,
+            replaced: Vec::new(),
         };
         self.goal_reported = false;
         out.push(Decision::Switch {
@@ -475,42 +515,136 @@ impl Supervisor {
         self.send_ahead(tree, next, out);
     }
 
-    /// Send what follows the current step, if anything does and nothing
-    /// was sent yet: the tree's next node (the arrival in place of the goal
-    /// node), a connector's successor, or past the goal the next tree's.
-    fn send_ahead(&mut self, tree: &Tree, next_tree: Option<&Tree>, out: &mut Vec<Decision>) {
-        let Mode::Running { current, ahead: None } = &self.mode else {
-            return;
+    /// Whether obstacles cut the running `step` off: its own D' meets
+    /// one (for a node, it is blocked: the tree gives it no cost to go; a
+    /// connector is checked each time the obstacles change), or no way on
+    /// is left from it. Then it cannot run on, and the robot must be
+    /// re-captured at once.
+    fn cut_off(&mut self, planning: &Planning, tree: &Tree, next: Option<&Tree>, step: &Step) -> bool {
+        let leads = |n: u32| {
+            tree.cost_to_go(n).is_some()
+                || (n == tree.goal && next.is_some_and(|t| t.cost_to_go(n).is_some()))
         };
-        if self.composition == Composition::Prepares {
-            return;
+        match step {
+            Step::Node(n) => !leads(*n),
+            Step::Connector(c) => {
+                if c.successor.is_some_and(|n| !leads(n)) {
+                    return true;
+                }
+                let generation = planning.obstacles.generation();
+                if generation == self.checked {
+                    return false;
+                }
+                self.checked = generation;
+                planning.connectors.clear_of(&planning.world(), c).is_err()
+            }
         }
+    }
+
+    /// What follows `step` on `tree` (then `next_tree`): the tree's next
+    /// node (the arrival in place of the goal node), a connector's
+    /// successor, or past the goal the next tree's; `None` at the goal.
+    fn follow(tree: &Tree, next_tree: Option<&Tree>, step: &Step) -> Option<Step> {
         let arrival = || tree.arrival().filter(|_| next_tree.is_none()).cloned();
         let toward = |n: u32| match arrival() {
             Some(a) if n == tree.goal => Step::Connector(a),
             _ => Step::Node(n),
         };
-        let follow = match &current.1 {
+        match step {
             Step::Node(n) if *n == tree.goal => arrival()
                 .map(Step::Connector)
                 .or_else(|| next_tree?.next(*n).map(Step::Node)),
             Step::Node(n) => tree.next(*n).map(toward),
             Step::Connector(c) => c.successor.map(toward),
+        }
+    }
+
+    /// Send what follows the current step, if anything does and nothing
+    /// was sent yet.
+    fn send_ahead(&mut self, tree: &Tree, next_tree: Option<&Tree>, out: &mut Vec<Decision>) {
+        let Mode::Running {
+            current,
+            ahead: None,
+            replaced,
+        } = &self.mode
+        else {
+            return;
         };
-        let Some(follow) = follow else {
+        if self.composition == Composition::Prepares {
+            return;
+        }
+        let Some(follow) = Supervisor::follow(tree, next_tree, &current.1) else {
             return; // the goal: it holds
         };
-        let current = current.clone();
+        let (current, replaced) = (current.clone(), replaced.clone());
+        self.send_after(current, follow, replaced, SwitchReason::Next, out);
+    }
+
+    /// When obstacles changed what follows the current step (its next node
+    /// is blocked, or a cheaper way opened), send the new one ahead in
+    /// place of the old: the executor takes the last switch sent ahead of
+    /// a switch, so the hand-over stays at t_f, graceful. If the old one
+    /// was taken over already, the next observation finds it running (and
+    /// [`Supervisor::cut_off`] if it is blocked).
+    fn reroute_ahead(&mut self, tree: &Tree, next_tree: Option<&Tree>, out: &mut Vec<Decision>) {
+        let Mode::Running {
+            current,
+            ahead: Some(ahead),
+            ..
+        } = &self.mode
+        else {
+            return;
+        };
+        let follow = Supervisor::follow(tree, next_tree, &current.1);
+        if self.composition == Composition::Prepares || follow.as_ref() == Some(&ahead.1) {
+            return;
+        }
+        let Mode::Running {
+            current,
+            ahead: Some(ahead),
+            mut replaced,
+        } = std::mem::replace(&mut self.mode, Mode::Idle)
+        else {
+            unreachable!("matched above");
+        };
+        // A few are enough: the executor takes one within a pose period.
+        if replaced.len() == MAX_REPLACED {
+            replaced.remove(0);
+        }
+        replaced.push(ahead);
+        match follow {
+            Some(follow) => self.send_after(current, follow, replaced, SwitchReason::Reroute, out),
+            None => {
+                // Nothing follows any more: the current step holds at its
+                // end, as a goal does.
+                self.mode = Mode::Running {
+                    current,
+                    ahead: None,
+                    replaced,
+                };
+            }
+        }
+    }
+
+    fn send_after(
+        &mut self,
+        current: (u64, Step),
+        follow: Step,
+        replaced: Vec<(u64, Step)>,
+        reason: SwitchReason,
+        out: &mut Vec<Decision>,
+    ) {
         let id = self.issue();
         self.mode = Mode::Running {
             current: current.clone(),
             ahead: Some((id, follow.clone())),
+            replaced,
         };
         out.push(Decision::Switch {
             id,
             step: follow,
             when: StartWhen::After(current.0),
-            reason: SwitchReason::Next,
+            reason,
         });
     }
 
@@ -532,9 +666,13 @@ fn ends_at_goal(tree: &Tree, step: &Step) -> bool {
 
 /// Whether `step` is a stop ([`Connectors::stop`]): it ends at rest short
 /// of the goal, with nothing to follow.
-fn is_stop(step: &Step) -> bool {
+pub fn is_stop(step: &Step) -> bool {
     matches!(step, Step::Connector(c) if c.policy.name() == STOP)
 }
+
+/// Switches sent ahead and then replaced by re-routes that the supervisor
+/// still recognises when the executor reports one running.
+const MAX_REPLACED: usize = 4;
 
 /// How long past t_f a non-goal policy may still be reported before the
 /// supervisor treats the missing hand-over as an exit (s): one pose period
@@ -570,7 +708,7 @@ pub fn entry(
     }
     planning
         .connectors
-        .start(planning.library, planning.map, tree, at)
+        .start(planning.library, &planning.world(), tree, at)
         .map(|c| Step::Connector(Arc::new(c)))
         .map_err(Some)
 }

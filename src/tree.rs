@@ -502,7 +502,7 @@ pub(crate) mod tests {
         for seed in 0..5u64 {
             let n = (seed % 3) as usize;
             let obstacles = random_obstacles(100 + seed, n);
-            let blocked = Obstacles::new(&obstacles, 1.5).blocked(lib);
+            let blocked = Obstacles::new(&obstacles, 1.5, seed + 1).blocked(lib);
             let what = format!("seed {} ({} obstacles: {obstacles:?})", 100 + seed, n);
             let fresh = tree.repaired(lib, graph, &blocked, blocked.ids());
             assert_avoids(lib, graph, &fresh, &blocked, &what);

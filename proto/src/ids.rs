@@ -1,6 +1,8 @@
-//! Identifiers: robots, tasks, maps and policy switches.
+//! Identifiers: robots, tasks, maps, obstacle sources and obstacles, and
+//! policy switches.
 //!
-//! Robot, task and map ids end up inside Zenoh key expressions or file names,
+//! Robot, task, map, source and obstacle ids end up inside Zenoh key
+//! expressions, file names or event text (`"{source}/{id}"`),
 //! so they are restricted to `[A-Za-z0-9_-]{1,64}`: no `/`, no wildcards, no
 //! surprises in a shell. The check runs when an id is built and when one is
 //! deserialized, so an id in hand is always valid.
@@ -21,7 +23,8 @@ pub const ID_PATTERN: &str = "^[A-Za-z0-9_-]{1,64}$";
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("invalid {kind} {value}: use 1 to 64 characters from A-Z, a-z, 0-9, '_' and '-'")]
 pub struct IdError {
-    /// What the id was for ("robot id", "task id", "map name").
+    /// What the id was for ("robot id", "task id", "map name", "source id",
+    /// "obstacle id").
     pub kind: &'static str,
     /// The rejected text as [`Echo`](crate::Echo) quotes it: in quotes,
     /// cut to a readable length.
@@ -45,7 +48,7 @@ fn check_id(kind: &'static str, s: &str) -> Result<(), IdError> {
 }
 
 macro_rules! string_id {
-    ($(#[$doc:meta])* $name:ident, $kind:literal) => {
+    ($(#[$doc:meta])* $name:ident, $article:literal $kind:literal) => {
         $(#[$doc])*
         #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
         #[serde(try_from = "String")]
@@ -100,7 +103,7 @@ macro_rules! string_id {
                 json_schema!({
                     "type": "string",
                     "pattern": ID_PATTERN,
-                    "description": concat!("A ", $kind, ": 1 to 64 characters from A-Z, a-z, 0-9, '_' and '-'."),
+                    "description": concat!($article, " ", $kind, ": 1 to 64 characters from A-Z, a-z, 0-9, '_' and '-'."),
                 })
             }
         }
@@ -110,19 +113,36 @@ macro_rules! string_id {
 string_id!(
     /// A robot's id: the `{id}` in `{prefix}/robot/{id}/…` keys.
     RobotId,
-    "robot id"
+    "A" "robot id"
 );
 
 string_id!(
     /// A task's id, assigned by navd when it accepts the task.
     TaskId,
-    "task id"
+    "A" "task id"
 );
 
 string_id!(
     /// A map's name.
     MapName,
-    "map name"
+    "A" "map name"
+);
+
+string_id!(
+    /// An obstacle source's id: the `{source}` in `{prefix}/obstacles/{source}`
+    /// (a camera, a tracker, a script). Chosen by the source; two sources
+    /// must not share one, since each update replaces the source's list.
+    SourceId,
+    "A" "source id"
+);
+
+string_id!(
+    /// An obstacle's id within its source's updates, chosen by the source:
+    /// the same id in the next update is the same obstacle (moved, resized).
+    /// Unique within one update, not across sources: navd names an obstacle
+    /// `"{source}/{id}"`.
+    ObstacleId,
+    "An" "obstacle id"
 );
 
 /// A policy switch's id: counts up per robot from 1, so "after switch N" and
@@ -185,6 +205,22 @@ mod tests {
         for bad in ["", "a/b", "a*", "$x", "bb 1", "é", &"x".repeat(ID_MAX_LEN + 1)] {
             assert!(RobotId::new(bad).is_err(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn source_and_obstacle_ids_follow_the_same_rule() {
+        for good in ["cam-1", "lidar_tracker", &"x".repeat(ID_MAX_LEN)] {
+            assert!(SourceId::new(good).is_ok(), "{good}");
+            assert!(ObstacleId::new(good).is_ok(), "{good}");
+        }
+        for bad in ["", "cam/1", "a*", "person 1", &"x".repeat(ID_MAX_LEN + 1)] {
+            assert!(SourceId::new(bad).is_err(), "{bad:?}");
+            assert!(ObstacleId::new(bad).is_err(), "{bad:?}");
+        }
+        let err = serde_json::from_str::<ObstacleId>("\"a/b\"").unwrap_err();
+        assert!(err.to_string().contains("invalid obstacle id \"a/b\""), "{err}");
+        let err = SourceId::new("").unwrap_err();
+        assert!(err.to_string().starts_with("invalid source id \"\""), "{err}");
     }
 
     #[test]

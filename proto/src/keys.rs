@@ -7,9 +7,16 @@
 //! {p}/robot/{id}/switch           navd → executor    PolicySwitch
 //! {p}/robot/{id}/reference        navd → executor    ReferenceSample stream
 //! {p}/robot/{id}/events           navd → clients     Event
+//! {p}/obstacles/{source}          source → navd      ObstacleUpdate (put)
+//! {p}/obstacles/{source}          liveliness token of the source (optional)
 //! {p}/task/{submit,cancel,status} queryables of navd
 //! {p}/map/{get,put}               queryables of navd
 //! ```
+//!
+//! An obstacle source puts its whole current list on its key; navd
+//! subscribes to `{p}/obstacles/*`. A source may also declare a liveliness
+//! token on the same key: when the token goes, navd forgets the source's
+//! obstacles at once instead of waiting for their `ttl`.
 //!
 //! One prefix lets several navd instances (sites, test runs) share a Zenoh
 //! network without seeing each other, and lets access control rules grant a
@@ -18,7 +25,7 @@
 use std::fmt;
 
 use crate::echo::Echo;
-use crate::ids::RobotId;
+use crate::ids::{RobotId, SourceId};
 
 /// The prefix used when none is configured.
 pub const DEFAULT_PREFIX: &str = "gracenav";
@@ -230,6 +237,20 @@ impl Keys {
         self.all_robots(RobotTopic::Events)
     }
 
+    /// `{p}/obstacles/{source}`: the source's
+    /// [`ObstacleUpdate`](crate::ObstacleUpdate)s, and the key of its
+    /// optional liveliness token (navd forgets the source's obstacles when
+    /// the token goes).
+    pub fn obstacles(&self, source: &SourceId) -> String {
+        format!("{}/obstacles/{}", self.prefix, source)
+    }
+
+    /// `{p}/obstacles/*`: every source's obstacle updates and liveliness
+    /// tokens (navd subscribes here, and watches the tokens here).
+    pub fn all_obstacles(&self) -> String {
+        format!("{}/obstacles/*", self.prefix)
+    }
+
     /// `{p}/{query}`: a queryable of navd.
     pub fn query(&self, query: Query) -> String {
         format!("{}/{}", self.prefix, query.as_str())
@@ -271,6 +292,15 @@ impl Keys {
             topic: RobotTopic::parse(topic)?,
         })
     }
+
+    /// The source of a concrete obstacle key such as the key of a sample
+    /// (or a liveliness token) received on
+    /// [`all_obstacles`](Self::all_obstacles); `None` for any key that is
+    /// not one of this prefix's obstacle keys.
+    pub fn parse_obstacle_key(&self, key: &str) -> Option<SourceId> {
+        let source = key.strip_prefix(&self.prefix)?.strip_prefix("/obstacles/")?;
+        SourceId::new(source).ok()
+    }
 }
 
 #[cfg(test)]
@@ -298,6 +328,9 @@ mod tests {
         assert_eq!(k.task_status(), "gracenav/task/status");
         assert_eq!(k.map_get(), "gracenav/map/get");
         assert_eq!(k.map_put(), "gracenav/map/put");
+        let cam = SourceId::new("cam-1").unwrap();
+        assert_eq!(k.obstacles(&cam), "gracenav/obstacles/cam-1");
+        assert_eq!(k.all_obstacles(), "gracenav/obstacles/*");
     }
 
     #[test]
@@ -343,6 +376,29 @@ mod tests {
                 "{key}"
             );
         }
+    }
+
+    #[test]
+    fn obstacle_keys_parse_back_to_their_source() {
+        let k = Keys::new("site/gn").unwrap();
+        let cam = SourceId::new("cam-1").unwrap();
+        assert_eq!(k.parse_obstacle_key(&k.obstacles(&cam)), Some(cam));
+        for key in [
+            "site/gn/obstacles",
+            "site/gn/obstacles/",
+            "site/gn/obstacles/*",
+            "site/gn/obstacles/cam-1/extra",
+            "site/gn/obstacles/c*m",
+            "site/gnx/obstacles/cam-1",
+            "other/obstacles/cam-1",
+            "site/gn/robot/bb1/pose",
+        ] {
+            assert_eq!(k.parse_obstacle_key(key), None, "{key}");
+        }
+        assert_eq!(
+            k.parse_robot_key(&k.obstacles(&SourceId::new("bb1").unwrap())),
+            None
+        );
     }
 
     #[test]

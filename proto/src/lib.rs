@@ -11,16 +11,16 @@
 //!
 //! # Layout
 //!
-//! - [`keys`]: the key expressions under one configurable prefix, and a
-//!   parser for per-robot keys.
+//! - [`keys`]: the key expressions under one configurable prefix, and
+//!   parsers for per-robot and obstacle keys.
 //! - [`messages`]: every message, one module per concern (pose, switch,
-//!   event, task, map).
+//!   event, obstacle, task, map).
 //! - [`reply`]: the `ok`/`error` envelope of query replies.
 //! - [`echo`]: bounded quotes of a peer's values in errors and logs.
 //! - [`error`]: the stable [`ErrorCode`]s and [`ProtoError`].
 //! - [`codec`]: [`encode`] and [`decode`] with the version check.
 //! - [`validate`]: [`Limits`] and the [`Validate`] checks beyond shape.
-//! - [`ids`]: robot, task and map ids, switch ids.
+//! - [`ids`]: robot, task, map, source and obstacle ids, switch ids.
 //! - [`schema`]: the JSON Schema of every message.
 //!
 //! # Example
@@ -55,10 +55,14 @@ pub mod validate;
 pub use codec::{decode, decode_with, encode, encode_pretty, Message, ENCODING, SCHEMA_VERSION};
 pub use echo::{clip_message, echo, Echo};
 pub use error::{ErrorCode, ProtoError};
-pub use ids::{IdError, MapName, RobotId, SwitchId, TaskId};
+pub use ids::{IdError, MapName, ObstacleId, RobotId, SourceId, SwitchId, TaskId};
 pub use keys::{KeyError, Keys, Query, RobotKey, RobotTopic};
-pub use messages::event::{Event, EventKind};
+pub use messages::event::{Event, EventKind, MAX_LISTED_OBSTACLES};
 pub use messages::map::{Base64Bytes, MapData, MapFile, MapFormat, MapGet, MapVersion};
+pub use messages::obstacle::{
+    obstacle_name, Obstacle, ObstacleShape, ObstacleUpdate, MAX_OBSTACLES, MAX_OBSTACLE_COORDINATE,
+    MAX_OBSTACLE_EXTENT, MAX_OBSTACLE_SPEED, MAX_OBSTACLE_TTL,
+};
 pub use messages::pose::{Executing, PoseUpdate};
 pub use messages::switch::{
     encode_switch, AxisReference, EncodedBody, Feedback, Funnel, PolicySwitch, Radii, Reference,

@@ -10,6 +10,7 @@ use crate::codec::{decode, Message, SCHEMA_FIELD, SCHEMA_VERSION};
 use crate::error::ProtoError;
 use crate::messages::event::Event;
 use crate::messages::map::{MapData, MapFile, MapGet, MapVersion};
+use crate::messages::obstacle::ObstacleUpdate;
 use crate::messages::pose::PoseUpdate;
 use crate::messages::switch::{PolicySwitch, ReferenceSample};
 use crate::messages::task::{TaskCancel, TaskList, TaskStatus, TaskStatusRequest, TaskSubmit};
@@ -44,6 +45,7 @@ pub const MESSAGES: &[MessageSpec] = &[
     spec::<PolicySwitch>("policy_switch"),
     spec::<ReferenceSample>("reference_sample"),
     spec::<Event>("event"),
+    spec::<ObstacleUpdate>("obstacle_update"),
     spec::<TaskSubmit>("task_submit"),
     spec::<Reply<TaskStatus>>("task_submit_reply"),
     spec::<TaskCancel>("task_cancel"),

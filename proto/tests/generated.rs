@@ -11,7 +11,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use gracenav_proto::schema::{self, MESSAGES};
-use gracenav_proto::{ErrorCode, Keys, Query, RobotId, RobotTopic};
+use gracenav_proto::{ErrorCode, Keys, Query, RobotId, RobotTopic, SourceId};
 use serde_json::Value;
 
 const BLESS: &str = "GRACENAV_BLESS";
@@ -180,6 +180,9 @@ fn the_readme_documents_every_key() {
     let mut expected = vec![keys.navd_alive(), keys.all_events(), keys.all_poses()];
     expected.extend(RobotTopic::ALL.map(|t| keys.robot(&id, t).replace("/ID/", "/{id}/")));
     expected.extend(Query::ALL.map(|q| keys.query(q)));
+    let source = SourceId::new("SOURCE").unwrap();
+    expected.push(keys.obstacles(&source).replace("SOURCE", "{source}"));
+    expected.push(keys.all_obstacles());
     for key in expected {
         assert!(
             text.contains(&format!("`{key}`")),
@@ -266,6 +269,34 @@ fn the_schemas_reject_what_the_decoder_rejects_by_shape() {
         serde_json::json!({"schema": 1, "error": {"code": "oops", "message": ""}}),
     );
     check("task_cancel_reply", serde_json::json!({"schema": 1}));
+    let obstacles = |obstacle: Value| serde_json::json!({"schema": 1, "obstacles": [obstacle]});
+    let circle = serde_json::json!({"center": [1.0, 2.0], "radius": 0.3});
+    let rect = serde_json::json!({"center": [1.0, 2.0], "half_extents": [0.3, 0.2]});
+    check(
+        "obstacle_update",
+        obstacles(serde_json::json!({"id": "p1", "shape": {"circle": circle, "box": rect}})),
+    );
+    check(
+        "obstacle_update",
+        obstacles(serde_json::json!({"id": "p1", "shape": {}})),
+    );
+    check(
+        "obstacle_update",
+        obstacles(serde_json::json!({"id": "p/1", "shape": {"circle": circle}})),
+    );
+    check(
+        "obstacle_update",
+        obstacles(serde_json::json!({"id": "p1", "shape": {"circle": circle}, "velocity": [1.0]})),
+    );
+    check("obstacle_update", serde_json::json!({"schema": 1}));
+    // What both accept: unknown fields beside the shape and inside it.
+    let open =
+        obstacles(serde_json::json!({"id": "p1", "shape": {"box": rect, "label": "cart"}, "seen_by": 2}));
+    let spec = schema::find("obstacle_update").unwrap();
+    assert!(jsonschema::validator_for(&(spec.schema)())
+        .unwrap()
+        .is_valid(&open));
+    (spec.check)(&serde_json::to_vec(&open).unwrap()).unwrap();
 }
 
 // ---- the README's promises (issue 16) -----------------------------------------

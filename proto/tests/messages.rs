@@ -620,3 +620,305 @@ fn errors_quote_a_bounded_prefix_of_any_value() {
         }
     }
 }
+
+// ---- dynamic obstacles (issue 14) ---------------------------------------------
+
+fn person() -> Value {
+    json!({"id": "person-1", "shape": {"circle": {"center": [1.0, 2.0], "radius": 0.3}}, "velocity": [0.5, 0.0], "ttl": 1.0})
+}
+
+fn cart() -> Value {
+    json!({"id": "cart", "shape": {"box": {"center": [2.0, 1.0], "half_extents": [0.4, 0.25]}}})
+}
+
+fn update_of(obstacles: Vec<Value>) -> Result<ObstacleUpdate, ProtoError> {
+    decode::<ObstacleUpdate>(&json_bytes(json!({"schema": 1, "obstacles": obstacles})))
+}
+
+/// `person()` with `edit` applied.
+fn person_with(edit: impl FnOnce(&mut Value)) -> Result<ObstacleUpdate, ProtoError> {
+    let mut p = person();
+    edit(&mut p);
+    update_of(vec![p])
+}
+
+#[track_caller]
+fn refused(r: Result<ObstacleUpdate, ProtoError>, code: ErrorCode, needle: &str) {
+    let err = r.expect_err("should be refused");
+    assert_eq!(err.code, code, "{err}");
+    assert!(err.message.contains(needle), "{needle:?} not in: {err}");
+}
+
+#[test]
+fn an_obstacle_update_decodes_as_documented() {
+    let u = update_of(vec![person(), cart()]).unwrap();
+    assert_eq!(u, fixtures::obstacle_update());
+    // Absent velocity and ttl: at rest, navd's default ttl.
+    assert_eq!((u.obstacles[1].velocity, u.obstacles[1].ttl), ([0.0, 0.0], None));
+    assert_eq!(u.obstacles[1].shape.center(), [2.0, 1.0]);
+    // An empty list clears the source's obstacles; the list itself is required.
+    assert_eq!(update_of(vec![]).unwrap(), ObstacleUpdate::default());
+    assert_eq!(code_of::<ObstacleUpdate>(br#"{"schema":1}"#), ErrorCode::BadJson);
+    let bytes = encode(&fixtures::obstacle_update()).unwrap();
+    let text = String::from_utf8(bytes).unwrap();
+    assert!(
+        !text.contains("\"velocity\":[0.0,0.0]") && !text.contains("\"ttl\":null"),
+        "{text}"
+    );
+}
+
+#[test]
+fn unknown_fields_in_an_obstacle_are_ignored() {
+    let mut p = person();
+    p["confidence"] = json!(0.9);
+    p["shape"]["label"] = json!("adult");
+    p["shape"]["circle"]["z"] = json!(1.7);
+    let u = decode::<ObstacleUpdate>(&json_bytes(json!({"schema": 1, "obstacles": [p], "seq": 7}))).unwrap();
+    assert_eq!(u.obstacles[0], fixtures::obstacle_update().obstacles[0]);
+}
+
+#[test]
+fn an_obstacle_shape_is_exactly_one_of_circle_and_box() {
+    let box_ = json!({"center": [0.0, 0.0], "half_extents": [1.0, 1.0]});
+    refused(
+        person_with(|p| p["shape"]["box"] = box_),
+        ErrorCode::BadJson,
+        "both `circle` and `box`",
+    );
+    for shape in [
+        json!({}),
+        json!({"polygon": {"points": [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]}}),
+        json!({"circle": null}),
+    ] {
+        refused(
+            person_with(|p| p["shape"] = shape.clone()),
+            ErrorCode::BadJson,
+            "needs `circle`",
+        );
+    }
+    refused(
+        person_with(|p| p["shape"] = json!("circle")),
+        ErrorCode::BadJson,
+        "",
+    );
+    refused(
+        person_with(|p| p["shape"] = json!({"circle": {"center": [1.0, 2.0]}})),
+        ErrorCode::BadJson,
+        "radius",
+    );
+    refused(
+        person_with(|p| p["shape"] = json!({"box": {"center": [1.0, 2.0], "half_extents": [1.0]}})),
+        ErrorCode::BadJson,
+        "",
+    );
+    refused(
+        person_with(|p| {
+            p.as_object_mut().unwrap().remove("shape");
+        }),
+        ErrorCode::BadJson,
+        "shape",
+    );
+}
+
+#[test]
+fn obstacle_ids_follow_the_id_rule_and_are_unique_in_an_update() {
+    for id in ["", "a/b", "p*", "person 1", &"x".repeat(65)] {
+        refused(
+            person_with(|p| p["id"] = json!(id)),
+            ErrorCode::BadJson,
+            "invalid obstacle id",
+        );
+    }
+    let mut twin = cart();
+    twin["id"] = json!("person-1");
+    refused(
+        update_of(vec![person(), cart(), twin]),
+        ErrorCode::BadRequest,
+        "obstacles[2] has the id \"person-1\" of obstacles[0]",
+    );
+}
+
+#[test]
+fn obstacle_sizes_are_positive_and_at_most_50_m() {
+    for r in [0.0, -0.0, -0.3] {
+        refused(
+            person_with(|p| p["shape"]["circle"]["radius"] = json!(r)),
+            ErrorCode::BadRequest,
+            "obstacles[0] (\"person-1\"): shape.circle.radius must be positive",
+        );
+    }
+    for r in [50.001, 1e9] {
+        refused(
+            person_with(|p| p["shape"]["circle"]["radius"] = json!(r)),
+            ErrorCode::BadRequest,
+            "larger than the limit of 50 m",
+        );
+    }
+    assert!(person_with(|p| p["shape"]["circle"]["radius"] = json!(50.0)).is_ok());
+    let cart_with = |h: Value| {
+        let mut c = cart();
+        c["shape"]["box"]["half_extents"] = h;
+        update_of(vec![c])
+    };
+    refused(
+        cart_with(json!([0.4, 0.0])),
+        ErrorCode::BadRequest,
+        "shape.box.half_extents[1] must be positive",
+    );
+    refused(
+        cart_with(json!([51.0, 0.25])),
+        ErrorCode::BadRequest,
+        "shape.box.half_extents[0] = 51 m is larger",
+    );
+    assert!(cart_with(json!([50.0, 1e-6])).is_ok());
+}
+
+#[test]
+fn obstacle_centres_are_within_a_million_metres() {
+    assert!(person_with(|p| p["shape"]["circle"]["center"] = json!([1e6, -1e6])).is_ok());
+    refused(
+        person_with(|p| p["shape"]["circle"]["center"] = json!([1.0, -1.5e6])),
+        ErrorCode::BadRequest,
+        "shape.circle.center[1] = -1500000 m is farther than 1000000 m",
+    );
+    let mut c = cart();
+    c["shape"]["box"]["center"] = json!([2e6, 0.0]);
+    refused(update_of(vec![c]), ErrorCode::BadRequest, "shape.box.center[0]");
+}
+
+#[test]
+fn obstacle_speeds_are_at_most_10_m_s_per_axis() {
+    assert!(person_with(|p| p["velocity"] = json!([10.0, -10.0])).is_ok());
+    refused(
+        person_with(|p| p["velocity"] = json!([10.5, 0.0])),
+        ErrorCode::BadRequest,
+        "velocity[0] = 10.5 m/s is faster than the limit of 10 m/s",
+    );
+    refused(
+        person_with(|p| p["velocity"] = json!([0.0, -12.0])),
+        ErrorCode::BadRequest,
+        "velocity[1]",
+    );
+    refused(
+        person_with(|p| p["velocity"] = json!([1.0])),
+        ErrorCode::BadJson,
+        "",
+    );
+}
+
+#[test]
+fn an_obstacle_ttl_is_in_0_to_3600_s() {
+    for ttl in [1e-3, 2.0, 3600.0] {
+        let u = person_with(|p| p["ttl"] = json!(ttl)).unwrap();
+        assert_eq!(u.obstacles[0].ttl, Some(ttl));
+    }
+    for ttl in [0.0, -1.0, 3600.5, 1e9] {
+        refused(
+            person_with(|p| p["ttl"] = json!(ttl)),
+            ErrorCode::BadRequest,
+            "obstacles[0] (\"person-1\"): ttl",
+        );
+    }
+    let u = person_with(|p| {
+        p.as_object_mut().unwrap().remove("ttl");
+    })
+    .unwrap();
+    assert_eq!(u.obstacles[0].ttl, None);
+}
+
+#[test]
+fn obstacle_numbers_must_be_finite() {
+    for literal in ["1e999", "NaN", "-Infinity"] {
+        let payload = format!(
+            "{{\"schema\":1,\"obstacles\":[{{\"id\":\"a\",\"shape\":{{\"circle\":{{\"center\":[0.0,0.0],\"radius\":{literal}}}}}}}]}}"
+        );
+        let err = decode::<ObstacleUpdate>(payload.as_bytes()).unwrap_err();
+        assert_eq!(err.code, ErrorCode::NotFinite, "{literal}: {err}");
+    }
+    let mut u = fixtures::obstacle_update();
+    u.obstacles[1].velocity[1] = f64::NAN;
+    let err = encode(&u).unwrap_err();
+    assert_eq!(err.code, ErrorCode::NotFinite);
+    assert!(err.message.contains("obstacles[1].velocity[1]"), "{err}");
+    let mut u = fixtures::obstacle_update();
+    u.obstacles[0].shape = ObstacleShape::Circle {
+        center: [f64::INFINITY, 0.0],
+        radius: 1.0,
+    };
+    let err = encode(&u).unwrap_err();
+    assert!(
+        err.message.contains("obstacles[0].shape.circle.center[0]"),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_update_holds_at_most_256_obstacles() {
+    let many = |n: usize| ObstacleUpdate {
+        obstacles: (0..n)
+            .map(|i| Obstacle {
+                id: ObstacleId::new(format!("obstacle-{i:0>55}")).unwrap(),
+                shape: ObstacleShape::Box {
+                    center: [-123456.789012345, 987654.321098765],
+                    half_extents: [49.999999999999, 0.123456789012345],
+                },
+                velocity: [-9.99999999999999, 9.99999999999999],
+                ttl: Some(3599.99999999999),
+            })
+            .collect(),
+    };
+    let full = encode(&many(MAX_OBSTACLES)).unwrap();
+    assert_eq!(decode::<ObstacleUpdate>(&full).unwrap(), many(MAX_OBSTACLES));
+    // Even the largest update is far below the payload limit.
+    assert!(full.len() < 128 << 10, "{} bytes", full.len());
+    let err = decode::<ObstacleUpdate>(&encode(&many(MAX_OBSTACLES + 1)).unwrap()).unwrap_err();
+    assert_eq!(err.code, ErrorCode::BadRequest);
+    assert!(
+        err.message
+            .starts_with("257 obstacles in one update, more than the limit of 256"),
+        "{err}"
+    );
+}
+
+#[test]
+fn rerouted_and_blocked_events_name_at_most_16_obstacles() {
+    let bytes = br#"{"schema":1,"robot":"bb1","task":"t7","time":5.0,"kind":"rerouted","switch":46,"policy":"cruise_7","time_to_go":12.5,"obstacles":["cam-1/person-1"]}"#;
+    assert_eq!(
+        decode::<Event>(bytes).unwrap().kind,
+        EventKind::Rerouted {
+            switch: SwitchId(46),
+            policy: "cruise_7".into(),
+            time_to_go: 12.5,
+            obstacles: vec!["cam-1/person-1".into()],
+        }
+    );
+    let blocked = |n: usize| Event {
+        robot: fixtures::robot(),
+        task: fixtures::task(),
+        time: 1.0,
+        kind: EventKind::Blocked {
+            obstacles: (0..n).map(|i| format!("cam-1/o{i}")).collect(),
+        },
+    };
+    for n in [0, MAX_LISTED_OBSTACLES] {
+        assert_eq!(
+            decode::<Event>(&encode(&blocked(n)).unwrap()).unwrap(),
+            blocked(n)
+        );
+    }
+    let err = decode::<Event>(&encode(&blocked(MAX_LISTED_OBSTACLES + 1)).unwrap()).unwrap_err();
+    assert_eq!(err.code, ErrorCode::BadRequest);
+    assert!(err.message.contains("17 obstacles"), "{err}");
+    let no_list = br#"{"schema":1,"robot":"bb1","task":"t7","time":5.0,"kind":"blocked"}"#;
+    assert_eq!(code_of::<Event>(no_list), ErrorCode::BadJson);
+}
+
+#[test]
+fn events_name_an_obstacle_by_its_source_and_id() {
+    let source = SourceId::new("cam-1").unwrap();
+    let id = ObstacleId::new("person-1").unwrap();
+    assert_eq!(obstacle_name(&source, &id), "cam-1/person-1");
+    let keys = Keys::default();
+    assert_eq!(keys.obstacles(&source), "gracenav/obstacles/cam-1");
+    assert_eq!(keys.parse_obstacle_key("gracenav/obstacles/cam-1"), Some(source));
+}

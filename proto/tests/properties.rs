@@ -302,6 +302,20 @@ fn event() -> impl Strategy<Value = Event> {
             time_to_go
         }),
         (state4(), prop::option::of(any::<String>())).prop_map(|(state, why)| Balancing { state, why }),
+        (
+            switch_id(),
+            any::<String>(),
+            finite(),
+            prop::collection::vec(any::<String>(), 0..=MAX_LISTED_OBSTACLES)
+        )
+            .prop_map(|(switch, policy, time_to_go, obstacles)| Rerouted {
+                switch,
+                policy,
+                time_to_go,
+                obstacles
+            }),
+        prop::collection::vec(any::<String>(), 0..=MAX_LISTED_OBSTACLES)
+            .prop_map(|obstacles| Blocked { obstacles }),
         any::<String>().prop_map(|reason| Paused { reason }),
         Just(Resumed),
         Just(Done),
@@ -317,6 +331,31 @@ fn event() -> impl Strategy<Value = Event> {
         time,
         kind,
     })
+}
+
+fn obstacle(id: String) -> impl Strategy<Value = Obstacle> {
+    let coordinate = || -MAX_OBSTACLE_COORDINATE..=MAX_OBSTACLE_COORDINATE;
+    let extent = || 1e-9..=MAX_OBSTACLE_EXTENT;
+    let speed = || -MAX_OBSTACLE_SPEED..=MAX_OBSTACLE_SPEED;
+    let circle = ([coordinate(), coordinate()], extent())
+        .prop_map(|(center, radius)| ObstacleShape::Circle { center, radius });
+    let rect = ([coordinate(), coordinate()], [extent(), extent()])
+        .prop_map(|(center, half_extents)| ObstacleShape::Box { center, half_extents });
+    let velocity = prop_oneof![Just([0.0, 0.0]), [speed(), speed()]];
+    let ttl = prop::option::of(1e-9..=MAX_OBSTACLE_TTL);
+    (prop_oneof![circle, rect], velocity, ttl).prop_map(move |(shape, velocity, ttl)| Obstacle {
+        id: ObstacleId::new(id.clone()).unwrap(),
+        shape,
+        velocity,
+        ttl,
+    })
+}
+
+fn obstacle_update() -> impl Strategy<Value = ObstacleUpdate> {
+    // Ids unique within an update, as the decoder requires.
+    prop::collection::btree_set(ID, 0..40)
+        .prop_flat_map(|ids| ids.into_iter().map(obstacle).collect::<Vec<_>>())
+        .prop_map(|obstacles| ObstacleUpdate { obstacles })
 }
 
 fn reply<T: std::fmt::Debug>(ok: impl Strategy<Value = T>) -> impl Strategy<Value = Reply<T>> {
@@ -369,6 +408,9 @@ proptest! {
 
     #[test]
     fn events_round_trip(m in event()) { round_trips(&m)?; }
+
+    #[test]
+    fn obstacle_updates_round_trip(m in obstacle_update()) { round_trips(&m)?; }
 
     #[test]
     fn policy_switches_round_trip(m in policy_switch()) {
@@ -462,6 +504,16 @@ const FIELDS: &[&str] = &[
     "goal_ratio",
     "outer",
     "accepted",
+    "obstacles",
+    "id",
+    "shape",
+    "circle",
+    "box",
+    "center",
+    "radius",
+    "half_extents",
+    "velocity",
+    "ttl",
 ];
 
 /// Values that mean something somewhere.
@@ -485,6 +537,9 @@ const WORDS: &[&str] = &[
     "bad_json",
     "failed",
     "running",
+    "rerouted",
+    "blocked",
+    "person-1",
 ];
 
 fn json() -> impl Strategy<Value = Value> {
@@ -628,6 +683,10 @@ fn a_megabyte_field_value_gives_a_short_error() {
         format!(
             r#"{{"schema":1,"time":1,"state":[0,0,0,0],"lean":[0,0],"executing":{{"switch":"{big}","elapsed":0}}}}"#
         ),
+        format!(
+            r#"{{"schema":1,"obstacles":[{{"id":"{big}","shape":{{"circle":{{"center":[0,0],"radius":1}}}}}}]}}"#
+        ),
+        format!(r#"{{"schema":1,"obstacles":[{{"id":"a","shape":{{"{big}":{{}}}}}}]}}"#),
     ];
     for payload in &payloads {
         for spec in MESSAGES {

@@ -36,6 +36,7 @@ use crate::graph::Graph;
 use crate::library::{Library, LibraryParams};
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
+use crate::obstacle::Obstacles;
 use crate::offline::{self, Scenario};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
@@ -142,6 +143,7 @@ impl<'a> Setup<'a> {
         Planning {
             library: &self.library,
             map: self.map,
+            obstacles: Obstacles::none(),
             connectors: &self.connectors,
         }
     }

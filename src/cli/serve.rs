@@ -77,6 +77,7 @@ impl Args {
                 ..LimitSettings::default()
             },
             zenoh: self.zenoh.settings(),
+            obstacles: Default::default(),
         }
     }
 

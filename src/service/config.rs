@@ -170,6 +170,27 @@ pub struct ServiceConfig {
     /// How long a robot may go without a pose (s, navd's clock of receipt)
     /// before its running task pauses and it is told to balance in place.
     pub pose_timeout: f64,
+    /// How reported obstacles are kept and swept (`[obstacles]`).
+    pub obstacles: ObstacleParams,
+}
+
+/// How navd keeps the obstacles sources report (`[obstacles]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObstacleParams {
+    /// How long an obstacle reported without a time to live lasts (s).
+    pub ttl: f64,
+    /// A moving obstacle blocks the space it sweeps at its velocity over
+    /// this long (s).
+    pub horizon: f64,
+}
+
+impl Default for ObstacleParams {
+    fn default() -> Self {
+        ObstacleParams {
+            ttl: 2.0,
+            horizon: 2.0,
+        }
+    }
 }
 
 /// What a map may cost navd (`[limits] max_map_cells`, `max_policies`). A
@@ -226,6 +247,7 @@ impl Default for ServiceConfig {
             max_robots: 4096,
             map_budget: MapBudget::default(),
             pose_timeout: 0.5,
+            obstacles: ObstacleParams::default(),
         }
     }
 }
@@ -263,6 +285,17 @@ impl ServiceConfig {
             self.reference_period.is_finite() && self.reference_period > 0.0,
             "the reference sample period must be positive, got {}",
             self.reference_period
+        );
+        anyhow::ensure!(
+            self.obstacles.ttl.is_finite()
+                && self.obstacles.ttl > 0.0
+                && self.obstacles.ttl <= gracenav_proto::MAX_OBSTACLE_TTL
+                && self.obstacles.horizon.is_finite()
+                && (0.0..=60.0).contains(&self.obstacles.horizon),
+            "[obstacles]: ttl must be in (0, {}] s and horizon in [0, 60] s, got ttl {} and horizon {}",
+            gracenav_proto::MAX_OBSTACLE_TTL,
+            self.obstacles.ttl,
+            self.obstacles.horizon
         );
         anyhow::ensure!(
             self.pose_timeout.is_finite() && self.pose_timeout >= MIN_POSE_TIMEOUT,
@@ -351,6 +384,19 @@ pub struct Settings {
     /// `[zenoh]`.
     #[serde(default)]
     pub zenoh: ZenohSettings,
+    /// `[obstacles]`.
+    #[serde(default)]
+    pub obstacles: ObstacleSettings,
+}
+
+/// The `[obstacles]` table.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSettings {
+    /// How long an obstacle without a time to live lasts (s).
+    pub ttl: Option<f64>,
+    /// How far ahead a moving obstacle's sweep reaches (s).
+    pub horizon: Option<f64>,
 }
 
 /// The `[planner]` table: what navd plans with, the paper's graceful
@@ -466,6 +512,10 @@ impl Settings {
                 connect: z.connect.or(bz.connect),
                 config: z.config.or(bz.config),
             },
+            obstacles: ObstacleSettings {
+                ttl: self.obstacles.ttl.or(base.obstacles.ttl),
+                horizon: self.obstacles.horizon.or(base.obstacles.horizon),
+            },
         }
     }
 
@@ -511,6 +561,10 @@ impl Settings {
                 max_policies: l.max_policies.unwrap_or(d.map_budget.max_policies),
             },
             pose_timeout: l.pose_timeout.unwrap_or(d.pose_timeout),
+            obstacles: ObstacleParams {
+                ttl: self.obstacles.ttl.unwrap_or(d.obstacles.ttl),
+                horizon: self.obstacles.horizon.unwrap_or(d.obstacles.horizon),
+            },
         };
         config.validate()?;
         Ok(config)

@@ -33,6 +33,7 @@ use gracenav_proto::{
 use crate::connector::Measured;
 
 use super::config::{ServiceConfig, FORGET_AFTER};
+use super::obstacles::Overlay;
 use super::robot::{Ended, Outgoing, Robot};
 use super::route::{Leg, Route};
 use super::state::Planner;
@@ -457,6 +458,56 @@ impl Hub {
         }
         if idle {
             out.extend(self.advance(&robot, planner, now));
+        }
+        out
+    }
+
+    /// Every task that has a route, with it: what new obstacles concern.
+    pub fn routes(&self) -> Vec<(TaskId, Arc<Route>)> {
+        self.tasks
+            .iter()
+            .filter_map(|t| Some((t.id().clone(), t.route.clone()?)))
+            .collect()
+    }
+
+    /// Plan among `overlay`'s obstacles from now on. `repaired` holds, by
+    /// task, a route as [`Hub::routes`] gave it and that route repaired for
+    /// `overlay`; a task whose route is another by now (accepted or rebuilt
+    /// since) has its own repaired here. Running robots go on along their
+    /// new routes at once ([`Robot::reroute`]).
+    pub fn reroute(
+        &mut self,
+        overlay: &Arc<Overlay>,
+        mut repaired: HashMap<TaskId, (Arc<Route>, Arc<Route>)>,
+        planner: &Planner,
+        now: f64,
+    ) -> Vec<Outgoing> {
+        let mut out = Vec::new();
+        for i in 0..self.tasks.len() {
+            let Some(route) = self.tasks[i].route.clone() else {
+                continue;
+            };
+            let new = match repaired.remove(self.tasks[i].id()) {
+                Some((old, new)) if Arc::ptr_eq(&old, &route) => new,
+                _ => Arc::new(route.repaired(&planner.library, &planner.graph, overlay.clone())),
+            };
+            self.tasks[i].route = Some(new.clone());
+            let task = self.tasks[i].id().clone();
+            let robot_id = self.tasks[i].robot().clone();
+            let Some(robot) = self
+                .robots
+                .get_mut(&robot_id)
+                .filter(|r| r.running_task() == Some(&task))
+            else {
+                continue;
+            };
+            let (sent, ended) = robot.reroute(new, planner, now);
+            self.note_progress(&robot_id, &sent, planner);
+            out.extend(sent);
+            if let Some(ended) = ended {
+                self.ended(ended, now);
+                out.extend(self.advance(&robot_id, planner, now));
+            }
         }
         out
     }

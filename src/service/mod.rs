@@ -33,6 +33,7 @@
 
 pub mod config;
 pub mod hub;
+pub mod obstacles;
 pub mod outbox;
 pub mod recorder;
 pub mod robot;
@@ -43,15 +44,16 @@ pub mod store;
 pub mod switches;
 mod wire;
 
+use std::collections::HashMap;
 use std::future::Future;
-use std::sync::atomic::Ordering;
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use gracenav_proto::{
-    decode_with, encode, Echo, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, ProtoError, Reply,
-    RobotId, RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
+    decode_with, encode, Echo, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, ObstacleUpdate,
+    ProtoError, Reply, RobotId, RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -63,6 +65,7 @@ use zenoh::Session;
 pub use config::{Mode, ServiceConfig};
 
 use hub::Hub;
+use obstacles::{Board, Overlay};
 use recorder::Recorder;
 use robot::Outgoing;
 use route::Route;
@@ -135,6 +138,15 @@ enum Input {
         route: Result<Route, ProtoError>,
         on: Arc<Planner>,
     },
+    /// A sample on an obstacle source's key.
+    Obstacles(Sample),
+    /// The obstacles re-planned around on the blocking pool: the overlay,
+    /// and by task the route it was made for with that route repaired.
+    Overlaid {
+        on: Arc<Planner>,
+        overlay: Arc<Overlay>,
+        repaired: HashMap<TaskId, (Arc<Route>, Arc<Route>)>,
+    },
     /// The next scheduled start is due.
     Tick,
 }
@@ -172,7 +184,11 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .context("opening the zenoh session")?;
     let (tx, mut rx) = mpsc::channel::<Input>(INPUT_CAPACITY);
     let shared = Arc::new(Shared::new(
-        Core { hub, planner },
+        Core {
+            hub,
+            planner,
+            overlay: Overlay::none(),
+        },
         session.clone(),
         keys.clone(),
         config.limits,
@@ -199,6 +215,31 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .await
         .map_err(|e| anyhow::anyhow!(e))
         .context("subscribing to the executors' liveliness tokens")?;
+    let on_obstacles = tx.clone();
+    let obstacle_drops = shared.clone();
+    let _obstacles = session
+        .declare_subscriber(keys.all_obstacles())
+        .callback(move |sample| {
+            if on_obstacles.try_send(Input::Obstacles(sample)).is_err() {
+                obstacle_drops
+                    .counters
+                    .dropped_queries
+                    .fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("subscribing to obstacles")?;
+    let (source_tx, mut source_rx) = mpsc::unbounded_channel::<Sample>();
+    let _sources = session
+        .liveliness()
+        .declare_subscriber(keys.all_obstacles())
+        .callback(move |sample| {
+            let _ = source_tx.send(sample);
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!(e))
+        .context("subscribing to the obstacle sources' liveliness tokens")?;
     let mut queryables = Vec::new();
     for kind in Kind::ALL {
         let key = kind.key(&keys);
@@ -244,6 +285,8 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         config,
         shared,
         tx,
+        board: Mutex::new(Board::default()),
+        generation: AtomicU64::new(0),
     };
     service.shared.act(|_| ((), restored));
     service.rebuild_restored();
@@ -252,6 +295,10 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     tokio::pin!(timer);
     loop {
         let next = service.shared.read(|core| core.hub.next_start(now()));
+        let next = match (next, service.next_obstacle_change()) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        };
         timer.as_mut().reset(wake_at(next));
         tokio::select! {
             // In this order: the queries already waiting go before a token
@@ -264,6 +311,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
                 None => break,
             },
             Some(sample) = alive_rx.recv() => service.liveliness(&sample),
+            Some(sample) = source_rx.recv() => service.source_liveliness(&sample),
             () = &mut timer => service.handle(Input::Tick).await,
             _ = pose_check.tick() => service.shared.check_robots(now()),
         }
@@ -305,6 +353,15 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     Ok(())
 }
 
+/// `route`, planned on the map alone, repaired for the obstacles `core`
+/// plans around now.
+fn avoiding(route: Route, core: &Core) -> Route {
+    if core.overlay.generation() == 0 {
+        return route;
+    }
+    route.repaired(&core.planner.library, &core.planner.graph, core.overlay.clone())
+}
+
 /// The task registry on the configured database (or in memory), and the
 /// events announcing what it restored. Blocking.
 fn open_hub(config: &ServiceConfig) -> anyhow::Result<(Hub, Vec<Outgoing>)> {
@@ -339,6 +396,10 @@ struct Service {
     config: ServiceConfig,
     shared: Arc<Shared>,
     tx: mpsc::Sender<Input>,
+    /// The obstacles reported (only the loop touches it).
+    board: Mutex<Board>,
+    /// The last overlay generation handed out.
+    generation: AtomicU64,
 }
 
 impl Service {
@@ -377,11 +438,31 @@ impl Service {
                 if !Arc::ptr_eq(&on, &core.planner) {
                     return ((), Vec::new());
                 }
+                let route = route.map(|route| avoiding(route, core));
                 ((), core.hub.rebuilt(&task, route, &core.planner, now()))
             }),
-            Input::Tick => self
-                .shared
-                .act(|core| ((), core.hub.start_due(&core.planner, now()))),
+            Input::Tick => {
+                self.shared
+                    .act(|core| ((), core.hub.start_due(&core.planner, now())));
+                if self.next_obstacle_change().is_some_and(|t| t <= now()) {
+                    self.lock_board().expire(now());
+                    self.replan_obstacles();
+                }
+            }
+            Input::Obstacles(sample) => self.obstacles(&sample),
+            Input::Overlaid {
+                on,
+                overlay,
+                repaired,
+            } => self.shared.act(|core| {
+                // Made on a planner a map put replaced, or overtaken by a
+                // later update: the later one applies.
+                if !Arc::ptr_eq(&on, &core.planner) || overlay.generation() < core.overlay.generation() {
+                    return ((), Vec::new());
+                }
+                core.overlay = overlay.clone();
+                ((), core.hub.reroute(&overlay, repaired, &core.planner, now()))
+            }),
             Input::Planned {
                 query,
                 submit,
@@ -404,8 +485,10 @@ impl Service {
             if !Arc::ptr_eq(on, &core.planner) {
                 return (None, Vec::new());
             }
-            let accepted =
-                route.and_then(|route| core.hub.submit(&submit, Arc::new(route), &core.planner, now()));
+            let accepted = route.and_then(|route| {
+                let route = avoiding(route, core);
+                core.hub.submit(&submit, Arc::new(route), &core.planner, now())
+            });
             let (answer, out) = split_answer(accepted);
             (Some(answer), out)
         });
@@ -529,10 +612,98 @@ impl Service {
         tracing::info!(map = %version.name, version = version.version, policies = planner.library.len(), "map replaced");
         self.shared.act(|core| {
             core.planner = Arc::new(planner);
+            // Blocked nodes are the old library's: planned again below.
+            core.overlay = Overlay::none();
             ((), core.hub.map_changed(now()))
         });
         self.rebuild_restored();
+        self.replan_obstacles();
         self.reply(Kind::MapPut, &query, Ok(version)).await;
+    }
+
+    /// A sample on `{p}/obstacles/{source}`: the source's list replaces
+    /// its last; a bad one is dropped and logged, and changes nothing.
+    fn obstacles(&self, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        let Some(source) = self.keys.parse_obstacle_key(key) else {
+            return tracing::warn!(key = %Echo(key), "obstacles on a key that names no valid source: dropped");
+        };
+        let now = now();
+        match sample.kind() {
+            SampleKind::Delete => {
+                self.lock_board().forget(&source);
+            }
+            SampleKind::Put => {
+                let update = wire::readable(sample.encoding()).and_then(|()| {
+                    decode_with::<ObstacleUpdate>(&sample.payload().to_bytes(), &self.config.limits)
+                });
+                match update {
+                    Ok(update) => self
+                        .lock_board()
+                        .put(source, &update, now, self.config.obstacles.ttl),
+                    Err(e) => {
+                        return tracing::warn!(%source, code = %e.code, message = e.message, "bad obstacle update dropped")
+                    }
+                }
+            }
+        }
+        self.replan_obstacles();
+    }
+
+    /// An obstacle source's liveliness token went: its obstacles go.
+    fn source_liveliness(&self, sample: &Sample) {
+        let Some(source) = self.keys.parse_obstacle_key(sample.key_expr().as_str()) else {
+            return;
+        };
+        if sample.kind() == SampleKind::Delete && self.lock_board().forget(&source) {
+            tracing::info!(%source, "obstacle source gone: its obstacles are forgotten");
+            self.replan_obstacles();
+        }
+    }
+
+    fn lock_board(&self) -> std::sync::MutexGuard<'_, Board> {
+        self.board.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// When the obstacles next change by themselves (one expires, or a
+    /// moving one must be swept on).
+    fn next_obstacle_change(&self) -> Option<f64> {
+        self.lock_board()
+            .next_change(now(), self.config.obstacles.horizon)
+    }
+
+    /// Plan around the board's obstacles as they are now, on the blocking
+    /// pool: the nodes they block and every route repaired; it comes back
+    /// as [`Input::Overlaid`].
+    fn replan_obstacles(&self) {
+        let now = now();
+        let obstacles = self.lock_board().at(now);
+        let generation = self.generation.fetch_add(1, Ordering::Relaxed) + 1;
+        let (planner, routes) = self.shared.read(|core| (core.planner.clone(), core.hub.routes()));
+        let horizon = self.config.obstacles.horizon;
+        let tx = self.tx.clone();
+        tokio::task::spawn_blocking(move || {
+            let swept = crate::obstacle::Obstacles::new(&obstacles, horizon, generation);
+            let overlay = Arc::new(Overlay::new(swept, &planner.library));
+            let repaired = routes
+                .into_iter()
+                .map(|(task, route)| {
+                    let new = Arc::new(route.repaired(&planner.library, &planner.graph, overlay.clone()));
+                    (task, (route, new))
+                })
+                .collect();
+            tracing::debug!(
+                obstacles = obstacles.len(),
+                blocked = overlay.blocked.ids().len(),
+                generation,
+                "obstacles planned around"
+            );
+            let _ = tx.blocking_send(Input::Overlaid {
+                on: planner,
+                overlay,
+                repaired,
+            });
+        });
     }
 
     /// An executor's liveliness token appeared (also those alive when navd

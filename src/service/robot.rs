@@ -9,7 +9,7 @@ use gracenav_proto as proto;
 use proto::{Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, TaskState};
 
 use crate::library::Library;
-use crate::supervisor::{Decision, Observation, StartWhen, Step, Supervisor, SwitchReason};
+use crate::supervisor::{is_stop, Decision, Observation, StartWhen, Step, Supervisor, SwitchReason};
 use crate::tree::Tree;
 
 use super::route::{Leg, Route};
@@ -76,6 +76,9 @@ struct Running {
     /// The task's first switch id: the supervisor counts up from it, so a
     /// pose's `executing` switch is this task's exactly when not below it.
     first_switch: u64,
+    /// The obstacles that blocked the way it was on when its route was
+    /// last repaired, for the events of the re-route.
+    rerouted_by: Vec<String>,
 }
 
 /// One robot.
@@ -130,6 +133,7 @@ impl Robot {
             leg,
             supervisor: Supervisor::starting_at(self.next_switch).composing(planner.composition),
             first_switch: self.next_switch,
+            rerouted_by: Vec::new(),
         });
         if let Some(pose) = self.last_pose.clone() {
             self.observe(&pose, planner, now, &mut out);
@@ -156,10 +160,11 @@ impl Robot {
         }
         let mut out = Vec::new();
         if let (Some(run), Some(pose)) = (self.running.as_mut(), &self.last_pose) {
-            match run
-                .supervisor
-                .halt(&planner.planning(), &observation(pose, self.lean_rate))
-            {
+            let route = run.route.clone();
+            match run.supervisor.halt(
+                &planner.planning(&route.overlay().obstacles),
+                &observation(pose, self.lean_rate),
+            ) {
                 Some(Ok(Decision::Switch { id, step, when, .. })) => {
                     out.push(Outgoing::Switch(SwitchOrder {
                         robot: self.id.clone(),
@@ -177,6 +182,42 @@ impl Robot {
         }
         let ended = self.end(TaskState::Cancelled, now, &mut out)?;
         Some((out, ended))
+    }
+
+    /// Go on along `route`, the running task's route repaired for new
+    /// obstacles ([`Route::repaired`]), at once from the last pose: the
+    /// supervisor sends a new switch ahead where the old one's way is
+    /// blocked, or re-captures where the running step itself is.
+    pub fn reroute(
+        &mut self,
+        route: Arc<Route>,
+        planner: &Planner,
+        now: f64,
+    ) -> (Vec<Outgoing>, Option<Ended>) {
+        let mut out = Vec::new();
+        let Some(run) = self.running.as_mut() else {
+            return (out, None);
+        };
+        // The way it was on, from the running step: what blocks it is what
+        // the events name.
+        let old = run.route.tree(run.leg);
+        let way: Vec<u32> = run
+            .supervisor
+            .current_step()
+            .and_then(Step::lead)
+            .map(|n| {
+                std::iter::successors(Some(n), |&n| old.next(n))
+                    .take(REROUTE_LOOKAHEAD)
+                    .collect()
+            })
+            .unwrap_or_default();
+        run.rerouted_by = route.overlay().naming(&way);
+        run.route = route;
+        let ended = match self.last_pose.clone() {
+            Some(pose) => self.observe(&pose, planner, now, &mut out),
+            None => None,
+        };
+        (out, ended)
     }
 
     /// Take a decoded pose: run the supervisor and translate what it decides.
@@ -236,11 +277,12 @@ impl Robot {
             .map(|e| e.switch)
             .filter(|s| s.0 >= run.first_switch);
         let next = run.route.after(run.leg);
-        let tree = run.route.tree(run.leg).clone();
+        let route = run.route.clone();
+        let tree = route.tree(run.leg).clone();
         let decisions = run.supervisor.observe_toward(
-            &planner.planning(),
+            &planner.planning(&route.overlay().obstacles),
             &tree,
-            next.map(|l| &**run.route.tree(l)),
+            next.map(|l| &**route.tree(l)),
             &obs,
         );
         let mut reached = false;
@@ -256,6 +298,7 @@ impl Robot {
                     let id = SwitchId(id);
                     let (policies_to_go, time_to_go) = to_go(library, run.route.tree(run.leg), &step);
                     let name = step.policy(library).label();
+                    let stop = is_stop(&step);
                     out.push(Outgoing::Switch(SwitchOrder {
                         robot: self.id.clone(),
                         task: run.task.clone(),
@@ -280,6 +323,19 @@ impl Robot {
                                 policies_to_go,
                                 time_to_go,
                             })
+                        }
+                        SwitchReason::Reroute => {
+                            let obstacles = run.rerouted_by.clone();
+                            if stop {
+                                events.push(EventKind::Blocked { obstacles });
+                            } else {
+                                events.push(EventKind::Rerouted {
+                                    switch: id,
+                                    policy: name,
+                                    time_to_go,
+                                    obstacles,
+                                });
+                            }
                         }
                         SwitchReason::Recapture | SwitchReason::Resume => {
                             if let (SwitchReason::Recapture, Some(left)) = (reason, ours) {
@@ -360,6 +416,10 @@ impl Robot {
         })
     }
 }
+
+/// How many nodes of the way a robot was on are looked at to name the
+/// obstacles that blocked it.
+const REROUTE_LOOKAHEAD: usize = 64;
 
 /// Poses further apart than this (s) give no lean rate: the robot may have
 /// done anything in between.
@@ -451,6 +511,134 @@ mod tests {
             out = robot.on_pose(pose, planner, t).0;
         }
         events
+    }
+
+    /// A person steps onto the way a robot is on, 1 s into its run, on a
+    /// seeded node of that way: the route is repaired, and the robot goes
+    /// around without cutting a policy short or touching the person.
+    #[test]
+    fn a_robot_goes_around_an_obstacle_that_steps_onto_its_way() {
+        use crate::obstacle::{Obstacle, Obstacles, Shape};
+        use crate::service::obstacles::Overlay;
+        use rand::{Rng, SeedableRng};
+        let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml"));
+        let planner = Planner::open(map, Arc::new(palette().clone()), 16, 0.01, Default::default()).unwrap();
+        let radius = planner.library.params.robot_radius;
+        let model = palette().params.model;
+        let mut rerouted = 0;
+        for seed in 0..3u64 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let start = [0.5 + 0.25 * rng.random_range(0..3) as f64, 0.5];
+            let goal = proto::Goal::Point { x: 2.5, y: 2.75 };
+            let route = Arc::new(planner.route(&goal, Optimality::Fastest).unwrap());
+            let mut sim: SimExecutor<SwitchPlan> = SimExecutor::new(
+                palette().closed_loop(),
+                Ballbot::upright(&model, &[start[0], start[1], 0.0, 0.0]),
+            );
+            let mut robot = Robot::new(RobotId::new("bb1").unwrap());
+            robot.on_pose(sim.executor.pose(0.0, sim.state(), [0.0; 2]), &planner, 0.0);
+            let (mut out, _) = robot.start(
+                TaskId::new("t1").unwrap(),
+                route.clone(),
+                Leg::default(),
+                &planner,
+                0.0,
+            );
+            let mut events = Vec::new();
+            let mut person: Option<Shape> = None;
+            let mut junctions = Vec::new();
+            while sim.time() < 40.0 {
+                for o in out.drain(..) {
+                    match o {
+                        Outgoing::Switch(order) => {
+                            let payload = order.payload(&planner).unwrap();
+                            sim.executor
+                                .accept_switch(&proto::decode(&payload.to_vec()).unwrap(), sim.time())
+                        }
+                        Outgoing::Event(e) => events.push(e.kind),
+                    }
+                }
+                if events.iter().any(|k| matches!(k, EventKind::Done)) {
+                    break;
+                }
+                sim.advance(0.01);
+                let t = sim.time();
+                junctions.extend(sim.executor.take_junctions());
+                let pose = sim.executor.pose(t, sim.state(), sim.robot.lean());
+                out = robot.on_pose(pose, &planner, t).0;
+                if let Some(Shape::Circle { center, radius: r }) = person {
+                    let s = sim.state();
+                    let gap = (s[0] - center[0]).hypot(s[1] - center[1]) - r - radius;
+                    assert!(
+                        gap >= 0.0,
+                        "seed {seed}: the footprint meets the person at t = {t:.2}: {gap:.3} m"
+                    );
+                }
+                if person.is_none() && t >= 1.0 {
+                    // On the way, past the running node and short of the
+                    // goal (a person on the goal blocks the task: it waits),
+                    // midway along that node's reference.
+                    let run = robot.running.as_ref().unwrap();
+                    let lead = run.supervisor.current_step().and_then(Step::lead).unwrap();
+                    let way = route.tree(run.leg).path_from(lead);
+                    let s = sim.state();
+                    let mid = |n: u32| {
+                        let r = planner
+                            .library
+                            .reference(n, 0.5 * planner.library.policy(n).primitive.duration);
+                        [r[0].pos, r[1].pos]
+                    };
+                    let far = |p: [f64; 2], q: [f64; 2], d: f64| (p[0] - q[0]).hypot(p[1] - q[1]) >= d;
+                    let open: Vec<u32> = way[1..]
+                        .iter()
+                        .copied()
+                        .filter(|&n| far(mid(n), [2.5, 2.75], 0.9) && far(mid(n), [s[0], s[1]], 0.6))
+                        .collect();
+                    let node = open[rng.random_range(0..open.len())];
+                    let shape = Shape::Circle {
+                        center: mid(node),
+                        radius: 0.1,
+                    };
+                    let swept = Obstacles::new(
+                        &[Obstacle {
+                            label: "test/person".into(),
+                            shape,
+                            velocity: [0.0; 2],
+                        }],
+                        2.0,
+                        1,
+                    );
+                    let overlay = Arc::new(Overlay::new(swept, &planner.library));
+                    let repaired = Arc::new(route.repaired(&planner.library, &planner.graph, overlay));
+                    out.extend(robot.reroute(repaired, &planner, t).0);
+                    person = Some(shape);
+                    eprintln!("seed {seed}: start {start:?}, person at {shape:?} (node {node})");
+                }
+            }
+            assert_eq!(events.last(), Some(&EventKind::Done), "seed {seed}: {events:?}");
+            let named = events.iter().any(|k| {
+                matches!(k, EventKind::Rerouted { obstacles, .. } if obstacles == &["test/person".to_owned()])
+            });
+            rerouted += usize::from(named);
+            for k in &events {
+                assert!(
+                    !matches!(
+                        k,
+                        EventKind::DomainExit { .. }
+                            | EventKind::Balancing { .. }
+                            | EventKind::Blocked { .. }
+                    ),
+                    "seed {seed}: {k:?} in {events:?}"
+                );
+            }
+            for j in junctions.iter().filter(|j| j.after) {
+                assert!(j.acc_jump < 1e-6, "seed {seed}: a nominal junction jumps {j:?}");
+            }
+        }
+        assert!(
+            rerouted >= 2,
+            "most seeds put the person on the way: {rerouted} of 3 re-routed"
+        );
     }
 
     #[test]

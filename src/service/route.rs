@@ -11,7 +11,10 @@ use std::sync::Arc;
 
 use gracenav_proto::{ErrorCode, Loops, ProtoError};
 
+use crate::library::Library;
 use crate::tree::Tree;
+
+use super::obstacles::Overlay;
 
 /// Where along its route a task is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -24,13 +27,14 @@ pub struct Leg {
     pub resting: bool,
 }
 
-/// The trees of a task.
+/// The trees of a task, repaired for the obstacles of its overlay.
 #[derive(Debug, Clone)]
 pub struct Route {
     goals: Vec<Arc<Tree>>,
     loops: Loops,
     rest: Option<Arc<Tree>>,
     patrol: bool,
+    overlay: Arc<Overlay>,
 }
 
 impl Route {
@@ -41,6 +45,7 @@ impl Route {
             loops: Loops::Count(1),
             rest: None,
             patrol: false,
+            overlay: Overlay::none(),
         }
     }
 
@@ -53,6 +58,7 @@ impl Route {
             loops,
             rest,
             patrol: true,
+            overlay: Overlay::none(),
         };
         let mut leg = Leg::default();
         // One pass through every hand-over the route can make (a second loop
@@ -115,6 +121,41 @@ impl Route {
             });
         }
         self.rest.as_ref().map(|_| Leg { resting: true, ..leg })
+    }
+
+    /// The obstacles its trees avoid.
+    pub fn overlay(&self) -> &Arc<Overlay> {
+        &self.overlay
+    }
+
+    /// Every tree, each once per use.
+    pub fn trees(&self) -> impl Iterator<Item = &Arc<Tree>> {
+        self.goals.iter().chain(&self.rest)
+    }
+
+    /// The same route on `overlay`, each tree replaced by `repair(tree)`.
+    pub fn avoiding(&self, overlay: Arc<Overlay>, mut repair: impl FnMut(&Arc<Tree>) -> Arc<Tree>) -> Route {
+        Route {
+            goals: self.goals.iter().map(&mut repair).collect(),
+            rest: self.rest.as_ref().map(&mut repair),
+            overlay,
+            ..self.clone()
+        }
+    }
+
+    /// The same route on `overlay`, its trees repaired for it on `library`
+    /// and `graph`, each distinct tree once.
+    pub fn repaired(&self, library: &Library, graph: &crate::graph::Graph, overlay: Arc<Overlay>) -> Route {
+        let changed = overlay.blocked.changes_from(&self.overlay.blocked);
+        let mut done: Vec<(*const Tree, Arc<Tree>)> = Vec::new();
+        self.avoiding(overlay.clone(), |tree| {
+            if let Some((_, t)) = done.iter().find(|(p, _)| *p == Arc::as_ptr(tree)) {
+                return t.clone();
+            }
+            let t = Arc::new(tree.repaired(library, graph, &overlay.blocked, &changed));
+            done.push((Arc::as_ptr(tree), t.clone()));
+            t
+        })
     }
 
     /// Whether reaching `leg`'s goal completes a patrol loop.

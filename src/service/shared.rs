@@ -19,6 +19,7 @@ use zenoh::sample::Sample;
 use zenoh::Session;
 
 use super::hub::Hub;
+use super::obstacles::Overlay;
 use super::outbox::Outbox;
 use super::robot::Outgoing;
 use super::state::Planner;
@@ -30,6 +31,9 @@ pub struct Core {
     pub hub: Hub,
     /// The map, library and graph every decision is made on.
     pub planner: Arc<Planner>,
+    /// The obstacles reported, as planned around on `planner`: every
+    /// route's trees are repaired for it.
+    pub overlay: Arc<Overlay>,
 }
 
 /// Counters for logs and for the shutdown summary.

@@ -16,6 +16,7 @@ use crate::connector::{ConnectorParams, Connectors, Measured};
 use crate::graph::Graph;
 use crate::library::{Library, LibraryParams};
 use crate::map::{Map, MapSource};
+use crate::obstacle::Obstacles;
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
 use crate::supervisor::{entry, Composition, Planning};
@@ -287,11 +288,12 @@ impl Planner {
         Some(tree)
     }
 
-    /// What the supervisors of this planner plan with.
-    pub fn planning(&self) -> Planning<'_> {
+    /// What the supervisors of this planner plan with, among `obstacles`.
+    pub fn planning<'a>(&'a self, obstacles: &'a Obstacles) -> Planning<'a> {
         Planning {
             library: &self.library,
             map: &self.map,
+            obstacles,
             connectors: &self.connectors,
         }
     }
@@ -300,9 +302,11 @@ impl Planner {
     /// some start domain holds it and leads to the goal, or a connector
     /// from there verifies. Else `not_covered` when no start domain holds
     /// the state, `unreachable` when those that do lead elsewhere, each
-    /// with why no connector was had.
+    /// with why no connector was had. Checked on the map alone: obstacles
+    /// come and go within seconds, so a task whose way they block is taken
+    /// and waits for one to open, rather than being refused.
     pub fn check_start(&self, tree: &Tree, at: &Measured) -> Result<(), ProtoError> {
-        let why = match entry(&self.planning(), tree, None, at, true) {
+        let why = match entry(&self.planning(Obstacles::none()), tree, None, at, true) {
             Ok(_) => return Ok(()),
             Err(why) => why.map_or_else(String::new, |e| e.to_string()),
         };

@@ -260,6 +260,8 @@ pub fn kind_text(kind: &EventKind) -> &'static str {
         EventKind::DomainExit { .. } => "domain_exit",
         EventKind::Recaptured { .. } => "recaptured",
         EventKind::Balancing { .. } => "balancing",
+        EventKind::Rerouted { .. } => "rerouted",
+        EventKind::Blocked { .. } => "blocked",
         EventKind::Paused { .. } => "paused",
         EventKind::Resumed => "resumed",
         EventKind::Done => "done",
@@ -302,6 +304,17 @@ pub fn describe_event(e: &Event) -> String {
             state,
             why: Some(why),
         } => format!("state={state:?} why={why:?}"),
+        EventKind::Rerouted {
+            switch,
+            policy,
+            time_to_go,
+            obstacles,
+        } => format!(
+            "switch={} policy={policy} time_to_go={time_to_go:.2}s obstacles={}",
+            switch.0,
+            obstacles.join(",")
+        ),
+        EventKind::Blocked { obstacles } => format!("obstacles={}", obstacles.join(",")),
         EventKind::Paused { reason } => format!("reason={reason:?}"),
         EventKind::Failed { code, message } => format!("{code}: {message}"),
         EventKind::Started | EventKind::Resumed | EventKind::Done | EventKind::Cancelled => String::new(),

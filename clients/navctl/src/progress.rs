@@ -86,6 +86,12 @@ impl Tracker {
                 self.set_time_to_go(*time_to_go, now);
                 self.note = Some("re-captured".to_owned());
             }
+            EventKind::Rerouted { time_to_go, .. } => {
+                self.next_goal();
+                self.set_time_to_go(*time_to_go, now);
+                self.note = Some("re-routed around obstacles".to_owned());
+            }
+            EventKind::Blocked { .. } => self.note = Some("blocked by obstacles, waiting".to_owned()),
             EventKind::DomainExit { .. } => self.note = Some("left its funnel".to_owned()),
             EventKind::Balancing { .. } => self.note = Some("balancing".to_owned()),
             EventKind::GoalReached {

@@ -7,7 +7,12 @@ use crate::codec::Message;
 use crate::error::{ErrorCode, ProtoError};
 use crate::ids::{RobotId, SwitchId, TaskId};
 use crate::messages::task::TaskState;
-use crate::validate::{Limits, Validate};
+use crate::validate::{ensure, Limits, Validate};
+
+/// The most obstacles a [`Rerouted`](EventKind::Rerouted) or
+/// [`Blocked`](EventKind::Blocked) event names; any others involved go
+/// unnamed.
+pub const MAX_LISTED_OBSTACLES: usize = 16;
 
 /// navd → clients: one thing that happened to a robot's task. The kind and
 /// its own fields sit beside the common ones:
@@ -85,6 +90,28 @@ pub enum EventKind {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         why: Option<String>,
     },
+    /// Obstacles (`{p}/obstacles/…`) changed the tree: navd sent the robot a
+    /// new switch to go around them, or to go on once a way they blocked
+    /// reopened.
+    Rerouted {
+        /// The new switch.
+        switch: SwitchId,
+        /// Its policy's name.
+        policy: String,
+        /// Time left to the current goal from there, around the obstacles (s).
+        time_to_go: f64,
+        /// The obstacles involved, each as `"{source}/{id}"`; at most 16
+        /// ([`MAX_LISTED_OBSTACLES`]) are named.
+        obstacles: Vec<String>,
+    },
+    /// Obstacles block every way to the goal: the robot is brought to rest
+    /// (a stopping policy) and waits there. navd re-routes it by itself
+    /// (`rerouted`) when a way opens.
+    Blocked {
+        /// The obstacles that block the way, each as `"{source}/{id}"`; at
+        /// most 16 ([`MAX_LISTED_OBSTACLES`]) are named.
+        obstacles: Vec<String>,
+    },
     /// navd suspended the task.
     Paused {
         /// Why, for people (e.g. "executor offline").
@@ -107,7 +134,17 @@ pub enum EventKind {
 
 impl Validate for Event {
     fn validate(&self, _: &Limits) -> Result<(), ProtoError> {
-        Ok(())
+        match &self.kind {
+            EventKind::Rerouted { obstacles, .. } | EventKind::Blocked { obstacles } => {
+                ensure(obstacles.len() <= MAX_LISTED_OBSTACLES, || {
+                    format!(
+                        "the event names {} obstacles, more than the {MAX_LISTED_OBSTACLES} an event lists",
+                        obstacles.len()
+                    )
+                })
+            }
+            _ => Ok(()),
+        }
     }
 }
 

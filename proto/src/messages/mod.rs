@@ -4,11 +4,13 @@
 //! - [`pose`]: executor → navd state reports.
 //! - [`switch`]: navd → executor policies and reference samples.
 //! - [`event`]: navd → clients task events.
+//! - [`obstacle`]: obstacle sources → navd dynamic obstacles.
 //! - [`task`]: task submit, cancel and status, and their replies.
 //! - [`map`]: map get and put, and their replies.
 
 pub mod event;
 pub mod map;
+pub mod obstacle;
 pub mod pose;
 pub mod switch;
 pub mod task;

@@ -350,6 +350,12 @@ def _str(value: Any) -> str:
     return value
 
 
+def _names(value: Any) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ProtocolError(f"expected a list of strings, got {value!r}")
+    return tuple(value)
+
+
 def _task_state(value: Any) -> TaskState:
     return _enum(TaskState, value, "event")
 
@@ -369,6 +375,7 @@ _FIELD_DECODERS: dict[str, Callable[[Any], Any]] = {
     "reason": _str,
     "message": _str,
     "code": _error_code,
+    "obstacles": _names,
 }
 
 
@@ -454,6 +461,29 @@ class Balancing(Event):
 
 
 @dataclass(frozen=True)
+class Rerouted(Event):
+    """Obstacles changed the tree: a new switch goes around them (or goes on
+    once a way they blocked reopened). ``obstacles`` names the obstacles
+    involved as ``"{source}/{id}"``, at most 16."""
+
+    kind: ClassVar[str] = "rerouted"
+    switch: int
+    policy: str
+    time_to_go: float
+    obstacles: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Blocked(Event):
+    """Obstacles block every way to the goal: the robot is brought to rest
+    and waits; navd re-routes it by itself (:class:`Rerouted`) when a way
+    opens. ``obstacles`` names them as ``"{source}/{id}"``, at most 16."""
+
+    kind: ClassVar[str] = "blocked"
+    obstacles: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class Paused(Event):
     """navd suspended the task."""
 
@@ -502,6 +532,8 @@ EVENT_TYPES: dict[str, type[Event]] = {
         DomainExit,
         Recaptured,
         Balancing,
+        Rerouted,
+        Blocked,
         Paused,
         Resumed,
         Done,
