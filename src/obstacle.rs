@@ -24,35 +24,19 @@
 use parry2d_f64::math::{Pose, Vector};
 use parry2d_f64::shape::SharedShape;
 
+pub use gracenav_proto::ObstacleShape;
+
 use crate::library::Library;
 use crate::map::Map;
-
-/// An obstacle's shape at the time it was reported.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Shape {
-    /// A disk.
-    Circle {
-        /// Centre (m, map frame).
-        center: [f64; 2],
-        /// Radius (m, > 0).
-        radius: f64,
-    },
-    /// An axis-aligned box.
-    Box {
-        /// Centre (m, map frame).
-        center: [f64; 2],
-        /// Half the side lengths (m, > 0).
-        half_extents: [f64; 2],
-    },
-}
 
 /// One reported obstacle.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Obstacle {
     /// Who it is, for people and events (e.g. `lidar/person-1`).
     pub label: String,
-    /// Where it is now.
-    pub shape: Shape,
+    /// Where it is now: a disk or an axis-aligned box (the protocol's
+    /// shape, in the map frame).
+    pub shape: ObstacleShape,
     /// How it moves (m/s, map frame).
     pub velocity: [f64; 2],
 }
@@ -81,12 +65,12 @@ impl Swept {
     fn new(obstacle: &Obstacle, horizon: f64) -> Swept {
         let d = [obstacle.velocity[0] * horizon, obstacle.velocity[1] * horizon];
         let (center, reach, shape) = match obstacle.shape {
-            Shape::Circle { center, radius } => {
+            ObstacleShape::Circle { center, radius } => {
                 let a = Vector::new(center[0], center[1]);
                 let b = Vector::new(center[0] + d[0], center[1] + d[1]);
                 (center, radius, SharedShape::capsule(a, b, radius))
             }
-            Shape::Box {
+            ObstacleShape::Box {
                 center,
                 half_extents: h,
             } => {
@@ -298,12 +282,12 @@ pub(crate) mod tests {
             .map(|k| {
                 let center = [rng.random_range(0.3..3.2), rng.random_range(0.3..3.2)];
                 let shape = if rng.random_bool(0.5) {
-                    Shape::Circle {
+                    ObstacleShape::Circle {
                         center,
                         radius: rng.random_range(0.05..0.3),
                     }
                 } else {
-                    Shape::Box {
+                    ObstacleShape::Box {
                         center,
                         half_extents: [rng.random_range(0.05..0.3), rng.random_range(0.05..0.3)],
                     }
@@ -357,7 +341,7 @@ pub(crate) mod tests {
         let lib = lab_library();
         let at = |velocity| Obstacle {
             label: "test/person".into(),
-            shape: Shape::Circle {
+            shape: ObstacleShape::Circle {
                 center: [0.8, 1.75],
                 radius: 0.2,
             },

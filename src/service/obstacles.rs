@@ -10,7 +10,7 @@ use std::sync::{Arc, OnceLock};
 use gracenav_proto::{obstacle_name, ObstacleShape, ObstacleUpdate, SourceId, MAX_LISTED_OBSTACLES};
 
 use crate::library::Library;
-use crate::obstacle::{Blocked, Obstacle, Obstacles, Shape};
+use crate::obstacle::{Blocked, Obstacle, Obstacles};
 
 /// One obstacle as received.
 #[derive(Debug, Clone)]
@@ -38,10 +38,7 @@ impl Board {
             .map(|o| Reported {
                 obstacle: Obstacle {
                     label: obstacle_name(&source, &o.id),
-                    shape: match o.shape {
-                        ObstacleShape::Circle { center, radius } => Shape::Circle { center, radius },
-                        ObstacleShape::Box { center, half_extents } => Shape::Box { center, half_extents },
-                    },
+                    shape: o.shape,
                     velocity: o.velocity,
                 },
                 received: now,
@@ -107,11 +104,11 @@ impl Board {
                 let v = r.obstacle.velocity;
                 let moved = |c: [f64; 2]| [c[0] + v[0] * dt, c[1] + v[1] * dt];
                 let shape = match r.obstacle.shape {
-                    Shape::Circle { center, radius } => Shape::Circle {
+                    ObstacleShape::Circle { center, radius } => ObstacleShape::Circle {
                         center: moved(center),
                         radius,
                     },
-                    Shape::Box { center, half_extents } => Shape::Box {
+                    ObstacleShape::Box { center, half_extents } => ObstacleShape::Box {
                         center: moved(center),
                         half_extents,
                     },
@@ -195,7 +192,7 @@ mod tests {
         assert_eq!(at[0].label, "lidar/cart");
         assert_eq!(
             at[1].shape,
-            Shape::Circle {
+            ObstacleShape::Circle {
                 center: [1.25, 1.0],
                 radius: 0.3
             },

@@ -79,6 +79,9 @@ struct Running {
     /// The obstacles that blocked the way it was on when its route was
     /// last repaired, for the events of the re-route.
     rerouted_by: Vec<String>,
+    /// Obstacles blocked every way on: the robot was stopped and waits, and
+    /// the switch that takes it on is a re-route.
+    blocked: bool,
 }
 
 /// One robot.
@@ -134,6 +137,7 @@ impl Robot {
             supervisor: Supervisor::starting_at(self.next_switch).composing(planner.composition),
             first_switch: self.next_switch,
             rerouted_by: Vec::new(),
+            blocked: false,
         });
         if let Some(pose) = self.last_pose.clone() {
             self.observe(&pose, planner, now, &mut out);
@@ -299,6 +303,14 @@ impl Robot {
                     let (policies_to_go, time_to_go) = to_go(library, run.route.tree(run.leg), &step);
                     let name = step.policy(library).label();
                     let stop = is_stop(&step);
+                    // On again after obstacles blocked every way: a way
+                    // opened, which is a re-route too.
+                    let reason = match reason {
+                        SwitchReason::Recapture | SwitchReason::Resume if run.blocked => {
+                            SwitchReason::Reroute
+                        }
+                        other => other,
+                    };
                     out.push(Outgoing::Switch(SwitchOrder {
                         robot: self.id.clone(),
                         task: run.task.clone(),
@@ -324,18 +336,20 @@ impl Robot {
                                 time_to_go,
                             })
                         }
+                        SwitchReason::Reroute if stop => {
+                            run.blocked = true;
+                            events.push(EventKind::Blocked {
+                                obstacles: run.rerouted_by.clone(),
+                            });
+                        }
                         SwitchReason::Reroute => {
-                            let obstacles = run.rerouted_by.clone();
-                            if stop {
-                                events.push(EventKind::Blocked { obstacles });
-                            } else {
-                                events.push(EventKind::Rerouted {
-                                    switch: id,
-                                    policy: name,
-                                    time_to_go,
-                                    obstacles,
-                                });
-                            }
+                            run.blocked = false;
+                            events.push(EventKind::Rerouted {
+                                switch: id,
+                                policy: name,
+                                time_to_go,
+                                obstacles: run.rerouted_by.clone(),
+                            });
                         }
                         SwitchReason::Recapture | SwitchReason::Resume => {
                             if let (SwitchReason::Recapture, Some(left)) = (reason, ours) {
@@ -353,7 +367,9 @@ impl Robot {
                     }
                 }
                 Decision::Balance { state, why } => {
-                    if let Some(left) = ours {
+                    // A stop for obstacles that ended is no exit: the robot
+                    // waits where it was brought to rest.
+                    if let Some(left) = ours.filter(|_| !run.blocked) {
                         events.push(EventKind::DomainExit { switch: left, state });
                     }
                     if let Some(why) = &why {
@@ -464,6 +480,8 @@ mod tests {
     use proto::{Loops, MovingGoal, Optimality};
 
     use crate::cli::surveillance_patrol;
+    use crate::obstacle::{Obstacle, ObstacleShape, Obstacles};
+    use crate::service::obstacles::Overlay;
 
     fn patrol_planner() -> Planner {
         let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml"));
@@ -513,75 +531,156 @@ mod tests {
         events
     }
 
+    /// A person on the lab's way from `start` to (2.5, 2.75), as a swept
+    /// obstacle: what the route is repaired for.
+    fn person_overlay(planner: &Planner, center: [f64; 2], generation: u64) -> Arc<Overlay> {
+        let swept = Obstacles::new(
+            &[Obstacle {
+                label: "test/person".into(),
+                shape: ObstacleShape::Circle { center, radius: 0.1 },
+                velocity: [0.0; 2],
+            }],
+            2.0,
+            generation,
+        );
+        Arc::new(Overlay::new(swept, &planner.library))
+    }
+
+    /// What a run among obstacles gave: its events, nominal junctions and
+    /// the footprint's least clearance to the person while present.
+    struct Run {
+        events: Vec<EventKind>,
+        junctions: Vec<crate::executor::Junction>,
+        least_gap: f64,
+    }
+
+    /// Drive `robot` on the nonlinear model from rest at `start` to (2.5,
+    /// 2.75) on the lab, poses at 100 Hz, for at most 40 s; at each pose
+    /// `obstacles(t, robot, route)` may return a person's centre, or `None`
+    /// for gone, and the route is repaired when it changes, as navd does.
+    fn run_among(
+        planner: &Planner,
+        start: [f64; 2],
+        mut person_at: impl FnMut(f64, &Robot, &Route) -> Option<[f64; 2]>,
+    ) -> Run {
+        let radius = planner.library.params.robot_radius;
+        let model = palette().params.model;
+        let goal = proto::Goal::Point { x: 2.5, y: 2.75 };
+        let route = Arc::new(planner.route(&goal, Optimality::Fastest).unwrap());
+        let mut sim: SimExecutor<SwitchPlan> = SimExecutor::new(
+            palette().closed_loop(),
+            Ballbot::upright(&model, &[start[0], start[1], 0.0, 0.0]),
+        );
+        let mut robot = Robot::new(RobotId::new("bb1").unwrap());
+        robot.on_pose(sim.executor.pose(0.0, sim.state(), [0.0; 2]), planner, 0.0);
+        let (mut out, _) = robot.start(
+            TaskId::new("t1").unwrap(),
+            route.clone(),
+            Leg::default(),
+            planner,
+            0.0,
+        );
+        let mut run = Run {
+            events: Vec::new(),
+            junctions: Vec::new(),
+            least_gap: f64::INFINITY,
+        };
+        let (mut person, mut generation): (Option<[f64; 2]>, u64) = (None, 0);
+        while sim.time() < 40.0 {
+            for o in out.drain(..) {
+                match o {
+                    Outgoing::Switch(order) => {
+                        let payload = order.payload(planner).unwrap();
+                        sim.executor
+                            .accept_switch(&proto::decode(&payload.to_vec()).unwrap(), sim.time())
+                    }
+                    Outgoing::Event(e) => run.events.push(e.kind),
+                }
+            }
+            if run.events.iter().any(|k| matches!(k, EventKind::Done)) {
+                break;
+            }
+            sim.advance(0.01);
+            let t = sim.time();
+            run.junctions.extend(sim.executor.take_junctions());
+            let pose = sim.executor.pose(t, sim.state(), sim.robot.lean());
+            out = robot.on_pose(pose, planner, t).0;
+            if let Some(c) = person {
+                let s = sim.state();
+                run.least_gap = run.least_gap.min((s[0] - c[0]).hypot(s[1] - c[1]) - 0.1 - radius);
+            }
+            let now = person_at(t, &robot, &route);
+            if now != person {
+                generation += 1;
+                let overlay = match now {
+                    Some(c) => person_overlay(planner, c, generation),
+                    None => Arc::new(Overlay::new(
+                        Obstacles::new(&[], 2.0, generation),
+                        &planner.library,
+                    )),
+                };
+                let current = robot
+                    .running
+                    .as_ref()
+                    .map(|r| r.route.clone())
+                    .unwrap_or(route.clone());
+                let repaired = Arc::new(current.repaired(&planner.library, &planner.graph, overlay));
+                out.extend(robot.reroute(repaired, planner, t).0);
+                person = now;
+            }
+        }
+        run
+    }
+
+    fn lab_planner() -> Planner {
+        let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml"));
+        Planner::open(map, Arc::new(palette().clone()), 16, 0.01, Default::default()).unwrap()
+    }
+
+    fn assert_graceful(run: &Run, what: &str) {
+        assert_eq!(
+            run.events.last(),
+            Some(&EventKind::Done),
+            "{what}: {:?}",
+            run.events
+        );
+        for j in run.junctions.iter().filter(|j| j.after) {
+            assert!(j.acc_jump < 1e-6, "{what}: a nominal junction jumps {j:?}");
+        }
+        assert!(
+            run.least_gap >= 0.0,
+            "{what}: the footprint met the person: {:.3} m",
+            run.least_gap
+        );
+        for k in &run.events {
+            assert!(
+                !matches!(k, EventKind::DomainExit { .. }),
+                "{what}: {k:?} in {:?}",
+                run.events
+            );
+        }
+    }
+
     /// A person steps onto the way a robot is on, 1 s into its run, on a
     /// seeded node of that way: the route is repaired, and the robot goes
     /// around without cutting a policy short or touching the person.
     #[test]
     fn a_robot_goes_around_an_obstacle_that_steps_onto_its_way() {
-        use crate::obstacle::{Obstacle, Obstacles, Shape};
-        use crate::service::obstacles::Overlay;
         use rand::{Rng, SeedableRng};
-        let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml"));
-        let planner = Planner::open(map, Arc::new(palette().clone()), 16, 0.01, Default::default()).unwrap();
-        let radius = planner.library.params.robot_radius;
-        let model = palette().params.model;
+        let planner = lab_planner();
         let mut rerouted = 0;
         for seed in 0..3u64 {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             let start = [0.5 + 0.25 * rng.random_range(0..3) as f64, 0.5];
-            let goal = proto::Goal::Point { x: 2.5, y: 2.75 };
-            let route = Arc::new(planner.route(&goal, Optimality::Fastest).unwrap());
-            let mut sim: SimExecutor<SwitchPlan> = SimExecutor::new(
-                palette().closed_loop(),
-                Ballbot::upright(&model, &[start[0], start[1], 0.0, 0.0]),
-            );
-            let mut robot = Robot::new(RobotId::new("bb1").unwrap());
-            robot.on_pose(sim.executor.pose(0.0, sim.state(), [0.0; 2]), &planner, 0.0);
-            let (mut out, _) = robot.start(
-                TaskId::new("t1").unwrap(),
-                route.clone(),
-                Leg::default(),
-                &planner,
-                0.0,
-            );
-            let mut events = Vec::new();
-            let mut person: Option<Shape> = None;
-            let mut junctions = Vec::new();
-            while sim.time() < 40.0 {
-                for o in out.drain(..) {
-                    match o {
-                        Outgoing::Switch(order) => {
-                            let payload = order.payload(&planner).unwrap();
-                            sim.executor
-                                .accept_switch(&proto::decode(&payload.to_vec()).unwrap(), sim.time())
-                        }
-                        Outgoing::Event(e) => events.push(e.kind),
-                    }
-                }
-                if events.iter().any(|k| matches!(k, EventKind::Done)) {
-                    break;
-                }
-                sim.advance(0.01);
-                let t = sim.time();
-                junctions.extend(sim.executor.take_junctions());
-                let pose = sim.executor.pose(t, sim.state(), sim.robot.lean());
-                out = robot.on_pose(pose, &planner, t).0;
-                if let Some(Shape::Circle { center, radius: r }) = person {
-                    let s = sim.state();
-                    let gap = (s[0] - center[0]).hypot(s[1] - center[1]) - r - radius;
-                    assert!(
-                        gap >= 0.0,
-                        "seed {seed}: the footprint meets the person at t = {t:.2}: {gap:.3} m"
-                    );
-                }
-                if person.is_none() && t >= 1.0 {
+            let mut placed = None;
+            let run = run_among(&planner, start, |t, robot, route| {
+                if placed.is_none() && t >= 1.0 {
                     // On the way, past the running node and short of the
-                    // goal (a person on the goal blocks the task: it waits),
-                    // midway along that node's reference.
-                    let run = robot.running.as_ref().unwrap();
-                    let lead = run.supervisor.current_step().and_then(Step::lead).unwrap();
-                    let way = route.tree(run.leg).path_from(lead);
-                    let s = sim.state();
+                    // goal (a person on the goal blocks the task: it
+                    // waits), midway along that node's reference.
+                    let r = robot.running.as_ref().unwrap();
+                    let lead = r.supervisor.current_step().and_then(Step::lead).unwrap();
+                    let s = robot.last_pose.as_ref().unwrap().state;
                     let mid = |n: u32| {
                         let r = planner
                             .library
@@ -589,55 +688,57 @@ mod tests {
                         [r[0].pos, r[1].pos]
                     };
                     let far = |p: [f64; 2], q: [f64; 2], d: f64| (p[0] - q[0]).hypot(p[1] - q[1]) >= d;
-                    let open: Vec<u32> = way[1..]
+                    let open: Vec<u32> = route.tree(r.leg).path_from(lead)[1..]
                         .iter()
                         .copied()
                         .filter(|&n| far(mid(n), [2.5, 2.75], 0.9) && far(mid(n), [s[0], s[1]], 0.6))
                         .collect();
                     let node = open[rng.random_range(0..open.len())];
-                    let shape = Shape::Circle {
-                        center: mid(node),
-                        radius: 0.1,
-                    };
-                    let swept = Obstacles::new(
-                        &[Obstacle {
-                            label: "test/person".into(),
-                            shape,
-                            velocity: [0.0; 2],
-                        }],
-                        2.0,
-                        1,
+                    placed = Some(mid(node));
+                    eprintln!(
+                        "seed {seed}: start {start:?}, person at {:?} (node {node})",
+                        placed.unwrap()
                     );
-                    let overlay = Arc::new(Overlay::new(swept, &planner.library));
-                    let repaired = Arc::new(route.repaired(&planner.library, &planner.graph, overlay));
-                    out.extend(robot.reroute(repaired, &planner, t).0);
-                    person = Some(shape);
-                    eprintln!("seed {seed}: start {start:?}, person at {shape:?} (node {node})");
                 }
-            }
-            assert_eq!(events.last(), Some(&EventKind::Done), "seed {seed}: {events:?}");
-            let named = events.iter().any(|k| {
-                matches!(k, EventKind::Rerouted { obstacles, .. } if obstacles == &["test/person".to_owned()])
+                placed
             });
-            rerouted += usize::from(named);
-            for k in &events {
+            assert_graceful(&run, &format!("seed {seed}"));
+            rerouted += usize::from(run.events.iter().any(|k| {
+                matches!(k, EventKind::Rerouted { obstacles, .. } if obstacles == &["test/person".to_owned()])
+            }));
+            for k in &run.events {
                 assert!(
-                    !matches!(
-                        k,
-                        EventKind::DomainExit { .. }
-                            | EventKind::Balancing { .. }
-                            | EventKind::Blocked { .. }
-                    ),
-                    "seed {seed}: {k:?} in {events:?}"
+                    !matches!(k, EventKind::Balancing { .. } | EventKind::Blocked { .. }),
+                    "seed {seed}: {k:?} in {:?}",
+                    run.events
                 );
-            }
-            for j in junctions.iter().filter(|j| j.after) {
-                assert!(j.acc_jump < 1e-6, "seed {seed}: a nominal junction jumps {j:?}");
             }
         }
         assert!(
             rerouted >= 2,
             "most seeds put the person on the way: {rerouted} of 3 re-routed"
+        );
+    }
+
+    /// A person stands on the goal: the robot is stopped (`blocked`) and
+    /// waits; when the person leaves it goes on by itself (`rerouted`) and
+    /// arrives.
+    #[test]
+    fn a_robot_waits_for_a_person_on_its_goal_and_goes_on_when_they_leave() {
+        let planner = lab_planner();
+        let run = run_among(&planner, [0.75, 0.5], |t, _, _| {
+            (1.0..8.0).contains(&t).then_some([2.5, 2.75])
+        });
+        assert_graceful(&run, "goal blocked from 1 s to 8 s");
+        let kinds: Vec<&EventKind> = run
+            .events
+            .iter()
+            .filter(|k| matches!(k, EventKind::Blocked { .. } | EventKind::Rerouted { .. }))
+            .collect();
+        assert!(
+            matches!(kinds[..], [EventKind::Blocked { obstacles }, EventKind::Rerouted { .. }] if obstacles == &["test/person".to_owned()]),
+            "{:?}",
+            run.events
         );
     }
 
