@@ -117,13 +117,24 @@ async fn a_map_put_during_a_task_replans_it_and_the_robot_still_arrives() {
     assert_eq!(task.state, TaskState::Running);
 
     let mut kinds = Vec::new();
-    let mut put_done = false;
+    let (mut same_done, mut put_done) = (None, false);
     let deadline = Instant::now() + Duration::from_secs(40);
     loop {
         let event = next_event(&events, deadline, &navd, || {
             format!("the task did not end within 40 s; events {kinds:?}")
         })
         .await;
+        // The same room with a comment and another name, at the first
+        // switch: nothing changes for the task.
+        if same_done.is_none() && matches!(event.kind, EventKind::Switch { .. }) {
+            let text = format!("# the same room, annotated\n{}", before.map.text);
+            let version = map_put(&session, &keys, &shapes("lab_annotated", &text)).await;
+            let version = version
+                .into_result()
+                .unwrap_or_else(|e| panic!("put refused: {e}"));
+            assert_ne!(version.version, before.version);
+            same_done = Some(kinds.len());
+        }
         // The map goes in under the moving robot, at its second policy.
         if !put_done && matches!(event.kind, EventKind::Switch { .. }) && kinds.len() >= 3 {
             let version = map_put(&session, &keys, &shapes("lab_moved", MOVED)).await;
@@ -145,6 +156,18 @@ async fn a_map_put_during_a_task_replans_it_and_the_robot_still_arrives() {
         .iter()
         .position(|k| matches!(k, EventKind::Paused { reason } if reason.contains("map")));
     let paused = after_put.unwrap_or_else(|| panic!("no paused event for the map: {kinds:?}"));
+    assert!(
+        same_done.is_some(),
+        "no switch to put the annotated map at: {kinds:?}"
+    );
+    assert_eq!(
+        kinds
+            .iter()
+            .filter(|k| matches!(k, EventKind::Paused { .. }))
+            .count(),
+        1,
+        "only the moved map pauses the task, not the annotated one: {kinds:?}"
+    );
     let rest = &kinds[paused..];
     assert!(rest.iter().any(|k| matches!(k, EventKind::Resumed)), "{kinds:?}");
     assert!(

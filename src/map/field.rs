@@ -111,6 +111,21 @@ impl Field {
         }
     }
 
+    /// Feeds the tiling and every value to `h` (for [`super::Map::geometry`]).
+    pub(crate) fn hash_into(&self, h: &mut sha2::Sha256) {
+        use sha2::Digest;
+        let t = &self.tiling;
+        for v in t.min.iter().chain(&t.cell) {
+            h.update(v.to_le_bytes());
+        }
+        for n in t.cells {
+            h.update((n as u64).to_le_bytes());
+        }
+        for v in &self.values {
+            h.update(v.to_le_bytes());
+        }
+    }
+
     /// The cell size (m) along x and y.
     pub(crate) fn cell(&self) -> [f64; 2] {
         self.tiling.cell

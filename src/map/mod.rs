@@ -429,6 +429,28 @@ impl Map {
         }
     }
 
+    /// A hex SHA-256 of the map's geometry alone: its bounds, its obstacle
+    /// outlines and its clearance field (tiling and every cell's value,
+    /// which for a ROS map determines its grid). Two maps with the same
+    /// geometry place the same library, with the same node ids, whatever
+    /// their names, comments or key order: a map put that changes only
+    /// those need not disturb a running task. [`Map::version`] changes with
+    /// every byte of the file instead.
+    pub fn geometry(&self) -> String {
+        let mut h = Sha256::new();
+        for v in self.bounds.iter().flatten() {
+            h.update(v.to_le_bytes());
+        }
+        for outline in &self.outlines {
+            h.update((outline.len() as u64).to_le_bytes());
+            for v in outline.iter().flatten() {
+                h.update(v.to_le_bytes());
+            }
+        }
+        self.field.hash_into(&mut h);
+        format!("{:x}", h.finalize())
+    }
+
     /// Obstacle outlines as closed polygons (last vertex joins the first) in
     /// world metres, counter-clockwise, for drawing. Circles are 64-gons; a
     /// ROS map's non-free cells come merged into rectangles.

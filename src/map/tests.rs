@@ -475,3 +475,37 @@ fn load_refuses_a_missing_file_and_a_file_of_both_formats() {
         "image",
     );
 }
+
+#[test]
+fn geometry_ignores_names_comments_and_key_order_but_not_a_moved_obstacle() {
+    let text = "name: a\nbounds: {min: [0.0, 0.0], max: [3.5, 3.5]}\nobstacles:\n  - circle: {center: [2.75, 1.25], radius: 0.2}\n";
+    let same = "# the same room\nbounds: {max: [3.5, 3.5], min: [0.0, 0.0]}\nname: b\nobstacles:\n  - circle: {radius: 0.2, center: [2.75, 1.25]}\n";
+    let moved = text.replace("2.75, 1.25", "2.75, 1.30");
+    let a = Map::from_shapes_yaml("a", text).unwrap();
+    let b = Map::from_shapes_yaml("b", same).unwrap();
+    let c = Map::from_shapes_yaml("c", &moved).unwrap();
+    assert_ne!(a.version(), b.version(), "the file changed");
+    assert_eq!(a.geometry(), b.geometry(), "the room did not");
+    assert_ne!(a.geometry(), c.geometry(), "5 cm is a change");
+    let ros = |negate: u8| {
+        let pgm = [b"P5 2 2 255\n".as_slice(), &[255, 0, 255, 255]].concat();
+        let yaml = format!("image: m.pgm\nresolution: 0.5\norigin: [0.0, 0.0, 0.0]\nnegate: {negate}\noccupied_thresh: 0.65\nfree_thresh: 0.196\n");
+        Map::from_ros("m", &yaml, &pgm).unwrap()
+    };
+    let with_comment = {
+        let pgm = [b"P5 2 2 255\n".as_slice(), &[255, 0, 255, 255]].concat();
+        Map::from_ros(
+            "m",
+            "# saved by map_saver\nimage: m.pgm\nresolution: 0.5\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+            &pgm,
+        )
+        .unwrap()
+    };
+    assert_eq!(ros(0).geometry(), with_comment.geometry());
+    assert_ne!(ros(0).version(), with_comment.version());
+    assert_ne!(
+        ros(0).geometry(),
+        ros(1).geometry(),
+        "negated, the free cells are others"
+    );
+}

@@ -122,6 +122,8 @@ enum Input {
     MapBuilt {
         query: Query,
         planner: Result<Box<Planner>, ProtoError>,
+        /// Whether its map has the planner's map's geometry ([`crate::map::Map::geometry`]).
+        same_geometry: bool,
     },
     Query(Kind, Query),
     /// A submit whose trees were built (or failed) on the blocking pool.
@@ -420,8 +422,12 @@ impl Service {
                 self.reply(Kind::MapGet, &query, result).await;
             }
             Input::Query(Kind::MapPut, query) => self.map_put(query).await,
-            Input::MapBuilt { query, planner } => match planner {
-                Ok(planner) => self.swap(query, *planner).await,
+            Input::MapBuilt {
+                query,
+                planner,
+                same_geometry,
+            } => match planner {
+                Ok(planner) => self.swap(query, *planner, same_geometry).await,
                 Err(e) => {
                     tracing::info!(code = %e.code, message = e.message, "map put refused");
                     self.reply::<MapVersion>(Kind::MapPut, &query, Err(e)).await;
@@ -584,18 +590,23 @@ impl Service {
         let planner = self.shared.planner();
         let tx = self.tx.clone();
         tokio::spawn(async move {
-            let built = tokio::task::spawn_blocking(move || planner.with_map(file).map(Box::new))
-                .await
-                .unwrap_or_else(|e| {
-                    Err(ProtoError::new(
-                        ErrorCode::Internal,
-                        format!("building the library failed: {e}"),
-                    ))
-                });
+            let built = tokio::task::spawn_blocking(move || {
+                let built = planner.with_map(file).map(Box::new);
+                let same = built
+                    .as_ref()
+                    .is_ok_and(|b| b.map.geometry() == planner.map.geometry());
+                (built, same)
+            })
+            .await
+            .unwrap_or_else(|e| {
+                let e = ProtoError::new(ErrorCode::Internal, format!("building the library failed: {e}"));
+                (Err(e), false)
+            });
             let _ = tx
                 .send(Input::MapBuilt {
                     query,
-                    planner: built,
+                    planner: built.0,
+                    same_geometry: built.1,
                 })
                 .await;
         });
@@ -603,19 +614,26 @@ impl Service {
 
     /// Plan on `planner` from now on. Every task still to run is planned
     /// again on it: robots follow their self-contained switches meanwhile,
-    /// then are re-captured from wherever they are, or balance.
-    async fn swap(&self, query: Query, planner: Planner) {
+    /// then are re-captured from wherever they are, or balance. A map of the
+    /// same geometry (a comment, a name) places the same library, node for
+    /// node: routes, trees and obstacles stay, and no task notices.
+    async fn swap(&self, query: Query, planner: Planner, same_geometry: bool) {
         let version = MapVersion {
             name: planner.file.name.clone(),
             version: planner.map.version().to_owned(),
         };
-        tracing::info!(map = %version.name, version = version.version, policies = planner.library.len(), "map replaced");
+        tracing::info!(map = %version.name, version = version.version, policies = planner.library.len(), same_geometry, "map replaced");
         self.shared.act(|core| {
             core.planner = Arc::new(planner);
+            if same_geometry {
+                return ((), Vec::new());
+            }
             // Blocked nodes are the old library's: planned again below.
             core.overlay = Overlay::none();
             ((), core.hub.map_changed(now()))
         });
+        // Results still in flight on the old planner are dropped when they
+        // come back: these bring them again.
         self.rebuild_restored();
         self.replan_obstacles();
         self.reply(Kind::MapPut, &query, Ok(version)).await;
