@@ -71,7 +71,7 @@ async fn robot_session(navd_port: u16) -> Session {
 /// Submit the point goal; navd must accept it running.
 async fn submit(session: &Session, keys: &Keys, navd: &Navd) -> TaskId {
     let payload = format!(
-        r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
+        r#"{{"schema":2,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
         GOAL[0], GOAL[1]
     );
     let reply: Reply<TaskStatus> = query(
@@ -92,7 +92,7 @@ async fn submit(session: &Session, keys: &Keys, navd: &Navd) -> TaskId {
 }
 
 async fn state_of(session: &Session, keys: &Keys, task: &TaskId) -> TaskState {
-    let payload = format!(r#"{{"schema":1,"task":"{task}"}}"#).into_bytes();
+    let payload = format!(r#"{{"schema":2,"task":"{task}"}}"#).into_bytes();
     let reply: Reply<TaskList> = query(session, &keys.task_status(), payload, Duration::from_secs(2))
         .await
         .expect("navd answers every status query");

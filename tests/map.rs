@@ -58,7 +58,7 @@ async fn map_get(session: &Session, keys: &Keys) -> MapData {
     let r: Reply<MapData> = query(
         session,
         &keys.map_get(),
-        br#"{"schema":1}"#.to_vec(),
+        br#"{"schema":2}"#.to_vec(),
         Duration::from_secs(5),
     )
     .await
@@ -79,7 +79,7 @@ async fn map_put(session: &Session, keys: &Keys, file: &MapFile) -> Reply<MapVer
 
 /// Submit a point goal, retrying while navd has not yet seen the robot.
 async fn submit(session: &Session, keys: &Keys, x: f64, y: f64) -> TaskStatus {
-    let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{x},"y":{y}}}}}"#);
+    let payload = format!(r#"{{"schema":2,"robot":"{ROBOT}","goal":{{"kind":"point","x":{x},"y":{y}}}}}"#);
     let deadline = Instant::now() + Duration::from_secs(5);
     loop {
         let r: Reply<TaskStatus> = query(
@@ -235,18 +235,18 @@ async fn a_bad_map_put_is_refused_and_changes_nothing() {
     for (what, payload, code) in [
         (
             "an image that is not base64",
-            format!(r#"{{"schema":1,"name":"scan","format":"ros","text":{ros_text},"image":"UDUK!!!!"}}"#),
+            format!(r#"{{"schema":2,"name":"scan","format":"ros","text":{ros_text},"image":"UDUK!!!!"}}"#),
             gracenav_proto::ErrorCode::BadRequest,
         ),
         (
             "an image with a line break",
-            format!(r#"{{"schema":1,"name":"scan","format":"ros","text":{ros_text},"image":"UDUK\nMCAw"}}"#),
+            format!(r#"{{"schema":2,"name":"scan","format":"ros","text":{ros_text},"image":"UDUK\nMCAw"}}"#),
             gracenav_proto::ErrorCode::BadRequest,
         ),
         (
             "a format of 1 MB",
             format!(
-                r#"{{"schema":1,"name":"scan","format":"{}","text":"x"}}"#,
+                r#"{{"schema":2,"name":"scan","format":"{}","text":"x"}}"#,
                 "f".repeat(1 << 20)
             ),
             gracenav_proto::ErrorCode::BadJson,

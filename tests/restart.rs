@@ -180,7 +180,7 @@ impl World {
         gracenav::service::query(
             &self.session,
             &self.keys.task_status(),
-            br#"{"schema":1}"#.to_vec(),
+            br#"{"schema":2}"#.to_vec(),
             timeout,
         )
         .await
@@ -190,13 +190,13 @@ impl World {
     /// Every task navd knows, oldest first.
     async fn tasks(&self) -> Vec<TaskStatus> {
         let reply: Reply<TaskList> = self
-            .query(&self.keys.task_status(), r#"{"schema":1}"#.into())
+            .query(&self.keys.task_status(), r#"{"schema":2}"#.into())
             .await;
         reply.into_result().expect("status of all tasks").tasks
     }
 
     async fn task(&self, task: &TaskId) -> TaskStatus {
-        let payload = format!(r#"{{"schema":1,"task":"{task}"}}"#);
+        let payload = format!(r#"{{"schema":2,"task":"{task}"}}"#);
         let reply: Reply<TaskList> = self.query(&self.keys.task_status(), payload).await;
         let mut list = reply.into_result().expect("the task is known").tasks;
         assert_eq!(list.len(), 1);
@@ -205,7 +205,7 @@ impl World {
 
     /// Submit `goal` with `start` (both JSON); navd must accept it.
     async fn submit(&self, goal: &str, start: &str, navd: &Navd) -> TaskStatus {
-        let payload = format!(r#"{{"schema":1,"robot":"{ROBOT}","goal":{goal},"start":{start}}}"#);
+        let payload = format!(r#"{{"schema":2,"robot":"{ROBOT}","goal":{goal},"start":{start}}}"#);
         match self.query(&self.keys.task_submit(), payload).await {
             Reply::Ok(status) => status,
             Reply::Error(e) => panic!("submit refused: {e}; navd log:\n{}", navd.log()),
@@ -213,7 +213,7 @@ impl World {
     }
 
     async fn cancel(&self, task: &TaskId) -> TaskStatus {
-        let payload = format!(r#"{{"schema":1,"task":"{task}"}}"#);
+        let payload = format!(r#"{{"schema":2,"task":"{task}"}}"#);
         let reply: Reply<TaskStatus> = self.query(&self.keys.task_cancel(), payload).await;
         reply.into_result().expect("the task is known")
     }

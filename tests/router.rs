@@ -163,7 +163,7 @@ async fn a_point_goal_is_served_through_a_router_to_clients_only() {
     assert_routed(&robot_session, "the robot's session").await;
 
     let payload = format!(
-        r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
+        r#"{{"schema":2,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
         GOAL[0], GOAL[1]
     );
     let reply: Reply<TaskStatus> = query(

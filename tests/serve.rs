@@ -40,7 +40,7 @@ fn spawn_robot(session: &Session, keys: &Keys, start: [f64; 2]) -> SimBot {
 }
 
 fn submit(x: f64, y: f64) -> Vec<u8> {
-    format!(r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{x},"y":{y}}}}}"#).into_bytes()
+    format!(r#"{{"schema":2,"robot":"{ROBOT}","goal":{{"kind":"point","x":{x},"y":{y}}}}}"#).into_bytes()
 }
 
 async fn submit_reply(session: &Session, keys: &Keys, payload: Vec<u8>) -> Reply<TaskStatus> {
@@ -54,7 +54,7 @@ async fn tasks(session: &Session, keys: &Keys) -> TaskList {
     let list: Reply<TaskList> = query(
         session,
         &keys.task_status(),
-        br#"{"schema":1}"#.to_vec(),
+        br#"{"schema":2}"#.to_vec(),
         Duration::from_secs(2),
     )
     .await
@@ -150,8 +150,8 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
     let pose_key = keys.pose(&RobotId::new(ROBOT).unwrap());
     for bad in [
         &b"not json"[..],
-        br#"{"schema":1,"time":"soon"}"#,
-        br#"{"schema":1,"time":1e999}"#,
+        br#"{"schema":2,"time":"soon"}"#,
+        br#"{"schema":2,"time":1e999}"#,
     ] {
         session.put(&pose_key, bad.to_vec()).await.unwrap();
     }
@@ -161,17 +161,17 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
     let cases: [(&str, Vec<u8>, ErrorCode); 8] = [
         (
             "malformed json",
-            br#"{"schema":1,"robot":"#.to_vec(),
+            br#"{"schema":2,"robot":"#.to_vec(),
             ErrorCode::BadJson,
         ),
         (
             "wrong schema version",
-            br#"{"schema":2,"robot":"bb1","goal":{"kind":"point","x":2.0,"y":2.0}}"#.to_vec(),
+            br#"{"schema":99,"robot":"bb1","goal":{"kind":"point","x":2.0,"y":2.0}}"#.to_vec(),
             ErrorCode::SchemaVersion,
         ),
         (
             "overflowing number",
-            br#"{"schema":1,"robot":"bb1","goal":{"kind":"point","x":1e999,"y":2.0}}"#.to_vec(),
+            br#"{"schema":2,"robot":"bb1","goal":{"kind":"point","x":1e999,"y":2.0}}"#.to_vec(),
             ErrorCode::NotFinite,
         ),
         ("outside the map", submit(5.0, 1.0), ErrorCode::OutsideMap),
@@ -181,12 +181,12 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
         ("not covered", submit(0.26, 1.75), ErrorCode::NotCovered),
         (
             "an empty patrol",
-            br#"{"schema":1,"robot":"bb1","goal":{"kind":"patrol","goals":[],"loops":1}}"#.to_vec(),
+            br#"{"schema":2,"robot":"bb1","goal":{"kind":"patrol","goals":[],"loops":1}}"#.to_vec(),
             ErrorCode::BadRequest,
         ),
         (
             "unknown robot",
-            br#"{"schema":1,"robot":"ghost","goal":{"kind":"point","x":2.0,"y":2.0}}"#.to_vec(),
+            br#"{"schema":2,"robot":"ghost","goal":{"kind":"point","x":2.0,"y":2.0}}"#.to_vec(),
             ErrorCode::UnknownRobot,
         ),
     ];
@@ -199,7 +199,7 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
     let unknown: Reply<TaskStatus> = query(
         &session,
         &keys.task_cancel(),
-        br#"{"schema":1,"task":"t99"}"#.to_vec(),
+        br#"{"schema":2,"task":"t99"}"#.to_vec(),
         Duration::from_secs(2),
     )
     .await
@@ -235,7 +235,7 @@ async fn bad_inputs_get_their_error_codes_and_change_nothing() {
     let cancelled: Reply<TaskStatus> = query(
         &session,
         &keys.task_cancel(),
-        format!(r#"{{"schema":1,"task":"{}"}}"#, status.task).into_bytes(),
+        format!(r#"{{"schema":2,"task":"{}"}}"#, status.task).into_bytes(),
         Duration::from_secs(2),
     )
     .await
@@ -313,7 +313,7 @@ async fn wildcards_and_foreign_encodings_are_refused_and_change_nothing() {
     let answers = replies(
         &session,
         &map_put,
-        br#"{"schema":1,"name":"empty","format":"shapes","text":"width: 1\nheight: 1\n"}"#,
+        br#"{"schema":2,"name":"empty","format":"shapes","text":"width: 1\nheight: 1\n"}"#,
         Encoding::APPLICATION_JSON,
     )
     .await;
@@ -337,7 +337,7 @@ async fn wildcards_and_foreign_encodings_are_refused_and_change_nothing() {
         }
     }
     // A pose in CBOR is dropped and counted, not read as JSON.
-    let pose = r#"{"schema":1,"time":0.0,"state":[0.5,1.0,0.0,0.0],"lean":[0.0,0.0]}"#;
+    let pose = r#"{"schema":2,"time":0.0,"state":[0.5,1.0,0.0,0.0],"lean":[0.0,0.0]}"#;
     session
         .put(keys.pose(&RobotId::new(ROBOT).unwrap()), pose)
         .encoding(Encoding::APPLICATION_CBOR)
@@ -349,7 +349,7 @@ async fn wildcards_and_foreign_encodings_are_refused_and_change_nothing() {
     let map: Reply<MapData> = query(
         &session,
         &keys.map_get(),
-        br#"{"schema":1}"#.to_vec(),
+        br#"{"schema":2}"#.to_vec(),
         Duration::from_secs(2),
     )
     .await

@@ -20,8 +20,8 @@ use crate::finite::first_non_finite;
 use crate::validate::{Limits, Validate};
 
 /// The version of the messages and keys of this crate, carried as
-/// `"schema": 1` in every payload. See the README's versioning policy.
-pub const SCHEMA_VERSION: u64 = 1;
+/// `"schema": 2` in every payload. See the README's versioning policy.
+pub const SCHEMA_VERSION: u64 = 2;
 
 /// The Zenoh encoding of every payload (`Encoding::APPLICATION_JSON`).
 pub const ENCODING: &str = "application/json";
@@ -203,7 +203,7 @@ pub fn decode<T: Message>(bytes: &[u8]) -> Result<T, ProtoError> {
 /// 1. size ≤ `limits.max_payload_bytes`, else `bad_request`;
 /// 2. JSON syntax, else `bad_json` (`not_finite` for a number that overflows
 ///    to infinity, such as `1e999`, and for `NaN` or `Infinity` tokens);
-/// 3. `"schema": 1`, else `schema_version`;
+/// 3. `"schema": 2`, else `schema_version`;
 /// 4. the message's shape, else `bad_json` (`bad_request` for a value of
 ///    the right type that cannot be used: an image that is not base64);
 /// 5. every float finite, else `not_finite`;

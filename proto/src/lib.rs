@@ -2,7 +2,7 @@
 //! (robots, `simbot`) and clients (`navctl`, Python scripts), and on which
 //! Zenoh keys.
 //!
-//! This crate owns the messages, their JSON encoding with its `"schema": 1`
+//! This crate owns the messages, their JSON encoding with its `"schema": 2`
 //! version field, the checks every received payload goes through, the key
 //! expressions, and the JSON Schemas published in `proto/schema/`. It owns no
 //! behaviour: planning and supervision are the core's (`gracenav`), transport
@@ -34,7 +34,7 @@
 //!
 //! let pose = PoseUpdate { time: 12.5, state: [1.0, 2.0, 0.1, 0.0], lean: [0.01, 0.0], executing: None };
 //! let bytes = encode(&pose)?;
-//! assert!(bytes.starts_with(br#"{"schema":1,"#));
+//! assert!(bytes.starts_with(br#"{"schema":2,"#));
 //! assert_eq!(decode::<PoseUpdate>(&bytes)?, pose);
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```

@@ -1,5 +1,5 @@
-//! The reply envelope of every query: `{"schema":1,"ok":…}` or
-//! `{"schema":1,"error":{"code":…,"message":…}}`.
+//! The reply envelope of every query: `{"schema":2,"ok":…}` or
+//! `{"schema":2,"error":{"code":…,"message":…}}`.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Deserializer, Serialize};

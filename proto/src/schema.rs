@@ -59,7 +59,7 @@ pub const MESSAGES: &[MessageSpec] = &[
 ];
 
 /// The JSON Schema of message `T` as it travels: the type's own schema plus
-/// the envelope's required `"schema": 1`.
+/// the envelope's required `"schema": 2`.
 pub fn schema_of<T: Message>() -> Value {
     let mut root = SchemaGenerator::default().into_root_schema_for::<T>().to_value();
     let obj = root.as_object_mut().expect("a message's schema is a JSON object");

@@ -11,7 +11,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use gracenav_proto::schema::{self, MESSAGES};
-use gracenav_proto::{ErrorCode, Keys, Query, RobotId, RobotTopic, SourceId};
+use gracenav_proto::{ErrorCode, Keys, Query, RobotId, RobotTopic, SourceId, SCHEMA_VERSION};
 use serde_json::Value;
 
 const BLESS: &str = "GRACENAV_BLESS";
@@ -251,25 +251,25 @@ fn the_schemas_reject_what_the_decoder_rejects_by_shape() {
         assert!(decoded.is_err(), "{name}: the decoder accepts {instance}");
     };
     let submit =
-        serde_json::json!({"schema": 1, "robot": "bb1", "goal": {"kind": "point", "x": 0.0, "y": 0.0}});
+        serde_json::json!({"schema": 2, "robot": "bb1", "goal": {"kind": "point", "x": 0.0, "y": 0.0}});
     let mut bad_id = submit.clone();
     bad_id["robot"] = "bb/1".into();
     check("task_submit", bad_id);
     let mut no_version = submit.clone();
     no_version.as_object_mut().unwrap().remove("schema");
     check("task_submit", no_version);
-    let mut v2 = submit.clone();
-    v2["schema"] = 2.into();
-    check("task_submit", v2);
+    let mut other_version = submit.clone();
+    other_version["schema"] = (SCHEMA_VERSION + 1).into();
+    check("task_submit", other_version);
     let mut bad_loops = submit;
     bad_loops["goal"] = serde_json::json!({"kind": "patrol", "goals": [], "loops": "sometimes"});
     check("task_submit", bad_loops);
     check(
         "task_cancel_reply",
-        serde_json::json!({"schema": 1, "error": {"code": "oops", "message": ""}}),
+        serde_json::json!({"schema": 2, "error": {"code": "oops", "message": ""}}),
     );
-    check("task_cancel_reply", serde_json::json!({"schema": 1}));
-    let obstacles = |obstacle: Value| serde_json::json!({"schema": 1, "obstacles": [obstacle]});
+    check("task_cancel_reply", serde_json::json!({"schema": 2}));
+    let obstacles = |obstacle: Value| serde_json::json!({"schema": 2, "obstacles": [obstacle]});
     let circle = serde_json::json!({"center": [1.0, 2.0], "radius": 0.3});
     let rect = serde_json::json!({"center": [1.0, 2.0], "half_extents": [0.3, 0.2]});
     check(
@@ -288,7 +288,7 @@ fn the_schemas_reject_what_the_decoder_rejects_by_shape() {
         "obstacle_update",
         obstacles(serde_json::json!({"id": "p1", "shape": {"circle": circle}, "velocity": [1.0]})),
     );
-    check("obstacle_update", serde_json::json!({"schema": 1}));
+    check("obstacle_update", serde_json::json!({"schema": 2}));
     // What both accept: unknown fields beside the shape and inside it.
     let open =
         obstacles(serde_json::json!({"id": "p1", "shape": {"box": rect, "label": "cart"}, "seen_by": 2}));
@@ -329,10 +329,10 @@ fn the_schemas_and_the_decoder_agree_on_integral_floats() {
     let spec = schema::find("task_submit").unwrap();
     let validator = jsonschema::validator_for(&(spec.schema)()).unwrap();
     for (instance, ok) in [
-        (submit(1.into(), 2.into()), true),
-        (submit(1.0.into(), 2.0.into()), true),
-        (submit(1.into(), 1.5.into()), false),
-        (submit(1.5.into(), 2.into()), false),
+        (submit(2.into(), 2.into()), true),
+        (submit(2.0.into(), 2.0.into()), true),
+        (submit(2.into(), 1.5.into()), false),
+        (submit(2.5.into(), 2.into()), false),
     ] {
         let decoded = (spec.check)(&serde_json::to_vec(&instance).unwrap());
         assert_eq!(validator.is_valid(&instance), ok, "schema on {instance}");

@@ -15,7 +15,7 @@ fn json_bytes(v: Value) -> Vec<u8> {
 }
 
 fn pose_json() -> Value {
-    json!({"schema": 1, "time": 1.0, "state": [0.0, 0.0, 0.0, 0.0], "lean": [0.0, 0.0]})
+    json!({"schema": 2, "time": 1.0, "state": [0.0, 0.0, 0.0, 0.0], "lean": [0.0, 0.0]})
 }
 
 #[test]
@@ -46,7 +46,7 @@ fn every_payload_starts_with_the_schema_version() {
         let v: Value = serde_json::from_str(&example.pretty).unwrap();
         assert_eq!(v["schema"], json!(SCHEMA_VERSION), "{}", example.id());
         assert!(
-            example.pretty.starts_with("{\n  \"schema\": 1"),
+            example.pretty.starts_with(&format!("{{\n  \"schema\": {SCHEMA_VERSION}")),
             "{}",
             example.id()
         );
@@ -55,12 +55,12 @@ fn every_payload_starts_with_the_schema_version() {
         task: fixtures::task(),
     })
     .unwrap();
-    assert_eq!(bytes, br#"{"schema":1,"task":"t7"}"#);
+    assert_eq!(bytes, br#"{"schema":2,"task":"t7"}"#);
 }
 
 #[test]
 fn a_wrong_schema_version_is_rejected_with_schema_version() {
-    for version in [json!(2), json!(0), json!("1"), json!(1.5), json!(null)] {
+    for version in [json!(SCHEMA_VERSION + 1), json!(1), json!(0), json!("2"), json!(2.5), json!(null)] {
         let mut v = pose_json();
         v["schema"] = version.clone();
         let err = decode::<PoseUpdate>(&json_bytes(v)).unwrap_err();
@@ -73,7 +73,7 @@ fn a_wrong_schema_version_is_rejected_with_schema_version() {
 
 #[test]
 fn a_future_version_is_reported_as_such_even_if_its_shape_changed() {
-    let v2 = json!({"schema": 2, "t": 1.0, "pose": {"x": 0.0}});
+    let v2 = json!({"schema": 99, "t": 1.0, "pose": {"x": 0.0}});
     assert_eq!(code_of::<PoseUpdate>(&json_bytes(v2)), ErrorCode::SchemaVersion);
 }
 
@@ -81,12 +81,12 @@ fn a_future_version_is_reported_as_such_even_if_its_shape_changed() {
 fn malformed_json_is_rejected_with_bad_json() {
     let cases: [&[u8]; 7] = [
         b"",
-        b"{\"schema\":1,",
+        b"{\"schema\":2,",
         b"not json",
         b"[1, 2]",
         b"\"schema\"",
-        br#"{"schema":1,"time":"soon","state":[0,0,0,0],"lean":[0,0]}"#,
-        br#"{"schema":1,"time":1,"state":[0,0,0],"lean":[0,0]}"#,
+        br#"{"schema":2,"time":"soon","state":[0,0,0,0],"lean":[0,0]}"#,
+        br#"{"schema":2,"time":1,"state":[0,0,0],"lean":[0,0]}"#,
     ];
     for payload in cases {
         let err = decode::<PoseUpdate>(payload).unwrap_err();
@@ -112,7 +112,7 @@ fn a_missing_field_is_bad_json() {
 fn an_overflowing_number_is_rejected_with_not_finite() {
     for literal in ["1e999", "-1e999", "1.5e400"] {
         let payload =
-            format!(r#"{{"schema":1,"time":1.0,"state":[0.0,{literal},0.0,0.0],"lean":[0.0,0.0]}}"#);
+            format!(r#"{{"schema":2,"time":1.0,"state":[0.0,{literal},0.0,0.0],"lean":[0.0,0.0]}}"#);
         let err = decode::<PoseUpdate>(payload.as_bytes()).unwrap_err();
         assert_eq!(err.code, ErrorCode::NotFinite, "{literal}: {err}");
     }
@@ -123,12 +123,12 @@ fn nan_and_infinity_tokens_are_reported_as_not_finite() {
     // What Python's json.dumps writes for float("nan") and float("-inf").
     for token in ["NaN", "Infinity", "-Infinity"] {
         let payload =
-            format!("{{\"schema\":1,\n\"time\":1.0,\"state\":[0.0,{token},0.0,0.0],\"lean\":[0.0,0.0]}}");
+            format!("{{\"schema\":2,\n\"time\":1.0,\"state\":[0.0,{token},0.0,0.0],\"lean\":[0.0,0.0]}}");
         let err = decode::<PoseUpdate>(payload.as_bytes()).unwrap_err();
         assert_eq!(err.code, ErrorCode::NotFinite, "{token}: {err}");
     }
     assert_eq!(
-        code_of::<PoseUpdate>(b"{\"schema\":1,\"time\":Nope}"),
+        code_of::<PoseUpdate>(b"{\"schema\":2,\"time\":Nope}"),
         ErrorCode::BadJson
     );
 }
@@ -180,7 +180,7 @@ fn an_empty_patrol_or_zero_loops_is_a_bad_request() {
         json!({"kind": "patrol", "goals": [], "loops": 1}),
         json!({"kind": "patrol", "goals": [{"x": 1.0, "y": 1.0, "vx": 0.0, "vy": 0.0}], "loops": 0}),
     ] {
-        let v = json!({"schema": 1, "robot": "bb1", "goal": goal});
+        let v = json!({"schema": 2, "robot": "bb1", "goal": goal});
         assert_eq!(
             code_of::<TaskSubmit>(&json_bytes(v)),
             ErrorCode::BadRequest,
@@ -194,7 +194,7 @@ fn loops_are_a_count_or_forever() {
     let submit = |loops: Value| {
         let goal =
             json!({"kind": "patrol", "goals": [{"x": 1.0, "y": 1.0, "vx": 0.0, "vy": 0.0}], "loops": loops});
-        decode::<TaskSubmit>(&json_bytes(json!({"schema": 1, "robot": "bb1", "goal": goal})))
+        decode::<TaskSubmit>(&json_bytes(json!({"schema": 2, "robot": "bb1", "goal": goal})))
     };
     let loops_of = |t: TaskSubmit| match t.goal {
         Goal::Patrol { loops, .. } => loops,
@@ -215,7 +215,7 @@ fn loops_are_a_count_or_forever() {
 
 #[test]
 fn optional_task_fields_take_their_defaults() {
-    let v = json!({"schema": 1, "robot": "bb1", "goal": {"kind": "point", "x": 2.0, "y": 2.0}});
+    let v = json!({"schema": 2, "robot": "bb1", "goal": {"kind": "point", "x": 2.0, "y": 2.0}});
     let t = decode::<TaskSubmit>(&json_bytes(v)).unwrap();
     assert_eq!(t, fixtures::point_submit());
     assert_eq!(t.optimality, Optimality::Fastest);
@@ -225,7 +225,7 @@ fn optional_task_fields_take_their_defaults() {
 #[test]
 fn invalid_ids_in_a_message_are_bad_json() {
     for robot in ["", "bb/1", "bb*", "robot with spaces"] {
-        let v = json!({"schema": 1, "robot": robot, "goal": {"kind": "point", "x": 0.0, "y": 0.0}});
+        let v = json!({"schema": 2, "robot": robot, "goal": {"kind": "point", "x": 0.0, "y": 0.0}});
         let err = decode::<TaskSubmit>(&json_bytes(v)).unwrap_err();
         assert_eq!(err.code, ErrorCode::BadJson, "{robot:?}");
         assert!(err.message.contains("invalid robot id"), "{err}");
@@ -238,7 +238,7 @@ fn an_oversized_payload_is_rejected_before_parsing() {
         max_payload_bytes: 16,
         ..Limits::default()
     };
-    let err = decode_with::<MapGet>(b"{\"schema\":1}      ", &limits).unwrap_err();
+    let err = decode_with::<MapGet>(b"{\"schema\":2}      ", &limits).unwrap_err();
     assert_eq!(err.code, ErrorCode::BadRequest);
 }
 
@@ -263,7 +263,7 @@ fn a_spliced_switch_decodes_as_the_switch_it_was_made_of() {
     };
     let bytes = encode_switch(&header, &body).unwrap().to_vec();
     assert!(
-        bytes.starts_with(br#"{"schema":1,"#),
+        bytes.starts_with(br#"{"schema":2,"#),
         "{}",
         String::from_utf8_lossy(&bytes)
     );
@@ -354,7 +354,7 @@ fn a_negative_elapsed_time_is_a_bad_request() {
 
 #[test]
 fn events_carry_their_kind_beside_the_common_fields() {
-    let bytes = br#"{"schema":1,"robot":"bb1","task":"t7","time":5.0,"kind":"goal_reached","goal_index":2,"loop_index":1}"#;
+    let bytes = br#"{"schema":2,"robot":"bb1","task":"t7","time":5.0,"kind":"goal_reached","goal_index":2,"loop_index":1}"#;
     let e = decode::<Event>(bytes).unwrap();
     assert_eq!(
         e.kind,
@@ -363,17 +363,17 @@ fn events_carry_their_kind_beside_the_common_fields() {
             loop_index: 1
         }
     );
-    let unknown = br#"{"schema":1,"robot":"bb1","task":"t7","time":5.0,"kind":"exploded"}"#;
+    let unknown = br#"{"schema":2,"robot":"bb1","task":"t7","time":5.0,"kind":"exploded"}"#;
     assert_eq!(code_of::<Event>(unknown), ErrorCode::BadJson);
 }
 
 #[test]
 fn an_error_reply_decodes_to_its_error() {
-    let bytes = br#"{"schema":1,"error":{"code":"unknown_task","message":"no task t99"}}"#;
+    let bytes = br#"{"schema":2,"error":{"code":"unknown_task","message":"no task t99"}}"#;
     let reply = decode::<Reply<TaskStatus>>(bytes).unwrap();
     let err = reply.into_result().unwrap_err();
     assert_eq!(err, ProtoError::new(ErrorCode::UnknownTask, "no task t99"));
-    let unknown_code = br#"{"schema":1,"error":{"code":"oops","message":""}}"#;
+    let unknown_code = br#"{"schema":2,"error":{"code":"oops","message":""}}"#;
     assert_eq!(code_of::<Reply<TaskStatus>>(unknown_code), ErrorCode::BadJson);
 }
 
@@ -388,7 +388,7 @@ fn a_decode_error_can_be_sent_back_as_a_reply() {
 #[test]
 fn map_images_must_be_valid_base64_and_match_the_format() {
     let map = |format: &str, image: Option<&str>| {
-        let mut v = json!({"schema": 1, "name": "m", "format": format, "text": "resolution: 0.05\n"});
+        let mut v = json!({"schema": 2, "name": "m", "format": format, "text": "resolution: 0.05\n"});
         if let Some(i) = image {
             v["image"] = json!(i);
         }
@@ -441,26 +441,26 @@ fn every_error_code_is_spelled_as_documented() {
 
 #[test]
 fn a_reply_has_exactly_one_of_ok_and_error_and_may_grow_fields() {
-    let both = br#"{"schema":1,"ok":{"name":"m","version":"v"},"error":{"code":"busy","message":""}}"#;
+    let both = br#"{"schema":2,"ok":{"name":"m","version":"v"},"error":{"code":"busy","message":""}}"#;
     assert_eq!(code_of::<Reply<MapVersion>>(both), ErrorCode::BadJson);
     assert_eq!(
-        code_of::<Reply<MapVersion>>(br#"{"schema":1}"#),
+        code_of::<Reply<MapVersion>>(br#"{"schema":2}"#),
         ErrorCode::BadJson
     );
-    let extra = br#"{"schema":1,"ok":{"name":"m","version":"v"},"took":0.2}"#;
+    let extra = br#"{"schema":2,"ok":{"name":"m","version":"v"},"took":0.2}"#;
     assert!(matches!(decode::<Reply<MapVersion>>(extra), Ok(Reply::Ok(_))));
 }
 
 // ---- the README's promises (issue 16) -----------------------------------------
 
 fn submit_json(start: Value) -> Value {
-    json!({"schema": 1, "robot": "bb1", "goal": {"kind": "point", "x": 2.0, "y": 2.0}, "start": start})
+    json!({"schema": 2, "robot": "bb1", "goal": {"kind": "point", "x": 2.0, "y": 2.0}, "start": start})
 }
 
 fn patrol_json(loops: Value) -> Value {
     let goal =
         json!({"kind": "patrol", "goals": [{"x": 1.0, "y": 1.0, "vx": 0.0, "vy": 0.0}], "loops": loops});
-    json!({"schema": 1, "robot": "bb1", "goal": goal})
+    json!({"schema": 2, "robot": "bb1", "goal": goal})
 }
 
 #[test]
@@ -501,8 +501,8 @@ fn an_overflowing_number_in_an_unknown_field_is_not_finite() {
     let mut top = pose_json();
     top["zz"] = json!(0.0);
     let nested =
-        json!({"schema": 1, "robot": "bb1", "goal": {"kind": "point", "x": 2.0, "y": 2.0, "zz": 0.0}});
-    let deep = json!({"schema": 1, "zz": {"a": [true, null, "s", {"b": 0.0}]}});
+        json!({"schema": 2, "robot": "bb1", "goal": {"kind": "point", "x": 2.0, "y": 2.0, "zz": 0.0}});
+    let deep = json!({"schema": 2, "zz": {"a": [true, null, "s", {"b": 0.0}]}});
     for literal in ["1e999", "-1e999", "1.5e400"] {
         let write = |v: &Value| {
             serde_json::to_string(v)
@@ -522,10 +522,10 @@ fn an_overflowing_number_in_an_unknown_field_is_not_finite() {
         assert_eq!(err.code, ErrorCode::NotFinite, "{deep}: {err}");
     }
     // Big but finite numbers in unknown fields stay ignored.
-    let ok = br#"{"schema":1,"zz":[1e300,-1e300,123456789012345678901234567890]}"#;
+    let ok = br#"{"schema":2,"zz":[1e300,-1e300,123456789012345678901234567890]}"#;
     assert!(decode::<MapGet>(ok).is_ok());
     // NaN and Infinity are not JSON anywhere.
-    let nan = br#"{"schema":1,"zz":{"a":NaN}}"#;
+    let nan = br#"{"schema":2,"zz":{"a":NaN}}"#;
     assert_eq!(code_of::<MapGet>(nan), ErrorCode::NotFinite);
 }
 
@@ -538,7 +538,7 @@ fn a_start_time_in_the_past_means_now() {
         assert_eq!(t.start, Start::At(at));
     }
     let err = decode::<TaskSubmit>(
-        br#"{"schema":1,"robot":"bb1","goal":{"kind":"point","x":2.0,"y":2.0},"start":{"at":-1e999}}"#,
+        br#"{"schema":2,"robot":"bb1","goal":{"kind":"point","x":2.0,"y":2.0},"start":{"at":-1e999}}"#,
     )
     .unwrap_err();
     assert_eq!(err.code, ErrorCode::NotFinite, "{err}");
@@ -547,7 +547,7 @@ fn a_start_time_in_the_past_means_now() {
 #[test]
 fn integer_fields_accept_integral_floats() {
     let mut v = pose_json();
-    v["schema"] = json!(1.0);
+    v["schema"] = json!(2.0);
     v["executing"] = json!({"switch": 42.0, "elapsed": 0.5});
     let pose = decode::<PoseUpdate>(&json_bytes(v)).unwrap();
     assert_eq!(pose.executing.unwrap().switch, SwitchId(42));
@@ -559,7 +559,7 @@ fn integer_fields_accept_integral_floats() {
     assert_eq!(loops_of(patrol_json(json!(3.0))), Loops::Count(3));
     assert_eq!(loops_of(patrol_json(json!(4294967295.0))), Loops::Count(u32::MAX));
     let mut v = patrol_json(json!(1.0));
-    v["schema"] = json!(1.0);
+    v["schema"] = json!(2.0);
     assert_eq!(loops_of(v), Loops::Count(1));
 
     let mut switch: Value = serde_json::from_slice(&encode(&fixtures::policy_switch()).unwrap()).unwrap();
@@ -603,8 +603,8 @@ fn errors_quote_a_bounded_prefix_of_any_value() {
         submit_json(json!({"at": huge})),
         patrol_json(json!(huge)),
         json!({"schema": huge}),
-        json!({"schema": 1, "robot": huge, "goal": {"kind": "point", "x": 0.0, "y": 0.0}}),
-        json!({"schema": 1, "robot": "bb1", "goal": {"kind": huge}}),
+        json!({"schema": 2, "robot": huge, "goal": {"kind": "point", "x": 0.0, "y": 0.0}}),
+        json!({"schema": 2, "robot": "bb1", "goal": {"kind": huge}}),
     ];
     for v in payloads {
         let bytes = json_bytes(v);
@@ -632,7 +632,7 @@ fn cart() -> Value {
 }
 
 fn update_of(obstacles: Vec<Value>) -> Result<ObstacleUpdate, ProtoError> {
-    decode::<ObstacleUpdate>(&json_bytes(json!({"schema": 1, "obstacles": obstacles})))
+    decode::<ObstacleUpdate>(&json_bytes(json!({"schema": 2, "obstacles": obstacles})))
 }
 
 /// `person()` with `edit` applied.
@@ -658,7 +658,7 @@ fn an_obstacle_update_decodes_as_documented() {
     assert_eq!(u.obstacles[1].shape.center(), [2.0, 1.0]);
     // An empty list clears the source's obstacles; the list itself is required.
     assert_eq!(update_of(vec![]).unwrap(), ObstacleUpdate::default());
-    assert_eq!(code_of::<ObstacleUpdate>(br#"{"schema":1}"#), ErrorCode::BadJson);
+    assert_eq!(code_of::<ObstacleUpdate>(br#"{"schema":2}"#), ErrorCode::BadJson);
     let bytes = encode(&fixtures::obstacle_update()).unwrap();
     let text = String::from_utf8(bytes).unwrap();
     assert!(
@@ -673,7 +673,7 @@ fn unknown_fields_in_an_obstacle_are_ignored() {
     p["confidence"] = json!(0.9);
     p["shape"]["label"] = json!("adult");
     p["shape"]["circle"]["z"] = json!(1.7);
-    let u = decode::<ObstacleUpdate>(&json_bytes(json!({"schema": 1, "obstacles": [p], "seq": 7}))).unwrap();
+    let u = decode::<ObstacleUpdate>(&json_bytes(json!({"schema": 2, "obstacles": [p], "seq": 7}))).unwrap();
     assert_eq!(u.obstacles[0], fixtures::obstacle_update().obstacles[0]);
 }
 
@@ -830,7 +830,7 @@ fn an_obstacle_ttl_is_in_0_to_3600_s() {
 fn obstacle_numbers_must_be_finite() {
     for literal in ["1e999", "NaN", "-Infinity"] {
         let payload = format!(
-            "{{\"schema\":1,\"obstacles\":[{{\"id\":\"a\",\"shape\":{{\"circle\":{{\"center\":[0.0,0.0],\"radius\":{literal}}}}}}}]}}"
+            "{{\"schema\":2,\"obstacles\":[{{\"id\":\"a\",\"shape\":{{\"circle\":{{\"center\":[0.0,0.0],\"radius\":{literal}}}}}}}]}}"
         );
         let err = decode::<ObstacleUpdate>(payload.as_bytes()).unwrap_err();
         assert_eq!(err.code, ErrorCode::NotFinite, "{literal}: {err}");
@@ -882,7 +882,7 @@ fn an_update_holds_at_most_256_obstacles() {
 
 #[test]
 fn rerouted_and_blocked_events_name_at_most_16_obstacles() {
-    let bytes = br#"{"schema":1,"robot":"bb1","task":"t7","time":5.0,"kind":"rerouted","switch":46,"policy":"cruise_7","time_to_go":12.5,"obstacles":["cam-1/person-1"]}"#;
+    let bytes = br#"{"schema":2,"robot":"bb1","task":"t7","time":5.0,"kind":"rerouted","switch":46,"policy":"cruise_7","time_to_go":12.5,"obstacles":["cam-1/person-1"]}"#;
     assert_eq!(
         decode::<Event>(bytes).unwrap().kind,
         EventKind::Rerouted {
@@ -909,7 +909,7 @@ fn rerouted_and_blocked_events_name_at_most_16_obstacles() {
     let err = decode::<Event>(&encode(&blocked(MAX_LISTED_OBSTACLES + 1)).unwrap()).unwrap_err();
     assert_eq!(err.code, ErrorCode::BadRequest);
     assert!(err.message.contains("17 obstacles"), "{err}");
-    let no_list = br#"{"schema":1,"robot":"bb1","task":"t7","time":5.0,"kind":"blocked"}"#;
+    let no_list = br#"{"schema":2,"robot":"bb1","task":"t7","time":5.0,"kind":"blocked"}"#;
     assert_eq!(code_of::<Event>(no_list), ErrorCode::BadJson);
 }
 

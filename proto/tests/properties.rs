@@ -562,7 +562,7 @@ fn json() -> impl Strategy<Value = Value> {
     })
 }
 
-/// A JSON object of message fields, `"schema": 1` mostly included, so that
+/// A JSON object of message fields, `"schema": 2` mostly included, so that
 /// decoding gets past the envelope to the message's shape and rules.
 fn message_json() -> impl Strategy<Value = Vec<u8>> {
     (
@@ -601,7 +601,7 @@ const TOKENS: &[&str] = &[
     "]",
     ",",
     ":",
-    "\"schema\":1,",
+    "\"schema\":2,",
     "\"kind\":\"patrol\"",
     "\u{fffd}",
     "\u{1}",
@@ -672,21 +672,21 @@ proptest! {
 fn a_megabyte_field_value_gives_a_short_error() {
     let big = "x".repeat(1 << 20);
     let payloads = [
-        format!(r#"{{"schema":1,"robot":"{big}","goal":{{"kind":"point","x":1,"y":1}}}}"#),
-        format!(r#"{{"schema":1,"robot":"bb1","goal":{{"kind":"{big}","x":1,"y":1}}}}"#),
-        format!(r#"{{"schema":1,"robot":"bb1","goal":{{"kind":"point","x":"{big}","y":1}}}}"#),
+        format!(r#"{{"schema":2,"robot":"{big}","goal":{{"kind":"point","x":1,"y":1}}}}"#),
+        format!(r#"{{"schema":2,"robot":"bb1","goal":{{"kind":"{big}","x":1,"y":1}}}}"#),
+        format!(r#"{{"schema":2,"robot":"bb1","goal":{{"kind":"point","x":"{big}","y":1}}}}"#),
         format!(r#"{{"schema":"{big}"}}"#),
         format!(r#"{{"schema":[{}1]}}"#, "1,".repeat(1 << 19)),
-        format!(r#"{{"schema":1,"task":"{big}"}}"#),
-        format!(r#"{{"schema":1,"name":"m","format":"{big}","text":"x"}}"#),
-        format!(r#"{{"schema":1,"name":"m","format":"ros","text":"x","image":"{big}!"}}"#),
+        format!(r#"{{"schema":2,"task":"{big}"}}"#),
+        format!(r#"{{"schema":2,"name":"m","format":"{big}","text":"x"}}"#),
+        format!(r#"{{"schema":2,"name":"m","format":"ros","text":"x","image":"{big}!"}}"#),
         format!(
-            r#"{{"schema":1,"time":1,"state":[0,0,0,0],"lean":[0,0],"executing":{{"switch":"{big}","elapsed":0}}}}"#
+            r#"{{"schema":2,"time":1,"state":[0,0,0,0],"lean":[0,0],"executing":{{"switch":"{big}","elapsed":0}}}}"#
         ),
         format!(
-            r#"{{"schema":1,"obstacles":[{{"id":"{big}","shape":{{"circle":{{"center":[0,0],"radius":1}}}}}}]}}"#
+            r#"{{"schema":2,"obstacles":[{{"id":"{big}","shape":{{"circle":{{"center":[0,0],"radius":1}}}}}}]}}"#
         ),
-        format!(r#"{{"schema":1,"obstacles":[{{"id":"a","shape":{{"{big}":{{}}}}}}]}}"#),
+        format!(r#"{{"schema":2,"obstacles":[{{"id":"a","shape":{{"{big}":{{}}}}}}]}}"#),
     ];
     for payload in &payloads {
         for spec in MESSAGES {
@@ -716,13 +716,13 @@ fn a_megabyte_field_value_gives_a_short_error() {
 #[test]
 fn an_image_that_is_not_base64_is_a_bad_request() {
     for image in ["!!!!", "QR==", "QQ", " QQ==", "QQ==\\n", "QUFBQQ==QQ==", "Q==="] {
-        let payload = format!(r#"{{"schema":1,"name":"m","format":"ros","text":"x","image":"{image}"}}"#);
+        let payload = format!(r#"{{"schema":2,"name":"m","format":"ros","text":"x","image":"{image}"}}"#);
         let e = decode::<MapFile>(payload.as_bytes()).expect_err(image);
         assert_eq!(e.code, ErrorCode::BadRequest, "{image}: {e}");
         assert!(e.message.starts_with("the image is not base64 ("), "{image}: {e}");
         assert!(e.message.contains("b64encode"), "{image}: {e}");
     }
     // Not an image at all is still a shape error.
-    let payload = br#"{"schema":1,"name":"m","format":"ros","text":"x","image":7}"#;
+    let payload = br#"{"schema":2,"name":"m","format":"ros","text":"x","image":7}"#;
     assert_eq!(decode::<MapFile>(payload).unwrap_err().code, ErrorCode::BadJson);
 }

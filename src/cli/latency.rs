@@ -562,7 +562,7 @@ impl NavdSide {
 
     async fn submit(&self, keys: &Keys) -> anyhow::Result<()> {
         let submit = format!(
-            r#"{{"schema":1,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
+            r#"{{"schema":2,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
             GOAL[0], GOAL[1]
         );
         let status: Option<Reply<TaskStatus>> = query(
@@ -664,7 +664,7 @@ async fn until_serving(
         let r: Option<Reply<TaskList>> = query(
             session,
             &keys.task_status(),
-            br#"{"schema":1}"#.to_vec(),
+            br#"{"schema":2}"#.to_vec(),
             Duration::from_millis(300),
         )
         .await?;

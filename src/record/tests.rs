@@ -8,9 +8,9 @@ use mcap::{MessageStream, Summary};
 
 use super::*;
 
-const POSE: &[u8] = br#"{"schema":1,"time":800.0,"state":[0.5,0.5,0.0,0.0],"lean":[0.0,0.0]}"#;
-const EVENT: &[u8] = br#"{"schema":1,"robot":"bb1","task":"t1","time":1767225600.0,"kind":"started"}"#;
-const MAP: &[u8] = br#"{"schema":1,"ok":{"version":"9f2c41d07be3a5e8","name":"lab","format":"shapes","text":"name: lab\n"}}"#;
+const POSE: &[u8] = br#"{"schema":2,"time":800.0,"state":[0.5,0.5,0.0,0.0],"lean":[0.0,0.0]}"#;
+const EVENT: &[u8] = br#"{"schema":2,"robot":"bb1","task":"t1","time":1767225600.0,"kind":"started"}"#;
+const MAP: &[u8] = br#"{"schema":2,"ok":{"version":"9f2c41d07be3a5e8","name":"lab","format":"shapes","text":"name: lab\n"}}"#;
 const SECOND: u64 = 1_000_000_000;
 /// 2027-01-01, as a log time: what a recorder's clock gives.
 const EPOCH: u64 = 1_798_761_600 * SECOND;

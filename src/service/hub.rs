@@ -919,7 +919,7 @@ mod tests {
 
     fn submit(start: &str) -> TaskSubmit {
         let json = format!(
-            r#"{{"schema":1,"robot":"bb1","goal":{{"kind":"point","x":2.0,"y":2.0}},"start":{start}}}"#
+            r#"{{"schema":2,"robot":"bb1","goal":{{"kind":"point","x":2.0,"y":2.0}},"start":{start}}}"#
         );
         decode(json.as_bytes()).unwrap()
     }

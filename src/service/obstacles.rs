@@ -180,7 +180,7 @@ mod tests {
         board.put(
             lidar.clone(),
             &update(
-                r#"{"schema":1,"obstacles":[
+                r#"{"schema":2,"obstacles":[
                 {"id":"person","shape":{"circle":{"center":[1.0,1.0],"radius":0.3}},"velocity":[0.5,0.0],"ttl":1.0},
                 {"id":"cart","shape":{"box":{"center":[2.0,1.0],"half_extents":[0.4,0.2]}}}]}"#,
             ),
@@ -208,15 +208,15 @@ mod tests {
         assert_eq!(board.len(), 1, "the cart lasts the default 2 s");
         assert!(board.expire(12.0));
         assert!(board.is_empty());
-        board.put(lidar.clone(), &update(r#"{"schema":1,"obstacles":[{"id":"a","shape":{"circle":{"center":[1.0,1.0],"radius":0.3}}}]}"#), 13.0, 2.0);
+        board.put(lidar.clone(), &update(r#"{"schema":2,"obstacles":[{"id":"a","shape":{"circle":{"center":[1.0,1.0],"radius":0.3}}}]}"#), 13.0, 2.0);
         board.put(
             lidar.clone(),
-            &update(r#"{"schema":1,"obstacles":[]}"#),
+            &update(r#"{"schema":2,"obstacles":[]}"#),
             13.1,
             2.0,
         );
         assert!(board.is_empty(), "an empty list clears the source");
-        board.put(lidar.clone(), &update(r#"{"schema":1,"obstacles":[{"id":"a","shape":{"circle":{"center":[1.0,1.0],"radius":0.3}}}]}"#), 14.0, 2.0);
+        board.put(lidar.clone(), &update(r#"{"schema":2,"obstacles":[{"id":"a","shape":{"circle":{"center":[1.0,1.0],"radius":0.3}}}]}"#), 14.0, 2.0);
         assert!(board.forget(&lidar));
         assert!(board.is_empty());
     }

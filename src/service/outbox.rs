@@ -182,7 +182,7 @@ mod tests {
     #[test]
     fn a_switch_in_two_slices_is_the_bytes_of_the_whole() {
         let payload = SwitchPayload {
-            head: br#"{"schema":1,"switch":3,"#.to_vec(),
+            head: br#"{"schema":2,"switch":3,"#.to_vec(),
             body: bytes::Bytes::from_static(br#""duration":1.5}"#),
         };
         let zbytes = two_slices(payload.clone());

@@ -32,7 +32,12 @@ use serde::Serialize;
 
 /// The version of the tables below; a database written by a newer navd is
 /// refused rather than misread. Bump it with a migration in [`migrate`].
-pub const SCHEMA_VERSION: i64 = 1;
+///
+/// - 1: submits stored as protocol schema 1.
+/// - 2: submits stored as protocol schema 2, which added obstacles and two
+///   event kinds; a submit's form did not change, so a version 1 database
+///   is migrated by rewriting each submit's `schema`.
+pub const SCHEMA_VERSION: i64 = 2;
 
 /// The tables. `seq` is the number in the task id `t<seq>`; AUTOINCREMENT
 /// keeps it from ever being handed out again, even after rows are deleted.
@@ -399,6 +404,16 @@ fn migrate(conn: &Connection, path: &str) -> Result<(), StoreError> {
         .map_err(fail)?;
     match found {
         Some(SCHEMA_VERSION) => Ok(()),
+        Some(1) => {
+            let to_2 = format!(
+                "BEGIN; UPDATE tasks SET submit = json_set(submit, '$.schema', {}); \
+                 UPDATE schema_version SET version = 2; COMMIT;",
+                gracenav_proto::SCHEMA_VERSION
+            );
+            conn.execute_batch(&to_2).map_err(fail)?;
+            tracing::info!(path, "task database migrated from version 1 to 2");
+            Ok(())
+        }
         Some(found) if found > SCHEMA_VERSION => Err(StoreError::NewerSchema {
             path: path.to_owned(),
             found,
@@ -525,7 +540,7 @@ mod tests {
 
     fn task(seq: u64, state: TaskState) -> StoredTask {
         let submit: TaskSubmit = decode(
-            br#"{"schema":1,"robot":"bb1","goal":{"kind":"patrol","goals":[{"x":1.0,"y":1.0,"vx":0.5,"vy":0.0}],"loops":"forever"},"start":{"at":1767225600.5}}"#,
+            br#"{"schema":2,"robot":"bb1","goal":{"kind":"patrol","goals":[{"x":1.0,"y":1.0,"vx":0.5,"vy":0.0}],"loops":"forever"},"start":{"at":1767225600.5}}"#,
         )
         .unwrap();
         StoredTask {
@@ -584,6 +599,31 @@ mod tests {
         let e = Store::open(&path).unwrap_err();
         assert!(matches!(e, StoreError::Locked { .. }), "{e}");
         assert!(e.to_string().contains("navd.sqlite"), "{e}");
+    }
+
+    #[test]
+    fn a_version_1_database_is_migrated_and_its_tasks_load() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("navd.sqlite");
+        {
+            let store = Store::open(&path).unwrap();
+            store.insert(&task(1, TaskState::Queued)).unwrap();
+        }
+        // What navd 1 left: version 1, its submits of protocol schema 1.
+        let conn = Connection::open(&path).unwrap();
+        conn.execute_batch(
+            "UPDATE schema_version SET version = 1; UPDATE tasks SET submit = json_set(submit, '$.schema', 1);",
+        )
+        .unwrap();
+        drop(conn);
+        let loaded = Store::open(&path).unwrap().load().unwrap();
+        assert_eq!(loaded.tasks.len(), 1);
+        assert_eq!(loaded.tasks[0].submit, task(1, TaskState::Queued).submit);
+        let conn = Connection::open(&path).unwrap();
+        let version: i64 = conn
+            .query_row("SELECT max(version) FROM schema_version", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(version, SCHEMA_VERSION);
     }
 
     #[test]

@@ -291,7 +291,7 @@ impl Stage {
 
     /// Give `bot` the task of `goal`, a proto `Goal` as JSON.
     pub async fn submit_goal(&self, bot: &Simbot, goal: &str) -> TaskStatus {
-        let payload = format!(r#"{{"schema":1,"robot":"{}","goal":{goal}}}"#, bot.id);
+        let payload = format!(r#"{{"schema":2,"robot":"{}","goal":{goal}}}"#, bot.id);
         let reply: Option<Reply<TaskStatus>> = query(
             &self.session,
             &self.keys.task_submit(),

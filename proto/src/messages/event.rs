@@ -16,7 +16,7 @@ pub const MAX_LISTED_OBSTACLES: usize = 16;
 
 /// navd → clients: one thing that happened to a robot's task. The kind and
 /// its own fields sit beside the common ones:
-/// `{"schema":1,"robot":"bb1","task":"t1","time":…,"kind":"switch","switch":3,…}`.
+/// `{"schema":2,"robot":"bb1","task":"t1","time":…,"kind":"switch","switch":3,…}`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Event {
     /// The robot.

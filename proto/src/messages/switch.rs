@@ -227,7 +227,7 @@ pub struct SwitchHeader<'a> {
 /// they are (a Zenoh payload of two slices) copies only the head.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SwitchPayload {
-    /// `{"schema":1,` and the header's members, then `,`.
+    /// `{"schema":2,` and the header's members, then `,`.
     pub head: Vec<u8>,
     /// The body's members and the closing `}`.
     pub body: Bytes,

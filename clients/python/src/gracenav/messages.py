@@ -19,7 +19,7 @@ from typing import Any, ClassVar, Literal, TypeVar
 
 from .errors import NavdError, ProtocolError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 """The protocol version every payload carries as ``"schema"``."""
 
 _ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
