@@ -271,28 +271,36 @@ impl Library {
 
     /// Every node whose outer funnel D', grown by the robot's radius, meets
     /// a region that lies within `radius` of `center`, in id order:
-    /// `meets(c, r)` says whether the disk of centre c and radius r meets
-    /// the region. The disks are the ones placement found clear (the
-    /// stencil's), so a node is reported exactly when placement, run again
-    /// with the region as an obstacle, would not have kept it. Candidates
-    /// come from the start index (a node's origin is σ(0)), so the cost is
-    /// O(nodes within the region's reach), not O(library).
-    pub fn meeting(&self, center: [f64; 2], radius: f64, meets: impl Fn([f64; 2], f64) -> bool) -> Vec<u32> {
-        let mut ids: Vec<u32> = self
-            .index
-            .entries_within(center, radius + self.stencils.reach)
-            .filter(|entry| {
-                let placed = &self.policies[entry.id as usize];
-                let stencil = self.stencils.of(placed);
-                let o = placed.origin;
-                (o[0] - center[0]).hypot(o[1] - center[1]) <= radius + stencil.reach
-                    && stencil
-                        .disks
-                        .iter()
-                        .any(|&(c, r)| meets([o[0] + c[0], o[1] + c[1]], r))
-            })
-            .map(|entry| entry.id)
-            .collect();
+    /// `distance(p)` is the distance from p to the region (0 inside). The
+    /// disks are the ones placement found clear (the stencil's), so a node
+    /// is reported exactly when placement, run again with the region as an
+    /// obstacle, would not have kept it. Candidates come from the start
+    /// index (a node's origin is σ(0)), so the cost is O(nodes within the
+    /// region's reach), not O(library); per origin, a disk (c, r) is
+    /// queried only if |c| + r exceeds the origin's own distance d₀, since
+    /// distance(o + c) ≥ d₀ − |c| (distance is 1-Lipschitz).
+    pub fn meeting(&self, center: [f64; 2], radius: f64, distance: impl Fn([f64; 2]) -> f64) -> Vec<u32> {
+        let mut at_origin: std::collections::HashMap<[u64; 2], f64> = std::collections::HashMap::new();
+        let mut ids: Vec<u32> =
+            self.index
+                .entries_within(center, radius + self.stencils.reach)
+                .filter(|entry| {
+                    let placed = &self.policies[entry.id as usize];
+                    let stencil = self.stencils.of(placed);
+                    let o = placed.origin;
+                    if (o[0] - center[0]).hypot(o[1] - center[1]) > radius + stencil.reach {
+                        return false;
+                    }
+                    let d0 = *at_origin
+                        .entry(o.map(f64::to_bits))
+                        .or_insert_with(|| distance(o));
+                    d0 < stencil.reach
+                        && stencil.disks.iter().any(|&(c, r)| {
+                            c[0].hypot(c[1]) + r > d0 && distance([o[0] + c[0], o[1] + c[1]]) < r
+                        })
+                })
+                .map(|entry| entry.id)
+                .collect();
         ids.sort_unstable();
         ids
     }

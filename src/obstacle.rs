@@ -157,7 +157,7 @@ impl Obstacles {
         let by_obstacle: Vec<Vec<u32>> = self
             .swept
             .iter()
-            .map(|w| library.meeting(w.center, w.radius, |c, r| w.distance(c) < r))
+            .map(|w| library.meeting(w.center, w.radius, |p| w.distance(p)))
             .collect();
         let mut ids: Vec<u32> = by_obstacle.iter().flatten().copied().collect();
         ids.sort_unstable();

@@ -46,7 +46,9 @@ fn every_payload_starts_with_the_schema_version() {
         let v: Value = serde_json::from_str(&example.pretty).unwrap();
         assert_eq!(v["schema"], json!(SCHEMA_VERSION), "{}", example.id());
         assert!(
-            example.pretty.starts_with(&format!("{{\n  \"schema\": {SCHEMA_VERSION}")),
+            example
+                .pretty
+                .starts_with(&format!("{{\n  \"schema\": {SCHEMA_VERSION}")),
             "{}",
             example.id()
         );
@@ -60,7 +62,14 @@ fn every_payload_starts_with_the_schema_version() {
 
 #[test]
 fn a_wrong_schema_version_is_rejected_with_schema_version() {
-    for version in [json!(SCHEMA_VERSION + 1), json!(1), json!(0), json!("2"), json!(2.5), json!(null)] {
+    for version in [
+        json!(SCHEMA_VERSION + 1),
+        json!(1),
+        json!(0),
+        json!("2"),
+        json!(2.5),
+        json!(null),
+    ] {
         let mut v = pose_json();
         v["schema"] = version.clone();
         let err = decode::<PoseUpdate>(&json_bytes(v)).unwrap_err();

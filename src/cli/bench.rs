@@ -41,6 +41,9 @@ pub struct Args {
     /// Skip the palette build timing (three builds of about a second each).
     #[arg(long)]
     no_palette: bool,
+    /// Only the obstacle updates (on lab and depot as navd serves them).
+    #[arg(long)]
+    obstacles_only: bool,
     #[command(flatten)]
     palette: super::PaletteArgs,
 }
@@ -103,11 +106,116 @@ fn bench_map(
     })
 }
 
+/// What one obstacle update costs navd on a served library: the nodes a
+/// person blocks, found through the grid, and the tree repaired from the
+/// person's last place, beside the tree built again.
+#[derive(Serialize)]
+struct ObstacleBench {
+    map: String,
+    library_policies: usize,
+    updates: usize,
+    /// Median nodes a 0.3 m person walking at 1 m/s (2 s horizon) blocks.
+    blocked_nodes: usize,
+    /// Median time to find them (ms).
+    blocked_ms: f64,
+    /// Median time to repair the tree from the last update (ms).
+    repair_ms: f64,
+    /// Median time to build the tree (ms), for scale.
+    tree_build_ms: f64,
+    /// Whether every repaired tree's reachable count equals that of a tree
+    /// repaired from scratch (a cheap check of the bench's own runs).
+    consistent: bool,
+    peak_rss_mb: Option<f64>,
+}
+
+/// A person walking across `map` toward the goal, `updates` reports 0.1 s
+/// apart at 1 m/s: each update finds the blocked nodes and repairs the
+/// tree from the previous one.
+fn bench_obstacles(
+    palette: &Arc<Palette>,
+    map: &Map,
+    goal: Goal,
+    updates: usize,
+) -> anyhow::Result<ObstacleBench> {
+    use crate::obstacle::{Blocked, Obstacle, ObstacleShape, Obstacles};
+    let library = Library::instantiate(palette.clone(), map, &LibraryParams::default());
+    let graph = Graph::build(&library);
+    let tree = Tree::for_goal(&library, &graph, map, &goal, Criterion::Fastest)
+        .with_context(|| format!("goal {goal:?} on {}", map.name()))?;
+    let g = goal.state();
+    let [min, _] = map.bounds();
+    let from = [min[0] + 0.5 * (g[0] - min[0]), min[1] + 0.25 * (g[1] - min[1])];
+    let dir = {
+        let d = [g[0] - from[0], g[1] - from[1]];
+        let n = d[0].hypot(d[1]).max(1e-9);
+        [d[0] / n, d[1] / n]
+    };
+    let tree_build_ms = median_ms(3, || Tree::build(&library, &graph, tree.goal, Criterion::Fastest));
+    let (mut blocked_ms, mut repair_ms, mut counts) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut before, mut repaired, mut consistent) = (Blocked::default(), tree.clone(), true);
+    for k in 0..updates {
+        let t = 0.1 * k as f64;
+        let person = Obstacle {
+            label: "bench/person".into(),
+            shape: ObstacleShape::Circle {
+                center: [from[0] + dir[0] * t, from[1] + dir[1] * t],
+                radius: 0.3,
+            },
+            velocity: dir,
+        };
+        let swept = Obstacles::new(&[person], 2.0, k as u64 + 1);
+        let clock = Instant::now();
+        let blocked = swept.blocked(&library);
+        blocked_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+        let changed = blocked.changes_from(&before);
+        let clock = Instant::now();
+        repaired = repaired.repaired(&library, &graph, &blocked, &changed);
+        repair_ms.push(clock.elapsed().as_secs_f64() * 1e3);
+        if k % 10 == 0 {
+            let fresh = tree.repaired(&library, &graph, &blocked, blocked.ids());
+            consistent &= fresh.reachable() == repaired.reachable();
+        }
+        counts.push(blocked.ids().len() as f64);
+        before = blocked;
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Ok(ObstacleBench {
+        map: map.name().to_owned(),
+        library_policies: library.len(),
+        updates,
+        blocked_nodes: median(counts) as usize,
+        blocked_ms: median(blocked_ms),
+        repair_ms: median(repair_ms),
+        tree_build_ms,
+        consistent,
+        peak_rss_mb: super::coverage::peak_rss_mb(),
+    })
+}
+
+/// The obstacle section: lab and depot as navd serves them (default
+/// library parameters, every coverage round).
+fn obstacle_report(palette: &Arc<Palette>, maps: &Path) -> anyhow::Result<serde_json::Value> {
+    let lab_map = Map::load(&maps.join("lab.yaml"))?;
+    let lab = bench_obstacles(palette, &lab_map, Goal::Point([2.0, 2.0]), 40)?;
+    let depot_map = Map::load(&maps.join("depot.yaml"))?;
+    let depot_goal = free_goal(palette, &depot_map, &LibraryParams::default())?;
+    let depot = bench_obstacles(palette, &depot_map, depot_goal, 40)?;
+    Ok(json!({"lab": lab, "depot": depot}))
+}
+
 /// Run `navd bench`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let palette = args.palette.load()?;
     let runs = args.runs;
     let maps = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps");
+    if args.obstacles_only {
+        let report = json!({"obstacles": obstacle_report(&palette, &maps)?});
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
     let lab_map = Map::load(&maps.join("lab.yaml"))?;
     let lab = bench_map(
         &palette,
@@ -148,6 +256,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "depot": depot,
         "synthetic_100m": big,
         "scipy": scipy,
+        "obstacles": obstacle_report(&palette, &maps)?,
     });
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
