@@ -1,8 +1,8 @@
 //! Which gracenav keys become MCAP channels, and with which schema.
 //!
 //! Only keys whose payload is one protocol message are recorded: a robot's
-//! poses, switches, references and events, and navd's map as a `map/get`
-//! reply. Liveliness tokens carry no payload and queries are not samples,
+//! poses, switches, references and events, each obstacle source's updates,
+//! and navd's map as a `map/get` reply. Liveliness tokens carry no payload and queries are not samples,
 //! so neither has a channel.
 
 use gracenav_proto::schema::{self, MessageSpec};
@@ -28,6 +28,7 @@ pub fn message_of(keys: &Keys, key: &str) -> Option<&'static MessageSpec> {
             RobotTopic::Alive => return None,
         },
         None if key == keys.map_get() => "map_get_reply",
+        None if keys.parse_obstacle_key(key).is_some() => "obstacle_update",
         None => return None,
     };
     Some(schema::find(name).expect("every recorded message is in the protocol's list"))
@@ -52,6 +53,8 @@ mod tests {
             ("site/gn/robot/bb1/reference", Some("reference_sample")),
             ("site/gn/robot/bb1/events", Some("event")),
             ("site/gn/map/get", Some("map_get_reply")),
+            ("site/gn/obstacles/lidar-1", Some("obstacle_update")),
+            ("site/gn/obstacles/*", None),
             ("site/gn/robot/bb1/alive", None),
             ("site/gn/navd/alive", None),
             ("site/gn/task/submit", None),
