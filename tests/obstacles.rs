@@ -42,7 +42,7 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
         start[1] + u * (GOAL[1] - start[1]),
     ];
     eprintln!("seed {seed} (GRACENAV_SEED): start {start:?}, person at {person:?}");
-    let stage = Stage::start("obstacles", support::ports(28000, 1, 0), "lab.yaml", &[]).await;
+    let stage = Stage::start("obstacles", support::ports(28000, 2, 0), "lab.yaml", &[]).await;
     let source = SourceId::new("test-tracker").unwrap();
     let key = stage.keys.obstacles(&source);
     let token = stage.session.liveliness().declare_token(&key).await.unwrap();
@@ -116,4 +116,82 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
+}
+
+/// `navd walk` as a user starts it: its updates decode, walk the segment at
+/// about 10 Hz, and its token goes when it is told to stop.
+#[tokio::test(flavor = "multi_thread")]
+async fn navd_walk_puts_a_walking_person_and_its_token_goes_on_sigterm() {
+    use gracenav_proto::{decode, ObstacleShape, ObstacleUpdate};
+    use zenoh::sample::SampleKind;
+    let (_, test_port) = support::ports(28000, 2, 1);
+    let session = support::session(test_port).await;
+    let keys = gracenav_proto::Keys::new(&format!("test-{}-walk", std::process::id())).unwrap();
+    let key = keys.obstacles(&SourceId::new("walker").unwrap());
+    let updates = session.declare_subscriber(&key).await.unwrap();
+    let alive = session
+        .liveliness()
+        .declare_subscriber(&key)
+        .history(true)
+        .await
+        .unwrap();
+    let mut walk = std::process::Command::new(env!("CARGO_BIN_EXE_navd"))
+        .args([
+            "walk", "--via", "1,1", "--via", "2,1", "--speed", "0.5", "--source", "walker",
+        ])
+        .args([
+            "--prefix",
+            keys.prefix(),
+            "--connect",
+            &support::endpoint(test_port),
+        ])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("cannot start navd walk");
+    let first = Instant::now();
+    let mut seen = Vec::new();
+    while seen.len() < 10 {
+        let sample = tokio::time::timeout(Duration::from_secs(10), updates.recv_async())
+            .await
+            .expect("navd walk puts updates")
+            .unwrap();
+        let update: ObstacleUpdate = decode(&sample.payload().to_bytes()).unwrap();
+        let [o] = &update.obstacles[..] else {
+            panic!("one person: {update:?}")
+        };
+        let ObstacleShape::Circle { center, radius } = o.shape else {
+            panic!("a circle: {o:?}")
+        };
+        assert!(
+            (1.0..=2.0).contains(&center[0]) && center[1] == 1.0 && radius == 0.3,
+            "{o:?}"
+        );
+        assert!(
+            (o.velocity[0].abs() - 0.5).abs() < 1e-9 && o.ttl == Some(0.5),
+            "{o:?}"
+        );
+        seen.push(center[0]);
+    }
+    let rate = seen.len() as f64 / first.elapsed().as_secs_f64();
+    assert!(rate > 5.0, "{rate:.1} updates/s");
+    assert!(
+        seen.windows(2).all(|w| w[1] >= w[0]),
+        "walking on, not back yet: {seen:?}"
+    );
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut put = false;
+    let status = support::signal(&mut walk, "-TERM").expect("navd walk exits on SIGTERM");
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let sample = tokio::time::timeout(left, alive.recv_async())
+            .await
+            .expect("the token goes when navd walk stops")
+            .unwrap();
+        match sample.kind() {
+            SampleKind::Put => put = true,
+            SampleKind::Delete => break,
+        }
+    }
+    assert!(put, "the token was there first");
+    assert!(status.success(), "{status}");
 }

@@ -12,6 +12,7 @@ mod record;
 mod replay;
 mod router;
 mod serve;
+mod walk;
 mod zenoh_args;
 
 use std::path::PathBuf;
@@ -60,6 +61,8 @@ enum Command {
     Demo(demo::Args),
     /// Graceful navigation against the prepares-only and stop-and-go baselines, end to end.
     Baselines(baselines::Args),
+    /// An obstacle source: a person walking back and forth along waypoints, put on {p}/obstacles/{source} 10 times a second.
+    Walk(walk::Args),
 }
 
 /// Parse the arguments and run the subcommand; errors go to stderr.
@@ -77,6 +80,7 @@ pub fn main() -> ExitCode {
         Command::Demo(args) => demo::run(args),
         Command::Baselines(args) => baselines::run(args),
         Command::Latency(args) => latency::run(args),
+        Command::Walk(args) => walk::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
