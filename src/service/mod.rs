@@ -225,7 +225,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
             if on_obstacles.try_send(Input::Obstacles(sample)).is_err() {
                 obstacle_drops
                     .counters
-                    .dropped_queries
+                    .dropped_obstacle_updates
                     .fetch_add(1, Ordering::Relaxed);
             }
         })
@@ -323,6 +323,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         poses = c.poses.load(Ordering::Relaxed),
         bad_poses = c.bad_poses.load(Ordering::Relaxed),
         dropped_queries = c.dropped_queries.load(Ordering::Relaxed),
+        dropped_obstacle_updates = c.dropped_obstacle_updates.load(Ordering::Relaxed),
         refused_robots = c.refused_robots.load(Ordering::Relaxed),
         dropped_messages = c.dropped_messages.load(Ordering::Relaxed),
         "navd shutting down"

@@ -128,34 +128,25 @@ impl Route {
         &self.overlay
     }
 
-    /// Every tree, each once per use.
-    pub fn trees(&self) -> impl Iterator<Item = &Arc<Tree>> {
-        self.goals.iter().chain(&self.rest)
-    }
-
-    /// The same route on `overlay`, each tree replaced by `repair(tree)`.
-    pub fn avoiding(&self, overlay: Arc<Overlay>, mut repair: impl FnMut(&Arc<Tree>) -> Arc<Tree>) -> Route {
-        Route {
-            goals: self.goals.iter().map(&mut repair).collect(),
-            rest: self.rest.as_ref().map(&mut repair),
-            overlay,
-            ..self.clone()
-        }
-    }
-
     /// The same route on `overlay`, its trees repaired for it on `library`
     /// and `graph`, each distinct tree once.
     pub fn repaired(&self, library: &Library, graph: &crate::graph::Graph, overlay: Arc<Overlay>) -> Route {
         let changed = overlay.blocked.changes_from(&self.overlay.blocked);
         let mut done: Vec<(*const Tree, Arc<Tree>)> = Vec::new();
-        self.avoiding(overlay.clone(), |tree| {
+        let mut repair = |tree: &Arc<Tree>| {
             if let Some((_, t)) = done.iter().find(|(p, _)| *p == Arc::as_ptr(tree)) {
                 return t.clone();
             }
             let t = Arc::new(tree.repaired(library, graph, &overlay.blocked, &changed));
             done.push((Arc::as_ptr(tree), t.clone()));
             t
-        })
+        };
+        Route {
+            goals: self.goals.iter().map(&mut repair).collect(),
+            rest: self.rest.as_ref().map(&mut repair),
+            overlay: overlay.clone(),
+            ..self.clone()
+        }
     }
 
     /// Whether reaching `leg`'s goal completes a patrol loop.

@@ -50,6 +50,8 @@ pub struct Counters {
     pub refused_robots: AtomicU64,
     /// Switches and events dropped because their robot's lane was full.
     pub dropped_messages: AtomicU64,
+    /// Obstacle updates dropped because the loop's queue was full.
+    pub dropped_obstacle_updates: AtomicU64,
 }
 
 /// The [`Core`] under its lock, with what publishes its decisions.
