@@ -228,6 +228,18 @@ impl Graph {
         self.ending.row(s)
     }
 
+    /// Nodes that start at trim state `s`.
+    #[inline]
+    pub(crate) fn starting_at(&self, s: u32) -> &[u32] {
+        self.starting.row(s)
+    }
+
+    /// The trim state id where node `a` ends.
+    #[inline]
+    pub(crate) fn end_state_of(&self, a: u32) -> u32 {
+        self.end_state[a as usize]
+    }
+
     /// The trim state id where node `b` starts.
     #[inline]
     pub(crate) fn start_state_of(&self, b: u32) -> u32 {

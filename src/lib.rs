@@ -54,6 +54,7 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+mod chunked;
 pub mod connector;
 pub mod executor;
 pub mod feedback;

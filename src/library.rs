@@ -106,6 +106,8 @@ pub struct Library {
     pub finest_spacing: f64,
     index: StartIndex,
     stencils: Stencils,
+    /// Each round's grid, with where its nodes sit (one per round).
+    lattices: Vec<Lattice>,
 }
 
 impl Library {
@@ -137,11 +139,12 @@ impl Library {
         let mut rounds = Vec::new();
         let mut index = StartIndex::new(map, &palette);
         let mut finest = d;
+        let mut lattices = Vec::new();
         let mut add_round =
             |grid: Grid, policies: &mut Vec<PlacedPolicy>, rounds: &mut Vec<CoverageRound>| {
                 let first_new = policies.len();
                 let round = rounds.len();
-                place(map, &stencils, &grid, round, policies, max_policies)?;
+                lattices.push(place(map, &stencils, &grid, round, policies, max_policies)?);
                 for (id, placed) in policies.iter().enumerate().skip(first_new) {
                     let funnel = &palette.policies[placed.palette as usize].funnel;
                     index.insert(id as u32, start_of(&palette, placed), funnel);
@@ -188,6 +191,7 @@ impl Library {
             finest_spacing: finest,
             index,
             stencils: Stencils::new(stencils),
+            lattices,
         })
     }
 
@@ -270,40 +274,58 @@ impl Library {
     }
 
     /// Every node whose outer funnel D', grown by the robot's radius, meets
-    /// a region that lies within `radius` of `center`, in id order:
+    /// a region inside the box `bounds` ([min, max] corners), in id order:
     /// `distance(p)` is the distance from p to the region (0 inside). The
     /// disks are the ones placement found clear (the stencil's), so a node
     /// is reported exactly when placement, run again with the region as an
-    /// obstacle, would not have kept it. Candidates come from the start
-    /// index (a node's origin is σ(0)), so the cost is O(nodes within the
-    /// region's reach), not O(library); per origin, a disk (c, r) is
-    /// queried only if |c| + r exceeds the origin's own distance d₀, since
-    /// distance(o + c) ≥ d₀ − |c| (distance is 1-Lipschitz).
-    pub fn meeting(&self, center: [f64; 2], radius: f64, distance: impl Fn([f64; 2]) -> f64) -> Vec<u32> {
-        let mut at_origin: std::collections::HashMap<[u64; 2], f64> = std::collections::HashMap::new();
-        let mut ids: Vec<u32> =
-            self.index
-                .entries_within(center, radius + self.stencils.reach)
-                .filter(|entry| {
-                    let placed = &self.policies[entry.id as usize];
-                    let stencil = self.stencils.of(placed);
-                    let o = placed.origin;
-                    if (o[0] - center[0]).hypot(o[1] - center[1]) > radius + stencil.reach {
+    /// obstacle, would not have kept it.
+    ///
+    /// Candidates are read off each round's grid ([`Lattice`]): the points
+    /// whose stencils' box can meet `bounds`, so the cost is O(nodes near
+    /// the region), not O(library). Each node's stencil box, then each
+    /// disk's, is tested against `bounds` before any distance is asked
+    /// for; per grid point the distance d₀ is queried once, and a disk
+    /// (c, r) only if |c| + r > d₀, since distance(o + c) ≥ d₀ − |c|
+    /// (distance is 1-Lipschitz).
+    pub fn meeting(&self, bounds: [[f64; 2]; 2], distance: impl Fn([f64; 2]) -> f64) -> Vec<u32> {
+        let mut ids = Vec::new();
+        // Lattices come in round order and each yields its points row by
+        // row, as placement numbered them: the ids come out sorted.
+        for lattice in &self.lattices {
+            for (o, nodes) in lattice.points_meeting(bounds) {
+                let d0 = std::cell::OnceCell::new();
+                ids.extend(nodes.filter(|&id| {
+                    let stencil = self.stencils.of(&self.policies[id as usize]);
+                    if !overlaps(&shifted(&stencil.bounds, o), &bounds) {
                         return false;
                     }
-                    let d0 = *at_origin
-                        .entry(o.map(f64::to_bits))
-                        .or_insert_with(|| distance(o));
+                    let d0 = *d0.get_or_init(|| distance(o));
                     d0 < stencil.reach
-                        && stencil.disks.iter().any(|&(c, r)| {
-                            c[0].hypot(c[1]) + r > d0 && distance([o[0] + c[0], o[1] + c[1]]) < r
+                        && stencil.disks.iter().any(|disk| {
+                            let c = [o[0] + disk.center[0], o[1] + disk.center[1]];
+                            let r = disk.radius;
+                            overlaps(&[[c[0] - r, c[1] - r], [c[0] + r, c[1] + r]], &bounds)
+                                && disk.outer > d0
+                                && distance(c) < r
                         })
-                })
-                .map(|entry| entry.id)
-                .collect();
-        ids.sort_unstable();
+                }));
+            }
+        }
+        debug_assert!(ids.is_sorted());
         ids
     }
+}
+
+/// Whether two boxes ([min, max] corners) overlap.
+#[inline]
+fn overlaps(a: &[[f64; 2]; 2], b: &[[f64; 2]; 2]) -> bool {
+    a[0][0] < b[1][0] && b[0][0] < a[1][0] && a[0][1] < b[1][1] && b[0][1] < a[1][1]
+}
+
+/// Box `b` moved by `o`.
+#[inline]
+fn shifted(b: &[[f64; 2]; 2], o: [f64; 2]) -> [[f64; 2]; 2] {
+    [[b[0][0] + o[0], b[0][1] + o[1]], [b[1][0] + o[0], b[1][1] + o[1]]]
 }
 
 /// A connector policy (DESIGN §4b): a policy computed on demand for one
@@ -401,9 +423,11 @@ struct Stencil {
     palette: u16,
     scale: u8,
     orientation: Orientation,
-    disks: Vec<([f64; 2], f64)>,
+    disks: Vec<Disk>,
     /// Radius of a disk around the origin that holds every disk.
     reach: f64,
+    /// The box ([min, max] corners, relative to the origin) that holds every disk.
+    bounds: [[f64; 2]; 2],
 }
 
 impl Stencil {
@@ -470,17 +494,24 @@ impl Stencil {
                 .map(|(_, o)| o)
                 .collect();
             for o in distinct {
-                let disks: Vec<([f64; 2], f64)> = disks.iter().map(|&(c, r)| (o.rotate(c), r)).collect();
-                let reach = disks
+                let disks: Vec<Disk> = disks.iter().map(|&(c, r)| Disk::new(o.rotate(c), r)).collect();
+                let reach = disks.iter().map(|d| d.outer).fold(0.0, f64::max);
+                let bounds = disks
                     .iter()
-                    .map(|(c, r)| c[0].hypot(c[1]) + r)
-                    .fold(0.0, f64::max);
+                    .fold([[f64::INFINITY; 2], [f64::NEG_INFINITY; 2]], |b, d| {
+                        let (c, r) = (d.center, d.radius);
+                        [
+                            [b[0][0].min(c[0] - r), b[0][1].min(c[1] - r)],
+                            [b[1][0].max(c[0] + r), b[1][1].max(c[1] + r)],
+                        ]
+                    });
                 out.push(Stencil {
                     palette: i as u16,
                     scale: policy.scale,
                     orientation: o,
                     disks,
                     reach,
+                    bounds,
                 });
             }
         }
@@ -496,10 +527,31 @@ impl Stencil {
         if clearance_at_origin >= self.reach {
             return true;
         }
-        self.disks.iter().all(|&(c, r)| {
+        self.disks.iter().all(|disk| {
+            let (c, r) = (disk.center, disk.radius);
             let p = [origin[0] + c[0], origin[1] + c[1]];
             map.clearance(p) >= r || map.exact_clearance(p) >= r
         })
+    }
+}
+
+/// One disk of a stencil, relative to the origin.
+#[derive(Debug, Clone, Copy)]
+struct Disk {
+    center: [f64; 2],
+    radius: f64,
+    /// |center| + radius: no point of the disk is farther from the origin,
+    /// so a region d₀ away from the origin cannot meet it when d₀ ≥ this.
+    outer: f64,
+}
+
+impl Disk {
+    fn new(center: [f64; 2], radius: f64) -> Disk {
+        Disk {
+            center,
+            radius,
+            outer: center[0].hypot(center[1]) + radius,
+        }
     }
 }
 
@@ -511,8 +563,6 @@ struct Stencils {
     /// Index into `stencils` by `palette * 4 + orientation`. A hold is
     /// placed in one orientation only; the others stay [`u32::MAX`].
     by_placement: Vec<u32>,
-    /// The largest stencil reach (m).
-    reach: f64,
 }
 
 impl Stencils {
@@ -522,11 +572,9 @@ impl Stencils {
         for (k, s) in stencils.iter().enumerate() {
             by_placement[s.palette as usize * 4 + s.orientation.0 as usize] = k as u32;
         }
-        let reach = stencils.iter().map(|s| s.reach).fold(0.0, f64::max);
         Stencils {
             stencils,
             by_placement,
-            reach,
         }
     }
 
@@ -560,12 +608,13 @@ fn narrow_band(palette: &Palette, stencils: &[Stencil], scale: u8, spacing: f64)
     let coarser = stencils
         .iter()
         .filter(|s| s.scale + 1 == scale && palette.policies[s.palette as usize].name() != CAPTURE)
-        .flat_map(|s| s.disks.iter().map(|&(_, r)| r))
+        .flat_map(|s| s.disks.iter().map(|d| d.radius))
         .fold(0.0, f64::max);
     coarser + spacing
 }
 
-/// Place the grid's stencils at every point of `grid`.
+/// Place the grid's stencils at every point of `grid`; the lattice says
+/// where the new nodes sit.
 fn place(
     map: &Map,
     stencils: &[Stencil],
@@ -573,7 +622,7 @@ fn place(
     round: usize,
     out: &mut Vec<PlacedPolicy>,
     max_policies: usize,
-) -> Result<(), TooManyPolicies> {
+) -> Result<Lattice, TooManyPolicies> {
     let spacing = grid.spacing;
     let [min, max] = map.bounds();
     let (i0, i1) = (
@@ -585,8 +634,11 @@ fn place(
         (max[1] / spacing).floor() as i64,
     );
     let stencils: Vec<&Stencil> = stencils.iter().filter(|s| s.scale == grid.scale).collect();
+    let (cols, rows) = ((i1 - i0 + 1).max(0) as usize, (j1 - j0 + 1).max(0) as usize);
+    let mut first = Vec::with_capacity(cols * rows + 1);
     for j in j0..=j1 {
         for i in i0..=i1 {
+            first.push(out.len() as u32);
             if grid.skip_coarse && i % 2 == 0 && j % 2 == 0 {
                 continue; // a point of a coarser round
             }
@@ -614,7 +666,67 @@ fn place(
             });
         }
     }
-    Ok(())
+    first.push(out.len() as u32);
+    Ok(Lattice {
+        spacing,
+        i0,
+        j0,
+        cols,
+        rows,
+        first,
+        bounds: stencils
+            .iter()
+            .fold([[f64::INFINITY; 2], [f64::NEG_INFINITY; 2]], |b, s| {
+                [
+                    [b[0][0].min(s.bounds[0][0]), b[0][1].min(s.bounds[0][1])],
+                    [b[1][0].max(s.bounds[1][0]), b[1][1].max(s.bounds[1][1])],
+                ]
+            }),
+    })
+}
+
+/// One round's grid and where its nodes sit. Placement numbers nodes point
+/// by point (row by row), so the nodes at grid point k are the ids
+/// `first[k]..first[k + 1]`: the nodes near a place are read off the grid
+/// without a search (4 bytes per grid point).
+#[derive(Debug, Clone)]
+struct Lattice {
+    spacing: f64,
+    /// Grid indices of point 0, at (i0·spacing, j0·spacing).
+    i0: i64,
+    j0: i64,
+    cols: usize,
+    rows: usize,
+    first: Vec<u32>,
+    /// The box ([min, max], relative to the origin) that holds every
+    /// stencil of the round.
+    bounds: [[f64; 2]; 2],
+}
+
+impl Lattice {
+    /// Grid points o whose stencil box, moved to o, may overlap `bounds`,
+    /// row by row, each with the nodes placed there (points without any
+    /// are skipped).
+    fn points_meeting(
+        &self,
+        bounds: [[f64; 2]; 2],
+    ) -> impl Iterator<Item = ([f64; 2], std::ops::Range<u32>)> + '_ {
+        let span = |axis: usize, start: i64, len: usize| {
+            let lo = bounds[0][axis] - self.bounds[1][axis];
+            let hi = bounds[1][axis] - self.bounds[0][axis];
+            let a = ((lo / self.spacing).floor() as i64).max(start);
+            let b = ((hi / self.spacing).ceil() as i64).min(start + len as i64 - 1);
+            a..=b
+        };
+        let cols = span(0, self.i0, self.cols);
+        let rows = span(1, self.j0, self.rows);
+        rows.flat_map(move |j| cols.clone().map(move |i| (i, j)))
+            .filter_map(move |(i, j)| {
+                let k = (j - self.j0) as usize * self.cols + (i - self.i0) as usize;
+                let nodes = self.first[k]..self.first[k + 1];
+                (!nodes.is_empty()).then_some(([i as f64 * self.spacing, j as f64 * self.spacing], nodes))
+            })
+    }
 }
 
 /// A library refused by [`Library::instantiate_within`]: its map needs more

@@ -21,8 +21,10 @@
 //! Everything here is pure: which obstacles exist, and for how long, is the
 //! service's business.
 
-use parry2d_f64::math::{Pose, Vector};
-use parry2d_f64::shape::SharedShape;
+use fixedbitset::FixedBitSet;
+use parry2d_f64::math::Vector;
+use parry2d_f64::query::PointQuery;
+use parry2d_f64::shape::{Capsule, ConvexPolygon};
 
 pub use gracenav_proto::ObstacleShape;
 
@@ -41,34 +43,43 @@ pub struct Obstacle {
     pub velocity: [f64; 2],
 }
 
-/// An obstacle's swept region W over the horizon, as a parry shape, with a
-/// disk that holds it (for the grid lookup).
+/// An obstacle's swept region W over the horizon, as a parry shape, with
+/// the axis-aligned box that holds it (for the grid lookup).
 #[derive(Clone)]
 struct Swept {
     label: String,
-    shape: SharedShape,
-    center: [f64; 2],
-    radius: f64,
+    shape: Region,
+    /// [min, max] corners.
+    bounds: [[f64; 2]; 2],
 }
 
 impl std::fmt::Debug for Swept {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Swept")
             .field("label", &self.label)
-            .field("center", &self.center)
-            .field("radius", &self.radius)
+            .field("bounds", &self.bounds)
             .finish()
     }
+}
+
+/// The shape of W. A concrete type, not a `dyn Shape`: a blocked-node
+/// lookup asks for thousands of distances per update.
+#[derive(Clone)]
+enum Region {
+    /// A circle swept along its velocity.
+    Capsule(Capsule),
+    /// A box at both ends of its motion, hulled.
+    Hull(ConvexPolygon),
 }
 
 impl Swept {
     fn new(obstacle: &Obstacle, horizon: f64) -> Swept {
         let d = [obstacle.velocity[0] * horizon, obstacle.velocity[1] * horizon];
-        let (center, reach, shape) = match obstacle.shape {
+        let (center, half, shape) = match obstacle.shape {
             ObstacleShape::Circle { center, radius } => {
                 let a = Vector::new(center[0], center[1]);
                 let b = Vector::new(center[0] + d[0], center[1] + d[1]);
-                (center, radius, SharedShape::capsule(a, b, radius))
+                (center, [radius; 2], Region::Capsule(Capsule::new(a, b, radius)))
             }
             ObstacleShape::Box {
                 center,
@@ -82,23 +93,30 @@ impl Swept {
                         })
                     })
                     .collect();
-                let hull =
-                    SharedShape::convex_hull(&corners).expect("a box with positive extents has a hull");
-                (center, h[0].hypot(h[1]), hull)
+                let hull = ConvexPolygon::from_convex_hull(&corners)
+                    .expect("a box with positive extents has a hull");
+                (center, h, Region::Hull(hull))
             }
         };
+        // The shape at both ends of its motion, boxed.
+        let end = [center[0] + d[0], center[1] + d[1]];
         Swept {
             label: obstacle.label.clone(),
             shape,
-            center: [center[0] + 0.5 * d[0], center[1] + 0.5 * d[1]],
-            radius: reach + 0.5 * d[0].hypot(d[1]),
+            bounds: [
+                [center[0].min(end[0]) - half[0], center[1].min(end[1]) - half[1]],
+                [center[0].max(end[0]) + half[0], center[1].max(end[1]) + half[1]],
+            ],
         }
     }
 
     /// Distance from `p` to W, 0 inside.
     fn distance(&self, p: [f64; 2]) -> f64 {
-        self.shape
-            .distance_to_point(&Pose::IDENTITY, Vector::new(p[0], p[1]), true)
+        let p = Vector::new(p[0], p[1]);
+        match &self.shape {
+            Region::Capsule(c) => c.distance_to_local_point(p, true),
+            Region::Hull(h) => h.distance_to_local_point(p, true),
+        }
     }
 }
 
@@ -157,12 +175,18 @@ impl Obstacles {
         let by_obstacle: Vec<Vec<u32>> = self
             .swept
             .iter()
-            .map(|w| library.meeting(w.center, w.radius, |p| w.distance(p)))
+            .map(|w| library.meeting(w.bounds, |p| w.distance(p)))
             .collect();
         let mut ids: Vec<u32> = by_obstacle.iter().flatten().copied().collect();
         ids.sort_unstable();
         ids.dedup();
-        Blocked { ids, by_obstacle }
+        let mut set = FixedBitSet::with_capacity(library.len());
+        set.extend(ids.iter().map(|&id| id as usize));
+        Blocked {
+            ids,
+            set,
+            by_obstacle,
+        }
     }
 }
 
@@ -213,18 +237,26 @@ impl<'a> World<'a> {
 }
 
 /// The nodes blocked by a set of [`Obstacles`], and by which.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default)]
 pub struct Blocked {
     /// Sorted, each once.
     ids: Vec<u32>,
+    /// The same as a bitset over node ids, for repair's inner loops.
+    set: FixedBitSet,
     /// For obstacle k, the nodes it blocks (sorted).
     by_obstacle: Vec<Vec<u32>>,
+}
+
+impl PartialEq for Blocked {
+    fn eq(&self, other: &Blocked) -> bool {
+        self.ids == other.ids && self.by_obstacle == other.by_obstacle
+    }
 }
 
 impl Blocked {
     /// Whether node `id` is blocked.
     pub fn contains(&self, id: u32) -> bool {
-        self.ids.binary_search(&id).is_ok()
+        self.set.contains(id as usize)
     }
 
     /// The blocked nodes, sorted.

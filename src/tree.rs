@@ -25,6 +25,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use crate::chunked::Chunked;
 use crate::graph::Graph;
 use crate::library::{diff, Connector, Library};
 use crate::map::Map;
@@ -114,15 +115,23 @@ pub fn goal_node(library: &Library, map: &Map, goal: &Goal) -> Result<u32, GoalE
         .ok_or(GoalError::NotCovered(s, if moving { "cruise" } else { "hold" }))
 }
 
-/// The tree toward one goal node.
+/// The tree toward one goal node. Its arrays are shared, chunk by chunk,
+/// with the trees repaired from it ([`Chunked`]): a clone or a repair costs
+/// what it changes, not the library's size.
 #[derive(Debug, Clone)]
 pub struct Tree {
     /// The goal node.
     pub goal: u32,
     /// What it minimises.
     pub criterion: Criterion,
-    cost: Vec<f64>,
-    next: Vec<u32>,
+    /// C(a) per node (∞ where the goal cannot be reached).
+    cost: Chunked<f64>,
+    /// The node after each, [`NONE`] at the goal and where unreachable.
+    next: Chunked<u32>,
+    /// C(s, c) per (trim state s, junction class c), key s · classes + c.
+    key_cost: Chunked<f64>,
+    /// The policy leaving s that attains C(s, c), [`NONE`] where ∞.
+    key_next: Chunked<u32>,
     reachable: usize,
     arrival: Option<Arc<Connector>>,
 }
@@ -186,8 +195,10 @@ impl Tree {
         Tree {
             goal,
             criterion,
-            cost,
-            next,
+            cost: Chunked::from_slice(&cost),
+            next: Chunked::from_slice(&next),
+            key_cost: Chunked::from_slice(&state_cost),
+            key_next: Chunked::from_slice(&best_leaving),
             reachable,
             arrival: None,
         }
@@ -231,94 +242,153 @@ impl Tree {
     /// This tree with the nodes of `blocked` taken out of the graph, where
     /// `changed` lists the nodes blocked now and not when this tree was
     /// built or last repaired, or the other way round
-    /// ([`Blocked::changes_from`]). A bounded re-run of Dijkstra:
+    /// ([`Blocked::changes_from`]). A bounded re-run of the build's
+    /// Dijkstra over (trim state, junction class) keys, with
+    /// C(s, c) = min over unblocked b leaving s that c prepares of C(b):
     ///
-    /// 1. every node whose way to the goal passes through a newly blocked
-    ///    node loses its cost (found by walking back from each along the
-    ///    predecessors whose next it is);
-    /// 2. each of those that is not blocked, and each freed node, takes
-    ///    min over unblocked successors b with a cost of w(a) + C(b);
-    /// 3. Dijkstra from them over reversed edges lowers C wherever it
-    ///    improves, and carries each decrease on.
+    /// 1. a newly blocked node loses its cost, and so does every key it
+    ///    attained and every node of those keys (the nodes ending at s in
+    ///    class c, whose next it is), and on through the keys those
+    ///    attained;
+    /// 2. each lost key takes the best unblocked node leaving its state
+    ///    that kept a cost; each freed node takes its key's cost and offers
+    ///    itself to the keys of its start state;
+    /// 3. Dijkstra from those keys lowers C wherever it improves and
+    ///    carries each decrease on, as the build does.
     ///
     /// Taking nodes out only raises costs, so a cost kept in step 1 is still
     /// optimal; freeing one only lowers them, which step 3 spreads. The
-    /// costs are those of a tree built on the library without the blocked
-    /// nodes (checked against a brute-force shortest path), and no node
-    /// outside the two sets and their predecessors is read.
+    /// costs are those of a tree built without the blocked nodes (checked
+    /// against a brute-force shortest path). The work is proportional to
+    /// the nodes whose cost changes and their keys' rows of the graph, and
+    /// the new tree shares every other chunk of its arrays with this one.
     pub fn repaired(&self, library: &Library, graph: &Graph, blocked: &Blocked, changed: &[u32]) -> Tree {
         let weights = edge_weights(library, self.criterion);
-        let w = |id: u32| weights[library.policies[id as usize].palette as usize];
+        let classes = graph.junction_classes();
+        let palette_of = |id: u32| library.policies[id as usize].palette as usize;
+        let class_of = |id: u32| graph.junction_class(palette_of(id));
         let mut tree = self.clone();
-        let mut lost = Vec::new();
+        let mut lost_keys = Vec::new();
         let mut stack: Vec<u32> = changed
             .iter()
             .copied()
             .filter(|&id| blocked.contains(id))
             .collect();
         while let Some(b) = stack.pop() {
-            if tree.cost[b as usize].is_infinite() {
+            if tree.cost.get(b as usize).is_infinite() {
                 continue; // unreachable already, and so is every node through it
             }
-            tree.cost[b as usize] = f64::INFINITY;
-            tree.next[b as usize] = NONE;
+            tree.cost.set(b as usize, f64::INFINITY);
+            tree.next.set(b as usize, NONE);
             tree.reachable -= 1;
-            lost.push(b);
-            stack.extend(
-                graph
-                    .predecessors(library, b)
-                    .filter(|&a| tree.next[a as usize] == b),
-            );
-        }
-        let mut heap = BinaryHeap::new();
-        let seeds = lost
-            .into_iter()
-            .chain(changed.iter().copied())
-            .filter(|&a| !blocked.contains(a));
-        for a in seeds {
-            let best = if a == tree.goal {
-                Some((0.0, NONE))
-            } else {
-                graph
-                    .successors(library, a)
-                    .filter(|&b| tree.cost[b as usize].is_finite())
-                    .map(|b| (w(a) + tree.cost[b as usize], b))
-                    .min_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)))
-            };
-            if let Some((via, b)) = best.filter(|&(via, _)| via < tree.cost[a as usize]) {
-                tree.reachable += usize::from(tree.cost[a as usize].is_infinite());
-                tree.cost[a as usize] = via;
-                tree.next[a as usize] = b;
-                heap.push(Reverse((Cost(via), a)));
-            }
-        }
-        while let Some(Reverse((Cost(c), b))) = heap.pop() {
-            if c > tree.cost[b as usize] {
-                continue; // a stale entry
-            }
-            for a in graph.predecessors(library, b) {
-                let via = c + w(a);
-                if a == tree.goal || blocked.contains(a) || via >= tree.cost[a as usize] {
+            let s = graph.start_state_of(b);
+            for c in 0..classes {
+                let k = s as usize * classes + c;
+                if tree.key_next.get(k) != b {
                     continue;
                 }
-                tree.reachable += usize::from(tree.cost[a as usize].is_infinite());
-                tree.cost[a as usize] = via;
-                tree.next[a as usize] = b;
-                heap.push(Reverse((Cost(via), a)));
+                tree.key_cost.set(k, f64::INFINITY);
+                tree.key_next.set(k, NONE);
+                lost_keys.push(k);
+                stack.extend(graph.ending_at(s).iter().copied().filter(|&a| class_of(a) == c));
+            }
+        }
+        let mut heap = BinaryHeap::new();
+        for k in lost_keys {
+            let (s, c) = ((k / classes) as u32, k % classes);
+            let best = graph
+                .starting_at(s)
+                .iter()
+                .copied()
+                .filter(|&b| !blocked.contains(b) && graph.class_prepares(c, palette_of(b)))
+                .map(|b| (tree.cost.get(b as usize), b))
+                .filter(|(cost, _)| cost.is_finite())
+                .min_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+            if let Some((cost, b)) = best {
+                tree.key_cost.set(k, cost);
+                tree.key_next.set(k, b);
+                heap.push(Reverse((Cost(cost), k as u32)));
+            }
+        }
+        for &f in changed.iter().filter(|&&id| !blocked.contains(id)) {
+            let key = graph.end_state_of(f) as usize * classes + class_of(f);
+            let (via, next) = if f == tree.goal {
+                (0.0, NONE)
+            } else {
+                (
+                    weights[palette_of(f)] + tree.key_cost.get(key),
+                    tree.key_next.get(key),
+                )
+            };
+            if via < tree.cost.get(f as usize) {
+                tree.settle(f, via, next);
+                tree.offer(graph, palette_of(f), f, via, &mut heap);
+            }
+        }
+        while let Some(Reverse((Cost(c), k))) = heap.pop() {
+            if c > tree.key_cost.get(k as usize) {
+                continue; // a stale entry
+            }
+            let (s, class) = (k / classes as u32, k as usize % classes);
+            let leaving = tree.key_next.get(k as usize);
+            for &a in graph.ending_at(s) {
+                if a == tree.goal || class_of(a) != class || blocked.contains(a) {
+                    continue;
+                }
+                let via = c + weights[palette_of(a)];
+                let was = tree.cost.get(a as usize);
+                if via < was {
+                    tree.settle(a, via, leaving);
+                    tree.offer(graph, palette_of(a), a, via, &mut heap);
+                } else if via == was && tree.next.get(a as usize) != leaving {
+                    // The key's cost fell by less than w(a) can show: the
+                    // node keeps its cost, but it must go the key's way, or
+                    // blocking that way later would not find it (step 1).
+                    tree.next.set(a as usize, leaving);
+                }
             }
         }
         tree
     }
 
+    /// Give node `a` cost `via` by way of `next`.
+    fn settle(&mut self, a: u32, via: f64, next: u32) {
+        self.reachable += usize::from(self.cost.get(a as usize).is_infinite());
+        self.cost.set(a as usize, via);
+        self.next.set(a as usize, next);
+    }
+
+    /// Node `b` (of palette policy `palette`) now costs `via`: lower each
+    /// key of its start state that it improves, and queue it.
+    fn offer(
+        &mut self,
+        graph: &Graph,
+        palette: usize,
+        b: u32,
+        via: f64,
+        heap: &mut BinaryHeap<Reverse<(Cost, u32)>>,
+    ) {
+        let classes = graph.junction_classes();
+        let s = graph.start_state_of(b) as usize;
+        for c in 0..classes {
+            let k = s * classes + c;
+            if via < self.key_cost.get(k) && graph.class_prepares(c, palette) {
+                self.key_cost.set(k, via);
+                self.key_next.set(k, b);
+                heap.push(Reverse((Cost(via), k as u32)));
+            }
+        }
+    }
+
     /// Cost to go from node `id`, or `None` if the goal cannot be reached from it.
     pub fn cost_to_go(&self, id: u32) -> Option<f64> {
-        let c = self.cost[id as usize];
+        let c = self.cost.get(id as usize);
         c.is_finite().then_some(c)
     }
 
     /// The node after `id` on the way to the goal.
     pub fn next(&self, id: u32) -> Option<u32> {
-        let n = self.next[id as usize];
+        let n = self.next.get(id as usize);
         (n != NONE).then_some(n)
     }
 
@@ -337,12 +407,12 @@ impl Tree {
 
     /// Heap bytes of the tree.
     pub fn bytes(&self) -> usize {
-        self.cost.len() * (std::mem::size_of::<f64>() + std::mem::size_of::<u32>())
+        (self.cost.len() + self.key_cost.len()) * (std::mem::size_of::<f64>() + std::mem::size_of::<u32>())
     }
 
     /// Every node's cost to go, for export and checks (∞ where unreachable).
-    pub fn costs(&self) -> &[f64] {
-        &self.cost
+    pub fn costs(&self) -> impl Iterator<Item = f64> + '_ {
+        self.cost.iter()
     }
 }
 
@@ -483,7 +553,7 @@ pub(crate) mod tests {
             if let Some(n) = tree.next(id) {
                 assert!(!blocked.contains(n), "{what}: node {id} leads into blocked {n}");
                 assert!(graph.prepares(lib, id, n));
-                let via = w[lib.policies[id as usize].palette as usize] + tree.cost[n as usize];
+                let via = w[lib.policies[id as usize].palette as usize] + tree.cost.get(n as usize);
                 assert!((via - got).abs() < 1e-9, "{what}: node {id}");
             }
         }

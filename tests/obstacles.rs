@@ -1,8 +1,10 @@
 //! Dynamic obstacles through the whole service (issue 14): `navd serve` and a
 //! `simbot` process, and the test as an obstacle source on
 //! `{p}/obstacles/{source}` with its liveliness token. A person steps onto
-//! the robot's way as it sets off; navd re-routes it around them, and the
-//! robot arrives with its footprint clear of the person all along.
+//! the robot's way as it sets off, or walks across it; navd re-routes the
+//! robot around them or holds it back, and the robot arrives with its
+//! footprint clear of the person all along and its reference acceleration
+//! continuous at every nominal switch.
 
 // Each test binary uses a part of the shared support.
 #[allow(dead_code)]
@@ -12,7 +14,8 @@ use std::time::{Duration, Instant};
 
 use gracenav::library::LibraryParams;
 use gracenav::map::Map;
-use gracenav_proto::{EventKind, SourceId};
+use gracenav::simbot::log::{metrics, LogLine};
+use gracenav_proto::{decode, EventKind, PoseUpdate, RobotId, SourceId};
 use rand::{Rng, SeedableRng};
 
 use support::{arrival_faults, assert_no_faults, clearance_faults, next_event, Stage};
@@ -21,6 +24,48 @@ use support::{arrival_faults, assert_no_faults, clearance_faults, next_event, St
 const GOAL: [f64; 2] = [2.5, 2.75];
 /// The person's radius (m).
 const PERSON: f64 = 0.1;
+/// The largest reference acceleration jump of a graceful junction (m/s²).
+const CONTINUOUS: f64 = 1e-6;
+
+/// Where `log`'s footprint met a person, if it did: `person(t)` is where
+/// they were at log time t, `None` while there was no one.
+fn person_faults(
+    seed: u64,
+    log: &[LogLine],
+    radius: f64,
+    person: impl Fn(f64) -> Option<[f64; 2]>,
+) -> Vec<String> {
+    let footprint = LibraryParams::default().robot_radius;
+    log.iter()
+        .filter_map(|l| {
+            let p = person(l.t)?;
+            Some((
+                (l.state[0] - p[0]).hypot(l.state[1] - p[1]) - radius - footprint,
+                l.t,
+                p,
+            ))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .filter(|w| w.0 < 0.0)
+        .map(|(gap, t, p)| {
+            format!(
+                "seed {seed}: the footprint met the person at {p:.2?} by {:.3} m at t = {t:.2} s",
+                -gap
+            )
+        })
+        .into_iter()
+        .collect()
+}
+
+/// Whether `kinds` has a re-route or a hold-back naming `label`.
+fn answered(kinds: &[EventKind], label: &str) -> bool {
+    kinds.iter().any(|k| match k {
+        EventKind::Rerouted { obstacles, .. } | EventKind::Blocked { obstacles } => {
+            obstacles.iter().any(|o| o == label)
+        }
+        _ => false,
+    })
+}
 
 fn seed() -> u64 {
     std::env::var("GRACENAV_SEED")
@@ -42,7 +87,7 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
         start[1] + u * (GOAL[1] - start[1]),
     ];
     eprintln!("seed {seed} (GRACENAV_SEED): start {start:?}, person at {person:?}");
-    let stage = Stage::start("obstacles", support::ports(28000, 2, 0), "lab.yaml", &[]).await;
+    let stage = Stage::start("obstacles", support::ports(28000, 3, 0), "lab.yaml", &[]).await;
     let source = SourceId::new("test-tracker").unwrap();
     let key = stage.keys.obstacles(&source);
     let token = stage.session.liveliness().declare_token(&key).await.unwrap();
@@ -86,23 +131,7 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
     let map = Map::load(std::path::Path::new("maps/lab.yaml")).unwrap();
     let mut faults = arrival_faults("obstacles", "bb1", start, GOAL, &log);
     faults.extend(clearance_faults("obstacles", "bb1", &map, &log));
-    let radius = LibraryParams::default().robot_radius;
-    if let Some(worst) = log
-        .iter()
-        .map(|l| {
-            (
-                (l.state[0] - person[0]).hypot(l.state[1] - person[1]) - PERSON - radius,
-                l.t,
-            )
-        })
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .filter(|w| w.0 < 0.0)
-    {
-        faults.push(format!(
-            "seed {seed}: the footprint met the person by {:.3} m at t = {:.2} s",
-            -worst.0, worst.1
-        ));
-    }
+    faults.extend(person_faults(seed, &log, PERSON, |_| Some(person)));
     assert_no_faults(&faults);
 
     // The source goes: navd forgets its obstacles at once.
@@ -124,7 +153,7 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
 async fn navd_walk_puts_a_walking_person_and_its_token_goes_on_sigterm() {
     use gracenav_proto::{decode, ObstacleShape, ObstacleUpdate};
     use zenoh::sample::SampleKind;
-    let (_, test_port) = support::ports(28000, 2, 1);
+    let (_, test_port) = support::ports(28000, 3, 1);
     let session = support::session(test_port).await;
     let keys = gracenav_proto::Keys::new(&format!("test-{}-walk", std::process::id())).unwrap();
     let key = keys.obstacles(&SourceId::new("walker").unwrap());
@@ -194,4 +223,121 @@ async fn navd_walk_puts_a_walking_person_and_its_token_goes_on_sigterm() {
     }
     assert!(put, "the token was there first");
     assert!(status.success(), "{status}");
+}
+
+/// A person walks across the robot's way, at a seeded place, speed and
+/// side, from the moment the robot sets off, and leaves the room's picture
+/// (an empty list) on the far side. Their position is known at every
+/// instant of the test's clock; simbot's log is put on that clock through
+/// the poses it publishes, so the footprint is checked against where the
+/// person really was, not where navd last heard they were.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_person_walking_across_the_way_is_let_by_or_gone_around_gracefully() {
+    const WALKER: f64 = 0.15;
+    let seed = seed();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let start = [0.5 + 0.25 * rng.random_range(0..3) as f64, 0.5];
+    let u = rng.random_range(0.35..0.55);
+    let speed = rng.random_range(0.3..0.5);
+    let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+    let way = [GOAL[0] - start[0], GOAL[1] - start[1]];
+    let length = way[0].hypot(way[1]);
+    let across = [-side * way[1] / length, side * way[0] / length];
+    let crossing = [start[0] + u * way[0], start[1] + u * way[1]];
+    let from = [crossing[0] + across[0], crossing[1] + across[1]];
+    let velocity = [-speed * across[0], -speed * across[1]];
+    let walk = 2.0 / speed;
+    let at = move |t: f64| [from[0] + velocity[0] * t, from[1] + velocity[1] * t];
+    eprintln!(
+        "seed {seed} (GRACENAV_SEED): start {start:?}, a person from {from:.2?} at {velocity:.2?} m/s for {walk:.1} s"
+    );
+    let stage = Stage::start("obstacles", support::ports(28000, 3, 2), "lab.yaml", &[]).await;
+    let source = SourceId::new("test-tracker").unwrap();
+    let key = stage.keys.obstacles(&source);
+    let _token = stage.session.liveliness().declare_token(&key).await.unwrap();
+    let bot = stage.robot("bb1", start, &[]).await;
+    let poses = stage
+        .session
+        .declare_subscriber(stage.keys.pose(&RobotId::new("bb1").unwrap()))
+        .await
+        .unwrap();
+    stage.submit(&bot, GOAL).await;
+
+    let mut kinds = Vec::new();
+    let mut walking: Option<(Instant, tokio::task::JoinHandle<()>)> = None;
+    // The smallest (test clock − pose time) seen: simbot's clock offset,
+    // plus the least delivery delay.
+    let mut offset = f64::INFINITY;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        while let Ok(Some(sample)) = poses.try_recv() {
+            if let (Some((t0, _)), Ok(pose)) = (&walking, decode::<PoseUpdate>(&sample.payload().to_bytes()))
+            {
+                offset = offset.min(t0.elapsed().as_secs_f64() - pose.time);
+            }
+        }
+        let event = tokio::select! {
+            event = next_event(&stage.events, deadline, &stage.navd, || {
+                format!("seed {seed}: the task did not end within 60 s; events {kinds:?}")
+            }) => event,
+            _ = tokio::time::sleep(Duration::from_millis(20)) => continue,
+        };
+        if walking.is_none() && matches!(event.kind, EventKind::Switch { .. }) {
+            let t0 = Instant::now();
+            let (session, key) = (stage.session.clone(), key.clone());
+            let task = tokio::spawn(async move {
+                let mut tick = tokio::time::interval(Duration::from_millis(100));
+                loop {
+                    tick.tick().await;
+                    let t = t0.elapsed().as_secs_f64();
+                    if t > walk {
+                        session.put(&key, r#"{"schema":2,"obstacles":[]}"#).await.unwrap();
+                        return;
+                    }
+                    let p = at(t);
+                    let update = format!(
+                        r#"{{"schema":2,"obstacles":[{{"id":"person","shape":{{"circle":{{"center":[{},{}],"radius":{WALKER}}}}},"velocity":[{},{}],"ttl":0.5}}]}}"#,
+                        p[0], p[1], velocity[0], velocity[1]
+                    );
+                    session.put(&key, update).await.unwrap();
+                }
+            });
+            walking = Some((t0, task));
+        }
+        let end = matches!(
+            event.kind,
+            EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
+        );
+        kinds.push(event.kind);
+        if end {
+            break;
+        }
+    }
+    let (_, task) = walking.expect("the robot set off");
+    task.await.unwrap();
+    assert_eq!(kinds.last(), Some(&EventKind::Done), "seed {seed}: {kinds:?}");
+    assert!(
+        answered(&kinds, "test-tracker/person"),
+        "seed {seed}: the person's way across was never answered (re-routed or held back): {kinds:?}"
+    );
+    assert!(
+        offset.is_finite(),
+        "seed {seed}: no pose arrived while the person walked"
+    );
+    let log = bot.stop();
+    let map = Map::load(std::path::Path::new("maps/lab.yaml")).unwrap();
+    let mut faults = arrival_faults("obstacles", "bb1", start, GOAL, &log);
+    faults.extend(clearance_faults("obstacles", "bb1", &map, &log));
+    faults.extend(person_faults(seed, &log, WALKER, |t| {
+        let t = t + offset;
+        (0.0..=walk).contains(&t).then(|| at(t))
+    }));
+    let m = metrics(&log);
+    if m.max_acc_jump > CONTINUOUS {
+        faults.push(format!(
+            "seed {seed}: the reference acceleration jumped by {:.3e} m/s² at a nominal switch",
+            m.max_acc_jump
+        ));
+    }
+    assert_no_faults(&faults);
 }

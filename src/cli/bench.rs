@@ -18,9 +18,12 @@ use serde_json::json;
 use crate::graph::Graph;
 use crate::library::{Library, LibraryParams};
 use crate::map::Map;
+use crate::obstacle::{Blocked, Obstacle, ObstacleShape, Obstacles};
 use crate::palette::{Palette, PaletteParams};
 use crate::primitive::HOLD;
 use crate::tree::{Criterion, Goal, Tree};
+
+use super::coverage::Quantiles;
 
 /// The paper's lab figures (dual-core robot computer, 2012).
 const PAPER_BUILD_MS: f64 = 2500.0;
@@ -41,9 +44,10 @@ pub struct Args {
     /// Skip the palette build timing (three builds of about a second each).
     #[arg(long)]
     no_palette: bool,
-    /// Only the obstacle updates (on lab and depot as navd serves them).
+    /// Only the `repair` section: obstacle updates on lab and depot as navd
+    /// serves them.
     #[arg(long)]
-    obstacles_only: bool,
+    repair_only: bool,
     #[command(flatten)]
     palette: super::PaletteArgs,
 }
@@ -106,103 +110,174 @@ fn bench_map(
     })
 }
 
-/// What one obstacle update costs navd on a served library: the nodes a
-/// person blocks, found through the grid, and the tree repaired from the
-/// person's last place, beside the tree built again.
+/// What obstacle updates cost navd on a served library: the nodes they
+/// block, found through the grid, and the tree repaired, beside the tree
+/// built again.
 #[derive(Serialize)]
-struct ObstacleBench {
+struct RepairBench {
     map: String,
     library_policies: usize,
-    updates: usize,
-    /// Median nodes a 0.3 m person walking at 1 m/s (2 s horizon) blocks.
-    blocked_nodes: usize,
-    /// Median time to find them (ms).
-    blocked_ms: f64,
-    /// Median time to repair the tree from the last update (ms).
-    repair_ms: f64,
-    /// Median time to build the tree (ms), for scale.
+    /// Building the goal's tree from scratch (median of 3, ms): what a
+    /// repair saves, not counting the library and graph a map put rebuilds.
     tree_build_ms: f64,
-    /// Whether every repaired tree's reachable count equals that of a tree
-    /// repaired from scratch (a cheap check of the bench's own runs).
+    /// A 0.3 m person walking at 1 m/s back and forth toward the goal (2 s
+    /// horizon), an update every 0.1 s, each repaired from the one before.
+    person: RepairRun,
+    /// A still 0.5 m obstacle (0.25 m radius) appearing at a seeded random
+    /// free place, repaired from the tree without obstacles.
+    appear: RepairRun,
+    /// Seed of the places `appear` used.
+    appear_seed: u64,
+    /// Whether every tenth repaired tree has the costs of the tree without
+    /// obstacles repaired for the same obstacles at once (a check of the
+    /// bench's own runs).
     consistent: bool,
+    /// `tree_build_ms` over the p99 of `appear.total_ms`.
+    rebuild_over_appear_p99: Option<f64>,
     peak_rss_mb: Option<f64>,
 }
 
-/// A person walking across `map` toward the goal, `updates` reports 0.1 s
-/// apart at 1 m/s: each update finds the blocked nodes and repairs the
-/// tree from the previous one.
-fn bench_obstacles(
+/// One kind of update, timed per update (ms).
+#[derive(Serialize)]
+struct RepairRun {
+    updates: usize,
+    /// Median nodes blocked.
+    blocked_nodes: usize,
+    /// Finding the blocked nodes.
+    blocked_ms: Quantiles,
+    /// Repairing the tree.
+    repair_ms: Quantiles,
+    /// Both: an update's cost per cached tree.
+    total_ms: Quantiles,
+}
+
+/// Times a sequence of obstacle sets: each is swept, its blocked nodes
+/// found, and the tree repaired from the previous set's (`chained`) or
+/// from the tree without obstacles.
+fn time_repairs(
+    library: &Library,
+    graph: &Graph,
+    tree: &Tree,
+    updates: impl Iterator<Item = Obstacle>,
+    chained: bool,
+    consistent: &mut bool,
+) -> RepairRun {
+    let (mut blocked_ms, mut repair_ms, mut total_ms, mut counts) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut before, mut repaired) = (Blocked::default(), tree.clone());
+    for (k, obstacle) in updates.enumerate() {
+        let swept = Obstacles::new(&[obstacle], 2.0, k as u64 + 1);
+        let clock = Instant::now();
+        let blocked = swept.blocked(library);
+        let found = clock.elapsed().as_secs_f64() * 1e3;
+        let from = if chained { &repaired } else { tree };
+        let changed = if chained {
+            blocked.changes_from(&before)
+        } else {
+            blocked.ids().to_vec()
+        };
+        let clock = Instant::now();
+        let next = from.repaired(library, graph, &blocked, &changed);
+        let fixed = clock.elapsed().as_secs_f64() * 1e3;
+        if k % 10 == 0 {
+            let fresh = tree.repaired(library, graph, &blocked, blocked.ids());
+            *consistent &= fresh.reachable() == next.reachable()
+                && fresh
+                    .costs()
+                    .zip(next.costs())
+                    .all(|(a, b)| a == b || (a - b).abs() < 1e-9);
+        }
+        repaired = next;
+        blocked_ms.push(found);
+        repair_ms.push(fixed);
+        total_ms.push(found + fixed);
+        counts.push(blocked.ids().len() as f64);
+        before = blocked;
+    }
+    RepairRun {
+        updates: counts.len(),
+        blocked_nodes: Quantiles::of(counts).p50.unwrap_or(0.0) as usize,
+        blocked_ms: Quantiles::of(blocked_ms),
+        repair_ms: Quantiles::of(repair_ms),
+        total_ms: Quantiles::of(total_ms),
+    }
+}
+
+/// The `repair` rows of one map as navd serves it (default library
+/// parameters, every coverage round).
+fn bench_repair(
     palette: &Arc<Palette>,
     map: &Map,
     goal: Goal,
     updates: usize,
-) -> anyhow::Result<ObstacleBench> {
-    use crate::obstacle::{Blocked, Obstacle, ObstacleShape, Obstacles};
+) -> anyhow::Result<RepairBench> {
+    use rand::{Rng, SeedableRng};
     let library = Library::instantiate(palette.clone(), map, &LibraryParams::default());
     let graph = Graph::build(&library);
     let tree = Tree::for_goal(&library, &graph, map, &goal, Criterion::Fastest)
         .with_context(|| format!("goal {goal:?} on {}", map.name()))?;
+    let tree_build_ms = median_ms(3, || Tree::build(&library, &graph, tree.goal, Criterion::Fastest));
+    let mut consistent = true;
     let g = goal.state();
-    let [min, _] = map.bounds();
+    let [min, max] = map.bounds();
     let from = [min[0] + 0.5 * (g[0] - min[0]), min[1] + 0.25 * (g[1] - min[1])];
     let dir = {
         let d = [g[0] - from[0], g[1] - from[1]];
         let n = d[0].hypot(d[1]).max(1e-9);
         [d[0] / n, d[1] / n]
     };
-    let tree_build_ms = median_ms(3, || Tree::build(&library, &graph, tree.goal, Criterion::Fastest));
-    let (mut blocked_ms, mut repair_ms, mut counts) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut before, mut repaired, mut consistent) = (Blocked::default(), tree.clone(), true);
-    for k in 0..updates {
-        let t = 0.1 * k as f64;
-        let person = Obstacle {
+    // Back and forth between `from` and the goal, so every update has the
+    // person on the map.
+    let length = (g[0] - from[0]).hypot(g[1] - from[1]).max(1.0);
+    let walk = (0..updates).map(|k| {
+        let s = (0.1 * k as f64) % (2.0 * length);
+        let (along, sign) = if s < length {
+            (s, 1.0)
+        } else {
+            (2.0 * length - s, -1.0)
+        };
+        Obstacle {
             label: "bench/person".into(),
             shape: ObstacleShape::Circle {
-                center: [from[0] + dir[0] * t, from[1] + dir[1] * t],
+                center: [from[0] + dir[0] * along, from[1] + dir[1] * along],
                 radius: 0.3,
             },
-            velocity: dir,
-        };
-        let swept = Obstacles::new(&[person], 2.0, k as u64 + 1);
-        let clock = Instant::now();
-        let blocked = swept.blocked(&library);
-        blocked_ms.push(clock.elapsed().as_secs_f64() * 1e3);
-        let changed = blocked.changes_from(&before);
-        let clock = Instant::now();
-        repaired = repaired.repaired(&library, &graph, &blocked, &changed);
-        repair_ms.push(clock.elapsed().as_secs_f64() * 1e3);
-        if k % 10 == 0 {
-            let fresh = tree.repaired(&library, &graph, &blocked, blocked.ids());
-            consistent &= fresh.reachable() == repaired.reachable();
+            velocity: [sign * dir[0], sign * dir[1]],
         }
-        counts.push(blocked.ids().len() as f64);
-        before = blocked;
-    }
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    Ok(ObstacleBench {
+    });
+    let person = time_repairs(&library, &graph, &tree, walk, true, &mut consistent);
+    const APPEAR_SEED: u64 = 1;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(APPEAR_SEED);
+    let places =
+        std::iter::repeat_with(move || [rng.random_range(min[0]..max[0]), rng.random_range(min[1]..max[1])])
+            .filter(|&p| map.clearance(p) > 0.25)
+            .take(updates);
+    let appearing = places.map(|center| Obstacle {
+        label: "bench/box".into(),
+        shape: ObstacleShape::Circle { center, radius: 0.25 },
+        velocity: [0.0, 0.0],
+    });
+    let appear = time_repairs(&library, &graph, &tree, appearing, false, &mut consistent);
+    Ok(RepairBench {
         map: map.name().to_owned(),
         library_policies: library.len(),
-        updates,
-        blocked_nodes: median(counts) as usize,
-        blocked_ms: median(blocked_ms),
-        repair_ms: median(repair_ms),
         tree_build_ms,
+        rebuild_over_appear_p99: appear.total_ms.p99.map(|p99| tree_build_ms / p99),
+        person,
+        appear,
+        appear_seed: APPEAR_SEED,
         consistent,
         peak_rss_mb: super::coverage::peak_rss_mb(),
     })
 }
 
-/// The obstacle section: lab and depot as navd serves them (default
-/// library parameters, every coverage round).
-fn obstacle_report(palette: &Arc<Palette>, maps: &Path) -> anyhow::Result<serde_json::Value> {
+/// The `repair` section: lab and depot as navd serves them.
+fn repair_report(palette: &Arc<Palette>, maps: &Path) -> anyhow::Result<serde_json::Value> {
     let lab_map = Map::load(&maps.join("lab.yaml"))?;
-    let lab = bench_obstacles(palette, &lab_map, Goal::Point([2.0, 2.0]), 40)?;
+    let lab = bench_repair(palette, &lab_map, Goal::Point([2.0, 2.0]), 100)?;
     let depot_map = Map::load(&maps.join("depot.yaml"))?;
     let depot_goal = free_goal(palette, &depot_map, &LibraryParams::default())?;
-    let depot = bench_obstacles(palette, &depot_map, depot_goal, 40)?;
+    let depot = bench_repair(palette, &depot_map, depot_goal, 100)?;
     Ok(json!({"lab": lab, "depot": depot}))
 }
 
@@ -211,8 +286,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let palette = args.palette.load()?;
     let runs = args.runs;
     let maps = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps");
-    if args.obstacles_only {
-        let report = json!({"obstacles": obstacle_report(&palette, &maps)?});
+    if args.repair_only {
+        let report = json!({"repair": repair_report(&palette, &maps)?});
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
@@ -256,7 +331,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "depot": depot,
         "synthetic_100m": big,
         "scipy": scipy,
-        "obstacles": obstacle_report(&palette, &maps)?,
+        "repair": repair_report(&palette, &maps)?,
     });
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -321,7 +396,7 @@ fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow:
         .flat_map(|a| csr.row(a).iter().map(move |_| a))
         .map(|a| weights[library.policies[a as usize].palette as usize])
         .collect();
-    let costs: Vec<Option<f64>> = tree.costs().iter().map(|c| c.is_finite().then_some(*c)).collect();
+    let costs: Vec<Option<f64>> = tree.costs().map(|c| c.is_finite().then_some(c)).collect();
     let export = json!({
         "indptr": csr.offsets, "indices": csr.targets, "data": data,
         "goal": tree.goal, "costs": costs, "runs": runs,
