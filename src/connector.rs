@@ -1158,6 +1158,7 @@ pub(crate) mod tests {
     pub(crate) fn lab_planning() -> Planning<'static> {
         Planning {
             library: lab_library(),
+            graph: &crate::tree::tests::lab_tree().0,
             map: lab_map(),
             obstacles: Obstacles::none(),
             connectors: lab_connectors(),

@@ -51,6 +51,9 @@ struct Swept {
     shape: Region,
     /// [min, max] corners.
     bounds: [[f64; 2]; 2],
+    /// The obstacle as reported, and over how long it was swept.
+    reported: Obstacle,
+    horizon: f64,
 }
 
 impl std::fmt::Debug for Swept {
@@ -102,11 +105,33 @@ impl Swept {
         let end = [center[0] + d[0], center[1] + d[1]];
         Swept {
             label: obstacle.label.clone(),
+            reported: obstacle.clone(),
+            horizon,
             shape,
             bounds: [
                 [center[0].min(end[0]) - half[0], center[1].min(end[1]) - half[1]],
                 [center[0].max(end[0]) + half[0], center[1].max(end[1]) + half[1]],
             ],
+        }
+    }
+
+    /// Distance from `p` to where the obstacle is `dt` seconds after it was
+    /// reported, moving on at its velocity (0 inside); ∞ past the horizon,
+    /// where nothing is claimed of it (a later report will say).
+    fn distance_at(&self, p: [f64; 2], dt: f64) -> f64 {
+        if dt > self.horizon {
+            return f64::INFINITY;
+        }
+        let dt = dt.max(0.0);
+        let v = self.reported.velocity;
+        match self.reported.shape {
+            ObstacleShape::Circle { center, radius } => {
+                (p[0] - center[0] - v[0] * dt).hypot(p[1] - center[1] - v[1] * dt) - radius
+            }
+            ObstacleShape::Box { center, half_extents } => {
+                let out = |k: usize| ((p[k] - center[k] - v[k] * dt).abs() - half_extents[k]).max(0.0);
+                out(0).hypot(out(1))
+            }
         }
     }
 
@@ -162,6 +187,20 @@ impl Obstacles {
         self.swept
             .iter()
             .map(|w| w.distance(p))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Distance from `p` to the nearest obstacle where it will be `dt`
+    /// seconds after these were reported (∞ when there are none): the
+    /// space-time test of a policy already running, whose timing is known,
+    /// over the horizon (a receding one: each report moves it on). W, every
+    /// place over the horizon, is what policies that may run later must
+    /// avoid; a place where the obstacle will be is in W, so a policy
+    /// planned clear of W passes this test.
+    pub fn distance_at(&self, p: [f64; 2], dt: f64) -> f64 {
+        self.swept
+            .iter()
+            .map(|w| w.distance_at(p, dt))
             .fold(f64::INFINITY, f64::min)
     }
 

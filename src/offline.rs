@@ -388,6 +388,7 @@ mod tests {
         );
         let stop_planning = Planning {
             library: &stop_lib,
+            graph: &stop_graph,
             map: lab_map(),
             obstacles: Obstacles::none(),
             connectors: &stop_connectors,

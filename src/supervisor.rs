@@ -32,6 +32,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use crate::connector::{ConnectorError, Connectors, Measured, STOP};
+use crate::graph::Graph;
 use crate::library::{diff, Connector, Library};
 use crate::map::Map;
 use crate::obstacle::{Obstacles, World};
@@ -47,6 +48,9 @@ use crate::tree::Tree;
 pub struct Planning<'a> {
     /// The placed policies.
     pub library: &'a Library,
+    /// Their gracefully prepares graph: the way on from a node the
+    /// obstacles block while it runs.
+    pub graph: &'a Graph,
     /// Their map: connectors are checked against it.
     pub map: &'a Map,
     /// Obstacles reported since: connectors are checked against them too.
@@ -335,17 +339,17 @@ impl Supervisor {
                 };
                 if self.composition == Composition::Prepares {
                     if let Some(node) = active.1.node() {
-                        if self.sooner(planning.library, tree, next, node, &obs.state, &mut out) {
+                        if self.sooner(planning, tree, next, node, &obs.state, &mut out) {
                             return out;
                         }
                     }
                 }
-                if self.cut_off(planning, tree, next, &active.1) {
+                if self.cut_off(planning, tree, next, &active.1, elapsed) {
                     self.capture(planning, tree, next, obs, SwitchReason::Reroute, true, &mut out);
                     return out;
                 }
-                self.reroute_ahead(tree, next, &mut out);
-                self.send_ahead(tree, next, &mut out);
+                self.reroute_ahead(planning, tree, next, &mut out);
+                self.send_ahead(planning, tree, next, &mut out);
                 self.check(planning, tree, next, &active.1, elapsed, obs, &mut out);
             }
         }
@@ -426,7 +430,7 @@ impl Supervisor {
     /// holds `s` if it is cheaper to go from than `node`.
     fn sooner(
         &mut self,
-        library: &Library,
+        planning: &Planning,
         tree: &Tree,
         next: Option<&Tree>,
         node: u32,
@@ -434,9 +438,9 @@ impl Supervisor {
         out: &mut Vec<Decision>,
     ) -> bool {
         let here = tree.cost_to_go(node).unwrap_or(f64::INFINITY);
-        match best_start(library, tree, s) {
+        match best_start(planning.library, tree, s) {
             Some(best) if best != node && tree.cost_to_go(best).is_some_and(|c| c < here - 1e-9) => {
-                self.start(tree, next, Step::Node(best), SwitchReason::Sooner, out);
+                self.start(planning, tree, next, Step::Node(best), SwitchReason::Sooner, out);
                 true
             }
             _ => false,
@@ -464,7 +468,7 @@ impl Supervisor {
             lean_rate: obs.lean_rate,
         };
         let why = match entry(planning, tree, next, &at, connect) {
-            Ok(step) => return self.start(tree, next, step, reason, out),
+            Ok(step) => return self.start(planning, tree, next, step, reason, out),
             Err(why) => why,
         };
         // A moving robot that no connector into the tree verifies from
@@ -481,7 +485,7 @@ impl Supervisor {
         };
         if why.is_some() && !stopping && at.moving() {
             if let Ok(stop) = planning.connectors.stop(planning.library, &planning.world(), &at) {
-                return self.start(tree, next, Step::Connector(Arc::new(stop)), reason, out);
+                return self.start(planning, tree, next, Step::Connector(Arc::new(stop)), reason, out);
             }
         }
         self.mode = Mode::Balancing { tried: obs.t };
@@ -493,6 +497,7 @@ impl Supervisor {
 
     fn start(
         &mut self,
+        planning: &Planning,
         tree: &Tree,
         next: Option<&Tree>,
         step: Step,
@@ -512,39 +517,61 @@ impl Supervisor {
             when: StartWhen::Now,
             reason,
         });
-        self.send_ahead(tree, next, out);
+        self.send_ahead(planning, tree, next, out);
     }
 
-    /// Whether obstacles cut the running `step` off: its own D' meets
-    /// one (for a node, it is blocked: the tree gives it no cost to go; a
-    /// connector is checked each time the obstacles change), or no way on
-    /// is left from it. Then it cannot run on, and the robot must be
-    /// re-captured at once.
-    fn cut_off(&mut self, planning: &Planning, tree: &Tree, next: Option<&Tree>, step: &Step) -> bool {
+    /// Whether obstacles cut the running `step` (started `elapsed` ago)
+    /// off, so that the robot must be re-captured at once: the obstacles
+    /// reach its own D' while it runs, or no way on is left from it (for a
+    /// connector, once it has reached t_f). The first is tested in space and time
+    /// ([`meets_in_time`]), once per obstacle update: a node blocked only
+    /// because the swept region W meets it (someone may walk there within
+    /// the horizon) runs on to t_f, where it hands over gracefully to its
+    /// best unblocked successor ([`Supervisor::follow`]); cutting it mid-way
+    /// would jump the reference's acceleration for a risk its timing rules
+    /// out.
+    fn cut_off(
+        &mut self,
+        planning: &Planning,
+        tree: &Tree,
+        next: Option<&Tree>,
+        step: &Step,
+        elapsed: f64,
+    ) -> bool {
         let leads = |n: u32| {
             tree.cost_to_go(n).is_some()
                 || (n == tree.goal && next.is_some_and(|t| t.cost_to_go(n).is_some()))
         };
-        match step {
-            Step::Node(n) => !leads(*n),
-            Step::Connector(c) => {
-                if c.successor.is_some_and(|n| !leads(n)) {
-                    return true;
-                }
-                let generation = planning.obstacles.generation();
-                if generation == self.checked {
-                    return false;
-                }
-                self.checked = generation;
-                planning.connectors.clear_of(&planning.world(), c).is_err()
-            }
+        let (clear, way_on) = match step {
+            Step::Node(n) => (leads(*n), leads(*n) || best_after(planning, tree, *n).is_some()),
+            Step::Connector(c) => (false, c.successor.is_none_or(leads)),
+        };
+        // A node with no way on stops the robot now: nothing is left to
+        // hand over to, and a stop from where it is now is shorter than
+        // one from where it ends. A connector (itself a way around them)
+        // whose successor they block runs on unless they reach it, and
+        // the robot is connected again at its end.
+        let ended = elapsed >= step.policy(planning.library).primitive.duration;
+        if !way_on && (step.node().is_some() || ended) {
+            return true;
         }
+        if clear {
+            return false; // not blocked: its D' is clear of W, at every time
+        }
+        let generation = planning.obstacles.generation();
+        if generation == self.checked {
+            return false;
+        }
+        self.checked = generation;
+        meets_in_time(planning, step, elapsed)
     }
 
     /// What follows `step` on `tree` (then `next_tree`): the tree's next
     /// node (the arrival in place of the goal node), a connector's
     /// successor, or past the goal the next tree's; `None` at the goal.
-    fn follow(tree: &Tree, next_tree: Option<&Tree>, step: &Step) -> Option<Step> {
+    /// A running node that obstacles block has no next on the tree; its
+    /// way on is its cheapest successor that has one ([`best_after`]).
+    fn follow(planning: &Planning, tree: &Tree, next_tree: Option<&Tree>, step: &Step) -> Option<Step> {
         let arrival = || tree.arrival().filter(|_| next_tree.is_none()).cloned();
         let toward = |n: u32| match arrival() {
             Some(a) if n == tree.goal => Step::Connector(a),
@@ -554,14 +581,23 @@ impl Supervisor {
             Step::Node(n) if *n == tree.goal => arrival()
                 .map(Step::Connector)
                 .or_else(|| next_tree?.next(*n).map(Step::Node)),
-            Step::Node(n) => tree.next(*n).map(toward),
+            Step::Node(n) => tree
+                .next(*n)
+                .or_else(|| best_after(planning, tree, *n))
+                .map(toward),
             Step::Connector(c) => c.successor.map(toward),
         }
     }
 
     /// Send what follows the current step, if anything does and nothing
     /// was sent yet.
-    fn send_ahead(&mut self, tree: &Tree, next_tree: Option<&Tree>, out: &mut Vec<Decision>) {
+    fn send_ahead(
+        &mut self,
+        planning: &Planning,
+        tree: &Tree,
+        next_tree: Option<&Tree>,
+        out: &mut Vec<Decision>,
+    ) {
         let Mode::Running {
             current,
             ahead: None,
@@ -573,7 +609,7 @@ impl Supervisor {
         if self.composition == Composition::Prepares {
             return;
         }
-        let Some(follow) = Supervisor::follow(tree, next_tree, &current.1) else {
+        let Some(follow) = Supervisor::follow(planning, tree, next_tree, &current.1) else {
             return; // the goal: it holds
         };
         let (current, replaced) = (current.clone(), replaced.clone());
@@ -586,7 +622,13 @@ impl Supervisor {
     /// a switch, so the hand-over stays at t_f, graceful. If the old one
     /// was taken over already, the next observation finds it running (and
     /// [`Supervisor::cut_off`] if it is blocked).
-    fn reroute_ahead(&mut self, tree: &Tree, next_tree: Option<&Tree>, out: &mut Vec<Decision>) {
+    fn reroute_ahead(
+        &mut self,
+        planning: &Planning,
+        tree: &Tree,
+        next_tree: Option<&Tree>,
+        out: &mut Vec<Decision>,
+    ) {
         let Mode::Running {
             current,
             ahead: Some(ahead),
@@ -595,7 +637,7 @@ impl Supervisor {
         else {
             return;
         };
-        let follow = Supervisor::follow(tree, next_tree, &current.1);
+        let follow = Supervisor::follow(planning, tree, next_tree, &current.1);
         if self.composition == Composition::Prepares || follow.as_ref() == Some(&ahead.1) {
             return;
         }
@@ -652,6 +694,50 @@ impl Supervisor {
         let id = self.next_id;
         self.next_id += 1;
         id
+    }
+}
+
+/// The cheapest successor of node `n` that has a cost to go on `tree`:
+/// where a node the tree gives no next (the obstacles block it) hands over
+/// gracefully at its end.
+fn best_after(planning: &Planning, tree: &Tree, n: u32) -> Option<u32> {
+    planning
+        .graph
+        .successors(planning.library, n)
+        .filter_map(|b| tree.cost_to_go(b).map(|c| (c, b)))
+        .min_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)))
+        .map(|(_, b)| b)
+}
+
+/// Time step of the space-time test (s).
+const SPACE_TIME_STEP: f64 = 0.01;
+
+/// Whether the rest of `step`, started `elapsed` ago, meets an obstacle
+/// where the obstacle will be: for τ from `elapsed` to t_f, D'(τ) around
+/// the reference, grown by the robot's radius (and by half a step's
+/// travel, for the reference between samples), against each obstacle
+/// moved on by τ − elapsed ([`Obstacles::distance_at`]).
+fn meets_in_time(planning: &Planning, step: &Step, elapsed: f64) -> bool {
+    let library = planning.library;
+    let policy = step.policy(library);
+    let t_f = policy.primitive.duration;
+    let radius = library.params.robot_radius;
+    let mut tau = elapsed.clamp(0.0, t_f);
+    loop {
+        let r = step.reference(library, tau);
+        let reach =
+            policy.funnel.outer_radii(tau)[0] + radius + 0.5 * SPACE_TIME_STEP * r[0].vel.hypot(r[1].vel);
+        if planning
+            .obstacles
+            .distance_at([r[0].pos, r[1].pos], tau - elapsed)
+            < reach
+        {
+            return true;
+        }
+        if tau >= t_f {
+            return false;
+        }
+        tau = (tau + SPACE_TIME_STEP).min(t_f);
     }
 }
 

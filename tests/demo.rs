@@ -23,7 +23,7 @@ fn the_demo_reaches_every_goal_and_writes_its_figures() {
         .iter()
         .map(|s| s["scenario"].as_str().unwrap())
         .collect();
-    assert_eq!(names.len(), 6, "{names:?}");
+    assert_eq!(names.len(), 7, "{names:?}");
     for s in scenarios {
         let name = &s["scenario"];
         assert_eq!(s["reached"], Value::Bool(true), "{name}: {s}");
@@ -45,6 +45,7 @@ fn the_demo_reaches_every_goal_and_writes_its_figures() {
         "fig7_drag.svg",
         "fig8_surveillance.svg",
         "fig9_body_angles_surveillance.svg",
+        "fig10_person_crossing.svg",
     ] {
         let text = std::fs::read_to_string(out.path().join(fig)).unwrap_or_else(|e| panic!("{fig}: {e}"));
         assert!(text.trim_end().ends_with("</svg>"), "{fig} is cut short");

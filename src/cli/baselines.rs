@@ -151,6 +151,7 @@ async fn compare(args: &Args) -> anyhow::Result<Vec<Row>> {
             disturbances: Vec::new(),
             limit: Duration::from_secs(60),
             end_when_stranded: true,
+            walker: None,
         })
         .collect();
     let runs = deployments

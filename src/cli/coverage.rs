@@ -142,6 +142,7 @@ impl<'a> Setup<'a> {
     pub fn planning(&self) -> Planning<'_> {
         Planning {
             library: &self.library,
+            graph: &self.graph,
             map: self.map,
             obstacles: Obstacles::none(),
             connectors: &self.connectors,

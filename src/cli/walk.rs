@@ -14,7 +14,7 @@ use super::serve::{init_logging, runtime, shutdown_signal};
 use super::zenoh_args::ZenohArgs;
 
 /// How often the position is put.
-const PERIOD: Duration = Duration::from_millis(100);
+pub(crate) const PERIOD: Duration = Duration::from_millis(100);
 /// How long each put lasts at navd: a few periods, so a lost sample or two
 /// does not make the person vanish, and a killed source's person goes soon.
 const TTL: f64 = 0.5;
@@ -81,6 +81,21 @@ pub fn walker_at(via: &[[f64; 2]], speed: f64, t: f64) -> ([f64; 2], [f64; 2]) {
     (via[0], [0.0; 2])
 }
 
+/// The update a walker along `via` at `speed`, of `radius`, puts `t`
+/// seconds after leaving the first point: one circle, with its velocity
+/// and a ttl of a few periods.
+pub fn walker_update(id: &ObstacleId, via: &[[f64; 2]], speed: f64, radius: f64, t: f64) -> ObstacleUpdate {
+    let (center, velocity) = walker_at(via, speed, t);
+    ObstacleUpdate {
+        obstacles: vec![Obstacle {
+            id: id.clone(),
+            shape: ObstacleShape::Circle { center, radius },
+            velocity,
+            ttl: Some(TTL),
+        }],
+    }
+}
+
 /// Run `navd walk` until SIGINT or SIGTERM.
 pub fn run(args: Args) -> anyhow::Result<()> {
     init_logging();
@@ -94,20 +109,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let source = SourceId::new(&args.source).context("--source")?;
     let id = ObstacleId::new(&args.id).context("--id")?;
     let key = keys.obstacles(&source);
-    let update = |t: f64| {
-        let (center, velocity) = walker_at(&args.via, args.speed, t);
-        ObstacleUpdate {
-            obstacles: vec![Obstacle {
-                id: id.clone(),
-                shape: ObstacleShape::Circle {
-                    center,
-                    radius: args.radius,
-                },
-                velocity,
-                ttl: Some(TTL),
-            }],
-        }
-    };
+    let update = |t: f64| walker_update(&id, &args.via, args.speed, args.radius, t);
     // Refuse a bad radius here, with the protocol's own message.
     gracenav_proto::decode::<ObstacleUpdate>(&encode(&update(0.0))?)
         .map_err(|e| anyhow::anyhow!("{}", e.message))?;

@@ -24,6 +24,7 @@ const PATH_COLOUR: RGBColor = SERIES_COLOURS[0];
 const EXIT_COLOUR: RGBColor = SERIES_COLOURS[2];
 const GOAL_COLOUR: RGBColor = RGBColor(0xd6, 0x27, 0x28);
 const PATH_STROKE: u32 = 3;
+const WALKER_COLOUR: RGBColor = SERIES_COLOURS[3];
 
 /// What a path figure shows.
 #[derive(Debug, Clone)]
@@ -40,10 +41,13 @@ pub struct RunTrace<'a> {
     pub goals: Vec<[f64; 2]>,
     /// Where it left a funnel (m).
     pub exits: Vec<[f64; 2]>,
+    /// People walking about: the positions reported, and their radius (m).
+    pub walkers: Vec<(Vec<[f64; 2]>, f64)>,
 }
 
 /// The path figure: D'(t) of every switch, the map, the path, its start,
-/// goals and domain exits.
+/// goals and domain exits, and any walker's track with its disk every
+/// second of it.
 pub fn path_figure(trace: &RunTrace<'_>, file: &Path) -> anyhow::Result<()> {
     let mut fig = PlanFigure::new(trace.title.clone());
     for switch in trace.switches {
@@ -63,6 +67,13 @@ pub fn path_figure(trace: &RunTrace<'_>, file: &Path) -> anyhow::Result<()> {
     for &exit in &trace.exits {
         fig.marker(exit, EXIT_COLOUR.filled());
     }
+    for (track, radius) in &trace.walkers {
+        fig.path(track.clone(), WALKER_COLOUR.stroke_width(1));
+        // Reported ten times a second: a disk a second.
+        for &p in track.iter().step_by(10) {
+            fig.circle(p, *radius, WALKER_COLOUR.mix(0.15).filled());
+        }
+    }
     for &goal in &trace.goals {
         fig.star(goal, GOAL_COLOUR.filled());
     }
@@ -76,6 +87,13 @@ pub fn path_figure(trace: &RunTrace<'_>, file: &Path) -> anyhow::Result<()> {
         .legend("goal", GOAL_COLOUR.filled(), Glyph::Disk);
     if !trace.exits.is_empty() {
         fig.legend("domain exit", EXIT_COLOUR.filled(), Glyph::Disk);
+    }
+    if !trace.walkers.is_empty() {
+        fig.legend(
+            "person walking, reported track (a disk a second)",
+            WALKER_COLOUR.stroke_width(1),
+            Glyph::Line,
+        );
     }
     fig.save(file)
 }

@@ -292,6 +292,7 @@ impl Planner {
     pub fn planning<'a>(&'a self, obstacles: &'a Obstacles) -> Planning<'a> {
         Planning {
             library: &self.library,
+            graph: &self.graph,
             map: &self.map,
             obstacles,
             connectors: &self.connectors,

@@ -9,7 +9,7 @@ use crate::plot::{lean_figure, path_figure, RunTrace};
 use super::scenario::Outcome;
 
 /// The path figures: (file, which scenarios by name prefix, title).
-const PATHS: [(&str, &str, &str); 3] = [
+const PATHS: [(&str, &str, &str); 4] = [
     (
         "fig5_point_to_point.svg",
         "point_to_point",
@@ -19,6 +19,11 @@ const PATHS: [(&str, &str, &str); 3] = [
         "fig7_drag.svg",
         "drag",
         "Fig. 7 — dragged mid-run, re-captured, lab",
+    ),
+    (
+        "fig10_person_crossing.svg",
+        "crossing",
+        "A person walking across the way (their reported track), lab",
     ),
     (
         "fig8_surveillance.svg",
@@ -70,6 +75,7 @@ pub fn write(outcomes: &[(Outcome, Map)], dir: &Path) -> anyhow::Result<Vec<Path
                 .iter()
                 .flat_map(|(o, _)| o.trace.exits.iter().copied())
                 .collect(),
+            walkers: runs.iter().filter_map(|(o, _)| o.trace.walker.clone()).collect(),
         };
         let path = dir.join(file);
         path_figure(&trace, &path)?;

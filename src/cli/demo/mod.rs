@@ -187,6 +187,10 @@ async fn demo(
         scenario::run(session, keys, lab, &drag(), &args.out).await?,
         lab.clone(),
     ));
+    outcomes.push((
+        scenario::run(session, keys, lab, &crossing(), &args.out).await?,
+        lab.clone(),
+    ));
     put_map(session, keys, "lab_patrol", LAB_PATROL).await?;
     let patrol_map = Map::from_shapes_yaml("lab_patrol.yaml", LAB_PATROL)?;
     outcomes.push((
@@ -302,6 +306,7 @@ fn point_to_point(lab: &Map, seed: u64) -> anyhow::Result<Vec<Scenario>> {
             disturbances: Vec::new(),
             limit: Duration::from_secs(60),
             end_when_stranded: false,
+            walker: None,
         })
         .collect())
 }
@@ -335,10 +340,32 @@ fn drag() -> Scenario {
         })],
         limit: Duration::from_secs(60),
         end_when_stranded: false,
+        walker: None,
     }
 }
 
 /// DESIGN §7: four moving goals around one obstacle; one loop here.
+/// Someone walks up and down the middle of the lab, across the robot's
+/// way (issue 14): navd hears of them as a tracker would tell it, and goes
+/// around them or lets them by.
+fn crossing() -> Scenario {
+    Scenario {
+        name: "crossing",
+        robot: "bb7",
+        start: [0.5, 1.5],
+        goal: Goal::Point { x: 3.0, y: 2.0 },
+        disturbances: Vec::new(),
+        limit: Duration::from_secs(60),
+        end_when_stranded: false,
+        walker: Some(scenario::Walker {
+            source: "demo-tracker",
+            via: vec![[2.0, 0.4], [2.0, 3.1]],
+            speed: 0.4,
+            radius: 0.2,
+        }),
+    }
+}
+
 fn surveillance() -> Scenario {
     Scenario {
         name: "surveillance",
@@ -348,6 +375,7 @@ fn surveillance() -> Scenario {
         disturbances: Vec::new(),
         limit: Duration::from_secs(90),
         end_when_stranded: false,
+        walker: None,
     }
 }
 

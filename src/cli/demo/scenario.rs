@@ -9,12 +9,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use gracenav_proto::{
-    decode, encode, Event, EventKind, Goal, Keys, PolicySwitch, Reply, RobotId, TaskState, TaskStatus,
-    TaskSubmit,
+    decode, encode, Event, EventKind, Goal, Keys, ObstacleId, ObstacleShape, PolicySwitch, Reply, RobotId,
+    SourceId, TaskState, TaskStatus, TaskSubmit,
 };
 use serde::Serialize;
 use zenoh::Session;
 
+use crate::cli::walk;
 use crate::library::LibraryParams;
 use crate::map::Map;
 use crate::service::{query, wait_robot_known};
@@ -46,6 +47,23 @@ pub struct Scenario {
     /// not ended, so it is not reached. A pause's `balancing` (no pose for
     /// the pose timeout) follows no domain exit and does not count.
     pub end_when_stranded: bool,
+    /// Someone walking about while it runs, reported to navd as a tracker
+    /// would ([`crate::cli::walk`]'s walker).
+    pub walker: Option<Walker>,
+}
+
+/// A person walking back and forth along waypoints, from the moment the
+/// task is accepted until it ends.
+#[derive(Debug, Clone)]
+pub struct Walker {
+    /// The obstacle source (the key's `{source}`).
+    pub source: &'static str,
+    /// Waypoints (m).
+    pub via: Vec<[f64; 2]>,
+    /// Walking speed (m/s).
+    pub speed: f64,
+    /// Radius (m).
+    pub radius: f64,
 }
 
 /// What the summary reports for a scenario.
@@ -86,6 +104,8 @@ pub struct Trace {
     pub exits: Vec<[f64; 2]>,
     /// The goals' positions (m).
     pub goals: Vec<[f64; 2]>,
+    /// Where the walker was reported, with its radius (m).
+    pub walker: Option<(Vec<[f64; 2]>, f64)>,
 }
 
 /// Run `scenario` against the navd of `keys` on `session`, planned on
@@ -143,6 +163,10 @@ pub async fn run(
     };
     eprintln!("[{}] task {} accepted for {}", scenario.name, status.task, robot);
     let submitted = Instant::now();
+    let walking = match &scenario.walker {
+        Some(w) => Some(walk(session, keys, w.clone()).await?),
+        None => None,
+    };
     let goals = goal_points(&scenario.goal);
     let mut watch = Watch::default();
     let deadline = submitted + scenario.limit;
@@ -173,6 +197,7 @@ pub async fn run(
         }
     };
     let duration_s = submitted.elapsed().as_secs_f64();
+    let walker = walking.map(Walking::stop);
     let summary = bot.stop().await?;
     let log = log::read(&log_path).with_context(|| format!("reading {}", log_path.display()))?;
     let final_error_m = match scenario.goal {
@@ -200,7 +225,65 @@ pub async fn run(
             switches,
             exits: watch.exits,
             goals,
+            walker,
         },
+    })
+}
+
+/// A [`Walker`] on its way: its liveliness token, the task putting its
+/// updates, and the track put so far.
+struct Walking {
+    task: tokio::task::JoinHandle<()>,
+    token: zenoh::liveliness::LivelinessToken,
+    track: Arc<Mutex<Vec<[f64; 2]>>>,
+    radius: f64,
+}
+
+impl Walking {
+    /// The walker gone: its token too, so navd forgets it at once.
+    fn stop(self) -> (Vec<[f64; 2]>, f64) {
+        self.task.abort();
+        drop(self.token);
+        let track = std::mem::take(&mut *self.track.lock().unwrap_or_else(|p| p.into_inner()));
+        (track, self.radius)
+    }
+}
+
+/// Start `walker` under `keys` as `navd walk` runs one.
+async fn walk(session: &Session, keys: &Keys, walker: Walker) -> anyhow::Result<Walking> {
+    let source = SourceId::new(walker.source)?;
+    let id = ObstacleId::new("person")?;
+    let key = keys.obstacles(&source);
+    let token = session
+        .liveliness()
+        .declare_token(&key)
+        .await
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let track = Arc::new(Mutex::new(Vec::new()));
+    let (session, sink, radius) = (session.clone(), track.clone(), walker.radius);
+    let task = tokio::spawn(async move {
+        let started = Instant::now();
+        let mut tick = tokio::time::interval(walk::PERIOD);
+        loop {
+            tick.tick().await;
+            let t = started.elapsed().as_secs_f64();
+            let update = walk::walker_update(&id, &walker.via, walker.speed, walker.radius, t);
+            sink.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .extend(update.obstacles.iter().map(|o| match o.shape {
+                    ObstacleShape::Circle { center, .. } | ObstacleShape::Box { center, .. } => center,
+                }));
+            let Ok(payload) = encode(&update) else { return };
+            if session.put(&key, payload).await.is_err() {
+                return; // the session closed: the demo is ending
+            }
+        }
+    });
+    Ok(Walking {
+        task,
+        token,
+        track,
+        radius,
     })
 }
 
