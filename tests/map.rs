@@ -22,7 +22,7 @@ use gracenav_proto::{
 use gracenav_simbot::{Config, SimBot};
 use zenoh::Session;
 
-use support::{arrival_faults, assert_no_faults, clearance_faults, next_event, query, Navd};
+use support::{arrival_faults, assert_no_faults, clearance_faults, ends_task, next_event, query, Navd};
 
 const ROBOT: &str = "bb1";
 
@@ -35,14 +35,6 @@ const MOVED: &str = "name: lab_moved\nbounds: {min: [0.0, 0.0], max: [3.5, 3.5]}
 
 fn shapes(name: &str, text: &str) -> MapFile {
     MapFile::shapes(MapName::new(name).unwrap(), text)
-}
-
-/// Whether an event ends its task.
-fn ends_task(kind: &EventKind) -> bool {
-    matches!(
-        kind,
-        EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
-    )
 }
 
 async fn start(prefix: &str, index: u16) -> (Session, Keys, Navd) {

@@ -18,7 +18,7 @@ use gracenav::simbot::log::{metrics, LogLine};
 use gracenav_proto::{decode, EventKind, PoseUpdate, RobotId, SourceId};
 use rand::{Rng, SeedableRng};
 
-use support::{arrival_faults, assert_no_faults, clearance_faults, next_event, Stage};
+use support::{arrival_faults, assert_no_faults, clearance_faults, ends_task, next_event, Stage};
 
 /// The lab's goal for this test: across the room from the starts.
 const GOAL: [f64; 2] = [2.5, 2.75];
@@ -110,10 +110,7 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
             stage.session.put(&key, update.clone()).await.unwrap();
             put = true;
         }
-        let end = matches!(
-            event.kind,
-            EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
-        );
+        let end = ends_task(&event.kind);
         kinds.push(event.kind);
         if end {
             break;
@@ -304,10 +301,7 @@ async fn a_person_walking_across_the_way_is_let_by_or_gone_around_gracefully() {
             });
             walking = Some((t0, task));
         }
-        let end = matches!(
-            event.kind,
-            EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
-        );
+        let end = ends_task(&event.kind);
         kinds.push(event.kind);
         if end {
             break;

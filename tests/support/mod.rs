@@ -321,6 +321,14 @@ pub async fn next_event(
     decode(&sample.payload().to_bytes()).unwrap()
 }
 
+/// Whether an event ends its task.
+pub fn ends_task(kind: &EventKind) -> bool {
+    matches!(
+        kind,
+        EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled
+    )
+}
+
 /// How close to its goal a robot must end (m), and how slowly (m/s).
 pub const ARRIVAL: f64 = 0.05;
 /// Wall-clock limit for every robot of a scenario to reach its goal.
