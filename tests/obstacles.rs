@@ -87,7 +87,7 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
         start[1] + u * (GOAL[1] - start[1]),
     ];
     eprintln!("seed {seed} (GRACENAV_SEED): start {start:?}, person at {person:?}");
-    let stage = Stage::start("obstacles", support::ports(28000, 3, 0), "lab.yaml", &[]).await;
+    let stage = Stage::start("obstacles", support::ports(28000, 4, 0), "lab.yaml", &[]).await;
     let source = SourceId::new("test-tracker").unwrap();
     let key = stage.keys.obstacles(&source);
     let token = stage.session.liveliness().declare_token(&key).await.unwrap();
@@ -150,7 +150,7 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
 async fn navd_walk_puts_a_walking_person_and_its_token_goes_on_sigterm() {
     use gracenav_proto::{decode, ObstacleShape, ObstacleUpdate};
     use zenoh::sample::SampleKind;
-    let (_, test_port) = support::ports(28000, 3, 1);
+    let (_, test_port) = support::ports(28000, 4, 1);
     let session = support::session(test_port).await;
     let keys = gracenav_proto::Keys::new(&format!("test-{}-walk", std::process::id())).unwrap();
     let key = keys.obstacles(&SourceId::new("walker").unwrap());
@@ -248,7 +248,7 @@ async fn a_person_walking_across_the_way_is_let_by_or_gone_around_gracefully() {
     eprintln!(
         "seed {seed} (GRACENAV_SEED): start {start:?}, a person from {from:.2?} at {velocity:.2?} m/s for {walk:.1} s"
     );
-    let stage = Stage::start("obstacles", support::ports(28000, 3, 2), "lab.yaml", &[]).await;
+    let stage = Stage::start("obstacles", support::ports(28000, 4, 2), "lab.yaml", &[]).await;
     let source = SourceId::new("test-tracker").unwrap();
     let key = stage.keys.obstacles(&source);
     let _token = stage.session.liveliness().declare_token(&key).await.unwrap();
@@ -373,4 +373,149 @@ async fn a_person_walking_across_the_way_is_let_by_or_gone_around_gracefully() {
         ));
     }
     assert_no_faults(&faults);
+}
+
+/// A broken or hostile network on the obstacle keys: every kind of bad
+/// update the issue names (a negative radius, a number out of range, a box
+/// larger than the map, too many obstacles, a payload far too large, a
+/// wildcard or invalid source, not JSON, not JSON's encoding), at seeded
+/// moments, while a robot crosses the lab. Each kind comes from its own
+/// source, so that each reason is logged. Every one is dropped and counted,
+/// each source gets at most one log line a second, and nothing changes:
+/// the robot arrives without a re-route, as if nothing had been sent.
+#[tokio::test(flavor = "multi_thread")]
+async fn bad_obstacle_updates_are_dropped_counted_logged_once_a_second_and_change_nothing() {
+    use zenoh::bytes::Encoding;
+    let seed = seed();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let start = [0.5 + 0.25 * rng.random_range(0..3) as f64, 0.5];
+    let mut stage = Stage::start("obstacles", support::ports(28000, 4, 3), "lab.yaml", &[]).await;
+    let key = |source: &str| format!("{}/obstacles/{source}", stage.keys.prefix());
+    let disc = |center: String, radius: f64| {
+        format!(r#"{{"id":"p","shape":{{"circle":{{"center":{center},"radius":{radius}}}}}}}"#)
+    };
+    let list = |obstacles: &[String]| format!(r#"{{"schema":2,"obstacles":[{}]}}"#, obstacles.join(","));
+    let many = |n: usize| {
+        let one =
+            |i: usize| format!(r#"{{"id":"o{i}","shape":{{"circle":{{"center":[1.0,1.0],"radius":0.1}}}}}}"#);
+        list(&(0..n).map(one).collect::<Vec<_>>())
+    };
+    let huge = many(100_000);
+    // (source, what its log line says, key, payload, encoding)
+    let kinds: Vec<(&str, &str, String, Vec<u8>, Encoding)> = vec![
+        ("bad-radius", "must be positive", key("bad-radius"), list(&[disc("[1.0,1.0]".into(), -0.3)]).into_bytes(), Encoding::APPLICATION_JSON),
+        ("bad-number", "not_finite", key("bad-number"), list(&[disc("[1e999,1.0]".into(), 0.3)]).into_bytes(), Encoding::APPLICATION_JSON),
+        ("bad-size", "larger than the map", key("bad-size"), r#"{"schema":2,"obstacles":[{"id":"hall","shape":{"box":{"center":[2.0,2.0],"half_extents":[2.6,0.1]}}}]}"#.as_bytes().to_vec(), Encoding::APPLICATION_JSON),
+        ("bad-count", "more than the limit of 256", key("bad-count"), many(300).into_bytes(), Encoding::APPLICATION_JSON),
+        ("bad-huge", "bytes, more than the 262144", key("bad-huge"), huge.into_bytes(), Encoding::APPLICATION_JSON),
+        ("(no valid source)", "names no valid source", key("bad.source"), list(&[]).into_bytes(), Encoding::APPLICATION_JSON),
+        ("bad-text", "bad_json", key("bad-text"), b"\xff\xfe not json".to_vec(), Encoding::APPLICATION_JSON),
+        ("bad-encoding", "application/cbor", key("bad-encoding"), list(&[]).into_bytes(), Encoding::APPLICATION_CBOR),
+    ];
+    // A put on a wildcard key, if zenoh lets one out, reaches navd's
+    // subscriber as that key.
+    let wildcard = key("*");
+    let mut sent = 0;
+    let mut by_source = std::collections::BTreeMap::<&str, usize>::new();
+    let bot = stage.robot("bb4", start, &[]).await;
+    stage.submit(&bot, GOAL).await;
+    let flood = Instant::now();
+    while flood.elapsed() < Duration::from_millis(1500) {
+        let k = rng.random_range(0..kinds.len() + 1);
+        // The 100,000 obstacles are 8 MB: a few of them, not hundreds.
+        if k == 4 && by_source.get("bad-huge").is_some_and(|&n| n >= 3) {
+            continue;
+        }
+        if k == kinds.len() {
+            if stage.session.put(&wildcard, list(&[])).await.is_ok() {
+                sent += 1;
+                *by_source.entry("(no valid source)").or_default() += 1;
+            }
+        } else {
+            let (source, _, key, payload, encoding) = &kinds[k];
+            stage
+                .session
+                .put(key, payload.clone())
+                .encoding(encoding.clone())
+                .await
+                .unwrap();
+            sent += 1;
+            *by_source.entry(source).or_default() += 1;
+        }
+        tokio::time::sleep(Duration::from_millis(rng.random_range(1..10))).await;
+    }
+    let flood_s = flood.elapsed().as_secs_f64();
+    eprintln!(
+        "seed {seed} (GRACENAV_SEED): start {start:?}; {sent} bad updates in {flood_s:.2} s: {by_source:?}"
+    );
+
+    let mut events = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let event = next_event(&stage.events, deadline, &stage.navd, || {
+            format!("seed {seed}: the task did not end within 60 s; events {events:?}")
+        })
+        .await;
+        let end = ends_task(&event.kind);
+        events.push(event.kind);
+        if end {
+            break;
+        }
+    }
+    assert_eq!(events.last(), Some(&EventKind::Done), "seed {seed}: {events:?}");
+    assert!(
+        !events
+            .iter()
+            .any(|k| matches!(k, EventKind::Rerouted { .. } | EventKind::Blocked { .. })),
+        "seed {seed}: bad updates changed the plan: {events:?}"
+    );
+    let log = bot.stop();
+    let map = Map::load(std::path::Path::new("maps/lab.yaml")).unwrap();
+    let mut faults = arrival_faults("obstacles", "bb4", start, GOAL, &log);
+    faults.extend(clearance_faults("obstacles", "bb4", &map, &log));
+    assert_no_faults(&faults);
+
+    stage.navd.terminate();
+    let navd_log = stage.navd.log();
+    let lines: Vec<&str> = navd_log
+        .lines()
+        .filter(|l| l.contains("bad obstacle update dropped"))
+        .collect();
+    // One line a second per source, and one more for where the seconds fall.
+    let most = flood_s.ceil() as usize + 1;
+    for (source, reason, ..) in &kinds {
+        let Some(&n) = by_source.get(source) else { continue };
+        let quoted = format!("source=\"{source}\"");
+        let of_source: Vec<&&str> = lines.iter().filter(|l| l.contains(&quoted)).collect();
+        assert!(
+            !of_source.is_empty() && of_source.len() <= most,
+            "seed {seed}: {} lines for {n} bad updates of {source}, not 1 to {most}:\n{}",
+            of_source.len(),
+            lines.join("\n")
+        );
+        assert!(
+            of_source.iter().any(|l| l.contains(reason)),
+            "seed {seed}: no line of {source} says {reason:?}:\n{}",
+            lines.join("\n")
+        );
+    }
+    let counter = |name: &str| -> usize {
+        let summary = navd_log
+            .lines()
+            .find(|l| l.contains("navd shutting down"))
+            .unwrap_or_else(|| panic!("no shutdown summary:\n{navd_log}"));
+        let at = summary
+            .find(&format!("{name}="))
+            .unwrap_or_else(|| panic!("no {name} in {summary}"));
+        summary[at + name.len() + 1..]
+            .split(|c: char| !c.is_ascii_digit())
+            .next()
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{name} is no number in {summary}"))
+    };
+    assert_eq!(
+        counter("bad_obstacle_updates") + counter("dropped_obstacle_updates"),
+        sent,
+        "seed {seed}: every bad update is counted"
+    );
 }

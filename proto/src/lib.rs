@@ -61,7 +61,7 @@ pub use messages::event::{Event, EventKind, MAX_LISTED_OBSTACLES};
 pub use messages::map::{Base64Bytes, MapData, MapFile, MapFormat, MapGet, MapVersion};
 pub use messages::obstacle::{
     obstacle_name, Obstacle, ObstacleShape, ObstacleUpdate, MAX_OBSTACLES, MAX_OBSTACLE_COORDINATE,
-    MAX_OBSTACLE_EXTENT, MAX_OBSTACLE_SPEED, MAX_OBSTACLE_TTL,
+    MAX_OBSTACLE_EXTENT, MAX_OBSTACLE_SPEED, MAX_OBSTACLE_TTL, MAX_OBSTACLE_UPDATE_BYTES,
 };
 pub use messages::pose::{Executing, PoseUpdate};
 pub use messages::switch::{

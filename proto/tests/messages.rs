@@ -677,6 +677,30 @@ fn an_obstacle_update_decodes_as_documented() {
 }
 
 #[test]
+fn the_largest_valid_obstacle_update_fits_the_size_limit_with_room() {
+    // The longest ids, boxes, every number a 17-digit mantissa with an
+    // exponent, pretty-printed: the most a valid update can need.
+    let long = -1.2345678901234567e-300_f64;
+    let obstacles: Vec<Value> = (0..MAX_OBSTACLES)
+        .map(|i| {
+            json!({
+                "id": format!("{i:0>64}"),
+                "shape": {"box": {"center": [long, long], "half_extents": [1.2345678901234567, 1.2345678901234567]}},
+                "velocity": [long, long],
+                "ttl": 1.2345678901234567
+            })
+        })
+        .collect();
+    let text = serde_json::to_string_pretty(&json!({"schema": 2, "obstacles": obstacles})).unwrap();
+    assert!(decode::<ObstacleUpdate>(text.as_bytes()).is_ok());
+    assert!(
+        2 * text.len() < MAX_OBSTACLE_UPDATE_BYTES,
+        "{} bytes: the limit of {MAX_OBSTACLE_UPDATE_BYTES} leaves less than half spare",
+        text.len()
+    );
+}
+
+#[test]
 fn unknown_fields_in_an_obstacle_are_ignored() {
     let mut p = person();
     p["confidence"] = json!(0.9);

@@ -42,6 +42,7 @@ pub mod shared;
 pub mod state;
 pub mod store;
 pub mod switches;
+mod throttle;
 mod wire;
 
 use std::collections::HashMap;
@@ -54,6 +55,7 @@ use anyhow::Context;
 use gracenav_proto::{
     decode_with, encode, Echo, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, ObstacleUpdate,
     ProtoError, Reply, RobotId, RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
+    MAX_OBSTACLES, MAX_OBSTACLE_UPDATE_BYTES,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -77,6 +79,19 @@ use store::Store;
 /// are dropped in the callback (their clients time out) rather than
 /// blocking zenoh's threads.
 const INPUT_CAPACITY: usize = 4096;
+
+/// How a log line names the source of an obstacle sample: the source of
+/// its key, or one name for every key that names none (a flood of bad keys
+/// is one source to the log).
+fn sample_source(keys: &Keys, sample: &Sample) -> String {
+    keys.parse_obstacle_key(sample.key_expr().as_str())
+        .map_or_else(|| "(no valid source)".to_owned(), |s| s.to_string())
+}
+
+/// Obstacle updates waiting for the loop, at most; beyond, they are
+/// dropped in the callback and counted. Each update replaces its source's
+/// last, so what the loop takes in one turn, it plans around once.
+const OBSTACLE_CAPACITY: usize = 256;
 
 /// Which queryable a query came in on.
 #[derive(Debug, Clone, Copy)]
@@ -140,8 +155,6 @@ enum Input {
         route: Result<Route, ProtoError>,
         on: Arc<Planner>,
     },
-    /// A sample on an obstacle source's key.
-    Obstacles(Sample),
     /// The obstacles re-planned around on the blocking pool: the overlay,
     /// and by task the route it was made for with that route repaired.
     Overlaid {
@@ -149,6 +162,8 @@ enum Input {
         overlay: Arc<Overlay>,
         repaired: HashMap<TaskId, (Arc<Route>, Arc<Route>)>,
     },
+    /// Planning around obstacles panicked (a bug): nothing came of it.
+    ReplanFailed,
     /// The next scheduled start is due.
     Tick,
 }
@@ -217,12 +232,24 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .await
         .map_err(|e| anyhow::anyhow!(e))
         .context("subscribing to the executors' liveliness tokens")?;
-    let on_obstacles = tx.clone();
+    // A queue of their own: a flood of obstacle updates cannot crowd out
+    // the queries.
+    let (obstacle_tx, mut obstacle_rx) = mpsc::channel::<Sample>(OBSTACLE_CAPACITY);
+    let obstacle_keys = keys.clone();
     let obstacle_drops = shared.clone();
     let _obstacles = session
         .declare_subscriber(keys.all_obstacles())
         .callback(move |sample| {
-            if on_obstacles.try_send(Input::Obstacles(sample)).is_err() {
+            // Too large to be a valid update: not queued, so that a flood
+            // of large payloads cannot fill memory while the loop is busy.
+            let bytes = sample.payload().len();
+            if bytes > MAX_OBSTACLE_UPDATE_BYTES {
+                let why = format!(
+                    "{bytes} bytes, more than the {MAX_OBSTACLE_UPDATE_BYTES} an update of at most {MAX_OBSTACLES} obstacles needs: split them over several sources"
+                );
+                return obstacle_drops.bad_obstacles(&sample_source(&obstacle_keys, &sample), &why);
+            }
+            if obstacle_tx.try_send(sample).is_err() {
                 obstacle_drops
                     .counters
                     .dropped_obstacle_updates
@@ -289,6 +316,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         tx,
         board: Mutex::new(Board::default()),
         generation: AtomicU64::new(0),
+        replanning: Mutex::default(),
     };
     service.shared.act(|_| ((), restored));
     service.rebuild_restored();
@@ -312,6 +340,18 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
                 Some(input) => service.handle(input).await,
                 None => break,
             },
+            Some(sample) = obstacle_rx.recv() => {
+                // What queued meanwhile is taken too, and planned around
+                // once: each update replaces its source's last.
+                let mut changed = service.obstacles(&sample);
+                for _ in 1..OBSTACLE_CAPACITY {
+                    let Ok(sample) = obstacle_rx.try_recv() else { break };
+                    changed |= service.obstacles(&sample);
+                }
+                if changed {
+                    service.replan_obstacles();
+                }
+            }
             Some(sample) = alive_rx.recv() => service.liveliness(&sample),
             Some(sample) = source_rx.recv() => service.source_liveliness(&sample),
             () = &mut timer => service.handle(Input::Tick).await,
@@ -324,6 +364,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         bad_poses = c.bad_poses.load(Ordering::Relaxed),
         dropped_queries = c.dropped_queries.load(Ordering::Relaxed),
         dropped_obstacle_updates = c.dropped_obstacle_updates.load(Ordering::Relaxed),
+        bad_obstacle_updates = c.bad_obstacle_updates.load(Ordering::Relaxed),
         refused_robots = c.refused_robots.load(Ordering::Relaxed),
         dropped_messages = c.dropped_messages.load(Ordering::Relaxed),
         "navd shutting down"
@@ -403,6 +444,18 @@ struct Service {
     board: Mutex<Board>,
     /// The last overlay generation handed out.
     generation: AtomicU64,
+    /// Whether obstacles are being planned around on the blocking pool.
+    replanning: Mutex<Replanning>,
+}
+
+/// Planning around obstacles, one run at a time: updates that arrive
+/// while one runs are planned around together when it is done, so a busy
+/// or hostile network costs at most one planning run at a time, and each
+/// run plans around the latest obstacles.
+#[derive(Debug, Default)]
+struct Replanning {
+    running: bool,
+    again: bool,
 }
 
 impl Service {
@@ -456,20 +509,26 @@ impl Service {
                     self.replan_obstacles();
                 }
             }
-            Input::Obstacles(sample) => self.obstacles(&sample),
             Input::Overlaid {
                 on,
                 overlay,
                 repaired,
-            } => self.shared.act(|core| {
-                // Made on a planner a map put replaced, or overtaken by a
-                // later update: the later one applies.
-                if !Arc::ptr_eq(&on, &core.planner) || overlay.generation() < core.overlay.generation() {
-                    return ((), Vec::new());
-                }
-                core.overlay = overlay.clone();
-                ((), core.hub.reroute(&overlay, repaired, &core.planner, now()))
-            }),
+            } => {
+                self.shared.act(|core| {
+                    // Made on a planner a map put replaced, or overtaken by
+                    // a later update: the later one applies.
+                    if !Arc::ptr_eq(&on, &core.planner) || overlay.generation() < core.overlay.generation() {
+                        return ((), Vec::new());
+                    }
+                    core.overlay = overlay.clone();
+                    ((), core.hub.reroute(&overlay, repaired, &core.planner, now()))
+                });
+                self.replanned();
+            }
+            Input::ReplanFailed => {
+                tracing::error!("planning around obstacles panicked: planning again");
+                self.replanned();
+            }
             Input::Planned {
                 query,
                 submit,
@@ -641,32 +700,37 @@ impl Service {
     }
 
     /// A sample on `{p}/obstacles/{source}`: the source's list replaces
-    /// its last; a bad one is dropped and logged, and changes nothing.
-    fn obstacles(&self, sample: &Sample) {
+    /// its last. Whether what is planned around changed. A bad one is
+    /// dropped, counted and logged ([`Shared::bad_obstacles`]),
+    /// and changes nothing.
+    fn obstacles(&self, sample: &Sample) -> bool {
         let key = sample.key_expr().as_str();
         let Some(source) = self.keys.parse_obstacle_key(key) else {
-            return tracing::warn!(key = %Echo(key), "obstacles on a key that names no valid source: dropped");
+            let why = format!("the key {} names no valid source", Echo(key));
+            self.shared
+                .bad_obstacles(&sample_source(&self.keys, sample), &why);
+            return false;
         };
         let now = now();
         match sample.kind() {
-            SampleKind::Delete => {
-                self.lock_board().forget(&source);
-            }
+            SampleKind::Delete => self.lock_board().forget(&source),
             SampleKind::Put => {
-                let update = wire::readable(sample.encoding()).and_then(|()| {
-                    decode_with::<ObstacleUpdate>(&sample.payload().to_bytes(), &self.config.limits)
-                });
-                match update {
-                    Ok(update) => self
-                        .lock_board()
-                        .put(source, &update, now, self.config.obstacles.ttl),
-                    Err(e) => {
-                        return tracing::warn!(%source, code = %e.code, message = e.message, "bad obstacle update dropped")
+                let update = wire::readable(sample.encoding())
+                    .and_then(|()| {
+                        decode_with::<ObstacleUpdate>(&sample.payload().to_bytes(), &self.config.limits)
+                    })
+                    .map_err(|e| format!("{}: {}", e.code, e.message));
+                let bounds = self.shared.planner().map.bounds();
+                let ttl = self.config.obstacles.ttl;
+                match update.and_then(|u| self.lock_board().put(source.clone(), &u, now, ttl, bounds)) {
+                    Ok(changed) => changed,
+                    Err(why) => {
+                        self.shared.bad_obstacles(source.as_str(), &why);
+                        false
                     }
                 }
             }
         }
-        self.replan_obstacles();
     }
 
     /// An obstacle source's liveliness token went: its obstacles go.
@@ -695,13 +759,21 @@ impl Service {
     /// pool: the nodes they block and every route repaired; it comes back
     /// as [`Input::Overlaid`].
     fn replan_obstacles(&self) {
+        {
+            let mut replanning = self.replanning.lock().unwrap_or_else(PoisonError::into_inner);
+            if replanning.running {
+                replanning.again = true;
+                return;
+            }
+            replanning.running = true;
+        }
         let now = now();
         let obstacles = self.lock_board().at(now);
         let generation = self.generation.fetch_add(1, Ordering::Relaxed) + 1;
         let (planner, routes) = self.shared.read(|core| (core.planner.clone(), core.hub.routes()));
         let horizon = self.config.obstacles.horizon;
         let tx = self.tx.clone();
-        tokio::task::spawn_blocking(move || {
+        let job = tokio::task::spawn_blocking(move || {
             let swept = crate::obstacle::Obstacles::new(&obstacles, horizon, generation);
             let overlay = Arc::new(Overlay::new(swept, &planner.library));
             let repaired = routes
@@ -717,12 +789,30 @@ impl Service {
                 generation,
                 "obstacles planned around"
             );
-            let _ = tx.blocking_send(Input::Overlaid {
+            Input::Overlaid {
                 on: planner,
                 overlay,
                 repaired,
-            });
+            }
         });
+        // Whatever becomes of the run, the loop hears of it, or no run
+        // would ever start again.
+        tokio::spawn(async move {
+            let _ = tx.send(job.await.unwrap_or(Input::ReplanFailed)).await;
+        });
+    }
+
+    /// A planning run around obstacles came back: the next starts now if
+    /// updates arrived meanwhile.
+    fn replanned(&self) {
+        let again = {
+            let mut replanning = self.replanning.lock().unwrap_or_else(PoisonError::into_inner);
+            replanning.running = false;
+            std::mem::take(&mut replanning.again)
+        };
+        if again {
+            self.replan_obstacles();
+        }
     }
 
     /// An executor's liveliness token appeared (also those alive when navd

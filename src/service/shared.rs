@@ -11,7 +11,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use gracenav_proto::{decode_with, Echo, Keys, Limits, PoseUpdate, RobotTopic};
 use tokio::task::JoinHandle;
@@ -23,6 +23,7 @@ use super::obstacles::Overlay;
 use super::outbox::Outbox;
 use super::robot::Outgoing;
 use super::state::Planner;
+use super::throttle::Throttle;
 
 /// The state that decides: the task registry and the planner it plans on
 /// (replaced whole by a map put).
@@ -52,6 +53,10 @@ pub struct Counters {
     pub dropped_messages: AtomicU64,
     /// Obstacle updates dropped because the loop's queue was full.
     pub dropped_obstacle_updates: AtomicU64,
+    /// Obstacle updates dropped because they were bad: a key that names no
+    /// valid source, a payload that does not decode or validate, or an
+    /// update absurd on the map ([`super::obstacles::Board::put`]).
+    pub bad_obstacle_updates: AtomicU64,
 }
 
 /// The [`Core`] under its lock, with what publishes its decisions.
@@ -61,8 +66,10 @@ pub struct Shared {
     limits: Limits,
     /// What arrived and what was dropped.
     pub counters: Counters,
-    /// When a bad pose was last logged (monotonic), and the count then.
-    bad_pose_logged: Mutex<(Option<Instant>, u64)>,
+    /// When a bad pose of each source was last logged.
+    bad_pose_logged: Mutex<Throttle>,
+    /// When a bad update of each obstacle source was last logged.
+    bad_obstacles_logged: Mutex<Throttle>,
 }
 
 impl Shared {
@@ -76,7 +83,8 @@ impl Shared {
             keys,
             limits,
             counters: Counters::default(),
-            bad_pose_logged: Mutex::new((None, 0)),
+            bad_pose_logged: Mutex::default(),
+            bad_obstacles_logged: Mutex::default(),
         }
     }
 
@@ -164,27 +172,34 @@ impl Shared {
     }
 
     /// A pose dropped because of `why`, from `source` (its robot, or its
-    /// key): counted, and logged once per [`BAD_POSE_LOG_EVERY`].
+    /// key): counted, and logged once per [`LOG_EVERY`](super::throttle::LOG_EVERY) per source.
     fn bad_pose(&self, source: &dyn std::fmt::Display, why: &str) {
         let count = self.counters.bad_poses.fetch_add(1, Ordering::Relaxed) + 1;
-        let mut last = self
+        let source = source.to_string();
+        let due = self
             .bad_pose_logged
             .lock()
-            .unwrap_or_else(PoisonError::into_inner);
-        let (at, logged) = *last;
-        if at.is_some_and(|t| t.elapsed() < BAD_POSE_LOG_EVERY) {
-            return;
+            .unwrap_or_else(PoisonError::into_inner)
+            .admit(&source, Instant::now());
+        if let Some(held_back) = due {
+            tracing::warn!(%source, why, count, held_back, "bad pose dropped");
         }
-        *last = (Some(Instant::now()), count);
-        drop(last);
-        let since = count - logged;
-        tracing::warn!(%source, why, count, since_last_line = since, "bad pose dropped");
+    }
+
+    /// An obstacle update from `source` dropped because of `why`: counted,
+    /// and logged once per [`LOG_EVERY`](super::throttle::LOG_EVERY) per source.
+    pub fn bad_obstacles(&self, source: &str, why: &str) {
+        let count = self.counters.bad_obstacle_updates.fetch_add(1, Ordering::Relaxed) + 1;
+        let due = self
+            .bad_obstacles_logged
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .admit(source, Instant::now());
+        if let Some(held_back) = due {
+            tracing::warn!(source, why, count, held_back, "bad obstacle update dropped");
+        }
     }
 }
-
-/// How often a line about bad poses is logged, at most: a flood of them
-/// costs one line per interval, with the count of those held back.
-const BAD_POSE_LOG_EVERY: Duration = Duration::from_secs(1);
 
 /// What the lock guards.
 struct Locked {

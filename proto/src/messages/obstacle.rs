@@ -21,6 +21,12 @@ use crate::validate::{ensure, Limits, Validate};
 /// them over several sources.
 pub const MAX_OBSTACLES: usize = 256;
 
+/// The largest [`ObstacleUpdate`] navd reads, as sent (bytes): 256 KiB,
+/// ample for [`MAX_OBSTACLES`] obstacles with the longest ids and every
+/// number at full precision, pretty-printed. A larger one is dropped
+/// unread.
+pub const MAX_OBSTACLE_UPDATE_BYTES: usize = 256 << 10;
+
 /// The largest radius, and the largest half extent, of an obstacle (m).
 pub const MAX_OBSTACLE_EXTENT: f64 = 50.0;
 
@@ -39,7 +45,7 @@ pub const MAX_OBSTACLE_TTL: f64 = 3600.0;
 /// `{source}` of the key.
 ///
 /// Each update replaces the source's previous list; an empty list clears
-/// it. navd measures each obstacle's age from when it *receives* the
+/// it. An update is at most 256 KiB ([`MAX_OBSTACLE_UPDATE_BYTES`]). navd measures each obstacle's age from when it *receives* the
 /// update, on its own clock, so no clocks need to agree (as for switches):
 /// an obstacle lasts its `ttl`, or navd's `[obstacles] ttl` (2 s unless
 /// configured) if it has none, unless a later update of its source
