@@ -519,3 +519,49 @@ async fn bad_obstacle_updates_are_dropped_counted_logged_once_a_second_and_chang
         "seed {seed}: every bad update is counted"
     );
 }
+
+/// `navd latency`, the benchmark of obstacle update → switch and of poses
+/// under obstacle load, runs as a user starts it (a few samples: its
+/// figures are the benchmark's, not this test's) and reports every kind.
+#[test]
+fn navd_latency_measures_obstacle_rounds_and_poses_under_load() {
+    // Seven ports of its own, in a block no other test binary uses.
+    let port = 29000 + (std::process::id() % 100) as u16 * 8;
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_navd"))
+        .args([
+            "latency",
+            "--json",
+            "--samples",
+            "5",
+            "--sources",
+            "2",
+            "--gap-ms",
+            "1",
+        ])
+        .args(["--port", &port.to_string()])
+        .output()
+        .expect("cannot start navd latency");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{}: {stderr}", out.status);
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for kind in ["pose_to_switch_us", "obstacle_to_switch_us"] {
+        let p50 = report[kind]["p50"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no {kind}: {report}"));
+        assert!(p50 > 0.0, "{kind}: {report}");
+    }
+    let load = &report["under_load"];
+    assert_eq!(load["sources"], 2, "{report}");
+    assert!(
+        load["pose_to_switch_us"]["p99"].as_f64().unwrap() > 0.0,
+        "{report}"
+    );
+    assert!(
+        load["updates_per_s"].as_f64().unwrap() > 10.0,
+        "2 sources at 10 Hz: {report}"
+    );
+    assert!(
+        report["obstacle_unanswered"].as_u64().unwrap() < 5,
+        "navd answered no obstacle round: {report}"
+    );
+}

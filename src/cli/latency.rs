@@ -27,12 +27,28 @@
 //!    switch carries its policy's whole reference and funnel: about 24 KB),
 //!    so that moving the bytes is told apart from navd's own work.
 //!
+//! 4. **navd obstacle → switch**: the robot is captured afresh at rest at
+//!    the first of the two states (rounds of 2, not timed), then this side,
+//!    as an obstacle source, puts a 0.1 m person on the running policy's
+//!    reference half a second before its end: the way on from it is
+//!    blocked, so navd re-routes the robot and sends the new way's
+//!    switches; the time from the update's put to the first newer switch's
+//!    arrival is one sample. It covers the update's trip and decoding, finding the nodes
+//!    it blocks, repairing the goal's tree, the supervisor and the switch's
+//!    trip back. The person then goes (an empty list) and the round waits
+//!    for what that brings.
+//! 5. With `--sources N`: **navd pose → switch under obstacle load**, as 2
+//!    while N other sources each put a person walking in a far corner of
+//!    the map at 10 Hz (staggered), so that navd plans around obstacles
+//!    all along; they go quiet (empty lists) between these blocks. The p99
+//!    ratio to 2, measured in the same run, is the load's cost.
+//!
 //! navd's added latency is `pose_to_switch − raw_navd_sized` (what navd
 //! adds to Zenoh moving the same messages), reported with
 //! `pose_to_switch − raw_64_b` beside it, at p50 and p99.
 //!
 //! Fairness, since the figures are tens of microseconds on a noisy machine:
-//! the three run in alternating blocks of [`BLOCK`] rounds, so drift in the
+//! the kinds run in alternating blocks of [`BLOCK`] rounds, so drift in the
 //! machine's load reaches all three alike; every arrival is timed in the
 //! subscriber's callback, before any queue or decoding; and every round is
 //! followed by the same pause (`--gap-ms`), in which navd's trailing messages
@@ -42,11 +58,13 @@
 //! as a robot's executor would not.
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use gracenav_proto::{
-    decode, encode, Keys, PolicySwitch, Reply, RobotId, SwitchId, SwitchStart, TaskList, TaskStatus,
+    decode, encode, Keys, PolicySwitch, Reply, RobotId, SourceId, SwitchId, SwitchStart, TaskList, TaskStatus,
 };
 use serde::Serialize;
 use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver};
@@ -58,7 +76,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use crate::executor::{Executor, SwitchPlan};
+use crate::executor::{Executor, Plan, SwitchPlan};
 use crate::service::{self, query, ServiceConfig};
 
 /// Round trips before measuring, of each kind.
@@ -78,6 +96,25 @@ const START: [f64; 2] = [0.5, 1.0];
 /// The two states the measured poses alternate between: at rest, each in
 /// some start domain of the lab tree, each far outside the other's funnel.
 const AWAY: [[f64; 4]; 2] = [[1.0, 1.5, 0.0, 0.0], [1.5, 1.0, 0.0, 0.0]];
+/// How long before the running policy's end the obstacle of an obstacle
+/// round is put on its reference (s): on the way into the next policy.
+const BEFORE_END: f64 = 0.5;
+/// The obstacle's radius (m): a person seen from above, small enough to
+/// leave the robot a way round.
+const PERSON: f64 = 0.1;
+/// How long an obstacle round waits for navd's answer before calling the
+/// round unanswered (navd found nothing to change).
+const OBSTACLE_WAIT: Duration = Duration::from_millis(500);
+/// How long a round waits after its obstacle goes, for what that brings.
+const SETTLE: Duration = Duration::from_millis(30);
+/// How long the load sources run before a block of rounds under load:
+/// three of their periods.
+const WARM_LOAD: Duration = Duration::from_millis(300);
+/// The rate of each load source (Hz), as a person tracker's.
+const SOURCE_HZ: f64 = 10.0;
+/// Where the load sources' people walk: a corner of the lab, far from the
+/// measured states and the goal, `[min, max]` corners (m).
+const LOAD_AREA: [[f64; 2]; 2] = [[2.9, 0.3], [3.2, 0.6]];
 
 /// Arguments of `navd latency`.
 #[derive(Debug, clap::Args)]
@@ -88,9 +125,9 @@ pub struct Args {
     /// Measured round trips of each kind, after a warm-up of 100 each.
     #[arg(long, value_name = "N", default_value_t = 1000)]
     samples: usize,
-    /// First of six loopback TCP ports used (P, P+1 for the 64 B
+    /// First of seven loopback TCP ports used (P, P+1 for the 64 B
     /// ping-pong; P+2 for navd, P+3 for the executor side; P+4, P+5 for
-    /// the navd-sized ping-pong).
+    /// the navd-sized ping-pong; P+6 for the load sources).
     #[arg(long, value_name = "P", default_value_t = 7470)]
     port: u16,
     /// The map navd plans on.
@@ -102,6 +139,10 @@ pub struct Args {
     /// The pause after every round (ms).
     #[arg(long, value_name = "MS", default_value_t = 2.0)]
     gap_ms: f64,
+    /// Obstacle sources putting people at 10 Hz each during the
+    /// under-load blocks (0: no such blocks).
+    #[arg(long, value_name = "N", default_value_t = 20)]
+    sources: usize,
 }
 
 /// p50 and p99 of one set of round trips (µs).
@@ -131,6 +172,17 @@ impl Percentiles {
             p99: r(self.p99 - base.p99),
         }
     }
+}
+
+/// Pose → switch latency while obstacle sources publish.
+#[derive(Debug, Serialize)]
+struct UnderLoad {
+    sources: usize,
+    /// Updates put by all sources together (per second).
+    updates_per_s: f64,
+    pose_to_switch_us: Percentiles,
+    /// `pose_to_switch_us.p99 / pose_to_switch_us.p99` of the quiet rounds.
+    p99_ratio: f64,
 }
 
 /// How the run was made.
@@ -168,6 +220,13 @@ struct Report {
     /// `pose_to_switch − raw_64_b`: navd's work plus the cost of a
     /// self-contained switch's size.
     navd_and_size_added_us: Percentiles,
+    /// An obstacle update on the running policy's way → the switch navd
+    /// sends for it.
+    obstacle_to_switch_us: Percentiles,
+    /// Obstacle rounds navd sent no switch for within 500 ms.
+    obstacle_unanswered: usize,
+    /// Pose → switch while `sources` sources put obstacles at 10 Hz each.
+    under_load: Option<UnderLoad>,
     method: Method,
     payload_bytes: Payloads,
 }
@@ -180,12 +239,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--gap-ms must be a duration, got {}",
         args.gap_ms
     );
-    anyhow::ensure!(args.port <= u16::MAX - 5, "--port leaves no room for six ports");
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the tokio runtime")?;
-    let report = runtime.block_on(measure(&args))?;
+    anyhow::ensure!(args.port <= u16::MAX - 6, "--port leaves no room for seven ports");
+    // Only what goes wrong: navd's own lines would break up the table.
+    super::serve::init_logging_at("warn");
+    let report = super::serve::runtime()?.block_on(measure(&args))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -194,7 +251,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The three round trips, warmed up, then measured in alternating blocks.
+/// The round trips, warmed up, then measured in alternating blocks.
 async fn measure(args: &Args) -> anyhow::Result<Report> {
     let prefix = format!("gracenav-latency-{}", std::process::id());
     let mut navd = NavdSide::start(&prefix, args)
@@ -203,6 +260,9 @@ async fn measure(args: &Args) -> anyhow::Result<Report> {
     let mut warm_sizes = Vec::with_capacity(WARMUP);
     for _ in 0..WARMUP {
         warm_sizes.push(navd.round().await?.1);
+    }
+    for _ in 0..BLOCK {
+        navd.obstacle_round().await?;
     }
     let switch_size = median(warm_sizes);
     let mut small = PingPong::open(&prefix, "small", args.port, PING_BYTES, PING_BYTES, gap(args))
@@ -222,10 +282,17 @@ async fn measure(args: &Args) -> anyhow::Result<Report> {
         small.round().await?;
         sized.round().await?;
     }
+    let mut load = if args.sources > 0 {
+        Some(Load::start(&prefix, args.port + 6, args.port + 2, args.sources).await?)
+    } else {
+        None
+    };
 
     let n = args.samples;
     let (mut raw_64, mut raw_sized) = (Vec::with_capacity(n), Vec::with_capacity(n));
     let (mut navd_us, mut sizes) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut obstacle_us, mut unanswered) = (Vec::with_capacity(n), 0);
+    let mut loaded_us = Vec::with_capacity(n);
     while navd_us.len() < n {
         let k = BLOCK.min(n - navd_us.len());
         for _ in 0..k {
@@ -239,11 +306,32 @@ async fn measure(args: &Args) -> anyhow::Result<Report> {
         for _ in 0..k {
             raw_sized.push(sized.round().await?);
         }
+        for _ in 0..k {
+            match navd.obstacle_round().await? {
+                Some(us) => obstacle_us.push(us),
+                None => unanswered += 1,
+            }
+        }
+        if let Some(load) = &mut load {
+            load.set(true).await?;
+            for _ in 0..k {
+                loaded_us.push(navd.round().await?.0);
+            }
+            load.set(false).await?;
+        }
     }
     small.close().await?;
     sized.close().await?;
+    let updates_per_s = match load {
+        Some(load) => load.stop().await?,
+        None => 0.0,
+    };
     let pose_bytes = navd.pose_bytes;
     navd.stop().await?;
+    anyhow::ensure!(
+        !obstacle_us.is_empty(),
+        "navd answered none of {unanswered} obstacle rounds with a switch"
+    );
 
     let switch_max = sizes.iter().copied().max().unwrap_or(0);
     let (raw_64, raw_sized, navd_us) = (
@@ -251,12 +339,24 @@ async fn measure(args: &Args) -> anyhow::Result<Report> {
         Percentiles::of(raw_sized),
         Percentiles::of(navd_us),
     );
+    let under_load = (!loaded_us.is_empty()).then(|| {
+        let loaded = Percentiles::of(loaded_us);
+        UnderLoad {
+            sources: args.sources,
+            updates_per_s: (updates_per_s * 10.0).round() / 10.0,
+            pose_to_switch_us: loaded,
+            p99_ratio: (loaded.p99 / navd_us.p99 * 100.0).round() / 100.0,
+        }
+    });
     Ok(Report {
         raw_64_b_us: raw_64,
         raw_navd_sized_us: raw_sized,
         pose_to_switch_us: navd_us,
         navd_added_us: navd_us.minus(raw_sized),
         navd_and_size_added_us: navd_us.minus(raw_64),
+        obstacle_to_switch_us: Percentiles::of(obstacle_us),
+        obstacle_unanswered: unanswered,
+        under_load,
         method: Method {
             samples: n,
             warmup: WARMUP,
@@ -299,6 +399,21 @@ fn print_table(r: &Report) {
     row("navd pose → re-capture switch", r.pose_to_switch_us, &sizes);
     row("navd added (vs navd-sized)", r.navd_added_us, "");
     row("navd + switch size (vs 64 B)", r.navd_and_size_added_us, "");
+    row("navd obstacle → switch", r.obstacle_to_switch_us, "");
+    if let Some(load) = &r.under_load {
+        let what = format!("pose → switch, {} sources at 10 Hz", load.sources);
+        row(&what, load.pose_to_switch_us, "");
+        println!(
+            "(under load: {:.0} obstacle updates/s; p99 {:.2}× the quiet rounds')",
+            load.updates_per_s, load.p99_ratio
+        );
+    }
+    if r.obstacle_unanswered > 0 {
+        println!(
+            "({} obstacle rounds got no switch within 500 ms)",
+            r.obstacle_unanswered
+        );
+    }
     println!(
         "({} round trips of each kind after {} warm-up, interleaved in blocks of {}, {} ms apart; largest switch {} B)",
         r.method.samples, r.method.warmup, r.method.block, r.method.gap_ms, r.payload_bytes.switch_max
@@ -495,6 +610,10 @@ struct NavdSide {
     stand_in: StandIn,
     /// The last `start: now` switch taken.
     current: SwitchId,
+    /// The newest switch taken, of any start.
+    latest: SwitchId,
+    /// This side's key as an obstacle source.
+    obstacle_key: String,
     rounds: usize,
     /// The last pose's size (bytes).
     pose_bytes: usize,
@@ -530,6 +649,8 @@ impl NavdSide {
             session,
             stand_in: StandIn::default(),
             current: SwitchId(0),
+            latest: SwitchId(0),
+            obstacle_key: keys.obstacles(&SourceId::new("latency")?),
             rounds: 0,
             pose_bytes: 0,
             gap: gap(args),
@@ -610,6 +731,71 @@ impl NavdSide {
         Ok(((arrived - sent).as_secs_f64() * 1e6, size))
     }
 
+    /// One obstacle update → switch round trip (µs), `None` if navd sent no
+    /// switch within [`OBSTACLE_WAIT`]: the robot captured afresh at rest
+    /// at the first of the two states (pose rounds, not timed), a person
+    /// put on the running policy's reference [`BEFORE_END`] before its end
+    /// (so that the way on from it is blocked), the first newer switch's
+    /// arrival timed; then the person goes and the round settles.
+    async fn obstacle_round(&mut self) -> anyhow::Result<Option<f64>> {
+        // Always from the first state: from the second, the person stands
+        // in the goal's way and navd can only hold the robot where it
+        // rests, which sends nothing.
+        self.round().await?;
+        if self.rounds.is_multiple_of(2) {
+            self.round().await?;
+        }
+        // One pose on, still at rest there, reporting the switch just
+        // taken, as the robot's next pose would: navd plans the running
+        // policy's way from the last pose.
+        self.put_pose(AWAY[(self.rounds - 1) % 2]).await?;
+        tokio::time::sleep(self.gap.max(Duration::from_millis(2))).await;
+        while let Some((_, sample)) = self.switches.try_next() {
+            self.take(&sample)?;
+        }
+        let t = self.stand_in.t;
+        let (_, elapsed, plan) = self
+            .stand_in
+            .executor
+            .running(t)
+            .context("no policy runs after a re-capture")?;
+        let r = plan.reference(elapsed.max(plan.duration() - BEFORE_END).max(0.0));
+        let update = format!(
+            r#"{{"schema":2,"obstacles":[{{"id":"person","shape":{{"circle":{{"center":[{},{}],"radius":{PERSON}}}}},"ttl":10.0}}]}}"#,
+            r[0].pos, r[1].pos
+        );
+        let before = self.latest;
+        let sent = Instant::now();
+        self.put_obstacles(update).await?;
+        let deadline = tokio::time::Instant::now() + OBSTACLE_WAIT;
+        let mut answer = None;
+        while answer.is_none() {
+            let Ok(Some((arrived, sample))) =
+                tokio::time::timeout_at(deadline, self.switches.rx.recv()).await
+            else {
+                break;
+            };
+            if self.take(&sample)?.0.switch > before {
+                answer = Some((arrived - sent).as_secs_f64() * 1e6);
+            }
+        }
+        self.put_obstacles(r#"{"schema":2,"obstacles":[]}"#.to_owned())
+            .await?;
+        tokio::time::sleep(SETTLE).await;
+        while let Some((_, sample)) = self.switches.try_next() {
+            self.take(&sample)?;
+        }
+        Ok(answer)
+    }
+
+    async fn put_obstacles(&self, update: String) -> anyhow::Result<()> {
+        self.session
+            .put(&self.obstacle_key, update)
+            .encoding(Encoding::APPLICATION_JSON)
+            .await
+            .map_err(z)
+    }
+
     /// Take switches until the `start: now` one newer than `current`: its
     /// id, size and arrival.
     async fn next_now(&mut self, current: Option<SwitchId>) -> anyhow::Result<(SwitchId, usize, Instant)> {
@@ -630,6 +816,7 @@ impl NavdSide {
         let bytes = sample.payload().to_bytes();
         let s: PolicySwitch = decode(&bytes).map_err(|e| anyhow::anyhow!("a switch from navd: {e}"))?;
         self.stand_in.executor.accept_switch(&s, self.stand_in.t);
+        self.latest = self.latest.max(s.switch);
         Ok((s, bytes.len()))
     }
 
@@ -650,6 +837,112 @@ impl NavdSide {
             Err(_) => service.abort(),
         }
         session.close().await.map_err(z)
+    }
+}
+
+/// Obstacle sources on a session of their own, each putting one person
+/// walking to and fro in [`LOAD_AREA`] at [`SOURCE_HZ`], staggered, while
+/// switched on; switched off, each puts an empty list once and goes quiet.
+struct Load {
+    session: Session,
+    on: Arc<AtomicBool>,
+    task: JoinHandle<anyhow::Result<()>>,
+    /// Updates put so far.
+    puts: Arc<AtomicU64>,
+    /// How long the sources have been on, and since when if they are.
+    on_for: Duration,
+    on_since: Option<Instant>,
+    keys: Vec<String>,
+}
+
+impl Load {
+    async fn start(prefix: &str, listen: u16, navd: u16, sources: usize) -> anyhow::Result<Load> {
+        let session = open(peer_config(listen, Some(navd))?).await?;
+        let keys = Keys::new(prefix)?;
+        let keys: Vec<String> = (0..sources)
+            .map(|k| Ok(keys.obstacles(&SourceId::new(format!("load-{k}"))?)))
+            .collect::<anyhow::Result<_>>()?;
+        let on = Arc::new(AtomicBool::new(false));
+        let puts = Arc::new(AtomicU64::new(0));
+        let (publisher, switch, targets, count) = (session.clone(), on.clone(), keys.clone(), puts.clone());
+        let task = tokio::spawn(async move {
+            let mut tick =
+                tokio::time::interval(Duration::from_secs_f64(1.0 / (SOURCE_HZ * targets.len() as f64)));
+            let started = Instant::now();
+            for turn in 0u64.. {
+                tick.tick().await;
+                if !switch.load(Ordering::Relaxed) {
+                    continue;
+                }
+                let k = (turn % targets.len() as u64) as usize;
+                let t = started.elapsed().as_secs_f64();
+                // Walking at 0.3 m/s along the area's diagonal and back,
+                // each person at their own phase.
+                let [[x0, y0], [x1, y1]] = LOAD_AREA;
+                let length = (x1 - x0).hypot(y1 - y0);
+                let phase = (t * 0.3 / length + k as f64 / targets.len() as f64) % 2.0;
+                let (u, dir) = if phase < 1.0 {
+                    (phase, 1.0)
+                } else {
+                    (2.0 - phase, -1.0)
+                };
+                let v = 0.3 * dir / length;
+                let update = format!(
+                    r#"{{"schema":2,"obstacles":[{{"id":"person","shape":{{"circle":{{"center":[{},{}],"radius":0.2}}}},"velocity":[{},{}],"ttl":0.5}}]}}"#,
+                    x0 + u * (x1 - x0),
+                    y0 + u * (y1 - y0),
+                    v * (x1 - x0),
+                    v * (y1 - y0)
+                );
+                publisher.put(&targets[k], update).await.map_err(z)?;
+                count.fetch_add(1, Ordering::Relaxed);
+            }
+            Ok(())
+        });
+        Ok(Load {
+            session,
+            on,
+            task,
+            puts,
+            on_for: Duration::ZERO,
+            on_since: None,
+            keys,
+        })
+    }
+
+    /// Switch the sources on or off; off, their people go at once and the
+    /// plans they caused settle before the next round.
+    async fn set(&mut self, on: bool) -> anyhow::Result<()> {
+        self.on.store(on, Ordering::Relaxed);
+        if on {
+            self.on_since = Some(Instant::now());
+            // Every source heard from a few times: the rounds measure the
+            // steady load, not the first plans around newcomers.
+            tokio::time::sleep(WARM_LOAD).await;
+        } else {
+            self.on_for += self.on_since.take().map_or(Duration::ZERO, |t| t.elapsed());
+            for key in &self.keys {
+                self.session
+                    .put(key, r#"{"schema":2,"obstacles":[]}"#)
+                    .await
+                    .map_err(z)?;
+            }
+            tokio::time::sleep(SETTLE).await;
+        }
+        Ok(())
+    }
+
+    /// Stop the sources: the updates they put per second while on.
+    async fn stop(self) -> anyhow::Result<f64> {
+        self.task.abort();
+        match self.task.await {
+            Ok(Err(e)) => return Err(e.context("a load source's put")),
+            Ok(Ok(())) => {}
+            // Aborted, as asked.
+            Err(_) => {}
+        }
+        self.session.close().await.map_err(z)?;
+        Ok(self.puts.load(Ordering::Relaxed) as f64 / self.on_for.as_secs_f64().max(1e-9))
     }
 }
 

@@ -107,7 +107,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// Logs to stderr, `info` unless RUST_LOG says otherwise.
 pub(super) fn init_logging() {
     // zenoh's own info logs are noise for an operator.
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"));
+    init_logging_at("info,zenoh=warn");
+}
+
+/// Logs to stderr, filtered by `default` unless RUST_LOG says otherwise.
+pub(super) fn init_logging_at(default: &str) {
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
     // A second init (tests calling run twice) keeps the first subscriber.
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)

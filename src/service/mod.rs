@@ -36,6 +36,7 @@ pub mod hub;
 pub mod obstacles;
 pub mod outbox;
 pub mod recorder;
+mod replan;
 pub mod robot;
 pub mod route;
 pub mod shared;
@@ -69,6 +70,7 @@ pub use config::{Mode, ServiceConfig};
 use hub::Hub;
 use obstacles::{Board, Overlay};
 use recorder::Recorder;
+use replan::Replanner;
 use robot::Outgoing;
 use route::Route;
 use shared::{Core, Shared};
@@ -164,6 +166,9 @@ enum Input {
     },
     /// Planning around obstacles panicked (a bug): nothing came of it.
     ReplanFailed,
+    /// The rest after a planning run around obstacles is over
+    /// ([`Replanner`]).
+    ReplanDue,
     /// The next scheduled start is due.
     Tick,
 }
@@ -309,6 +314,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     let mut pose_check = tokio::time::interval(pose_check_period(config.pose_timeout));
     pose_check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
 
+    let replanner = Replanner::start(tx.clone()).context("starting the obstacle planning thread")?;
     let service = Service {
         keys,
         config,
@@ -316,7 +322,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         tx,
         board: Mutex::new(Board::default()),
         generation: AtomicU64::new(0),
-        replanning: Mutex::default(),
+        replanner,
     };
     service.shared.act(|_| ((), restored));
     service.rebuild_restored();
@@ -444,18 +450,8 @@ struct Service {
     board: Mutex<Board>,
     /// The last overlay generation handed out.
     generation: AtomicU64,
-    /// Whether obstacles are being planned around on the blocking pool.
-    replanning: Mutex<Replanning>,
-}
-
-/// Planning around obstacles, one run at a time: updates that arrive
-/// while one runs are planned around together when it is done, so a busy
-/// or hostile network costs at most one planning run at a time, and each
-/// run plans around the latest obstacles.
-#[derive(Debug, Default)]
-struct Replanning {
-    running: bool,
-    again: bool,
+    /// Where obstacles are planned around.
+    replanner: Replanner,
 }
 
 impl Service {
@@ -523,11 +519,20 @@ impl Service {
                     core.overlay = overlay.clone();
                     ((), core.hub.reroute(&overlay, repaired, &core.planner, now()))
                 });
-                self.replanned();
+                if self.replanner.done() {
+                    self.replan_obstacles();
+                }
+            }
+            Input::ReplanDue => {
+                if self.replanner.due() {
+                    self.replan_obstacles();
+                }
             }
             Input::ReplanFailed => {
                 tracing::error!("planning around obstacles panicked: planning again");
-                self.replanned();
+                if self.replanner.done() {
+                    self.replan_obstacles();
+                }
             }
             Input::Planned {
                 query,
@@ -755,25 +760,20 @@ impl Service {
             .next_change(now(), self.config.obstacles.horizon)
     }
 
-    /// Plan around the board's obstacles as they are now, on the blocking
-    /// pool: the nodes they block and every route repaired; it comes back
-    /// as [`Input::Overlaid`].
+    /// Plan around the board's obstacles as they are now, on the planning
+    /// thread ([`Replanner`]), unless a run is in flight or resting (then
+    /// the next run does): the nodes they block and every route repaired;
+    /// it comes back as [`Input::Overlaid`].
     fn replan_obstacles(&self) {
-        {
-            let mut replanning = self.replanning.lock().unwrap_or_else(PoisonError::into_inner);
-            if replanning.running {
-                replanning.again = true;
-                return;
-            }
-            replanning.running = true;
+        if !self.replanner.may_start() {
+            return;
         }
         let now = now();
         let obstacles = self.lock_board().at(now);
         let generation = self.generation.fetch_add(1, Ordering::Relaxed) + 1;
         let (planner, routes) = self.shared.read(|core| (core.planner.clone(), core.hub.routes()));
         let horizon = self.config.obstacles.horizon;
-        let tx = self.tx.clone();
-        let job = tokio::task::spawn_blocking(move || {
+        self.replanner.run(Box::new(move || {
             let swept = crate::obstacle::Obstacles::new(&obstacles, horizon, generation);
             let overlay = Arc::new(Overlay::new(swept, &planner.library));
             let repaired = routes
@@ -794,25 +794,7 @@ impl Service {
                 overlay,
                 repaired,
             }
-        });
-        // Whatever becomes of the run, the loop hears of it, or no run
-        // would ever start again.
-        tokio::spawn(async move {
-            let _ = tx.send(job.await.unwrap_or(Input::ReplanFailed)).await;
-        });
-    }
-
-    /// A planning run around obstacles came back: the next starts now if
-    /// updates arrived meanwhile.
-    fn replanned(&self) {
-        let again = {
-            let mut replanning = self.replanning.lock().unwrap_or_else(PoisonError::into_inner);
-            replanning.running = false;
-            std::mem::take(&mut replanning.again)
-        };
-        if again {
-            self.replan_obstacles();
-        }
+        }));
     }
 
     /// An executor's liveliness token appeared (also those alive when navd

@@ -348,7 +348,7 @@ mod tests {
         assert_eq!(board.at(0.1)[0].label, "cam/a", "the last good list stays");
 
         for k in 1..MAX_SOURCES {
-            let source = SourceId::new(&format!("s{k}")).unwrap();
+            let source = SourceId::new(format!("s{k}")).unwrap();
             board.put(source, &disc("a", 1.0, ""), 0.2, 2.0, LAB).unwrap();
         }
         let one_more = SourceId::new("late").unwrap();
@@ -371,7 +371,7 @@ mod tests {
         let many = |n: usize| ObstacleUpdate {
             obstacles: (0..n)
                 .map(|i| gracenav_proto::Obstacle {
-                    id: gracenav_proto::ObstacleId::new(&format!("o{i}")).unwrap(),
+                    id: gracenav_proto::ObstacleId::new(format!("o{i}")).unwrap(),
                     shape: ObstacleShape::Circle {
                         center: [1.0, 1.0],
                         radius: 0.1,
@@ -383,7 +383,7 @@ mod tests {
         };
         let per = MAX_KEPT / 16;
         for k in 0..16 {
-            let source = SourceId::new(&format!("s{k}")).unwrap();
+            let source = SourceId::new(format!("s{k}")).unwrap();
             board.put(source, &many(per), 0.0, 2.0, LAB).unwrap();
         }
         assert_eq!(board.len(), MAX_KEPT);

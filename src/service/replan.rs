@@ -1,0 +1,180 @@
+//! Planning around obstacles off the loop: on a thread of its own, one run
+//! at a time, and at most [`REPLAN_DUTY`] of one core. Updates that arrive while a run is in flight or resting are
+//! planned around together by the next run, so a busy or hostile network
+//! costs a bounded share of the machine, each run plans around the latest
+//! obstacles, and an update after a quiet spell is planned around at once.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::{mpsc as std_mpsc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
+
+use tokio::sync::mpsc;
+
+use super::Input;
+
+/// The largest share of one core planning around obstacles takes: after a
+/// run of d seconds the next starts no sooner than d (1/duty − 1) later.
+pub const REPLAN_DUTY: f64 = 0.25;
+
+/// A planning run: what it brings back to the loop.
+pub type Job = Box<dyn FnOnce() -> Input + Send>;
+
+/// The planning thread and when it may run next.
+pub struct Replanner {
+    state: Mutex<State>,
+    jobs: std_mpsc::Sender<Job>,
+    /// The loop's inputs, for [`Input::ReplanDue`].
+    tx: mpsc::Sender<Input>,
+}
+
+#[derive(Debug, Default)]
+struct State {
+    /// When the run in flight started.
+    running: Option<Instant>,
+    /// Updates arrived that no run has taken yet.
+    again: bool,
+    /// No run before this; an [`Input::ReplanDue`] is on its way while
+    /// `again` and nothing runs.
+    rest_until: Option<Instant>,
+}
+
+impl Replanner {
+    /// The planning thread, sending what its runs bring on `tx` (the
+    /// loop's inputs). It ends when the replanner is dropped.
+    pub fn start(tx: mpsc::Sender<Input>) -> std::io::Result<Replanner> {
+        let (jobs, queue) = std_mpsc::channel::<Job>();
+        let results = tx.clone();
+        std::thread::Builder::new()
+            .name("gracenav-obstacles".into())
+            .spawn(move || {
+                for job in queue {
+                    // Whatever becomes of the run, the loop hears of it, or
+                    // no run would ever start again.
+                    let input = catch_unwind(AssertUnwindSafe(job)).unwrap_or(Input::ReplanFailed);
+                    if results.blocking_send(input).is_err() {
+                        return; // the loop has ended
+                    }
+                }
+            })?;
+        Ok(Replanner {
+            state: Mutex::default(),
+            jobs,
+            tx,
+        })
+    }
+
+    /// Whether a run may start now; if it may not (one runs, or the last
+    /// rests), the request is kept for the next run. A `true` must be
+    /// followed by [`Replanner::run`].
+    pub fn may_start(&self) -> bool {
+        let mut state = self.lock();
+        let now = Instant::now();
+        let resting = state.rest_until.filter(|&t| t > now);
+        if state.running.is_some() || resting.is_some() {
+            if let (Some(due), false, None) = (resting, state.again, state.running) {
+                let tx = self.tx.clone();
+                tokio::spawn(async move {
+                    tokio::time::sleep_until(due.into()).await;
+                    let _ = tx.send(Input::ReplanDue).await;
+                });
+            }
+            state.again = true;
+            return false;
+        }
+        state.running = Some(now);
+        true
+    }
+
+    /// Run `job` on the planning thread; it comes back as an input.
+    pub fn run(&self, job: Job) {
+        if self.jobs.send(job).is_err() {
+            // Only if the thread died, which catch_unwind rules out.
+            tracing::error!("the obstacle planning thread is gone: obstacles are no longer planned around");
+        }
+    }
+
+    /// A run came back: whether another must start (updates arrived
+    /// meanwhile). The rest it earned starts now.
+    pub fn done(&self) -> bool {
+        let mut state = self.lock();
+        let ran = state.running.take().map_or(Duration::ZERO, |t| t.elapsed());
+        state.rest_until = Some(Instant::now() + ran.mul_f64(1.0 / REPLAN_DUTY - 1.0));
+        std::mem::take(&mut state.again)
+    }
+
+    /// The rest is over: whether a run must start.
+    pub fn due(&self) -> bool {
+        std::mem::take(&mut self.lock().again)
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A run that reports back at once.
+    fn quick() -> Job {
+        Box::new(|| Input::Tick)
+    }
+
+    #[tokio::test]
+    async fn one_run_at_a_time_then_a_rest_then_what_arrived_meanwhile() {
+        let (tx, mut rx) = mpsc::channel(16);
+        let replanner = Replanner::start(tx).unwrap();
+        assert!(
+            replanner.may_start(),
+            "the first update is planned around at once"
+        );
+        replanner.run(Box::new(|| {
+            std::thread::sleep(Duration::from_millis(20));
+            Input::Tick
+        }));
+        assert!(!replanner.may_start(), "one runs");
+        assert!(!replanner.may_start());
+        assert!(matches!(rx.recv().await, Some(Input::Tick)));
+        assert!(
+            replanner.done(),
+            "updates arrived while it ran: another run is due"
+        );
+        // The 20 ms run earned a 60 ms rest: a request now waits for it.
+        let asked = Instant::now();
+        assert!(!replanner.may_start());
+        assert!(!replanner.may_start(), "asked twice, woken once");
+        assert!(matches!(rx.recv().await, Some(Input::ReplanDue)));
+        let rested = asked.elapsed();
+        assert!(rested >= Duration::from_millis(50), "rested {rested:?}");
+        assert!(replanner.due());
+        assert!(replanner.may_start(), "the rest is over");
+        replanner.run(quick());
+        assert!(matches!(rx.recv().await, Some(Input::Tick)));
+        assert!(!replanner.done(), "nothing arrived meanwhile");
+        assert!(
+            tokio::time::timeout(Duration::from_millis(100), rx.recv())
+                .await
+                .is_err(),
+            "no wake-up without a request"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_run_that_panics_is_reported_and_the_thread_goes_on() {
+        let (tx, mut rx) = mpsc::channel(16);
+        let replanner = Replanner::start(tx).unwrap();
+        assert!(replanner.may_start());
+        replanner.run(Box::new(|| panic!("a bug in planning")));
+        assert!(matches!(rx.recv().await, Some(Input::ReplanFailed)));
+        assert!(!replanner.done());
+        // Unwinding took a while, and earned its rest.
+        if !replanner.may_start() {
+            assert!(matches!(rx.recv().await, Some(Input::ReplanDue)));
+            assert!(replanner.due());
+            assert!(replanner.may_start());
+        }
+        replanner.run(quick());
+        assert!(matches!(rx.recv().await, Some(Input::Tick)));
+    }
+}
