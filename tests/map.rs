@@ -362,19 +362,7 @@ async fn a_robot_left_off_the_lattice_by_a_map_put_reaches_a_new_goal() {
 
     let task = submit(&session, &keys, goal[0], goal[1]).await;
     assert_eq!(task.state, TaskState::Running);
-    let mut kinds = Vec::new();
-    let deadline = Instant::now() + Duration::from_secs(40);
-    loop {
-        let event = next_event(&events, deadline, &navd, || {
-            format!("seed {seed}: the task did not end within 40 s; events {kinds:?}")
-        })
-        .await;
-        let end = ends_task(&event.kind);
-        kinds.push(event.kind);
-        if end {
-            break;
-        }
-    }
+    let kinds = support::task_events(&events, Duration::from_secs(40), &navd, &format!("seed {seed}")).await;
     let summary = bot.stop().await.unwrap();
     assert_eq!(
         kinds.last(),

@@ -449,19 +449,13 @@ async fn bad_obstacle_updates_are_dropped_counted_logged_once_a_second_and_chang
         "seed {seed} (GRACENAV_SEED): start {start:?}; {sent} bad updates in {flood_s:.2} s: {by_source:?}"
     );
 
-    let mut events = Vec::new();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let event = next_event(&stage.events, deadline, &stage.navd, || {
-            format!("seed {seed}: the task did not end within 60 s; events {events:?}")
-        })
-        .await;
-        let end = ends_task(&event.kind);
-        events.push(event.kind);
-        if end {
-            break;
-        }
-    }
+    let events = support::task_events(
+        &stage.events,
+        Duration::from_secs(60),
+        &stage.navd,
+        &format!("seed {seed}"),
+    )
+    .await;
     assert_eq!(events.last(), Some(&EventKind::Done), "seed {seed}: {events:?}");
     assert!(
         !events

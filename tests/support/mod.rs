@@ -321,6 +321,30 @@ pub async fn next_event(
     decode(&sample.payload().to_bytes()).unwrap()
 }
 
+/// The kinds of every event on `events` up to the one that ends the task
+/// (last); past `within`, panics with `what` (the seed, say), the events
+/// so far and navd's log.
+pub async fn task_events(
+    events: &Subscriber<FifoChannelHandler<Sample>>,
+    within: Duration,
+    navd: &Navd,
+    what: &str,
+) -> Vec<EventKind> {
+    let mut kinds = Vec::new();
+    let deadline = Instant::now() + within;
+    loop {
+        let event = next_event(events, deadline, navd, || {
+            format!("{what}: the task did not end within {within:?}; events {kinds:?}")
+        })
+        .await;
+        let end = ends_task(&event.kind);
+        kinds.push(event.kind);
+        if end {
+            return kinds;
+        }
+    }
+}
+
 /// Whether an event ends its task.
 pub fn ends_task(kind: &EventKind) -> bool {
     matches!(
