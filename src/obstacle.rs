@@ -303,6 +303,19 @@ impl Blocked {
         &self.ids
     }
 
+    /// The same nodes and `id` besides, blamed on no obstacle: a node
+    /// blocked for a reason of its own (a tree's goal node, when the
+    /// arrival past it is blocked).
+    pub fn with(&self, id: u32) -> Blocked {
+        let mut out = self.clone();
+        if let Err(at) = out.ids.binary_search(&id) {
+            out.ids.insert(at, id);
+            out.set.grow(id as usize + 1);
+            out.set.insert(id as usize);
+        }
+        out
+    }
+
     /// Nodes blocked here and not in `before`, or the other way round:
     /// what a tree repaired for `before` must look at again (sorted).
     pub fn changes_from(&self, before: &Blocked) -> Vec<u32> {

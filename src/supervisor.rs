@@ -783,7 +783,10 @@ pub fn entry(
     connect: bool,
 ) -> Result<Step, Option<ConnectorError>> {
     let s = &at.state;
-    if let Some(arrival) = tree.arrival().filter(|a| next.is_none() && a.in_start(s)) {
+    // Not while obstacles block it: then the goal node leads nowhere
+    // either ([`crate::service::route::Route::repaired`]).
+    let open = tree.cost_to_go(tree.goal).is_some();
+    if let Some(arrival) = tree.arrival().filter(|a| open && next.is_none() && a.in_start(s)) {
         return Ok(Step::Connector(arrival.clone()));
     }
     if let Some(best) = best_start(planning.library, tree, s) {

@@ -489,7 +489,7 @@ impl Hub {
             };
             let new = match repaired.remove(self.tasks[i].id()) {
                 Some((old, new)) if Arc::ptr_eq(&old, &route) => new,
-                _ => Arc::new(route.repaired(&planner.library, &planner.graph, overlay.clone())),
+                _ => Arc::new(planner.repaired(&route, overlay.clone())),
             };
             self.tasks[i].route = Some(new.clone());
             let task = self.tasks[i].id().clone();

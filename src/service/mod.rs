@@ -409,7 +409,7 @@ fn avoiding(route: Route, core: &Core) -> Route {
     if core.overlay.generation() == 0 {
         return route;
     }
-    route.repaired(&core.planner.library, &core.planner.graph, core.overlay.clone())
+    core.planner.repaired(&route, core.overlay.clone())
 }
 
 /// The task registry on the configured database (or in memory), and the
@@ -779,7 +779,7 @@ impl Service {
             let repaired = routes
                 .into_iter()
                 .map(|(task, route)| {
-                    let new = Arc::new(route.repaired(&planner.library, &planner.graph, overlay.clone()));
+                    let new = Arc::new(planner.repaired(&route, overlay.clone()));
                     (task, (route, new))
                 })
                 .collect();

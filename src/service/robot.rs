@@ -624,7 +624,7 @@ mod tests {
                     .as_ref()
                     .map(|r| r.route.clone())
                     .unwrap_or(route.clone());
-                let repaired = Arc::new(current.repaired(&planner.library, &planner.graph, overlay));
+                let repaired = Arc::new(planner.repaired(&current, overlay));
                 out.extend(robot.reroute(repaired, planner, t).0);
                 person = now;
             }

@@ -11,7 +11,11 @@ use std::sync::Arc;
 
 use gracenav_proto::{ErrorCode, Loops, ProtoError};
 
+use crate::connector::Connectors;
+use crate::graph::Graph;
 use crate::library::Library;
+use crate::map::Map;
+use crate::obstacle::World;
 use crate::tree::Tree;
 
 use super::obstacles::Overlay;
@@ -130,14 +134,54 @@ impl Route {
 
     /// The same route on `overlay`, its trees repaired for it on `library`
     /// and `graph`, each distinct tree once.
-    pub fn repaired(&self, library: &Library, graph: &crate::graph::Graph, overlay: Arc<Overlay>) -> Route {
+    ///
+    /// A tree's arrival (the approach connector past its goal node to a
+    /// goal point no hold holds, [`Tree::arrival`]) is no library node, so
+    /// the overlay does not block it: its D' is checked here against the
+    /// obstacles and `map` by `connectors`, and while it meets them the goal
+    /// node counts as blocked, so that the tree leads nowhere and the robot
+    /// is brought to rest short of them rather than onto them.
+    pub fn repaired(
+        &self,
+        library: &Library,
+        graph: &Graph,
+        connectors: &Connectors,
+        map: &Map,
+        overlay: Arc<Overlay>,
+    ) -> Route {
         let changed = overlay.blocked.changes_from(&self.overlay.blocked);
+        let arrival_blocked = |tree: &Tree, overlay: &Overlay| {
+            let world = World {
+                map,
+                obstacles: &overlay.obstacles,
+            };
+            tree.arrival()
+                .is_some_and(|a| connectors.clear_of(&world, a).is_err())
+        };
         let mut done: Vec<(*const Tree, Arc<Tree>)> = Vec::new();
         let mut repair = |tree: &Arc<Tree>| {
             if let Some((_, t)) = done.iter().find(|(p, _)| *p == Arc::as_ptr(tree)) {
                 return t.clone();
             }
-            let t = Arc::new(tree.repaired(library, graph, &overlay.blocked, &changed));
+            let (now, before) = (
+                arrival_blocked(tree, &overlay),
+                arrival_blocked(tree, &self.overlay),
+            );
+            let t = if now || before {
+                let blocked = if now {
+                    overlay.blocked.with(tree.goal)
+                } else {
+                    overlay.blocked.clone()
+                };
+                let mut changed = changed.clone();
+                if let (true, Err(at)) = (now != before, changed.binary_search(&tree.goal)) {
+                    changed.insert(at, tree.goal);
+                }
+                tree.repaired(library, graph, &blocked, &changed)
+            } else {
+                tree.repaired(library, graph, &overlay.blocked, &changed)
+            };
+            let t = Arc::new(t);
             done.push((Arc::as_ptr(tree), t.clone()));
             t
         };
@@ -209,6 +253,67 @@ mod tests {
     fn a_patrol_forever_never_ends() {
         let route = Route::patrol(vec![tree(), tree(), tree()], Loops::Forever, None).unwrap();
         assert_eq!(legs(&route).len(), 21);
+    }
+
+    #[test]
+    fn an_obstacle_on_the_arrival_blocks_the_goal_until_it_goes() {
+        use crate::connector::tests::lab_connectors;
+        use crate::library::tests::lab_map;
+        use crate::obstacle::{Obstacle, Obstacles};
+
+        use crate::tree::Goal;
+        use gracenav_proto::ObstacleShape;
+        let (lib, map, connectors) = (lab_library(), lab_map(), lab_connectors());
+        let graph = &lab_tree().0;
+        // A goal no hold holds: the tree ends with an approach.
+        let tree = connectors
+            .destination(lib, graph, map, &Goal::Point([1.2, 2.8]), Criterion::Fastest)
+            .unwrap();
+        let arrival = tree.arrival().expect("an approach").clone();
+        let tree = Arc::new(tree);
+        let overlay = |obstacles: &[Obstacle], generation| {
+            Arc::new(Overlay::new(Obstacles::new(obstacles, 2.0, generation), lib))
+        };
+        // A person beyond the approach's end, where its D' (grown by the
+        // robot's radius) reaches and the goal node's does not: the overlay
+        // alone would leave the goal open.
+        let (start, end) = (arrival.start_state(), arrival.end_state());
+        let away = [end[0] - start[0], end[1] - start[1]];
+        let length = away[0].hypot(away[1]);
+        let person = (0..60)
+            .map(|k| {
+                let u = 0.01 * k as f64 / length;
+                Obstacle {
+                    label: "cam/person".into(),
+                    shape: ObstacleShape::Circle {
+                        center: [end[0] + u * away[0], end[1] + u * away[1]],
+                        radius: 0.05,
+                    },
+                    velocity: [0.0; 2],
+                }
+            })
+            .find(|p| {
+                let alone = overlay(std::slice::from_ref(p), 1);
+                let world = World {
+                    map,
+                    obstacles: &alone.obstacles,
+                };
+                !alone.blocked.contains(tree.goal) && connectors.clear_of(&world, &arrival).is_err()
+            })
+            .expect("a place the approach's D' reaches and the goal node's does not");
+        let route = Route::point(tree.clone());
+        let blocked = route.repaired(lib, graph, connectors, map, overlay(&[person], 1));
+        let leg = Leg::default();
+        assert_eq!(
+            blocked.tree(leg).cost_to_go(tree.goal),
+            None,
+            "the goal leads nowhere while its arrival is blocked"
+        );
+        let clear = blocked.repaired(lib, graph, connectors, map, overlay(&[], 2));
+        assert!(
+            clear.tree(leg).costs().eq(tree.costs()),
+            "the person gone, every cost is back"
+        );
     }
 
     #[test]

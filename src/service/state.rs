@@ -23,6 +23,7 @@ use crate::supervisor::{entry, Composition, Planning};
 use crate::tree::{Criterion, Goal, GoalError, Tree};
 
 use super::config::{MapBudget, ServiceConfig};
+use super::obstacles::Overlay;
 use super::route::Route;
 use super::switches::SwitchEncoder;
 
@@ -55,6 +56,11 @@ pub struct Planner {
 }
 
 impl Planner {
+    /// `route` repaired for `overlay` on this planner ([`Route::repaired`]).
+    pub fn repaired(&self, route: &Route, overlay: Arc<Overlay>) -> Route {
+        route.repaired(&self.library, &self.graph, &self.connectors, &self.map, overlay)
+    }
+
     /// Load the palette of the configured repertoire and the map,
     /// instantiate the library and build the graph; robots' supervisors
     /// will compose as configured. Blocking: seconds if the palette must be
