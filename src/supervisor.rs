@@ -572,7 +572,10 @@ impl Supervisor {
     /// A running node that obstacles block has no next on the tree; its
     /// way on is its cheapest successor that has one ([`best_after`]).
     fn follow(planning: &Planning, tree: &Tree, next_tree: Option<&Tree>, step: &Step) -> Option<Step> {
-        let arrival = || tree.arrival().filter(|_| next_tree.is_none()).cloned();
+        // Not while obstacles block the arrival: the goal node then leads
+        // nowhere either, and the robot is held short of them.
+        let open = tree.cost_to_go(tree.goal).is_some();
+        let arrival = || tree.arrival().filter(|_| open && next_tree.is_none()).cloned();
         let toward = |n: u32| match arrival() {
             Some(a) if n == tree.goal => Step::Connector(a),
             _ => Step::Node(n),

@@ -386,6 +386,7 @@ async fn a_person_walking_across_the_way_is_let_by_or_gone_around_gracefully() {
 #[tokio::test(flavor = "multi_thread")]
 async fn bad_obstacle_updates_are_dropped_counted_logged_once_a_second_and_change_nothing() {
     use zenoh::bytes::Encoding;
+    use zenoh::qos::CongestionControl::Block;
     let seed = seed();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let start = [0.5 + 0.25 * rng.random_range(0..3) as f64, 0.5];
@@ -427,7 +428,13 @@ async fn bad_obstacle_updates_are_dropped_counted_logged_once_a_second_and_chang
             continue;
         }
         if k == kinds.len() {
-            if stage.session.put(&wildcard, list(&[])).await.is_ok() {
+            if stage
+                .session
+                .put(&wildcard, list(&[]))
+                .congestion_control(Block)
+                .await
+                .is_ok()
+            {
                 sent += 1;
                 *by_source.entry("(no valid source)").or_default() += 1;
             }
@@ -437,6 +444,8 @@ async fn bad_obstacle_updates_are_dropped_counted_logged_once_a_second_and_chang
                 .session
                 .put(key, payload.clone())
                 .encoding(encoding.clone())
+                // Not dropped on the way under load: every put reaches navd.
+                .congestion_control(Block)
                 .await
                 .unwrap();
             sent += 1;

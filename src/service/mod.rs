@@ -501,7 +501,10 @@ impl Service {
                 self.shared
                     .act(|core| ((), core.hub.start_due(&core.planner, now())));
                 if self.next_obstacle_change().is_some_and(|t| t <= now()) {
-                    self.lock_board().expire(now());
+                    let mut board = self.lock_board();
+                    board.expire(now());
+                    board.moving_on(now());
+                    drop(board);
                     self.replan_obstacles();
                 }
             }
@@ -530,7 +533,7 @@ impl Service {
             }
             Input::ReplanFailed => {
                 tracing::error!("planning around obstacles panicked: planning again");
-                if self.replanner.done() {
+                if self.replanner.failed() {
                     self.replan_obstacles();
                 }
             }

@@ -34,6 +34,9 @@ pub const MAX_KEPT: usize = 4096;
 #[derive(Debug, Default)]
 pub struct Board {
     sources: HashMap<SourceId, Vec<Reported>>,
+    /// When the obstacles were last moved on for planning ([`Board::at`],
+    /// [`Board::moving_on`]), navd's clock (s).
+    moved_at: Option<f64>,
 }
 
 impl Board {
@@ -129,18 +132,26 @@ impl Board {
     }
 
     /// When the next obstacle expires, or, while one moves, when its swept
-    /// region must be moved on (half the horizon from `now`).
+    /// region must be moved on: half the horizon after it last was (from
+    /// `now` if it never was).
     pub fn next_change(&self, now: f64, horizon: f64) -> Option<f64> {
         let reported = || self.sources.values().flatten();
         let expiry = reported().map(|r| r.expires).fold(f64::INFINITY, f64::min);
         let moving = reported().any(|r| r.obstacle.velocity != [0.0; 2]);
         let sweep = if moving {
-            now + 0.5 * horizon
+            self.moved_at.unwrap_or(now) + 0.5 * horizon
         } else {
             f64::INFINITY
         };
         let t = expiry.min(sweep);
         t.is_finite().then_some(t)
+    }
+
+    /// The obstacles are being moved on at `now`: a planning run that will
+    /// call [`Board::at`] has been asked for, so no other change is due
+    /// from their motion until half a horizon later.
+    pub fn moving_on(&mut self, now: f64) {
+        self.moved_at = Some(now);
     }
 
     /// How many obstacles there are.
@@ -155,7 +166,8 @@ impl Board {
 
     /// The obstacles at `now`, each moved on along its velocity since it
     /// was received, in a deterministic order (by label).
-    pub fn at(&self, now: f64) -> Vec<Obstacle> {
+    pub fn at(&mut self, now: f64) -> Vec<Obstacle> {
+        self.moved_at = Some(now);
         let mut out: Vec<Obstacle> = self
             .sources
             .values()
@@ -292,6 +304,38 @@ mod tests {
             .unwrap();
         assert!(board.forget(&lidar));
         assert!(board.is_empty());
+    }
+
+    #[test]
+    fn a_moving_obstacle_is_moved_on_every_half_horizon_until_it_expires() {
+        let mut board = Board::default();
+        let cam = SourceId::new("cam").unwrap();
+        board
+            .put(
+                cam,
+                &disc("p", 1.0, r#","velocity":[0.3,0.0],"ttl":10.0"#),
+                0.0,
+                2.0,
+                LAB,
+            )
+            .unwrap();
+        board.at(0.0);
+        assert_eq!(
+            board.next_change(0.4, 2.0),
+            Some(1.0),
+            "half the 2 s horizon after the last sweep"
+        );
+        assert_eq!(
+            board.next_change(1.2, 2.0),
+            Some(1.0),
+            "still due when the clock has passed it"
+        );
+        board.moving_on(1.2);
+        assert_eq!(board.next_change(1.3, 2.0), Some(2.2));
+        board.at(2.2);
+        assert_eq!(board.next_change(9.5, 2.0), Some(3.2));
+        board.at(9.5);
+        assert_eq!(board.next_change(9.5, 2.0), Some(10.0), "then it expires");
     }
 
     #[test]

@@ -81,7 +81,10 @@ impl Replanner {
             state.again = true;
             return false;
         }
+        // The run plans around the board as it is now: whatever asked
+        // before is taken by it.
         state.running = Some(now);
+        state.again = false;
         true
     }
 
@@ -91,6 +94,13 @@ impl Replanner {
             // Only if the thread died, which catch_unwind rules out.
             tracing::error!("the obstacle planning thread is gone: obstacles are no longer planned around");
         }
+    }
+
+    /// A run failed: the board it was for is planned around again after
+    /// the rest.
+    pub fn failed(&self) -> bool {
+        self.lock().again = true;
+        self.done()
     }
 
     /// A run came back: whether another must start (updates arrived
@@ -136,12 +146,12 @@ mod tests {
         assert!(!replanner.may_start(), "one runs");
         assert!(!replanner.may_start());
         assert!(matches!(rx.recv().await, Some(Input::Tick)));
+        let asked = Instant::now();
         assert!(
             replanner.done(),
             "updates arrived while it ran: another run is due"
         );
         // The 20 ms run earned a 60 ms rest: a request now waits for it.
-        let asked = Instant::now();
         assert!(!replanner.may_start());
         assert!(!replanner.may_start(), "asked twice, woken once");
         assert!(matches!(rx.recv().await, Some(Input::ReplanDue)));
@@ -167,7 +177,7 @@ mod tests {
         assert!(replanner.may_start());
         replanner.run(Box::new(|| panic!("a bug in planning")));
         assert!(matches!(rx.recv().await, Some(Input::ReplanFailed)));
-        assert!(!replanner.done());
+        assert!(replanner.failed(), "the failed run's board is planned again");
         // Unwinding took a while, and earned its rest.
         if !replanner.may_start() {
             assert!(matches!(rx.recv().await, Some(Input::ReplanDue)));
