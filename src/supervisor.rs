@@ -572,10 +572,7 @@ impl Supervisor {
     /// A running node that obstacles block has no next on the tree; its
     /// way on is its cheapest successor that has one ([`best_after`]).
     fn follow(planning: &Planning, tree: &Tree, next_tree: Option<&Tree>, step: &Step) -> Option<Step> {
-        // Not while obstacles block the arrival: the goal node then leads
-        // nowhere either, and the robot is held short of them.
-        let open = tree.cost_to_go(tree.goal).is_some();
-        let arrival = || tree.arrival().filter(|_| open && next_tree.is_none()).cloned();
+        let arrival = || tree.open_arrival().filter(|_| next_tree.is_none()).cloned();
         let toward = |n: u32| match arrival() {
             Some(a) if n == tree.goal => Step::Connector(a),
             _ => Step::Node(n),
@@ -786,10 +783,7 @@ pub fn entry(
     connect: bool,
 ) -> Result<Step, Option<ConnectorError>> {
     let s = &at.state;
-    // Not while obstacles block it: then the goal node leads nowhere
-    // either ([`crate::service::route::Route::repaired`]).
-    let open = tree.cost_to_go(tree.goal).is_some();
-    if let Some(arrival) = tree.arrival().filter(|a| open && next.is_none() && a.in_start(s)) {
+    if let Some(arrival) = tree.open_arrival().filter(|a| next.is_none() && a.in_start(s)) {
         return Ok(Step::Connector(arrival.clone()));
     }
     if let Some(best) = best_start(planning.library, tree, s) {

@@ -239,6 +239,13 @@ impl Tree {
         self.arrival.as_ref()
     }
 
+    /// The arrival, unless obstacles block it: a tree repaired around
+    /// obstacles on its arrival has its goal node blocked, so that nothing
+    /// leads there (`Route::repaired` in the service).
+    pub fn open_arrival(&self) -> Option<&Arc<Connector>> {
+        self.arrival().filter(|_| self.cost_to_go(self.goal).is_some())
+    }
+
     /// This tree with the nodes of `blocked` taken out of the graph, where
     /// `changed` lists the nodes blocked now and not when this tree was
     /// built or last repaired, or the other way round

@@ -49,7 +49,7 @@
 //!
 //! Fairness, since the figures are tens of microseconds on a noisy machine:
 //! the kinds run in alternating blocks of [`BLOCK`] rounds, so drift in the
-//! machine's load reaches all three alike; every arrival is timed in the
+//! machine's load reaches all kinds alike; every arrival is timed in the
 //! subscriber's callback, before any queue or decoding; and every round is
 //! followed by the same pause (`--gap-ms`), in which navd's trailing messages
 //! (the switch sent ahead, events) arrive and are taken, so that each round
@@ -64,7 +64,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use gracenav_proto::{
-    decode, encode, Keys, PolicySwitch, Reply, RobotId, SourceId, SwitchId, SwitchStart, TaskList, TaskStatus,
+    decode, encode, Keys, Obstacle, ObstacleId, ObstacleShape, ObstacleUpdate, PolicySwitch, Reply, RobotId,
+    SourceId, SwitchId, SwitchStart, TaskList, TaskStatus,
 };
 use serde::Serialize;
 use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver};
@@ -76,6 +77,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
+use super::walk::walker_update;
 use crate::executor::{Executor, Plan, SwitchPlan};
 use crate::service::{self, query, ServiceConfig};
 
@@ -115,6 +117,9 @@ const SOURCE_HZ: f64 = 10.0;
 /// Where the load sources' people walk: a corner of the lab, far from the
 /// measured states and the goal, `[min, max]` corners (m).
 const LOAD_AREA: [[f64; 2]; 2] = [[2.9, 0.3], [3.2, 0.6]];
+/// How fast the load sources' people walk (m/s), and their radius (m).
+const LOAD_SPEED: f64 = 0.3;
+const LOAD_RADIUS: f64 = 0.2;
 
 /// Arguments of `navd latency`.
 #[derive(Debug, clap::Args)]
@@ -760,13 +765,20 @@ impl NavdSide {
             .running(t)
             .context("no policy runs after a re-capture")?;
         let r = plan.reference(elapsed.max(plan.duration() - BEFORE_END).max(0.0));
-        let update = format!(
-            r#"{{"schema":2,"obstacles":[{{"id":"person","shape":{{"circle":{{"center":[{},{}],"radius":{PERSON}}}}},"ttl":10.0}}]}}"#,
-            r[0].pos, r[1].pos
-        );
+        let update = ObstacleUpdate {
+            obstacles: vec![Obstacle {
+                id: ObstacleId::new("person")?,
+                shape: ObstacleShape::Circle {
+                    center: [r[0].pos, r[1].pos],
+                    radius: PERSON,
+                },
+                velocity: [0.0; 2],
+                ttl: Some(10.0),
+            }],
+        };
         let before = self.latest;
         let sent = Instant::now();
-        self.put_obstacles(update).await?;
+        self.put_obstacles(&update).await?;
         let deadline = tokio::time::Instant::now() + OBSTACLE_WAIT;
         let mut answer = None;
         while answer.is_none() {
@@ -779,8 +791,7 @@ impl NavdSide {
                 answer = Some((arrived - sent).as_secs_f64() * 1e6);
             }
         }
-        self.put_obstacles(r#"{"schema":2,"obstacles":[]}"#.to_owned())
-            .await?;
+        self.put_obstacles(&ObstacleUpdate::default()).await?;
         tokio::time::sleep(SETTLE).await;
         while let Some((_, sample)) = self.switches.try_next() {
             self.take(&sample)?;
@@ -788,9 +799,9 @@ impl NavdSide {
         Ok(answer)
     }
 
-    async fn put_obstacles(&self, update: String) -> anyhow::Result<()> {
+    async fn put_obstacles(&self, update: &ObstacleUpdate) -> anyhow::Result<()> {
         self.session
-            .put(&self.obstacle_key, update)
+            .put(&self.obstacle_key, encode(update)?)
             .encoding(Encoding::APPLICATION_JSON)
             .await
             .map_err(z)
@@ -865,6 +876,7 @@ impl Load {
         let on = Arc::new(AtomicBool::new(false));
         let puts = Arc::new(AtomicU64::new(0));
         let (publisher, switch, targets, count) = (session.clone(), on.clone(), keys.clone(), puts.clone());
+        let person = ObstacleId::new("person")?;
         let task = tokio::spawn(async move {
             let mut tick =
                 tokio::time::interval(Duration::from_secs_f64(1.0 / (SOURCE_HZ * targets.len() as f64)));
@@ -875,26 +887,13 @@ impl Load {
                     continue;
                 }
                 let k = (turn % targets.len() as u64) as usize;
-                let t = started.elapsed().as_secs_f64();
-                // Walking at 0.3 m/s along the area's diagonal and back,
-                // each person at their own phase.
-                let [[x0, y0], [x1, y1]] = LOAD_AREA;
-                let length = (x1 - x0).hypot(y1 - y0);
-                let phase = (t * 0.3 / length + k as f64 / targets.len() as f64) % 2.0;
-                let (u, dir) = if phase < 1.0 {
-                    (phase, 1.0)
-                } else {
-                    (2.0 - phase, -1.0)
-                };
-                let v = 0.3 * dir / length;
-                let update = format!(
-                    r#"{{"schema":2,"obstacles":[{{"id":"person","shape":{{"circle":{{"center":[{},{}],"radius":0.2}}}},"velocity":[{},{}],"ttl":0.5}}]}}"#,
-                    x0 + u * (x1 - x0),
-                    y0 + u * (y1 - y0),
-                    v * (x1 - x0),
-                    v * (y1 - y0)
-                );
-                publisher.put(&targets[k], update).await.map_err(z)?;
+                // Walking along the area's diagonal and back, as `navd
+                // walk` walks, each person a share of the way on.
+                let [a, b] = LOAD_AREA;
+                let round_trip = 2.0 * (b[0] - a[0]).hypot(b[1] - a[1]) / LOAD_SPEED;
+                let t = started.elapsed().as_secs_f64() + round_trip * k as f64 / targets.len() as f64;
+                let update = walker_update(&person, &LOAD_AREA, LOAD_SPEED, LOAD_RADIUS, t);
+                publisher.put(&targets[k], encode(&update)?).await.map_err(z)?;
                 count.fetch_add(1, Ordering::Relaxed);
             }
             Ok(())
@@ -923,7 +922,7 @@ impl Load {
             self.on_for += self.on_since.take().map_or(Duration::ZERO, |t| t.elapsed());
             for key in &self.keys {
                 self.session
-                    .put(key, r#"{"schema":2,"obstacles":[]}"#)
+                    .put(key, encode(&ObstacleUpdate::default())?)
                     .await
                     .map_err(z)?;
             }

@@ -82,12 +82,16 @@ use store::Store;
 /// blocking zenoh's threads.
 const INPUT_CAPACITY: usize = 4096;
 
+/// How a log line names the source of an obstacle sample whose key names
+/// none: one name for them all, so that a flood of bad keys is one source
+/// to the log.
+const NO_SOURCE: &str = "(no valid source)";
+
 /// How a log line names the source of an obstacle sample: the source of
-/// its key, or one name for every key that names none (a flood of bad keys
-/// is one source to the log).
+/// its key, or [`NO_SOURCE`].
 fn sample_source(keys: &Keys, sample: &Sample) -> String {
     keys.parse_obstacle_key(sample.key_expr().as_str())
-        .map_or_else(|| "(no valid source)".to_owned(), |s| s.to_string())
+        .map_or_else(|| NO_SOURCE.to_owned(), |s| s.to_string())
 }
 
 /// Obstacle updates waiting for the loop, at most; beyond, they are
@@ -349,10 +353,11 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
             Some(sample) = obstacle_rx.recv() => {
                 // What queued meanwhile is taken too, and planned around
                 // once: each update replaces its source's last.
-                let mut changed = service.obstacles(&sample);
+                let bounds = service.shared.planner().map.bounds();
+                let mut changed = service.obstacles(&sample, bounds);
                 for _ in 1..OBSTACLE_CAPACITY {
                     let Ok(sample) = obstacle_rx.try_recv() else { break };
-                    changed |= service.obstacles(&sample);
+                    changed |= service.obstacles(&sample, bounds);
                 }
                 if changed {
                     service.replan_obstacles();
@@ -500,10 +505,11 @@ impl Service {
             Input::Tick => {
                 self.shared
                     .act(|core| ((), core.hub.start_due(&core.planner, now())));
-                if self.next_obstacle_change().is_some_and(|t| t <= now()) {
+                let now = now();
+                if self.next_obstacle_change().is_some_and(|t| t <= now) {
                     let mut board = self.lock_board();
-                    board.expire(now());
-                    board.moving_on(now());
+                    board.expire(now);
+                    board.moving_on(now);
                     drop(board);
                     self.replan_obstacles();
                 }
@@ -708,15 +714,14 @@ impl Service {
     }
 
     /// A sample on `{p}/obstacles/{source}`: the source's list replaces
-    /// its last. Whether what is planned around changed. A bad one is
-    /// dropped, counted and logged ([`Shared::bad_obstacles`]),
-    /// and changes nothing.
-    fn obstacles(&self, sample: &Sample) -> bool {
+    /// its last, on a map whose corners are `bounds`. Whether what is
+    /// planned around changed. A bad one is dropped, counted and logged
+    /// ([`Shared::bad_obstacles`]), and changes nothing.
+    fn obstacles(&self, sample: &Sample, bounds: [[f64; 2]; 2]) -> bool {
         let key = sample.key_expr().as_str();
         let Some(source) = self.keys.parse_obstacle_key(key) else {
             let why = format!("the key {} names no valid source", Echo(key));
-            self.shared
-                .bad_obstacles(&sample_source(&self.keys, sample), &why);
+            self.shared.bad_obstacles(NO_SOURCE, &why);
             return false;
         };
         let now = now();
@@ -728,7 +733,6 @@ impl Service {
                         decode_with::<ObstacleUpdate>(&sample.payload().to_bytes(), &self.config.limits)
                     })
                     .map_err(|e| format!("{}: {}", e.code, e.message));
-                let bounds = self.shared.planner().map.bounds();
                 let ttl = self.config.obstacles.ttl;
                 match update.and_then(|u| self.lock_board().put(source.clone(), &u, now, ttl, bounds)) {
                     Ok(changed) => changed,
@@ -768,36 +772,35 @@ impl Service {
     /// the next run does): the nodes they block and every route repaired;
     /// it comes back as [`Input::Overlaid`].
     fn replan_obstacles(&self) {
-        if !self.replanner.may_start() {
-            return;
-        }
-        let now = now();
-        let obstacles = self.lock_board().at(now);
-        let generation = self.generation.fetch_add(1, Ordering::Relaxed) + 1;
-        let (planner, routes) = self.shared.read(|core| (core.planner.clone(), core.hub.routes()));
-        let horizon = self.config.obstacles.horizon;
-        self.replanner.run(Box::new(move || {
-            let swept = crate::obstacle::Obstacles::new(&obstacles, horizon, generation);
-            let overlay = Arc::new(Overlay::new(swept, &planner.library));
-            let repaired = routes
-                .into_iter()
-                .map(|(task, route)| {
-                    let new = Arc::new(planner.repaired(&route, overlay.clone()));
-                    (task, (route, new))
-                })
-                .collect();
-            tracing::debug!(
-                obstacles = obstacles.len(),
-                blocked = overlay.blocked.ids().len(),
-                generation,
-                "obstacles planned around"
-            );
-            Input::Overlaid {
-                on: planner,
-                overlay,
-                repaired,
-            }
-        }));
+        self.replanner.request(|| {
+            let now = now();
+            let obstacles = self.lock_board().at(now);
+            let generation = self.generation.fetch_add(1, Ordering::Relaxed) + 1;
+            let (planner, routes) = self.shared.read(|core| (core.planner.clone(), core.hub.routes()));
+            let horizon = self.config.obstacles.horizon;
+            Box::new(move || {
+                let swept = crate::obstacle::Obstacles::new(&obstacles, horizon, generation);
+                let overlay = Arc::new(Overlay::new(swept, &planner.library));
+                let repaired = routes
+                    .into_iter()
+                    .map(|(task, route)| {
+                        let new = Arc::new(planner.repaired(&route, overlay.clone()));
+                        (task, (route, new))
+                    })
+                    .collect();
+                tracing::debug!(
+                    obstacles = obstacles.len(),
+                    blocked = overlay.blocked.ids().len(),
+                    generation,
+                    "obstacles planned around"
+                );
+                Input::Overlaid {
+                    on: planner,
+                    overlay,
+                    repaired,
+                }
+            })
+        });
     }
 
     /// An executor's liveliness token appeared (also those alive when navd

@@ -1,8 +1,9 @@
 //! Planning around obstacles off the loop: on a thread of its own, one run
-//! at a time, and at most [`REPLAN_DUTY`] of one core. Updates that arrive while a run is in flight or resting are
-//! planned around together by the next run, so a busy or hostile network
-//! costs a bounded share of the machine, each run plans around the latest
-//! obstacles, and an update after a quiet spell is planned around at once.
+//! at a time, and at most [`REPLAN_DUTY`] of one core. Updates that arrive
+//! while a run is in flight or resting are planned around together by the
+//! next run, so a busy or hostile network costs a bounded share of the
+//! machine, each run plans around the latest obstacles, and an update after
+//! a quiet spell is planned around at once.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{mpsc as std_mpsc, Mutex, PoisonError};
@@ -63,10 +64,18 @@ impl Replanner {
         })
     }
 
-    /// Whether a run may start now; if it may not (one runs, or the last
-    /// rests), the request is kept for the next run. A `true` must be
-    /// followed by [`Replanner::run`].
-    pub fn may_start(&self) -> bool {
+    /// Plan now if a run may start: the job `make` returns runs on the
+    /// planning thread and comes back as an input. If one runs, or the last
+    /// rests, the request is kept for the next run and `make` is not called.
+    pub fn request(&self, make: impl FnOnce() -> Job) {
+        if self.may_start() && self.jobs.send(make()).is_err() {
+            // Only if the thread died, which catch_unwind rules out.
+            tracing::error!("the obstacle planning thread is gone: obstacles are no longer planned around");
+        }
+    }
+
+    /// Whether a run may start now; if it may not, the request is kept.
+    fn may_start(&self) -> bool {
         let mut state = self.lock();
         let now = Instant::now();
         let resting = state.rest_until.filter(|&t| t > now);
@@ -86,14 +95,6 @@ impl Replanner {
         state.running = Some(now);
         state.again = false;
         true
-    }
-
-    /// Run `job` on the planning thread; it comes back as an input.
-    pub fn run(&self, job: Job) {
-        if self.jobs.send(job).is_err() {
-            // Only if the thread died, which catch_unwind rules out.
-            tracing::error!("the obstacle planning thread is gone: obstacles are no longer planned around");
-        }
     }
 
     /// A run failed: the board it was for is planned around again after
@@ -126,25 +127,35 @@ impl Replanner {
 mod tests {
     use super::*;
 
+    /// Ask for a run of `job`: whether it started.
+    fn ask(replanner: &Replanner, job: impl FnOnce() -> Input + Send + 'static) -> bool {
+        let mut started = false;
+        replanner.request(|| {
+            started = true;
+            Box::new(job)
+        });
+        started
+    }
+
     /// A run that reports back at once.
-    fn quick() -> Job {
-        Box::new(|| Input::Tick)
+    fn quick() -> Input {
+        Input::Tick
     }
 
     #[tokio::test]
     async fn one_run_at_a_time_then_a_rest_then_what_arrived_meanwhile() {
         let (tx, mut rx) = mpsc::channel(16);
         let replanner = Replanner::start(tx).unwrap();
-        assert!(
-            replanner.may_start(),
-            "the first update is planned around at once"
-        );
-        replanner.run(Box::new(|| {
+        let slow = || {
             std::thread::sleep(Duration::from_millis(20));
             Input::Tick
-        }));
-        assert!(!replanner.may_start(), "one runs");
-        assert!(!replanner.may_start());
+        };
+        assert!(
+            ask(&replanner, slow),
+            "the first update is planned around at once"
+        );
+        assert!(!ask(&replanner, quick), "one runs");
+        assert!(!ask(&replanner, quick));
         assert!(matches!(rx.recv().await, Some(Input::Tick)));
         let asked = Instant::now();
         assert!(
@@ -152,14 +163,13 @@ mod tests {
             "updates arrived while it ran: another run is due"
         );
         // The 20 ms run earned a 60 ms rest: a request now waits for it.
-        assert!(!replanner.may_start());
-        assert!(!replanner.may_start(), "asked twice, woken once");
+        assert!(!ask(&replanner, quick));
+        assert!(!ask(&replanner, quick), "asked twice, woken once");
         assert!(matches!(rx.recv().await, Some(Input::ReplanDue)));
         let rested = asked.elapsed();
         assert!(rested >= Duration::from_millis(50), "rested {rested:?}");
         assert!(replanner.due());
-        assert!(replanner.may_start(), "the rest is over");
-        replanner.run(quick());
+        assert!(ask(&replanner, quick), "the rest is over");
         assert!(matches!(rx.recv().await, Some(Input::Tick)));
         assert!(!replanner.done(), "nothing arrived meanwhile");
         assert!(
@@ -174,17 +184,15 @@ mod tests {
     async fn a_run_that_panics_is_reported_and_the_thread_goes_on() {
         let (tx, mut rx) = mpsc::channel(16);
         let replanner = Replanner::start(tx).unwrap();
-        assert!(replanner.may_start());
-        replanner.run(Box::new(|| panic!("a bug in planning")));
+        assert!(ask(&replanner, || panic!("a bug in planning")));
         assert!(matches!(rx.recv().await, Some(Input::ReplanFailed)));
         assert!(replanner.failed(), "the failed run's board is planned again");
         // Unwinding took a while, and earned its rest.
-        if !replanner.may_start() {
+        if !ask(&replanner, quick) {
             assert!(matches!(rx.recv().await, Some(Input::ReplanDue)));
             assert!(replanner.due());
-            assert!(replanner.may_start());
+            assert!(ask(&replanner, quick));
         }
-        replanner.run(quick());
         assert!(matches!(rx.recv().await, Some(Input::Tick)));
     }
 }

@@ -7,6 +7,7 @@
 //! ends (DESIGN §5). A route is refused at once when one of its goals cannot
 //! be passed on the way to the next without stopping.
 
+use std::borrow::Cow;
 use std::sync::Arc;
 
 use gracenav_proto::{ErrorCode, Loops, ProtoError};
@@ -150,38 +151,31 @@ impl Route {
         overlay: Arc<Overlay>,
     ) -> Route {
         let changed = overlay.blocked.changes_from(&self.overlay.blocked);
-        let arrival_blocked = |tree: &Tree, overlay: &Overlay| {
-            let world = World {
-                map,
-                obstacles: &overlay.obstacles,
-            };
-            tree.arrival()
-                .is_some_and(|a| connectors.clear_of(&world, a).is_err())
+        let world = World {
+            map,
+            obstacles: &overlay.obstacles,
         };
         let mut done: Vec<(*const Tree, Arc<Tree>)> = Vec::new();
         let mut repair = |tree: &Arc<Tree>| {
             if let Some((_, t)) = done.iter().find(|(p, _)| *p == Arc::as_ptr(tree)) {
                 return t.clone();
             }
-            let (now, before) = (
-                arrival_blocked(tree, &overlay),
-                arrival_blocked(tree, &self.overlay),
-            );
-            let t = if now || before {
-                let blocked = if now {
-                    overlay.blocked.with(tree.goal)
-                } else {
-                    overlay.blocked.clone()
-                };
-                let mut changed = changed.clone();
-                if let (true, Err(at)) = (now != before, changed.binary_search(&tree.goal)) {
-                    changed.insert(at, tree.goal);
-                }
-                tree.repaired(library, graph, &blocked, &changed)
-            } else {
-                tree.repaired(library, graph, &overlay.blocked, &changed)
-            };
-            let t = Arc::new(t);
+            let goal = tree.goal;
+            let now = tree
+                .arrival()
+                .is_some_and(|a| connectors.clear_of(&world, a).is_err());
+            // Blocked on the arrival's account when this tree was repaired:
+            // its goal unreachable though no obstacle blocked the node.
+            let before = tree.arrival().is_some()
+                && tree.cost_to_go(goal).is_none()
+                && !self.overlay.blocked.contains(goal);
+            let with_goal = now.then(|| overlay.blocked.with(goal));
+            let blocked = with_goal.as_ref().unwrap_or(&overlay.blocked);
+            let mut changed = Cow::Borrowed(changed.as_slice());
+            if let (true, Err(at)) = (now != before, changed.binary_search(&goal)) {
+                changed.to_mut().insert(at, goal);
+            }
+            let t = Arc::new(tree.repaired(library, graph, blocked, &changed));
             done.push((Arc::as_ptr(tree), t.clone()));
             t
         };

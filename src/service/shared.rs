@@ -174,14 +174,8 @@ impl Shared {
     /// A pose dropped because of `why`, from `source` (its robot, or its
     /// key): counted, and logged once per [`LOG_EVERY`](super::throttle::LOG_EVERY) per source.
     fn bad_pose(&self, source: &dyn std::fmt::Display, why: &str) {
-        let count = self.counters.bad_poses.fetch_add(1, Ordering::Relaxed) + 1;
         let source = source.to_string();
-        let due = self
-            .bad_pose_logged
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .admit(&source, Instant::now());
-        if let Some(held_back) = due {
+        if let Some((count, held_back)) = dropped(&self.counters.bad_poses, &self.bad_pose_logged, &source) {
             tracing::warn!(%source, why, count, held_back, "bad pose dropped");
         }
     }
@@ -189,16 +183,22 @@ impl Shared {
     /// An obstacle update from `source` dropped because of `why`: counted,
     /// and logged once per [`LOG_EVERY`](super::throttle::LOG_EVERY) per source.
     pub fn bad_obstacles(&self, source: &str, why: &str) {
-        let count = self.counters.bad_obstacle_updates.fetch_add(1, Ordering::Relaxed) + 1;
-        let due = self
-            .bad_obstacles_logged
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .admit(source, Instant::now());
-        if let Some(held_back) = due {
+        let counter = &self.counters.bad_obstacle_updates;
+        if let Some((count, held_back)) = dropped(counter, &self.bad_obstacles_logged, source) {
             tracing::warn!(source, why, count, held_back, "bad obstacle update dropped");
         }
     }
+}
+
+/// One more drop from `source`, counted on `counter`: `(count, held back)`
+/// if `throttle` lets a line about it be logged now.
+fn dropped(counter: &AtomicU64, throttle: &Mutex<Throttle>, source: &str) -> Option<(u64, u64)> {
+    let count = counter.fetch_add(1, Ordering::Relaxed) + 1;
+    let held_back = throttle
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .admit(source, Instant::now())?;
+    Some((count, held_back))
 }
 
 /// What the lock guards.
