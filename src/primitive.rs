@@ -307,6 +307,26 @@ impl Primitive {
         self.peak(model, |r| r.torque.abs())
     }
 
+    /// Whether it is a trim at rest (a hold, a capture): its reference is
+    /// one point, still, for all of T.
+    pub fn holds_still(&self) -> bool {
+        self.kind == PrimitiveKind::Trim && self.start_velocity == [0.0, 0.0]
+    }
+
+    /// Whether the flat output never moves against the net motion Δ:
+    /// ẏ(t)·Δ ≥ 0 throughout. A maneuver forced into a short net motion at
+    /// speed may back up first to stay within the lean limit, and covers its
+    /// ground slower than a plain move. (The ball itself always backs off a
+    /// little as the body starts to lean, the non-minimum-phase dip; the flat
+    /// output, the body's centre of percussion, does not.)
+    pub fn keeps_going(&self) -> bool {
+        let d = self.displacement;
+        self.sample_times(PEAK_SAMPLE_STEP).all(|t| {
+            let v = self.axes.each_ref().map(|a| a.derivatives(t)[1]);
+            v[0] * d[0] + v[1] * d[1] >= -1e-9
+        })
+    }
+
     fn peak(&self, model: &BallbotParams, f: impl Fn(&AxisReference) -> f64) -> f64 {
         self.sample_times(PEAK_SAMPLE_STEP)
             .flat_map(|t| self.reference(model, t))
@@ -363,6 +383,16 @@ pub struct PrimitiveParams {
     /// Which primitives the set holds.
     #[serde(default)]
     pub repertoire: Repertoire,
+    /// Longest leg of a bend, in units of d (0 = no bends; see [`bends`]).
+    #[serde(default = "default_bend_reach")]
+    pub bend_reach: u8,
+}
+
+fn default_bend_reach() -> u8 {
+    // 2 d holds the lab task's (3, 2) d; 3 d gains a little more in a room
+    // (lab's served pairs 0.918 of stop-and-go's time, from 0.929) for
+    // 38 % more library on an open site (depot 5.9 M policies, from 4.3 M).
+    2
 }
 
 /// The primitives of a set: all of them, or the stop-and-go baseline that
@@ -387,12 +417,13 @@ impl Default for PrimitiveParams {
             hold_duration: 3.0,
             capture_duration: 4.0,
             repertoire: Repertoire::Graceful,
+            bend_reach: default_bend_reach(),
         }
     }
 }
 
 /// A trim velocity direction of the primitive set, as a unit vector.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum Heading {
     Rest,
     East,
@@ -513,20 +544,78 @@ pub fn primitive_set(model: &BallbotParams, params: &PrimitiveParams) -> Vec<Pri
     let kept = |&&(_, _, from, to): &&(&str, [f64; 2], Heading, Heading)| {
         !stop_and_go || matches!((from, to), (Heading::Rest, Heading::Rest))
     };
+    let fastest = |name: &str, delta, v0, v1| {
+        let steps = (MAX_MANEUVER_DURATION / DURATION_STEP) as usize;
+        (10..=steps)
+            .map(|i| i as f64 * DURATION_STEP)
+            .map(|t| Primitive::between_trims(name, PrimitiveKind::Maneuver, delta, v0, v1, t))
+            .find(|p| p.peak_lean(model) <= lean_limit)
+    };
     set.extend(
         MANEUVERS
             .iter()
             .filter(kept)
             .filter_map(|&(name, units, from, to)| {
-                let (delta, v0, v1) = (scale(units), from.velocity(v), to.velocity(v));
-                let steps = (MAX_MANEUVER_DURATION / DURATION_STEP) as usize;
-                (10..=steps)
-                    .map(|i| i as f64 * DURATION_STEP)
-                    .map(|t| Primitive::between_trims(name, PrimitiveKind::Maneuver, delta, v0, v1, t))
-                    .find(|p| p.peak_lean(model) <= lean_limit)
+                fastest(name, scale(units), from.velocity(v), to.velocity(v))
             }),
     );
+    if !stop_and_go {
+        set.extend(
+            bends(params.bend_reach)
+                .filter_map(|(name, units, from, to)| {
+                    fastest(&name, scale(units), from.velocity(v), to.velocity(v))
+                })
+                .filter(Primitive::keeps_going),
+        );
+    }
     set
+}
+
+/// The bends: starts from rest to a cruise heading, and the stops that
+/// mirror them, for every net motion (i, j) d with 0 ≤ i, j ≤ `reach`
+/// whose direction is within 45° of the heading, but those the maneuver
+/// table holds already (`start_e`, `stop_ne2`, …). Most end in a heading
+/// other than their motion's; the rest carry the table's straight starts
+/// and stops out to the reach.
+///
+/// They are what lets a route in a room flow through its one junction: a
+/// displacement (3, 2) d that no rest→rest move covers is a bend start to a
+/// cruise heading and a stop from it, where stop-and-go needs two moves and a
+/// stop between them. Named `start_{i}_{j}_{heading}` and
+/// `stop_{i}_{j}_{heading}`; those that back up are dropped
+/// ([`Primitive::keeps_going`]).
+fn bends(reach: u8) -> impl Iterator<Item = (String, [f64; 2], Heading, Heading)> {
+    let headings = [
+        (Heading::East, "e"),
+        (Heading::NorthEast, "ne"),
+        (Heading::North, "n"),
+    ];
+    let reach = 0..=reach;
+    reach
+        .clone()
+        .flat_map(move |i| reach.clone().map(move |j| [f64::from(i), f64::from(j)]))
+        .filter(|u| u[0] + u[1] > 0.0)
+        .flat_map(move |u| {
+            headings.into_iter().flat_map(move |(h, tag)| {
+                let name = |kind: &str| format!("{kind}_{}_{}_{tag}", u[0], u[1]);
+                [
+                    (name("start"), u, Heading::Rest, h),
+                    (name("stop"), u, h, Heading::Rest),
+                ]
+            })
+        })
+        .filter(|(_, u, from, to)| {
+            // One of the two is at rest, so the sum is the moving heading.
+            let (a, b) = (from.velocity(1.0), to.velocity(1.0));
+            let heading = [a[0] + b[0], a[1] + b[1]];
+            let cos = (u[0] * heading[0] + u[1] * heading[1]) / u[0].hypot(u[1]);
+            cos >= std::f64::consts::FRAC_1_SQRT_2 - 1e-9
+        })
+        .filter(|(_, u, from, to)| {
+            !MANEUVERS
+                .iter()
+                .any(|&(_, tu, tf, tt)| tu == *u && tf == *from && tt == *to)
+        })
 }
 
 #[cfg(test)]
@@ -556,7 +645,15 @@ mod tests {
     #[test]
     fn every_maneuver_of_the_set_is_present_and_within_the_design_lean() {
         let (model, params, set) = set();
-        assert_eq!(set.len(), 2 + TRIMS.len() + MANEUVERS.len());
+        let tabled = 2 + TRIMS.len() + MANEUVERS.len();
+        assert!(
+            set.len() > tabled && set.len() <= tabled + bends(params.bend_reach).count(),
+            "{} primitives",
+            set.len()
+        );
+        for (name, ..) in MANEUVERS {
+            assert!(set.iter().any(|p| p.name == *name), "{name}");
+        }
         for p in &set {
             let lean = p.peak_lean(&model).to_degrees();
             assert!(lean <= params.design_lean_deg + 1e-9, "{}: {lean:.2}°", p.name);
@@ -564,6 +661,79 @@ mod tests {
         let move_1_0 = set.iter().find(|p| p.name == "move_1_0").unwrap();
         // DESIGN §3: 0.5 m rest to rest in about 2.5 s needs about 5° of lean.
         assert!((1.8..2.8).contains(&move_1_0.duration), "{}", move_1_0.duration);
+    }
+
+    /// The bends of a set: maneuvers with one end at rest and one at
+    /// speed that the table does not list.
+    fn bends_of(set: &[Primitive]) -> Vec<&Primitive> {
+        let rest = |v: [f64; 2]| v == [0.0, 0.0];
+        set.iter()
+            .filter(|p| p.kind == PrimitiveKind::Maneuver && rest(p.start_velocity) != rest(p.end_velocity))
+            .filter(|p| !MANEUVERS.iter().any(|m| m.0 == p.name))
+            .collect()
+    }
+
+    #[test]
+    fn bends_end_cruising_within_45_degrees_of_their_motion_and_keep_going() {
+        let (model, params, set) = set();
+        let bends = bends_of(&set);
+        assert!(!bends.is_empty());
+        for p in &bends {
+            let v = if p.start_velocity == [0.0, 0.0] {
+                p.end_velocity
+            } else {
+                p.start_velocity
+            };
+            let d = p.displacement;
+            let cos = (v[0] * d[0] + v[1] * d[1]) / (v[0].hypot(v[1]) * d[0].hypot(d[1]));
+            assert!(
+                cos >= std::f64::consts::FRAC_1_SQRT_2 - 1e-9,
+                "{}: cos {cos:.3}",
+                p.name
+            );
+            assert!(p.keeps_going(), "{}", p.name);
+            assert!(
+                p.peak_lean(&model) <= params.design_lean_deg.to_radians() + 1e-12,
+                "{}",
+                p.name
+            );
+        }
+        // The lab task's (3, 2) d, which no rest→rest move covers, is a
+        // bend start and a bend stop: (1, 1) d to east, (2, 1) d from it.
+        let named = |name: &str| bends.iter().any(|p| p.name == name);
+        assert!(named("start_1_1_e") && named("stop_2_1_e"));
+        // Stop-and-go has none, and neither has a set with no reach.
+        for params in [
+            PrimitiveParams {
+                repertoire: Repertoire::StopAndGo,
+                ..params
+            },
+            PrimitiveParams {
+                bend_reach: 0,
+                ..params
+            },
+        ] {
+            assert!(bends_of(&primitive_set(&model, &params)).is_empty());
+        }
+    }
+
+    #[test]
+    fn a_start_forced_to_back_up_does_not_keep_going() {
+        let start = |t| {
+            Primitive::between_trims(
+                "start",
+                PrimitiveKind::Maneuver,
+                [1.0, 0.0],
+                [0.0; 2],
+                [1.0, 0.0],
+                t,
+            )
+        };
+        // 1 m to 1 m/s in its natural 2 s moves forward throughout; in
+        // 4.85 s (the shortest within 6° of lean) it must back up first to
+        // end that fast after so short a way.
+        assert!(start(2.0).keeps_going());
+        assert!(!start(4.85).keeps_going());
     }
 
     #[test]

@@ -39,7 +39,7 @@ use crate::obstacle::{Obstacles, World};
 use crate::palette::Policy;
 use crate::primitive::AxisReference;
 use crate::sim::PositionState;
-use crate::tree::Tree;
+use crate::tree::{Criterion, Tree};
 
 /// What a supervisor plans with: the library, the map it was placed on, the
 /// dynamic obstacles, and the connector planner for states that no start
@@ -162,7 +162,9 @@ pub enum Decision {
         /// Why no connector was sent.
         why: Option<ConnectorError>,
     },
-    /// The goal policy ran to t_f and the state is in its goal domain, or,
+    /// The state is in the goal policy's goal domain G: at any time of a
+    /// hold at the goal (the robot is there, at rest), at t_f of any other
+    /// goal policy; or,
     /// toward a next goal, the executor handed over from the goal policy to
     /// the next tree's policy. The caller moves on to the next tree.
     GoalReached,
@@ -411,11 +413,17 @@ impl Supervisor {
             // At rest where the stop ended: on into the tree from there.
             return self.capture(planning, tree, next, obs, SwitchReason::Resume, true, out);
         }
-        if next.is_none() && ends_at_goal(tree, step) && elapsed >= t_f {
-            if !self.goal_reported && policy.funnel.in_goal(&e) {
-                self.goal_reported = true;
-                out.push(Decision::GoalReached);
-            }
+        let at_goal = next.is_none() && ends_at_goal(tree, step);
+        // A hold at the goal keeps its reference still, so from its first
+        // instant a state in G is at the goal and at rest: the robot has
+        // arrived, and the rest of t_f only keeps it there. Any other goal
+        // step (a cruise goal, an arrival maneuver) is there only at t_f.
+        let settled = elapsed >= t_f || policy.primitive.holds_still();
+        if at_goal && settled && !self.goal_reported && policy.funnel.in_goal(&e) {
+            self.goal_reported = true;
+            out.push(Decision::GoalReached);
+        }
+        if at_goal && elapsed >= t_f {
             if policy.funnel.in_outer(t_f, &e) {
                 return;
             }
@@ -773,7 +781,9 @@ pub const RETRY_PERIOD: f64 = 0.25;
 /// What a robot measured `at` starts toward the goal of `tree` with (and
 /// then `next`'s, if it passes that goal): the tree's arrival if its S
 /// holds the state, else the node with the lowest cost to go whose S holds
-/// it, else (when `connect`) a connector computed for the state. `Err`
+/// it, else (when `connect`) a connector computed for the state. When that
+/// node only waits (a trim at rest short of the goal) and the tree is the
+/// fastest, a connector is computed too and taken if it is sooner. `Err`
 /// says why no connector could be had, or nothing when none was tried.
 pub fn entry(
     planning: &Planning,
@@ -786,17 +796,32 @@ pub fn entry(
     if let Some(arrival) = tree.open_arrival().filter(|a| next.is_none() && a.in_start(s)) {
         return Ok(Step::Connector(arrival.clone()));
     }
+    let connector = || {
+        planning
+            .connectors
+            .start(planning.library, &planning.world(), tree, at)
+            .map(Arc::new)
+    };
     if let Some(best) = best_start(planning.library, tree, s) {
+        // A robot that only a trim at rest holds (a hold, or a capture's
+        // wide S) would first stand still for its whole t_f, 3–4 s, before
+        // it moves; a connector straight into the tree is often sooner.
+        let cost = tree.cost_to_go(best).unwrap_or(0.0);
+        let waits = planning.library.policy(best).primitive.holds_still() && cost > 0.0;
+        if connect && waits && tree.criterion == Criterion::Fastest {
+            if let Ok(c) = connector() {
+                let after = c.successor.and_then(|n| tree.cost_to_go(n)).unwrap_or(0.0);
+                if c.policy.primitive.duration + after < cost {
+                    return Ok(Step::Connector(c));
+                }
+            }
+        }
         return Ok(Step::Node(best));
     }
     if !connect {
         return Err(None);
     }
-    planning
-        .connectors
-        .start(planning.library, &planning.world(), tree, at)
-        .map(|c| Step::Connector(Arc::new(c)))
-        .map_err(Some)
+    connector().map(Step::Connector).map_err(Some)
 }
 
 /// The node with the lowest cost to go whose start domain contains `s`

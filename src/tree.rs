@@ -412,6 +412,33 @@ impl Tree {
         std::iter::successors(Some(id), |&n| self.next(n)).collect()
     }
 
+    /// The junctions of the tree's routes at rest and at a moving trim
+    /// state: for every hold that reaches the goal (a robot at rest on the
+    /// lattice), each hand-over between two policies of its route after the
+    /// hold, at the first one's end state. The hand-over into a goal that
+    /// holds still is left out: a route to rest ends at rest.
+    pub fn route_junctions(&self, library: &Library) -> RouteJunctions {
+        let goal_rests = library.policy(self.goal).primitive.holds_still();
+        let mut out = RouteJunctions::default();
+        for hold in
+            (0..library.len() as u32).filter(|&id| id != self.goal && library.policy(id).name() == HOLD)
+        {
+            let path = self.path_from(hold);
+            for w in path.get(1..).unwrap_or_default().windows(2) {
+                if w[1] == self.goal && goal_rests {
+                    continue;
+                }
+                let e = library.end_state(w[0]);
+                if e[2].hypot(e[3]) > 1e-9 {
+                    out.moving += 1;
+                } else {
+                    out.at_rest += 1;
+                }
+            }
+        }
+        out
+    }
+
     /// Heap bytes of the tree.
     pub fn bytes(&self) -> usize {
         (self.cost.len() + self.key_cost.len()) * (std::mem::size_of::<f64>() + std::mem::size_of::<u32>())
@@ -421,6 +448,15 @@ impl Tree {
     pub fn costs(&self) -> impl Iterator<Item = f64> + '_ {
         self.cost.iter()
     }
+}
+
+/// [`Tree::route_junctions`]: hand-overs on the routes from rest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct RouteJunctions {
+    /// At a moving trim state: the robot flows from one policy into the next.
+    pub moving: usize,
+    /// At rest.
+    pub at_rest: usize,
 }
 
 /// The weight of executing each palette policy under `criterion`.

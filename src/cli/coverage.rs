@@ -20,7 +20,7 @@
 //! (the connector's own verification is parallel); `--parallel` evaluates
 //! two at a time instead. Closed-loop runs always go two at a time (rayon).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
@@ -40,7 +40,7 @@ use crate::obstacle::Obstacles;
 use crate::offline::{self, Scenario};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
-use crate::primitive::Repertoire;
+use crate::primitive::{Primitive, Repertoire, HOLD};
 use crate::sim::Disturbance;
 use crate::supervisor::{entry, Composition, Decision, Planning, Step};
 use crate::tree::{Criterion, Goal, GoalError, Tree};
@@ -68,6 +68,11 @@ pub struct Args {
     /// compare times to goal.
     #[arg(long)]
     baseline: bool,
+    /// Draw rest pairs instead: start and goal at lattice points a hold
+    /// holds (the routes the palette itself makes, with no connector or
+    /// approach at either end).
+    #[arg(long)]
+    at_rest: bool,
     /// Evaluate the served pairs two at a time (faster; connector times then
     /// include the contention).
     #[arg(long)]
@@ -83,6 +88,28 @@ pub struct Args {
 pub const TIME_LIMIT: f64 = 120.0;
 /// An arrival must end this close to the goal (m).
 pub const ARRIVAL_TOLERANCE: f64 = 0.05;
+/// Where a nominal junction of a run is, by the policy that takes over.
+#[derive(Debug, Clone, Copy)]
+enum JunctionKind {
+    /// It starts at speed: the robot flows on.
+    Moving = 0,
+    /// It starts at rest and moves.
+    AtRest = 1,
+    /// It is a trim at rest: the route stops there.
+    IntoHold = 2,
+}
+
+impl JunctionKind {
+    fn into(p: &Primitive) -> JunctionKind {
+        if p.holds_still() {
+            JunctionKind::IntoHold
+        } else if p.start_velocity[0].hypot(p.start_velocity[1]) > 1e-6 {
+            JunctionKind::Moving
+        } else {
+            JunctionKind::AtRest
+        }
+    }
+}
 /// Push speeds (m/s), uniform.
 pub const PUSH_SPEED: [f64; 2] = [0.2, 0.6];
 /// Pushes come no earlier than this (s) ...
@@ -153,6 +180,41 @@ impl<'a> Setup<'a> {
     pub fn sample_pairs(&self, n: usize, seed: u64) -> Vec<([f64; 2], [f64; 2])> {
         Standable::new(self.map, self.library.params.robot_radius, standable::MARGIN)
             .sample_pairs(self.map, n, seed)
+    }
+
+    /// `n` seeded rest pairs: start and goal each the point of a hold of
+    /// the library (any scale), drawn uniformly over the holds, different,
+    /// and in one component of the standable set. Fewer when the map has
+    /// fewer than two holds.
+    pub fn rest_pairs(&self, n: usize, seed: u64) -> Vec<([f64; 2], [f64; 2])> {
+        let standable = Standable::new(self.map, self.library.params.robot_radius, standable::MARGIN);
+        let holds: Vec<[f64; 2]> = (0..self.library.len() as u32)
+            .filter(|&id| self.library.policy(id).name() == HOLD)
+            .map(|id| {
+                let s = self.library.start_state(id);
+                [s[0], s[1]]
+            })
+            .collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::with_capacity(n.min(1 << 20));
+        if holds.len() < 2 {
+            return out;
+        }
+        // Different components are rare on these maps; the bound keeps a
+        // map of islands from drawing forever.
+        for _ in 0..n.saturating_mul(100) {
+            if out.len() == n {
+                break;
+            }
+            let (a, b) = (
+                holds[rng.random_range(0..holds.len())],
+                holds[rng.random_range(0..holds.len())],
+            );
+            if a != b && standable.is_servable(self.map, a, b) {
+                out.push((a, b));
+            }
+        }
+        out
     }
 
     /// The tree navd would route a point goal on.
@@ -311,6 +373,14 @@ pub struct Run {
     pub max_lean_deg: f64,
     /// The largest reference acceleration jump at a nominal switch (m/s²).
     pub max_acc_jump: f64,
+    /// Nominal junctions at a moving trim state: the policy taking over
+    /// starts at speed, so the robot flows on.
+    pub junctions_moving: usize,
+    /// Nominal junctions at rest, between two motions.
+    pub junctions_at_rest: usize,
+    /// Nominal junctions into a trim at rest (the hold at a goal, or one
+    /// on the way): at rest because the route stops there.
+    pub junctions_into_hold: usize,
     /// Switches sent.
     pub switches: usize,
     /// Domain exits.
@@ -347,6 +417,23 @@ pub fn run_closed_loop(
     let closed_loop = setup.library.palette.closed_loop();
     let out = offline::run(&setup.planning(), tree, &closed_loop, goal, &scenario);
     let metrics = out.metrics();
+    let kinds: HashMap<u64, JunctionKind> = out
+        .decisions
+        .iter()
+        .filter_map(|(_, d)| match d {
+            Decision::Switch { id, step, .. } => {
+                Some((*id, JunctionKind::into(&step.policy(&setup.library).primitive)))
+            }
+            _ => None,
+        })
+        .collect();
+    let mut junctions = [0; 3];
+    for j in out.junctions.iter().filter(|j| j.nominal) {
+        if let Some(&kind) = kinds.get(&j.junction.to) {
+            junctions[kind as usize] += 1;
+        }
+    }
+    let [junctions_moving, junctions_at_rest, junctions_into_hold] = junctions;
     Run {
         arrived: out.reached && out.final_error_m <= ARRIVAL_TOLERANCE && out.min_clearance_m >= 0.0,
         reached: out.reached,
@@ -355,6 +442,9 @@ pub fn run_closed_loop(
         min_clearance_m: out.min_clearance_m,
         max_lean_deg: out.max_lean_deg,
         max_acc_jump: metrics.max_acc_jump,
+        junctions_moving,
+        junctions_at_rest,
+        junctions_into_hold,
         switches: out.switches,
         exits: out.exits,
         balances: out.balances,
@@ -626,6 +716,9 @@ fn unreachable_run() -> Run {
         min_clearance_m: f64::INFINITY,
         max_lean_deg: 0.0,
         max_acc_jump: 0.0,
+        junctions_moving: 0,
+        junctions_at_rest: 0,
+        junctions_into_hold: 0,
         switches: 0,
         exits: 0,
         balances: 0,
@@ -664,6 +757,8 @@ pub struct Report {
     pub map: String,
     /// The sampling seed.
     pub seed: u64,
+    /// Whether the pairs are rest pairs (`--at-rest`): holds' points.
+    pub at_rest: bool,
     /// Pairs asked for.
     pub pairs: usize,
     /// Servable pairs sampled.
@@ -696,6 +791,12 @@ pub struct Report {
     pub closed_loop_max_lean_pair: Option<usize>,
     /// The largest nominal reference acceleration jump over the runs (m/s²).
     pub closed_loop_max_acc_jump: f64,
+    /// Nominal junctions of the runs at a moving trim state ([`Run::junctions_moving`]).
+    pub closed_loop_junctions_moving: usize,
+    /// Nominal junctions of the runs at rest, between two motions.
+    pub closed_loop_junctions_at_rest: usize,
+    /// Nominal junctions of the runs into a trim at rest ([`Run::junctions_into_hold`]).
+    pub closed_loop_junctions_into_hold: usize,
     /// Closed-loop runs that did not arrive, by [`Run::failure`].
     pub closed_loop_failure_kinds: BTreeMap<&'static str, usize>,
     /// Up to [`EXAMPLES`] closed-loop runs that did not arrive (refused
@@ -813,6 +914,7 @@ impl Report {
         Report {
             map: setup.map.name().to_owned(),
             seed,
+            at_rest: false,
             pairs,
             servable_pairs: served.len(),
             served: ok,
@@ -834,6 +936,9 @@ impl Report {
                 .max_by(|a, b| a.1.total_cmp(&b.1))
                 .map(|(i, _)| i),
             closed_loop_max_acc_jump: ran.iter().map(|r| r.max_acc_jump).fold(0.0, f64::max),
+            closed_loop_junctions_moving: ran.iter().map(|r| r.junctions_moving).sum(),
+            closed_loop_junctions_at_rest: ran.iter().map(|r| r.junctions_at_rest).sum(),
+            closed_loop_junctions_into_hold: ran.iter().map(|r| r.junctions_into_hold).sum(),
             closed_loop_failure_kinds: failure_kinds(ran.iter().copied()),
             closed_loop_failures,
             pushes: pushed.len(),
@@ -905,13 +1010,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let map = Map::load(&args.map).with_context(|| format!("map {}", args.map.display()))?;
     let setup = Setup::build(palette, &map);
     anyhow::ensure!(!setup.library.is_empty(), "no policy fits on map {}", map.name());
-    let pairs = setup.sample_pairs(args.pairs, args.seed);
+    let pairs = if args.at_rest {
+        setup.rest_pairs(args.pairs, args.seed)
+    } else {
+        setup.sample_pairs(args.pairs, args.seed)
+    };
     eprintln!(
-        "navd coverage: {} ({} policies, built in {:.2} s), {} servable pairs, seed {}",
+        "navd coverage: {} ({} policies, built in {:.2} s), {} {} pairs, seed {}",
         map.name(),
         setup.library.len(),
         setup.build_s.iter().sum::<f64>(),
         pairs.len(),
+        if args.at_rest { "rest" } else { "servable" },
         args.seed
     );
     let t = Instant::now();
@@ -930,6 +1040,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &evaluation,
         t.elapsed().as_secs_f64(),
     );
+    report.at_rest = args.at_rest;
     drop(setup);
     if args.baseline {
         let mut params = PaletteParams::default();
@@ -999,7 +1110,16 @@ pub fn text(r: &Report) -> String {
     let row = |s: &mut String, k: &str, v: String| {
         let _ = writeln!(s, "{k:<22} {v}");
     };
-    row(&mut s, "map", format!("{} (seed {})", r.map, r.seed));
+    row(
+        &mut s,
+        "map",
+        format!(
+            "{} (seed {}{})",
+            r.map,
+            r.seed,
+            if r.at_rest { ", rest pairs" } else { "" }
+        ),
+    );
     row(
         &mut s,
         "library",
@@ -1062,6 +1182,19 @@ pub fn text(r: &Report) -> String {
             r.closed_loop_max_lean_deg,
             r.closed_loop_max_lean_pair.map_or_else(|| "-".into(), |p| p.to_string()),
             r.closed_loop_max_acc_jump
+        ),
+    );
+    row(
+        &mut s,
+        "junctions",
+        format!(
+            "{} nominal: {} at a moving trim state, {} at rest between motions, {} into a hold",
+            r.closed_loop_junctions_moving
+                + r.closed_loop_junctions_at_rest
+                + r.closed_loop_junctions_into_hold,
+            r.closed_loop_junctions_moving,
+            r.closed_loop_junctions_at_rest,
+            r.closed_loop_junctions_into_hold
         ),
     );
     if !r.closed_loop_failure_kinds.is_empty() {
@@ -1170,6 +1303,64 @@ mod tests {
     use super::*;
     use crate::library::tests::lab_map;
     use crate::palette::tests::palette;
+
+    /// Issue 18: on seeded rest pairs of the lab (`GRACENAV_SEED` draws
+    /// others), through the offline closed loop, the graceful repertoire
+    /// arrives sooner on average than stop-and-go on the same pairs, flows
+    /// through some of its junctions at speed where stop-and-go never does,
+    /// and no nominal switch jumps the reference acceleration.
+    #[test]
+    fn on_seeded_lab_rest_pairs_graceful_arrives_sooner_than_stop_and_go_without_a_jump() {
+        let seed = std::env::var("GRACENAV_SEED")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(18);
+        let map = lab_map();
+        let graceful = Setup::build(Arc::new(palette().clone()), map);
+        let pairs = graceful.rest_pairs(12, seed);
+        assert_eq!(pairs.len(), 12);
+        for (i, (s, g)) in pairs.iter().enumerate() {
+            eprintln!("seed {seed} rest pair {i}: {} → {}", point(*s), point(*g));
+        }
+        let evaluation = evaluate(&graceful, &pairs, pairs.len(), 0, seed, false);
+        let report = Report::new(&graceful, seed, pairs.len(), &evaluation, 0.0);
+        let mut params = PaletteParams::default();
+        params.primitives.repertoire = Repertoire::StopAndGo;
+        let stop_and_go = Setup::build(Arc::new(Palette::build(&params).unwrap()), map);
+        let b = baseline(&stop_and_go, &evaluation);
+        let stop_and_go_runs = closed_loop_runs(&stop_and_go, &evaluation.served);
+        eprintln!(
+            "seed {seed}: graceful {:?} s, stop-and-go {:?} s, ratio {:?}; graceful junctions {} moving, {} at rest, {} into a hold",
+            b.graceful_mean_time_s,
+            b.stop_and_go_mean_time_s,
+            b.time_ratio,
+            report.closed_loop_junctions_moving,
+            report.closed_loop_junctions_at_rest,
+            report.closed_loop_junctions_into_hold
+        );
+        assert_eq!(
+            b.both_arrived,
+            pairs.len(),
+            "every pair arrives with both repertoires"
+        );
+        let ratio = b.time_ratio.unwrap();
+        assert!(ratio < 1.0, "graceful ÷ stop-and-go = {ratio:.3}");
+        assert!(report.closed_loop_junctions_moving > 0);
+        for run in stop_and_go_runs.iter().flatten() {
+            assert_eq!(
+                run.junctions_moving, 0,
+                "stop-and-go flows through nothing: {run:?}"
+            );
+        }
+        for run in evaluation
+            .runs
+            .iter()
+            .flatten()
+            .chain(stop_and_go_runs.iter().flatten())
+        {
+            assert!(run.max_acc_jump <= 1e-6, "jump {:.2e} m/s²", run.max_acc_jump);
+        }
+    }
 
     #[test]
     fn a_small_lab_report_adds_up() {

@@ -29,10 +29,10 @@
 //!
 //! 4. **navd obstacle → switch**: the robot is captured afresh at rest at
 //!    the first of the two states (rounds of 2, not timed), then this side,
-//!    as an obstacle source, puts a 0.1 m person on the running policy's
-//!    reference half a second before its end: the way on from it is
-//!    blocked, so navd re-routes the robot and sends the new way's
-//!    switches; the time from the update's put to the first newer switch's
+//!    as an obstacle source, puts a 0.1 m person on the first point of the
+//!    way (the running policy's reference, then the one sent ahead) 0.6 m
+//!    clear of the robot and 0.9 m of the goal: the way is blocked, so
+//!    navd re-routes the robot and sends the new way's switches; the time from the update's put to the first newer switch's
 //!    arrival is one sample. It covers the update's trip and decoding, finding the nodes
 //!    it blocks, repairing the goal's tree, the supervisor and the switch's
 //!    trip back. The person then goes (an empty list) and the round waits
@@ -91,16 +91,20 @@ const ROBOT: &str = "lat1";
 const PING_BYTES: usize = 64;
 /// How long one round trip may take before the run is called failed.
 const ROUND_TRIP_TIMEOUT: Duration = Duration::from_secs(2);
-/// The point goal of the task (the paper's lab goal).
-const GOAL: [f64; 2] = [2.0, 2.0];
+/// The point goal of the task: the lab's far corner, so that the way from
+/// either state below is long enough for an obstacle round's person to
+/// stand on it clear of both the robot and the goal.
+const GOAL: [f64; 2] = [3.0, 3.0];
 /// Where the robot stands before the task starts.
 const START: [f64; 2] = [0.5, 1.0];
 /// The two states the measured poses alternate between: at rest, each in
 /// some start domain of the lab tree, each far outside the other's funnel.
-const AWAY: [[f64; 4]; 2] = [[1.0, 1.5, 0.0, 0.0], [1.5, 1.0, 0.0, 0.0]];
-/// How long before the running policy's end the obstacle of an obstacle
-/// round is put on its reference (s): on the way into the next policy.
-const BEFORE_END: f64 = 0.5;
+const AWAY: [[f64; 4]; 2] = [[0.5, 0.5, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0]];
+/// An obstacle round's person stands on the way at least this far from
+/// the robot (m), leaving room to go around it ...
+const CLEAR_OF_ROBOT: f64 = 0.6;
+/// ... and this far from the goal (m), which it would otherwise block.
+const CLEAR_OF_GOAL: f64 = 0.9;
 /// The obstacle's radius (m): a person seen from above, small enough to
 /// leave the robot a way round.
 const PERSON: f64 = 0.1;
@@ -617,6 +621,8 @@ struct NavdSide {
     current: SwitchId,
     /// The newest switch taken, of any start.
     latest: SwitchId,
+    /// The plan of the last switch sent ahead, since the last `start: now`.
+    ahead: Option<SwitchPlan>,
     /// This side's key as an obstacle source.
     obstacle_key: String,
     rounds: usize,
@@ -655,6 +661,7 @@ impl NavdSide {
             stand_in: StandIn::default(),
             current: SwitchId(0),
             latest: SwitchId(0),
+            ahead: None,
             obstacle_key: keys.obstacles(&SourceId::new("latency")?),
             rounds: 0,
             pose_bytes: 0,
@@ -739,8 +746,7 @@ impl NavdSide {
     /// One obstacle update → switch round trip (µs), `None` if navd sent no
     /// switch within [`OBSTACLE_WAIT`]: the robot captured afresh at rest
     /// at the first of the two states (pose rounds, not timed), a person
-    /// put on the running policy's reference [`BEFORE_END`] before its end
-    /// (so that the way on from it is blocked), the first newer switch's
+    /// put on the way, clear of the robot and the goal, the first newer switch's
     /// arrival timed; then the person goes and the round settles.
     async fn obstacle_round(&mut self) -> anyhow::Result<Option<f64>> {
         // Always from the first state: from the second, the person stands
@@ -758,18 +764,38 @@ impl NavdSide {
         while let Some((_, sample)) = self.switches.try_next() {
             self.take(&sample)?;
         }
+        // The first point of the way (the running policy from now, then
+        // the one sent ahead) clear of the robot and of the goal.
         let t = self.stand_in.t;
-        let (_, elapsed, plan) = self
+        let (_, elapsed, running) = self
             .stand_in
             .executor
             .running(t)
             .context("no policy runs after a re-capture")?;
-        let r = plan.reference(elapsed.max(plan.duration() - BEFORE_END).max(0.0));
+        let robot = AWAY[(self.rounds - 1) % 2];
+        let far = |p: [f64; 2], q: [f64; 2], d: f64| (p[0] - q[0]).hypot(p[1] - q[1]) >= d;
+        let along = |plan: &SwitchPlan, from: f64| {
+            let n = ((plan.duration() - from) / 0.1).max(0.0) as usize;
+            (0..=n)
+                .map(|k| {
+                    let r = plan.reference(from + k as f64 * 0.1);
+                    [r[0].pos, r[1].pos]
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut way = along(running, elapsed);
+        if let Some(ahead) = &self.ahead {
+            way.extend(along(ahead, 0.0));
+        }
+        let center = way
+            .into_iter()
+            .find(|&p| far(p, [robot[0], robot[1]], CLEAR_OF_ROBOT) && far(p, GOAL, CLEAR_OF_GOAL))
+            .context("no point of the way is clear of both the robot and the goal")?;
         let update = ObstacleUpdate {
             obstacles: vec![Obstacle {
                 id: ObstacleId::new("person")?,
                 shape: ObstacleShape::Circle {
-                    center: [r[0].pos, r[1].pos],
+                    center,
                     radius: PERSON,
                 },
                 velocity: [0.0; 2],
@@ -828,6 +854,10 @@ impl NavdSide {
         let s: PolicySwitch = decode(&bytes).map_err(|e| anyhow::anyhow!("a switch from navd: {e}"))?;
         self.stand_in.executor.accept_switch(&s, self.stand_in.t);
         self.latest = self.latest.max(s.switch);
+        match s.start {
+            SwitchStart::After(_) => self.ahead = Some(SwitchPlan::from_switch(&s)),
+            SwitchStart::Now => self.ahead = None,
+        }
         Ok((s, bytes.len()))
     }
 

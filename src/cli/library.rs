@@ -9,7 +9,7 @@ use serde::Serialize;
 use crate::graph::{prepares_edge_count, Graph};
 use crate::library::{CoverageRound, Library, LibraryParams};
 use crate::map::Map;
-use crate::tree::{goal_node, Criterion, Goal, Tree};
+use crate::tree::{goal_node, Criterion, Goal, RouteJunctions, Tree};
 
 /// Arguments of `navd library`.
 #[derive(Debug, clap::Args)]
@@ -70,6 +70,7 @@ struct Report {
     goal_policy: u32,
     goal_policy_name: String,
     reachable_policies: usize,
+    route_junctions: RouteJunctions,
     instantiate_ms: f64,
     graph_ms: f64,
     tree_ms: f64,
@@ -107,6 +108,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         goal_policy: goal,
         goal_policy_name: library.policy(goal).name().to_owned(),
         reachable_policies: tree.reachable(),
+        route_junctions: tree.route_junctions(&library),
         instantiate_ms,
         graph_ms,
         tree_ms,
@@ -150,6 +152,13 @@ fn print_text(r: &Report) {
     println!(
         "goal policy #{} ({}), reachable from {} policies",
         r.goal_policy, r.goal_policy_name, r.reachable_policies
+    );
+    let j = r.route_junctions;
+    println!(
+        "routes from every hold: {} junctions at a moving trim state, {} at rest ({:.0} % moving)",
+        j.moving,
+        j.at_rest,
+        100.0 * j.moving as f64 / (j.moving + j.at_rest).max(1) as f64
     );
     println!(
         "instantiate {:.2} ms, graph {:.2} ms, tree {:.3} ms, {:.0} bytes per policy",

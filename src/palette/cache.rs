@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
 use super::{Palette, PaletteParams};
-use crate::primitive::Repertoire;
+use crate::primitive::{primitive_set, Repertoire};
 
 /// Bump when the meaning of a palette changes without its parameters changing.
 pub const FORMAT_VERSION: u32 = 2;
@@ -85,12 +85,16 @@ pub enum CacheError {
     },
 }
 
-/// The hash that keys a palette file to its parameters.
+/// The hash that keys a palette file to its parameters and to the primitive
+/// set Σ(d) they give: a build whose primitive set changed (a maneuver added,
+/// a duration rule changed) reads an older file as stale.
 pub fn params_hash(params: &PaletteParams) -> String {
     let canonical = serde_json::to_string(params).expect("parameters serialise");
+    let set = serde_json::to_string(&primitive_set(&params.model, &params.primitives))
+        .expect("primitives serialise");
     hex(&Sha256::digest(
         format!(
-            "{FORMAT_NAME}/{FORMAT_VERSION}/{}/{canonical}",
+            "{FORMAT_NAME}/{FORMAT_VERSION}/{}/{canonical}/{set}",
             env!("CARGO_PKG_VERSION")
         )
         .as_bytes(),

@@ -38,7 +38,7 @@ pub struct PaletteParams {
 
 /// Scaled-down copies of the palette for places where the full-size funnels
 /// do not fit (the paper's future work). Copy k, for 1 ≤ k ≤ `scales`, is
-/// every primitive but the capture scaled in space by 2⁻ᵏ and kept in time
+/// every primitive but the capture and the bends scaled in space by 2⁻ᵏ and kept in time
 /// ([`Primitive::scaled`]): Σ(d/2ᵏ) at 2⁻ᵏ the speeds, with S (and so G and,
 /// about, D') scaled by 2⁻ᵏ. Scaling keeps the error dynamics of the
 /// linearised loop, so each copy verifies like its original.
@@ -148,8 +148,16 @@ impl Palette {
             torque_limit: params.plant.torque_limit,
         };
         let primitives = unique_up_to_rotation(primitive_set(&params.model, &params.primitives));
+        // The narrow copies leave out the bends: with them the lab's
+        // library grows by two thirds (75,792 policies instead of 45,944
+        // with 3 d bends) for the few routes that bend at speed in a band.
+        let unbent = PrimitiveParams {
+            bend_reach: 0,
+            ..params.primitives
+        };
+        let narrow = unique_up_to_rotation(primitive_set(&params.model, &unbent));
         let scaled = (1..=params.narrow.scales).flat_map(|scale| {
-            primitives
+            narrow
                 .iter()
                 .filter(|p| p.name != CAPTURE)
                 .map(move |p| (scale, p.scaled(NarrowParams::factor(scale))))
@@ -336,11 +344,18 @@ pub(crate) mod tests {
     fn default_palette_is_fully_verified_within_lean_limits() {
         let p = palette();
         let full = p.policies.iter().filter(|x| x.scale == 0).count();
-        assert!((30..=60).contains(&full), "{full} full-size policies");
-        // Every narrow scale holds every full-size policy but the capture.
+        assert!((60..=120).contains(&full), "{full} full-size policies");
+        // Every narrow scale holds every full-size policy but the capture
+        // and the bends.
         let scales = usize::from(p.params.narrow.scales);
         assert!(scales >= 1);
-        assert_eq!(p.policies.len(), full + scales * (full - 1));
+        let unbent = PrimitiveParams {
+            bend_reach: 0,
+            ..p.params.primitives
+        };
+        let narrow = unique_up_to_rotation(primitive_set(&p.params.model, &unbent)).len() - 1;
+        assert!(narrow < full - 1);
+        assert_eq!(p.policies.len(), full + scales * narrow);
         for row in p.summaries() {
             assert!(row.verified, "{}: {:?}", row.name, row.reason);
             assert!(row.max_lean_deg <= 8.0, "{}: {:.2}°", row.name, row.max_lean_deg);

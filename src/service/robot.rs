@@ -672,33 +672,46 @@ mod tests {
         for seed in 0..3u64 {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             let start = [0.5 + 0.25 * rng.random_range(0..3) as f64, 0.5];
-            let mut placed = None;
+            let (mut placed, mut tried) = (None, false);
             let run = run_among(&planner, start, |t, robot, route| {
-                if placed.is_none() && t >= 1.0 {
+                if !tried && t >= 1.0 {
                     // On the way, past the running node and short of the
-                    // goal (a person on the goal blocks the task: it
-                    // waits), midway along that node's reference.
+                    // goal (a person within 0.57 m of it blocks the task:
+                    // it waits), a tenth, two tenths … nine tenths along
+                    // one of the nodes left.
                     let r = robot.running.as_ref().unwrap();
                     let lead = r.supervisor.current_step().and_then(Step::lead).unwrap();
                     let s = robot.last_pose.as_ref().unwrap().state;
-                    let mid = |n: u32| {
+                    let along = |n: u32, f: f64| {
                         let r = planner
                             .library
-                            .reference(n, 0.5 * planner.library.policy(n).primitive.duration);
+                            .reference(n, f * planner.library.policy(n).primitive.duration);
                         [r[0].pos, r[1].pos]
                     };
                     let far = |p: [f64; 2], q: [f64; 2], d: f64| (p[0] - q[0]).hypot(p[1] - q[1]) >= d;
-                    let open: Vec<u32> = route.tree(r.leg).path_from(lead)[1..]
+                    // Clear of the running node's end too, or its own D'
+                    // meets the person and it is cut short.
+                    let end = planner.library.end_state(lead);
+                    let open: Vec<(u32, [f64; 2])> = route.tree(r.leg).path_from(lead)[1..]
                         .iter()
-                        .copied()
-                        .filter(|&n| far(mid(n), [2.5, 2.75], 0.9) && far(mid(n), [s[0], s[1]], 0.6))
+                        .flat_map(|&n| (1..10).map(move |k| (n, f64::from(k) / 10.0)))
+                        .map(|(n, f)| (n, along(n, f)))
+                        .filter(|&(_, p)| {
+                            far(p, [2.5, 2.75], 0.75)
+                                && far(p, [s[0], s[1]], 0.6)
+                                && far(p, [end[0], end[1]], 0.6)
+                        })
                         .collect();
-                    let node = open[rng.random_range(0..open.len())];
-                    placed = Some(mid(node));
-                    eprintln!(
-                        "seed {seed}: start {start:?}, person at {:?} (node {node})",
-                        placed.unwrap()
-                    );
+                    tried = true;
+                    if open.is_empty() {
+                        // A short way (a bend start, then the stop into the
+                        // goal) leaves no such point: nobody steps on it.
+                        eprintln!("seed {seed}: start {start:?}, no room on the way for a person");
+                    } else {
+                        let (node, at) = open[rng.random_range(0..open.len())];
+                        placed = Some(at);
+                        eprintln!("seed {seed}: start {start:?}, person at {at:?} (node {node})");
+                    }
                 }
                 placed
             });
