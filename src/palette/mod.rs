@@ -344,7 +344,7 @@ pub(crate) mod tests {
     fn default_palette_is_fully_verified_within_lean_limits() {
         let p = palette();
         let full = p.policies.iter().filter(|x| x.scale == 0).count();
-        assert!((60..=120).contains(&full), "{full} full-size policies");
+        assert!((50..=100).contains(&full), "{full} full-size policies");
         // Every narrow scale holds every full-size policy but the capture
         // and the bends.
         let scales = usize::from(p.params.narrow.scales);
