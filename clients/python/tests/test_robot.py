@@ -121,15 +121,16 @@ def test_a_patrol_passes_its_goals_in_order(navd: Navd, simbot: Callable[..., Pr
 
 def test_queued_and_scheduled_tasks_wait_their_turn(navd: Navd, simbot: Callable[..., Process]) -> None:
     simbot(ROBOT, *START)
-    here = START  # a goal where the robot stands: one short policy, then done
+    here = START  # a goal where the robot stands: done as soon as it is held there
     with navd.client() as c, c.events(ROBOT) as stream:
-        first = c.submit_point(ROBOT, *here)
+        # A real move first, so that the queued task still waits when asked.
+        first = c.submit_point(ROBOT, *GOAL)
         queued = c.submit_point(ROBOT, *here, start="after_current")
         at = time.time() + 3600
         later = c.submit_point(ROBOT, *GOAL, at=at)
         pending = [(t.task, t.state, t.times.start_at) for t in c.status(robot=ROBOT) if t.state.is_pending]
         assert c.cancel(later.task).state == TaskState.CANCELLED
-        c.wait_for(queued.task, "done", timeout=20)
+        c.wait_for(queued.task, "done", timeout=40)
         soon = c.submit_point(ROBOT, *here, at=datetime.now() + timedelta(seconds=1))
         c.wait_for(soon.task, "done", timeout=20)
         finals = {t.task: t.state for t in c.status(robot=ROBOT)}
