@@ -30,7 +30,7 @@ use crate::graph::Graph;
 use crate::library::{diff, Connector, Library};
 use crate::map::Map;
 use crate::obstacle::Blocked;
-use crate::primitive::{PrimitiveKind, HOLD};
+use crate::primitive::{Primitive, PrimitiveKind, HOLD};
 use crate::sim::PositionState;
 
 /// What a tree minimises.
@@ -415,8 +415,9 @@ impl Tree {
     /// The junctions of the tree's routes at rest and at a moving trim
     /// state: for every hold that reaches the goal (a robot at rest on the
     /// lattice), each hand-over between two policies of its route after the
-    /// hold, at the first one's end state. The hand-over into a goal that
-    /// holds still is left out: a route to rest ends at rest.
+    /// hold ([`JunctionKind::into`] the second; a hold on the way counts as
+    /// at rest). The hand-over into a goal that holds still is left out: a
+    /// route to rest ends at rest.
     pub fn route_junctions(&self, library: &Library) -> RouteJunctions {
         let goal_rests = library.policy(self.goal).primitive.holds_still();
         let mut out = RouteJunctions::default();
@@ -428,11 +429,9 @@ impl Tree {
                 if w[1] == self.goal && goal_rests {
                     continue;
                 }
-                let e = library.end_state(w[0]);
-                if e[2].hypot(e[3]) > 1e-9 {
-                    out.moving += 1;
-                } else {
-                    out.at_rest += 1;
+                match JunctionKind::into(&library.policy(w[1]).primitive) {
+                    JunctionKind::Moving => out.moving += 1,
+                    JunctionKind::AtRest | JunctionKind::IntoHold => out.at_rest += 1,
                 }
             }
         }
@@ -447,6 +446,32 @@ impl Tree {
     /// Every node's cost to go, for export and checks (∞ where unreachable).
     pub fn costs(&self) -> impl Iterator<Item = f64> + '_ {
         self.cost.iter()
+    }
+}
+
+/// Where a hand-over between two policies is, told by the policy that
+/// takes over (its start is the junction's trim state).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JunctionKind {
+    /// It starts at speed: the robot flows on.
+    Moving,
+    /// It starts at rest and moves.
+    AtRest,
+    /// It is a trim at rest: the route stops there.
+    IntoHold,
+}
+
+impl JunctionKind {
+    /// The kind of a hand-over to `next`.
+    pub fn into(next: &Primitive) -> JunctionKind {
+        let v = next.start_velocity;
+        if next.holds_still() {
+            JunctionKind::IntoHold
+        } else if v[0].hypot(v[1]) > 1e-6 {
+            JunctionKind::Moving
+        } else {
+            JunctionKind::AtRest
+        }
     }
 }
 

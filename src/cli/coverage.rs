@@ -40,10 +40,10 @@ use crate::obstacle::Obstacles;
 use crate::offline::{self, Scenario};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
-use crate::primitive::{Primitive, Repertoire, HOLD};
+use crate::primitive::{Repertoire, HOLD};
 use crate::sim::Disturbance;
 use crate::supervisor::{entry, Composition, Decision, Planning, Step};
-use crate::tree::{Criterion, Goal, GoalError, Tree};
+use crate::tree::{Criterion, Goal, GoalError, JunctionKind, Tree};
 
 /// Arguments of `navd coverage`.
 #[derive(Debug, clap::Args)]
@@ -88,28 +88,6 @@ pub struct Args {
 pub const TIME_LIMIT: f64 = 120.0;
 /// An arrival must end this close to the goal (m).
 pub const ARRIVAL_TOLERANCE: f64 = 0.05;
-/// Where a nominal junction of a run is, by the policy that takes over.
-#[derive(Debug, Clone, Copy)]
-enum JunctionKind {
-    /// It starts at speed: the robot flows on.
-    Moving = 0,
-    /// It starts at rest and moves.
-    AtRest = 1,
-    /// It is a trim at rest: the route stops there.
-    IntoHold = 2,
-}
-
-impl JunctionKind {
-    fn into(p: &Primitive) -> JunctionKind {
-        if p.holds_still() {
-            JunctionKind::IntoHold
-        } else if p.start_velocity[0].hypot(p.start_velocity[1]) > 1e-6 {
-            JunctionKind::Moving
-        } else {
-            JunctionKind::AtRest
-        }
-    }
-}
 /// Push speeds (m/s), uniform.
 pub const PUSH_SPEED: [f64; 2] = [0.2, 0.6];
 /// Pushes come no earlier than this (s) ...
@@ -427,13 +405,15 @@ pub fn run_closed_loop(
             _ => None,
         })
         .collect();
-    let mut junctions = [0; 3];
+    let (mut junctions_moving, mut junctions_at_rest, mut junctions_into_hold) = (0, 0, 0);
     for j in out.junctions.iter().filter(|j| j.nominal) {
-        if let Some(&kind) = kinds.get(&j.junction.to) {
-            junctions[kind as usize] += 1;
+        match kinds.get(&j.junction.to) {
+            Some(JunctionKind::Moving) => junctions_moving += 1,
+            Some(JunctionKind::AtRest) => junctions_at_rest += 1,
+            Some(JunctionKind::IntoHold) => junctions_into_hold += 1,
+            None => {}
         }
     }
-    let [junctions_moving, junctions_at_rest, junctions_into_hold] = junctions;
     Run {
         arrived: out.reached && out.final_error_m <= ARRIVAL_TOLERANCE && out.min_clearance_m >= 0.0,
         reached: out.reached,
