@@ -680,7 +680,7 @@ mod tests {
                     // it waits), a tenth, two tenths … nine tenths along
                     // one of the nodes left.
                     let r = robot.running.as_ref().unwrap();
-                    let lead = r.supervisor.current_step().and_then(Step::lead).unwrap();
+                    let step = r.supervisor.current_step().unwrap();
                     let s = robot.last_pose.as_ref().unwrap().state;
                     let along = |n: u32, f: f64| {
                         let r = planner
@@ -689,10 +689,19 @@ mod tests {
                         [r[0].pos, r[1].pos]
                     };
                     let far = |p: [f64; 2], q: [f64; 2], d: f64| (p[0] - q[0]).hypot(p[1] - q[1]) >= d;
-                    // Clear of the running node's end too, or its own D'
-                    // meets the person and it is cut short.
-                    let end = planner.library.end_state(lead);
-                    let open: Vec<(u32, [f64; 2])> = route.tree(r.leg).path_from(lead)[1..]
+                    // Clear of the running step's end too, or its own D'
+                    // meets the person and it is cut short. A connector
+                    // (how a robot at rest starts) leads to a node not yet
+                    // started: the way left begins there.
+                    let tree = route.tree(r.leg);
+                    let (end, left) = match step {
+                        Step::Node(n) => (planner.library.end_state(*n), tree.path_from(*n)[1..].to_vec()),
+                        Step::Connector(c) => (
+                            c.end_state(),
+                            c.successor.map_or_else(Vec::new, |n| tree.path_from(n)),
+                        ),
+                    };
+                    let open: Vec<(u32, [f64; 2])> = left
                         .iter()
                         .flat_map(|&n| (1..10).map(move |k| (n, f64::from(k) / 10.0)))
                         .map(|(n, f)| (n, along(n, f)))

@@ -313,7 +313,13 @@ impl Planner {
     /// come and go within seconds, so a task whose way they block is taken
     /// and waits for one to open, rather than being refused.
     pub fn check_start(&self, tree: &Tree, at: &Measured) -> Result<(), ProtoError> {
-        let why = match entry(&self.planning(Obstacles::none()), tree, None, at, true) {
+        let planning = self.planning(Obstacles::none());
+        // A start domain that holds the robot is enough to start; the
+        // connector entry might prefer is computed when the task starts.
+        if entry(&planning, tree, None, at, false).is_ok() {
+            return Ok(());
+        }
+        let why = match entry(&planning, tree, None, at, true) {
             Ok(_) => return Ok(()),
             Err(why) => why.map_or_else(String::new, |e| e.to_string()),
         };
