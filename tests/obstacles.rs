@@ -12,10 +12,11 @@ mod support;
 
 use std::time::{Duration, Instant};
 
+use gracenav::executor::{Plan, SwitchPlan};
 use gracenav::library::LibraryParams;
 use gracenav::map::Map;
 use gracenav::simbot::log::{metrics, LogLine};
-use gracenav_proto::{decode, EventKind, PoseUpdate, RobotId, SourceId};
+use gracenav_proto::{decode, EventKind, PolicySwitch, PoseUpdate, RobotId, SourceId, SwitchStart};
 use rand::{Rng, SeedableRng};
 
 use support::{arrival_faults, assert_no_faults, clearance_faults, ends_task, next_event, Stage};
@@ -79,20 +80,51 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
     let seed = seed();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let start = [0.5 + 0.25 * rng.random_range(0..3) as f64, 0.5];
-    // On the straight line from the start to the goal, near its middle:
-    // where the fastest way runs.
-    let u = rng.random_range(0.4..0.5);
-    let person = [
-        start[0] + u * (GOAL[0] - start[0]),
-        start[1] + u * (GOAL[1] - start[1]),
-    ];
-    eprintln!("seed {seed} (GRACENAV_SEED): start {start:?}, person at {person:?}");
     let stage = Stage::start("obstacles", support::ports(28000, 4, 0), "lab.yaml", &[]).await;
     let source = SourceId::new("test-tracker").unwrap();
     let key = stage.keys.obstacles(&source);
     let token = stage.session.liveliness().declare_token(&key).await.unwrap();
+    let switches = stage
+        .session
+        .declare_subscriber(stage.keys.switch(&RobotId::new("bb1").unwrap()))
+        .await
+        .unwrap();
     let bot = stage.robot("bb1", start, &[]).await;
     stage.submit(&bot, GOAL).await;
+    // On the way navd sends: the policy it sends ahead of the first (which
+    // starts where the first ends), at a seeded tenth of it that is clear
+    // of the robot, of where the first ends (or its own funnel meets the
+    // person and it is cut short) and of the goal (a person near it blocks
+    // the task: it waits).
+    let ahead = loop {
+        let sample = tokio::time::timeout(Duration::from_secs(10), switches.recv_async())
+            .await
+            .expect("navd sends the first switches within 10 s")
+            .unwrap();
+        let s: PolicySwitch = decode(&sample.payload().to_bytes()).unwrap();
+        if matches!(s.start, SwitchStart::After(_)) {
+            break SwitchPlan::from_switch(&s);
+        }
+    };
+    let at = |t: f64| {
+        let r = ahead.reference(t);
+        [r[0].pos, r[1].pos]
+    };
+    let far = |p: [f64; 2], q: [f64; 2], d: f64| (p[0] - q[0]).hypot(p[1] - q[1]) >= d;
+    let open: Vec<[f64; 2]> = (1..10)
+        .map(|k| at(ahead.duration() * f64::from(k) / 10.0))
+        .filter(|&p| far(p, start, 0.6) && far(p, at(0.0), 0.6) && far(p, GOAL, 0.75))
+        .collect();
+    assert!(
+        !open.is_empty(),
+        "seed {seed}: no point of {} is clear of the robot, its start and the goal",
+        ahead.policy()
+    );
+    let person = open[rng.random_range(0..open.len())];
+    eprintln!(
+        "seed {seed} (GRACENAV_SEED): start {start:?}, person at {person:?} on {}",
+        ahead.policy()
+    );
 
     let update = format!(
         r#"{{"schema":2,"obstacles":[{{"id":"person","shape":{{"circle":{{"center":[{},{}],"radius":{PERSON}}}}},"ttl":120.0}}]}}"#,
