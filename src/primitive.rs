@@ -386,6 +386,20 @@ pub struct PrimitiveParams {
     /// Longest leg of a bend, in units of d (0 = no bends; see [`bends`]).
     #[serde(default = "default_bend_reach")]
     pub bend_reach: u8,
+    /// Speed of the fast tier (m/s; 0 = none): straight cruises at it and
+    /// the speed-ups and slow-downs between it and the cruise speed (see
+    /// [`FAST`]). Full size only.
+    #[serde(default = "default_fast_speed")]
+    pub fast_speed: f64,
+}
+
+fn default_fast_speed() -> f64 {
+    // Walking pace, for the open stretches of a site: there a route is
+    // mostly cruise, and at 0.5 m/s a rest→rest move (peak 0.7 m/s) is
+    // nearly as fast. One cruise speed of 0.7 m/s instead slows a room
+    // (turns need more room: lab rest pairs 0.869 of stop-and-go's time,
+    // from 0.834), so the tier comes on top of the 0.5 m/s one.
+    1.0
 }
 
 fn default_bend_reach() -> u8 {
@@ -418,6 +432,7 @@ impl Default for PrimitiveParams {
             capture_duration: 4.0,
             repertoire: Repertoire::Graceful,
             bend_reach: default_bend_reach(),
+            fast_speed: default_fast_speed(),
         }
     }
 }
@@ -494,6 +509,54 @@ const MANEUVERS: &[(&str, [f64; 2], Heading, Heading)] = &[
     ("u_turn_right", [0.0, 2.0], Heading::West, Heading::East),
 ];
 
+/// The fast tier's trims (name, Δ in units of d, heading), at
+/// [`PrimitiveParams::fast_speed`]: 2 s and more, long enough for the
+/// feedback law to bring S into G at that speed.
+const FAST_TRIMS: &[(&str, [f64; 2], Heading)] = &[
+    ("cruise_e4_fast", [4.0, 0.0], Heading::East),
+    ("cruise_ne3_fast", [3.0, 3.0], Heading::NorthEast),
+];
+
+/// A speed of the primitive set along a heading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Pace {
+    /// [`PrimitiveParams::cruise_speed`].
+    Cruise,
+    /// [`PrimitiveParams::fast_speed`].
+    Fast,
+}
+
+/// The fast tier's maneuvers (name, Δ in units of d, heading, start and
+/// end pace): straight from the cruise speed to the fast one and back. A
+/// robot gets up to speed with a start and a speed-up, and turns only at
+/// the cruise speed, where a room has space for it.
+const FAST: &[(&str, [f64; 2], Heading, [Pace; 2])] = &[
+    (
+        "speed_up_e3",
+        [3.0, 0.0],
+        Heading::East,
+        [Pace::Cruise, Pace::Fast],
+    ),
+    (
+        "slow_down_e3",
+        [3.0, 0.0],
+        Heading::East,
+        [Pace::Fast, Pace::Cruise],
+    ),
+    (
+        "speed_up_ne2",
+        [2.0, 2.0],
+        Heading::NorthEast,
+        [Pace::Cruise, Pace::Fast],
+    ),
+    (
+        "slow_down_ne2",
+        [2.0, 2.0],
+        Heading::NorthEast,
+        [Pace::Fast, Pace::Cruise],
+    ),
+];
+
 /// The hold trim's name: the goal policy of a point goal.
 pub const HOLD: &str = "hold";
 /// The capture trim's name: a hold with a wide funnel (see `FunnelParams::capture`).
@@ -559,6 +622,29 @@ pub fn primitive_set(model: &BallbotParams, params: &PrimitiveParams) -> Vec<Pri
                 fastest(name, scale(units), from.velocity(v), to.velocity(v))
             }),
     );
+    let fast = params.fast_speed;
+    if !stop_and_go && fast > 0.0 {
+        set.extend(FAST_TRIMS.iter().map(|&(name, units, heading)| {
+            let delta = scale(units);
+            let vel = heading.velocity(fast);
+            Primitive::between_trims(
+                name,
+                PrimitiveKind::Trim,
+                delta,
+                vel,
+                vel,
+                delta[0].hypot(delta[1]) / fast,
+            )
+        }));
+        let speed = |pace| match pace {
+            Pace::Cruise => v,
+            Pace::Fast => fast,
+        };
+        set.extend(FAST.iter().filter_map(|&(name, units, heading, [from, to])| {
+            let (v0, v1) = (heading.velocity(speed(from)), heading.velocity(speed(to)));
+            fastest(name, scale(units), v0, v1)
+        }));
+    }
     if !stop_and_go {
         set.extend(
             bends(params.bend_reach)
@@ -645,14 +731,15 @@ mod tests {
     #[test]
     fn every_maneuver_of_the_set_is_present_and_within_the_design_lean() {
         let (model, params, set) = set();
-        let tabled = 2 + TRIMS.len() + MANEUVERS.len();
+        let tabled = 2 + TRIMS.len() + MANEUVERS.len() + FAST_TRIMS.len() + FAST.len();
         assert!(
             set.len() > tabled && set.len() <= tabled + bends(params.bend_reach).count(),
             "{} primitives",
             set.len()
         );
-        for (name, ..) in MANEUVERS {
-            assert!(set.iter().any(|p| p.name == *name), "{name}");
+        let names = MANEUVERS.iter().map(|m| m.0).chain(FAST.iter().map(|m| m.0));
+        for name in names {
+            assert!(set.iter().any(|p| p.name == name), "{name}");
         }
         for p in &set {
             let lean = p.peak_lean(&model).to_degrees();
@@ -661,6 +748,55 @@ mod tests {
         let move_1_0 = set.iter().find(|p| p.name == "move_1_0").unwrap();
         // DESIGN §3: 0.5 m rest to rest in about 2.5 s needs about 5° of lean.
         assert!((1.8..2.8).contains(&move_1_0.duration), "{}", move_1_0.duration);
+    }
+
+    /// The fast tier: straight cruises at the fast speed, and straight
+    /// changes between it and the cruise speed, within the design lean;
+    /// stop-and-go has none, nor has a set with no fast speed.
+    #[test]
+    fn the_fast_tier_goes_straight_between_the_cruise_and_the_fast_speed() {
+        let (model, params, set) = set();
+        let tiered =
+            |p: &&Primitive| FAST_TRIMS.iter().any(|t| t.0 == p.name) || FAST.iter().any(|m| m.0 == p.name);
+        let fast: Vec<&Primitive> = set.iter().filter(tiered).collect();
+        assert_eq!(fast.len(), FAST_TRIMS.len() + FAST.len());
+        let speed = |v: [f64; 2]| v[0].hypot(v[1]);
+        let along = |v: [f64; 2], d: [f64; 2]| {
+            (v[0] * d[1] - v[1] * d[0]).abs() < 1e-9 && v[0] * d[0] + v[1] * d[1] > 0.0
+        };
+        for p in &fast {
+            let (v0, v1) = (speed(p.start_velocity), speed(p.end_velocity));
+            assert!((v0.max(v1) - params.fast_speed).abs() < 1e-9, "{}", p.name);
+            let slow = v0.min(v1);
+            assert!(
+                (slow - params.cruise_speed).abs() < 1e-9 || (slow - params.fast_speed).abs() < 1e-9,
+                "{}",
+                p.name
+            );
+            assert!(
+                along(p.start_velocity, p.displacement) && along(p.end_velocity, p.displacement),
+                "{}",
+                p.name
+            );
+            assert!(p.keeps_going(), "{}", p.name);
+            assert!(
+                p.peak_lean(&model) <= params.design_lean_deg.to_radians() + 1e-12,
+                "{}",
+                p.name
+            );
+        }
+        for params in [
+            PrimitiveParams {
+                repertoire: Repertoire::StopAndGo,
+                ..params
+            },
+            PrimitiveParams {
+                fast_speed: 0.0,
+                ..params
+            },
+        ] {
+            assert!(!primitive_set(&model, &params).iter().any(|p| tiered(&p)));
+        }
     }
 
     /// The bends of a set: maneuvers with one end at rest and one at

@@ -137,6 +137,19 @@ pub enum PaletteError {
     Lqr(#[from] LqrError),
 }
 
+/// The primitive set the narrow scales copy: `params` without the bends
+/// (with them the lab's library grows by two thirds, 75,792 policies
+/// instead of 45,944 with 3 d bends, for the few routes that bend at speed
+/// in a band) and without the fast tier (where a narrow scale is placed
+/// there is no room to get up to speed).
+fn narrow_set(params: &PrimitiveParams) -> PrimitiveParams {
+    PrimitiveParams {
+        bend_reach: 0,
+        fast_speed: 0.0,
+        ..*params
+    }
+}
+
 impl Palette {
     /// Build and verify the palette for `params`.
     pub fn build(params: &PaletteParams) -> Result<Palette, PaletteError> {
@@ -148,14 +161,7 @@ impl Palette {
             torque_limit: params.plant.torque_limit,
         };
         let primitives = unique_up_to_rotation(primitive_set(&params.model, &params.primitives));
-        // The narrow copies leave out the bends: with them the lab's
-        // library grows by two thirds (75,792 policies instead of 45,944
-        // with 3 d bends) for the few routes that bend at speed in a band.
-        let unbent = PrimitiveParams {
-            bend_reach: 0,
-            ..params.primitives
-        };
-        let narrow = unique_up_to_rotation(primitive_set(&params.model, &unbent));
+        let narrow = unique_up_to_rotation(primitive_set(&params.model, &narrow_set(&params.primitives)));
         let scaled = (1..=params.narrow.scales).flat_map(|scale| {
             narrow
                 .iter()
@@ -345,15 +351,13 @@ pub(crate) mod tests {
         let p = palette();
         let full = p.policies.iter().filter(|x| x.scale == 0).count();
         assert!((50..=100).contains(&full), "{full} full-size policies");
-        // Every narrow scale holds every full-size policy but the capture
-        // and the bends.
+        // Every narrow scale holds every full-size policy but the capture,
+        // the bends and the fast tier.
         let scales = usize::from(p.params.narrow.scales);
         assert!(scales >= 1);
-        let unbent = PrimitiveParams {
-            bend_reach: 0,
-            ..p.params.primitives
-        };
-        let narrow = unique_up_to_rotation(primitive_set(&p.params.model, &unbent)).len() - 1;
+        let narrow = unique_up_to_rotation(primitive_set(&p.params.model, &narrow_set(&p.params.primitives)))
+            .len()
+            - 1;
         assert!(narrow < full - 1);
         assert_eq!(p.policies.len(), full + scales * narrow);
         for row in p.summaries() {
