@@ -550,6 +550,22 @@ pub(crate) mod tests {
         })
     }
 
+    /// On the lab's tree to (2, 2), the routes from the holds hand over at
+    /// speed about as often as at rest (the bends), and every hand-over
+    /// after the first hold is counted once but the one into the goal hold.
+    #[test]
+    fn route_junctions_count_each_hand_over_from_rest_once_by_where_it_is() {
+        let lib = lab_library();
+        let (_, tree) = lab_tree();
+        let j = tree.route_junctions(lib);
+        assert!(j.moving > 0 && j.at_rest > 0, "{j:?}");
+        let hand_overs: usize = (0..lib.len() as u32)
+            .filter(|&id| id != tree.goal && lib.policy(id).name() == HOLD)
+            .map(|hold| tree.path_from(hold).len().saturating_sub(3))
+            .sum();
+        assert_eq!(j.moving + j.at_rest, hand_overs);
+    }
+
     /// Bellman–Ford on the explicit edge list: the brute-force reference.
     fn brute_force(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Vec<f64> {
         brute_force_avoiding(library, graph, goal, criterion, &Blocked::default())

@@ -42,6 +42,7 @@ fn the_demo_reaches_every_goal_and_writes_its_figures() {
     for fig in [
         "fig5_point_to_point.svg",
         "fig6_body_angles.svg",
+        "fig6_speed.svg",
         "fig7_drag.svg",
         "fig8_surveillance.svg",
         "fig9_body_angles_surveillance.svg",
