@@ -530,31 +530,12 @@ enum Pace {
 /// end pace): straight from the cruise speed to the fast one and back. A
 /// robot gets up to speed with a start and a speed-up, and turns only at
 /// the cruise speed, where a room has space for it.
+#[rustfmt::skip]
 const FAST: &[(&str, [f64; 2], Heading, [Pace; 2])] = &[
-    (
-        "speed_up_e3",
-        [3.0, 0.0],
-        Heading::East,
-        [Pace::Cruise, Pace::Fast],
-    ),
-    (
-        "slow_down_e3",
-        [3.0, 0.0],
-        Heading::East,
-        [Pace::Fast, Pace::Cruise],
-    ),
-    (
-        "speed_up_ne2",
-        [2.0, 2.0],
-        Heading::NorthEast,
-        [Pace::Cruise, Pace::Fast],
-    ),
-    (
-        "slow_down_ne2",
-        [2.0, 2.0],
-        Heading::NorthEast,
-        [Pace::Fast, Pace::Cruise],
-    ),
+    ("speed_up_e3", [3.0, 0.0], Heading::East, [Pace::Cruise, Pace::Fast]),
+    ("slow_down_e3", [3.0, 0.0], Heading::East, [Pace::Fast, Pace::Cruise]),
+    ("speed_up_ne2", [2.0, 2.0], Heading::NorthEast, [Pace::Cruise, Pace::Fast]),
+    ("slow_down_ne2", [2.0, 2.0], Heading::NorthEast, [Pace::Fast, Pace::Cruise]),
 ];
 
 /// The hold trim's name: the goal policy of a point goal.
@@ -567,10 +548,11 @@ const DURATION_STEP: f64 = 0.05;
 const MAX_MANEUVER_DURATION: f64 = 12.0;
 
 /// The primitive set Σ(d): hold, cruises along an axis and a diagonal,
-/// rest→rest moves, starts, stops, 45° and 90° turns, S-curves and U-turns, all
-/// in the first quadrant.
+/// rest→rest moves, starts, stops, 45° and 90° turns, S-curves and U-turns,
+/// the bends, and the fast tier's cruises, speed-ups and slow-downs, all in
+/// the first quadrant.
 ///
-/// Trims take the time their motion needs at cruise speed. Each maneuver takes
+/// Trims take the time their motion needs at their speed. Each maneuver takes
 /// the shortest duration on a 50 ms grid whose reference lean stays within
 /// `design_lean_deg`; a maneuver with no such duration up to 12 s is left out
 /// (it cannot happen for the defaults, and a test says so).
@@ -592,17 +574,13 @@ pub fn primitive_set(model: &BallbotParams, params: &PrimitiveParams) -> Vec<Pri
         rest(CAPTURE, params.capture_duration),
     ];
     let stop_and_go = params.repertoire == Repertoire::StopAndGo;
-    set.extend(
-        TRIMS
-            .iter()
-            .filter(|_| !stop_and_go)
-            .map(|&(name, units, heading)| {
-                let delta = scale(units);
-                let duration = delta[0].hypot(delta[1]) / v;
-                let vel = heading.velocity(v);
-                Primitive::between_trims(name, PrimitiveKind::Trim, delta, vel, vel, duration)
-            }),
-    );
+    let trim = |&(name, units, heading): &(&str, [f64; 2], Heading), speed: f64| {
+        let delta = scale(units);
+        let vel = heading.velocity(speed);
+        let duration = delta[0].hypot(delta[1]) / speed;
+        Primitive::between_trims(name, PrimitiveKind::Trim, delta, vel, vel, duration)
+    };
+    set.extend(TRIMS.iter().filter(|_| !stop_and_go).map(|t| trim(t, v)));
     let lean_limit = params.design_lean_deg.to_radians();
     let kept = |&&(_, _, from, to): &&(&str, [f64; 2], Heading, Heading)| {
         !stop_and_go || matches!((from, to), (Heading::Rest, Heading::Rest))
@@ -624,18 +602,7 @@ pub fn primitive_set(model: &BallbotParams, params: &PrimitiveParams) -> Vec<Pri
     );
     let fast = params.fast_speed;
     if !stop_and_go && fast > 0.0 {
-        set.extend(FAST_TRIMS.iter().map(|&(name, units, heading)| {
-            let delta = scale(units);
-            let vel = heading.velocity(fast);
-            Primitive::between_trims(
-                name,
-                PrimitiveKind::Trim,
-                delta,
-                vel,
-                vel,
-                delta[0].hypot(delta[1]) / fast,
-            )
-        }));
+        set.extend(FAST_TRIMS.iter().map(|t| trim(t, fast)));
         let speed = |pace| match pace {
             Pace::Cruise => v,
             Pace::Fast => fast,
@@ -751,8 +718,8 @@ mod tests {
     }
 
     /// The fast tier: straight cruises at the fast speed, and straight
-    /// changes between it and the cruise speed, within the design lean;
-    /// stop-and-go has none, nor has a set with no fast speed.
+    /// changes between it and the cruise speed; stop-and-go has none, nor
+    /// has a set with no fast speed.
     #[test]
     fn the_fast_tier_goes_straight_between_the_cruise_and_the_fast_speed() {
         let (model, params, set) = set();
@@ -778,12 +745,8 @@ mod tests {
                 "{}",
                 p.name
             );
+            // Within the design lean as every primitive is (tested above).
             assert!(p.keeps_going(), "{}", p.name);
-            assert!(
-                p.peak_lean(&model) <= params.design_lean_deg.to_radians() + 1e-12,
-                "{}",
-                p.name
-            );
         }
         for params in [
             PrimitiveParams {
