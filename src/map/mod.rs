@@ -17,7 +17,7 @@
 //! A YAML mapping with a `bounds` key:
 //!
 //! ```yaml
-//! name: lab                    # optional; defaults to the file name
+//! name: lab                    # optional, 1–64 of A-Z a-z 0-9 _ -; defaults to the file name
 //! bounds: {min: [0.0, 0.0], max: [3.5, 3.5]}   # m, world frame; min < max
 //! obstacles:                   # optional; each entry is one of:
 //!   - box: {center: [1.25, 2.25], half_extents: [0.2, 0.2]}   # axis-aligned

@@ -107,6 +107,11 @@ pub(crate) fn parse(file: &str, text: &str) -> Result<Shapes, MapError> {
         field: field.to_owned(),
         message,
     };
+    if let Some(name) = &doc.name {
+        // A map's name travels in replies and log lines, so it follows the
+        // protocol's id rule, length included.
+        gracenav_proto::MapName::new(name.as_str()).map_err(|e| invalid("name", e.to_string()))?;
+    }
     let bounds = [doc.bounds.min, doc.bounds.max];
     for (key, corner) in ["bounds.min", "bounds.max"].into_iter().zip(bounds) {
         check_point(corner).map_err(|m| invalid(key, m))?;

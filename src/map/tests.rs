@@ -268,6 +268,25 @@ fn shapes_bounds_with_min_not_below_max_are_refused() {
 }
 
 #[test]
+fn shapes_names_follow_the_id_rule_and_a_long_one_is_not_echoed_whole() {
+    let long = "n".repeat(1 << 20);
+    for name in [long.as_str(), "two words", "é"] {
+        let err = shapes_error(&format!(
+            "name: \"{name}\"\nbounds: {{min: [0, 0], max: [1, 1]}}\n"
+        ));
+        assert!(
+            err.to_string().len() < 400,
+            "{} bytes of error",
+            err.to_string().len()
+        );
+        assert_names(err, "maps/x.yaml", "name");
+    }
+    let map =
+        Map::from_shapes_yaml("maps/x.yaml", "name: a-b_9\nbounds: {min: [0, 0], max: [1, 1]}\n").unwrap();
+    assert_eq!(map.name(), "a-b_9");
+}
+
+#[test]
 fn shapes_negative_radius_is_refused() {
     let err = shapes_error("bounds: {min: [0, 0], max: [1, 1]}\nobstacles:\n  - box: {center: [0.5, 0.5], half_extents: [0.1, 0.1]}\n  - circle: {center: [0.5, 0.5], radius: -0.2}\n");
     assert_names(err, "maps/x.yaml", "obstacles[1].circle.radius");
