@@ -19,18 +19,22 @@
 //! and connect among themselves, but a goal on another coset is unreachable
 //! from them, and the tree says so (infinite cost to go).
 
+use std::cell::OnceCell;
 use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::funnel::{ellipse_norm, Funnel};
 use crate::map::Map;
 use crate::model::BallbotParams;
 use crate::palette::{NarrowParams, Palette, Policy};
 use crate::primitive::{AxisReference, Orientation, CAPTURE};
 use crate::sim::PositionState;
+
+mod start_index;
+use start_index::StartIndex;
 
 /// How a library is instantiated and its coverage measured.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -39,7 +43,15 @@ pub struct LibraryParams {
     pub robot_radius: f64,
     /// Coverage at which grid halving stops (0–1).
     pub coverage_target: f64,
-    /// Grid rounds at most (1 = the d grid only).
+    /// Grid rounds at most (1 = the d grid only). Connectors take a robot
+    /// into the library from wherever it stands ([`crate::connector`]), so
+    /// for point goals the halved grids' start domains no longer decide
+    /// what is served: with 1 round instead of 3, the same seeded pairs on
+    /// lab and depot were all served, with the same closed-loop times
+    /// (depot's median 17.75 s against 17.64 s) and pushes recovered, for
+    /// 0.73 M policies on depot instead of 4.68 M. But a moving goal is a
+    /// cruise's end state, so one off the d grid (a patrol's (2.25, 0.75)
+    /// at 0.5 m/s) needs the halved grids' cruises: the default stays 3.
     pub max_rounds: usize,
     /// Speed bound of the position state space for coverage (m/s).
     pub v_max: f64,
@@ -123,9 +135,10 @@ impl Library {
     }
 
     /// [`Library::instantiate`], refused once more than `max_policies` are
-    /// placed: placement stops at the first grid row past the budget, so a
-    /// map too large for the service costs at most that many policies of
-    /// memory (24 B each) before it is refused, never the whole site's.
+    /// placed: placement stops at the first batch of grid rows (two per
+    /// thread) past the budget, so a map too large for the service costs
+    /// at most that many policies of memory (24 B each) and a few rows
+    /// before it is refused, never the whole site's.
     pub fn instantiate_within(
         palette: Arc<Palette>,
         map: &Map,
@@ -135,30 +148,35 @@ impl Library {
         let stencils = Stencil::all(&palette, params.robot_radius);
         let samples = coverage_samples(map, params);
         let d = palette.params.primitives.d;
+        let mut covered = vec![false; samples.len()];
         let mut policies = Vec::new();
         let mut rounds = Vec::new();
-        let mut index = StartIndex::new(map, &palette);
+        let mut spacings = Vec::new();
         let mut finest = d;
         let mut lattices = Vec::new();
-        let mut add_round =
-            |grid: Grid, policies: &mut Vec<PlacedPolicy>, rounds: &mut Vec<CoverageRound>| {
-                let first_new = policies.len();
-                let round = rounds.len();
-                lattices.push(place(map, &stencils, &grid, round, policies, max_policies)?);
-                for (id, placed) in policies.iter().enumerate().skip(first_new) {
-                    let funnel = &palette.policies[placed.palette as usize].funnel;
-                    index.insert(id as u32, start_of(&palette, placed), funnel);
-                }
-                let coverage = covered_fraction(&index, &samples);
-                rounds.push(CoverageRound {
-                    round,
-                    scale: grid.scale,
-                    spacing: grid.spacing,
-                    policies: policies.len(),
-                    coverage,
-                });
-                Ok(coverage)
+        let mut add_round = |grid: Grid,
+                             policies: &mut Vec<PlacedPolicy>,
+                             rounds: &mut Vec<CoverageRound>| {
+            let first_new = policies.len();
+            let round = rounds.len();
+            spacings.push(grid.spacing);
+            lattices.push(place(map, &stencils, &grid, round, policies, max_policies)?);
+            let new = StartIndex::build(map, &palette, &spacings, &policies[first_new..], first_new as u32);
+            cover(&new, &samples, &mut covered);
+            let coverage = if samples.is_empty() {
+                0.0
+            } else {
+                covered.iter().filter(|&&c| c).count() as f64 / samples.len() as f64
             };
+            rounds.push(CoverageRound {
+                round,
+                scale: grid.scale,
+                spacing: grid.spacing,
+                policies: policies.len(),
+                coverage,
+            });
+            Ok(coverage)
+        };
         for round in 0..params.max_rounds.max(1) {
             let spacing = d / f64::from(1u32 << round);
             finest = finest.min(spacing);
@@ -183,6 +201,7 @@ impl Library {
             };
             add_round(grid, &mut policies, &mut rounds)?;
         }
+        let index = StartIndex::build(map, &palette, &spacings, &policies, 0);
         Ok(Library {
             palette,
             params: *params,
@@ -248,7 +267,7 @@ impl Library {
         let mut ids: Vec<u32> = self
             .index
             .candidates(s)
-            .filter(|entry| entry.holds(s))
+            .filter(|entry| entry.holds(&self.index, s))
             .map(|entry| entry.id)
             .collect();
         ids.sort_unstable();
@@ -266,6 +285,25 @@ impl Library {
     /// O(library).
     pub fn starts_within(&self, p: [f64; 2], radius: f64) -> impl Iterator<Item = u32> + '_ {
         self.index.entries_within(p, radius).map(|entry| entry.id)
+    }
+
+    /// Heap bytes the library keeps: the placed policies (24 B each), the
+    /// start index (16 B each, [`start_index`]), the lattices (4 B a grid
+    /// point) and the stencils.
+    pub fn bytes(&self) -> usize {
+        use std::mem::size_of;
+        let lattices: usize = self
+            .lattices
+            .iter()
+            .map(|l| l.first.len() * size_of::<u32>())
+            .sum();
+        let stencils: usize = self
+            .stencils
+            .stencils
+            .iter()
+            .map(|s| size_of::<Stencil>() + s.disks.len() * size_of::<Disk>())
+            .sum();
+        self.policies.len() * size_of::<PlacedPolicy>() + self.index.bytes() + lattices + stencils
     }
 
     /// The covered fraction after the last round.
@@ -293,7 +331,7 @@ impl Library {
         // row, as placement numbered them: the ids come out sorted.
         for lattice in &self.lattices {
             for (o, nodes) in lattice.points_meeting(bounds) {
-                let d0 = std::cell::OnceCell::new();
+                let d0 = OnceCell::new();
                 ids.extend(nodes.filter(|&id| {
                     let stencil = self.stencils.of(&self.policies[id as usize]);
                     if !overlaps(&shifted(&stencil.bounds, o), &bounds) {
@@ -523,14 +561,28 @@ impl Stencil {
     /// field per disk and exact geometry where the field is too low (it
     /// may be up to two cells low, which in a narrow place is the
     /// difference between fitting and not).
-    fn fits(&self, map: &Map, origin: [f64; 2], clearance_at_origin: f64) -> bool {
+    ///
+    /// Exact clearance is 1-Lipschitz, so the exact clearance e₀ at the
+    /// origin (`exact_at_origin`, computed once per grid point for all its
+    /// stencils) clears a disk (c, r) when e₀ − |c| ≥ r; only the disks it
+    /// does not clear cost a query of their own. A nanometre of slack keeps
+    /// the bound from clearing what a query of its own would not.
+    fn fits(
+        &self,
+        map: &Map,
+        origin: [f64; 2],
+        clearance_at_origin: f64,
+        exact_at_origin: &OnceCell<f64>,
+    ) -> bool {
         if clearance_at_origin >= self.reach {
             return true;
         }
         self.disks.iter().all(|disk| {
             let (c, r) = (disk.center, disk.radius);
             let p = [origin[0] + c[0], origin[1] + c[1]];
-            map.clearance(p) >= r || map.exact_clearance(p) >= r
+            map.clearance(p) >= r
+                || *exact_at_origin.get_or_init(|| map.exact_clearance(origin)) - (disk.outer - r) - 1e-9 >= r
+                || map.exact_clearance(p) >= r
         })
     }
 }
@@ -636,28 +688,48 @@ fn place(
     let stencils: Vec<&Stencil> = stencils.iter().filter(|s| s.scale == grid.scale).collect();
     let (cols, rows) = ((i1 - i0 + 1).max(0) as usize, (j1 - j0 + 1).max(0) as usize);
     let mut first = Vec::with_capacity(cols * rows + 1);
-    for j in j0..=j1 {
+    // One row's policies, and how many at each of its points.
+    let row = |j: i64| {
+        let mut placed = Vec::new();
+        let mut counts = Vec::with_capacity(cols);
         for i in i0..=i1 {
-            first.push(out.len() as u32);
-            if grid.skip_coarse && i % 2 == 0 && j % 2 == 0 {
-                continue; // a point of a coarser round
-            }
+            let before = placed.len();
             let origin = [i as f64 * spacing, j as f64 * spacing];
             let clearance = map.clearance(origin);
-            if clearance <= 0.0 || clearance >= grid.band {
-                continue;
+            // A point of a coarser round, or off the round's band.
+            let skip =
+                (grid.skip_coarse && i % 2 == 0 && j % 2 == 0) || clearance <= 0.0 || clearance >= grid.band;
+            if !skip {
+                let exact = OnceCell::new();
+                placed.extend(
+                    stencils
+                        .iter()
+                        .filter(|s| s.fits(map, origin, clearance, &exact))
+                        .map(|s| PlacedPolicy {
+                            origin,
+                            palette: s.palette,
+                            orientation: s.orientation,
+                            round: round as u8,
+                        }),
+                );
             }
-            out.extend(
-                stencils
-                    .iter()
-                    .filter(|s| s.fits(map, origin, clearance))
-                    .map(|s| PlacedPolicy {
-                        origin,
-                        palette: s.palette,
-                        orientation: s.orientation,
-                        round: round as u8,
-                    }),
-            );
+            counts.push((placed.len() - before) as u32);
+        }
+        (placed, counts)
+    };
+    // Rows in parallel, a batch at a time, appended in order: the ids are
+    // the same as one row after another, and a map over the budget costs
+    // at most one batch past it.
+    let rows_j: Vec<i64> = (j0..=j1).collect();
+    for batch in rows_j.chunks(2 * rayon::current_num_threads()) {
+        let placed: Vec<(Vec<PlacedPolicy>, Vec<u32>)> = batch.par_iter().map(|&j| row(j)).collect();
+        for (policies, counts) in placed {
+            let mut at = out.len() as u32;
+            for c in counts {
+                first.push(at);
+                at += c;
+            }
+            out.extend(policies);
         }
         if out.len() > max_policies {
             return Err(TooManyPolicies {
@@ -740,145 +812,6 @@ pub struct TooManyPolicies {
     pub placed: usize,
 }
 
-/// A bucket grid over start states: (position cell, trim velocity). A
-/// state's candidates are the policies whose S can reach its cell, among the
-/// trim velocities within reach of its velocity, so a query costs
-/// O(policies nearby) whatever the library's size. A bucket holds each
-/// start domain whole, so a query reads its buckets and nothing else: on
-/// a re-capture, with a few hundred candidates and caches gone cold, that
-/// is most of the supervisor's time.
-#[derive(Debug, Clone)]
-struct StartIndex {
-    min: [f64; 2],
-    cell: f64,
-    cols: usize,
-    rows: usize,
-    velocities: Vec<[f64; 2]>,
-    vel_reach: f64,
-    buckets: Vec<Vec<StartEntry>>,
-}
-
-/// A start domain S as the index files it.
-#[derive(Debug, Clone, Copy)]
-struct StartEntry {
-    id: u32,
-    /// σ(0) in world coordinates.
-    start: PositionState,
-    pos_radius: f64,
-    vel_radius: f64,
-}
-
-impl StartEntry {
-    /// Whether S holds `s`: [`crate::funnel::Funnel::in_start`] of its
-    /// policy, to the bit.
-    fn holds(&self, s: &PositionState) -> bool {
-        ellipse_norm(&diff(s, &self.start), self.pos_radius, self.vel_radius) <= 1.0
-    }
-}
-
-impl StartIndex {
-    fn new(map: &Map, palette: &Palette) -> Self {
-        let [min, max] = map.bounds();
-        let radii = |f: fn(&crate::funnel::Funnel) -> f64| {
-            palette
-                .policies
-                .iter()
-                .filter(|p| p.scale == 0)
-                .map(move |p| f(&p.funnel))
-        };
-        // Cells the size of the smallest full-size S: wide funnels span a
-        // few cells, narrow ones share a cell with few others (the narrow
-        // scales' a cell with a few dozen, only in narrow places).
-        let cell = (2.0 * radii(|f| f.pos_radius).fold(f64::INFINITY, f64::min)).max(1e-3);
-        let velocities = palette.trim_velocities();
-        let cols = ((max[0] - min[0]) / cell).ceil() as usize + 1;
-        let rows = ((max[1] - min[1]) / cell).ceil() as usize + 1;
-        StartIndex {
-            min,
-            cell,
-            cols,
-            rows,
-            buckets: vec![Vec::new(); cols * rows * velocities.len()],
-            velocities,
-            vel_reach: radii(|f| f.vel_radius).fold(0.0, f64::max),
-        }
-    }
-
-    fn cell_of(&self, p: [f64; 2]) -> Option<(usize, usize)> {
-        let c = ((p[0] - self.min[0]) / self.cell).floor();
-        let r = ((p[1] - self.min[1]) / self.cell).floor();
-        (c >= 0.0 && r >= 0.0 && (c as usize) < self.cols && (r as usize) < self.rows)
-            .then_some((c as usize, r as usize))
-    }
-
-    fn clamped_cell(&self, p: [f64; 2]) -> (usize, usize) {
-        let c = ((p[0] - self.min[0]) / self.cell)
-            .floor()
-            .clamp(0.0, (self.cols - 1) as f64);
-        let r = ((p[1] - self.min[1]) / self.cell)
-            .floor()
-            .clamp(0.0, (self.rows - 1) as f64);
-        (c as usize, r as usize)
-    }
-
-    fn bucket(&self, (c, r): (usize, usize), v: usize) -> usize {
-        (r * self.cols + c) * self.velocities.len() + v
-    }
-
-    /// File node `id`, starting at `start` with `funnel`'s S, under every
-    /// cell its start disk touches.
-    fn insert(&mut self, id: u32, start: PositionState, funnel: &Funnel) {
-        let entry = StartEntry {
-            id,
-            start,
-            pos_radius: funnel.pos_radius,
-            vel_radius: funnel.vel_radius,
-        };
-        let reach = funnel.pos_radius;
-        let v = Palette::trim_velocity_index(&self.velocities, [start[2], start[3]])
-            .expect("start velocities are the palette's");
-        let lo = self.clamped_cell([start[0] - reach, start[1] - reach]);
-        let hi = self.clamped_cell([start[0] + reach, start[1] + reach]);
-        for r in lo.1..=hi.1 {
-            for c in lo.0..=hi.0 {
-                let b = self.bucket((c, r), v);
-                self.buckets[b].push(entry);
-            }
-        }
-    }
-
-    /// Entries whose start position lies within `radius` of `p`: each is
-    /// read from its home bucket (the cell of its own start) only, so none
-    /// comes twice.
-    fn entries_within(&self, p: [f64; 2], radius: f64) -> impl Iterator<Item = &StartEntry> + '_ {
-        let lo = self.clamped_cell([p[0] - radius, p[1] - radius]);
-        let hi = self.clamped_cell([p[0] + radius, p[1] + radius]);
-        (lo.1..=hi.1)
-            .flat_map(move |r| (lo.0..=hi.0).map(move |c| (c, r)))
-            .flat_map(move |cell| (0..self.velocities.len()).map(move |v| (cell, v)))
-            .flat_map(move |(cell, v)| {
-                self.buckets[self.bucket(cell, v)]
-                    .iter()
-                    .filter(move |e| self.clamped_cell([e.start[0], e.start[1]]) == cell)
-            })
-            .filter(move |e| (e.start[0] - p[0]).hypot(e.start[1] - p[1]) <= radius)
-    }
-
-    fn candidates<'a>(&'a self, s: &PositionState) -> impl Iterator<Item = &'a StartEntry> + 'a {
-        let cell = self.cell_of([s[0], s[1]]);
-        let vel = [s[2], s[3]];
-        let reach = self.vel_reach;
-        self.velocities
-            .iter()
-            .enumerate()
-            .filter(move |(_, w)| (w[0] - vel[0]).hypot(w[1] - vel[1]) <= reach)
-            .flat_map(move |(v, _)| {
-                cell.map(|c| self.buckets[self.bucket(c, v)].as_slice())
-                    .unwrap_or(&[])
-            })
-    }
-}
-
 /// Uniform samples of the bounded position state space: free (x, y), and
 /// (ẋ, ẏ) in [−v_max, v_max]².
 fn coverage_samples(map: &Map, params: &LibraryParams) -> Vec<PositionState> {
@@ -900,15 +833,13 @@ fn coverage_samples(map: &Map, params: &LibraryParams) -> Vec<PositionState> {
     out
 }
 
-fn covered_fraction(index: &StartIndex, samples: &[PositionState]) -> f64 {
-    if samples.is_empty() {
-        return 0.0;
+/// Mark the samples that a start domain of `index` holds: after each
+/// round, the new round's index is asked only about the samples no earlier
+/// round covered.
+fn cover(index: &StartIndex, samples: &[PositionState], covered: &mut [bool]) {
+    for (s, c) in samples.iter().zip(covered.iter_mut()) {
+        *c = *c || index.candidates(s).any(|entry| entry.holds(index, s));
     }
-    let covered = samples
-        .iter()
-        .filter(|s| index.candidates(s).any(|entry| entry.holds(s)))
-        .count();
-    covered as f64 / samples.len() as f64
 }
 
 #[cfg(test)]
@@ -1050,9 +981,10 @@ pub(crate) mod tests {
                 let s0 = lib.start_state(rng.random_range(0..lib.len() as u32));
                 s0.map(|v| v + rng.random_range(-0.1..0.1))
             } else {
+                // Off the map's edges too: the index clamps to its grid.
                 [
-                    rng.random_range(0.0..3.5),
-                    rng.random_range(0.0..3.5),
+                    rng.random_range(-0.3..3.8),
+                    rng.random_range(-0.3..3.8),
                     rng.random_range(-0.5..0.5),
                     rng.random_range(-0.5..0.5),
                 ]

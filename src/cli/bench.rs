@@ -1,11 +1,14 @@
 //! `navd bench`: medians of the offline stages on the paper's lab, a real
-//! warehouse map and a synthetic 100 m × 100 m map, beside the paper's
-//! figures, and our tree beside scipy's Dijkstra on the same exported graph.
+//! warehouse map and a synthetic 100 m × 100 m map, each as navd serves it
+//! (its default library parameters) and each in a process of its own, so
+//! that its peak resident set is its own; beside the paper's figures, and
+//! our tree beside scipy's Dijkstra on the same exported graph.
 //!
 //! Timings are medians of repeated runs in one process; on a small, noisy
 //! machine compare ratios within one run, not figures across runs.
 
 use std::hint::black_box;
+use std::io::Write;
 use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
@@ -21,6 +24,7 @@ use crate::map::Map;
 use crate::obstacle::{Blocked, Obstacle, ObstacleShape, Obstacles};
 use crate::palette::{Palette, PaletteParams};
 use crate::primitive::HOLD;
+use crate::service::config::MapBudget;
 use crate::tree::{Criterion, Goal, Tree};
 
 use super::coverage::Quantiles;
@@ -32,7 +36,7 @@ const PAPER_TREE_MS: f64 = 50.0;
 /// Arguments of `navd bench`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Print JSON instead of text.
+    /// Print compact JSON (one line) instead of pretty-printed JSON.
     #[arg(long)]
     json: bool,
     /// Repetitions per timing (the median is reported).
@@ -44,12 +48,39 @@ pub struct Args {
     /// Skip the palette build timing (three builds of about a second each).
     #[arg(long)]
     no_palette: bool,
-    /// Only the `repair` section: obstacle updates on lab and depot as navd
-    /// serves them.
-    #[arg(long)]
-    repair_only: bool,
+    /// Run one section in this process only. Without it each section runs
+    /// in a process of its own (this binary, `--only` that section), so
+    /// that each reports its own peak resident set.
+    #[arg(long, value_enum)]
+    only: Option<Section>,
     #[command(flatten)]
     palette: super::PaletteArgs,
+}
+
+/// A section of the report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Section {
+    /// The paper's lab, as navd serves it, beside the paper's figures and scipy.
+    Lab,
+    /// The depot warehouse map, as navd serves it.
+    Depot,
+    /// A synthetic 100 m × 100 m site with 200 boxes, as navd would serve it.
+    Site,
+    /// Obstacle updates on lab and depot as navd serves them.
+    Repair,
+}
+
+impl Section {
+    const ALL: [Section; 4] = [Section::Lab, Section::Depot, Section::Site, Section::Repair];
+
+    /// Its name on the command line and in the report.
+    fn name(self) -> String {
+        use clap::ValueEnum;
+        self.to_possible_value()
+            .expect("every section has a name")
+            .get_name()
+            .to_owned()
+    }
 }
 
 /// Median of `runs` timings of `f` (ms).
@@ -65,48 +96,89 @@ fn median_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> f64 {
     v[v.len() / 2]
 }
 
+/// One map as navd serves it: its default library parameters, every
+/// coverage round and narrow scale.
 #[derive(Serialize)]
 struct MapBench {
     map: String,
     library_policies: usize,
+    /// Whether navd would serve the map: its policies within the default
+    /// `[limits] max_policies`.
+    within_policy_limit: bool,
+    max_policies: usize,
     graceful_edges: usize,
+    /// Instantiation and graph, one after the other (median, ms).
     build_ms: f64,
     instantiate_ms: f64,
     graph_ms: f64,
     tree_ms: f64,
     reachable_policies: usize,
+    /// Heap bytes kept: the library (placed policies, start index,
+    /// lattices), the graph and one tree.
+    library_bytes: usize,
+    graph_bytes: usize,
+    tree_bytes: usize,
+    /// All three per library policy.
     bytes_per_policy: f64,
+    /// The process's peak resident set (VmHWM) after building and timing.
+    peak_rss_mb: Option<f64>,
+    /// Builds timed (each after the last one's library and graph are
+    /// dropped, so that the peak is one library's).
+    runs: usize,
 }
 
-fn bench_map(
-    palette: &Arc<Palette>,
-    map: &Map,
-    params: &LibraryParams,
-    goal: Goal,
-    runs: usize,
-) -> anyhow::Result<MapBench> {
-    let library = Library::instantiate(palette.clone(), map, params);
+/// A library and its graph as navd builds them for `map`.
+fn serve(palette: &Arc<Palette>, map: &Map) -> (Library, Graph) {
+    let library = Library::instantiate(palette.clone(), map, &LibraryParams::default());
     let graph = Graph::build(&library);
+    (library, graph)
+}
+
+fn bench_map(palette: &Arc<Palette>, map: &Map, goal: Option<Goal>, runs: usize) -> anyhow::Result<MapBench> {
+    let runs = runs.max(1);
+    let (mut instantiate, mut graph_ms, mut build) = (Vec::new(), Vec::new(), Vec::new());
+    let mut served = None;
+    for _ in 0..runs {
+        drop(served.take());
+        let clock = Instant::now();
+        let library = Library::instantiate(palette.clone(), map, &LibraryParams::default());
+        let placed = clock.elapsed().as_secs_f64() * 1e3;
+        let graph = Graph::build(black_box(&library));
+        let total = clock.elapsed().as_secs_f64() * 1e3;
+        instantiate.push(placed);
+        graph_ms.push(total - placed);
+        build.push(total);
+        served = Some((library, graph));
+    }
+    let (library, graph) = served.expect("at least one run");
+    let goal = match goal {
+        Some(goal) => goal,
+        None => free_goal(&library, &graph, map)?,
+    };
     let tree = Tree::for_goal(&library, &graph, map, &goal, Criterion::Fastest)
         .with_context(|| format!("goal {goal:?} on {}", map.name()))?;
-    let instantiate_ms = median_ms(runs, || Library::instantiate(palette.clone(), map, params));
-    let graph_ms = median_ms(runs, || Graph::build(&library));
-    let build_ms = median_ms(runs, || {
-        Graph::build(&Library::instantiate(palette.clone(), map, params))
-    });
     let tree_ms = median_ms(runs, || {
         Tree::build(&library, &graph, tree.goal, Criterion::Fastest)
     });
+    let median = |v: Vec<f64>| Quantiles::of(v).p50.unwrap_or(f64::NAN);
+    let max_policies = MapBudget::default().max_policies;
     Ok(MapBench {
         map: map.name().to_owned(),
         library_policies: library.len(),
+        within_policy_limit: library.len() <= max_policies,
+        max_policies,
         graceful_edges: graph.edge_count(),
-        build_ms,
-        instantiate_ms,
-        graph_ms,
+        build_ms: median(build),
+        instantiate_ms: median(instantiate),
+        graph_ms: median(graph_ms),
         tree_ms,
         reachable_policies: tree.reachable(),
+        library_bytes: library.bytes(),
+        graph_bytes: graph.bytes(),
+        tree_bytes: tree.bytes(),
         bytes_per_policy: super::bytes_per_policy(&library, &graph, &tree),
+        peak_rss_mb: super::coverage::peak_rss_mb(),
+        runs,
     })
 }
 
@@ -208,12 +280,15 @@ fn time_repairs(
 fn bench_repair(
     palette: &Arc<Palette>,
     map: &Map,
-    goal: Goal,
+    goal: Option<Goal>,
     updates: usize,
 ) -> anyhow::Result<RepairBench> {
     use rand::{Rng, SeedableRng};
-    let library = Library::instantiate(palette.clone(), map, &LibraryParams::default());
-    let graph = Graph::build(&library);
+    let (library, graph) = serve(palette, map);
+    let goal = match goal {
+        Some(goal) => goal,
+        None => free_goal(&library, &graph, map)?,
+    };
     let tree = Tree::for_goal(&library, &graph, map, &goal, Criterion::Fastest)
         .with_context(|| format!("goal {goal:?} on {}", map.name()))?;
     let tree_build_ms = median_ms(3, || Tree::build(&library, &graph, tree.goal, Criterion::Fastest));
@@ -274,79 +349,115 @@ fn bench_repair(
 /// The `repair` section: lab and depot as navd serves them.
 fn repair_report(palette: &Arc<Palette>, maps: &Path) -> anyhow::Result<serde_json::Value> {
     let lab_map = Map::load(&maps.join("lab.yaml"))?;
-    let lab = bench_repair(palette, &lab_map, Goal::Point([2.0, 2.0]), 100)?;
+    let lab = bench_repair(palette, &lab_map, Some(Goal::Point([2.0, 2.0])), 100)?;
     let depot_map = Map::load(&maps.join("depot.yaml"))?;
-    let depot_goal = free_goal(palette, &depot_map, &LibraryParams::default())?;
-    let depot = bench_repair(palette, &depot_map, depot_goal, 100)?;
+    let depot = bench_repair(palette, &depot_map, None, 100)?;
     Ok(json!({"lab": lab, "depot": depot}))
+}
+
+/// One section, in this process.
+fn section(
+    section: Section,
+    args: &Args,
+    palette: &Arc<Palette>,
+    maps: &Path,
+) -> anyhow::Result<serde_json::Value> {
+    let runs = args.runs;
+    Ok(match section {
+        Section::Lab => {
+            let map = Map::load(&maps.join("lab.yaml"))?;
+            let lab = bench_map(palette, &map, Some(Goal::Point([2.0, 2.0])), runs)?;
+            let scipy = if args.no_scipy {
+                None
+            } else {
+                Some(scipy_side_by_side(palette, &map, runs)?)
+            };
+            json!({
+                "library_policies": lab.library_policies,
+                "build_ms": lab.build_ms,
+                "tree_ms": lab.tree_ms,
+                "paper_build_ms": PAPER_BUILD_MS,
+                "paper_tree_ms": PAPER_TREE_MS,
+                "build_speedup_vs_paper": PAPER_BUILD_MS / lab.build_ms,
+                "tree_speedup_vs_paper": PAPER_TREE_MS / lab.tree_ms,
+                "detail": lab,
+                "scipy": scipy,
+            })
+        }
+        Section::Depot => {
+            let map = Map::load(&maps.join("depot.yaml"))?;
+            serde_json::to_value(bench_map(palette, &map, None, runs.min(5))?)?
+        }
+        Section::Site => {
+            // One build: it takes about a minute and most of the machine's memory.
+            let map = Map::synthetic(100.0, 200, 1);
+            serde_json::to_value(bench_map(palette, &map, None, 1)?)?
+        }
+        Section::Repair => repair_report(palette, maps)?,
+    })
+}
+
+/// One section in a child process (this binary, `bench --only`), so that
+/// its peak resident set is its own.
+fn section_in_child(section: Section, args: &Args) -> anyhow::Result<serde_json::Value> {
+    let exe = std::env::current_exe().context("this binary's path")?;
+    let mut command = Command::new(exe);
+    command
+        .args(["bench", "--json", "--only", &section.name()])
+        .args(["--runs", &args.runs.to_string()]);
+    if args.no_scipy {
+        command.arg("--no-scipy");
+    }
+    if let Some(cache) = &args.palette.cache {
+        command.arg("--cache").arg(cache);
+    }
+    let out = command
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .with_context(|| format!("running the {} section", section.name()))?;
+    if !out.status.success() {
+        bail!("the {} section failed ({})", section.name(), out.status);
+    }
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).context("a section's JSON")?;
+    Ok(report[&section.name()].clone())
 }
 
 /// Run `navd bench`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let palette = args.palette.load()?;
-    let runs = args.runs;
     let maps = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps");
-    if args.repair_only {
-        let report = json!({"repair": repair_report(&palette, &maps)?});
-        println!("{}", serde_json::to_string_pretty(&report)?);
-        return Ok(());
-    }
-    let lab_map = Map::load(&maps.join("lab.yaml"))?;
-    let lab = bench_map(
-        &palette,
-        &lab_map,
-        &LibraryParams::default(),
-        Goal::Point([2.0, 2.0]),
-        runs,
-    )?;
-    let one_round = LibraryParams {
-        max_rounds: 1,
-        ..LibraryParams::default()
-    };
-    let depot_map = Map::load(&maps.join("depot.yaml"))?;
-    let depot_goal = free_goal(&palette, &depot_map, &one_round)?;
-    let depot = bench_map(&palette, &depot_map, &one_round, depot_goal, runs.min(5))?;
-    let big_map = Map::synthetic(100.0, 200, 1);
-    let big_goal = free_goal(&palette, &big_map, &one_round)?;
-    let big = bench_map(&palette, &big_map, &one_round, big_goal, 3)?;
-    let palette_s =
-        (!args.no_palette).then(|| median_ms(3, || Palette::build(&PaletteParams::default())) / 1e3);
-    let scipy = if args.no_scipy {
-        None
+    // Built (or loaded) here first, so that the sections only load it.
+    let palette = args.palette.load()?;
+    let mut report = serde_json::Map::new();
+    if let Some(only) = args.only {
+        report.insert(only.name(), section(only, &args, &palette, &maps)?);
     } else {
-        Some(scipy_side_by_side(&palette, &lab_map, runs)?)
-    };
-    let report = json!({
-        "palette": palette_s.map(|s| json!({"build_s": s, "policies": palette.policies.len()})),
-        "lab": {
-            "library_policies": lab.library_policies,
-            "build_ms": lab.build_ms,
-            "tree_ms": lab.tree_ms,
-            "paper_build_ms": PAPER_BUILD_MS,
-            "paper_tree_ms": PAPER_TREE_MS,
-            "build_speedup_vs_paper": PAPER_BUILD_MS / lab.build_ms,
-            "tree_speedup_vs_paper": PAPER_TREE_MS / lab.tree_ms,
-            "detail": lab,
-        },
-        "depot": depot,
-        "synthetic_100m": big,
-        "scipy": scipy,
-        "repair": repair_report(&palette, &maps)?,
-    });
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print_text(&report);
+        let palette_s =
+            (!args.no_palette).then(|| median_ms(3, || Palette::build(&PaletteParams::default())) / 1e3);
+        report.insert(
+            "palette".into(),
+            json!(palette_s.map(|s| json!({"build_s": s, "policies": palette.policies.len()}))),
+        );
+        drop(palette);
+        for s in Section::ALL {
+            report.insert(s.name(), section_in_child(s, &args)?);
+        }
     }
+    let report = serde_json::Value::Object(report);
+    // Text is the same JSON, laid out for a reader.
+    let text = if args.json {
+        serde_json::to_string(&report)?
+    } else {
+        serde_json::to_string_pretty(&report)?
+    };
+    writeln!(super::stdout(), "{text}")?;
     Ok(())
 }
 
-/// A point goal near the middle of the map that the library covers.
-fn free_goal(palette: &Arc<Palette>, map: &Map, params: &LibraryParams) -> anyhow::Result<Goal> {
-    let library = Library::instantiate(palette.clone(), map, params);
+/// A point goal near the middle of the map whose tree a quarter of the
+/// library reaches.
+fn free_goal(library: &Library, graph: &Graph, map: &Map) -> anyhow::Result<Goal> {
     let [min, max] = map.bounds();
     let mid = [(min[0] + max[0]) / 2.0, (min[1] + max[1]) / 2.0];
-    let graph = Graph::build(&library);
     let mut holds: Vec<u32> = (0..library.len() as u32)
         .filter(|&i| library.policy(i).name() == HOLD)
         .collect();
@@ -356,7 +467,7 @@ fn free_goal(palette: &Arc<Palette>, map: &Map, params: &LibraryParams) -> anyho
     };
     holds.sort_by(|a, b| dist(a).total_cmp(&dist(b)));
     for h in holds {
-        if Tree::build(&library, &graph, h, Criterion::Fastest).reachable() > library.len() / 4 {
+        if Tree::build(library, graph, h, Criterion::Fastest).reachable() > library.len() / 4 {
             let s = library.start_state(h);
             return Ok(Goal::Point([s[0], s[1]]));
         }
@@ -431,8 +542,4 @@ fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow:
         max_abs_cost_difference: diff,
         costs_equal: diff <= 1e-9 && theirs["same_reachable"].as_bool() == Some(true),
     })
-}
-
-fn print_text(r: &serde_json::Value) {
-    println!("{}", serde_json::to_string_pretty(r).unwrap_or_default());
 }

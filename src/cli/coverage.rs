@@ -21,6 +21,7 @@
 //! two at a time instead. Closed-loop runs always go two at a time (rayon).
 
 use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
@@ -1038,9 +1039,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.baseline = Some(baseline(&setup, &evaluation));
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(super::stdout(), "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        print!("{}", text(&report));
+        write!(super::stdout(), "{}", text(&report))?;
     }
     Ok(())
 }

@@ -1,5 +1,6 @@
 //! `navd library`: place the palette on a map, build the graphs and one tree.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -114,10 +115,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         tree_ms,
         bytes_per_policy: super::bytes_per_policy(&library, &graph, &tree),
     };
+    let out = &mut super::stdout();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        print_text(&report);
+        print_text(out, &report)?;
     }
     if let Some(dir) = args.plot {
         for f in crate::plot::tree_figure(&library, &graph, &tree, &map, &dir)? {
@@ -131,37 +133,44 @@ fn ms(since: Instant) -> f64 {
     since.elapsed().as_secs_f64() * 1e3
 }
 
-fn print_text(r: &Report) {
-    println!(
+fn print_text(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
+    writeln!(
+        out,
         "map {}: {} palette policies → {} library policies on {} trim states",
         r.map, r.palette_policies, r.library_policies, r.trim_states
-    );
+    )?;
     for c in &r.coverage_rounds {
-        println!(
+        writeln!(
+            out,
             "  round {}: grid {:.4} m, {} policies, coverage {:.1} %",
             c.round,
             c.spacing,
             c.policies,
             100.0 * c.coverage
-        );
+        )?;
     }
-    println!(
+    writeln!(
+        out,
         "graceful edges {}, prepares edges {}",
         r.graceful_edges, r.prepares_edges
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "goal policy #{} ({}), reachable from {} policies",
         r.goal_policy, r.goal_policy_name, r.reachable_policies
-    );
+    )?;
     let j = r.route_junctions;
-    println!(
+    writeln!(
+        out,
         "routes from every hold: {} junctions at a moving trim state, {} at rest ({:.0} % moving)",
         j.moving,
         j.at_rest,
         100.0 * j.moving as f64 / (j.moving + j.at_rest).max(1) as f64
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "instantiate {:.2} ms, graph {:.2} ms, tree {:.3} ms, {:.0} bytes per policy",
         r.instantiate_ms, r.graph_ms, r.tree_ms, r.bytes_per_policy
-    );
+    )?;
+    Ok(())
 }

@@ -84,11 +84,27 @@ pub fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader of a report stopped early (`navd palette | head`): the
+        // report ends there, as any Unix tool's does.
+        Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("navd: {e:#}");
             ExitCode::FAILURE
         }
     }
+}
+
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain()
+        .filter_map(|c| c.downcast_ref::<std::io::Error>())
+        .any(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+}
+
+/// Standard output for a report: write to it with `writeln!(…)?`, not
+/// `println!`, which panics when the reader has gone ([`main`] ends
+/// quietly instead).
+fn stdout() -> std::io::StdoutLock<'static> {
+    std::io::stdout().lock()
 }
 
 /// Where the palette comes from, for every subcommand that needs one.
@@ -135,8 +151,8 @@ pub fn parse_goal(text: &str) -> Result<Goal, String> {
     }
 }
 
-/// Heap bytes of library, graph and one tree, per library policy.
+/// Heap bytes of library (placed policies and start index), graph and one
+/// tree, per library policy.
 pub fn bytes_per_policy(library: &Library, graph: &Graph, tree: &Tree) -> f64 {
-    let placed = library.len() * std::mem::size_of::<crate::library::PlacedPolicy>();
-    (placed + graph.bytes() + tree.bytes()) as f64 / library.len().max(1) as f64
+    (library.bytes() + graph.bytes() + tree.bytes()) as f64 / library.len().max(1) as f64
 }

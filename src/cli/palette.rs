@@ -1,5 +1,6 @@
 //! `navd palette`: build or load the palette, print it, plot it.
 
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -41,10 +42,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         verified: rows.iter().filter(|r| r.verified).count(),
         policies: &rows,
     };
+    let out = &mut super::stdout();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        print_table(&report);
+        print_table(out, &report)?;
     }
     if let Some(dir) = args.plot {
         let files = crate::plot::palette_figures(&palette, &dir)
@@ -56,25 +58,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn print_table(r: &Report) {
-    println!(
+fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
+    writeln!(
+        out,
         "palette: {} policies, {} verified, built in {:.2} s{} ({})",
         r.policies.len(),
         r.verified,
         r.build_seconds,
         if r.cached { ", loaded from cache" } else { "" },
         r.cache_path
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "{:<18} {:<8} {:>5} {:>5} {:>6} {:>13} {:>13} {:>6} {:>7} {:>6} {:>6} {:>6}  verified",
         "policy", "kind", "dx", "dy", "T s", "v0", "v1", "lean°", "τ N m", "S m", "D' m", "cl°"
-    );
+    )?;
     for p in r.policies {
         let kind = match p.kind {
             crate::primitive::PrimitiveKind::Trim => "trim",
             crate::primitive::PrimitiveKind::Maneuver => "maneuver",
         };
-        println!(
+        writeln!(
+            out,
             "{:<18} {:<8} {:>5.2} {:>5.2} {:>6.2} {:>13} {:>13} {:>6.2} {:>7.2} {:>6.3} {:>6.3} {:>6.2}  {} ({}){}",
             p.name,
             kind,
@@ -91,6 +96,7 @@ fn print_table(r: &Report) {
             if p.verified { "yes" } else { "NO" },
             p.verified_samples,
             p.reason.as_deref().map(|r| format!(" — {r}")).unwrap_or_default()
-        );
+        )?;
     }
+    Ok(())
 }

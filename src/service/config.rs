@@ -203,8 +203,9 @@ pub struct MapBudget {
     /// the bounds' area over the field resolution squared for a shapes map.
     /// 25 M: 100 m × 100 m at 2 cm, 250 m × 250 m at 5 cm.
     pub max_map_cells: usize,
-    /// Policies placed at most. 8 M: about 4.5 GB with the graph and a
-    /// tree at today's ~570 B per policy (depot serves 2.7 M in 1.4 GB).
+    /// Policies placed at most. 8 M: under 1 GB with the graph and a tree
+    /// (about 75 B per policy kept, 105 B at the peak of building them:
+    /// depot's 4.68 M peak at 490 MB in `navd bench`).
     pub max_policies: usize,
 }
 
