@@ -42,6 +42,8 @@
 //!   jerk and lean of a run, offline or from an executor's log.
 //! - [`record`]: MCAP recordings of a run, a channel per key with its
 //!   message's JSON Schema, and reading them back.
+//! - [`view`]: what Foxglove shows of a run (map grid, robots, funnels,
+//!   obstacles) in Foxglove's own schemas, made from the messages.
 //!
 //! Everything above is pure and synchronous: no network, no async, no global
 //! state. Around it:
@@ -72,6 +74,7 @@ pub mod record;
 pub mod sim;
 pub mod supervisor;
 pub mod tree;
+pub mod view;
 
 pub mod cli;
 pub mod plot;

@@ -10,10 +10,16 @@
 //!    at most about a second before the kill.
 //! 3. `navd serve --record`: navd records its own run on its own session,
 //!    and SIGTERM finishes the file.
+//! 4. `navd serve --foxglove`: a WebSocket client speaking Foxglove's
+//!    protocol subscribes and receives the map's grid, the robot's view pose
+//!    and its raw pose.
 //!
-//! Ports: each of the three tests takes two blocks of two from 23000 (`support::ports`,
+//! Every file also holds the view ([`gracenav::view`]): its channels decode
+//! as their Foxglove messages.
+//!
+//! Ports: each of the four tests takes two blocks of two from 23000 (`support::ports`,
 //! a range no other test binary uses): navd's, the test session's, and the
-//! recorder's listen port.
+//! recorder's listen port or the live view's.
 
 // Each test binary uses a part of the shared support.
 #[allow(dead_code)]
@@ -25,14 +31,16 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use gracenav::record::{Playback, Recorded, MESSAGE_ENCODING, SCHEMA_ENCODING};
+use gracenav::view::Message as ViewMessage;
 use gracenav_proto::Keys;
 
 use support::{endpoint, Stage};
 
-/// Ports of test `index` (of three): navd's, the test session's, the recorder's.
+/// Ports of test `index` (of four): navd's, the test session's, the
+/// recorder's or the live view's.
 fn ports(index: u16) -> (u16, u16, u16) {
-    let (navd, session) = support::ports(23000, 6, 2 * index);
-    (navd, session, support::ports(23000, 6, 2 * index + 1).0)
+    let (navd, session) = support::ports(23000, 8, 2 * index);
+    (navd, session, support::ports(23000, 8, 2 * index + 1).0)
 }
 
 /// `navd record` as a child process, killed if dropped while it runs.
@@ -92,7 +100,8 @@ impl Drop for Recorder {
 }
 
 /// The messages of the file at `path`, each channel's log times checked
-/// never to go back and each payload to decode as its schema's message;
+/// never to go back and each payload to decode as its schema's message: a
+/// key's as its protocol message, a view topic's as its Foxglove message;
 /// the count per topic.
 fn checked(messages: &[Recorded]) -> BTreeMap<String, u64> {
     let mut last: BTreeMap<String, u64> = BTreeMap::new();
@@ -103,22 +112,55 @@ fn checked(messages: &[Recorded]) -> BTreeMap<String, u64> {
             .schema
             .as_ref()
             .unwrap_or_else(|| panic!("{} has no schema", c.topic));
-        assert_eq!(
-            (c.message_encoding.as_str(), schema.encoding.as_str()),
-            (MESSAGE_ENCODING, SCHEMA_ENCODING)
-        );
-        let name = schema.name.strip_prefix("gracenav.").expect("a gracenav schema");
-        let spec = gracenav_proto::schema::find(name).unwrap_or_else(|| panic!("unknown schema {name}"));
-        let data: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
-        assert_eq!(data, (spec.schema)(), "{}: the protocol's schema", c.topic);
-        if let Err(e) = (spec.check)(&m.data) {
-            panic!("{}: a message that is not {name}: {e}", c.topic);
+        if c.topic.contains("/view/") {
+            assert_eq!(
+                (c.message_encoding.as_str(), schema.encoding.as_str()),
+                (ViewMessage::ENCODING, "protobuf")
+            );
+            assert_eq!(schema.name, view_schema(&c.topic), "{}", c.topic);
+            if let Err(e) = view_decodes(&schema.name, &m.data) {
+                panic!("{}: a message that is not {}: {e}", c.topic, schema.name);
+            }
+        } else {
+            assert_eq!(
+                (c.message_encoding.as_str(), schema.encoding.as_str()),
+                (MESSAGE_ENCODING, SCHEMA_ENCODING)
+            );
+            let name = schema.name.strip_prefix("gracenav.").expect("a gracenav schema");
+            let spec = gracenav_proto::schema::find(name).unwrap_or_else(|| panic!("unknown schema {name}"));
+            let data: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+            assert_eq!(data, (spec.schema)(), "{}: the protocol's schema", c.topic);
+            if let Err(e) = (spec.check)(&m.data) {
+                panic!("{}: a message that is not {name}: {e}", c.topic);
+            }
         }
         let previous = last.insert(c.topic.clone(), m.log_time).unwrap_or(0);
         assert!(m.log_time >= previous, "{}: log time went back", c.topic);
         *counts.entry(c.topic.clone()).or_insert(0) += 1;
     }
     counts
+}
+
+/// The Foxglove schema of a view topic.
+fn view_schema(topic: &str) -> &'static str {
+    match topic.rsplit('/').next() {
+        Some("map") => "foxglove.Grid",
+        Some("pose") => "foxglove.PoseInFrame",
+        _ => "foxglove.SceneUpdate",
+    }
+}
+
+/// Whether `data` decodes as the Foxglove message `schema`.
+fn view_decodes(schema: &str, data: &[u8]) -> Result<(), String> {
+    use foxglove::messages::{Grid, PoseInFrame, SceneUpdate};
+    use foxglove::Decode;
+    let decoded = match schema {
+        "foxglove.Grid" => Grid::decode(data).map(|_| ()),
+        "foxglove.PoseInFrame" => PoseInFrame::decode(data).map(|_| ()),
+        "foxglove.SceneUpdate" => SceneUpdate::decode(data).map(|_| ()),
+        other => return Err(format!("not a view schema: {other}")),
+    };
+    decoded.map_err(|e| e.to_string())
 }
 
 /// The finished recording at `out` of bb1's run under `keys`, checked
@@ -130,7 +172,17 @@ fn finished_run(out: &Path, keys: &Keys) -> (Playback, Vec<Recorded>, BTreeMap<S
     let messages: Vec<Recorded> = playback.messages().map(Result::unwrap).collect();
     let counts = checked(&messages);
     let key = |topic: &str| format!("{}/robot/bb1/{topic}", keys.prefix());
-    for topic in [key("pose"), key("switch"), key("events"), keys.map_get()] {
+    let view = |topic: &str| format!("{}/view/{topic}", keys.prefix());
+    for topic in [
+        key("pose"),
+        key("switch"),
+        key("events"),
+        keys.map_get(),
+        view("map"),
+        view("robots"),
+        view("policies"),
+        view("robot/bb1/pose"),
+    ] {
         assert!(counts.contains_key(&topic), "no {topic} in {counts:?}");
     }
     (playback, messages, counts)
@@ -244,4 +296,99 @@ async fn navd_serve_records_its_own_run_and_sigterm_finishes_the_file() {
         "{}",
         stage.navd.log()
     );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn navd_serve_foxglove_serves_the_map_and_a_robots_pose_to_a_websocket_client() {
+    use foxglove::messages::{Grid, PoseInFrame};
+    use foxglove::Decode;
+    use futures::{SinkExt, StreamExt};
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    use tokio_tungstenite::tungstenite::Message as Ws;
+
+    let (navd_port, test_port, live_port) = ports(3);
+    let addr = format!("127.0.0.1:{live_port}");
+    let stage = Stage::start(
+        "foxglove",
+        (navd_port, test_port),
+        "lab.yaml",
+        &["--foxglove", &addr],
+    )
+    .await;
+    let _bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
+
+    let mut request = format!("ws://{addr}").into_client_request().unwrap();
+    request
+        .headers_mut()
+        .insert("sec-websocket-protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, _) = tokio_tungstenite::connect_async(request)
+        .await
+        .unwrap_or_else(|e| panic!("no Foxglove server on {addr}: {e}; {}", stage.navd.log()));
+    let p = stage.keys.prefix();
+    let wanted = [
+        format!("{p}/view/map"),
+        format!("{p}/view/robot/bb1/pose"),
+        format!("{p}/robot/bb1/pose"),
+    ];
+    // Topic of each subscription id, and what arrived on it.
+    let mut subscribed: BTreeMap<u32, String> = BTreeMap::new();
+    let mut received: BTreeMap<String, Vec<u8>> = BTreeMap::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    while received.len() < wanted.len() {
+        let frame = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .unwrap_or_else(|_| {
+                panic!(
+                    "only {:?} of {wanted:?} arrived; {}",
+                    received.keys(),
+                    stage.navd.log()
+                )
+            })
+            .expect("the server closed the connection")
+            .unwrap();
+        match frame {
+            Ws::Text(text) => {
+                let op: serde_json::Value = serde_json::from_str(&text).unwrap();
+                if op["op"] != "advertise" {
+                    continue;
+                }
+                let mut subscriptions = Vec::new();
+                for channel in op["channels"].as_array().unwrap() {
+                    let topic = channel["topic"].as_str().unwrap();
+                    if wanted.iter().any(|w| w == topic) {
+                        let id = subscribed.len() as u32 + 1;
+                        subscribed.insert(id, topic.to_owned());
+                        subscriptions.push(serde_json::json!({"id": id, "channelId": channel["id"]}));
+                    }
+                }
+                if !subscriptions.is_empty() {
+                    let subscribe = serde_json::json!({"op": "subscribe", "subscriptions": subscriptions});
+                    ws.send(Ws::text(subscribe.to_string())).await.unwrap();
+                }
+            }
+            // Opcode 1, a message: subscription id (u32 LE), log time (u64 LE), payload.
+            Ws::Binary(bytes) if bytes.first() == Some(&1) && bytes.len() >= 13 => {
+                let id = u32::from_le_bytes(bytes[1..5].try_into().unwrap());
+                if let Some(topic) = subscribed.get(&id) {
+                    received
+                        .entry(topic.clone())
+                        .or_insert_with(|| bytes[13..].to_vec());
+                }
+            }
+            _ => {}
+        }
+    }
+    let grid = Grid::decode(&received[&wanted[0]][..]).unwrap();
+    let cell = grid.cell_size.unwrap();
+    assert!(
+        f64::from(grid.column_count) * cell.x >= 3.5 && grid.data.contains(&100),
+        "the lab's 3.5 m with its obstacles: {} columns of {} m",
+        grid.column_count,
+        cell.x
+    );
+    let pose = PoseInFrame::decode(&received[&wanted[1]][..]).unwrap();
+    let at = pose.pose.unwrap().position.unwrap();
+    assert!((at.x - 0.5).abs() < 0.05 && (at.y - 1.0).abs() < 0.05, "{at:?}");
+    let raw: gracenav_proto::PoseUpdate = gracenav_proto::decode(&received[&wanted[2]]).unwrap();
+    assert!((raw.state[0] - 0.5).abs() < 0.05, "{raw:?}");
 }

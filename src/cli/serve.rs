@@ -33,6 +33,9 @@ pub struct Args {
     /// Record every key of the prefix (poses, switches, references, events, map versions) into this MCAP file, finished on SIGINT or SIGTERM [default: none].
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+    /// Serve a live view to Foxglove on this address (Foxglove: Open connection, ws://ADDR): every key of the prefix and the map, robots, funnels and obstacles in Foxglove's own schemas [default: none].
+    #[arg(long, value_name = "HOST:PORT")]
+    foxglove: Option<std::net::SocketAddr>,
     #[command(flatten)]
     zenoh: ZenohArgs,
     /// The palette file (default: $GRACENAV_CACHE/palette.json or
@@ -67,6 +70,7 @@ impl Args {
             palette_cache: self.cache.clone(),
             database: self.db.clone(),
             record: self.record.clone(),
+            foxglove: self.foxglove,
             reference_period: self.reference_period,
             planner: PlannerSettings {
                 repertoire: self.repertoire,

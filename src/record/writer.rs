@@ -1,4 +1,5 @@
-//! [`Recording`]: one MCAP file being written, a channel per key.
+//! [`Recording`]: one MCAP file being written, a channel per key and per
+//! view topic.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -9,6 +10,8 @@ use gracenav_proto::schema::MessageSpec;
 use gracenav_proto::{Keys, ProtoError};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
+
+use crate::view::{Frame, Message as ViewMessage};
 
 use super::channel::{message_of, schema_name, MESSAGE_ENCODING, PREFIX_METADATA, SCHEMA_ENCODING};
 
@@ -79,8 +82,8 @@ struct Channel {
 pub struct Recording<W: Write + Seek> {
     keys: Keys,
     writer: Writer<W>,
-    /// Schema id per message name.
-    schemas: HashMap<&'static str, u16>,
+    /// Schema id per schema name.
+    schemas: HashMap<String, u16>,
     channels: HashMap<String, Channel>,
     /// The log time of the open chunk's first message.
     chunk_opened: Option<u64>,
@@ -148,8 +151,28 @@ impl<W: Write + Seek> Recording<W> {
             *self.stats.invalid.entry(key.to_owned()).or_default() += 1;
             return Ok(Written::Invalid(e));
         }
+        self.channel(key, spec)?;
+        self.put(key, log_time, publish_time, payload)?;
+        Ok(Written::Message)
+    }
+
+    /// Record a view frame ([`crate::view`]) on its topic, in Foxglove's
+    /// schema of its message (protobuf).
+    pub fn write_frame(&mut self, frame: &Frame) -> Result<(), RecordError> {
+        self.view_channel(&frame.topic, &frame.message)?;
+        self.put(&frame.topic, frame.log_time, None, &frame.message.encode())
+    }
+
+    /// `payload` on `topic`'s channel, added before.
+    fn put(
+        &mut self,
+        topic: &str,
+        log_time: u64,
+        publish_time: Option<u64>,
+        payload: &[u8],
+    ) -> Result<(), RecordError> {
         self.tick(log_time)?;
-        let channel = self.channel(key, spec)?;
+        let channel = self.channels.get_mut(topic).expect("its channel was added");
         let log_time = log_time.max(channel.last);
         channel.last = log_time;
         channel.sequence = channel.sequence.wrapping_add(1);
@@ -162,8 +185,8 @@ impl<W: Write + Seek> Recording<W> {
         self.writer.write_to_known_channel(&header, payload)?;
         self.chunk_opened.get_or_insert(log_time);
         self.stats.messages += 1;
-        *self.stats.per_channel.entry(key.to_owned()).or_default() += 1;
-        Ok(Written::Message)
+        *self.stats.per_channel.entry(topic.to_owned()).or_default() += 1;
+        Ok(())
     }
 
     /// Close the open chunk and hand it to the operating system if it was
@@ -195,34 +218,60 @@ impl<W: Write + Seek> Recording<W> {
         Ok((out, self.stats))
     }
 
-    /// The channel of `key`, added (with its schema) on its first message.
-    fn channel(&mut self, key: &str, spec: &'static MessageSpec) -> Result<&mut Channel, RecordError> {
-        if !self.channels.contains_key(key) {
-            let schema = match self.schemas.get(spec.name) {
-                Some(&id) => id,
-                None => {
-                    let text = serde_json::to_vec(&(spec.schema)()).expect("a JSON value serialises");
-                    let id = self
-                        .writer
-                        .add_schema(&schema_name(spec), SCHEMA_ENCODING, &text)?;
-                    self.schemas.insert(spec.name, id);
-                    id
-                }
-            };
-            let metadata = BTreeMap::from([(PREFIX_METADATA.to_owned(), self.keys.prefix().to_owned())]);
-            let id = match self.writer.add_channel(schema, key, MESSAGE_ENCODING, &metadata) {
-                Err(mcap::McapError::TooManyChannels) => return Err(RecordError::TooManyChannels),
-                other => other?,
-            };
-            self.channels.insert(
-                key.to_owned(),
-                Channel {
-                    id,
-                    last: 0,
-                    sequence: 0,
-                },
-            );
+    /// The channel of `key`, added (with its message's JSON Schema) on its
+    /// first message.
+    fn channel(&mut self, key: &str, spec: &'static MessageSpec) -> Result<(), RecordError> {
+        self.channel_with(key, MESSAGE_ENCODING, || {
+            let text = serde_json::to_vec(&(spec.schema)()).expect("a JSON value serialises");
+            (schema_name(spec), SCHEMA_ENCODING.to_owned(), text)
+        })
+    }
+
+    /// The channel of a view topic, added (with Foxglove's schema of its
+    /// message) on its first frame.
+    fn view_channel(&mut self, topic: &str, message: &ViewMessage) -> Result<(), RecordError> {
+        self.channel_with(topic, ViewMessage::ENCODING, || {
+            let schema = message.schema();
+            (schema.name, schema.encoding, schema.data.into_owned())
+        })
+    }
+
+    /// Add `topic`'s channel unless it is there, with the schema `schema`
+    /// gives (name, encoding, data), itself added once per name.
+    fn channel_with(
+        &mut self,
+        topic: &str,
+        message_encoding: &str,
+        schema: impl FnOnce() -> (String, String, Vec<u8>),
+    ) -> Result<(), RecordError> {
+        if self.channels.contains_key(topic) {
+            return Ok(());
         }
-        Ok(self.channels.get_mut(key).expect("inserted above"))
+        let (name, encoding, data) = schema();
+        let schema = match self.schemas.get(&name) {
+            Some(&id) => id,
+            None => {
+                let id = self.writer.add_schema(&name, &encoding, &data)?;
+                self.schemas.insert(name, id);
+                id
+            }
+        };
+        let metadata = BTreeMap::from([(PREFIX_METADATA.to_owned(), self.keys.prefix().to_owned())]);
+        let id = match self
+            .writer
+            .add_channel(schema, topic, message_encoding, &metadata)
+        {
+            Err(mcap::McapError::TooManyChannels) => return Err(RecordError::TooManyChannels),
+            other => other?,
+        };
+        self.channels.insert(
+            topic.to_owned(),
+            Channel {
+                id,
+                last: 0,
+                sequence: 0,
+            },
+        );
+        Ok(())
     }
 }

@@ -13,6 +13,7 @@
 //! prepares-only baseline). Both default to `"graceful"`; any other word is
 //! an error naming the choices.
 
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
@@ -138,6 +139,9 @@ pub struct ServiceConfig {
     /// An MCAP file navd records its prefix's keys into
     /// ([`super::recorder`]); `None` records nothing.
     pub record: Option<PathBuf>,
+    /// Where navd serves its live view to Foxglove ([`super::live`]), as
+    /// `host:port`; `None` serves none.
+    pub foxglove: Option<SocketAddr>,
     /// A Zenoh JSON5 configuration to start from (TLS, access control,
     /// router lists). `mode` is set over it; `listen` and `connect` only
     /// when not empty, so the file's own endpoints are used otherwise.
@@ -236,6 +240,7 @@ impl Default for ServiceConfig {
             composition: Composition::Graceful,
             database: None,
             record: None,
+            foxglove: None,
             zenoh_file: None,
             listen: vec!["tcp/127.0.0.1:7447".to_owned()],
             connect: Vec::new(),
@@ -374,6 +379,8 @@ pub struct Settings {
     pub database: Option<PathBuf>,
     /// The MCAP recording.
     pub record: Option<PathBuf>,
+    /// The Foxglove live view's address.
+    pub foxglove: Option<SocketAddr>,
     /// Spacing of the reference samples in each switch (s).
     pub reference_period: Option<f64>,
     /// `[planner]`.
@@ -491,6 +498,7 @@ impl Settings {
             palette_cache: self.palette_cache.or(base.palette_cache),
             database: self.database.or(base.database),
             record: self.record.or(base.record),
+            foxglove: self.foxglove.or(base.foxglove),
             reference_period: self.reference_period.or(base.reference_period),
             planner: PlannerSettings {
                 repertoire: p.repertoire.or(bp.repertoire),
@@ -543,6 +551,7 @@ impl Settings {
             composition: self.planner.composition.unwrap_or(d.composition),
             database: self.database.or(d.database),
             record: self.record.or(d.record),
+            foxglove: self.foxglove.or(d.foxglove),
             listen: z.listen.unwrap_or_else(|| default_endpoints(d.listen)),
             connect: z.connect.unwrap_or_else(|| default_endpoints(d.connect)),
             mode: z.mode.or(file_mode).unwrap_or(d.mode),

@@ -26,13 +26,17 @@
 //! - [`shared`]: the hub and planner under their lock; the pose path.
 //! - [`outbox`]: each robot's ordered lane of switches and events, put
 //!   outside the lock.
-//! - [`recorder`]: an MCAP recording of the prefix's keys (`--record`,
-//!   `navd record`, the demo).
+//! - [`tap`]: the prefix's samples and navd's map versions, queued for a
+//!   recording or the live view.
+//! - [`recorder`]: an MCAP recording of the prefix's keys and their view
+//!   (`--record`, `navd record`, the demo).
+//! - [`live`]: the same channels served live to Foxglove (`--foxglove`).
 //! - [`store`]: the task database that lets a restarted navd resume.
 //! - `wire`: what a query or pose must be (exact key, JSON) to be read.
 
 pub mod config;
 pub mod hub;
+pub mod live;
 pub mod obstacles;
 pub mod outbox;
 pub mod recorder;
@@ -43,6 +47,7 @@ pub mod shared;
 pub mod state;
 pub mod store;
 pub mod switches;
+pub mod tap;
 mod throttle;
 mod wire;
 
@@ -68,6 +73,7 @@ use zenoh::Session;
 pub use config::{Mode, ServiceConfig};
 
 use hub::Hub;
+use live::LiveView;
 use obstacles::{Board, Overlay};
 use recorder::Recorder;
 use replan::Replanner;
@@ -307,6 +313,14 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         }
         None => None,
     };
+    let live = match config.foxglove {
+        Some(addr) => {
+            let live = LiveView::start(&session, keys.clone(), addr).await?;
+            tracing::info!(url = %format!("ws://{}:{}", addr.ip(), live.port()), "Foxglove live view");
+            Some(live)
+        }
+        None => None,
+    };
     // Declared last: once a client sees navd alive, its queries are served.
     let token = session
         .liveliness()
@@ -397,6 +411,9 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
             ),
             Err(e) => tracing::error!(error = %format!("{e:#}"), "the recording could not be finished"),
         }
+    }
+    if let Some(live) = live {
+        live.stop().await;
     }
     drop(token);
     drop(queryables);

@@ -1,80 +1,33 @@
 //! [`Recorder`]: a recording ([`crate::record`]) of every key under a
-//! prefix seen on a Zenoh session, for `navd record`, `navd serve --record`
-//! and the demo's `demo.mcap`.
+//! prefix seen on a Zenoh session, with the view of it ([`crate::view`]),
+//! for `navd record`, `navd serve --record` and the demo's `demo.mcap`.
 //!
-//! It subscribes to `{prefix}/**` and asks navd for its map every
-//! [`MAP_POLL`], keeping each new version. Zenoh's callback only stamps a
-//! sample with its receive time and queues it; a thread of its own
-//! decodes, writes and flushes, so a slow disk never holds up the session
-//! (and through it navd). A full queue drops samples, counted and logged.
-//! On navd's own session the subscriber sees navd's puts too: Zenoh
-//! delivers a session's publications to its own subscribers.
+//! A [`Tap`] queues what arrives; a thread of its own decodes, draws,
+//! writes and flushes, so a slow disk never holds up the session (and
+//! through it navd).
 
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
-use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::time::Duration;
 
 use anyhow::Context;
-use gracenav_proto::{decode, encode, Keys, MapData, MapGet, Reply};
-use zenoh::bytes::Encoding;
-use zenoh::pubsub::Subscriber;
-use zenoh::sample::{Sample, SampleKind};
+use gracenav_proto::Keys;
 use zenoh::Session;
 
+use super::tap::{Clock, Incoming, Tap, QUEUE};
+use crate::library::LibraryParams;
 use crate::record::{RecordError, Recording, Stats, Written};
-
-/// How often the recorder asks navd for its map (a map put is a query to
-/// navd, which no subscriber sees; a new version shows in the reply).
-const MAP_POLL: Duration = Duration::from_secs(2);
-
-/// Samples queued between Zenoh's callback and the writer at most: 8 s of
-/// ten robots' poses.
-const QUEUE: usize = 8192;
+use crate::view::View;
 
 /// How long the writer waits for a sample before it checks whether the
 /// open chunk is due to be flushed.
 const IDLE_TICK: Duration = Duration::from_millis(100);
 
-/// One sample on its way to the file.
-struct Incoming {
-    key: String,
-    log_time: u64,
-    publish_time: Option<u64>,
-    payload: Vec<u8>,
-}
-
-/// Nanoseconds since the UNIX epoch that never go back: the wall clock
-/// read once, then a monotonic clock's progress.
-#[derive(Debug, Clone, Copy)]
-struct Clock {
-    wall: u64,
-    start: Instant,
-}
-
-impl Clock {
-    fn new() -> Clock {
-        let wall = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
-        Clock {
-            wall,
-            start: Instant::now(),
-        }
-    }
-
-    fn now(&self) -> u64 {
-        self.wall + self.start.elapsed().as_nanos() as u64
-    }
-}
-
 /// A recording of one deployment's keys on a Zenoh session, written by a
 /// thread of its own. [`stop`](Self::stop) finishes the file.
 pub struct Recorder {
-    subscriber: Subscriber<()>,
-    map_poll: tokio::task::JoinHandle<()>,
-    queue: SyncSender<Option<Incoming>>,
+    tap: Tap,
+    queue: mpsc::SyncSender<Option<Incoming>>,
     writer: Option<tokio::task::JoinHandle<Result<Stats, RecordError>>>,
     /// The writer's result once it has ended, if it ended before `stop`.
     ended: Option<Result<Result<Stats, RecordError>, tokio::task::JoinError>>,
@@ -82,47 +35,24 @@ pub struct Recorder {
 
 impl Recorder {
     /// Create `out` and record every key under `keys`' prefix seen on
-    /// `session` into it.
+    /// `session` into it, with its view: robots drawn with navd's
+    /// footprint radius ([`LibraryParams::robot_radius`]).
     pub async fn start(session: &Session, keys: Keys, out: &Path) -> anyhow::Result<Recorder> {
         let recording = Recording::create(out, keys.clone())?;
-        let clock = Clock::new();
+        let view = View::new(keys.clone(), LibraryParams::default().robot_radius);
+        let clock = Clock::start();
         let (queue, samples) = mpsc::sync_channel::<Option<Incoming>>(QUEUE);
         let writer = tokio::task::spawn_blocking(move || {
-            let written = write_all(recording, &samples, clock);
+            let written = write_all(recording, view, &samples, clock);
             // Said when it happens, not only when the recorder is stopped.
             if let Err(e) = &written {
                 tracing::error!(error = %e, "the recording stopped");
             }
             written
         });
-        let dropped = Arc::new(AtomicU64::new(0));
-        let sink = queue.clone();
-        let subscriber = session
-            .declare_subscriber(format!("{}/**", keys.prefix()))
-            .callback(move |sample: Sample| {
-                if sample.kind() != SampleKind::Put {
-                    return;
-                }
-                let incoming = Incoming {
-                    key: sample.key_expr().as_str().to_owned(),
-                    log_time: clock.now(),
-                    publish_time: sample.timestamp().map(|t| t.get_time().as_nanos()),
-                    payload: sample.payload().to_bytes().into_owned(),
-                };
-                if sink.try_send(Some(incoming)).is_err() {
-                    let n = dropped.fetch_add(1, Ordering::Relaxed) + 1;
-                    if n.is_power_of_two() {
-                        tracing::warn!(dropped = n, "the recorder's queue is full: samples dropped");
-                    }
-                }
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!(e))
-            .with_context(|| format!("subscribing to {}/**", keys.prefix()))?;
-        let map_poll = tokio::spawn(poll_map(session.clone(), keys, queue.clone(), clock));
+        let tap = Tap::start(session, &keys, clock, queue.clone(), "recorder").await?;
         Ok(Recorder {
-            subscriber,
-            map_poll,
+            tap,
             queue,
             writer: Some(writer),
             ended: None,
@@ -140,10 +70,7 @@ impl Recorder {
 
     /// Stop listening, write what is queued, finish the file; what it holds.
     pub async fn stop(self) -> anyhow::Result<Stats> {
-        self.map_poll.abort();
-        if let Err(e) = self.subscriber.undeclare().await {
-            tracing::warn!(error = %e, "undeclaring the recorder's subscriber");
-        }
+        self.tap.stop().await;
         // The writer may have ended already, with its error.
         let _ = self.queue.send(None);
         let ended = match (self.ended, self.writer) {
@@ -155,22 +82,28 @@ impl Recorder {
     }
 }
 
-/// The writer: every queued sample into `recording`, a chunk flushed at
-/// least every [`crate::record::CHUNK_SPAN_NS`], until `None` arrives.
+/// The writer: every queued sample into `recording`, with the frames it
+/// makes of `view`, a chunk flushed at least every
+/// [`crate::record::CHUNK_SPAN_NS`], until `None` arrives.
 fn write_all(
     mut recording: Recording<std::io::BufWriter<std::fs::File>>,
+    mut view: View,
     samples: &mpsc::Receiver<Option<Incoming>>,
     clock: Clock,
 ) -> Result<Stats, RecordError> {
     loop {
         match samples.recv_timeout(IDLE_TICK) {
-            Ok(Some(s)) => {
-                if let Written::Invalid(e) =
-                    recording.write(&s.key, s.log_time, s.publish_time, &s.payload)?
-                {
+            Ok(Some(s)) => match recording.write(&s.key, s.log_time, s.publish_time, &s.payload)? {
+                Written::Message => {
+                    for frame in view.observe(&s.key, s.log_time, &s.payload) {
+                        recording.write_frame(&frame)?;
+                    }
+                }
+                Written::Invalid(e) => {
                     tracing::warn!(key = %gracenav_proto::Echo(&s.key), error = %e, "not recorded: the payload is not its key's message");
                 }
-            }
+                Written::Foreign => {}
+            },
             Ok(None) | Err(RecvTimeoutError::Disconnected) => break,
             Err(RecvTimeoutError::Timeout) => recording.tick(clock.now())?,
         }
@@ -181,46 +114,4 @@ fn write_all(
         .sync_all()
         .map_err(mcap::McapError::from)?;
     Ok(stats)
-}
-
-/// Ask navd for its map every [`MAP_POLL`] and queue each new version's
-/// reply on `{p}/map/get`, the key it answered on.
-async fn poll_map(session: Session, keys: Keys, queue: SyncSender<Option<Incoming>>, clock: Clock) {
-    let request = encode(&MapGet {}).expect("an empty request encodes");
-    let mut version = None;
-    let mut every = tokio::time::interval(MAP_POLL);
-    loop {
-        every.tick().await;
-        let Ok(replies) = session
-            .get(keys.map_get())
-            .payload(request.clone())
-            .encoding(Encoding::APPLICATION_JSON)
-            .timeout(MAP_POLL)
-            .await
-        else {
-            continue;
-        };
-        let Ok(reply) = replies.recv_async().await else {
-            continue;
-        };
-        let Ok(sample) = reply.result() else { continue };
-        let payload = sample.payload().to_bytes().into_owned();
-        let Ok(Reply::Ok(map)) = decode::<Reply<MapData>>(&payload) else {
-            continue;
-        };
-        if version.as_ref() == Some(&map.version) {
-            continue;
-        }
-        version = Some(map.version);
-        let incoming = Incoming {
-            key: keys.map_get(),
-            log_time: clock.now(),
-            publish_time: sample.timestamp().map(|t| t.get_time().as_nanos()),
-            payload,
-        };
-        if queue.try_send(Some(incoming)).is_err() {
-            // Asked again next time: the version is not taken as seen.
-            version = None;
-        }
-    }
 }
