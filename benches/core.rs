@@ -1,6 +1,7 @@
 //! Criterion benchmarks of the offline stages (palette build and
-//! verification, library + graph on the lab map, one tree) and of navd's
-//! own work on a re-capture, without the network.
+//! verification, library + graph on the lab map, one tree), of navd's
+//! own work on a re-capture, without the network, and of a recording's
+//! work per pose.
 
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
@@ -120,5 +121,57 @@ fn recapture(c: &mut Bench) {
     });
 }
 
-criterion_group!(benches, stages, recapture);
+/// A recording's work per pose, as `navd serve --record` does it on its
+/// writer thread: ten robots at 100 Hz (a pose every millisecond of log
+/// time) into a file, raw only and with the view. At 1000 poses a second,
+/// t µs per pose is t ‰ of a core.
+fn recording(c: &mut Bench) {
+    use gracenav::record::Recording;
+    use gracenav::view::View;
+    let keys = gracenav_proto::Keys::new("bench").unwrap();
+    let robots: Vec<String> = (0..10).map(|i| format!("bench/robot/bb{i}/pose")).collect();
+    // Made before: encoding a pose is the robot's work.
+    let poses: Vec<Vec<u8>> = (0..1000u64)
+        .map(|k| {
+            encode(&PoseUpdate {
+                time: k as f64 * 1e-3,
+                state: [0.5 + k as f64 * 1e-3, 1.0, 0.3, 0.0],
+                lean: [0.01, 0.0],
+                executing: None,
+            })
+            .expect("pose")
+        })
+        .collect();
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let mut group = c.benchmark_group("record");
+    for with_view in [false, true] {
+        let name = if with_view {
+            "pose (raw + view)"
+        } else {
+            "pose (raw)"
+        };
+        let mut recording =
+            Recording::create(&dir.path().join(format!("{name}.mcap")), keys.clone()).unwrap();
+        let mut view = View::new(keys.clone(), LibraryParams::default().robot_radius);
+        let mut k = 0u64;
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                k += 1;
+                let key = &robots[(k % 10) as usize];
+                let payload = &poses[(k % 1000) as usize];
+                let log_time = 1_800_000_000_000_000_000 + k * 1_000_000;
+                recording.write(key, log_time, None, payload).unwrap();
+                if with_view {
+                    for frame in view.observe(key, log_time, payload) {
+                        recording.write_frame(&frame).unwrap();
+                    }
+                }
+            })
+        });
+        recording.finish().unwrap();
+    }
+    group.finish();
+}
+
+criterion_group!(benches, stages, recapture, recording);
 criterion_main!(benches);

@@ -14,7 +14,7 @@
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::mpsc;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -24,15 +24,15 @@ use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer, We
 use gracenav_proto::Keys;
 use zenoh::Session;
 
-use super::tap::{Clock, Incoming, Tap, QUEUE};
+use super::tap::{consume, Clock, Incoming, Tap, QUEUE};
 use crate::library::LibraryParams;
 use crate::record::channel::schema_name;
 use crate::record::{message_of, MESSAGE_ENCODING, SCHEMA_ENCODING};
-use crate::view::{Frame, Message, View};
+use crate::view::{self, Frame, Message, View};
 
-/// How long the logging thread waits for a sample before it looks whether
-/// a viewer wants the map again.
-const IDLE_TICK: Duration = Duration::from_millis(100);
+/// How often the logging thread takes what is queued, and looks whether a
+/// viewer wants the map again: a viewer sees a run at most this late.
+const TICK: Duration = Duration::from_millis(50);
 
 /// The live view: a Foxglove WebSocket server fed by a tap of the
 /// session. [`stop`](Self::stop) ends both.
@@ -49,7 +49,7 @@ impl LiveView {
     pub async fn start(session: &Session, keys: Keys, addr: SocketAddr) -> anyhow::Result<LiveView> {
         let context = Context::new();
         let map_wanted = Arc::new(MapWanted {
-            topic: View::new(keys.clone(), 0.0).topic("map"),
+            topic: view::topic(&keys, "map"),
             wanted: AtomicBool::new(false),
         });
         let server = WebSocketServer::new()
@@ -68,17 +68,20 @@ impl LiveView {
             view: View::new(keys.clone(), LibraryParams::default().robot_radius),
             open: HashMap::new(),
         };
-        let logger = tokio::task::spawn_blocking(move || loop {
-            match samples.recv_timeout(IDLE_TICK) {
-                Ok(Some(s)) => channels.log(&s),
-                Ok(None) | Err(RecvTimeoutError::Disconnected) => break,
-                Err(RecvTimeoutError::Timeout) => {}
-            }
-            if map_wanted.wanted.swap(false, Ordering::Relaxed) {
-                if let Some(frame) = channels.view.map_frame().cloned() {
-                    channels.log_frame(&frame);
+        let logger = tokio::task::spawn_blocking(move || {
+            let logged = consume(&samples, TICK, |sample| {
+                match sample {
+                    Some(s) => channels.log(&s),
+                    None if map_wanted.wanted.swap(false, Ordering::Relaxed) => {
+                        if let Some(frame) = channels.view.map_frame().cloned() {
+                            channels.log_frame(&frame);
+                        }
+                    }
+                    None => {}
                 }
-            }
+                Ok::<(), std::convert::Infallible>(())
+            });
+            let Ok(()) = logged;
         });
         let tap = Tap::start(session, &keys, clock, queue.clone(), "live view").await?;
         Ok(LiveView {
@@ -152,7 +155,8 @@ impl Channels {
 
     fn log_frame(&mut self, frame: &Frame) {
         let channel = self.channel(&frame.topic, Message::ENCODING, || frame.message.schema());
-        if let Some(channel) = channel {
+        // Encoded only for a viewer that subscribed.
+        if let Some(channel) = channel.filter(|c| c.has_sinks()) {
             channel.log_with_meta(&frame.message.encode(), at(frame.log_time));
         }
     }

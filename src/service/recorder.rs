@@ -7,21 +7,21 @@
 //! through it navd).
 
 use std::path::Path;
-use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::mpsc;
 use std::time::Duration;
 
 use anyhow::Context;
 use gracenav_proto::Keys;
 use zenoh::Session;
 
-use super::tap::{Clock, Incoming, Tap, QUEUE};
+use super::tap::{consume, Clock, Incoming, Tap, QUEUE};
 use crate::library::LibraryParams;
 use crate::record::{RecordError, Recording, Stats, Written};
 use crate::view::View;
 
-/// How long the writer waits for a sample before it checks whether the
-/// open chunk is due to be flushed.
-const IDLE_TICK: Duration = Duration::from_millis(100);
+/// How often the writer takes what is queued, and checks whether the open
+/// chunk is due to be flushed.
+const TICK: Duration = Duration::from_millis(50);
 
 /// A recording of one deployment's keys on a Zenoh session, written by a
 /// thread of its own. [`stop`](Self::stop) finishes the file.
@@ -91,23 +91,23 @@ fn write_all(
     samples: &mpsc::Receiver<Option<Incoming>>,
     clock: Clock,
 ) -> Result<Stats, RecordError> {
-    loop {
-        match samples.recv_timeout(IDLE_TICK) {
-            Ok(Some(s)) => match recording.write(&s.key, s.log_time, s.publish_time, &s.payload)? {
-                Written::Message => {
-                    for frame in view.observe(&s.key, s.log_time, &s.payload) {
-                        recording.write_frame(&frame)?;
-                    }
+    consume(samples, TICK, |sample| {
+        let Some(s) = sample else {
+            return recording.tick(clock.now());
+        };
+        match recording.write(&s.key, s.log_time, s.publish_time, &s.payload)? {
+            Written::Message => {
+                for frame in view.observe(&s.key, s.log_time, &s.payload) {
+                    recording.write_frame(&frame)?;
                 }
-                Written::Invalid(e) => {
-                    tracing::warn!(key = %gracenav_proto::Echo(&s.key), error = %e, "not recorded: the payload is not its key's message");
-                }
-                Written::Foreign => {}
-            },
-            Ok(None) | Err(RecvTimeoutError::Disconnected) => break,
-            Err(RecvTimeoutError::Timeout) => recording.tick(clock.now())?,
+            }
+            Written::Invalid(e) => {
+                tracing::warn!(key = %gracenav_proto::Echo(&s.key), error = %e, "not recorded: the payload is not its key's message");
+            }
+            Written::Foreign => {}
         }
-    }
+        Ok(())
+    })?;
     let (out, stats) = recording.finish()?;
     out.into_inner()
         .map_err(|e| mcap::McapError::from(e.into_error()))?

@@ -10,7 +10,7 @@
 //! delivers a session's publications to its own subscribers.
 
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::SyncSender;
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -162,5 +162,29 @@ async fn poll_map(session: Session, keys: Keys, queue: SyncSender<Option<Incomin
             // Asked again next time: the version is not taken as seen.
             version = None;
         }
+    }
+}
+
+/// Hand every queued sample to `f` (as `Some`), a batch every `tick`, and
+/// `None` after each batch, until `None` arrives on the queue or every
+/// sender is gone. The consumer sleeps between batches instead of waiting
+/// on the queue, so a sample's arrival wakes no thread: at ten robots' 1000
+/// poses a second, a wake-up per sample cost navd more CPU than recording
+/// them.
+pub fn consume<E>(
+    samples: &Receiver<Option<Incoming>>,
+    tick: Duration,
+    mut f: impl FnMut(Option<Incoming>) -> Result<(), E>,
+) -> Result<(), E> {
+    loop {
+        std::thread::sleep(tick);
+        loop {
+            match samples.try_recv() {
+                Ok(Some(s)) => f(Some(s))?,
+                Ok(None) | Err(TryRecvError::Disconnected) => return Ok(()),
+                Err(TryRecvError::Empty) => break,
+            }
+        }
+        f(None)?;
     }
 }

@@ -13,7 +13,7 @@
 //! | --- | --- | --- |
 //! | `{p}/view/map` | `foxglove.Grid` | the map's free (0) and non-free (100) cells, per map version |
 //! | `{p}/view/robots` | `foxglove.SceneUpdate` | each robot's footprint (entity `{robot}`) and its funnel now, D'(t) at the policy's own time (entity `{robot}/funnel`) |
-//! | `{p}/view/policies` | `foxglove.SceneUpdate` | each robot's running policy (entity `{robot}/policy`): the reference path σ and D' at every tube sample |
+//! | `{p}/view/policies` | `foxglove.SceneUpdate` | each robot's running policy (entity `{robot}/policy`): the reference path σ and D' every 0.25 s of the policy's time |
 //! | `{p}/view/obstacles` | `foxglove.SceneUpdate` | every source's obstacles (entity `{source}/{id}`), for their ttl |
 //! | `{p}/view/robot/{robot}/pose` | `foxglove.PoseInFrame` | the ball's position |
 //!
@@ -62,8 +62,16 @@ pub const MAX_ROBOTS: usize = 4096;
 /// See [`MAX_ROBOTS`].
 pub const MAX_SOURCES: usize = 256;
 
+/// Time between the drawn D' of a policy (s).
+const TUBE_STEP: f64 = 0.25;
+
 /// Segments of a drawn circle.
-const CIRCLE_SEGMENTS: usize = 32;
+const CIRCLE_SEGMENTS: usize = 24;
+
+/// The view topic `rest` under `keys`' prefix: `{prefix}/view/{rest}`.
+pub fn topic(keys: &Keys, rest: &str) -> String {
+    format!("{}/view/{rest}", keys.prefix())
+}
 
 /// One message for a view topic.
 #[derive(Debug, Clone, PartialEq)]
@@ -189,7 +197,7 @@ impl View {
 
     /// The topic `rest` under this view's `{prefix}/view/`.
     pub fn topic(&self, rest: &str) -> String {
-        format!("{}/view/{rest}", self.keys.prefix())
+        topic(&self.keys, rest)
     }
 
     /// The last map frame, to send again to a viewer that subscribes after
@@ -303,7 +311,7 @@ impl View {
         ]
     }
 
-    /// The reference path σ and D' at every tube sample of a new switch,
+    /// The reference path σ and D' every [`TUBE_STEP`] of a new switch,
     /// sent on `robot`'s key.
     fn switch(&mut self, robot: RobotId, log_time: u64, switch: &PolicySwitch) -> Vec<Frame> {
         let stamp = stamp(log_time);
@@ -323,8 +331,11 @@ impl View {
             color: Some(REFERENCE),
             ..LinePrimitive::default()
         }];
-        lines.extend(running.tube.iter().map(|tube| {
-            let (centre, radius) = running.funnel_at(tube.t);
+        // D' at most every TUBE_STEP of the policy's time (and at its end):
+        // a tube sampled finely drawn whole was 47 kB a switch.
+        let circles = (duration / TUBE_STEP).ceil().max(1.0) as usize;
+        lines.extend((0..=circles).map(|k| {
+            let (centre, radius) = running.funnel_at(duration * k as f64 / circles as f64);
             circle(centre, radius, FUNNEL)
         }));
         let policy = SceneEntity {

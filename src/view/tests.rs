@@ -120,12 +120,13 @@ fn a_robot_is_drawn_where_its_pose_says_with_its_funnel_now_at_the_policys_time(
         [1.0, 1.0, 2.0, 1.0],
         "σ from the origin"
     );
-    assert_eq!(
-        policy.lines.len(),
-        3,
-        "the path and D' at each of the two tube samples"
+    assert_eq!(policy.lines.len(), 10, "the path and D' every 0.25 s of 2 s");
+    assert!((radius_of(&policy.lines[1]) - 0.3).abs() < 1e-9, "D'(0)");
+    assert!(
+        (radius_of(&policy.lines[5]) - 0.2).abs() < 1e-9,
+        "D'(1), between the tube's samples"
     );
-    assert!((radius_of(&policy.lines[1]) - 0.3).abs() < 1e-9);
+    assert!((radius_of(&policy.lines[9]) - 0.1).abs() < 1e-9, "D'(t_f)");
 
     // Half way through the switch: σ(1) = (1.5, 1), D'(1) of radius 0.2.
     let frames = v.observe("site/gn/robot/bb1/pose", 1100 * MS, &pose(1.5, Some((7, 1.0))));
