@@ -64,10 +64,10 @@ run() {
     sleep 0.5
     kill -TERM "$navd"
     wait "$navd" || true
-    local size=""
-    [ -f "$out/$prefix.mcap" ] && size=" file $(stat -c %s "$out/$prefix.mcap") B"
     python3 -c "print('$mode %.4f' % (($t1 - $t0) / $(getconf CLK_TCK) / ($s1 - $s0)))" | tee -a "$out/cores"
-    [ -n "$size" ] && echo "  $size"
+    if [ -f "$out/$prefix.mcap" ]; then
+        echo "  recording: $(stat -c %s "$out/$prefix.mcap") bytes"
+    fi
 }
 
 for _ in $(seq "$runs"); do
