@@ -40,6 +40,14 @@ pub fn schema_name(spec: &MessageSpec) -> String {
     format!("gracenav.{}", spec.name)
 }
 
+/// The schema of `spec`'s channel, as a recording and the live view both
+/// declare it: [`schema_name`], [`SCHEMA_ENCODING`], the message's JSON
+/// Schema.
+pub fn schema(spec: &MessageSpec) -> foxglove::Schema {
+    let text = serde_json::to_vec(&(spec.schema)()).expect("a JSON value serialises");
+    foxglove::Schema::new(schema_name(spec), SCHEMA_ENCODING, text)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -13,7 +13,7 @@ use mcap::{Compression, WriteOptions, Writer};
 
 use crate::view::{Frame, Message as ViewMessage};
 
-use super::channel::{message_of, schema_name, MESSAGE_ENCODING, PREFIX_METADATA, SCHEMA_ENCODING};
+use super::channel::{message_of, schema, MESSAGE_ENCODING, PREFIX_METADATA};
 
 /// Longest a chunk stays open, in log time (1 s): a recorder killed
 /// mid-run loses at most this much of what it had received.
@@ -221,19 +221,13 @@ impl<W: Write + Seek> Recording<W> {
     /// The channel of `key`, added (with its message's JSON Schema) on its
     /// first message.
     fn channel(&mut self, key: &str, spec: &'static MessageSpec) -> Result<(), RecordError> {
-        self.channel_with(key, MESSAGE_ENCODING, || {
-            let text = serde_json::to_vec(&(spec.schema)()).expect("a JSON value serialises");
-            (schema_name(spec), SCHEMA_ENCODING.to_owned(), text)
-        })
+        self.channel_with(key, MESSAGE_ENCODING, || schema(spec))
     }
 
     /// The channel of a view topic, added (with Foxglove's schema of its
     /// message) on its first frame.
     fn view_channel(&mut self, topic: &str, message: &ViewMessage) -> Result<(), RecordError> {
-        self.channel_with(topic, ViewMessage::ENCODING, || {
-            let schema = message.schema();
-            (schema.name, schema.encoding, schema.data.into_owned())
-        })
+        self.channel_with(topic, ViewMessage::ENCODING, || message.schema())
     }
 
     /// Add `topic`'s channel unless it is there, with the schema `schema`
@@ -242,12 +236,12 @@ impl<W: Write + Seek> Recording<W> {
         &mut self,
         topic: &str,
         message_encoding: &str,
-        schema: impl FnOnce() -> (String, String, Vec<u8>),
+        schema: impl FnOnce() -> foxglove::Schema,
     ) -> Result<(), RecordError> {
         if self.channels.contains_key(topic) {
             return Ok(());
         }
-        let (name, encoding, data) = schema();
+        let foxglove::Schema { name, encoding, data } = schema();
         let schema = match self.schemas.get(&name) {
             Some(&id) => id,
             None => {

@@ -26,8 +26,7 @@ use zenoh::Session;
 
 use super::tap::{consume, Clock, Incoming, Tap, QUEUE};
 use crate::library::LibraryParams;
-use crate::record::channel::schema_name;
-use crate::record::{message_of, MESSAGE_ENCODING, SCHEMA_ENCODING};
+use crate::record::{channel, message_of, MESSAGE_ENCODING};
 use crate::view::{self, Frame, Message, View};
 
 /// How often the logging thread takes what is queued, and looks whether a
@@ -141,10 +140,7 @@ impl Channels {
         if (spec.check)(&s.payload).is_err() {
             return;
         }
-        let channel = self.channel(&s.key, MESSAGE_ENCODING, || {
-            let text = serde_json::to_vec(&(spec.schema)()).expect("a JSON value serialises");
-            Schema::new(schema_name(spec), SCHEMA_ENCODING, text)
-        });
+        let channel = self.channel(&s.key, MESSAGE_ENCODING, || channel::schema(spec));
         if let Some(channel) = channel {
             channel.log_with_meta(&s.payload, at(s.log_time));
         }

@@ -218,11 +218,7 @@ impl View {
                     Ok(pose) => self.pose(k.robot, log_time, &pose),
                     Err(_) => Vec::new(),
                 },
-                RobotTopic::Switch
-                    if !self.robots.contains_key(&k.robot) && self.robots.len() >= MAX_ROBOTS =>
-                {
-                    Vec::new()
-                }
+                RobotTopic::Switch if !self.room_for(&k.robot) => Vec::new(),
                 RobotTopic::Switch => match decode::<PolicySwitch>(payload) {
                     Ok(switch) => self.switch(k.robot, log_time, &switch),
                     Err(_) => Vec::new(),
@@ -263,8 +259,13 @@ impl View {
             Some(r) => r
                 .last_frame
                 .is_none_or(|last| log_time.saturating_sub(last) >= 1_000_000_000 / ROBOT_RATE_HZ),
-            None => self.robots.len() < MAX_ROBOTS,
+            None => self.room_for(robot),
         }
+    }
+
+    /// Whether `robot` is drawn: known, or one more within [`MAX_ROBOTS`].
+    fn room_for(&self, robot: &RobotId) -> bool {
+        self.robots.contains_key(robot) || self.robots.len() < MAX_ROBOTS
     }
 
     /// The footprint, D'(t) now and the pose.
