@@ -236,6 +236,19 @@ impl Library {
         to_world(placed, &local)
     }
 
+    /// Node `id`'s reference path in world coordinates: σ's position every
+    /// `step` seconds of its time, t = 0 to T.
+    pub fn world_path(&self, id: u32, step: f64) -> Vec<[f64; 2]> {
+        self.policy(id)
+            .primitive
+            .sample_times(step)
+            .map(|t| {
+                let r = self.reference(id, t);
+                [r[0].pos, r[1].pos]
+            })
+            .collect()
+    }
+
     /// World position state σ(0) of node `id`.
     pub fn start_state(&self, id: u32) -> PositionState {
         start_of(&self.palette, &self.policies[id as usize])

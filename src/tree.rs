@@ -412,6 +412,64 @@ impl Tree {
         std::iter::successors(Some(id), |&n| self.next(n)).collect()
     }
 
+    /// The ways to the goal of at most `n` holds spread over the map, each
+    /// from its hold to the goal node: the tree as the paper's Fig. 4 shows
+    /// it, in part. Holds are picked farthest-first among those that reach
+    /// the goal (each the farthest from the goal and the holds already kept;
+    /// ties to the lowest id), so the same tree always gives the same ways.
+    ///
+    /// A hold that lies on a kept way (within its start domain's radius of
+    /// the way's reference, sampled every `step` s) would add little but a
+    /// dot on another way's line, so it is passed over, and a kept way whose
+    /// hold a later way runs through is dropped.
+    pub fn spread_branches(&self, library: &Library, n: usize, step: f64) -> Vec<Vec<u32>> {
+        let xy = |id: u32| {
+            let s = library.start_state(id);
+            [s[0], s[1]]
+        };
+        let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+        let mut candidates: Vec<u32> = (0..library.len() as u32)
+            .filter(|&id| {
+                id != self.goal && library.policy(id).name() == HOLD && self.cost_to_go(id).is_some()
+            })
+            .collect();
+        // Whether hold `id` lies on the way `path`, apart from `id` itself.
+        let on_way = |id: u32, path: &[u32]| {
+            let (at, reach) = (xy(id), library.policy(id).funnel.pos_radius);
+            path.iter().filter(|&&m| m != id).any(|&m| {
+                library
+                    .world_path(m, step)
+                    .into_iter()
+                    .any(|q| dist(q, at) <= reach)
+            })
+        };
+        let mut branches: Vec<Vec<u32>> = Vec::new();
+        while branches.len() < n && !candidates.is_empty() {
+            let gap = |id: u32| {
+                branches
+                    .iter()
+                    .map(|b| b[0])
+                    .chain([self.goal])
+                    .map(|m| dist(xy(m), xy(id)))
+                    .fold(f64::INFINITY, f64::min)
+            };
+            let mut best = 0;
+            for k in 1..candidates.len() {
+                if gap(candidates[k]) > gap(candidates[best]) {
+                    best = k;
+                }
+            }
+            let id = candidates.remove(best);
+            let path = self.path_from(id);
+            if branches.iter().any(|b| on_way(id, b)) {
+                continue;
+            }
+            branches.retain(|b| !on_way(b[0], &path));
+            branches.push(path);
+        }
+        branches
+    }
+
     /// The junctions of the tree's routes at rest and at a moving trim
     /// state: for every hold that reaches the goal (a robot at rest on the
     /// lattice), each hand-over between two policies of its route after the

@@ -9,10 +9,11 @@
 //! 2. A recorder killed with SIGKILL: the file reads up to its last chunk,
 //!    at most about a second before the kill.
 //! 3. `navd serve --record`: navd records its own run on its own session,
-//!    and SIGTERM finishes the file.
+//!    and SIGTERM finishes the file. It holds the robot's tree too, drawn
+//!    when its task starts and deleted when it ends.
 //! 4. `navd serve --foxglove`: a WebSocket client speaking Foxglove's
 //!    protocol subscribes and receives the map's grid, the robot's view pose
-//!    and its raw pose.
+//!    and its raw pose, and the robot's tree once it is given a goal.
 //!
 //! Every file also holds the view ([`gracenav::view`]): its channels decode
 //! as their Foxglove messages.
@@ -30,6 +31,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use foxglove::messages::SceneUpdate;
+use foxglove::Decode;
 use gracenav::record::{Playback, Recorded, MESSAGE_ENCODING, SCHEMA_ENCODING};
 use gracenav::view::Message as ViewMessage;
 use gracenav_proto::Keys;
@@ -152,8 +155,7 @@ fn view_schema(topic: &str) -> &'static str {
 
 /// Whether `data` decodes as the Foxglove message `schema`.
 fn view_decodes(schema: &str, data: &[u8]) -> Result<(), String> {
-    use foxglove::messages::{Grid, PoseInFrame, SceneUpdate};
-    use foxglove::Decode;
+    use foxglove::messages::{Grid, PoseInFrame};
     let decoded = match schema {
         "foxglove.Grid" => Grid::decode(data).map(|_| ()),
         "foxglove.PoseInFrame" => PoseInFrame::decode(data).map(|_| ()),
@@ -290,7 +292,22 @@ async fn navd_serve_records_its_own_run_and_sigterm_finishes_the_file() {
 
     // navd's own switches and events, heard on its own session, beside
     // the robot's poses and the map it served.
-    finished_run(&out, &stage.keys);
+    let (_, messages, _) = finished_run(&out, &stage.keys);
+    // And what only navd knows: bb1's tree toward (2, 2), drawn when the
+    // task started and taken away when it ended.
+    let tree_topic = format!("{}/view/tree", stage.keys.prefix());
+    let trees: Vec<SceneUpdate> = messages
+        .iter()
+        .filter(|m| m.channel.topic == tree_topic)
+        .map(|m| SceneUpdate::decode(&m.data[..]).unwrap())
+        .collect();
+    assert!(trees.len() >= 2, "{} tree frames", trees.len());
+    assert_drawn_tree(&trees[0], [2.0, 2.0]);
+    let last = trees.last().unwrap();
+    assert!(
+        last.entities.is_empty() && last.deletions[0].id == "bb1/tree",
+        "the tree goes with its task: {last:?}"
+    );
     assert!(
         stage.navd.log().contains("recording finished"),
         "{}",
@@ -298,10 +315,25 @@ async fn navd_serve_records_its_own_run_and_sigterm_finishes_the_file() {
     );
 }
 
+/// `update` draws bb1's tree: ways toward a goal disc at `goal`.
+fn assert_drawn_tree(update: &SceneUpdate, goal: [f64; 2]) {
+    let e = &update.entities[0];
+    assert_eq!(e.id, "bb1/tree");
+    assert!(
+        e.lines.len() >= 2 && e.lines.iter().all(|l| l.points.len() >= 2),
+        "ways of {} lines",
+        e.lines.len()
+    );
+    let at = e.cylinders[0].pose.as_ref().unwrap().position.as_ref().unwrap();
+    assert!(
+        (at.x - goal[0]).hypot(at.y - goal[1]) < 0.1,
+        "goal disc at {at:?}"
+    );
+}
+
 #[tokio::test(flavor = "multi_thread")]
-async fn navd_serve_foxglove_serves_the_map_and_a_robots_pose_to_a_websocket_client() {
+async fn navd_serve_foxglove_serves_the_map_a_robots_pose_and_its_tree_to_a_websocket_client() {
     use foxglove::messages::{Grid, PoseInFrame};
-    use foxglove::Decode;
     use futures::{SinkExt, StreamExt};
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
     use tokio_tungstenite::tungstenite::Message as Ws;
@@ -315,7 +347,7 @@ async fn navd_serve_foxglove_serves_the_map_and_a_robots_pose_to_a_websocket_cli
         &["--foxglove", &addr],
     )
     .await;
-    let _bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
+    let bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
 
     let mut request = format!("ws://{addr}").into_client_request().unwrap();
     request
@@ -329,12 +361,19 @@ async fn navd_serve_foxglove_serves_the_map_and_a_robots_pose_to_a_websocket_cli
         format!("{p}/view/map"),
         format!("{p}/view/robot/bb1/pose"),
         format!("{p}/robot/bb1/pose"),
+        format!("{p}/view/tree"),
     ];
+    let mut submitted = false;
     // Topic of each subscription id, and what arrived on it.
     let mut subscribed: BTreeMap<u32, String> = BTreeMap::new();
     let mut received: BTreeMap<String, Vec<u8>> = BTreeMap::new();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
     while received.len() < wanted.len() {
+        // A goal once the robot is seen, and with it a tree to draw.
+        if !submitted && received.len() == 3 {
+            stage.submit(&bot, [2.0, 2.0]).await;
+            submitted = true;
+        }
         let frame = tokio::time::timeout_at(deadline, ws.next())
             .await
             .unwrap_or_else(|_| {
@@ -391,4 +430,8 @@ async fn navd_serve_foxglove_serves_the_map_and_a_robots_pose_to_a_websocket_cli
     assert!((at.x - 0.5).abs() < 0.05 && (at.y - 1.0).abs() < 0.05, "{at:?}");
     let raw: gracenav_proto::PoseUpdate = gracenav_proto::decode(&received[&wanted[2]]).unwrap();
     assert!((raw.state[0] - 0.5).abs() < 0.05, "{raw:?}");
+    assert_drawn_tree(
+        &SceneUpdate::decode(&received[&wanted[3]][..]).unwrap(),
+        [2.0, 2.0],
+    );
 }

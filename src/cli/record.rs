@@ -32,7 +32,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let keys = Keys::new(&args.prefix).with_context(|| format!("--prefix {:?}", args.prefix))?;
     runtime()?.block_on(async {
         let session = args.zenoh.open_participant().await?;
-        let mut recorder = Recorder::start(&session, keys, &args.out).await?;
+        let mut recorder = Recorder::start(&session, keys, &args.out, None).await?;
         tracing::info!(out = %args.out.display(), prefix = %args.prefix, "recording");
         tokio::select! {
             _ = shutdown_signal() => {}

@@ -14,7 +14,6 @@ use super::tube::{discs_along, draw_tube, without_covered, PATH_STEP};
 use crate::graph::Graph;
 use crate::library::Library;
 use crate::map::Map;
-use crate::primitive::HOLD;
 use crate::tree::{Criterion, Tree};
 
 /// File name of the figure.
@@ -81,66 +80,30 @@ fn xy(library: &Library, id: u32) -> [f64; 2] {
     [s[0], s[1]]
 }
 
-/// The branches of [`tree_figure`]: holds other than the goal that reach
-/// it, farthest-first (each the farthest from the goal and the branches
-/// already kept; ties to the lowest id), their ways checked against `graph`.
-///
-/// A hold that lies on a drawn way (within its start domain's radius of
-/// it) would add little but a dot on another branch's line, so it is passed
-/// over, and a kept branch whose hold a later way runs through is dropped.
+/// The branches of [`tree_figure`]: [`Tree::spread_branches`], each way
+/// checked to end at the goal along edges of `graph`.
 fn pick_branches(library: &Library, graph: &Graph, tree: &Tree) -> anyhow::Result<Vec<Branch>> {
-    let mut candidates: Vec<u32> = (0..library.len() as u32)
-        .filter(|&id| id != tree.goal && library.policy(id).name() == HOLD && tree.cost_to_go(id).is_some())
-        .collect();
-    let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
-    // Whether hold `id` lies on the way `path`, apart from `id` itself.
-    let on_way = |id: u32, path: &[u32]| {
-        let (at, reach) = (xy(library, id), library.policy(id).funnel.pos_radius);
-        path.iter()
-            .filter(|&&n| n != id)
-            .any(|&n| world_path(library, n).into_iter().any(|q| dist(q, at) <= reach))
-    };
-    let mut branches: Vec<Branch> = Vec::new();
-    while branches.len() < BRANCHES && !candidates.is_empty() {
-        let gap = |id: u32| {
-            branches
-                .iter()
-                .map(|b| b.path[0])
-                .chain([tree.goal])
-                .map(|n| dist(xy(library, n), xy(library, id)))
-                .fold(f64::INFINITY, f64::min)
-        };
-        let mut best = 0;
-        for k in 1..candidates.len() {
-            if gap(candidates[k]) > gap(candidates[best]) {
-                best = k;
-            }
-        }
-        let id = candidates.remove(best);
-        let path = tree.path_from(id);
-        ensure!(
-            path.last() == Some(&tree.goal),
-            "the tree's way from node {id} does not end at its goal {}",
-            tree.goal
-        );
-        for step in path.windows(2) {
+    tree.spread_branches(library, BRANCHES, PATH_STEP)
+        .into_iter()
+        .map(|path| {
             ensure!(
-                graph.prepares(library, step[0], step[1]),
-                "tree step {} -> {} is not an edge of the graph",
-                step[0],
-                step[1]
+                path.last() == Some(&tree.goal),
+                "the tree's way from node {} does not end at its goal {}",
+                path[0],
+                tree.goal
             );
-        }
-        if branches.iter().any(|b| on_way(id, &b.path)) {
-            continue;
-        }
-        branches.retain(|b| !on_way(b.path[0], &path));
-        branches.push(Branch {
-            path,
-            cost: tree.cost_to_go(id).expect("picked among reachable holds"),
-        });
-    }
-    Ok(branches)
+            for step in path.windows(2) {
+                ensure!(
+                    graph.prepares(library, step[0], step[1]),
+                    "tree step {} -> {} is not an edge of the graph",
+                    step[0],
+                    step[1]
+                );
+            }
+            let cost = tree.cost_to_go(path[0]).expect("a way to the goal has a cost");
+            Ok(Branch { path, cost })
+        })
+        .collect()
 }
 
 /// Every node of `branches` with the branch it is drawn for: its own, or
@@ -160,19 +123,6 @@ fn node_owners(branches: &[Branch]) -> BTreeMap<u32, Option<usize>> {
         }
     }
     owners
-}
-
-/// Node `id`'s reference in world coordinates, t = 0 to T.
-fn world_path(library: &Library, id: u32) -> Vec<[f64; 2]> {
-    library
-        .policy(id)
-        .primitive
-        .sample_times(PATH_STEP)
-        .map(|t| {
-            let r = library.reference(id, t);
-            [r[0].pos, r[1].pos]
-        })
-        .collect()
 }
 
 /// Length of a polyline (m).
@@ -225,7 +175,7 @@ fn figure(library: &Library, tree: &Tree, map: &Map, branches: &[Branch]) -> Pla
     // a branch on the wider trunk shows inside a dark casing).
     let mut paths: Vec<(Vec<[f64; 2]>, Option<usize>)> = owners
         .iter()
-        .map(|(&id, &owner)| (world_path(library, id), owner))
+        .map(|(&id, &owner)| (library.world_path(id, PATH_STEP), owner))
         .collect();
     paths.sort_by(|a, b| length(&b.0).total_cmp(&length(&a.0)));
     for (path, owner) in paths {
@@ -277,6 +227,7 @@ mod tests {
     use super::*;
     use crate::library::tests::{lab_library, lab_map};
     use crate::plot::read_svg;
+    use crate::primitive::HOLD;
     use crate::tree::Goal;
 
     /// SVG's spelling of a colour, as plotters writes it.

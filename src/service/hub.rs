@@ -31,6 +31,7 @@ use gracenav_proto::{
 };
 
 use crate::connector::Measured;
+use crate::tree::Tree;
 
 use super::config::{ServiceConfig, FORGET_AFTER};
 use super::obstacles::Overlay;
@@ -402,6 +403,11 @@ impl Hub {
     /// here: in a flood of new ids this runs on every pose, under the lock.
     pub fn admits(&self, robot: &RobotId) -> bool {
         self.robots.contains_key(robot) || self.robots.len() < self.max_robots
+    }
+
+    /// The tree `robot` is on now, toward its running task's goal.
+    pub fn tree_of(&self, robot: &RobotId) -> Option<Arc<Tree>> {
+        self.robots.get(robot)?.tree().cloned()
     }
 
     /// Whether `robot` is known: it has been heard from, or holds a task.

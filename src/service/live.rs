@@ -9,7 +9,9 @@
 //! protobuf schemas). A [`Tap`] queues what arrives and a thread of its own
 //! draws and logs it, so a slow viewer never holds up navd. The server
 //! keeps no history: the map frame is logged again whenever a viewer
-//! subscribes to it.
+//! subscribes to it. Each robot's tree toward its goal (`{p}/view/tree`,
+//! navd's own, see [`View::tree`]) is drawn only while a viewer subscribes
+//! to it: when it subscribes, and whenever a robot's tree changes.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -24,10 +26,11 @@ use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer, We
 use gracenav_proto::Keys;
 use zenoh::Session;
 
-use super::tap::{consume, Clock, Incoming, Tap, QUEUE};
+use super::tap::{consume, Clock, Incoming, Tap, TreeOf, QUEUE};
 use crate::library::LibraryParams;
 use crate::record::{channel, message_of, MESSAGE_ENCODING};
 use crate::view::{self, Frame, Message, View};
+use foxglove::messages::SceneUpdate;
 
 /// How often the logging thread takes what is queued, and looks whether a
 /// viewer wants the map again: a viewer sees a run at most this late.
@@ -45,17 +48,22 @@ pub struct LiveView {
 impl LiveView {
     /// Serve the keys under `keys`' prefix seen on `session`, and their
     /// view, on `addr` (port 0: any free port, see [`port`](Self::port)).
-    pub async fn start(session: &Session, keys: Keys, addr: SocketAddr) -> anyhow::Result<LiveView> {
+    pub async fn start(
+        session: &Session,
+        keys: Keys,
+        addr: SocketAddr,
+        trees: Option<TreeOf>,
+    ) -> anyhow::Result<LiveView> {
         let context = Context::new();
-        let map_wanted = Arc::new(MapWanted {
-            topic: view::topic(&keys, "map"),
-            wanted: AtomicBool::new(false),
+        let wanted = Arc::new(Wanted {
+            map: Want::new(view::topic(&keys, "map")),
+            tree: Want::new(view::topic(&keys, "tree")),
         });
         let server = WebSocketServer::new()
             .name(format!("gracenav navd {}", env!("CARGO_PKG_VERSION")))
             .context(&context)
             .bind(addr.ip().to_string(), addr.port())
-            .listener(map_wanted.clone())
+            .listener(wanted.clone())
             .start()
             .await
             .with_context(|| format!("starting the Foxglove WebSocket server on {addr}"))?;
@@ -67,16 +75,25 @@ impl LiveView {
             view: View::new(keys.clone(), LibraryParams::default().robot_radius),
             open: HashMap::new(),
         };
+        if trees.is_some() {
+            // Advertised from the start: a viewer subscribes to what it sees.
+            let empty = Message::Scene(SceneUpdate::default());
+            channels.channel(&wanted.tree.topic, Message::ENCODING, || empty.schema());
+        }
         let logger = tokio::task::spawn_blocking(move || {
             let logged = consume(&samples, TICK, |sample| {
                 match sample {
-                    Some(s) => channels.log(&s),
-                    None if map_wanted.wanted.swap(false, Ordering::Relaxed) => {
-                        if let Some(frame) = channels.view.map_frame().cloned() {
-                            channels.log_frame(&frame);
+                    Some(s) => channels.log(&s, trees.as_ref()),
+                    None => {
+                        if wanted.map.taken() {
+                            if let Some(frame) = channels.view.map_frame().cloned() {
+                                channels.log_frame(&frame);
+                            }
+                        }
+                        if let Some(trees) = trees.as_ref().filter(|_| wanted.tree.taken()) {
+                            channels.all_trees(trees, clock.now());
                         }
                     }
-                    None => {}
                 }
                 Ok::<(), std::convert::Infallible>(())
             });
@@ -107,17 +124,39 @@ impl LiveView {
     }
 }
 
-/// Sets `wanted` when a viewer subscribes to the map's topic. Called on the
-/// server's own tasks, so it only raises a flag.
-struct MapWanted {
+/// Raises a topic's flag when a viewer subscribes to it: the map's, to
+/// send it again, and the tree's, to draw every robot's. Called on the
+/// server's own tasks, so it only raises flags.
+struct Wanted {
+    map: Want,
+    tree: Want,
+}
+
+struct Want {
     topic: String,
     wanted: AtomicBool,
 }
 
-impl ServerListener for MapWanted {
+impl Want {
+    fn new(topic: String) -> Want {
+        Want {
+            topic,
+            wanted: AtomicBool::new(false),
+        }
+    }
+
+    /// Whether a viewer subscribed since this was last asked.
+    fn taken(&self) -> bool {
+        self.wanted.swap(false, Ordering::Relaxed)
+    }
+}
+
+impl ServerListener for Wanted {
     fn on_subscribe(&self, _client: Client, channel: ChannelView) {
-        if channel.topic() == self.topic {
-            self.wanted.store(true, Ordering::Relaxed);
+        for want in [&self.map, &self.tree] {
+            if channel.topic() == want.topic {
+                want.wanted.store(true, Ordering::Relaxed);
+            }
         }
     }
 }
@@ -133,7 +172,7 @@ struct Channels {
 impl Channels {
     /// A sample on its key's channel, if it is a key a recording keeps and
     /// its key's message, and the frames it makes.
-    fn log(&mut self, s: &Incoming) {
+    fn log(&mut self, s: &Incoming, trees: Option<&TreeOf>) {
         let Some(spec) = message_of(&self.keys, &s.key) else {
             return;
         };
@@ -147,6 +186,31 @@ impl Channels {
         for frame in self.view.observe(&s.key, s.log_time, &s.payload) {
             self.log_frame(&frame);
         }
+        // Drawn only for a viewer: a tree costs milliseconds to draw.
+        let tree = trees
+            .filter(|_| self.has_sinks(&view::topic(&self.keys, "tree")))
+            .and_then(|t| self.view.tree_after(&s.key, s.log_time, &**t));
+        if let Some(frame) = tree {
+            self.log_frame(&frame);
+        }
+    }
+
+    /// Every drawn robot's tree, again: a viewer just subscribed.
+    fn all_trees(&mut self, trees: &TreeOf, log_time: u64) {
+        let robots: Vec<_> = self.view.robots().cloned().collect();
+        for robot in robots {
+            let now = trees(&robot);
+            if let Some(frame) = self
+                .view
+                .tree(&robot, log_time, now.as_ref().map(|(l, t)| (&**l, t)), true)
+            {
+                self.log_frame(&frame);
+            }
+        }
+    }
+
+    fn has_sinks(&self, topic: &str) -> bool {
+        self.open.get(topic).is_some_and(|c| c.has_sinks())
     }
 
     fn log_frame(&mut self, frame: &Frame) {

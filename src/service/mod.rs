@@ -82,6 +82,7 @@ use route::Route;
 use shared::{Core, Shared};
 use state::Planner;
 use store::Store;
+use tap::TreeOf;
 
 /// Inputs waiting for the loop. Bounded: when the loop falls behind, queries
 /// are dropped in the callback (their clients time out) rather than
@@ -98,6 +99,12 @@ const NO_SOURCE: &str = "(no valid source)";
 fn sample_source(keys: &Keys, sample: &Sample) -> String {
     keys.parse_obstacle_key(sample.key_expr().as_str())
         .map_or_else(|| NO_SOURCE.to_owned(), |s| s.to_string())
+}
+
+/// Which tree a robot is on, read from `shared`, for navd's own views.
+fn tree_of(shared: &Arc<Shared>) -> TreeOf {
+    let shared = shared.clone();
+    Arc::new(move |robot| shared.tree_of(robot))
 }
 
 /// Obstacle updates waiting for the loop, at most; beyond, they are
@@ -307,7 +314,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     // recording holds everything navd does once it serves.
     let recorder = match &config.record {
         Some(path) => {
-            let recorder = Recorder::start(&session, keys.clone(), path).await?;
+            let recorder = Recorder::start(&session, keys.clone(), path, Some(tree_of(&shared))).await?;
             tracing::info!(file = %path.display(), "recording");
             Some(recorder)
         }
@@ -315,7 +322,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     };
     let live = match config.foxglove {
         Some(addr) => {
-            let live = LiveView::start(&session, keys.clone(), addr).await?;
+            let live = LiveView::start(&session, keys.clone(), addr, Some(tree_of(&shared))).await?;
             tracing::info!(url = %format!("ws://{}:{}", addr.ip(), live.port()), "Foxglove live view");
             Some(live)
         }

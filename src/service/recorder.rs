@@ -14,7 +14,7 @@ use anyhow::Context;
 use gracenav_proto::Keys;
 use zenoh::Session;
 
-use super::tap::{consume, Clock, Incoming, Tap, QUEUE};
+use super::tap::{consume, Clock, Incoming, Tap, TreeOf, QUEUE};
 use crate::library::LibraryParams;
 use crate::record::{RecordError, Recording, Stats, Written};
 use crate::view::View;
@@ -36,14 +36,20 @@ pub struct Recorder {
 impl Recorder {
     /// Create `out` and record every key under `keys`' prefix seen on
     /// `session` into it, with its view: robots drawn with navd's
-    /// footprint radius ([`LibraryParams::robot_radius`]).
-    pub async fn start(session: &Session, keys: Keys, out: &Path) -> anyhow::Result<Recorder> {
+    /// footprint radius ([`LibraryParams::robot_radius`]). With `trees`
+    /// (inside navd), each robot's tree is drawn whenever it changes.
+    pub async fn start(
+        session: &Session,
+        keys: Keys,
+        out: &Path,
+        trees: Option<TreeOf>,
+    ) -> anyhow::Result<Recorder> {
         let recording = Recording::create(out, keys.clone())?;
         let view = View::new(keys.clone(), LibraryParams::default().robot_radius);
         let clock = Clock::start();
         let (queue, samples) = mpsc::sync_channel::<Option<Incoming>>(QUEUE);
         let writer = tokio::task::spawn_blocking(move || {
-            let written = write_all(recording, view, &samples, clock);
+            let written = write_all(recording, view, trees, &samples, clock);
             // Said when it happens, not only when the recorder is stopped.
             if let Err(e) = &written {
                 tracing::error!(error = %e, "the recording stopped");
@@ -83,11 +89,12 @@ impl Recorder {
 }
 
 /// The writer: every queued sample into `recording`, with the frames it
-/// makes of `view`, a chunk flushed at least every
+/// makes of `view` (and the trees of `trees`), a chunk flushed at least every
 /// [`crate::record::CHUNK_SPAN_NS`], until `None` arrives.
 fn write_all(
     mut recording: Recording<std::io::BufWriter<std::fs::File>>,
     mut view: View,
+    trees: Option<TreeOf>,
     samples: &mpsc::Receiver<Option<Incoming>>,
     clock: Clock,
 ) -> Result<Stats, RecordError> {
@@ -98,6 +105,12 @@ fn write_all(
         match recording.write(&s.key, s.log_time, s.publish_time, &s.payload)? {
             Written::Message => {
                 for frame in view.observe(&s.key, s.log_time, &s.payload) {
+                    recording.write_frame(&frame)?;
+                }
+                if let Some(frame) = trees
+                    .as_ref()
+                    .and_then(|t| view.tree_after(&s.key, s.log_time, &**t))
+                {
                     recording.write_frame(&frame)?;
                 }
             }

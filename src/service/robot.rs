@@ -110,6 +110,12 @@ impl Robot {
         }
     }
 
+    /// The tree of the running task's leg: the way toward the goal it is
+    /// on now.
+    pub fn tree(&self) -> Option<&Arc<Tree>> {
+        self.running.as_ref().map(|run| run.route.tree(run.leg))
+    }
+
     /// The task it runs, if any.
     pub fn running_task(&self) -> Option<&TaskId> {
         self.running.as_ref().map(|r| &r.task)

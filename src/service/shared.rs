@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
 
-use gracenav_proto::{decode_with, Echo, Keys, Limits, PoseUpdate, RobotTopic};
+use gracenav_proto::{decode_with, Echo, Keys, Limits, PoseUpdate, RobotId, RobotTopic};
 use tokio::task::JoinHandle;
 use zenoh::sample::Sample;
 use zenoh::Session;
@@ -24,6 +24,8 @@ use super::outbox::Outbox;
 use super::robot::Outgoing;
 use super::state::Planner;
 use super::throttle::Throttle;
+use crate::library::Library;
+use crate::tree::Tree;
 
 /// The state that decides: the task registry and the planner it plans on
 /// (replaced whole by a map put).
@@ -132,6 +134,12 @@ impl Shared {
     /// The planner as it is now.
     pub fn planner(&self) -> Arc<Planner> {
         self.read(|core| core.planner.clone())
+    }
+
+    /// The tree `robot` is on now and the library it is over, for a view
+    /// to draw ([`crate::view::View::tree`]).
+    pub fn tree_of(&self, robot: &RobotId) -> Option<(Arc<Library>, Arc<Tree>)> {
+        self.read(|core| Some((core.planner.library.clone(), core.hub.tree_of(robot)?)))
     }
 
     /// A sample on a robot's pose key: decoded, then given to the robot's

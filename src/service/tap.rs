@@ -15,11 +15,19 @@ use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use gracenav_proto::{decode, encode, Keys, MapData, MapGet, Reply};
+use gracenav_proto::{decode, encode, Keys, MapData, MapGet, Reply, RobotId};
 use zenoh::bytes::Encoding;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
+
+use crate::library::Library;
+use crate::tree::Tree;
+
+/// Which tree a robot is on now and the library it is over: navd's
+/// ([`super::shared::Shared::tree_of`]), for a view drawn inside navd
+/// ([`crate::view::View::tree`]). A recorder outside navd has none.
+pub type TreeOf = Arc<dyn Fn(&RobotId) -> Option<(Arc<Library>, Arc<Tree>)> + Send + Sync>;
 
 /// How often the tap asks navd for its map (a map put is a query to navd,
 /// which no subscriber sees; a new version shows in the reply).

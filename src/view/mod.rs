@@ -15,6 +15,7 @@
 //! | `{p}/view/robots` | `foxglove.SceneUpdate` | each robot's footprint (entity `{robot}`) and its funnel now, D'(t) at the policy's own time (entity `{robot}/funnel`) |
 //! | `{p}/view/policies` | `foxglove.SceneUpdate` | each robot's running policy (entity `{robot}/policy`): the reference path σ and D' every 0.25 s of the policy's time |
 //! | `{p}/view/obstacles` | `foxglove.SceneUpdate` | every source's obstacles (entity `{source}/{id}`), for their ttl |
+//! | `{p}/view/tree` | `foxglove.SceneUpdate` | each robot's single-goal tree toward its goal, as Fig. 4 draws it (entity `{robot}/tree`), drawn by navd itself ([`View::tree`]) |
 //! | `{p}/view/robot/{robot}/pose` | `foxglove.PoseInFrame` | the ball's position |
 //!
 //! A robot's frames follow its poses at most [`ROBOT_RATE_HZ`] times a
@@ -22,6 +23,7 @@
 //! Plot panel), the view only what a viewer's eye can use.
 
 use std::collections::{BTreeSet, HashMap};
+use std::sync::{Arc, Weak};
 
 use foxglove::messages::{
     line_primitive, scene_entity_deletion, Color, CubePrimitive, CylinderPrimitive, Duration, Grid,
@@ -36,7 +38,9 @@ use gracenav_proto::{
 use foxglove::Encode;
 
 use crate::executor::{Plan, SwitchPlan};
+use crate::library::Library;
 use crate::map::Map;
+use crate::tree::Tree;
 
 #[cfg(test)]
 mod tests;
@@ -64,6 +68,10 @@ pub const MAX_SOURCES: usize = 256;
 
 /// Time between the drawn D' of a policy (s).
 const TUBE_STEP: f64 = 0.25;
+
+/// Ways drawn of a tree ([`Tree::spread_branches`]): a dozen spread over
+/// the map show its shape and stay a few hundred kB.
+pub const TREE_BRANCHES: usize = 12;
 
 /// Segments of a drawn circle.
 const CIRCLE_SEGMENTS: usize = 24;
@@ -167,6 +175,8 @@ struct RobotView {
     running: Option<Running>,
     /// Log time of its last frames, for [`ROBOT_RATE_HZ`].
     last_frame: Option<u64>,
+    /// The tree last drawn for it.
+    tree: Option<Weak<Tree>>,
 }
 
 /// The view of one deployment's keys: what it has seen, and how it is drawn.
@@ -368,6 +378,75 @@ impl View {
         )]
     }
 
+    /// After a sample on `key`, `robot`'s tree frame if it is news
+    /// ([`View::tree`]): a switch or an event on a robot's key may follow a
+    /// new goal, a new leg, a repaired tree or a task's end. `trees` says
+    /// which tree a robot is on now.
+    pub fn tree_after(
+        &mut self,
+        key: &str,
+        log_time: u64,
+        trees: impl Fn(&RobotId) -> Option<(Arc<Library>, Arc<Tree>)>,
+    ) -> Option<Frame> {
+        let k = self.keys.parse_robot_key(key)?;
+        if !matches!(k.topic, RobotTopic::Switch | RobotTopic::Events) {
+            return None;
+        }
+        let now = trees(&k.robot);
+        self.tree(&k.robot, log_time, now.as_ref().map(|(l, t)| (&**l, t)), false)
+    }
+
+    /// Every robot drawn.
+    pub fn robots(&self) -> impl Iterator<Item = &RobotId> {
+        self.robots.keys()
+    }
+
+    /// `robot`'s single-goal tree toward its goal, `tree` over `library`
+    /// (`None`: it has none now), as the paper's Fig. 4 draws it: the ways
+    /// of [`TREE_BRANCHES`] holds spread over the map, each a line along
+    /// its policies' references, and a disc at the goal. A frame only when
+    /// that is news: a tree other than the one last drawn for the robot
+    /// (an `Arc` compared by address, kept weakly), one gone, or every
+    /// drawn one `again` (a viewer that just subscribed).
+    ///
+    /// The tree is navd's, not on any key, so only navd itself can draw it
+    /// (`navd serve --record`, `--foxglove`).
+    pub fn tree(
+        &mut self,
+        robot: &RobotId,
+        log_time: u64,
+        tree: Option<(&Library, &Arc<Tree>)>,
+        again: bool,
+    ) -> Option<Frame> {
+        if !self.room_for(robot) {
+            return None;
+        }
+        let view = self.robots.entry(robot.clone()).or_default();
+        let drawn = view.tree.as_ref().and_then(Weak::upgrade);
+        let news = match (tree, &drawn) {
+            (Some((_, t)), Some(d)) => again || !Arc::ptr_eq(t, d),
+            (Some(_), None) => true,
+            (None, _) => view.tree.is_some(),
+        };
+        if !news {
+            return None;
+        }
+        view.tree = tree.map(|(_, t)| Arc::downgrade(t));
+        let stamp = stamp(log_time);
+        let id = format!("{robot}/tree");
+        let update = match tree {
+            None => SceneUpdate {
+                deletions: vec![delete(&id, stamp)],
+                entities: Vec::new(),
+            },
+            Some((library, tree)) => SceneUpdate {
+                deletions: Vec::new(),
+                entities: vec![tree_entity(&id, stamp, library, tree)],
+            },
+        };
+        Some(self.frame("tree", log_time, Message::Scene(update)))
+    }
+
     /// The map's grid, if it decodes as navd would read it.
     fn map(&mut self, log_time: u64, data: &MapData) -> Option<Frame> {
         let file = &data.map;
@@ -431,6 +510,46 @@ impl View {
     }
 }
 
+/// The entity of [`View::tree`].
+fn tree_entity(id: &str, stamp: Timestamp, library: &Library, tree: &Tree) -> SceneEntity {
+    let lines = tree
+        .spread_branches(library, TREE_BRANCHES, PATH_STEP)
+        .iter()
+        .enumerate()
+        .map(|(b, way)| LinePrimitive {
+            r#type: line_primitive::Type::LineStrip as i32,
+            thickness: 0.03,
+            points: way
+                .iter()
+                .flat_map(|&n| library.world_path(n, PATH_STEP))
+                .map(|p| point(p, 0.03))
+                .collect(),
+            color: Some(BRANCHES[b % BRANCHES.len()]),
+            ..LinePrimitive::default()
+        })
+        .collect();
+    let goal = library.start_state(tree.goal);
+    SceneEntity {
+        lines,
+        cylinders: vec![disc([goal[0], goal[1]], 0.1, 0.05, GOAL)],
+        metadata: vec![
+            KeyValuePair {
+                key: "goal".to_owned(),
+                value: format!("({:.2}, {:.2})", goal[0], goal[1]),
+            },
+            KeyValuePair {
+                key: "goal_policy".to_owned(),
+                value: library.policy(tree.goal).label(),
+            },
+            KeyValuePair {
+                key: "reachable".to_owned(),
+                value: tree.reachable().to_string(),
+            },
+        ],
+        ..entity(id, stamp)
+    }
+}
+
 /// The map as a grid of its free (0) and non-free (100) cells, as
 /// [`Map::is_free`] says at each cell's centre: the clearance field's cells,
 /// coarsened by a whole factor to at most [`MAX_GRID_CELLS`].
@@ -472,6 +591,16 @@ const REFERENCE: Color = rgba(0.1, 0.6, 0.2, 1.0);
 const FUNNEL: Color = rgba(0.95, 0.6, 0.1, 0.35);
 const FUNNEL_NOW: Color = rgba(0.95, 0.35, 0.05, 0.4);
 const OBSTACLE: Color = rgba(0.8, 0.1, 0.1, 0.8);
+const GOAL: Color = rgba(0.84, 0.15, 0.16, 1.0);
+/// A tree's ways, one colour each (cycled).
+const BRANCHES: [Color; 6] = [
+    rgba(0.12, 0.47, 0.71, 0.9),
+    rgba(1.0, 0.5, 0.05, 0.9),
+    rgba(0.17, 0.63, 0.17, 0.9),
+    rgba(0.58, 0.4, 0.74, 0.9),
+    rgba(0.55, 0.34, 0.29, 0.9),
+    rgba(0.09, 0.75, 0.81, 0.9),
+];
 
 const fn rgba(r: f64, g: f64, b: f64, a: f64) -> Color {
     Color { r, g, b, a }

@@ -274,3 +274,81 @@ fn a_flood_of_made_up_robots_and_sources_is_drawn_only_up_to_the_bounds() {
         .count();
     assert_eq!(drawn, MAX_SOURCES);
 }
+
+#[test]
+fn a_robots_tree_is_drawn_when_it_is_news_along_ways_that_end_at_its_goal() {
+    use crate::graph::Graph;
+    use crate::library::tests::{lab_library, lab_map};
+    use crate::primitive::HOLD;
+    use crate::tree::{Criterion, Goal};
+
+    let lib = lab_library();
+    let graph = Graph::build(lib);
+    let tree = |goal| {
+        Arc::new(Tree::for_goal(lib, &graph, lab_map(), &Goal::Point(goal), Criterion::Fastest).unwrap())
+    };
+    let (to_a, to_b) = (tree([2.0, 2.0]), tree([1.0, 3.0]));
+    let bb1 = RobotId::new("bb1").unwrap();
+    let mut v = view();
+
+    let frame = v
+        .tree(&bb1, 5, Some((lib, &to_a)), false)
+        .expect("a first tree is news");
+    assert_eq!(frame.topic, "site/gn/view/tree");
+    let s = scene(&frame);
+    assert!(s.deletions.is_empty());
+    let e = &s.entities[0];
+    assert_eq!(e.id, "bb1/tree");
+    let ways = to_a.spread_branches(lib, TREE_BRANCHES, PATH_STEP);
+    assert!(ways.len() >= 4, "{} ways drawn", ways.len());
+    assert_eq!(e.lines.len(), ways.len());
+    let goal = lib.start_state(to_a.goal);
+    let near = |p: &Point3, q: [f64; 2]| (p.x - q[0]).hypot(p.y - q[1]) < 1e-9;
+    for (line, way) in e.lines.iter().zip(&ways) {
+        // From a hold, along the tree, to the goal policy's start and on
+        // through it.
+        assert_eq!(lib.policy(way[0]).name(), HOLD);
+        assert!(way.windows(2).all(|w| to_a.next(w[0]) == Some(w[1])));
+        let start = lib.start_state(way[0]);
+        assert!(near(&line.points[0], [start[0], start[1]]));
+        let goal_path = lib.world_path(to_a.goal, PATH_STEP);
+        assert!(near(line.points.last().unwrap(), *goal_path.last().unwrap()));
+    }
+    let disc = e.cylinders[0]
+        .pose
+        .as_ref()
+        .and_then(|p| p.position.as_ref())
+        .unwrap();
+    assert!(
+        (disc.x - goal[0]).hypot(disc.y - goal[1]) < 1e-9,
+        "a disc at the goal"
+    );
+
+    // The same tree is not drawn again, unless a viewer asks; another is.
+    assert!(v.tree(&bb1, 6, Some((lib, &to_a)), false).is_none());
+    assert!(v.tree(&bb1, 6, Some((lib, &to_a)), true).is_some());
+    let other = v
+        .tree(&bb1, 7, Some((lib, &to_b)), false)
+        .expect("another goal's tree");
+    assert_eq!(scene(&other).entities[0].id, "bb1/tree");
+    // A task's end takes it away, once.
+    let gone = v.tree(&bb1, 8, None, false).expect("the tree is gone");
+    let s = scene(&gone);
+    assert!(s.entities.is_empty());
+    assert_eq!(s.deletions[0].id, "bb1/tree");
+    assert!(v.tree(&bb1, 9, None, false).is_none());
+
+    // tree_after asks only after a switch or an event on a robot's key
+    // (here it has no tree: no news).
+    let asked = std::cell::Cell::new(0);
+    let trees = |_: &RobotId| {
+        asked.set(asked.get() + 1);
+        None
+    };
+    assert!(v.tree_after("site/gn/robot/bb1/pose", 10, trees).is_none());
+    assert!(v.tree_after("site/gn/map/get", 10, trees).is_none());
+    assert_eq!(asked.get(), 0);
+    assert!(v.tree_after("site/gn/robot/bb1/switch", 10, trees).is_none());
+    assert!(v.tree_after("site/gn/robot/bb1/events", 11, trees).is_none());
+    assert_eq!(asked.get(), 2);
+}

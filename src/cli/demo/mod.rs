@@ -37,9 +37,8 @@ use zenoh::Session;
 use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
-use crate::record::Stats;
+use crate::record::Playback;
 use crate::service::config::session_config;
-use crate::service::recorder::Recorder;
 use crate::service::{self, query, Mode, ServiceConfig};
 use crate::sim::{Disturbance, Drag};
 
@@ -125,7 +124,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     "file": recording,
                     "bytes": bytes,
                     "messages": recorded.messages,
-                    "channels": recorded.per_channel.len(),
+                    "channels": recorded.channels,
                 },
             }))?
         );
@@ -140,7 +139,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "  {} ({} messages on {} channels, {bytes} bytes: open it in Foxglove, or navd replay it)",
             recording.display(),
             recorded.messages,
-            recorded.per_channel.len()
+            recorded.channels
         );
     }
     if outcomes.iter().any(|(o, _)| !o.reached) {
@@ -152,19 +151,43 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// The recording of every scenario's messages, in `--out`.
 const RECORDING: &str = "demo.mcap";
 
-/// Run the scenarios, recorded into `recording` as `navd record` would
-/// record them; their outcomes and what the recording holds.
+/// What the demo's recording holds, read back from the file.
+struct Recorded {
+    messages: usize,
+    channels: usize,
+}
+
+impl Recorded {
+    fn read(recording: &Path) -> anyhow::Result<Recorded> {
+        let playback = Playback::open(recording)?;
+        let mut channels = std::collections::BTreeSet::new();
+        let mut messages = 0;
+        for m in playback.messages() {
+            channels.insert(m?.channel.id);
+            messages += 1;
+        }
+        Ok(Recorded {
+            messages,
+            channels: channels.len(),
+        })
+    }
+}
+
+/// Run the scenarios, recorded into `recording` by navd itself (`navd
+/// serve --record`, so the trees are drawn too); their outcomes and what
+/// the recording holds.
 async fn demo(
     args: &Args,
     lab: &Map,
     starts: &[Scenario],
     recording: &Path,
-) -> anyhow::Result<(Vec<(Outcome, Map)>, Stats)> {
+) -> anyhow::Result<(Vec<(Outcome, Map)>, Recorded)> {
     let lab_path = args.out.join("lab.yaml");
     std::fs::write(&lab_path, LAB)?;
     let config = ServiceConfig {
         map: lab_path,
         palette_cache: args.cache.clone(),
+        record: Some(recording.to_path_buf()),
         ..ServiceConfig::default()
     };
     eprintln!(
@@ -173,7 +196,6 @@ async fn demo(
     );
     let deployment = Deployment::start("demo", config, args.port).await?;
     let (session, keys) = (&deployment.session, &deployment.keys);
-    let recorder = Recorder::start(session, keys.clone(), recording).await?;
 
     let mut outcomes = Vec::new();
     eprintln!("{}", starts_line(starts, args.seed));
@@ -198,9 +220,8 @@ async fn demo(
         patrol_map,
     ));
 
-    let recorded = recorder.stop().await?;
     deployment.stop().await?;
-    Ok((outcomes, recorded))
+    Ok((outcomes, Recorded::read(recording)?))
 }
 
 /// navd ([`service::run`]) in this process on a Zenoh peer listening on
