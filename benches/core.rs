@@ -127,7 +127,7 @@ fn recapture(c: &mut Bench) {
 /// t µs per pose is t ‰ of a core.
 fn recording(c: &mut Bench) {
     use gracenav::record::Recording;
-    use gracenav::view::View;
+    use gracenav::service::tap::navd_view;
     let keys = gracenav_proto::Keys::new("bench").unwrap();
     let robots: Vec<String> = (0..10).map(|i| format!("bench/robot/bb{i}/pose")).collect();
     // Made before: encoding a pose is the robot's work.
@@ -152,7 +152,7 @@ fn recording(c: &mut Bench) {
         };
         let mut recording =
             Recording::create(&dir.path().join(format!("{name}.mcap")), keys.clone()).unwrap();
-        let mut view = View::new(keys.clone(), LibraryParams::default().robot_radius);
+        let mut view = navd_view(keys.clone());
         let mut k = 0u64;
         group.bench_function(name, |b| {
             b.iter(|| {

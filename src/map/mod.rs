@@ -163,6 +163,24 @@ pub enum MapError {
     },
 }
 
+/// Why [`Map::from_parts`] refused a map.
+#[derive(Debug, thiserror::Error)]
+pub enum PartsError {
+    /// The map does not parse.
+    #[error(transparent)]
+    Bad(#[from] MapError),
+    /// Its grid has more cells than the caller allows.
+    #[error("map {name} has {cells:.0} grid cells, more than the limit of {limit}")]
+    TooLarge {
+        /// The map's name (its source's).
+        name: String,
+        /// Cells of its grid ([`Map::grid_cells`]).
+        cells: f64,
+        /// The limit.
+        limit: usize,
+    },
+}
+
 /// A map file as read: its YAML text and, for a ROS map, its image's bytes.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MapSource {
@@ -193,6 +211,18 @@ impl Map {
     /// Like [`Map::load`], with the file as read, so that the map can be
     /// handed on as it is (navd's map get).
     pub fn load_with_source(path: &Path) -> Result<(Map, MapSource), MapError> {
+        let source = Map::read_source(path)?;
+        let file = path.display().to_string();
+        let map = match &source.image {
+            Some(image) => Map::from_ros(&file, &source.text, image)?,
+            None => Map::from_shapes_yaml(&file, &source.text)?,
+        };
+        Ok((map, source))
+    }
+
+    /// The map file at `path` as read, nothing built yet: its text and, for
+    /// a ROS map, its image (see [`Map::load`]), for [`Map::from_parts`].
+    pub fn read_source(path: &Path) -> Result<MapSource, MapError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| MapError::Read {
             file: file.clone(),
@@ -200,10 +230,7 @@ impl Map {
         })?;
         let probe: Probe = yaml::parse(&file, &text)?;
         match (probe.image, probe.bounds) {
-            (None, Some(_)) => {
-                let map = Map::from_shapes_yaml(&file, &text)?;
-                Ok((map, MapSource { text, image: None }))
-            }
+            (None, Some(_)) => Ok(MapSource { text, image: None }),
             (Some(_), None) => {
                 let name = ros::image_name(&file, &text)?;
                 let image = path.parent().unwrap_or(Path::new("")).join(name);
@@ -212,8 +239,7 @@ impl Map {
                     image: image.display().to_string(),
                     source,
                 })?;
-                let map = Map::from_ros(&file, &text, &bytes)?;
-                Ok((map, MapSource { text, image: Some(bytes) }))
+                Ok(MapSource { text, image: Some(bytes) })
             }
             (image, _) => Err(MapError::Invalid {
                 file,
@@ -223,6 +249,43 @@ impl Map {
                     if image.is_some() { "found both `image` and `bounds`" } else { "missing" }
                 ),
             }),
+        }
+    }
+
+    /// A map received as its parts, as navd's map put and map get carry
+    /// it: a ROS map's YAML `text` and its `image`'s bytes, or a shapes
+    /// map's YAML `text` (`image` `None`); `source` names it in errors.
+    /// One whose grid ([`Map::grid_cells`]) has more than `max_cells` cells
+    /// is refused: a shapes map before its clearance field is computed (a
+    /// three-line file may describe a 400 m square), a ROS map once its
+    /// image is read (its pixels came in its bytes).
+    pub fn from_parts(
+        source: &str,
+        text: &str,
+        image: Option<&[u8]>,
+        max_cells: usize,
+    ) -> Result<Map, PartsError> {
+        let within = |cells: f64| {
+            if cells <= max_cells as f64 {
+                Ok(())
+            } else {
+                Err(PartsError::TooLarge {
+                    name: source.to_owned(),
+                    cells,
+                    limit: max_cells,
+                })
+            }
+        };
+        match image {
+            Some(image) => {
+                let map = Map::from_ros(source, text, image)?;
+                within(map.grid_cells(text)?)?;
+                Ok(map)
+            }
+            None => {
+                within(Map::shapes_cells(source, text)?)?;
+                Ok(Map::from_shapes_yaml(source, text)?)
+            }
         }
     }
 

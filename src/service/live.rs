@@ -26,8 +26,7 @@ use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer, We
 use gracenav_proto::Keys;
 use zenoh::Session;
 
-use super::tap::{consume, Clock, Incoming, Tap, TreeOf, QUEUE};
-use crate::library::LibraryParams;
+use super::tap::{consume, navd_view, Clock, Incoming, Tap, TreeOf, QUEUE};
 use crate::record::{channel, message_of, MESSAGE_ENCODING};
 use crate::view::{self, Frame, Message, View};
 use foxglove::messages::SceneUpdate;
@@ -72,7 +71,7 @@ impl LiveView {
         let mut channels = Channels {
             context,
             keys: keys.clone(),
-            view: View::new(keys.clone(), LibraryParams::default().robot_radius),
+            view: navd_view(keys.clone()),
             open: HashMap::new(),
         };
         if trees.is_some() {

@@ -14,8 +14,7 @@ use anyhow::Context;
 use gracenav_proto::Keys;
 use zenoh::Session;
 
-use super::tap::{consume, Clock, Incoming, Tap, TreeOf, QUEUE};
-use crate::library::LibraryParams;
+use super::tap::{consume, navd_view, Clock, Incoming, Tap, TreeOf, QUEUE};
 use crate::record::{RecordError, Recording, Stats, Written};
 use crate::view::View;
 
@@ -45,7 +44,7 @@ impl Recorder {
         trees: Option<TreeOf>,
     ) -> anyhow::Result<Recorder> {
         let recording = Recording::create(out, keys.clone())?;
-        let view = View::new(keys.clone(), LibraryParams::default().robot_radius);
+        let view = navd_view(keys.clone());
         let clock = Clock::start();
         let (queue, samples) = mpsc::sync_channel::<Option<Incoming>>(QUEUE);
         let writer = tokio::task::spawn_blocking(move || {

@@ -15,7 +15,7 @@ use gracenav_proto::{
 use crate::connector::{ConnectorParams, Connectors, Measured};
 use crate::graph::Graph;
 use crate::library::{Library, LibraryParams};
-use crate::map::{Map, MapSource};
+use crate::map::{Map, MapSource, PartsError};
 use crate::obstacle::Obstacles;
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
@@ -106,13 +106,21 @@ impl Planner {
         reference_period: f64,
         budget: MapBudget,
     ) -> anyhow::Result<Planner> {
-        let (map, source) = Map::load_with_source(path).with_context(|| format!("map {}", path.display()))?;
-        let cells = map
-            .grid_cells(&source.text)
-            .with_context(|| format!("map {}", path.display()))?;
+        let at = || format!("map {}", path.display());
+        let source = Map::read_source(path).with_context(at)?;
+        let map = Map::from_parts(
+            &path.display().to_string(),
+            &source.text,
+            source.image.as_deref(),
+            budget.max_map_cells,
+        )
+        .map_err(|e| match e {
+            PartsError::Bad(e) => anyhow::Error::new(e),
+            PartsError::TooLarge { .. } => anyhow::anyhow!("{e} (`[limits] max_map_cells`)"),
+        })
+        .with_context(at)?;
         let file = map_file(&map, source);
-        within_cells(cells, map.name(), &budget)
-            .and_then(|()| Planner::new(map, file, palette, max_trees, reference_period, budget))
+        Planner::new(map, file, palette, max_trees, reference_period, budget)
             .map_err(|e| anyhow::anyhow!("map {}: {}", path.display(), e.message))
     }
 
@@ -121,24 +129,19 @@ impl Planner {
     /// or that no policy fits is a `bad_request` naming why.
     pub fn with_map(&self, file: MapFile) -> Result<Planner, ProtoError> {
         // The protocol's validation already paired formats and images.
-        let name = file.name.as_str();
-        // A ROS map's pixels came in the payload, so parsing it costs no
-        // more than its bytes; a shapes map's area is checked before its
-        // field is computed.
-        let parsed = match (file.format, &file.image) {
-            (MapFormat::Ros, Some(image)) => Map::from_ros(name, &file.text, &image.0),
+        let image = match (file.format, &file.image) {
+            (MapFormat::Ros, Some(image)) => Some(&image.0[..]),
             (MapFormat::Ros, None) => return Err(bad_map("a ros map needs its image")),
-            (MapFormat::Shapes, _) => {
-                let cells = Map::shapes_cells(name, &file.text).map_err(|e| bad_map(&e.to_string()))?;
-                within_cells(cells, name, &self.budget)?;
-                Map::from_shapes_yaml(name, &file.text)
-            }
+            (MapFormat::Shapes, _) => None,
         };
-        let map = parsed.map_err(|e| bad_map(&e.to_string()))?;
-        if file.image.is_some() {
-            let cells = map.grid_cells(&file.text).map_err(|e| bad_map(&e.to_string()))?;
-            within_cells(cells, name, &self.budget)?;
-        }
+        let map = Map::from_parts(file.name.as_str(), &file.text, image, self.budget.max_map_cells).map_err(
+            |e| match e {
+                PartsError::Bad(e) => bad_map(&e.to_string()),
+                PartsError::TooLarge { .. } => too_large(format!(
+                    "{e} (`[limits] max_map_cells`): send a smaller map or a coarser resolution, or raise the limit"
+                )),
+            },
+        )?;
         Ok(Planner::new(
             map,
             file,
@@ -370,18 +373,6 @@ fn too_large(why: String) -> ProtoError {
         ErrorCode::TooLarge,
         format!("map refused: {}", proto::clip_message(&why)),
     )
-}
-
-/// Whether a map of `cells` grid cells is within `budget`; if not,
-/// `too_large` naming both.
-fn within_cells(cells: f64, name: &str, budget: &MapBudget) -> Result<(), ProtoError> {
-    if cells <= budget.max_map_cells as f64 {
-        return Ok(());
-    }
-    Err(too_large(format!(
-        "map {name} has {cells:.0} grid cells, more than navd's limit of {} (`[limits] max_map_cells`): send a smaller map or a coarser resolution, or raise the limit",
-        budget.max_map_cells
-    )))
 }
 
 /// A core goal error as the protocol's error.

@@ -21,13 +21,26 @@ use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
 
-use crate::library::Library;
+use super::config::MapBudget;
+use crate::library::{Library, LibraryParams};
 use crate::tree::Tree;
+use crate::view::View;
 
 /// Which tree a robot is on now and the library it is over: navd's
 /// ([`super::shared::Shared::tree_of`]), for a view drawn inside navd
 /// ([`crate::view::View::tree`]). A recorder outside navd has none.
 pub type TreeOf = Arc<dyn Fn(&RobotId) -> Option<(Arc<Library>, Arc<Tree>)> + Send + Sync>;
+
+/// The view of `keys` as navd draws it: robots with navd's footprint
+/// ([`LibraryParams::robot_radius`]), maps within navd's default
+/// `[limits] max_map_cells`.
+pub fn navd_view(keys: Keys) -> View {
+    View::new(
+        keys,
+        LibraryParams::default().robot_radius,
+        MapBudget::default().max_map_cells,
+    )
+}
 
 /// How often the tap asks navd for its map (a map put is a query to navd,
 /// which no subscriber sees; a new version shows in the reply).

@@ -184,6 +184,7 @@ struct RobotView {
 pub struct View {
     keys: Keys,
     robot_radius: f64,
+    max_map_cells: usize,
     robots: HashMap<RobotId, RobotView>,
     /// The map's last frame, for a viewer that joins late.
     map: Option<Frame>,
@@ -194,11 +195,13 @@ pub struct View {
 
 impl View {
     /// A view of the keys under `keys`' prefix, robots drawn with a
-    /// footprint of `robot_radius` (m).
-    pub fn new(keys: Keys, robot_radius: f64) -> View {
+    /// footprint of `robot_radius` (m); maps of more than `max_map_cells`
+    /// grid cells ([`Map::from_parts`]) are not drawn (navd's own bound).
+    pub fn new(keys: Keys, robot_radius: f64, max_map_cells: usize) -> View {
         View {
             keys,
             robot_radius,
+            max_map_cells,
             robots: HashMap::new(),
             map: None,
             obstacles: HashMap::new(),
@@ -447,16 +450,17 @@ impl View {
         Some(self.frame("tree", log_time, Message::Scene(update)))
     }
 
-    /// The map's grid, if it decodes as navd would read it.
+    /// The map's grid, if it decodes as navd would read it and is within
+    /// the view's bound on its cells.
     fn map(&mut self, log_time: u64, data: &MapData) -> Option<Frame> {
         let file = &data.map;
-        let name = file.name.as_str();
-        let map = match (file.format, &file.image) {
-            (MapFormat::Ros, Some(image)) => Map::from_ros(name, &file.text, &image.0),
-            (MapFormat::Shapes, None) => Map::from_shapes_yaml(name, &file.text),
+        let image = match (file.format, &file.image) {
+            (MapFormat::Ros, Some(image)) => Some(&image.0[..]),
+            (MapFormat::Shapes, None) => None,
             _ => return None,
-        }
-        .ok()?;
+        };
+        // Within the view's bound: a map reply is what anyone may answer.
+        let map = Map::from_parts(file.name.as_str(), &file.text, image, self.max_map_cells).ok()?;
         let frame = self.frame("map", log_time, Message::Grid(grid_of(&map, stamp(log_time))));
         self.map = Some(frame.clone());
         Some(frame)

@@ -8,7 +8,7 @@ use super::*;
 const MS: u64 = 1_000_000;
 
 fn view() -> View {
-    View::new(Keys::new("site/gn").unwrap(), 0.25)
+    View::new(Keys::new("site/gn").unwrap(), 0.25, 25_000_000)
 }
 
 /// 2 s along +x from (1, 1), sampled every second; D' narrows from 0.3 m
@@ -211,6 +211,29 @@ fn the_map_is_a_grid_of_free_and_non_free_cells_and_a_site_is_shown_coarser() {
         grid.data.len()
     );
     assert!(grid.data.contains(&100) && grid.data.contains(&0));
+}
+
+#[test]
+fn a_map_reply_over_the_cell_bound_is_not_drawn_and_nothing_is_built() {
+    // Three lines for a 400 m square: at 2 cm, 400 M cells, which a field
+    // would take gigabytes to hold. Any peer may answer a map get.
+    let text = "name: huge\nbounds: {min: [0, 0], max: [400, 400]}\nfield_resolution: 0.02\n";
+    let reply = Reply::Ok(MapData {
+        version: "v".into(),
+        map: MapFile::shapes(MapName::new("huge").unwrap(), text.to_owned()),
+    });
+    let mut v = view();
+    assert!(v.observe("site/gn/map/get", 1, &encode(&reply).unwrap()).is_empty());
+    assert!(v.map_frame().is_none());
+    // The same map within a bound that allows it is drawn (had the field
+    // been built above, this test would have run out of memory).
+    let mut roomy = View::new(Keys::new("site/gn").unwrap(), 0.25, 400_000_000);
+    let small = text.replace("0.02", "2.0");
+    let reply = Reply::Ok(MapData {
+        version: "v".into(),
+        map: MapFile::shapes(MapName::new("huge").unwrap(), small),
+    });
+    assert_eq!(roomy.observe("site/gn/map/get", 1, &encode(&reply).unwrap()).len(), 1);
 }
 
 #[test]
