@@ -4,8 +4,18 @@
 //! router. Clients listen nowhere and never connect to each other, so every
 //! message between navd, the robot and the test goes through the router.
 //!
-//! Ports: one loopback port (the router's) in the 26000s, spread by process
-//! id like every other test file's; the key prefix is the test's own.
+//! 1. A point goal served through a router on plain TCP.
+//! 2. A secured site: the router listens on TLS only (certificates made by
+//!    the test), lets in only users with their password, and its access
+//!    control lets each identity do only its part: navd serves, the robot
+//!    puts its own poses and hears its own switches, the operator submits
+//!    and reads. A wrong password, plain TCP, the robot's submit, the
+//!    operator's spoofed poses and its map put are all refused, while the
+//!    robot still reaches its goal untouched.
+//!
+//! Ports: one loopback port (the router's) per test in the 26000s, spread by
+//! process id like every other test file's; the key prefixes are the tests'
+//! own.
 
 // Its navd launcher knows only peer mode, so this file has its own.
 #[allow(dead_code)]
@@ -15,9 +25,12 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use gracenav::service::config::session_config;
+use gracenav::service::config::{participant_config, session_config};
 use gracenav::service::Mode;
-use gracenav_proto::{decode, Event, EventKind, Keys, Reply, RobotId, TaskState, TaskStatus};
+use gracenav_proto::{
+    decode, encode, Event, EventKind, Executing, Keys, MapData, MapFile, MapGet, MapName, MapVersion,
+    PoseUpdate, Reply, RobotId, SwitchId, TaskList, TaskState, TaskStatus, TaskStatusRequest,
+};
 use gracenav_simbot::{Config, SimBot};
 use zenoh::sample::SampleKind;
 use zenoh::Session;
@@ -72,10 +85,18 @@ impl Drop for Process {
 /// A client session of the router at `port`. A client fails at once while
 /// nothing listens there (ZENOH.md), so this retries while the router starts.
 async fn client(port: u16, router: &mut Process) -> Session {
+    client_with(router, || {
+        session_config(Mode::Client, &[], &[endpoint(port)]).unwrap()
+    })
+    .await
+}
+
+/// A client session of `router` made with `config`, retried while the
+/// router starts.
+async fn client_with(router: &mut Process, config: impl Fn() -> zenoh::Config) -> Session {
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
-        let config = session_config(Mode::Client, &[], &[endpoint(port)]).unwrap();
-        match zenoh::open(config).await {
+        match zenoh::open(config()).await {
             Ok(session) => return session,
             Err(e) => {
                 router.assert_running();
@@ -125,7 +146,7 @@ async fn wait_navd(session: &Session, keys: &Keys, navd: &mut Process, router: &
 #[tokio::test(flavor = "multi_thread")]
 async fn a_point_goal_is_served_through_a_router_to_clients_only() {
     let started = Instant::now();
-    let port = support::ports(26000, 1, 0).0;
+    let port = support::ports(26000, 2, 0).0;
     let router_ep = endpoint(port);
     let keys = Keys::new(&format!("routed-{}", std::process::id())).unwrap();
     let mut router = Process::start("navd router", &["router", "--listen", &router_ep]);
@@ -218,6 +239,275 @@ async fn a_point_goal_is_served_through_a_router_to_clients_only() {
     assert!(error <= 0.05, "{error:.3} m from the goal at goal_reached");
     assert!(summary.switches >= 2, "{summary:?}");
     assert!(kinds.iter().any(|k| matches!(k, EventKind::Started)), "{kinds:?}");
+    navd.assert_running();
+    router.assert_running();
+}
+
+/// The routed site's secrets, made fresh in `dir`: a CA, the router's
+/// certificate for 127.0.0.1 signed by it, and a password per user.
+struct Site {
+    dir: tempfile::TempDir,
+    keys: Keys,
+    port: u16,
+    /// Each user's password, made up for this run.
+    passwords: Vec<(&'static str, String)>,
+}
+
+/// Who may join the secured site, each with its own password.
+const USERS: [&str; 3] = ["navd", "bb1", "operator"];
+
+impl Site {
+    fn new(port: u16) -> Site {
+        use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, Issuer, KeyPair};
+        let dir = tempfile::tempdir().unwrap();
+        let mut ca = CertificateParams::new(Vec::<String>::new()).unwrap();
+        ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+        ca.distinguished_name
+            .push(DnType::CommonName, "gracenav test site CA");
+        let ca_key = KeyPair::generate().unwrap();
+        let ca_cert = ca.self_signed(&ca_key).unwrap();
+        let issuer = Issuer::new(ca, ca_key);
+        let mut router =
+            CertificateParams::new(vec!["127.0.0.1".to_owned(), "localhost".to_owned()]).unwrap();
+        router.distinguished_name.push(DnType::CommonName, "router.site");
+        let router_key = KeyPair::generate().unwrap();
+        let router_cert = router.signed_by(&router_key, &issuer).unwrap();
+        let write = |name: &str, text: String| std::fs::write(dir.path().join(name), text).unwrap();
+        write("ca.pem", ca_cert.pem());
+        write("router.pem", router_cert.pem());
+        write("router.key", router_key.serialize_pem());
+        let salt = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos();
+        let passwords = USERS
+            .map(|u| (u, format!("{u}-{:x}", salt ^ u128::from(std::process::id()))))
+            .to_vec();
+        write(
+            "users.txt",
+            passwords.iter().map(|(u, pw)| format!("{u}:{pw}\n")).collect(),
+        );
+        let keys = Keys::new(&format!("site-{}", std::process::id())).unwrap();
+        Site {
+            dir,
+            keys,
+            port,
+            passwords,
+        }
+    }
+
+    fn path(&self, name: &str) -> String {
+        self.dir.path().join(name).to_str().unwrap().to_owned()
+    }
+
+    fn endpoint(&self) -> String {
+        format!("tls/127.0.0.1:{}", self.port)
+    }
+
+    /// The site's Zenoh file `name` from `docs/site/` as the README gives
+    /// it, made this run's: its paths in the temporary folder, its keys
+    /// under the test's prefix, the router on loopback, the passwords made
+    /// up for the run. Written into the folder; its path.
+    fn file(&self, name: &str) -> String {
+        let docs = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/site").join(name);
+        let mut text = std::fs::read_to_string(&docs)
+            .unwrap()
+            .replace("/etc/gracenav/", &format!("{}/", self.dir.path().display()))
+            .replace("\"gracenav/", &format!("\"{}/", self.keys.prefix()))
+            .replace("tls/0.0.0.0:7448", &self.endpoint());
+        for (user, password) in &self.passwords {
+            text = text.replace(&format!("CHANGE-ME-{user}"), password);
+        }
+        let path = self.path(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    /// A client session's configuration for `user`, from its file.
+    fn client(&self, user: &str) -> zenoh::Config {
+        let file = self.file(&format!("{user}.json5"));
+        participant_config(Some(Path::new(&file)), Mode::Client, &[], &[self.endpoint()]).unwrap()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_secured_site_refuses_the_unauthorised_and_still_serves_the_robot() {
+    let site = Site::new(support::ports(26000, 2, 1).0);
+    let keys = &site.keys;
+    let router_file = site.file("router.json5");
+    let mut router = Process::start("navd router", &["router", "--zenoh-config", &router_file]);
+    let operator = client_with(&mut router, || site.client("operator")).await;
+    let navd_file = site.file("navd.json5");
+    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
+    let mut navd = Process::start(
+        "navd serve",
+        &[
+            "serve",
+            "--prefix",
+            keys.prefix(),
+            "--map",
+            map.to_str().unwrap(),
+            "--mode",
+            "client",
+            "--connect",
+            &site.endpoint(),
+            "--zenoh-config",
+            &navd_file,
+        ],
+    );
+    wait_navd(&operator, keys, &mut navd, &router).await;
+
+    // At the door: a wrong password, and plain TCP to the TLS port.
+    let mut wrong = site.client("operator");
+    wrong
+        .insert_json5("transport/auth/usrpwd/password", "\"not-the-password\"")
+        .unwrap();
+    let wrong = zenoh::open(wrong).await;
+    assert!(wrong.is_err(), "a wrong password got in");
+    let tcp = format!("tcp/127.0.0.1:{}", site.port);
+    let plain = tokio::time::timeout(
+        Duration::from_secs(15),
+        zenoh::open(session_config(Mode::Client, &[], &[tcp]).unwrap()),
+    )
+    .await;
+    assert!(!matches!(plain, Ok(Ok(_))), "plain TCP got in");
+
+    let robot = RobotId::new(ROBOT).unwrap();
+    let robot_session = client_with(&mut router, || site.client(ROBOT)).await;
+    let bot = SimBot::spawn(
+        robot_session.clone(),
+        Config::new(robot.clone(), keys.clone(), START),
+    );
+    support::wait_robot_known(&operator, keys, ROBOT).await;
+
+    // Inside, each identity only its part: the robot may not submit, the
+    // operator may not put the map. Neither query reaches navd, so none is
+    // answered, and nothing changes.
+    let submit = format!(
+        r#"{{"schema":2,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
+        GOAL[0], GOAL[1]
+    );
+    let short = Duration::from_secs(2);
+    let by_robot: Option<Reply<TaskStatus>> = query(
+        &robot_session,
+        &keys.task_submit(),
+        submit.clone().into_bytes(),
+        short,
+    )
+    .await;
+    assert!(
+        by_robot.is_none(),
+        "the robot's submit was answered: {by_robot:?}"
+    );
+    let lab = std::fs::read_to_string(&map).unwrap();
+    let put = MapFile::shapes(MapName::new("elsewhere").unwrap(), lab.replace("3.5", "3.4"));
+    let map_put: Option<Reply<MapVersion>> =
+        query(&operator, &keys.map_put(), encode(&put).unwrap(), short).await;
+    assert!(
+        map_put.is_none(),
+        "the operator's map put was answered: {map_put:?}"
+    );
+    let status = TaskStatusRequest {
+        task: None,
+        robot: Some(robot.clone()),
+    };
+    let tasks: Option<Reply<TaskList>> =
+        query(&operator, &keys.task_status(), encode(&status).unwrap(), short).await;
+    match tasks {
+        Some(Reply::Ok(list)) => assert!(list.tasks.is_empty(), "{list:?}"),
+        other => panic!("the operator's status query: {other:?}; {}", navd.log()),
+    }
+    let map_get: Option<Reply<MapData>> =
+        query(&operator, &keys.map_get(), encode(&MapGet {}).unwrap(), short).await;
+    match map_get {
+        Some(Reply::Ok(data)) => assert_eq!(data.map.name.as_str(), "lab", "the map is navd's own"),
+        other => panic!("the operator's map get: {other:?}"),
+    }
+
+    // The operator's goal, while it spoofs the robot's poses (far off, in a
+    // corner) and a made-up robot's, at 100 Hz.
+    let events = operator.declare_subscriber(keys.events(&robot)).await.unwrap();
+    let reply: Option<Reply<TaskStatus>> = query(
+        &operator,
+        &keys.task_submit(),
+        submit.into_bytes(),
+        Duration::from_secs(5),
+    )
+    .await;
+    let status = match reply {
+        Some(Reply::Ok(status)) => status,
+        other => panic!("the operator's submit: {other:?}; {}", navd.log()),
+    };
+    let ghost = RobotId::new("ghost").unwrap();
+    let spoofed = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(0));
+    let spoofing = tokio::spawn({
+        let (operator, keys, spoofed) = (operator.clone(), keys.clone(), spoofed.clone());
+        let (robot, ghost) = (robot.clone(), ghost.clone());
+        async move {
+            // Claiming each of the first switches in turn: navd judges a
+            // pose against the switch it says it runs.
+            for k in (1..=4).cycle() {
+                let pose = encode(&PoseUpdate {
+                    time: 0.0,
+                    state: [3.2, 0.3, 0.0, 0.0],
+                    lean: [0.0, 0.0],
+                    executing: Some(Executing {
+                        switch: SwitchId(k),
+                        elapsed: 0.1,
+                    }),
+                })
+                .unwrap();
+                for r in [&robot, &ghost] {
+                    if operator.put(keys.pose(r), pose.clone()).await.is_ok() {
+                        spoofed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        }
+    });
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut kinds = Vec::new();
+    let mut reached = None;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
+            panic!(
+                "no done within 30 s; events {kinds:?}; {}\n{}",
+                navd.log(),
+                router.log()
+            );
+        };
+        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+        assert_eq!(event.task, status.task);
+        match event.kind {
+            EventKind::GoalReached { .. } => reached = Some(bot.status().state),
+            EventKind::Done => break,
+            _ => {}
+        }
+        kinds.push(event.kind);
+    }
+    spoofing.abort();
+    let spoofed = spoofed.load(std::sync::atomic::Ordering::Relaxed);
+    assert!(spoofed >= 100, "only {spoofed} spoofed poses went out");
+    assert!(
+        !kinds.iter().any(|k| matches!(
+            k,
+            EventKind::DomainExit { .. } | EventKind::Recaptured { .. } | EventKind::Balancing { .. }
+        )),
+        "navd heard a spoofed pose: {kinds:?}"
+    );
+    let ghost_known = gracenav::service::robot_status(&operator, keys, &ghost)
+        .await
+        .unwrap();
+    assert!(
+        !matches!(ghost_known, Some(Reply::Ok(_))),
+        "navd knows the made-up robot: {ghost_known:?}"
+    );
+    let reached = reached.expect("goal_reached before done");
+    let error = (reached[0] - GOAL[0]).hypot(reached[1] - GOAL[1]);
+    assert!(error <= 0.05, "{error:.3} m from the goal at goal_reached");
+    bot.stop().await.unwrap();
     navd.assert_running();
     router.assert_running();
 }

@@ -46,6 +46,32 @@ pub fn session_config(mode: Mode, listen: &[String], connect: &[String]) -> anyh
     Ok(config)
 }
 
+/// The session configuration of a participant (navd serve, simbot,
+/// navctl, a recorder): the Zenoh file `file` if there is one (TLS, a
+/// login, …; else zenoh's defaults), then `mode`, the endpoints and
+/// multicast scouting off. A client has no listen endpoints; with a file,
+/// an empty list keeps the file's.
+pub fn participant_config(
+    file: Option<&Path>,
+    mode: Mode,
+    listen: &[String],
+    connect: &[String],
+) -> anyhow::Result<zenoh::Config> {
+    let mut config = match file {
+        Some(path) => zenoh_file(path)?,
+        None => zenoh::Config::default(),
+    };
+    let listen: &[String] = if mode == Mode::Peer { listen } else { &[] };
+    if !(file.is_some() && listen.is_empty()) {
+        set(&mut config, "listen/endpoints", listen.into())?;
+    }
+    if !(file.is_some() && connect.is_empty()) {
+        set(&mut config, "connect/endpoints", connect.into())?;
+    }
+    restrict(&mut config, mode.as_str())?;
+    Ok(config)
+}
+
 /// The configuration of `navd router`: a Zenoh router (what `zenohd` is,
 /// without plugins) listening on `listen` and linked to the other routers
 /// in `connect`, over the Zenoh file `base` if one is given (TLS, access
@@ -263,24 +289,7 @@ impl ServiceConfig {
     /// zenoh's defaults), the mode, the endpoints and multicast scouting off.
     /// A client has no listen endpoints.
     pub fn zenoh_config(&self) -> anyhow::Result<zenoh::Config> {
-        let mut config = match &self.zenoh_file {
-            Some(path) => zenoh_file(path)?,
-            None => zenoh::Config::default(),
-        };
-        let keep_files = self.zenoh_file.is_some();
-        let listen: &[String] = if self.mode == Mode::Peer {
-            &self.listen
-        } else {
-            &[]
-        };
-        if !(keep_files && listen.is_empty()) {
-            set(&mut config, "listen/endpoints", listen.into())?;
-        }
-        if !(keep_files && self.connect.is_empty()) {
-            set(&mut config, "connect/endpoints", self.connect.as_slice().into())?;
-        }
-        restrict(&mut config, self.mode.as_str())?;
-        Ok(config)
+        participant_config(self.zenoh_file.as_deref(), self.mode, &self.listen, &self.connect)
     }
 
     /// Check what the types cannot: a usable prefix, period, limits,

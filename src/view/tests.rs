@@ -223,7 +223,9 @@ fn a_map_reply_over_the_cell_bound_is_not_drawn_and_nothing_is_built() {
         map: MapFile::shapes(MapName::new("huge").unwrap(), text.to_owned()),
     });
     let mut v = view();
-    assert!(v.observe("site/gn/map/get", 1, &encode(&reply).unwrap()).is_empty());
+    assert!(v
+        .observe("site/gn/map/get", 1, &encode(&reply).unwrap())
+        .is_empty());
     assert!(v.map_frame().is_none());
     // The same map within a bound that allows it is drawn (had the field
     // been built above, this test would have run out of memory).
@@ -233,7 +235,12 @@ fn a_map_reply_over_the_cell_bound_is_not_drawn_and_nothing_is_built() {
         version: "v".into(),
         map: MapFile::shapes(MapName::new("huge").unwrap(), small),
     });
-    assert_eq!(roomy.observe("site/gn/map/get", 1, &encode(&reply).unwrap()).len(), 1);
+    assert_eq!(
+        roomy
+            .observe("site/gn/map/get", 1, &encode(&reply).unwrap())
+            .len(),
+        1
+    );
 }
 
 #[test]

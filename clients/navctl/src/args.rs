@@ -22,6 +22,10 @@ pub struct Cli {
     /// Join as a peer (connects straight to navd) or as a client of a zenoh router.
     #[arg(long, global = true, value_enum, default_value = "peer")]
     pub mode: Mode,
+    /// A Zenoh JSON5 configuration to start from (TLS, the operator's
+    /// login); the mode and `--connect` go over it.
+    #[arg(long = "zenoh-config", global = true, value_name = "FILE")]
+    pub zenoh_file: Option<std::path::PathBuf>,
     /// How long to wait for navd (s).
     #[arg(long, global = true, value_name = "SECS", default_value = "5", value_parser = parse_timeout)]
     pub timeout: Duration,

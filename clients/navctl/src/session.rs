@@ -11,7 +11,7 @@ use zenoh::sample::SampleKind;
 use zenoh::Session;
 
 use crate::args::{Cli, Mode};
-use gracenav::service::config::session_config;
+use gracenav::service::config::participant_config;
 
 /// navd could not be reached: nothing answered in time, or the session could
 /// not even open. Its text says what to check.
@@ -35,14 +35,22 @@ pub struct Client {
     endpoint: String,
 }
 
-/// The Zenoh configuration for `cli`: its mode and `--connect` as the only
-/// endpoint; navctl listens nowhere.
+/// The Zenoh configuration for `cli`: the `--zenoh-config` file if given,
+/// its mode and `--connect` as the only endpoint; navctl listens nowhere.
 pub fn zenoh_config(cli: &Cli) -> anyhow::Result<zenoh::Config> {
-    session_config(cli.mode, &[], std::slice::from_ref(&cli.connect)).with_context(|| {
-        format!(
-            "--connect {:?} is not a zenoh endpoint (e.g. tcp/127.0.0.1:7447)",
-            cli.connect
-        )
+    let connect = std::slice::from_ref(&cli.connect);
+    participant_config(cli.zenoh_file.as_deref(), cli.mode, &[], connect).with_context(|| {
+        match &cli.zenoh_file {
+            Some(file) => format!(
+                "--connect {:?} with --zenoh-config {}",
+                cli.connect,
+                file.display()
+            ),
+            None => format!(
+                "--connect {:?} is not a zenoh endpoint (e.g. tcp/127.0.0.1:7447)",
+                cli.connect
+            ),
+        }
     })
 }
 

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use gracenav::service::config::session_config;
+use gracenav::service::config::participant_config;
 use gracenav::service::Mode;
 use gracenav::sim::{Disturbance, Drag};
 use gracenav_proto::{Keys, RobotId};
@@ -41,6 +41,10 @@ pub struct Args {
     /// Join as an embedded peer or as a client of zenohd routers.
     #[arg(long, value_enum, default_value = "peer")]
     mode: Mode,
+    /// A Zenoh JSON5 configuration to start from (TLS, the robot's login);
+    /// the mode and endpoints given here go over it.
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    zenoh_file: Option<PathBuf>,
     /// When to push the robot (simulated s).
     #[arg(long, value_name = "T", requires = "push")]
     push_at: Option<f64>,
@@ -115,11 +119,7 @@ impl Args {
 
     /// The Zenoh configuration: a client listens nowhere.
     pub fn zenoh_config(&self) -> anyhow::Result<zenoh::Config> {
-        let listen: &[String] = match self.mode {
-            Mode::Peer => &self.listen,
-            Mode::Client => &[],
-        };
-        session_config(self.mode, listen, &self.connect)
+        participant_config(self.zenoh_file.as_deref(), self.mode, &self.listen, &self.connect)
     }
 }
 
