@@ -5,6 +5,10 @@
 //!
 //! Each test has its own key prefix and loopback ports, so tests run in
 //! parallel without hearing each other.
+//!
+//! The hostile flood's size and seed come from `HOSTILE_MESSAGES` (600 by
+//! default, a smoke run) and `HOSTILE_SEED` (1): the long run is
+//! `HOSTILE_MESSAGES=10000 cargo test --release --test serve hostile -- --nocapture`.
 
 // Each test binary uses a part of the shared support.
 #[allow(dead_code)]
@@ -26,9 +30,9 @@ use support::{query, Navd};
 /// The robot every test drives.
 const ROBOT: &str = "bb1";
 
-/// navd's and the test session's ports for test `index` (of three), in the 17000s.
+/// navd's and the test session's ports for test `index` (of four), in the 17000s.
 fn ports(index: u16) -> (u16, u16) {
-    support::ports(17000, 3, index)
+    support::ports(17000, 4, index)
 }
 
 /// simbot as the robot, standing at rest at `start`.
@@ -376,5 +380,367 @@ async fn wildcards_and_foreign_encodings_are_refused_and_change_nothing() {
         assert!(Instant::now() < deadline, "no switch after the good submit");
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
+    bot.stop().await.unwrap();
+}
+
+/// One hostile message of the flood: a query (every reply checked) or a put.
+struct Hostile {
+    class: &'static str,
+    key: String,
+    payload: Vec<u8>,
+    encoding: Encoding,
+    query: bool,
+}
+
+/// A seeded hostile message: one of the classes a client on an open network
+/// can send, none of which may act (they name a made-up robot, a goal that
+/// cannot be served, a task that does not exist, a map that does not parse),
+/// so every effect on the legitimate run would be a bug.
+fn hostile(rng: &mut rand_chacha::ChaCha8Rng, keys: &Keys, n: usize) -> Hostile {
+    use rand::seq::IndexedRandom;
+    use rand::Rng;
+    let p = keys.prefix();
+    let q = |class, key: String, payload: Vec<u8>| Hostile {
+        class,
+        key,
+        payload,
+        encoding: Encoding::APPLICATION_JSON,
+        query: true,
+    };
+    let put = |class, key: String, payload: Vec<u8>| Hostile {
+        class,
+        key,
+        payload,
+        encoding: Encoding::APPLICATION_JSON,
+        query: false,
+    };
+    let ghost = |goal: &str| format!(r#"{{"schema":2,"robot":"ghost","goal":{goal}}}"#).into_bytes();
+    let acting = [
+        keys.task_submit(),
+        keys.task_cancel(),
+        keys.task_status(),
+        keys.map_get(),
+        keys.map_put(),
+    ];
+    let ros = |image: &str| {
+        format!(
+            r#"{{"schema":2,"name":"scan","format":"ros","text":"image: scan.pgm\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n","image":"{image}"}}"#
+        )
+        .into_bytes()
+    };
+    match rng.random_range(0..16) {
+        0 => {
+            let len = rng.random_range(0..256);
+            let bytes = (0..len).map(|_| rng.random()).collect();
+            q("random bytes", acting.choose(rng).unwrap().clone(), bytes)
+        }
+        1 => {
+            let whole = submit(2.0, 2.0);
+            let cut = rng.random_range(0..whole.len());
+            q(
+                "truncated json",
+                acting.choose(rng).unwrap().clone(),
+                whole[..cut].to_vec(),
+            )
+        }
+        2 => {
+            let x = [
+                "1e999",
+                "-1e999",
+                "NaN",
+                "\"2\"",
+                "null",
+                "18446744073709551616",
+                "1e308",
+                "[]",
+                "{}",
+            ];
+            let goal = format!(r#"{{"kind":"point","x":{},"y":2.0}}"#, x.choose(rng).unwrap());
+            q("bad number", keys.task_submit(), submit_raw(&goal))
+        }
+        3 => {
+            let extra = ["1e999", "\"x\"", "[1,2,3]", "{\"a\":{\"b\":null}}"];
+            let payload = format!(
+                r#"{{"schema":2,"robot":"ghost","goal":{{"kind":"point","x":2.0,"y":2.0}},"start":{{"at":1.0,"extra":{}}},"more":{}}}"#,
+                extra.choose(rng).unwrap(),
+                extra.choose(rng).unwrap()
+            );
+            q("unknown fields", keys.task_submit(), payload.into_bytes())
+        }
+        4 => {
+            let schema = ["1.0", "2.0", "99", "-1", "\"2\"", "2.5", "1e999"]
+                .choose(rng)
+                .unwrap();
+            let payload =
+                format!(r#"{{"schema":{schema},"robot":"ghost","goal":{{"kind":"point","x":2.0,"y":2.0}}}}"#);
+            q(
+                "schema",
+                acting.choose(rng).unwrap().clone(),
+                payload.into_bytes(),
+            )
+        }
+        5 if n % 50 == 0 => {
+            // A megabyte value, now and then: navd must not echo it.
+            let payload = format!(
+                r#"{{"schema":2,"robot":"{}","goal":{{"kind":"point","x":2.0,"y":2.0}}}}"#,
+                "x".repeat(1 << 20)
+            );
+            q(
+                "megabyte value",
+                acting.choose(rng).unwrap().clone(),
+                payload.into_bytes(),
+            )
+        }
+        6 => {
+            let depth = rng.random_range(100..20_000);
+            let goal = format!("{}{}", "[".repeat(depth), "]".repeat(depth));
+            q("deep nesting", keys.task_submit(), submit_raw(&goal))
+        }
+        7 => {
+            let goals = [
+                r#"{"kind":"point","x":5.0,"y":1.0}"#.to_owned(),
+                r#"{"kind":"point","x":1.25,"y":2.25}"#.to_owned(),
+                r#"{"kind":"patrol","goals":[],"loops":1}"#.to_owned(),
+                format!(
+                    r#"{{"kind":"patrol","goals":[{}],"loops":1}}"#,
+                    vec![r#"{"x":2.0,"y":2.0}"#; 5000].join(",")
+                ),
+                r#"{"kind":"point","x":-1e308,"y":1e308}"#.to_owned(),
+            ];
+            q(
+                "unservable goal",
+                keys.task_submit(),
+                submit_raw(goals.choose(rng).unwrap()),
+            )
+        }
+        8 => {
+            let ids = ["t99999", "../../etc", "t1/**", "", "x".repeat(300).as_str()].map(str::to_owned);
+            let payload = format!(r#"{{"schema":2,"task":"{}"}}"#, ids.choose(rng).unwrap());
+            q("cancel unknown", keys.task_cancel(), payload.into_bytes())
+        }
+        9 => {
+            let payload = [
+                r#"{"schema":2,"robot":"ghost"}"#,
+                r#"{"schema":2,"robot":"*"}"#,
+                r#"{"schema":2,"task":"t1","robot":"bb1","x":1e999}"#,
+                r#"{"schema":2,"task":123}"#,
+            ];
+            q(
+                "status",
+                keys.task_status(),
+                payload.choose(rng).unwrap().as_bytes().to_vec(),
+            )
+        }
+        10 => {
+            let maps = [
+                ros("UDUKMCAwCjI1NQo="), // a 0 × 0 PGM
+                ros("UDUK!!!!"),
+                ros("UDUKMTAwMDAwMCAxMDAwMDAwCjI1NQo="), // 10⁶ × 10⁶ pixels, no data
+                br#"{"schema":2,"name":"huge","format":"shapes","text":"name: huge\nbounds: {min: [0, 0], max: [400, 400]}\nfield_resolution: 0.02\n"}"#.to_vec(),
+                br#"{"schema":2,"name":"junk","format":"shapes","text":"bounds: [[["}"#.to_vec(),
+            ];
+            q("bad map put", keys.map_put(), maps.choose(rng).unwrap().clone())
+        }
+        11 => {
+            let encoding = [
+                Encoding::TEXT_PLAIN,
+                Encoding::APPLICATION_CBOR,
+                Encoding::APPLICATION_YAML,
+            ]
+            .choose(rng)
+            .unwrap()
+            .clone();
+            Hostile {
+                encoding,
+                ..q(
+                    "foreign encoding",
+                    acting.choose(rng).unwrap().clone(),
+                    ghost(r#"{"kind":"point","x":2.0,"y":2.0}"#),
+                )
+            }
+        }
+        12 => {
+            let key = [format!("{p}/**"), format!("{p}/task/*"), format!("{p}/map/*")]
+                .choose(rng)
+                .unwrap()
+                .clone();
+            q("wildcard key", key, ghost(r#"{"kind":"point","x":2.0,"y":2.0}"#))
+        }
+        13 => {
+            let len = rng.random_range(0..128);
+            let bytes = (0..len).map(|_| rng.random()).collect();
+            put("bad pose", keys.pose(&RobotId::new(ROBOT).unwrap()), bytes)
+        }
+        14 => {
+            // A made-up robot's pose each: a flood of ids navd must bound.
+            let id = RobotId::new(format!("made-up-{n}")).unwrap();
+            let pose = br#"{"schema":2,"time":0.0,"state":[1.0,1.0,0.0,0.0],"lean":[0.0,0.0]}"#;
+            put("made-up robot", keys.pose(&id), pose.to_vec())
+        }
+        _ => {
+            let len = rng.random_range(0..128);
+            let bytes = (0..len).map(|_| rng.random()).collect();
+            let key = [
+                format!("{p}/obstacles/src{}", n % 300),
+                format!("{p}/obstacles/*"),
+                format!("{p}/robot/*/pose"),
+            ]
+            .choose(rng)
+            .unwrap()
+            .clone();
+            put("bad put", key, bytes)
+        }
+    }
+}
+
+fn submit_raw(goal: &str) -> Vec<u8> {
+    format!(r#"{{"schema":2,"robot":"{ROBOT}","goal":{goal}}}"#).into_bytes()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_hostile_flood_gets_documented_codes_and_changes_nothing_while_the_robot_arrives() {
+    use rand::SeedableRng;
+    let count: usize = std::env::var("HOSTILE_MESSAGES").map_or(600, |v| v.parse().unwrap());
+    let seed: u64 = std::env::var("HOSTILE_SEED").map_or(1, |v| v.parse().unwrap());
+    eprintln!("hostile flood: {count} messages, seed {seed} (HOSTILE_MESSAGES, HOSTILE_SEED replay it)");
+    let (navd_port, test_port) = ports(3);
+    let prefix = format!("test-{}-hostile", std::process::id());
+    let keys = Keys::new(&prefix).unwrap();
+    let session = support::session(test_port).await;
+    let mut navd = Navd::start(&prefix, navd_port, test_port);
+    navd.wait_ready(&session, &keys).await;
+    let robot = RobotId::new(ROBOT).unwrap();
+    let events = session.declare_subscriber(keys.events(&robot)).await.unwrap();
+    let bot = spawn_robot(&session, &keys, [0.5, 1.0]);
+    support::wait_robot_known(&session, &keys, ROBOT).await;
+    let rss_before = navd.rss();
+    let legit = submit_reply(&session, &keys, submit(2.0, 2.0))
+        .await
+        .into_result()
+        .unwrap();
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let flood: Vec<Hostile> = (0..count).map(|n| hostile(&mut rng, &keys, n)).collect();
+    let started = Instant::now();
+    let mut codes: std::collections::BTreeMap<(&str, String), usize> = Default::default();
+    let mut unanswered = Vec::new();
+    let mut rss_peak = rss_before;
+    // Eight at a time, as several clients would.
+    for (k, batch) in flood.chunks(8).enumerate() {
+        let sent = batch.iter().map(|h| async {
+            if !h.query {
+                session
+                    .put(&h.key, h.payload.clone())
+                    .encoding(h.encoding.clone())
+                    .await
+                    .unwrap();
+                return (h.class, Some(vec!["put".to_owned()]));
+            }
+            let replies = session
+                .get(&h.key)
+                .payload(h.payload.clone())
+                .encoding(h.encoding.clone())
+                .consolidation(ConsolidationMode::None)
+                .timeout(Duration::from_secs(10))
+                .await
+                .unwrap();
+            let mut got = Vec::new();
+            while let Ok(reply) = replies.recv_async().await {
+                let sample = reply.result().expect("navd answers errors in the envelope");
+                let reply: Reply<serde_json::Value> = serde_json::from_slice(&sample.payload().to_bytes())
+                    .unwrap_or_else(|e| panic!("{}: a reply that is not the envelope: {e}", h.class));
+                // Only a read (a status, the map) may succeed: none of the
+                // flood may act.
+                let on = sample.key_expr().as_str();
+                assert!(
+                    matches!(reply, Reply::Error(_))
+                        || ![keys.task_submit(), keys.task_cancel(), keys.map_put()]
+                            .iter()
+                            .any(|k| k == on),
+                    "{}: acted on {on}",
+                    h.class
+                );
+                got.push(match reply {
+                    // Decoded as ErrorCode: a documented code, else this failed.
+                    Reply::Error(e) => {
+                        assert!(
+                            e.message.len() <= 2000,
+                            "{}: a {} byte message",
+                            h.class,
+                            e.message.len()
+                        );
+                        serde_json::to_value(e.code).unwrap().as_str().unwrap().to_owned()
+                    }
+                    Reply::Ok(_) => "ok".to_owned(),
+                });
+            }
+            (h.class, (!got.is_empty()).then_some(got))
+        });
+        for (class, got) in futures::future::join_all(sent).await {
+            match got {
+                Some(got) => {
+                    for code in got {
+                        *codes.entry((class, code)).or_default() += 1;
+                    }
+                }
+                None => unanswered.push(class),
+            }
+        }
+        if k % 32 == 0 {
+            rss_peak = rss_peak.max(navd.rss());
+            assert!(navd.running(), "navd exited:\n{}", navd.log());
+        }
+    }
+    let flooded = started.elapsed();
+    let rss_after = navd.rss();
+    rss_peak = rss_peak.max(rss_after);
+    eprintln!(
+        "{count} hostile messages in {flooded:?}; RSS {} → {} MB (peak {} MB); replies per class and code: {codes:?}",
+        rss_before >> 20,
+        rss_after >> 20,
+        rss_peak >> 20
+    );
+    assert!(unanswered.is_empty(), "queries never answered: {unanswered:?}");
+    assert!(
+        rss_peak <= rss_before + (50 << 20),
+        "RSS grew from {} to {} MB",
+        rss_before >> 20,
+        rss_peak >> 20
+    );
+    for ((class, code), n) in &codes {
+        assert_ne!(code, "internal", "{n} {class} answered internal:\n{}", navd.log());
+    }
+
+    // The robot's task went on to its goal, and navd still serves: a second
+    // goal, back to the start, is reached too.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut second = None;
+    let second = loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
+            panic!(
+                "the robot's tasks not done (second {second:?}); navd log:\n{}",
+                navd.log()
+            );
+        };
+        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+        if event.kind != EventKind::Done {
+            continue;
+        }
+        if event.task == legit.task {
+            let back = submit_reply(&session, &keys, submit(0.5, 1.0)).await;
+            second = Some(back.into_result().unwrap().task);
+        } else if Some(&event.task) == second.as_ref() {
+            break event.task;
+        }
+    };
+    let list = tasks(&session, &keys).await;
+    let ids: Vec<_> = list.tasks.iter().map(|t| (t.task.clone(), t.state)).collect();
+    assert_eq!(
+        ids,
+        [(legit.task, TaskState::Done), (second, TaskState::Done)],
+        "only the legitimate tasks"
+    );
+    assert!(!navd.log().contains("panicked"), "navd log:\n{}", navd.log());
     bot.stop().await.unwrap();
 }

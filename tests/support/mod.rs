@@ -183,6 +183,22 @@ impl Navd {
         signal(&mut self.child, "-TERM")
             .unwrap_or_else(|| panic!("navd ignored SIGTERM for 10 s:\n{}", self.log()))
     }
+
+    /// Whether navd still runs.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// navd's resident memory now (bytes), from `/proc/{pid}/status`.
+    pub fn rss(&self) -> u64 {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).unwrap();
+        let kb = status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+            .expect("VmRSS in /proc/{pid}/status");
+        kb * 1024
+    }
 }
 
 impl Drop for Navd {
