@@ -285,6 +285,90 @@ mod tests {
         assert!(matches!(err, CacheError::Corrupt { .. }), "{err}");
     }
 
+    /// One to three edits of `text`'s bytes: a cut, a dropped range, or a
+    /// token spliced in (kept UTF-8: a palette file is read as text).
+    fn mutated(text: String) -> impl proptest::strategy::Strategy<Value = String> {
+        use proptest::prelude::*;
+        const TOKENS: &[&str] = &[
+            "",
+            "0",
+            "-1",
+            "1e999",
+            "null",
+            "[",
+            "]",
+            "{",
+            "}",
+            "\"",
+            ",",
+            "\n",
+            "NaN",
+            "[[[[",
+            "\\u0000",
+            "9999999999999999999999999999999999999999",
+        ];
+        let n = text.len();
+        let edit = (0..=n, 0..64usize, prop::sample::select(TOKENS), any::<bool>());
+        prop::collection::vec(edit, 1..4).prop_map(move |edits| {
+            let mut t = text.clone();
+            for (at, len, token, cut) in edits {
+                let a = (0..=at.min(t.len()))
+                    .rev()
+                    .find(|&i| t.is_char_boundary(i))
+                    .unwrap_or(0);
+                let b = (a..=(a + len).min(t.len()))
+                    .rev()
+                    .find(|&i| t.is_char_boundary(i))
+                    .unwrap_or(a);
+                if cut {
+                    t.truncate(a);
+                } else {
+                    t.replace_range(a..b, token);
+                }
+            }
+            t
+        })
+    }
+
+    /// `text` with its header's checksum made to match its payload again:
+    /// a file damaged on purpose, which the checksum does not catch.
+    fn resealed(text: &str) -> String {
+        let Some((header, payload)) = text.split_once('\n') else {
+            return text.to_owned();
+        };
+        let Ok(mut header) = serde_json::from_str::<serde_json::Value>(header) else {
+            return text.to_owned();
+        };
+        let body = payload.strip_suffix('\n').unwrap_or(payload);
+        header["payload_sha256"] = hex(&Sha256::digest(body.as_bytes())).into();
+        format!("{header}\n{payload}")
+    }
+
+    proptest::proptest! {
+        // 64 cases unless PROPTEST_CASES says otherwise: each parses the
+        // whole 660 kB palette file, about 70 ms here (4 s for the 64).
+        #![proptest_config(proptest::test_runner::Config {
+            cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(64),
+            failure_persistence: None,
+            ..Default::default()
+        })]
+
+        /// The palette file is a fuzz target like the protocol's decoders:
+        /// any damage, checksum resealed or not, is an error, never a panic.
+        #[test]
+        fn a_damaged_palette_file_is_an_error_not_a_panic(
+            text in mutated(encode(palette(), 1.0)),
+            reseal in proptest::prelude::any::<bool>(),
+        ) {
+            let text = if reseal { resealed(&text) } else { text };
+            let p = palette();
+            if let Err(e) = decode(Path::new("p.json"), &text, &p.params) {
+                let shown = e.to_string();
+                proptest::prop_assert!(shown.starts_with("p.json"), "{:.200}", shown);
+            }
+        }
+    }
+
     #[test]
     fn palette_built_from_other_parameters_is_stale() {
         let p = palette();
