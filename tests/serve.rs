@@ -479,7 +479,7 @@ fn hostile(rng: &mut rand_chacha::ChaCha8Rng, keys: &Keys, n: usize) -> Hostile 
                 payload.into_bytes(),
             )
         }
-        5 if n % 50 == 0 => {
+        5 if n.is_multiple_of(50) => {
             // A megabyte value, now and then: navd must not echo it.
             let payload = format!(
                 r#"{{"schema":2,"robot":"{}","goal":{{"kind":"point","x":2.0,"y":2.0}}}}"#,
@@ -710,6 +710,19 @@ async fn a_hostile_flood_gets_documented_codes_and_changes_nothing_while_the_rob
     for ((class, code), n) in &codes {
         assert_ne!(code, "internal", "{n} {class} answered internal:\n{}", navd.log());
     }
+    // Refusals are logged once a second per queryable and code, with a
+    // count: not a line each.
+    let refused: usize = codes
+        .iter()
+        .filter(|((_, code), _)| code != "ok" && code != "put")
+        .map(|(_, n)| n)
+        .sum();
+    let lines = navd.log().matches("query refused").count();
+    eprintln!("{refused} refusals, {lines} log lines");
+    assert!(
+        lines >= 1 && lines * 4 <= refused,
+        "{lines} lines for {refused} refusals"
+    );
 
     // The robot's task went on to its goal, and navd still serves: a second
     // goal, back to the start, is reached too.

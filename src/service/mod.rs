@@ -55,7 +55,7 @@ use std::collections::HashMap;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
 use gracenav_proto::{
@@ -83,6 +83,7 @@ use shared::{Core, Shared};
 use state::Planner;
 use store::Store;
 use tap::TreeOf;
+use throttle::Throttle;
 
 /// Inputs waiting for the loop. Bounded: when the loop falls behind, queries
 /// are dropped in the callback (their clients time out) rather than
@@ -348,6 +349,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         board: Mutex::new(Board::default()),
         generation: AtomicU64::new(0),
         replanner,
+        refusals: Mutex::default(),
     };
     service.shared.act(|_| ((), restored));
     service.rebuild_restored();
@@ -481,6 +483,9 @@ struct Service {
     generation: AtomicU64,
     /// Where obstacles are planned around.
     replanner: Replanner,
+    /// When each kind of refused query, and a bad liveliness key, was last
+    /// logged.
+    refusals: Mutex<Throttle>,
 }
 
 impl Service {
@@ -507,10 +512,7 @@ impl Service {
                 same_geometry,
             } => match planner {
                 Ok(planner) => self.swap(query, *planner, same_geometry).await,
-                Err(e) => {
-                    tracing::info!(code = %e.code, message = e.message, "map put refused");
-                    self.reply::<MapVersion>(Kind::MapPut, &query, Err(e)).await;
-                }
+                Err(e) => self.reply::<MapVersion>(Kind::MapPut, &query, Err(e)).await,
             },
             Input::Query(Kind::Status, query) => {
                 let result = self
@@ -599,13 +601,8 @@ impl Service {
         let Some(result) = result else {
             return self.plan(query, submit);
         };
-        match &result {
-            Ok(status) => {
-                tracing::info!(task = %status.task, robot = %status.robot, goal = ?submit.goal, "task accepted")
-            }
-            Err(e) => {
-                tracing::info!(robot = %submit.robot, code = %e.code, message = e.message, "task refused")
-            }
+        if let Ok(status) = &result {
+            tracing::info!(task = %status.task, robot = %status.robot, goal = ?submit.goal, "task accepted")
         }
         self.reply(Kind::Submit, &query, result).await;
     }
@@ -641,7 +638,6 @@ impl Service {
         {
             Ok(s) => s,
             Err(e) => {
-                tracing::info!(code = %e.code, message = e.message, "submit refused");
                 return self
                     .reply::<gracenav_proto::TaskStatus>(Kind::Submit, &query, Err(e))
                     .await;
@@ -834,10 +830,19 @@ impl Service {
         let robot = match self.keys.parse_robot_key(key) {
             Some(k) if k.topic == RobotTopic::Alive => k.robot,
             _ => {
-                return tracing::warn!(
-                    key = %Echo(key),
-                    "liveliness token on a key that names no valid robot: ignored"
-                )
+                let due = self
+                    .refusals
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .admit("liveliness", Instant::now());
+                if let Some(held_back) = due {
+                    tracing::warn!(
+                        key = %Echo(key),
+                        held_back,
+                        "liveliness token on a key that names no valid robot: ignored"
+                    )
+                }
+                return;
             }
         };
         self.shared.act(|core| {
@@ -866,12 +871,26 @@ impl Service {
     /// queryable's own key: a query on a wildcard (`{p}/**`) so gets one
     /// reply per queryable, each saying which key answered, rather than
     /// replies that Zenoh would consolidate into one on the query's key.
+    /// Answer `query` on `kind`'s key. A refusal is logged at most once a
+    /// second per queryable and code (with how many were held back), so a
+    /// flood of bad queries costs a line a second, not one each.
     async fn reply<T>(&self, kind: Kind, query: &Query, result: Result<T, ProtoError>)
     where
         T: Serialize,
         Reply<T>: Message,
     {
-        reply(&kind.key(&self.keys), query, result).await
+        let key = kind.key(&self.keys);
+        if let Err(e) = &result {
+            let due = self
+                .refusals
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .admit(&format!("{kind:?}/{}", e.code), Instant::now());
+            if let Some(held_back) = due {
+                tracing::info!(query = %key, code = %e.code, message = e.message, held_back, "query refused");
+            }
+        }
+        reply(&key, query, result).await
     }
 }
 
