@@ -644,7 +644,41 @@ fn example_payloads() -> Vec<Vec<u8>> {
     fixtures::all()
         .into_iter()
         .map(|e| e.pretty.into_bytes())
+        .chain(corpus().into_iter().map(|(_, bytes)| bytes))
         .collect()
+}
+
+/// The checked-in corpus, `tests/corpus/`: a payload per file, each a kind
+/// of hostile input met before (a 0 × 0 PGM, 1e999 in an unknown field, a
+/// 20,000-deep array, CBOR, …). Replayed whole by
+/// `every_decoder_takes_the_corpus_calmly` and the seeds of the mutations.
+fn corpus() -> Vec<(String, Vec<u8>)> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    files
+        .into_iter()
+        .map(|f| {
+            (
+                f.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&f).unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn every_decoder_takes_the_corpus_calmly() {
+    let corpus = corpus();
+    assert!(corpus.len() >= 19, "{} files", corpus.len());
+    for (name, bytes) in corpus {
+        if let Err(e) = decodes_calmly(&bytes) {
+            panic!("{name}: {e}");
+        }
+    }
 }
 
 proptest! {
