@@ -108,3 +108,26 @@ fn without_navd_navctl_fails_fast_and_says_why() {
         text(&out)
     );
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_peers_wildcard_token_is_not_navd() {
+    // A peer's token on every key under the prefix matches navctl's
+    // subscription to navd's token; only navd's exact key may count.
+    let impostor_port = port(3);
+    let config = gracenav::service::config::session_config(
+        gracenav::service::Mode::Peer,
+        &[format!("tcp/127.0.0.1:{impostor_port}")],
+        &[],
+    )
+    .unwrap();
+    let impostor = zenoh::open(config).await.unwrap();
+    let _token = impostor.liveliness().declare_token("impostor/**").await.unwrap();
+    let out =
+        tokio::task::spawn_blocking(move || navctl("impostor", impostor_port, &["--timeout", "1", "status"]))
+            .await
+            .unwrap();
+    assert_ne!(out.status.code(), Some(0), "{}", text(&out));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("no navd answered"), "{}", text(&out));
+    impostor.close().await.unwrap();
+}

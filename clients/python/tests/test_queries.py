@@ -3,12 +3,14 @@ timeouts, and the checks made before anything is sent."""
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
 from collections.abc import Callable
 
 import pytest
+import zenoh
 from conftest import LAB_MAP, Navd, Process, binary, free_port
 
 from gracenav import Client, ErrorCode, NavdError, NavdTimeout, NavdUnreachable
@@ -56,6 +58,24 @@ def test_no_navd_is_a_timeout_that_says_what_to_check(prefix: str) -> None:
     assert isinstance(e.value, TimeoutError)
     message = str(e.value)
     assert "navd runs" in message and endpoint in message and prefix in message
+
+
+def test_a_peers_wildcard_token_is_not_navd(prefix: str) -> None:
+    # A peer's token on every key under the prefix matches the client's
+    # subscription to navd's key; only navd's exact key may count.
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = zenoh.Config()
+    config.insert_json5("listen/endpoints", json.dumps([endpoint]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    impostor = zenoh.open(config)
+    try:
+        token = impostor.liveliness().declare_token(f"{prefix}/**")
+        with Client(prefix=prefix, connect=[endpoint], timeout=0.5) as c:
+            with pytest.raises(NavdTimeout):
+                c.wait_for_navd(1.0)
+        token.undeclare()
+    finally:
+        impostor.close()
 
 
 def test_another_prefix_is_a_timeout_too(navd: Navd) -> None:
