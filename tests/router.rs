@@ -82,6 +82,25 @@ impl Drop for Process {
     }
 }
 
+/// `navd serve` on the lab under `keys`, a client of the router at
+/// `router`, with `extra` flags.
+fn navd_client(keys: &Keys, router: &str, extra: &[&str]) -> Process {
+    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
+    let mut args = vec![
+        "serve",
+        "--prefix",
+        keys.prefix(),
+        "--map",
+        map.to_str().unwrap(),
+        "--mode",
+        "client",
+        "--connect",
+        router,
+    ];
+    args.extend_from_slice(extra);
+    Process::start("navd serve", &args)
+}
+
 /// A client session of the router at `port`. A client fails at once while
 /// nothing listens there (ZENOH.md), so this retries while the router starts.
 async fn client(port: u16, router: &mut Process) -> Session {
@@ -143,6 +162,43 @@ async fn wait_navd(session: &Session, keys: &Keys, navd: &mut Process, router: &
     }
 }
 
+/// The events of `task` on `events` until it is done, and the robot's
+/// state at goal_reached; panics on a failure, cancel or pause, or after
+/// 30 s.
+async fn until_done(
+    events: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    task: &gracenav_proto::TaskId,
+    bot: &SimBot,
+    navd: &Process,
+    router: &Process,
+) -> (Vec<EventKind>, gracenav::sim::PositionState) {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut kinds = Vec::new();
+    let mut reached = None;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
+            panic!(
+                "no done within 30 s; events {kinds:?}; {}\n{}",
+                navd.log(),
+                router.log()
+            );
+        };
+        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
+        assert_eq!(&event.task, task);
+        match event.kind {
+            EventKind::GoalReached { .. } => reached = Some(bot.status().state),
+            EventKind::Done => break,
+            EventKind::Failed { .. } | EventKind::Cancelled | EventKind::Paused { .. } => {
+                panic!("{:?}; events {kinds:?}; {}", event.kind, navd.log())
+            }
+            _ => {}
+        }
+        kinds.push(event.kind);
+    }
+    (kinds, reached.expect("goal_reached before done"))
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_point_goal_is_served_through_a_router_to_clients_only() {
     let started = Instant::now();
@@ -153,22 +209,7 @@ async fn a_point_goal_is_served_through_a_router_to_clients_only() {
     let session = client(port, &mut router).await;
     let router_up = started.elapsed();
 
-    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
-    let map = map.to_str().unwrap();
-    let mut navd = Process::start(
-        "navd serve",
-        &[
-            "serve",
-            "--prefix",
-            keys.prefix(),
-            "--map",
-            map,
-            "--mode",
-            "client",
-            "--connect",
-            &router_ep,
-        ],
-    );
+    let mut navd = navd_client(&keys, &router_ep, &[]);
     wait_navd(&session, &keys, &mut navd, &router).await;
     let navd_up = started.elapsed();
 
@@ -202,34 +243,10 @@ async fn a_point_goal_is_served_through_a_router_to_clients_only() {
     assert_eq!(status.state, TaskState::Running);
     let submitted = Instant::now();
 
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let mut kinds = Vec::new();
-    let mut reached = None;
-    loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
-            panic!(
-                "no done within 30 s; events {kinds:?}; {}\n{}",
-                navd.log(),
-                router.log()
-            );
-        };
-        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
-        assert_eq!(event.task, status.task);
-        match event.kind {
-            EventKind::GoalReached { .. } => reached = Some(bot.status().state),
-            EventKind::Done => break,
-            EventKind::Failed { .. } | EventKind::Cancelled | EventKind::Paused { .. } => {
-                panic!("{:?}; events {kinds:?}; {}", event.kind, navd.log())
-            }
-            _ => {}
-        }
-        kinds.push(event.kind);
-    }
+    let (kinds, reached) = until_done(&events, &status.task, &bot, &navd, &router).await;
     let arrival = submitted.elapsed();
     let summary = bot.stop().await.unwrap();
     robot_session.close().await.unwrap();
-    let reached = reached.expect("goal_reached before done");
     let error = (reached[0] - GOAL[0]).hypot(reached[1] - GOAL[1]);
     eprintln!(
         "router up {router_up:?}, navd seen {navd_up:?} after start; done {arrival:?} after submit, \
@@ -338,23 +355,7 @@ async fn a_secured_site_refuses_the_unauthorised_and_still_serves_the_robot() {
     let mut router = Process::start("navd router", &["router", "--zenoh-config", &router_file]);
     let operator = client_with(&mut router, || site.client("operator")).await;
     let navd_file = site.file("navd.json5");
-    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
-    let mut navd = Process::start(
-        "navd serve",
-        &[
-            "serve",
-            "--prefix",
-            keys.prefix(),
-            "--map",
-            map.to_str().unwrap(),
-            "--mode",
-            "client",
-            "--connect",
-            &site.endpoint(),
-            "--zenoh-config",
-            &navd_file,
-        ],
-    );
+    let mut navd = navd_client(keys, &site.endpoint(), &["--zenoh-config", &navd_file]);
     wait_navd(&operator, keys, &mut navd, &router).await;
 
     // At the door: a wrong password, and plain TCP to the TLS port.
@@ -399,7 +400,7 @@ async fn a_secured_site_refuses_the_unauthorised_and_still_serves_the_robot() {
         by_robot.is_none(),
         "the robot's submit was answered: {by_robot:?}"
     );
-    let lab = std::fs::read_to_string(&map).unwrap();
+    let lab = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml")).unwrap();
     let put = MapFile::shapes(MapName::new("elsewhere").unwrap(), lab.replace("3.5", "3.4"));
     let map_put: Option<Reply<MapVersion>> =
         query(&operator, &keys.map_put(), encode(&put).unwrap(), short).await;
@@ -466,27 +467,7 @@ async fn a_secured_site_refuses_the_unauthorised_and_still_serves_the_robot() {
             }
         }
     });
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let mut kinds = Vec::new();
-    let mut reached = None;
-    loop {
-        let left = deadline.saturating_duration_since(Instant::now());
-        let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
-            panic!(
-                "no done within 30 s; events {kinds:?}; {}\n{}",
-                navd.log(),
-                router.log()
-            );
-        };
-        let event: Event = decode(&sample.payload().to_bytes()).unwrap();
-        assert_eq!(event.task, status.task);
-        match event.kind {
-            EventKind::GoalReached { .. } => reached = Some(bot.status().state),
-            EventKind::Done => break,
-            _ => {}
-        }
-        kinds.push(event.kind);
-    }
+    let (kinds, reached) = until_done(&events, &status.task, &bot, &navd, &router).await;
     spoofing.abort();
     let spoofed = spoofed.load(std::sync::atomic::Ordering::Relaxed);
     assert!(spoofed >= 100, "only {spoofed} spoofed poses went out");
@@ -504,7 +485,6 @@ async fn a_secured_site_refuses_the_unauthorised_and_still_serves_the_robot() {
         !matches!(ghost_known, Some(Reply::Ok(_))),
         "navd knows the made-up robot: {ghost_known:?}"
     );
-    let reached = reached.expect("goal_reached before done");
     let error = (reached[0] - GOAL[0]).hypot(reached[1] - GOAL[1]);
     assert!(error <= 0.05, "{error:.3} m from the goal at goal_reached");
     bot.stop().await.unwrap();

@@ -636,27 +636,13 @@ async fn a_hostile_flood_gets_documented_codes_and_changes_nothing_while_the_rob
                     .unwrap();
                 return (h.class, Some(vec!["put".to_owned()]));
             }
-            let replies = session
-                .get(&h.key)
-                .payload(h.payload.clone())
-                .encoding(h.encoding.clone())
-                .consolidation(ConsolidationMode::None)
-                .timeout(Duration::from_secs(10))
-                .await
-                .unwrap();
             let mut got = Vec::new();
-            while let Ok(reply) = replies.recv_async().await {
-                let sample = reply.result().expect("navd answers errors in the envelope");
-                let reply: Reply<serde_json::Value> = serde_json::from_slice(&sample.payload().to_bytes())
-                    .unwrap_or_else(|e| panic!("{}: a reply that is not the envelope: {e}", h.class));
+            for (on, reply) in replies(&session, &h.key, &h.payload, h.encoding.clone()).await {
                 // Only a read (a status, the map) may succeed: none of the
                 // flood may act.
-                let on = sample.key_expr().as_str();
                 assert!(
                     matches!(reply, Reply::Error(_))
-                        || ![keys.task_submit(), keys.task_cancel(), keys.map_put()]
-                            .iter()
-                            .any(|k| k == on),
+                        || ![keys.task_submit(), keys.task_cancel(), keys.map_put()].contains(&on),
                     "{}: acted on {on}",
                     h.class
                 );

@@ -57,18 +57,25 @@ pub fn participant_config(
     listen: &[String],
     connect: &[String],
 ) -> anyhow::Result<zenoh::Config> {
+    let listen: &[String] = if mode == Mode::Peer { listen } else { &[] };
+    let mut config = over_file(file, listen, connect)?;
+    restrict(&mut config, mode.as_str())?;
+    Ok(config)
+}
+
+/// The Zenoh file `file` (else zenoh's defaults) with `listen` and
+/// `connect` laid over its endpoints; with a file, an empty list keeps the
+/// file's.
+fn over_file(file: Option<&Path>, listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
     let mut config = match file {
         Some(path) => zenoh_file(path)?,
         None => zenoh::Config::default(),
     };
-    let listen: &[String] = if mode == Mode::Peer { listen } else { &[] };
-    if !(file.is_some() && listen.is_empty()) {
-        set(&mut config, "listen/endpoints", listen.into())?;
+    for (key, endpoints) in [("listen", listen), ("connect", connect)] {
+        if file.is_none() || !endpoints.is_empty() {
+            set(&mut config, &format!("{key}/endpoints"), endpoints.into())?;
+        }
     }
-    if !(file.is_some() && connect.is_empty()) {
-        set(&mut config, "connect/endpoints", connect.into())?;
-    }
-    restrict(&mut config, mode.as_str())?;
     Ok(config)
 }
 
@@ -86,20 +93,13 @@ pub fn router_config(
     listen: &[String],
     connect: &[String],
 ) -> anyhow::Result<zenoh::Config> {
-    let mut config = match base {
-        Some(path) => zenoh_file(path)?,
-        None => zenoh::Config::default(),
-    };
     anyhow::ensure!(
         base.is_some() || !listen.is_empty(),
         "a router needs a listen endpoint (else zenoh listens on every interface)"
     );
-    for (key, endpoints) in [("listen", listen), ("connect", connect)] {
-        check_endpoints(key, endpoints)?;
-        if base.is_none() || !endpoints.is_empty() {
-            set(&mut config, &format!("{key}/endpoints"), endpoints.into())?;
-        }
-    }
+    check_endpoints("listen", listen)?;
+    check_endpoints("connect", connect)?;
+    let mut config = over_file(base, listen, connect)?;
     restrict(&mut config, "router")?;
     set(&mut config, "scouting/delay", 0.into())?;
     Ok(config)
