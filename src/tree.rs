@@ -453,12 +453,12 @@ impl Tree {
                     .map(|m| dist(xy(m), xy(id)))
                     .fold(f64::INFINITY, f64::min)
             };
-            let mut best = 0;
-            for k in 1..candidates.len() {
-                if gap(candidates[k]) > gap(candidates[best]) {
-                    best = k;
-                }
-            }
+            // The first of the farthest: ties go to the lowest id.
+            let (best, _) = candidates
+                .iter()
+                .enumerate()
+                .map(|(k, &id)| (k, gap(id)))
+                .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
             let id = candidates.remove(best);
             let path = self.path_from(id);
             if branches.iter().any(|b| on_way(id, b)) {

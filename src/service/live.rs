@@ -73,11 +73,13 @@ impl LiveView {
             keys: keys.clone(),
             view: navd_view(keys.clone()),
             open: HashMap::new(),
+            tree_topic: wanted.tree.topic.clone(),
         };
         if trees.is_some() {
             // Advertised from the start: a viewer subscribes to what it sees.
             let empty = Message::Scene(SceneUpdate::default());
-            channels.channel(&wanted.tree.topic, Message::ENCODING, || empty.schema());
+            let topic = channels.tree_topic.clone();
+            channels.channel(&topic, Message::ENCODING, || empty.schema());
         }
         let logger = tokio::task::spawn_blocking(move || {
             let logged = consume(&samples, TICK, |sample| {
@@ -166,6 +168,8 @@ struct Channels {
     keys: Keys,
     view: View,
     open: HashMap<String, Arc<RawChannel>>,
+    /// `{p}/view/tree`, made once: it is looked up on every sample.
+    tree_topic: String,
 }
 
 impl Channels {
@@ -187,7 +191,7 @@ impl Channels {
         }
         // Drawn only for a viewer: a tree costs milliseconds to draw.
         let tree = trees
-            .filter(|_| self.has_sinks(&view::topic(&self.keys, "tree")))
+            .filter(|_| self.has_sinks(&self.tree_topic))
             .and_then(|t| self.view.tree_after(&s.key, s.log_time, &**t));
         if let Some(frame) = tree {
             self.log_frame(&frame);

@@ -871,9 +871,10 @@ impl Service {
     /// queryable's own key: a query on a wildcard (`{p}/**`) so gets one
     /// reply per queryable, each saying which key answered, rather than
     /// replies that Zenoh would consolidate into one on the query's key.
-    /// Answer `query` on `kind`'s key. A refusal is logged at most once a
-    /// second per queryable and code (with how many were held back), so a
-    /// flood of bad queries costs a line a second, not one each.
+    ///
+    /// A refusal is logged at most once a second per queryable and code
+    /// (with how many were held back), so a flood of bad queries costs a
+    /// line a second, not one each.
     async fn reply<T>(&self, kind: Kind, query: &Query, result: Result<T, ProtoError>)
     where
         T: Serialize,

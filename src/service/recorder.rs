@@ -35,7 +35,7 @@ pub struct Recorder {
 impl Recorder {
     /// Create `out` and record every key under `keys`' prefix seen on
     /// `session` into it, with its view: robots drawn with navd's
-    /// footprint radius ([`LibraryParams::robot_radius`]). With `trees`
+    /// footprint radius ([`navd_view`]). With `trees`
     /// (inside navd), each robot's tree is drawn whenever it changes.
     pub async fn start(
         session: &Session,
