@@ -46,8 +46,7 @@ run() {
         my=$(python3 -c "print(3.5 - $y)")
         for _ in 1 2 3; do
             for goal in "$mx $my" "$x $y"; do
-                # A goal navd refuses (a queued one checked against where the
-                # robot is now) is left out alike in every mode.
+                # A goal navd refuses is left out alike in every mode.
                 "$bin/navctl" --prefix "$prefix" --connect "tcp/127.0.0.1:$port" \
                     goal --robot "r$i" $goal >/dev/null 2>&1 || true
             done

@@ -237,6 +237,11 @@ pub struct Supervisor {
     /// The obstacles' generation the running connector was last checked
     /// against ([`Obstacles::generation`]).
     checked: u64,
+    /// The switch taken over from another task's supervisor
+    /// ([`Supervisor::taking_over`]) if it ends at rest with nothing to
+    /// follow (a stop, or a connector to that task's goal): at its t_f the
+    /// robot is entered into this tree from where it rests.
+    carried: Option<u64>,
     /// Domain exits seen so far.
     pub exits: usize,
 }
@@ -249,6 +254,7 @@ impl Default for Supervisor {
             next_id: 1,
             goal_reported: false,
             checked: 0,
+            carried: None,
             exits: 0,
         }
     }
@@ -262,6 +268,53 @@ impl Supervisor {
             next_id: first_id.max(1),
             ..Default::default()
         }
+    }
+
+    /// A supervisor for a new task that takes over the step the executor
+    /// runs for `previous` (reported as switch `executing`), so that a
+    /// robot given a new goal while it moves hands over into the new tree
+    /// at that step's t_f, where the references meet (gracefully prepares),
+    /// instead of being switched mid-step; `None` when the executor runs
+    /// none of `previous`'s steps, or runs a trim that holds still (a robot
+    /// at rest starts afresh rather than wait out a hold's t_f).
+    ///
+    /// What `previous` sent ahead of that step is taken back as a re-route
+    /// takes it back: the new tree's next step, sent ahead in its place,
+    /// is the one the executor takes at t_f.
+    pub fn taking_over(previous: &Supervisor, library: &Library, executing: u64) -> Option<Supervisor> {
+        let Mode::Running {
+            current,
+            ahead,
+            replaced,
+        } = &previous.mode
+        else {
+            return None;
+        };
+        let mut sent = std::iter::once(current).chain(ahead).chain(replaced);
+        let running = sent.find(|s| s.0 == executing)?.clone();
+        if running.1.policy(library).primitive.holds_still() {
+            return None;
+        }
+        // Oldest first, as re-routes keep them.
+        let taken_back: Vec<(u64, Step)> = replaced
+            .iter()
+            .chain(ahead)
+            .filter(|s| s.0 != running.0)
+            .cloned()
+            .collect();
+        let kept = taken_back.len().saturating_sub(MAX_REPLACED);
+        let rests = matches!(&running.1, Step::Connector(c) if c.successor.is_none());
+        Some(Supervisor {
+            carried: rests.then_some(running.0),
+            mode: Mode::Running {
+                current: running,
+                ahead: None,
+                replaced: taken_back[kept..].to_vec(),
+            },
+            composition: previous.composition,
+            next_id: previous.next_id,
+            ..Default::default()
+        })
     }
 
     /// The same, composing policies as `composition` says.
@@ -352,7 +405,7 @@ impl Supervisor {
                 }
                 self.reroute_ahead(planning, tree, next, &mut out);
                 self.send_ahead(planning, tree, next, &mut out);
-                self.check(planning, tree, next, &active.1, elapsed, obs, &mut out);
+                self.check(planning, tree, next, &active, elapsed, obs, &mut out);
             }
         }
         out
@@ -399,7 +452,7 @@ impl Supervisor {
         planning: &Planning,
         tree: &Tree,
         next: Option<&Tree>,
-        step: &Step,
+        (id, step): &(u64, Step),
         elapsed: f64,
         obs: &Observation,
         out: &mut Vec<Decision>,
@@ -409,11 +462,19 @@ impl Supervisor {
         let r = step.reference(library, elapsed);
         let e = diff(&obs.state, &[r[0].pos, r[1].pos, r[0].vel, r[1].vel]);
         let t_f = policy.primitive.duration;
-        if is_stop(step) && elapsed >= t_f {
-            // At rest where the stop ended: on into the tree from there.
-            return self.capture(planning, tree, next, obs, SwitchReason::Resume, true, out);
+        let carried = self.carried == Some(*id);
+        if (carried || is_stop(step)) && elapsed >= t_f {
+            // At rest where the stop (or the step taken over) ended: on
+            // into the tree from there.
+            let reason = if carried {
+                SwitchReason::Next
+            } else {
+                SwitchReason::Resume
+            };
+            return self.capture(planning, tree, next, obs, reason, true, out);
         }
-        let at_goal = next.is_none() && ends_at_goal(tree, step);
+        // A step taken over ends at the other task's goal, not this one's.
+        let at_goal = next.is_none() && !carried && ends_at_goal(tree, step);
         // A hold at the goal keeps its reference still, so from its first
         // instant a state in G is at the goal and at rest: the robot has
         // arrived, and the rest of t_f only keeps it there. Any other goal
@@ -702,6 +763,32 @@ impl Supervisor {
         let id = self.next_id;
         self.next_id += 1;
         id
+    }
+}
+
+/// Whether a robot that runs `step` to its end is led on toward the goal
+/// of `tree` from there: a node on the tree or with a successor on it, a
+/// connector whose successor is, or a connector that ends at rest (a stop,
+/// one to another tree's goal) from whose rest the robot can enter the
+/// tree ([`entry`]). What [`Supervisor::taking_over`] needs of the step it
+/// takes over.
+pub fn leads_on(planning: &Planning, tree: &Tree, step: &Step) -> bool {
+    let on = |n: u32| tree.cost_to_go(n).is_some() || best_after(planning, tree, n).is_some();
+    match step {
+        Step::Node(n) => on(*n),
+        Step::Connector(c) => match c.successor {
+            Some(n) => on(n),
+            None => {
+                let t_f = c.policy.primitive.duration;
+                let r = step.reference(planning.library, t_f);
+                let rest = Measured {
+                    state: [r[0].pos, r[1].pos, 0.0, 0.0],
+                    lean: [0.0; 2],
+                    lean_rate: [0.0; 2],
+                };
+                entry(planning, tree, None, &rest, true).is_ok()
+            }
+        },
     }
 }
 

@@ -30,7 +30,6 @@ use gracenav_proto::{
     TaskState, TaskStatus, TaskStatusRequest, TaskSubmit, TaskTimes,
 };
 
-use crate::connector::Measured;
 use crate::tree::Tree;
 
 use super::config::{ServiceConfig, FORGET_AFTER};
@@ -307,8 +306,8 @@ impl Hub {
         self.precheck(submit, now)?;
         let state = self.initial_state(submit, now);
         if state == TaskState::Running {
-            if let Some(pose) = self.robots.get(&submit.robot).and_then(|r| r.last_pose.as_ref()) {
-                planner.check_start(route.tree(Leg::default()), &measured(pose))?;
+            if let Some(robot) = self.robots.get(&submit.robot) {
+                robot.check_start(&route, Leg::default(), planner)?;
             }
         }
         let record = self.record(submit, state, now);
@@ -660,10 +659,10 @@ impl Hub {
         let (task, leg) = (self.tasks[i].id().clone(), self.tasks[i].leg());
         let paused = self.tasks[i].state() == TaskState::Paused;
         let robot = self.robots.get_mut(self.tasks[i].robot())?;
-        let pose = robot.last_pose.as_ref()?;
-        match planner.check_start(route.tree(leg), &measured(pose)) {
+        let executing = robot.last_pose.as_ref()?.executing.is_some();
+        match robot.check_start(&route, leg, planner) {
             Ok(()) => {}
-            Err(e) if paused && pose.executing.is_some() => {
+            Err(e) if paused && executing => {
                 tracing::debug!(%task, code = %e.code, message = e.message, "a paused task waits for its robot to end its switches");
                 return None;
             }
@@ -863,15 +862,6 @@ impl Hub {
         if let Err(e) = self.store.forget(&forgotten) {
             tracing::error!(error = %e, "cannot delete forgotten tasks from the store");
         }
-    }
-}
-
-/// What a pose says a connector would start from.
-fn measured(pose: &PoseUpdate) -> Measured {
-    Measured {
-        state: pose.state,
-        lean: pose.lean,
-        lean_rate: [0.0; 2],
     }
 }
 

@@ -8,8 +8,11 @@ use std::sync::Arc;
 use gracenav_proto as proto;
 use proto::{Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, TaskState};
 
+use crate::connector::Measured;
 use crate::library::Library;
-use crate::supervisor::{is_stop, Decision, Observation, StartWhen, Step, Supervisor, SwitchReason};
+use crate::supervisor::{
+    is_stop, leads_on, Composition, Decision, Observation, StartWhen, Step, Supervisor, SwitchReason,
+};
 use crate::tree::Tree;
 
 use super::route::{Leg, Route};
@@ -126,6 +129,10 @@ impl Robot {
     /// task. With a known pose the first switch goes out at once rather than
     /// on the next pose.
     #[allow(clippy::too_many_arguments)]
+    ///
+    /// A robot that moves on a step of the task it replaces keeps to that
+    /// step and hands over into the new task's tree at its end
+    /// ([`Supervisor::taking_over`]), where that step leads on into it.
     pub fn start(
         &mut self,
         task: TaskId,
@@ -135,13 +142,26 @@ impl Robot {
         now: f64,
     ) -> (Vec<Outgoing>, Option<Ended>) {
         let mut out = Vec::new();
+        let taken = self.taken_over(&route, leg, planner);
         let replaced = self.end(TaskState::Cancelled, now, &mut out);
+        let (supervisor, first_switch) = match taken {
+            Some((supervisor, running)) => {
+                // The task runs from now: its first switch of its own is
+                // the one sent ahead of the step it took over.
+                out.push(self.event(&task, now, EventKind::Started));
+                (supervisor, running)
+            }
+            None => (
+                Supervisor::starting_at(self.next_switch).composing(planner.composition),
+                self.next_switch,
+            ),
+        };
         self.running = Some(Running {
             task,
             route,
             leg,
-            supervisor: Supervisor::starting_at(self.next_switch).composing(planner.composition),
-            first_switch: self.next_switch,
+            supervisor,
+            first_switch,
             rerouted_by: Vec::new(),
             blocked: false,
         });
@@ -149,6 +169,41 @@ impl Robot {
             self.observe(&pose, planner, now, &mut out);
         }
         (out, replaced)
+    }
+
+    /// `Ok` if a task along `route` from `leg` can start on this robot now:
+    /// it takes over the step the robot runs ([`Robot::start`]), or the
+    /// tree is entered from the last pose ([`Planner::check_start`]), or no
+    /// pose came yet (the first one starts it). Else `not_covered` or
+    /// `unreachable`, saying why.
+    pub fn check_start(&self, route: &Route, leg: Leg, planner: &Planner) -> Result<(), proto::ProtoError> {
+        let Some(pose) = &self.last_pose else {
+            return Ok(());
+        };
+        if self.taken_over(route, leg, planner).is_some() {
+            return Ok(());
+        }
+        let at = Measured {
+            state: pose.state,
+            lean: pose.lean,
+            lean_rate: self.lean_rate,
+        };
+        planner.check_start(route.tree(leg), &at)
+    }
+
+    /// The running task's supervisor taken over for a task along `route`
+    /// from `leg`, and the switch it took over: when the last pose reports
+    /// a step of it running that leads on into that leg's tree. Not in the
+    /// prepares baseline, which sends nothing ahead to hand over to.
+    fn taken_over(&self, route: &Route, leg: Leg, planner: &Planner) -> Option<(Supervisor, u64)> {
+        if planner.composition != Composition::Graceful {
+            return None;
+        }
+        let run = self.running.as_ref()?;
+        let executing = self.last_pose.as_ref()?.executing?.switch.0;
+        let supervisor = Supervisor::taking_over(&run.supervisor, &planner.library, executing)?;
+        let planning = planner.planning(&route.overlay().obstacles);
+        leads_on(&planning, route.tree(leg), supervisor.current_step()?).then_some((supervisor, executing))
     }
 
     /// Let go of the running task without ending it (its routes are about
@@ -844,5 +899,110 @@ mod tests {
             "{}",
             err.message
         );
+    }
+
+    /// A robot given a new goal while it moves, from a seeded pair on the
+    /// lab: driven toward `a`, then at `at` s a task to `b` replaces the
+    /// first as the hub would start it (checked, then started). The check,
+    /// and the second task's events and junctions until it ends.
+    fn preempted(
+        planner: &Planner,
+        start: [f64; 2],
+        [a, b]: [[f64; 2]; 2],
+        at: f64,
+    ) -> (Result<(), proto::ProtoError>, Run) {
+        let route = |g: [f64; 2]| {
+            let goal = proto::Goal::Point { x: g[0], y: g[1] };
+            Arc::new(planner.route(&goal, Optimality::Fastest).unwrap())
+        };
+        let model = palette().params.model;
+        let mut sim: SimExecutor<SwitchPlan> = SimExecutor::new(
+            palette().closed_loop(),
+            Ballbot::upright(&model, &[start[0], start[1], 0.0, 0.0]),
+        );
+        let mut robot = Robot::new(RobotId::new("bb1").unwrap());
+        robot.on_pose(sim.executor.pose(0.0, sim.state(), [0.0; 2]), planner, 0.0);
+        let first = TaskId::new("t1").unwrap();
+        let (mut out, _) = robot.start(first, route(a), Leg::default(), planner, 0.0);
+        let second = TaskId::new("t2").unwrap();
+        let mut run = Run {
+            events: Vec::new(),
+            junctions: Vec::new(),
+            least_gap: f64::INFINITY,
+        };
+        let mut check = None;
+        while sim.time() < 40.0 {
+            for o in out.drain(..) {
+                match o {
+                    Outgoing::Switch(order) => {
+                        let payload = order.payload(planner).unwrap();
+                        sim.executor
+                            .accept_switch(&proto::decode(&payload.to_vec()).unwrap(), sim.time())
+                    }
+                    Outgoing::Event(e) if e.task == second => run.events.push(e.kind),
+                    Outgoing::Event(_) => {}
+                }
+            }
+            if run.events.iter().any(|k| matches!(k, EventKind::Done)) {
+                break;
+            }
+            sim.advance(0.01);
+            let t = sim.time();
+            let junctions = sim.executor.take_junctions();
+            if check.is_some() {
+                run.junctions.extend(junctions);
+            }
+            let pose = sim.executor.pose(t, sim.state(), sim.robot.lean());
+            out = robot.on_pose(pose, planner, t).0;
+            if check.is_none() && t >= at {
+                let b = route(b);
+                let checked = robot.check_start(&b, Leg::default(), planner);
+                if checked.is_err() {
+                    return (checked, run);
+                }
+                check = Some(checked);
+                out.extend(robot.start(second.clone(), b, Leg::default(), planner, t).0);
+            }
+        }
+        (check.unwrap_or(Ok(())), run)
+    }
+
+    /// Seeded (start, goal) pairs on the lab, and a second seeded goal sent
+    /// while the robot moves, 1–3.5 s in: every new goal is taken (before,
+    /// about one in seven was refused as `not_covered`, the moving state in
+    /// no start domain and no connector fitting), and the robot gets there
+    /// without a domain exit, its hand-over into the new tree at t_f where
+    /// the references meet.
+    #[test]
+    fn a_new_goal_sent_while_the_robot_moves_is_taken_and_reached_gracefully() {
+        use crate::map::standable::{self, Standable};
+        let planner = lab_planner();
+        let radius = planner.library.params.robot_radius;
+        let standable = Standable::new(&planner.map, radius, standable::MARGIN);
+        let seed = 7;
+        let pairs = standable.sample_pairs(&planner.map, 12, seed);
+        let mut took_over = 0;
+        for (k, &(start, a)) in pairs.iter().enumerate() {
+            let b = pairs[(k + 1) % pairs.len()].1;
+            let at = 1.0 + 0.5 * (k % 6) as f64;
+            let what = format!("seed {seed} pair {k}: {start:?} -> {a:?}, then {b:?} at {at} s");
+            let (check, run) = preempted(&planner, start, [a, b], at);
+            if let Err(e) = check {
+                panic!("{what}: refused: {} {}", e.code, e.message);
+            }
+            assert_graceful(&run, &what);
+            let starts = run
+                .events
+                .iter()
+                .filter(|k| matches!(k, EventKind::Started))
+                .count();
+            assert_eq!(starts, 1, "{what}: {:?}", run.events);
+            // The first junction is the hand-over from the step taken over.
+            if run.junctions.first().is_some_and(|j| j.after) {
+                took_over += 1;
+            }
+        }
+        eprintln!("{took_over} of {} new goals taken over at t_f", pairs.len());
+        assert!(took_over > 0, "no new goal handed over at t_f");
     }
 }
