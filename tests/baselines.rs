@@ -29,8 +29,8 @@ mod support;
 use std::time::{Duration, Instant};
 
 use gracenav::metrics::{self, Metrics};
+use gracenav::simbot::log;
 use gracenav_proto::{decode, Event, EventKind};
-use gracenav_simbot::log;
 
 use support::Stage;
 

@@ -25,11 +25,11 @@ use std::time::{Duration, Instant};
 
 use gracenav::service::config::session_config;
 use gracenav::service::Mode;
+use gracenav::simbot::{Config, SimBot};
 use gracenav_proto::{
     decode, encode, Event, EventKind, Keys, PoseUpdate, Reply, RobotId, SwitchStart, TaskId, TaskList,
     TaskState, TaskStatus,
 };
-use gracenav_simbot::{Config, SimBot};
 use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;

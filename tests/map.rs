@@ -15,11 +15,11 @@ use std::time::{Duration, Instant};
 use gracenav::library::LibraryParams;
 use gracenav::map::standable::{self, Standable};
 use gracenav::map::Map;
+use gracenav::simbot::{Config, SimBot};
 use gracenav_proto::{
     encode, EventKind, Keys, MapData, MapFile, MapFormat, MapName, MapVersion, Reply, RobotId, TaskState,
     TaskStatus,
 };
-use gracenav_simbot::{Config, SimBot};
 use zenoh::Session;
 
 use support::{arrival_faults, assert_no_faults, clearance_faults, ends_task, next_event, query, Navd};
@@ -377,7 +377,7 @@ async fn a_robot_left_off_the_lattice_by_a_map_put_reaches_a_new_goal() {
     assert!(summary.switches > 0, "{summary:?}");
     // Where it ended and how slowly; its footprint on the new map from the
     // submit on.
-    let lines = gracenav_simbot::log::read(&log).unwrap();
+    let lines = gracenav::simbot::log::read(&log).unwrap();
     let task_lines: Vec<_> = lines.into_iter().filter(|l| l.t >= before.time).collect();
     let who = format!("off-lattice seed {seed}");
     let mut faults = arrival_faults(&who, ROBOT, from, goal, &task_lines);

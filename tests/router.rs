@@ -27,11 +27,11 @@ use std::time::{Duration, Instant};
 
 use gracenav::service::config::{participant_config, session_config};
 use gracenav::service::Mode;
+use gracenav::simbot::{Config, SimBot};
 use gracenav_proto::{
     decode, encode, Event, EventKind, Executing, Keys, MapData, MapFile, MapGet, MapName, MapVersion,
     PoseUpdate, Reply, RobotId, SwitchId, TaskList, TaskState, TaskStatus, TaskStatusRequest,
 };
-use gracenav_simbot::{Config, SimBot};
 use zenoh::sample::SampleKind;
 use zenoh::Session;
 

@@ -26,8 +26,8 @@ use std::time::{Duration, Instant};
 
 use gracenav::cli::surveillance_patrol;
 use gracenav::map::Map;
+use gracenav::simbot::LogLine;
 use gracenav_proto::{decode, Event, EventKind, Loops};
-use gracenav_simbot::LogLine;
 
 use support::{arrival_faults, assert_no_faults, clearance_faults, Stage, ARRIVAL};
 

@@ -16,11 +16,11 @@ mod support;
 
 use std::time::{Duration, Instant};
 
+use gracenav::simbot::{Config, SimBot};
 use gracenav_proto::{
     decode, ErrorCode, Event, EventKind, Keys, MapData, Reply, RobotId, SwitchStart, TaskList, TaskState,
     TaskStatus,
 };
-use gracenav_simbot::{Config, SimBot};
 use zenoh::bytes::Encoding;
 use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Session;

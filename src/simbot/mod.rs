@@ -1,6 +1,6 @@
 //! simbot: a simulated ballbot that is a real executor of gracenav's wire
-//! protocol (`proto/README.md`), run as its own process (the `simbot` binary
-//! of `clients/simbot`) or in-process on a tokio runtime ([`SimBot::spawn`]:
+//! protocol (`proto/README.md`), run as its own process (the `simbot` binary,
+//! [`cli`]) or in-process on a tokio runtime ([`SimBot::spawn`]:
 //! tests and `navd demo`, on a Zenoh session of its own).
 //!
 //! It owns the robot's side of a deployment and nothing of navd's: it
@@ -27,9 +27,11 @@
 //! # Layout
 //!
 //! - [`Config`], [`run`], [`SimBot`]: the executor loop and its handle.
+//! - [`cli`]: the `simbot` binary's flags.
 //! - [`log`]: the JSON lines log, one [`LogLine`] a pose period.
 //! - [`sensor`]: measurement noise on the published poses.
 
+pub mod cli;
 pub mod log;
 pub mod sensor;
 

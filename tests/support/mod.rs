@@ -6,25 +6,11 @@
 //! (navd's and the test session's), so tests run in parallel without
 //! hearing each other.
 //!
-//! # How the simbot binary is found
-//!
-//! Cargo gives an integration test the path of its own package's binaries
-//! only (`CARGO_BIN_EXE_navd`), and simbot cannot be a binary of this
-//! package: it depends on this crate, so this crate can depend on it only as
-//! a dev-dependency, which binaries do not see (a `src/bin/simbot.rs` here
-//! could not call simbot's library). So the suite asks the cargo that runs
-//! it to build simbot once per run and starts the executable cargo reports:
-//! never a stale binary, on a clean clone too. The build selects what
-//! `cargo test --workspace --all-targets` selects (`--workspace --tests`,
-//! same profile and target directory), so it resolves the same features and
-//! reuses every artifact of that run (without the variables cargo sets for
-//! a test, so no build script reruns): only simbot's `main.rs` is compiled
-//! and linked. Run alone (`cargo test --test scenarios`), the first run
-//! builds the rest of the workspace's tests too.
+//! Both are binaries of this package, so cargo builds them with the test
+//! and names them (`CARGO_BIN_EXE_navd`, `CARGO_BIN_EXE_simbot`).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use gracenav::service::config::session_config;
@@ -33,8 +19,8 @@ use std::collections::HashMap;
 
 use gracenav::library::LibraryParams;
 use gracenav::map::Map;
+use gracenav::simbot::LogLine;
 use gracenav_proto::{decode, Event, EventKind, Keys, Reply, RobotId, TaskStatus};
-use gracenav_simbot::LogLine;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
@@ -236,8 +222,6 @@ impl Stage {
         map: &str,
         extra: &[&str],
     ) -> Stage {
-        // Built before navd starts, so no clock runs while cargo works.
-        simbot_exe();
         let keys = Keys::new(&format!("scenario-{}-{name}", std::process::id())).unwrap();
         let session = session(test_port).await;
         let mut navd = Navd::start_with(map, keys.prefix(), navd_port, test_port, extra);
@@ -484,7 +468,7 @@ impl Simbot {
     ) -> Simbot {
         let log = dir.join(format!("{robot}.jsonl"));
         let stderr = dir.join(format!("{robot}.stderr"));
-        let child = Command::new(simbot_exe())
+        let child = Command::new(env!("CARGO_BIN_EXE_simbot"))
             .args(["--robot", robot, "--prefix", prefix])
             .args(["--start", &format!("{},{}", start[0], start[1])])
             .args(["--connect", &endpoint(navd_port), "--log"])
@@ -520,7 +504,7 @@ impl Simbot {
         let summary: serde_json::Value = serde_json::from_str(summary.trim())
             .unwrap_or_else(|e| panic!("simbot {}'s summary line {summary:?}: {e}", self.id));
         assert_eq!(summary["robot"], self.id.as_str());
-        gracenav_simbot::log::read(&self.log).unwrap()
+        gracenav::simbot::log::read(&self.log).unwrap()
     }
 }
 
@@ -529,61 +513,4 @@ impl Drop for Simbot {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
-}
-
-/// The simbot executable, built once per test run by the cargo running it.
-pub fn simbot_exe() -> &'static Path {
-    static EXE: OnceLock<PathBuf> = OnceLock::new();
-    EXE.get_or_init(|| {
-        let profile = if cfg!(debug_assertions) { "test" } else { "release" };
-        // `--workspace --tests` for the features of `cargo test --workspace
-        // --all-targets`; `-p gracenav-simbot` alone would resolve others
-        // and rebuild zenoh and all beneath it.
-        let out = cargo()
-            .args([
-                "build",
-                "--workspace",
-                "--tests",
-                "--bin",
-                "simbot",
-                "--profile",
-                profile,
-            ])
-            .arg("--message-format=json-render-diagnostics")
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .stderr(Stdio::inherit())
-            .output()
-            .expect("cannot run cargo to build simbot");
-        assert!(out.status.success(), "cargo could not build simbot");
-        String::from_utf8_lossy(&out.stdout)
-            .lines()
-            .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
-            .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "simbot")
-            // Not the unit-test harness of simbot's main.rs, also built by `--tests`.
-            .filter(|m| m["profile"]["test"] == false)
-            .find_map(|m| m["executable"].as_str().map(PathBuf::from))
-            .expect("cargo built simbot but reported no executable")
-    })
-}
-
-/// The cargo running this test, without the variables it sets for a test:
-/// build scripts (ring's) rerun when one differs from the outer build's,
-/// and everything above them would be rebuilt.
-fn cargo() -> Command {
-    let mut cargo = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into()));
-    const SET_FOR_TESTS: [&str; 6] = [
-        "CARGO_CRATE_NAME",
-        "CARGO_BIN_NAME",
-        "CARGO_PRIMARY_PACKAGE",
-        "CARGO_TARGET_TMPDIR",
-        "CARGO_RUSTC_CURRENT_DIR",
-        "OUT_DIR",
-    ];
-    for (name, _) in std::env::vars_os() {
-        let n = name.to_string_lossy();
-        if n.starts_with("CARGO_PKG_") || n.starts_with("CARGO_MANIFEST_") || SET_FOR_TESTS.contains(&&*n) {
-            cargo.env_remove(&name);
-        }
-    }
-    cargo
 }

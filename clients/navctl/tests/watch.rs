@@ -8,8 +8,8 @@ mod support;
 
 use std::time::Duration;
 
+use gracenav::simbot::{Config, SimBot};
 use gracenav_proto::{Keys, RobotId};
-use gracenav_simbot::{Config, SimBot};
 use support::{await_stderr, peer, port, stderr, stdout, text, wait, Navd};
 
 /// Two trips across the lab, with room for a slow machine.

@@ -4,7 +4,7 @@
 Start navd and a (simulated) robot first, e.g. from the repository root:
 
     cargo run --release -- serve --map maps/lab.yaml &
-    cargo run --release -p gracenav-simbot -- --robot bb1 --start 0.5,1.0 &
+    cargo run --release --bin simbot -- --robot bb1 --start 0.5,1.0 &
     python clients/python/examples/goal.py 2.0 2.0 --robot bb1
 
 Ctrl-C cancels the task. Exits 0 when the robot got there, 1 otherwise.

@@ -4,7 +4,7 @@
 Start navd and a (simulated) robot first, e.g. from the repository root:
 
     cargo run --release -- serve --map maps/lab_patrol.yaml &
-    cargo run --release -p gracenav-simbot -- --robot bb1 --start 0.75,0.75 &
+    cargo run --release --bin simbot -- --robot bb1 --start 0.75,0.75 &
     python clients/python/examples/patrol.py --robot bb1 --loops 2 \\
         --goal 2.25,0.75,0.5,0 --goal 2.75,2.25,0,0.5 \\
         --goal 1.25,2.75,-0.5,0 --goal 0.75,1.25,0,-0.5

@@ -8,13 +8,13 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use gracenav::service::config::participant_config;
-use gracenav::service::Mode;
-use gracenav::sim::{Disturbance, Drag};
 use gracenav_proto::{Keys, RobotId};
 use tracing_subscriber::EnvFilter;
 
-use crate::{run, Config, Noise, Summary};
+use super::{run, Config, Noise, Summary};
+use crate::service::config::participant_config;
+use crate::service::Mode;
+use crate::sim::{Disturbance, Drag};
 
 /// A simulated ballbot that follows navd's policy switches over Zenoh.
 ///
