@@ -32,6 +32,7 @@ use gracenav_proto::{
 
 use crate::tree::Tree;
 
+use super::clock::Now;
 use super::config::{ServiceConfig, FORGET_AFTER};
 use super::obstacles::Overlay;
 use super::robot::{Ended, Outgoing, Robot};
@@ -48,7 +49,7 @@ const OFFLINE_PAUSE: &str = "executor offline";
 /// What navd knows of a robot's link, beside its poses.
 #[derive(Debug, Clone, Copy, Default)]
 struct Link {
-    /// When its last valid pose arrived (navd's clock, POSIX s).
+    /// When its last valid pose arrived (navd's monotonic clock, [`Now::mono`]).
     heard: Option<f64>,
     /// Its liveliness token went and has not come back.
     offline: bool,
@@ -97,8 +98,9 @@ impl Task {
     }
 
     /// A scheduled task whose start time has come.
-    fn due(&self, now: f64) -> bool {
-        self.state() == TaskState::Scheduled && self.record.status.times.start_at.is_none_or(|t| t <= now)
+    fn due(&self, now: Now) -> bool {
+        self.state() == TaskState::Scheduled
+            && self.record.status.times.start_at.is_none_or(|t| t <= now.posix)
     }
 }
 
@@ -124,7 +126,7 @@ impl Hub {
     /// The registry of `store`'s tasks. Tasks that were running come back
     /// `paused` (their routes are rebuilt by [`Hub::rebuilt`]); the returned
     /// messages announce that.
-    pub fn open(store: Store, config: &ServiceConfig, now: f64) -> Result<(Hub, Vec<Outgoing>), StoreError> {
+    pub fn open(store: Store, config: &ServiceConfig, now: Now) -> Result<(Hub, Vec<Outgoing>), StoreError> {
         let loaded = store.load()?;
         let mut hub = Hub {
             robots: HashMap::new(),
@@ -182,7 +184,7 @@ impl Hub {
         task: &TaskId,
         route: Result<Route, ProtoError>,
         planner: &Planner,
-        now: f64,
+        now: Now,
     ) -> Vec<Outgoing> {
         let Some(i) = self.index(task).filter(|&i| self.tasks[i].waiting()) else {
             return Vec::new(); // cancelled meanwhile
@@ -204,7 +206,7 @@ impl Hub {
     /// ([`Hub::unplanned`], then [`Hub::rebuilt`]). A running one pauses:
     /// its robot follows the self-contained switches it has, and the task
     /// resumes from wherever the robot is once its new route is built.
-    pub fn map_changed(&mut self, now: f64) -> Vec<Outgoing> {
+    pub fn map_changed(&mut self, now: Now) -> Vec<Outgoing> {
         let mut out = Vec::new();
         for i in 0..self.tasks.len() {
             if self.tasks[i].state().is_final() {
@@ -221,7 +223,7 @@ impl Hub {
     /// `robot`'s liveliness token went (its executor ended, or the link
     /// dropped): its running task pauses, and no task of it starts until the
     /// token is back and a pose has arrived since it went.
-    pub fn executor_gone(&mut self, robot: &RobotId, now: f64) -> Vec<Outgoing> {
+    pub fn executor_gone(&mut self, robot: &RobotId, now: Now) -> Vec<Outgoing> {
         // The poses before are the old executor's, not a sign of the new one.
         *self.links.entry(robot.clone()).or_default() = Link {
             heard: None,
@@ -236,7 +238,7 @@ impl Hub {
 
     /// `robot`'s liveliness token is there (again): with a pose since it
     /// went, its paused task resumes at once, else on its next pose.
-    pub fn executor_back(&mut self, robot: &RobotId, planner: &Planner, now: f64) -> Vec<Outgoing> {
+    pub fn executor_back(&mut self, robot: &RobotId, planner: &Planner, now: Now) -> Vec<Outgoing> {
         match self.links.get_mut(robot) {
             Some(link) if link.offline => link.offline = false,
             // Already known live (or never seen): nothing changes.
@@ -249,7 +251,7 @@ impl Hub {
     /// Robots running a task that sent no pose for longer than the pose
     /// timeout are told to balance in place where they last were
     /// (`balancing`), and their tasks pause; the next pose resumes them.
-    pub fn pause_silent(&mut self, now: f64) -> Vec<Outgoing> {
+    pub fn pause_silent(&mut self, now: Now) -> Vec<Outgoing> {
         let silent: Vec<(usize, [f64; 4])> = self
             .robots
             .iter()
@@ -271,7 +273,7 @@ impl Hub {
 
     /// Checks on a submit that need no tree: a robot that has been seen and
     /// is live if the task would start now, room for one more waiting task.
-    pub fn precheck(&self, submit: &TaskSubmit, now: f64) -> Result<(), ProtoError> {
+    pub fn precheck(&self, submit: &TaskSubmit, now: Now) -> Result<(), ProtoError> {
         if !self.robots.contains_key(&submit.robot) {
             return Err(unknown_robot(&submit.robot));
         }
@@ -301,7 +303,7 @@ impl Hub {
         submit: &TaskSubmit,
         route: Arc<Route>,
         planner: &Planner,
-        now: f64,
+        now: Now,
     ) -> Result<(TaskStatus, Vec<Outgoing>), ProtoError> {
         self.precheck(submit, now)?;
         let state = self.initial_state(submit, now);
@@ -344,7 +346,7 @@ impl Hub {
         &mut self,
         cancel: &TaskCancel,
         planner: &Planner,
-        now: f64,
+        now: Now,
     ) -> Result<(TaskStatus, Vec<Outgoing>), ProtoError> {
         let i = self
             .index(&cancel.task)
@@ -355,7 +357,7 @@ impl Hub {
             match self
                 .robots
                 .get_mut(&robot)
-                .and_then(|r| r.cancel(&cancel.task, planner, now))
+                .and_then(|r| r.cancel(&cancel.task, planner, now.posix))
             {
                 Some((msgs, ended)) => {
                     out = msgs;
@@ -419,14 +421,17 @@ impl Hub {
     /// supervisor and link go, their finished tasks' records stay. A robot
     /// that comes back is new again; its executor's switch ids carry on as
     /// after a restart.
-    pub fn forget_idle(&mut self, now: f64) {
+    pub fn forget_idle(&mut self, now: Now) {
         let busy: HashSet<&RobotId> = self
             .tasks
             .iter()
             .filter(|t| !t.state().is_final())
             .map(Task::robot)
             .collect();
-        let stale = |link: Option<&Link>| link.and_then(|l| l.heard).is_none_or(|h| now - h > FORGET_AFTER);
+        let stale = |link: Option<&Link>| {
+            link.and_then(|l| l.heard)
+                .is_none_or(|h| now.mono - h > FORGET_AFTER)
+        };
         let forgotten: Vec<RobotId> = self
             .robots
             .keys()
@@ -447,15 +452,15 @@ impl Hub {
         robot: RobotId,
         pose: PoseUpdate,
         planner: &Planner,
-        now: f64,
+        now: Now,
     ) -> Vec<Outgoing> {
         // Before anything starts on this pose: it makes the robot live.
-        self.links.entry(robot.clone()).or_default().heard = Some(now);
+        self.links.entry(robot.clone()).or_default().heard = Some(now.mono);
         let entry = self
             .robots
             .entry(robot.clone())
             .or_insert_with(|| Robot::new(robot.clone()));
-        let (mut out, ended) = entry.on_pose(pose, planner, now);
+        let (mut out, ended) = entry.on_pose(pose, planner, now.posix);
         let idle = entry.running_task().is_none();
         self.note_progress(&robot, &out, planner);
         if let Some(ended) = ended {
@@ -485,7 +490,7 @@ impl Hub {
         overlay: &Arc<Overlay>,
         mut repaired: HashMap<TaskId, (Arc<Route>, Arc<Route>)>,
         planner: &Planner,
-        now: f64,
+        now: Now,
     ) -> Vec<Outgoing> {
         let mut out = Vec::new();
         for i in 0..self.tasks.len() {
@@ -506,7 +511,7 @@ impl Hub {
             else {
                 continue;
             };
-            let (sent, ended) = robot.reroute(new, planner, now);
+            let (sent, ended) = robot.reroute(new, planner, now.posix);
             self.note_progress(&robot_id, &sent, planner);
             out.extend(sent);
             if let Some(ended) = ended {
@@ -520,17 +525,17 @@ impl Hub {
     /// When the next scheduled task is due (POSIX s), if one is later than
     /// `now`. Due tasks that still wait (for a route, for poses) start when
     /// those arrive, not on a timer.
-    pub fn next_start(&self, now: f64) -> Option<f64> {
+    pub fn next_start(&self, now: Now) -> Option<f64> {
         self.tasks
             .iter()
             .filter(|t| t.state() == TaskState::Scheduled)
             .filter_map(|t| t.record.status.times.start_at)
-            .filter(|&at| at > now)
+            .filter(|&at| at > now.posix)
             .min_by(f64::total_cmp)
     }
 
     /// Start the scheduled tasks whose time has come.
-    pub fn start_due(&mut self, planner: &Planner, now: f64) -> Vec<Outgoing> {
+    pub fn start_due(&mut self, planner: &Planner, now: Now) -> Vec<Outgoing> {
         let robots: HashSet<RobotId> = self
             .tasks
             .iter()
@@ -544,10 +549,10 @@ impl Hub {
     }
 
     /// What a submit becomes at once: running, or waiting its turn.
-    fn initial_state(&self, submit: &TaskSubmit, now: f64) -> TaskState {
+    fn initial_state(&self, submit: &TaskSubmit, now: Now) -> TaskState {
         match submit.start {
             Start::Now => TaskState::Running,
-            Start::At(t) if t <= now => TaskState::Running,
+            Start::At(t) if t <= now.posix => TaskState::Running,
             Start::At(_) => TaskState::Scheduled,
             Start::AfterCurrent if self.idle(&submit.robot) => TaskState::Running,
             Start::AfterCurrent => TaskState::Queued,
@@ -564,7 +569,7 @@ impl Hub {
     }
 
     /// The record of a new task, under the next id.
-    fn record(&self, submit: &TaskSubmit, state: TaskState, now: f64) -> StoredTask {
+    fn record(&self, submit: &TaskSubmit, state: TaskState, now: Now) -> StoredTask {
         StoredTask {
             seq: self.next_seq,
             submit: submit.clone(),
@@ -574,12 +579,12 @@ impl Hub {
                 state,
                 progress: Default::default(),
                 times: TaskTimes {
-                    accepted: now,
+                    accepted: now.posix,
                     // A time in the past means now (proto/README.md), so
                     // that is when it is to start: a negative or stale time
                     // is not shown as if it were.
                     start_at: match submit.start {
-                        Start::At(t) => Some(t.max(now)),
+                        Start::At(t) => Some(t.max(now.posix)),
                         _ => None,
                     },
                     started: None,
@@ -591,7 +596,7 @@ impl Hub {
     }
 
     /// Start whatever of `robot`'s tasks may start now, in turn.
-    fn advance(&mut self, robot: &RobotId, planner: &Planner, now: f64) -> Vec<Outgoing> {
+    fn advance(&mut self, robot: &RobotId, planner: &Planner, now: Now) -> Vec<Outgoing> {
         let mut out = Vec::new();
         // Each launch leaves its task running or failed, so none is picked
         // twice; a launch that cannot act stops the loop.
@@ -608,7 +613,7 @@ impl Hub {
     /// the robot has sent a pose): a due scheduled task, the earliest first,
     /// even over a running one; else, if the robot is idle, its paused task
     /// or the head of its queue.
-    fn next_to_launch(&self, robot: &RobotId, now: f64) -> Option<usize> {
+    fn next_to_launch(&self, robot: &RobotId, now: Now) -> Option<usize> {
         let running = self.robots.get(robot)?.running_task().is_some();
         let mine = |t: &Task| t.robot() == robot;
         let due = (0..self.tasks.len())
@@ -651,7 +656,7 @@ impl Hub {
     /// rest where the last one ends; each pose tries again, and once the
     /// robot holds no switch the task starts or fails. `None` if the task
     /// has no route, its robot is not live, or it waits so.
-    fn launch(&mut self, i: usize, planner: &Planner, now: f64) -> Option<Vec<Outgoing>> {
+    fn launch(&mut self, i: usize, planner: &Planner, now: Now) -> Option<Vec<Outgoing>> {
         if self.check_live(self.tasks[i].robot(), now).is_err() {
             return None;
         }
@@ -671,7 +676,7 @@ impl Hub {
                 return Some(vec![self.fail(i, e, now)]);
             }
         }
-        let (started, replaced) = robot.start(task.clone(), route, leg, planner, now);
+        let (started, replaced) = robot.start(task.clone(), route, leg, planner, now.posix);
         let mut out = Vec::new();
         if paused {
             out.push(self.event(i, now, EventKind::Resumed));
@@ -682,7 +687,7 @@ impl Hub {
         }
         out.extend(self.replace_paused(i, now));
         let was = self.tasks[i].state();
-        self.tasks[i].record.status.times.started.get_or_insert(now);
+        self.tasks[i].record.status.times.started.get_or_insert(now.posix);
         self.set_state(i, TaskState::Running);
         tracing::info!(%task, from = ?was, "task running");
         Some(out)
@@ -690,7 +695,7 @@ impl Hub {
 
     /// Pause running task `i`, saying why: its robot's supervisor goes, and
     /// the leg it had come to is kept, so that the task resumes there.
-    fn pause(&mut self, i: usize, reason: String, now: f64) -> Outgoing {
+    fn pause(&mut self, i: usize, reason: String, now: Now) -> Outgoing {
         if let Some(leg) = self
             .robots
             .get_mut(self.tasks[i].robot())
@@ -711,21 +716,21 @@ impl Hub {
     }
 
     /// A pose from `robot` arrived at most the pose timeout before `now`.
-    fn heard_within(&self, robot: &RobotId, now: f64) -> bool {
+    fn heard_within(&self, robot: &RobotId, now: Now) -> bool {
         self.links
             .get(robot)
             .and_then(|l| l.heard)
-            .is_some_and(|t| now - t <= self.pose_timeout)
+            .is_some_and(|t| now.mono - t <= self.pose_timeout)
     }
 
     /// `Ok` if a task may run on `robot` now: its token has not gone and
     /// its last pose is recent; else `robot_offline` saying which.
-    fn check_live(&self, robot: &RobotId, now: f64) -> Result<(), ProtoError> {
+    fn check_live(&self, robot: &RobotId, now: Now) -> Result<(), ProtoError> {
         let link = self.links.get(robot).copied().unwrap_or_default();
         let why = if link.offline {
             format!("robot {robot}'s executor is offline: its liveliness token is gone")
         } else if !self.heard_within(robot, now) {
-            let silent = link.heard.map_or(f64::INFINITY, |t| now - t);
+            let silent = link.heard.map_or(f64::INFINITY, |t| now.mono - t);
             format!("no pose from robot {robot} for {silent:.2} s")
         } else {
             return Ok(());
@@ -735,7 +740,7 @@ impl Hub {
 
     /// Task `i` starts over its robot's paused task (restored after a
     /// restart, waiting for poses), which is replaced like a running one.
-    fn replace_paused(&mut self, i: usize, now: f64) -> Vec<Outgoing> {
+    fn replace_paused(&mut self, i: usize, now: Now) -> Vec<Outgoing> {
         let robot = self.tasks[i].robot().clone();
         let paused: Vec<usize> = (0..self.tasks.len())
             .filter(|&j| j != i && self.tasks[j].robot() == &robot)
@@ -778,14 +783,14 @@ impl Hub {
     }
 
     /// A task the robot ended (`done`, `cancelled`, replaced).
-    fn ended(&mut self, ended: Ended, now: f64) {
+    fn ended(&mut self, ended: Ended, now: Now) {
         if let Some(i) = self.index(&ended.task) {
             self.finish(i, ended.state, None, now);
         }
     }
 
     /// Task `i` failed with `error`; the `failed` event.
-    fn fail(&mut self, i: usize, error: ProtoError, now: f64) -> Outgoing {
+    fn fail(&mut self, i: usize, error: ProtoError, now: Now) -> Outgoing {
         let kind = EventKind::Failed {
             code: error.code,
             message: error.message.clone(),
@@ -795,10 +800,10 @@ impl Hub {
     }
 
     /// Put task `i` in its final `state`.
-    fn finish(&mut self, i: usize, state: TaskState, error: Option<ProtoError>, now: f64) {
+    fn finish(&mut self, i: usize, state: TaskState, error: Option<ProtoError>, now: Now) {
         let task = &mut self.tasks[i];
         task.route = None;
-        task.record.status.times.ended = Some(now);
+        task.record.status.times.ended = Some(now.posix);
         task.record.status.error = error;
         task.record.status.progress.policies_to_go = None;
         task.record.status.progress.time_to_go = None;
@@ -832,11 +837,11 @@ impl Hub {
         Some(status)
     }
 
-    fn event(&self, i: usize, now: f64, kind: EventKind) -> Outgoing {
+    fn event(&self, i: usize, now: Now, kind: EventKind) -> Outgoing {
         Outgoing::Event(Event {
             robot: self.tasks[i].robot().clone(),
             task: self.tasks[i].id().clone(),
-            time: now,
+            time: now.posix,
             kind,
         })
     }
@@ -903,6 +908,11 @@ mod tests {
         RobotId::new("bb1").unwrap()
     }
 
+    /// `t` on both clocks, as when the wall clock runs true.
+    fn at(t: f64) -> Now {
+        Now { posix: t, mono: t }
+    }
+
     /// The robot standing still where every test's goal is reachable from.
     fn pose() -> PoseUpdate {
         PoseUpdate {
@@ -934,19 +944,19 @@ mod tests {
     }
 
     fn open(store: Store, config: &ServiceConfig) -> (Hub, Vec<Outgoing>) {
-        Hub::open(store, config, 100.0).unwrap()
+        Hub::open(store, config, at(100.0)).unwrap()
     }
 
     /// A hub on `store` that has seen the robot.
     fn hub_with_robot(store: Store, config: &ServiceConfig) -> Hub {
         let (mut hub, _) = open(store, config);
-        hub.on_pose(robot(), pose(), planner(), 100.0);
+        hub.on_pose(robot(), pose(), planner(), at(100.0));
         hub
     }
 
     fn accept(hub: &mut Hub, start: &str, now: f64) -> (TaskStatus, Vec<Outgoing>) {
         let s = submit(start);
-        hub.submit(&s, route(&s), planner(), now).unwrap()
+        hub.submit(&s, route(&s), planner(), at(now)).unwrap()
     }
 
     fn states(hub: &Hub) -> Vec<(String, TaskState)> {
@@ -1006,10 +1016,10 @@ mod tests {
                 s("t4", Queued)
             ]
         );
-        assert_eq!(hub.next_start(100.0), Some(110.0));
+        assert_eq!(hub.next_start(at(100.0)), Some(110.0));
 
         let (status, out) = hub
-            .cancel(&TaskCancel { task: first.task }, planner(), 101.0)
+            .cancel(&TaskCancel { task: first.task }, planner(), at(101.0))
             .unwrap();
         assert_eq!(status.state, Cancelled);
         let events = kinds(&out);
@@ -1034,8 +1044,8 @@ mod tests {
             ]
         );
 
-        assert!(hub.start_due(planner(), 109.9).is_empty(), "not yet");
-        hub.start_due(planner(), 110.0);
+        assert!(hub.start_due(planner(), at(109.9)).is_empty(), "not yet");
+        hub.start_due(planner(), at(110.0));
         assert_eq!(
             states(&hub),
             [
@@ -1045,8 +1055,8 @@ mod tests {
                 s("t4", Queued)
             ]
         );
-        assert_eq!(hub.next_start(110.0), None);
-        hub.cancel(&TaskCancel { task: second.task }, planner(), 111.0)
+        assert_eq!(hub.next_start(at(110.0)), None);
+        hub.cancel(&TaskCancel { task: second.task }, planner(), at(111.0))
             .unwrap();
         assert_eq!(
             states(&hub)[1],
@@ -1078,10 +1088,10 @@ mod tests {
         // The route alone is not enough: the robot has not been heard from.
         let (task, submit) = unplanned[0].clone();
         assert!(hub
-            .rebuilt(&task, Ok((*route(&submit)).clone()), planner(), 101.0)
+            .rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(101.0))
             .is_empty());
         assert_eq!(states(&hub)[0], s("t1", Paused));
-        let out = hub.on_pose(robot(), pose(), planner(), 102.0);
+        let out = hub.on_pose(robot(), pose(), planner(), at(102.0));
         let events = kinds(&out);
         assert_eq!(events[0], ("t1".into(), EventKind::Resumed), "{events:?}");
         assert_eq!(states(&hub), [s("t1", Running), s("t2", Queued)]);
@@ -1103,7 +1113,7 @@ mod tests {
         }
         let (mut hub, _) = open(Store::open(&path).unwrap(), &config);
         // Poses are back before the paused task's route.
-        hub.on_pose(robot(), pose(), planner(), 101.0);
+        hub.on_pose(robot(), pose(), planner(), at(101.0));
         let (_, out) = accept(&mut hub, r#""now""#, 102.0);
         assert!(
             kinds(&out).contains(&("t1".into(), EventKind::Cancelled)),
@@ -1115,7 +1125,7 @@ mod tests {
         );
 
         let lost = ProtoError::new(ErrorCode::InObstacle, "the map changed");
-        let out = hub.rebuilt(&TaskId::new("t2").unwrap(), Err(lost), planner(), 103.0);
+        let out = hub.rebuilt(&TaskId::new("t2").unwrap(), Err(lost), planner(), at(103.0));
         assert!(
             matches!(&kinds(&out)[..], [(t, EventKind::Failed { code: ErrorCode::InObstacle, .. })] if t == "t2"),
             "{out:?}"
@@ -1146,7 +1156,7 @@ mod tests {
         use TaskState::*;
         let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
         accept(&mut hub, r#""now""#, 100.0);
-        hub.map_changed(100.1);
+        hub.map_changed(at(100.1));
         assert_eq!(states(&hub), [s("t1", Paused)]);
         // Between funnels on the switches it had: in no start domain.
         let moving = PoseUpdate {
@@ -1161,9 +1171,9 @@ mod tests {
             .library
             .start_domains_containing(&moving.state)
             .is_empty());
-        hub.on_pose(robot(), moving.clone(), planner(), 100.2);
+        hub.on_pose(robot(), moving.clone(), planner(), at(100.2));
         let (task, submit) = hub.unplanned().remove(0);
-        let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), 100.3);
+        let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(100.3));
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
         let switch = out
             .iter()
@@ -1185,7 +1195,7 @@ mod tests {
         use TaskState::*;
         let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
         accept(&mut hub, r#""now""#, 100.0);
-        hub.map_changed(100.1);
+        hub.map_changed(at(100.1));
         // Heading for the wall at 1.5 m/s, 1 m from it: nothing stops it in time.
         let fast = PoseUpdate {
             state: [0.5, 1.0, 0.0, -1.5],
@@ -1195,12 +1205,12 @@ mod tests {
             }),
             ..pose()
         };
-        hub.on_pose(robot(), fast.clone(), planner(), 100.2);
+        hub.on_pose(robot(), fast.clone(), planner(), at(100.2));
         let (task, submit) = hub.unplanned().remove(0);
-        let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), 100.3);
+        let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(100.3));
         assert!(kinds(&out).is_empty(), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Paused)]);
-        let out = hub.on_pose(robot(), pose(), planner(), 100.5);
+        let out = hub.on_pose(robot(), pose(), planner(), at(100.5));
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Running)]);
     }
@@ -1210,15 +1220,15 @@ mod tests {
         use TaskState::*;
         let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
         accept(&mut hub, r#""now""#, 100.0);
-        hub.map_changed(100.1);
+        hub.map_changed(at(100.1));
         // Its switches over, heading for the wall faster than anything stops it.
         let stranded = PoseUpdate {
             state: [0.5, 1.0, 0.0, -1.5],
             ..pose()
         };
-        hub.on_pose(robot(), stranded, planner(), 100.2);
+        hub.on_pose(robot(), stranded, planner(), at(100.2));
         let (task, submit) = hub.unplanned().remove(0);
-        let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), 100.3);
+        let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(100.3));
         assert!(
             matches!(
                 &kinds(&out)[..],
@@ -1245,18 +1255,18 @@ mod tests {
         accept(&mut hub, r#"{"at":10000.0}"#, 100.0); // bb1 holds a scheduled task
         let (bb2, bb3) = (RobotId::new("bb2").unwrap(), RobotId::new("bb3").unwrap());
         assert!(hub.admits(&bb2));
-        hub.on_pose(bb2.clone(), pose(), planner(), 100.0);
+        hub.on_pose(bb2.clone(), pose(), planner(), at(100.0));
         // Full, and nobody idle long enough: the new robot is refused, the
         // known ones are still taken.
-        hub.forget_idle(100.0 + FORGET_AFTER);
+        hub.forget_idle(at(100.0 + FORGET_AFTER));
         assert!(!hub.admits(&bb3));
         assert!(hub.admits(&robot()) && hub.admits(&bb2));
         // bb2 has been silent past FORGET_AFTER with no task: the pose
         // check forgets it, bb1 (with its task) stays, and bb3 is taken.
         let later = 101.0 + FORGET_AFTER;
-        hub.forget_idle(later);
+        hub.forget_idle(at(later));
         assert!(hub.admits(&bb3));
-        hub.on_pose(bb3.clone(), pose(), planner(), later);
+        hub.on_pose(bb3.clone(), pose(), planner(), at(later));
         let by = |r: &RobotId| TaskStatusRequest {
             task: None,
             robot: Some(r.clone()),
@@ -1266,7 +1276,7 @@ mod tests {
             ErrorCode::UnknownRobot
         );
         assert_eq!(hub.status(&by(&robot()), planner()).unwrap().tasks.len(), 1);
-        hub.forget_idle(later + 10.0 * FORGET_AFTER);
+        hub.forget_idle(at(later + 10.0 * FORGET_AFTER));
         assert_eq!(hub.status(&by(&robot()), planner()).unwrap().tasks.len(), 1);
         assert!(hub.robots.contains_key(&robot()) && !hub.robots.contains_key(&bb3));
     }
@@ -1283,7 +1293,7 @@ mod tests {
             let mut hub = hub_with_robot(Store::open(&path).unwrap(), &config);
             accept(&mut hub, r#"{"at":200.0}"#, 100.0);
             let s = submit(r#"{"at":300.0}"#);
-            let e = hub.submit(&s, route(&s), planner(), 100.0).unwrap_err();
+            let e = hub.submit(&s, route(&s), planner(), at(100.0)).unwrap_err();
             assert_eq!(e.code, ErrorCode::Busy, "{e}");
             accept(&mut hub, r#""now""#, 100.0);
         }
@@ -1293,7 +1303,7 @@ mod tests {
             robot: Some(robot()),
         };
         assert_eq!(hub.status(&by_robot, planner()).unwrap().tasks.len(), 2);
-        let e = hub.precheck(&submit(r#""now""#), 100.0).unwrap_err();
+        let e = hub.precheck(&submit(r#""now""#), at(100.0)).unwrap_err();
         assert_eq!(
             e.code,
             ErrorCode::UnknownRobot,
@@ -1306,7 +1316,7 @@ mod tests {
         use TaskState::*;
         let mut hub = hub_with_robot(Store::in_memory().unwrap(), &ServiceConfig::default());
         accept(&mut hub, r#""now""#, 100.0);
-        let out = hub.executor_gone(&robot(), 100.1);
+        let out = hub.executor_gone(&robot(), at(100.1));
         assert_eq!(
             kinds(&out),
             [(
@@ -1319,23 +1329,26 @@ mod tests {
         assert_eq!(states(&hub), [s("t1", Paused)]);
 
         // Poses without the token resume nothing.
-        assert!(kinds(&hub.on_pose(robot(), pose(), planner(), 100.2)).is_empty());
+        assert!(kinds(&hub.on_pose(robot(), pose(), planner(), at(100.2))).is_empty());
         assert_eq!(states(&hub), [s("t1", Paused)]);
-        let e = hub.precheck(&submit(r#""now""#), 100.2).unwrap_err();
+        let e = hub.precheck(&submit(r#""now""#), at(100.2)).unwrap_err();
         assert_eq!(e.code, ErrorCode::RobotOffline, "{e}");
 
         // The token back, with a pose since it went: at once.
-        let out = hub.executor_back(&robot(), planner(), 100.3);
+        let out = hub.executor_back(&robot(), planner(), at(100.3));
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
         assert!(out.iter().any(|m| matches!(m, Outgoing::Switch(_))), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Running)]);
-        assert!(hub.executor_back(&robot(), planner(), 100.35).is_empty(), "once");
+        assert!(
+            hub.executor_back(&robot(), planner(), at(100.35)).is_empty(),
+            "once"
+        );
 
         // The token back with only the old executor's poses: on the next.
-        hub.executor_gone(&robot(), 100.4);
-        assert!(hub.executor_back(&robot(), planner(), 100.45).is_empty());
+        hub.executor_gone(&robot(), at(100.4));
+        assert!(hub.executor_back(&robot(), planner(), at(100.45)).is_empty());
         assert_eq!(states(&hub), [s("t1", Paused)]);
-        let out = hub.on_pose(robot(), pose(), planner(), 100.5);
+        let out = hub.on_pose(robot(), pose(), planner(), at(100.5));
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
     }
 
@@ -1344,8 +1357,8 @@ mod tests {
         use TaskState::*;
         let mut hub = hub_with_robot(Store::in_memory().unwrap(), &ServiceConfig::default());
         accept(&mut hub, r#""now""#, 100.0);
-        assert!(hub.pause_silent(100.5).is_empty(), "0.5 s is still in time");
-        let out = hub.pause_silent(100.6);
+        assert!(hub.pause_silent(at(100.5)).is_empty(), "0.5 s is still in time");
+        let out = hub.pause_silent(at(100.6));
         assert_eq!(
             kinds(&out),
             [
@@ -1364,15 +1377,40 @@ mod tests {
                 ),
             ]
         );
-        assert!(hub.pause_silent(100.7).is_empty(), "paused once");
-        let e = hub.precheck(&submit(r#""now""#), 100.7).unwrap_err();
+        assert!(hub.pause_silent(at(100.7)).is_empty(), "paused once");
+        let e = hub.precheck(&submit(r#""now""#), at(100.7)).unwrap_err();
         assert_eq!(e.code, ErrorCode::RobotOffline, "{e}");
         // A queued task waits for the robot rather than being refused.
         let (queued, _) = accept(&mut hub, r#""after_current""#, 100.7);
         assert_eq!(queued.state, Queued);
 
-        let out = hub.on_pose(robot(), pose(), planner(), 100.8);
+        let out = hub.on_pose(robot(), pose(), planner(), at(100.8));
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Running), s("t2", Queued)]);
+    }
+
+    /// The wall clock steps (NTP) while a robot sends its poses: liveness
+    /// is measured on the monotonic clock, so neither a step forward
+    /// pauses its task nor a step back keeps a silent robot live.
+    #[test]
+    fn a_step_of_the_wall_clock_neither_pauses_a_live_robot_nor_keeps_a_silent_one_live() {
+        use TaskState::*;
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &ServiceConfig::default());
+        accept(&mut hub, r#""now""#, 100.0);
+        let stepped = |posix: f64, mono: f64| Now { posix, mono };
+        // 0.2 s later the wall clock is 30 s ahead: the robot spoke 0.2 s ago.
+        assert!(hub.pause_silent(stepped(130.2, 100.2)).is_empty());
+        assert!(hub.precheck(&submit(r#""now""#), stepped(130.2, 100.2)).is_ok());
+        hub.on_pose(robot(), pose(), planner(), stepped(130.3, 100.3));
+        // Then 30 s back: 1 s of silence on the monotonic clock, though the
+        // wall clock says the last pose is from the future.
+        let out = hub.pause_silent(stepped(101.3, 101.3));
+        assert_eq!(kinds(&out).len(), 2, "{out:?}");
+        assert_eq!(states(&hub), [s("t1", Paused)]);
+        let e = hub
+            .precheck(&submit(r#""now""#), stepped(101.3, 101.3))
+            .unwrap_err();
+        assert_eq!(e.code, ErrorCode::RobotOffline, "{e}");
+        assert!(e.message.contains("for 1.00 s"), "{e}");
     }
 }

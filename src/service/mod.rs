@@ -34,6 +34,7 @@
 //! - [`store`]: the task database that lets a restarted navd resume.
 //! - `wire`: what a query or pose must be (exact key, JSON) to be read.
 
+pub mod clock;
 pub mod config;
 pub mod hub;
 pub mod live;
@@ -55,7 +56,7 @@ use std::collections::HashMap;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use gracenav_proto::{
@@ -72,6 +73,7 @@ use zenoh::Session;
 
 pub use config::{Mode, ServiceConfig};
 
+use clock::{Clock, Now};
 use hub::Hub;
 use live::LiveView;
 use obstacles::{Board, Overlay};
@@ -209,7 +211,8 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     let zenoh_config = config.zenoh_config()?;
     // The database first: a bad one stops navd before seconds of loading.
     let hub_config = config.clone();
-    let (hub, restored) = tokio::task::spawn_blocking(move || open_hub(&hub_config))
+    let clock = Clock::default();
+    let (hub, restored) = tokio::task::spawn_blocking(move || open_hub(&hub_config, clock.now()))
         .await
         .context("opening the task database panicked")??;
     let load_config = config.clone();
@@ -232,6 +235,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         session.clone(),
         keys.clone(),
         config.limits,
+        clock,
     ));
 
     let on_pose = shared.clone();
@@ -357,12 +361,15 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
     let timer = tokio::time::sleep(Duration::ZERO);
     tokio::pin!(timer);
     loop {
-        let next = service.shared.read(|core| core.hub.next_start(now()));
-        let next = match (next, service.next_obstacle_change()) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
-        };
-        timer.as_mut().reset(wake_at(next));
+        // A scheduled start is a POSIX time, the obstacles' next change a
+        // monotonic one: each is a wait from now on its own clock.
+        let now = service.shared.now();
+        let start = service.shared.read(|core| core.hub.next_start(now));
+        let change = service.next_obstacle_change(now);
+        timer.as_mut().reset(wake_in([
+            start.map(|t| t - now.posix),
+            change.map(|t| t - now.mono),
+        ]));
         tokio::select! {
             // In this order: the queries already waiting go before a token
             // change that came after them, and before a robot is found
@@ -389,7 +396,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
             Some(sample) = alive_rx.recv() => service.liveliness(&sample),
             Some(sample) = source_rx.recv() => service.source_liveliness(&sample),
             () = &mut timer => service.handle(Input::Tick).await,
-            _ = pose_check.tick() => service.shared.check_robots(now()),
+            _ = pose_check.tick() => service.shared.check_robots(),
         }
     }
     let c = &service.shared.counters;
@@ -445,7 +452,7 @@ fn avoiding(route: Route, core: &Core) -> Route {
 
 /// The task registry on the configured database (or in memory), and the
 /// events announcing what it restored. Blocking.
-fn open_hub(config: &ServiceConfig) -> anyhow::Result<(Hub, Vec<Outgoing>)> {
+fn open_hub(config: &ServiceConfig, now: Now) -> anyhow::Result<(Hub, Vec<Outgoing>)> {
     let store = match &config.database {
         Some(path) => Store::open(path)?,
         None => {
@@ -453,7 +460,7 @@ fn open_hub(config: &ServiceConfig) -> anyhow::Result<(Hub, Vec<Outgoing>)> {
             Store::in_memory()?
         }
     };
-    Ok(Hub::open(store, config, now())?)
+    Ok(Hub::open(store, config, now)?)
 }
 
 /// How often to look for robots silent for `pose_timeout` (s): every
@@ -462,11 +469,12 @@ fn pose_check_period(pose_timeout: f64) -> Duration {
     Duration::try_from_secs_f64(pose_timeout / 2.0).map_or(POSE_CHECK, |d| d.min(POSE_CHECK))
 }
 
-/// When the loop wakes for the scheduled start at `next` (POSIX s): at once
-/// if it is past, after [`MAX_NAP`] at the latest.
-fn wake_at(next: Option<f64>) -> tokio::time::Instant {
-    let wait = next.map_or(MAX_NAP, |t| {
-        Duration::try_from_secs_f64(t - now()).map_or(Duration::ZERO, |d| d.min(MAX_NAP))
+/// When the loop wakes for what is due in the shortest of `waits` (s; a
+/// scheduled start, the obstacles' next change): at once if it is past,
+/// after [`MAX_NAP`] at the latest.
+fn wake_in(waits: [Option<f64>; 2]) -> tokio::time::Instant {
+    let wait = waits.into_iter().flatten().fold(MAX_NAP, |nap, t| {
+        Duration::try_from_secs_f64(t).map_or(Duration::ZERO, |d| d.min(nap))
     });
     tokio::time::Instant::now() + wait
 }
@@ -495,7 +503,7 @@ impl Service {
             Input::Query(Kind::Cancel, query) => {
                 let result = self.decode::<TaskCancel>(Kind::Cancel, &query).and_then(|c| {
                     self.shared
-                        .act(|core| split_answer(core.hub.cancel(&c, &core.planner, now())))
+                        .act(|core| split_answer(core.hub.cancel(&c, &core.planner, self.shared.now())))
                 });
                 self.reply(Kind::Cancel, &query, result).await;
             }
@@ -526,13 +534,17 @@ impl Service {
                     return ((), Vec::new());
                 }
                 let route = route.map(|route| avoiding(route, core));
-                ((), core.hub.rebuilt(&task, route, &core.planner, now()))
+                (
+                    (),
+                    core.hub.rebuilt(&task, route, &core.planner, self.shared.now()),
+                )
             }),
             Input::Tick => {
                 self.shared
-                    .act(|core| ((), core.hub.start_due(&core.planner, now())));
-                let now = now();
-                if self.next_obstacle_change().is_some_and(|t| t <= now) {
+                    .act(|core| ((), core.hub.start_due(&core.planner, self.shared.now())));
+                let now = self.shared.now();
+                if self.next_obstacle_change(now).is_some_and(|t| t <= now.mono) {
+                    let now = now.mono;
                     let mut board = self.lock_board();
                     board.expire(now);
                     board.moving_on(now);
@@ -552,7 +564,11 @@ impl Service {
                         return ((), Vec::new());
                     }
                     core.overlay = overlay.clone();
-                    ((), core.hub.reroute(&overlay, repaired, &core.planner, now()))
+                    (
+                        (),
+                        core.hub
+                            .reroute(&overlay, repaired, &core.planner, self.shared.now()),
+                    )
                 });
                 if self.replanner.done() {
                     self.replan_obstacles();
@@ -593,7 +609,8 @@ impl Service {
             }
             let accepted = route.and_then(|route| {
                 let route = avoiding(route, core);
-                core.hub.submit(&submit, Arc::new(route), &core.planner, now())
+                core.hub
+                    .submit(&submit, Arc::new(route), &core.planner, self.shared.now())
             });
             let (answer, out) = split_answer(accepted);
             (Some(answer), out)
@@ -632,10 +649,11 @@ impl Service {
     /// Decode and precheck a submit here; build its tree on the blocking pool
     /// and come back as [`Input::Planned`].
     async fn submit(&self, query: Query) {
-        let submit = match self
-            .decode::<TaskSubmit>(Kind::Submit, &query)
-            .and_then(|s| self.shared.read(|core| core.hub.precheck(&s, now())).map(|()| s))
-        {
+        let submit = match self.decode::<TaskSubmit>(Kind::Submit, &query).and_then(|s| {
+            self.shared
+                .read(|core| core.hub.precheck(&s, self.shared.now()))
+                .map(|()| s)
+        }) {
             Ok(s) => s,
             Err(e) => {
                 return self
@@ -724,7 +742,7 @@ impl Service {
             }
             // Blocked nodes are the old library's: planned again below.
             core.overlay = Overlay::none();
-            ((), core.hub.map_changed(now()))
+            ((), core.hub.map_changed(self.shared.now()))
         });
         // Results still in flight on the old planner are dropped when they
         // come back: these bring them again.
@@ -744,7 +762,8 @@ impl Service {
             self.shared.bad_obstacles(NO_SOURCE, &why);
             return false;
         };
-        let now = now();
+        // Lifetimes and motion are intervals: on the monotonic clock.
+        let now = self.shared.now().mono;
         match sample.kind() {
             SampleKind::Delete => self.lock_board().forget(&source),
             SampleKind::Put => {
@@ -781,10 +800,10 @@ impl Service {
     }
 
     /// When the obstacles next change by themselves (one expires, or a
-    /// moving one must be swept on).
-    fn next_obstacle_change(&self) -> Option<f64> {
+    /// moving one must be swept on), on the monotonic clock of `now`.
+    fn next_obstacle_change(&self, now: Now) -> Option<f64> {
         self.lock_board()
-            .next_change(now(), self.config.obstacles.horizon)
+            .next_change(now.mono, self.config.obstacles.horizon)
     }
 
     /// Plan around the board's obstacles as they are now, on the planning
@@ -793,8 +812,7 @@ impl Service {
     /// it comes back as [`Input::Overlaid`].
     fn replan_obstacles(&self) {
         self.replanner.request(|| {
-            let now = now();
-            let obstacles = self.lock_board().at(now);
+            let obstacles = self.lock_board().at(self.shared.now().mono);
             let generation = self.generation.fetch_add(1, Ordering::Relaxed) + 1;
             let (planner, routes) = self.shared.read(|core| (core.planner.clone(), core.hub.routes()));
             let horizon = self.config.obstacles.horizon;
@@ -847,8 +865,8 @@ impl Service {
         };
         self.shared.act(|core| {
             let out = match sample.kind() {
-                SampleKind::Put => core.hub.executor_back(&robot, &core.planner, now()),
-                SampleKind::Delete => core.hub.executor_gone(&robot, now()),
+                SampleKind::Put => core.hub.executor_back(&robot, &core.planner, self.shared.now()),
+                SampleKind::Delete => core.hub.executor_gone(&robot, self.shared.now()),
             };
             ((), out)
         });
@@ -922,13 +940,6 @@ where
     if let Err(e) = sent {
         tracing::warn!(key = %Echo(query.key_expr().as_str()), error = %e, "reply failed");
     }
-}
-
-/// navd's clock for events: POSIX seconds.
-fn now() -> f64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// One query to navd and its one reply, decoded; `None` if nothing answered

@@ -18,6 +18,7 @@ use tokio::task::JoinHandle;
 use zenoh::sample::Sample;
 use zenoh::Session;
 
+use super::clock::{Clock, Now};
 use super::hub::Hub;
 use super::obstacles::Overlay;
 use super::outbox::Outbox;
@@ -72,13 +73,14 @@ pub struct Shared {
     bad_pose_logged: Mutex<Throttle>,
     /// When a bad update of each obstacle source was last logged.
     bad_obstacles_logged: Mutex<Throttle>,
+    clock: Clock,
 }
 
 impl Shared {
     /// `core`, published to through `session` under `keys`; poses are
-    /// decoded within `limits`.
+    /// decoded within `limits`; decisions are timed on `clock`.
     /// Must be called within a tokio runtime: the robots' lanes run on it.
-    pub fn new(core: Core, session: Session, keys: Keys, limits: Limits) -> Shared {
+    pub fn new(core: Core, session: Session, keys: Keys, limits: Limits, clock: Clock) -> Shared {
         let outbox = Outbox::new(session, keys.clone(), tokio::runtime::Handle::current());
         Shared {
             locked: Mutex::new(Locked { core, outbox }),
@@ -87,6 +89,7 @@ impl Shared {
             counters: Counters::default(),
             bad_pose_logged: Mutex::default(),
             bad_obstacles_logged: Mutex::default(),
+            clock,
         }
     }
 
@@ -106,7 +109,8 @@ impl Shared {
     /// Forget the robots the hub finds idle ([`Hub::forget_idle`]) and
     /// close their lanes, then pause the tasks of robots silent for their
     /// pose timeout.
-    pub fn check_robots(&self, now: f64) {
+    pub fn check_robots(&self) {
+        let now = self.now();
         let mut locked = self.locked.lock().unwrap_or_else(PoisonError::into_inner);
         let Locked { core, outbox } = &mut *locked;
         core.hub.forget_idle(now);
@@ -129,6 +133,11 @@ impl Shared {
     /// published.
     pub fn read<R>(&self, f: impl FnOnce(&Core) -> R) -> R {
         f(&self.locked.lock().unwrap_or_else(PoisonError::into_inner).core)
+    }
+
+    /// The moment it is, on navd's clock.
+    pub fn now(&self) -> Now {
+        self.clock.now()
     }
 
     /// The planner as it is now.
@@ -160,7 +169,7 @@ impl Shared {
             Err(e) => return self.bad_pose(&robot_key.robot, &format!("{}: {}", e.code, e.message)),
         };
         self.counters.poses.fetch_add(1, Ordering::Relaxed);
-        let now = super::now();
+        let now = self.now();
         let admitted = self.act(|core| {
             if !core.hub.admits(&robot_key.robot) {
                 return (false, Vec::new());
