@@ -5,6 +5,7 @@ mod baselines;
 mod bench;
 mod coverage;
 pub(crate) mod demo;
+mod fleet;
 mod latency;
 mod library;
 mod palette;
@@ -57,6 +58,8 @@ enum Command {
     Replay(replay::Args),
     /// Measure pose → switch latency through Zenoh on loopback beside a raw Zenoh ping-pong.
     Latency(latency::Args),
+    /// How many robots one navd carries: N synthetic robots at 100 Hz against a navd process (CPU, RSS, latency, late switches).
+    FleetBench(fleet::Args),
     /// The paper's experiments end to end: navd, simulated robots, figures, a recording (demo.mcap).
     Demo(demo::Args),
     /// Graceful navigation against the prepares-only and stop-and-go baselines, end to end.
@@ -80,6 +83,7 @@ pub fn main() -> ExitCode {
         Command::Demo(args) => demo::run(args),
         Command::Baselines(args) => baselines::run(args),
         Command::Latency(args) => latency::run(args),
+        Command::FleetBench(args) => fleet::run(args),
         Command::Walk(args) => walk::run(args),
     };
     match result {

@@ -1,0 +1,40 @@
+//! `navd fleet-bench`'s smoke run: a few synthetic robots against a navd
+//! process for a few seconds, every figure of the report present and sane.
+//! The benchmark itself (10 to 1000 robots) is run by hand; see README.
+
+use std::process::Command;
+
+use serde_json::Value;
+
+#[test]
+fn a_small_fleet_is_served_every_push_answered_and_its_report_is_complete() {
+    // A port block no other test binary uses (see tests/support/mod.rs).
+    let port = 35000 + (std::process::id() % 400) as u16 * 2;
+    let run = Command::new(env!("CARGO_BIN_EXE_navd"))
+        .args(["fleet-bench", "--robots", "4", "--seconds", "4", "--json"])
+        .args(["--port", &port.to_string()])
+        .output()
+        .expect("navd runs");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "navd fleet-bench failed: {stderr}");
+    let rows: Value = serde_json::from_slice(&run.stdout).expect("the report is JSON");
+    let [row] = rows.as_array().expect("one row per fleet size").as_slice() else {
+        panic!("one fleet size, one row: {rows}");
+    };
+    assert_eq!(row["robots"], 4, "{row}");
+    // 4 robots at 100 Hz for about 4 s, on a busy machine.
+    let poses = row["poses_sent_per_s"].as_f64().unwrap();
+    assert!((200.0..=410.0).contains(&poses), "{row}");
+    assert!(row["navd_cores"].as_f64().unwrap() > 0.0, "{row}");
+    assert!(row["navd_peak_rss_mb"].as_f64().unwrap() > 1.0, "{row}");
+    assert!(
+        row["switches"].as_u64().unwrap() > 0,
+        "navd sent no switch: {row}"
+    );
+    assert_eq!(row["submits_refused"], 0, "{row}");
+    assert_eq!(row["pushes_unanswered"], 0, "{row}");
+    if row["pushes"].as_u64().unwrap() > 0 {
+        assert!(row["push_to_switch_ms"]["p50"].as_f64().unwrap() > 0.0, "{row}");
+    }
+    assert!(row["status_ms"]["p50"].as_f64().unwrap() > 0.0, "{row}");
+}
