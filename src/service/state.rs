@@ -5,7 +5,7 @@
 
 use std::collections::VecDeque;
 use std::path::Path;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use anyhow::Context;
 use gracenav_proto::{
@@ -32,6 +32,13 @@ use super::switches::SwitchEncoder;
 /// they are equal.
 type TreeKey = (bool, [u64; 4], Criterion);
 
+/// A cached tree, or the build of one under way: whoever asks for it while
+/// it is built waits for that build rather than start another, so a burst
+/// of submits to one new goal (a fleet sent to a station) builds its tree
+/// once, and every task holds that one tree. Goal errors are cached too:
+/// they are the same for the same goal on the same map.
+type TreeCell = Arc<OnceLock<Result<Arc<Tree>, ProtoError>>>;
+
 /// The map, library, graph and cached trees.
 #[derive(Debug)]
 pub struct Planner {
@@ -50,7 +57,7 @@ pub struct Planner {
     pub connectors: Connectors,
     /// How every robot's supervisor composes the policies.
     pub composition: Composition,
-    trees: Mutex<VecDeque<(TreeKey, Arc<Tree>)>>,
+    trees: Mutex<VecDeque<(TreeKey, TreeCell)>>,
     max_trees: usize,
     budget: MapBudget,
 }
@@ -271,30 +278,30 @@ impl Planner {
             goal.state().map(f64::to_bits),
             criterion,
         );
-        if let Some(tree) = self.cached(&key) {
-            return Ok(tree);
-        }
-        // Built outside the lock: two submits of one new goal may both build
-        // it, which costs a little time but never blocks the other goals.
-        let tree = self
-            .connectors
-            .destination(&self.library, &self.graph, &self.map, goal, criterion)
-            .map_err(goal_error)?;
-        let tree = Arc::new(tree);
-        let mut trees = self.trees.lock().unwrap_or_else(|p| p.into_inner());
-        trees.retain(|(k, _)| *k != key);
-        trees.push_front((key, tree.clone()));
-        trees.truncate(self.max_trees);
-        Ok(tree)
+        // Built outside the cache's lock, so that one goal's build never
+        // blocks another goal's.
+        self.cell(key)
+            .get_or_init(|| {
+                self.connectors
+                    .destination(&self.library, &self.graph, &self.map, goal, criterion)
+                    .map(Arc::new)
+                    .map_err(goal_error)
+            })
+            .clone()
     }
 
-    fn cached(&self, key: &TreeKey) -> Option<Arc<Tree>> {
+    /// The cache's cell for `key`, the most recently used now: the one
+    /// there, or a new empty one (the least recently used beyond
+    /// `max_trees` dropped).
+    fn cell(&self, key: TreeKey) -> TreeCell {
         let mut trees = self.trees.lock().unwrap_or_else(|p| p.into_inner());
-        let i = trees.iter().position(|(k, _)| k == key)?;
-        let hit = trees.remove(i)?;
-        let tree = hit.1.clone();
-        trees.push_front(hit);
-        Some(tree)
+        let hit = match trees.iter().position(|(k, _)| *k == key) {
+            Some(i) => trees.remove(i).expect("found").1,
+            None => TreeCell::default(),
+        };
+        trees.push_front((key, hit.clone()));
+        trees.truncate(self.max_trees);
+        hit
     }
 
     /// What the supervisors of this planner plan with, among `obstacles`.
@@ -444,5 +451,42 @@ mod tests {
         let lab_text =
             std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml")).unwrap();
         assert!(planner.with_map(shapes("lab_again", &lab_text)).is_ok());
+    }
+
+    /// Eight submits to one new goal at once (a fleet sent to a station)
+    /// build its tree once and all get that one tree: before, each built
+    /// and kept its own, and 100 robots sent to 16 goals on the depot held
+    /// 15 GB.
+    #[test]
+    fn a_burst_of_submits_to_one_new_goal_builds_its_tree_once_and_shares_it() {
+        let planner = lab(MapBudget::default());
+        let goal = proto::Goal::Point { x: 2.0, y: 2.0 };
+        let start = std::sync::Barrier::new(8);
+        let trees: Vec<Arc<Tree>> = std::thread::scope(|scope| {
+            let builds: Vec<_> = (0..8)
+                .map(|_| {
+                    scope.spawn(|| {
+                        start.wait();
+                        planner
+                            .route(&goal, Optimality::Fastest)
+                            .unwrap()
+                            .tree(Default::default())
+                            .clone()
+                    })
+                })
+                .collect();
+            builds.into_iter().map(|b| b.join().unwrap()).collect()
+        });
+        for tree in &trees[1..] {
+            assert!(
+                Arc::ptr_eq(tree, &trees[0]),
+                "a second tree was built for one goal"
+            );
+        }
+        // A goal error is the same on every ask.
+        let outside = proto::Goal::Point { x: -5.0, y: 2.0 };
+        let e = planner.route(&outside, Optimality::Fastest).unwrap_err();
+        assert_eq!(e.code, ErrorCode::OutsideMap, "{e}");
+        assert_eq!(planner.route(&outside, Optimality::Fastest).unwrap_err(), e);
     }
 }
