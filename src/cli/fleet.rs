@@ -54,7 +54,7 @@ use crate::executor::{Executor, Plan, SwitchPlan};
 use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
-use crate::service::{query, ServiceConfig};
+use crate::service::{query, wait_serving, ServiceConfig};
 
 /// Goal points the robots are sent to, seeded.
 const GOALS: usize = 16;
@@ -210,7 +210,14 @@ async fn measure(args: &Args, n: usize, port: u16) -> anyhow::Result<Row> {
         .await
         .map_err(|e| anyhow::anyhow!(e))?;
     let mut navd = Navd::start(&args.map, &prefix, navd_port, own_port)?;
-    until_serving(&session, &keys, &mut navd).await?;
+    wait_serving(&session, &keys, Duration::from_secs(120), || {
+        let exited = navd.child.try_wait();
+        exited
+            .ok()
+            .flatten()
+            .map(|status| anyhow::anyhow!("it exited with {status}"))
+    })
+    .await?;
 
     let (tx, rx) = mpsc::channel::<(usize, PolicySwitch, Instant)>();
     let parse_keys = keys.clone();
@@ -491,29 +498,6 @@ impl Navd {
 impl Drop for Navd {
     fn drop(&mut self) {
         self.stop();
-    }
-}
-
-/// Until navd answers a status query (it has loaded its map).
-async fn until_serving(session: &Session, keys: &Keys, navd: &mut Navd) -> anyhow::Result<()> {
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let r: Option<Reply<TaskList>> = query(
-            session,
-            &keys.task_status(),
-            br#"{"schema":2}"#.to_vec(),
-            Duration::from_millis(300),
-        )
-        .await?;
-        if r.is_some() {
-            return Ok(());
-        }
-        if let Some(status) = navd.child.try_wait()? {
-            bail!("navd exited with {status} before serving");
-        }
-        if Instant::now() > deadline {
-            bail!("navd did not answer a status query within 120 s");
-        }
     }
 }
 

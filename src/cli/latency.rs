@@ -65,7 +65,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use gracenav_proto::{
     decode, encode, Keys, Obstacle, ObstacleId, ObstacleShape, ObstacleUpdate, PolicySwitch, Reply, RobotId,
-    SourceId, SwitchId, SwitchStart, TaskList, TaskStatus,
+    SourceId, SwitchId, SwitchStart, TaskStatus,
 };
 use serde::Serialize;
 use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver};
@@ -652,7 +652,19 @@ impl NavdSide {
             let _ = stopped.await;
         }));
         let keys = Keys::new(prefix)?;
-        until_serving(&session, &keys, &mut service).await?;
+        let serving = service::wait_serving(&session, &keys, Duration::from_secs(60), || {
+            service.is_finished().then(|| anyhow::anyhow!("its task ended"))
+        })
+        .await;
+        if let Err(e) = serving {
+            // The service's own error says why, if it ended with one.
+            if service.is_finished() {
+                if let Ok(Err(why)) = (&mut service).await {
+                    return Err(why.context("navd stopped before serving"));
+                }
+            }
+            return Err(e);
+        }
         let robot = RobotId::new(ROBOT)?;
         let mut side = NavdSide {
             switches: Arrivals::declare(&session, keys.switch(&robot)).await?,
@@ -972,36 +984,6 @@ impl Load {
         }
         self.session.close().await.map_err(z)?;
         Ok(self.puts.load(Ordering::Relaxed) as f64 / self.on_for.as_secs_f64().max(1e-9))
-    }
-}
-
-/// Until navd answers a status query: it has loaded and serves.
-async fn until_serving(
-    session: &Session,
-    keys: &Keys,
-    service: &mut JoinHandle<anyhow::Result<()>>,
-) -> anyhow::Result<()> {
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let r: Option<Reply<TaskList>> = query(
-            session,
-            &keys.task_status(),
-            br#"{"schema":2}"#.to_vec(),
-            Duration::from_millis(300),
-        )
-        .await?;
-        if r.is_some() {
-            return Ok(());
-        }
-        if service.is_finished() {
-            match service.await {
-                Ok(Err(e)) => return Err(e.context("navd stopped before serving")),
-                other => bail!("navd stopped before serving: {other:?}"),
-            }
-        }
-        if Instant::now() > deadline {
-            bail!("navd did not answer a status query within 60 s");
-        }
     }
 }
 

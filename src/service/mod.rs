@@ -1013,3 +1013,36 @@ pub async fn wait_robot_known(
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
+
+/// Wait up to `within` until navd answers a status query under `keys`: it
+/// has loaded its map and serves. `stopped` is asked between tries and
+/// ends the wait with its error once navd is known to have stopped (a
+/// child process that exited, a task that ended). For clients that start
+/// navd.
+pub async fn wait_serving(
+    session: &Session,
+    keys: &Keys,
+    within: Duration,
+    mut stopped: impl FnMut() -> Option<anyhow::Error>,
+) -> anyhow::Result<()> {
+    let deadline = std::time::Instant::now() + within;
+    loop {
+        let r: Option<Reply<TaskList>> = query(
+            session,
+            &keys.task_status(),
+            br#"{"schema":2}"#.to_vec(),
+            Duration::from_millis(300),
+        )
+        .await?;
+        if r.is_some() {
+            return Ok(());
+        }
+        if let Some(e) = stopped() {
+            return Err(e.context("navd stopped before serving"));
+        }
+        anyhow::ensure!(
+            std::time::Instant::now() < deadline,
+            "navd did not answer a status query within {within:?}"
+        );
+    }
+}

@@ -549,6 +549,28 @@ mod tests {
         Planner::open(map, Arc::new(palette().clone()), 16, 0.01, Default::default()).unwrap()
     }
 
+    /// Hand what the robot decided to `sim` as navd would send it: its
+    /// switches, through their wire form, to the executor now; its events
+    /// returned.
+    fn deliver(
+        out: &mut Vec<Outgoing>,
+        sim: &mut SimExecutor<SwitchPlan>,
+        planner: &Planner,
+    ) -> impl Iterator<Item = Event> {
+        let mut events = Vec::new();
+        for o in out.drain(..) {
+            match o {
+                Outgoing::Switch(order) => {
+                    let payload = order.payload(planner).expect("the lab library is finite");
+                    let switch = proto::decode(&payload.to_vec()).expect("navd's switches decode");
+                    sim.executor.accept_switch(&switch, sim.time())
+                }
+                Outgoing::Event(e) => events.push(e),
+            }
+        }
+        events.into_iter()
+    }
+
     /// Run `robot` on the nonlinear model from `start` at rest, poses at
     /// 100 Hz, until its task ends or `limit` seconds pass; every event and
     /// the position state when it was published.
@@ -571,16 +593,8 @@ mod tests {
         let (mut out, _) = robot.start(task, route, Leg::default(), planner, 0.0);
         let mut events = Vec::new();
         while sim.time() < limit {
-            for o in out.drain(..) {
-                match o {
-                    Outgoing::Switch(order) => {
-                        let payload = order.payload(planner).expect("the lab library is finite");
-                        let switch = proto::decode(&payload.to_vec()).expect("navd's switches decode");
-                        sim.executor.accept_switch(&switch, sim.time())
-                    }
-                    Outgoing::Event(e) => events.push((e.kind, sim.state())),
-                }
-            }
+            let state = sim.state();
+            events.extend(deliver(&mut out, &mut sim, planner).map(|e| (e.kind, state)));
             if events.iter().any(|(k, _)| matches!(k, EventKind::Done)) {
                 break;
             }
@@ -648,16 +662,8 @@ mod tests {
         };
         let (mut person, mut generation): (Option<[f64; 2]>, u64) = (None, 0);
         while sim.time() < 40.0 {
-            for o in out.drain(..) {
-                match o {
-                    Outgoing::Switch(order) => {
-                        let payload = order.payload(planner).unwrap();
-                        sim.executor
-                            .accept_switch(&proto::decode(&payload.to_vec()).unwrap(), sim.time())
-                    }
-                    Outgoing::Event(e) => run.events.push(e.kind),
-                }
-            }
+            run.events
+                .extend(deliver(&mut out, &mut sim, planner).map(|e| e.kind));
             if run.events.iter().any(|k| matches!(k, EventKind::Done)) {
                 break;
             }
@@ -932,17 +938,9 @@ mod tests {
         };
         let mut check = None;
         while sim.time() < 40.0 {
-            for o in out.drain(..) {
-                match o {
-                    Outgoing::Switch(order) => {
-                        let payload = order.payload(planner).unwrap();
-                        sim.executor
-                            .accept_switch(&proto::decode(&payload.to_vec()).unwrap(), sim.time())
-                    }
-                    Outgoing::Event(e) if e.task == second => run.events.push(e.kind),
-                    Outgoing::Event(_) => {}
-                }
-            }
+            let events = deliver(&mut out, &mut sim, planner);
+            run.events
+                .extend(events.filter(|e| e.task == second).map(|e| e.kind));
             if run.events.iter().any(|k| matches!(k, EventKind::Done)) {
                 break;
             }
