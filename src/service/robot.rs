@@ -128,11 +128,11 @@ impl Robot {
     /// resumed task had come to) now, replacing (cancelling) any running
     /// task. With a known pose the first switch goes out at once rather than
     /// on the next pose.
-    #[allow(clippy::too_many_arguments)]
     ///
     /// A robot that moves on a step of the task it replaces keeps to that
     /// step and hands over into the new task's tree at its end
     /// ([`Supervisor::taking_over`]), where that step leads on into it.
+    #[allow(clippy::too_many_arguments)]
     pub fn start(
         &mut self,
         task: TaskId,
@@ -146,8 +146,8 @@ impl Robot {
         let replaced = self.end(TaskState::Cancelled, now, &mut out);
         let (supervisor, first_switch) = match taken {
             Some((supervisor, running)) => {
-                // The task runs from now: its first switch of its own is
-                // the one sent ahead of the step it took over.
+                // The task runs from now, on the step it took over: a
+                // domain exit from that step is this task's.
                 out.push(self.event(&task, now, EventKind::Started));
                 (supervisor, running)
             }
