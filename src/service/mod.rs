@@ -17,6 +17,8 @@
 //! that sends no pose for the pose timeout (checked every 100 ms at most),
 //! has its task paused until it is back.
 //!
+//! - [`clock`]: navd's two clocks, POSIX for stamps and schedules,
+//!   monotonic for how long ago.
 //! - [`config`]: [`ServiceConfig`] and the Zenoh configuration.
 //! - [`state`]: the [`state::Planner`]: map, library, graph, cached trees.
 //! - [`robot`]: one robot's task and supervisor; decisions → messages.
