@@ -148,21 +148,16 @@ impl World {
         navd
     }
 
-    /// Poll status until navd answers: it is then loaded and serving.
+    /// Until navd answers a status query: it is then loaded and serving.
     async fn wait_ready(&self, navd: &mut Navd) {
-        let deadline = Instant::now() + Duration::from_secs(25);
-        while self.list_within(Duration::from_millis(300)).await.is_none() {
-            if let Ok(Some(status)) = navd.child.try_wait() {
-                panic!(
-                    "navd exited with {status} before serving; its log:\n{}",
-                    navd.log()
-                );
-            }
-            assert!(
-                Instant::now() < deadline,
-                "navd did not answer a status query within 25 s; its log:\n{}",
-                navd.log()
-            );
+        let served =
+            gracenav::service::wait_serving(&self.session, &self.keys, Duration::from_secs(25), || {
+                let exited = navd.child.try_wait().ok().flatten();
+                exited.map(|status| anyhow::anyhow!("it exited with {status}"))
+            })
+            .await;
+        if let Err(e) = served {
+            panic!("{e:#}; its log:\n{}", navd.log());
         }
     }
 
@@ -174,17 +169,6 @@ impl World {
             .await
             .expect("every reply navd sends decodes")
             .expect("navd answers every query")
-    }
-
-    async fn list_within(&self, timeout: Duration) -> Option<Reply<TaskList>> {
-        gracenav::service::query(
-            &self.session,
-            &self.keys.task_status(),
-            br#"{"schema":2}"#.to_vec(),
-            timeout,
-        )
-        .await
-        .expect("every reply navd sends decodes")
     }
 
     /// Every task navd knows, oldest first.

@@ -532,15 +532,20 @@ impl Quantiles {
     pub fn of(values: impl IntoIterator<Item = f64>) -> Quantiles {
         let mut v: Vec<f64> = values.into_iter().collect();
         v.sort_by(f64::total_cmp);
-        let rank =
-            |q: f64| (!v.is_empty()).then(|| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]);
         Quantiles {
             count: v.len(),
-            p50: rank(0.5),
-            p99: rank(0.99),
+            p50: nearest_rank(&v, 0.5),
+            p99: nearest_rank(&v, 0.99),
             max: v.last().copied(),
         }
     }
+}
+
+/// The `q`-quantile of `sorted` (ascending) by nearest rank: the
+/// ⌈q·n⌉-th value; `None` if it is empty.
+pub fn nearest_rank(sorted: &[f64], q: f64) -> Option<f64> {
+    let n = sorted.len();
+    (n > 0).then(|| sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1])
 }
 
 /// A failed closed-loop run, to replay.

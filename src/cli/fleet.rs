@@ -50,6 +50,7 @@ use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
+use super::coverage::nearest_rank;
 use crate::executor::{Executor, Plan, SwitchPlan};
 use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
@@ -103,15 +104,12 @@ struct Percentiles {
 
 impl Percentiles {
     fn of(mut v: Vec<f64>) -> Option<Percentiles> {
-        if v.is_empty() {
-            return None;
-        }
         v.sort_by(f64::total_cmp);
-        let at = |p: f64| (v[((v.len() - 1) as f64 * p).round() as usize] * 1000.0).round() / 1000.0;
+        let at = |q: f64| nearest_rank(&v, q).map(round3);
         Some(Percentiles {
-            p50: at(0.5),
-            p99: at(0.99),
-            p999: at(0.999),
+            p50: at(0.5)?,
+            p99: at(0.99)?,
+            p999: at(0.999)?,
         })
     }
 }

@@ -542,14 +542,13 @@ impl Service {
                 )
             }),
             Input::Tick => {
-                self.shared
-                    .act(|core| ((), core.hub.start_due(&core.planner, self.shared.now())));
                 let now = self.shared.now();
+                self.shared
+                    .act(|core| ((), core.hub.start_due(&core.planner, now)));
                 if self.next_obstacle_change(now).is_some_and(|t| t <= now.mono) {
-                    let now = now.mono;
                     let mut board = self.lock_board();
-                    board.expire(now);
-                    board.moving_on(now);
+                    board.expire(now.mono);
+                    board.moving_on(now.mono);
                     drop(board);
                     self.replan_obstacles();
                 }
