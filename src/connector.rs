@@ -35,7 +35,7 @@
 //! T + cost to go until one passes. A connector that cannot be verified is
 //! never returned; the error says why.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashSet};
 use std::sync::Arc;
 
 use nalgebra::{Matrix2, Matrix4, RowVector4, Vector4};
@@ -475,18 +475,22 @@ impl Connectors {
         let speed = s[2].hypot(s[3]);
         let braking = 2.46 * speed * k / self.lean_cap(at) * 0.5;
         let centre = [s[0] + s[2] * braking, s[1] + s[3] * braking];
-        let mut seen: HashMap<[u64; 4], ()> = HashMap::new();
+        let mut seen: HashSet<[u64; 4]> = HashSet::new();
         let mut why = ConnectorError::NoCandidate(self.params.reach * REACH_RINGS as f64);
         for ring in 1..=REACH_RINGS {
             let reach = self.params.reach * ring as f64;
-            let mut best: HashMap<[u64; 4], Target> = HashMap::new();
+            // Ordered by state: candidates whose estimates tie are ranked
+            // in this order (the sorts below are stable), so the same
+            // state always gets the same connector. A hash map's order
+            // differs from one map to the next.
+            let mut best: BTreeMap<[u64; 4], Target> = BTreeMap::new();
             for id in library.starts_within(centre, reach) {
                 let Some(cost) = tree.cost_to_go(id) else {
                     continue;
                 };
                 let state = library.start_state(id);
                 let key = state.map(f64::to_bits);
-                if seen.contains_key(&key) {
+                if seen.contains(&key) {
                     continue; // a nearer ring's
                 }
                 let candidate = Target {
@@ -503,7 +507,7 @@ impl Connectors {
                     })
                     .or_insert(candidate);
             }
-            seen.extend(best.keys().map(|k| (*k, ())));
+            seen.extend(best.keys().copied());
             let mut targets: Vec<Target> = best.into_values().collect();
             if let Some(arrival) = tree.arrival() {
                 let goal = arrival.end_state();
