@@ -174,6 +174,10 @@ pub enum ConnectorError {
     /// Candidates fitted but none passed closed-loop verification.
     #[error("no connector verified: {0}")]
     NotVerified(String),
+    /// None was computed: the step that asked is run again where one may
+    /// be ([`crate::supervisor::Deferred`]); never reported.
+    #[error("connector deferred")]
+    Deferred,
 }
 
 /// The linear image of a start domain S through the closed loop: per funnel
@@ -1166,6 +1170,7 @@ pub(crate) mod tests {
             map: lab_map(),
             obstacles: Obstacles::none(),
             connectors: lab_connectors(),
+            deferred: None,
         }
     }
 

@@ -392,6 +392,7 @@ mod tests {
             map: lab_map(),
             obstacles: Obstacles::none(),
             connectors: &stop_connectors,
+            deferred: None,
         };
         let stop = run(
             &stop_planning,

@@ -27,6 +27,7 @@
 //! policy the *next* tree takes from there, so the robot passes the goal
 //! without slowing down; the goal counts as reached when that hand-over runs.
 
+use std::cell::Cell;
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
@@ -59,15 +60,66 @@ pub struct Planning<'a> {
     pub obstacles: &'a Obstacles,
     /// Connectors computed on demand.
     pub connectors: &'a Connectors,
+    /// If set, no connector is computed: the flag is raised instead, and
+    /// whatever the step decided is to be thrown away and the step run
+    /// again where connectors may be computed ([`Deferred`]).
+    pub deferred: Option<&'a Deferred>,
 }
 
-impl Planning<'_> {
+impl<'a> Planning<'a> {
     /// The map and the obstacles: what connectors keep clear of.
     pub fn world(&self) -> World<'_> {
         World {
             map: self.map,
             obstacles: self.obstacles,
         }
+    }
+
+    /// The same planning, computing no connector but raising `deferred`
+    /// where a step would.
+    pub fn deferring(self, deferred: &'a Deferred) -> Planning<'a> {
+        Planning {
+            deferred: Some(deferred),
+            ..self
+        }
+    }
+
+    /// A connector from `at` into `tree` ([`Connectors::start`]).
+    fn connector_into(&self, tree: &Tree, at: &Measured) -> Result<Connector, ConnectorError> {
+        self.defer()?;
+        self.connectors.start(self.library, &self.world(), tree, at)
+    }
+
+    /// A stopping connector from `at` ([`Connectors::stop`]).
+    fn stop_from(&self, at: &Measured) -> Result<Connector, ConnectorError> {
+        self.defer()?;
+        self.connectors.stop(self.library, &self.world(), at)
+    }
+
+    fn defer(&self) -> Result<(), ConnectorError> {
+        match self.deferred {
+            Some(d) => {
+                d.0.set(true);
+                Err(ConnectorError::Deferred)
+            }
+            None => Ok(()),
+        }
+    }
+}
+
+/// Raised by a step that needed a connector its [`Planning`] was told not
+/// to compute ([`Planning::deferring`]). A connector costs milliseconds of
+/// closed-loop verification; navd's pose callback runs a robot's step with
+/// connectors deferred on a copy of its supervisor, and only a step that
+/// raised this is run again on the blocking pool, off the lock every robot
+/// shares. What a deferred step decided is never used.
+#[derive(Debug, Default)]
+pub struct Deferred(Cell<bool>);
+
+impl Deferred {
+    /// Whether a step needed a connector.
+    pub fn raised(&self) -> bool {
+        self.0.get()
     }
 }
 
@@ -426,7 +478,7 @@ impl Supervisor {
             lean: obs.lean,
             lean_rate: obs.lean_rate,
         };
-        let stop = match planning.connectors.stop(planning.library, &planning.world(), &at) {
+        let stop = match planning.stop_from(&at) {
             Ok(stop) => Step::Connector(Arc::new(stop)),
             Err(e) => return Some(Err(e)),
         };
@@ -553,7 +605,7 @@ impl Supervisor {
             Mode::Idle => false,
         };
         if why.is_some() && !stopping && at.moving() {
-            if let Ok(stop) = planning.connectors.stop(planning.library, &planning.world(), &at) {
+            if let Ok(stop) = planning.stop_from(&at) {
                 return self.start(planning, tree, next, Step::Connector(Arc::new(stop)), reason, out);
             }
         }
@@ -884,12 +936,7 @@ pub fn entry(
     if let Some(arrival) = tree.open_arrival().filter(|a| next.is_none() && a.in_start(s)) {
         return Ok(Step::Connector(arrival.clone()));
     }
-    let connector = || {
-        planning
-            .connectors
-            .start(planning.library, &planning.world(), tree, at)
-            .map(Arc::new)
-    };
+    let connector = || planning.connector_into(tree, at).map(Arc::new);
     if let Some(best) = best_start(planning.library, tree, s) {
         // A robot that only a trim at rest holds (a hold, or a capture's
         // wide S) would first stand still for its whole t_f, 3–4 s, before

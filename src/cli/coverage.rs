@@ -152,6 +152,7 @@ impl<'a> Setup<'a> {
             map: self.map,
             obstacles: Obstacles::none(),
             connectors: &self.connectors,
+            deferred: None,
         }
     }
 
@@ -236,6 +237,7 @@ pub fn connector_reason(e: &ConnectorError) -> &'static str {
         ConnectorError::NoCandidate(..) => "no_candidate",
         ConnectorError::Infeasible(..) => "infeasible",
         ConnectorError::NotVerified(..) => "not_verified",
+        ConnectorError::Deferred => "deferred",
     }
 }
 

@@ -104,10 +104,55 @@ impl Task {
     }
 }
 
+/// A robot's pose whose step needs a connector, with a copy of the robot to
+/// run it on. A connector costs milliseconds of closed-loop verification:
+/// run under the registry's lock (or in the pose callback), it would hold
+/// up every other robot's poses, so the step runs on the blocking pool
+/// ([`SlowPose::run`]) and comes back through [`Hub::checked_in`].
+#[derive(Debug)]
+pub struct SlowPose {
+    robot: Robot,
+    pose: PoseUpdate,
+    now: Now,
+}
+
+impl SlowPose {
+    /// Run the step, connectors and all, on `planner` (blocking).
+    pub fn run(mut self, planner: &Planner) -> SlowDone {
+        let (out, ended) = self.robot.on_pose(self.pose.clone(), planner, self.now.posix);
+        SlowDone {
+            robot: self.robot,
+            pose: self.pose,
+            out,
+            ended,
+        }
+    }
+}
+
+/// A [`SlowPose`] run: the robot as its step left it, and what it decided.
+#[derive(Debug)]
+pub struct SlowDone {
+    robot: Robot,
+    pose: PoseUpdate,
+    out: Vec<Outgoing>,
+    ended: Option<Ended>,
+}
+
+/// A robot whose step runs off the lock ([`SlowPose`]).
+#[derive(Debug, Default)]
+struct CheckOut {
+    /// Something changed the robot since: the step's result is stale.
+    void: bool,
+    /// The latest pose that arrived since, taken once the step is back.
+    waiting: Option<PoseUpdate>,
+}
+
 /// Robots and tasks.
 #[derive(Debug)]
 pub struct Hub {
     robots: HashMap<RobotId, Robot>,
+    /// Robots whose pose's step runs off the lock, by id.
+    checked_out: HashMap<RobotId, CheckOut>,
     /// Robots heard from or whose token went, by id.
     links: HashMap<RobotId, Link>,
     /// Every known task, oldest first.
@@ -130,6 +175,7 @@ impl Hub {
         let loaded = store.load()?;
         let mut hub = Hub {
             robots: HashMap::new(),
+            checked_out: HashMap::new(),
             links: HashMap::new(),
             tasks: loaded
                 .tasks
@@ -355,8 +401,7 @@ impl Hub {
         if !self.tasks[i].state().is_final() {
             let robot = self.tasks[i].robot().clone();
             match self
-                .robots
-                .get_mut(&robot)
+                .robot_mut(&robot)
                 .and_then(|r| r.cancel(&cancel.task, planner, now.posix))
             {
                 Some((msgs, ended)) => {
@@ -446,28 +491,101 @@ impl Hub {
     }
 
     /// A valid pose from `robot`: the robot becomes known, its supervisor
-    /// runs, and if it has become idle its next task starts.
+    /// runs, and if it has become idle its next task starts. A pose whose
+    /// step needs a connector is not taken here: the robot is checked out
+    /// and the step comes back as a [`SlowPose`] to run off the lock and
+    /// hand back to [`Hub::checked_in`]; poses that arrive meanwhile wait,
+    /// the latest kept.
     pub fn on_pose(
         &mut self,
         robot: RobotId,
         pose: PoseUpdate,
         planner: &Planner,
         now: Now,
-    ) -> Vec<Outgoing> {
+    ) -> (Vec<Outgoing>, Option<SlowPose>) {
         // Before anything starts on this pose: it makes the robot live.
         self.links.entry(robot.clone()).or_default().heard = Some(now.mono);
+        if let Some(out) = self.checked_out.get_mut(&robot) {
+            out.waiting = Some(pose);
+            return (Vec::new(), None);
+        }
         let entry = self
             .robots
             .entry(robot.clone())
             .or_insert_with(|| Robot::new(robot.clone()));
-        let (mut out, ended) = entry.on_pose(pose, planner, now.posix);
-        let idle = entry.running_task().is_none();
-        self.note_progress(&robot, &out, planner);
+        match entry.on_pose_quick(&pose, planner, now.posix) {
+            Some((out, ended)) => (self.took_pose(&robot, out, ended, planner, now), None),
+            None => {
+                let slow = SlowPose {
+                    robot: entry.clone(),
+                    pose,
+                    now,
+                };
+                self.checked_out.insert(robot, CheckOut::default());
+                (Vec::new(), Some(slow))
+            }
+        }
+    }
+
+    /// A [`SlowPose`] run: its robot goes back in as the step left it,
+    /// unless something changed the robot meanwhile (a task started or
+    /// was cancelled, paused or re-routed), or `planner` is not the one it
+    /// ran on: then the step is run again on the robot as it is now. The
+    /// pose that waited is taken next; either may check the robot out
+    /// again.
+    pub fn checked_in(
+        &mut self,
+        done: SlowDone,
+        same_planner: bool,
+        planner: &Planner,
+        now: Now,
+    ) -> (Vec<Outgoing>, Option<SlowPose>) {
+        let id = done.robot.id().clone();
+        let Some(check_out) = self.checked_out.remove(&id) else {
+            return (Vec::new(), None);
+        };
+        if !self.robots.contains_key(&id) {
+            return (Vec::new(), None);
+        }
+        let (mut out, again) = if check_out.void || !same_planner {
+            self.on_pose(id.clone(), done.pose, planner, now)
+        } else {
+            self.robots.insert(id.clone(), done.robot);
+            (self.took_pose(&id, done.out, done.ended, planner, now), None)
+        };
+        match (again, check_out.waiting) {
+            (Some(again), waiting) => {
+                if let Some(c) = self.checked_out.get_mut(&id) {
+                    c.waiting = waiting;
+                }
+                (out, Some(again))
+            }
+            (None, Some(waiting)) => {
+                let (more, again) = self.on_pose(id, waiting, planner, now);
+                out.extend(more);
+                (out, again)
+            }
+            (None, None) => (out, None),
+        }
+    }
+
+    /// What a pose's step decided, taken into the registry: progress,
+    /// an ended task, and the next task of a robot left idle.
+    fn took_pose(
+        &mut self,
+        robot: &RobotId,
+        mut out: Vec<Outgoing>,
+        ended: Option<Ended>,
+        planner: &Planner,
+        now: Now,
+    ) -> Vec<Outgoing> {
+        let idle = self.robots.get(robot).is_none_or(|r| r.running_task().is_none());
+        self.note_progress(robot, &out, planner);
         if let Some(ended) = ended {
             self.ended(ended, now);
         }
         if idle {
-            out.extend(self.advance(&robot, planner, now));
+            out.extend(self.advance(robot, planner, now));
         }
         out
     }
@@ -505,8 +623,7 @@ impl Hub {
             let task = self.tasks[i].id().clone();
             let robot_id = self.tasks[i].robot().clone();
             let Some(robot) = self
-                .robots
-                .get_mut(&robot_id)
+                .robot_mut(&robot_id)
                 .filter(|r| r.running_task() == Some(&task))
             else {
                 continue;
@@ -663,7 +780,8 @@ impl Hub {
         let route = self.tasks[i].route.clone()?;
         let (task, leg) = (self.tasks[i].id().clone(), self.tasks[i].leg());
         let paused = self.tasks[i].state() == TaskState::Paused;
-        let robot = self.robots.get_mut(self.tasks[i].robot())?;
+        let robot_id = self.tasks[i].robot().clone();
+        let robot = self.robot_mut(&robot_id)?;
         let executing = robot.last_pose.as_ref()?.executing.is_some();
         match robot.check_start(&route, leg, planner) {
             Ok(()) => {}
@@ -696,11 +814,8 @@ impl Hub {
     /// Pause running task `i`, saying why: its robot's supervisor goes, and
     /// the leg it had come to is kept, so that the task resumes there.
     fn pause(&mut self, i: usize, reason: String, now: Now) -> Outgoing {
-        if let Some(leg) = self
-            .robots
-            .get_mut(self.tasks[i].robot())
-            .and_then(Robot::suspend)
-        {
+        let robot = self.tasks[i].robot().clone();
+        if let Some(leg) = self.robot_mut(&robot).and_then(Robot::suspend) {
             let progress = &mut self.tasks[i].record.status.progress;
             progress.goal_index = leg.goal_index;
             progress.loop_index = leg.loop_index;
@@ -708,6 +823,15 @@ impl Hub {
         self.set_state(i, TaskState::Paused);
         tracing::info!(task = %self.tasks[i].id(), reason, "task paused");
         self.event(i, now, EventKind::Paused { reason })
+    }
+
+    /// `robot`, to be changed: a step of its that runs off the lock
+    /// ([`SlowPose`]) is void, and runs again once it is back.
+    fn robot_mut(&mut self, robot: &RobotId) -> Option<&mut Robot> {
+        if let Some(out) = self.checked_out.get_mut(robot) {
+            out.void = true;
+        }
+        self.robots.get_mut(robot)
     }
 
     /// The index of the task `robot` runs.
@@ -950,8 +1074,20 @@ mod tests {
     /// A hub on `store` that has seen the robot.
     fn hub_with_robot(store: Store, config: &ServiceConfig) -> Hub {
         let (mut hub, _) = open(store, config);
-        hub.on_pose(robot(), pose(), planner(), at(100.0));
+        take(&mut hub, robot(), pose(), at(100.0));
         hub
+    }
+
+    /// `pose` from `robot`, taken as navd takes it: a step that needs a
+    /// connector is run (here, at once) and checked back in.
+    fn take(hub: &mut Hub, robot: RobotId, pose: PoseUpdate, now: Now) -> Vec<Outgoing> {
+        let (mut out, mut slow) = hub.on_pose(robot, pose, planner(), now);
+        while let Some(s) = slow.take() {
+            let (more, again) = hub.checked_in(s.run(planner()), true, planner(), now);
+            out.extend(more);
+            slow = again;
+        }
+        out
     }
 
     fn accept(hub: &mut Hub, start: &str, now: f64) -> (TaskStatus, Vec<Outgoing>) {
@@ -1091,7 +1227,7 @@ mod tests {
             .rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(101.0))
             .is_empty());
         assert_eq!(states(&hub)[0], s("t1", Paused));
-        let out = hub.on_pose(robot(), pose(), planner(), at(102.0));
+        let out = take(&mut hub, robot(), pose(), at(102.0));
         let events = kinds(&out);
         assert_eq!(events[0], ("t1".into(), EventKind::Resumed), "{events:?}");
         assert_eq!(states(&hub), [s("t1", Running), s("t2", Queued)]);
@@ -1113,7 +1249,7 @@ mod tests {
         }
         let (mut hub, _) = open(Store::open(&path).unwrap(), &config);
         // Poses are back before the paused task's route.
-        hub.on_pose(robot(), pose(), planner(), at(101.0));
+        take(&mut hub, robot(), pose(), at(101.0));
         let (_, out) = accept(&mut hub, r#""now""#, 102.0);
         assert!(
             kinds(&out).contains(&("t1".into(), EventKind::Cancelled)),
@@ -1171,7 +1307,7 @@ mod tests {
             .library
             .start_domains_containing(&moving.state)
             .is_empty());
-        hub.on_pose(robot(), moving.clone(), planner(), at(100.2));
+        take(&mut hub, robot(), moving.clone(), at(100.2));
         let (task, submit) = hub.unplanned().remove(0);
         let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(100.3));
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
@@ -1205,12 +1341,12 @@ mod tests {
             }),
             ..pose()
         };
-        hub.on_pose(robot(), fast.clone(), planner(), at(100.2));
+        take(&mut hub, robot(), fast.clone(), at(100.2));
         let (task, submit) = hub.unplanned().remove(0);
         let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(100.3));
         assert!(kinds(&out).is_empty(), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Paused)]);
-        let out = hub.on_pose(robot(), pose(), planner(), at(100.5));
+        let out = take(&mut hub, robot(), pose(), at(100.5));
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Running)]);
     }
@@ -1226,7 +1362,7 @@ mod tests {
             state: [0.5, 1.0, 0.0, -1.5],
             ..pose()
         };
-        hub.on_pose(robot(), stranded, planner(), at(100.2));
+        take(&mut hub, robot(), stranded, at(100.2));
         let (task, submit) = hub.unplanned().remove(0);
         let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(100.3));
         assert!(
@@ -1255,7 +1391,7 @@ mod tests {
         accept(&mut hub, r#"{"at":10000.0}"#, 100.0); // bb1 holds a scheduled task
         let (bb2, bb3) = (RobotId::new("bb2").unwrap(), RobotId::new("bb3").unwrap());
         assert!(hub.admits(&bb2));
-        hub.on_pose(bb2.clone(), pose(), planner(), at(100.0));
+        take(&mut hub, bb2.clone(), pose(), at(100.0));
         // Full, and nobody idle long enough: the new robot is refused, the
         // known ones are still taken.
         hub.forget_idle(at(100.0 + FORGET_AFTER));
@@ -1266,7 +1402,7 @@ mod tests {
         let later = 101.0 + FORGET_AFTER;
         hub.forget_idle(at(later));
         assert!(hub.admits(&bb3));
-        hub.on_pose(bb3.clone(), pose(), planner(), at(later));
+        take(&mut hub, bb3.clone(), pose(), at(later));
         let by = |r: &RobotId| TaskStatusRequest {
             task: None,
             robot: Some(r.clone()),
@@ -1329,7 +1465,7 @@ mod tests {
         assert_eq!(states(&hub), [s("t1", Paused)]);
 
         // Poses without the token resume nothing.
-        assert!(kinds(&hub.on_pose(robot(), pose(), planner(), at(100.2))).is_empty());
+        assert!(kinds(&take(&mut hub, robot(), pose(), at(100.2))).is_empty());
         assert_eq!(states(&hub), [s("t1", Paused)]);
         let e = hub.precheck(&submit(r#""now""#), at(100.2)).unwrap_err();
         assert_eq!(e.code, ErrorCode::RobotOffline, "{e}");
@@ -1348,7 +1484,7 @@ mod tests {
         hub.executor_gone(&robot(), at(100.4));
         assert!(hub.executor_back(&robot(), planner(), at(100.45)).is_empty());
         assert_eq!(states(&hub), [s("t1", Paused)]);
-        let out = hub.on_pose(robot(), pose(), planner(), at(100.5));
+        let out = take(&mut hub, robot(), pose(), at(100.5));
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
     }
 
@@ -1384,7 +1520,7 @@ mod tests {
         let (queued, _) = accept(&mut hub, r#""after_current""#, 100.7);
         assert_eq!(queued.state, Queued);
 
-        let out = hub.on_pose(robot(), pose(), planner(), at(100.8));
+        let out = take(&mut hub, robot(), pose(), at(100.8));
         assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
         assert_eq!(states(&hub), [s("t1", Running), s("t2", Queued)]);
     }
@@ -1392,6 +1528,89 @@ mod tests {
     /// The wall clock steps (NTP) while a robot sends its poses: liveness
     /// is measured on the monotonic clock, so neither a step forward
     /// pauses its task nor a step back keeps a silent robot live.
+    /// The robot pushed off every start domain while it runs its task's
+    /// first switch.
+    fn pushed() -> PoseUpdate {
+        PoseUpdate {
+            time: 0.4,
+            state: [0.5, 1.0, 0.0, -0.37],
+            executing: Some(Executing {
+                switch: SwitchId(1),
+                elapsed: 0.4,
+            }),
+            ..pose()
+        }
+    }
+
+    #[test]
+    fn a_pose_that_needs_a_connector_leaves_the_lock_and_comes_back_as_if_taken_at_once() {
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
+        accept(&mut hub, r#""now""#, 100.0);
+        assert!(planner()
+            .library
+            .start_domains_containing(&pushed().state)
+            .is_empty());
+        // What the robot's step decides when it is run where it arrives.
+        // Two candidates serve this push equally well: the same one must
+        // win each time (connector ranking once followed a hash map's
+        // order, and this failed).
+        let mut at_once = hub.robots[&robot()].clone();
+        let (expected, _) = at_once.on_pose(pushed(), planner(), 100.4);
+        assert!(
+            expected.iter().any(|o| matches!(o, Outgoing::Switch(order) if matches!(order.step, crate::supervisor::Step::Connector(_)))),
+            "{expected:?}"
+        );
+
+        let (out, slow) = hub.on_pose(robot(), pushed(), planner(), at(100.4));
+        assert!(out.is_empty(), "{out:?}");
+        let slow = slow.expect("the re-capture needs a connector: checked out");
+        // A pose meanwhile waits for the step; it still makes the robot live.
+        let later = PoseUpdate {
+            time: 0.41,
+            ..pushed()
+        };
+        let (out, again) = hub.on_pose(robot(), later.clone(), planner(), at(100.41));
+        assert!(out.is_empty() && again.is_none(), "{out:?}");
+        assert!(hub.check_live(&robot(), at(100.41)).is_ok());
+
+        let (out, again) = hub.checked_in(slow.run(planner()), true, planner(), at(100.42));
+        assert_eq!(
+            out[..expected.len()],
+            expected[..],
+            "the step's decisions, in order"
+        );
+        assert!(
+            again.is_none(),
+            "the connector holds the pose that waited: {out:?}"
+        );
+        // Then the pose that waited was taken, on the connector.
+        assert_eq!(hub.robots[&robot()].last_pose.as_ref(), Some(&later));
+        assert!(hub.checked_out.is_empty());
+    }
+
+    #[test]
+    fn a_step_run_off_the_lock_is_void_if_the_robot_changed_meanwhile_and_runs_again_on_it() {
+        use TaskState::*;
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
+        accept(&mut hub, r#""now""#, 100.0);
+        let (_, slow) = hub.on_pose(robot(), pushed(), planner(), at(100.4));
+        let slow = slow.expect("checked out");
+        // Cancelled while the connector is computed: the robot ends its task.
+        let cancel = TaskCancel {
+            task: TaskId::new("t1").unwrap(),
+        };
+        let (status, _) = hub.cancel(&cancel, planner(), at(100.41)).unwrap();
+        assert_eq!(status.state, Cancelled);
+
+        let (out, again) = hub.checked_in(slow.run(planner()), true, planner(), at(100.42));
+        // The connector for the cancelled task is not sent: the pose ran
+        // again on the robot as the cancel left it, which runs nothing.
+        assert!(out.is_empty() && again.is_none(), "{out:?}");
+        assert_eq!(states(&hub), [s("t1", Cancelled)]);
+        assert!(hub.robots[&robot()].running_task().is_none());
+        assert_eq!(hub.robots[&robot()].last_pose.as_ref(), Some(&pushed()));
+    }
+
     #[test]
     fn a_step_of_the_wall_clock_neither_pauses_a_live_robot_nor_keeps_a_silent_one_live() {
         use TaskState::*;
@@ -1401,7 +1620,7 @@ mod tests {
         // 0.2 s later the wall clock is 30 s ahead: the robot spoke 0.2 s ago.
         assert!(hub.pause_silent(stepped(130.2, 100.2)).is_empty());
         assert!(hub.precheck(&submit(r#""now""#), stepped(130.2, 100.2)).is_ok());
-        hub.on_pose(robot(), pose(), planner(), stepped(130.3, 100.3));
+        take(&mut hub, robot(), pose(), stepped(130.3, 100.3));
         // Then 30 s back: 1 s of silence on the monotonic clock, though the
         // wall clock says the last pose is from the future.
         let out = hub.pause_silent(stepped(101.3, 101.3));

@@ -11,7 +11,8 @@ use proto::{Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, T
 use crate::connector::Measured;
 use crate::library::Library;
 use crate::supervisor::{
-    is_stop, leads_on, Composition, Decision, Observation, StartWhen, Step, Supervisor, SwitchReason,
+    is_stop, leads_on, Composition, Decision, Deferred, Observation, StartWhen, Step, Supervisor,
+    SwitchReason,
 };
 use crate::tree::Tree;
 
@@ -113,6 +114,11 @@ impl Robot {
         }
     }
 
+    /// Its id.
+    pub fn id(&self) -> &RobotId {
+        &self.id
+    }
+
     /// The tree of the running task's leg: the way toward the goal it is
     /// on now.
     pub fn tree(&self) -> Option<&Arc<Tree>> {
@@ -166,7 +172,7 @@ impl Robot {
             blocked: false,
         });
         if let Some(pose) = self.last_pose.clone() {
-            self.observe(&pose, planner, now, &mut out);
+            self.observe(&pose, planner, None, now, &mut out);
         }
         (out, replaced)
     }
@@ -279,7 +285,7 @@ impl Robot {
         run.rerouted_by = route.overlay().naming(&way);
         run.route = route;
         let ended = match self.last_pose.clone() {
-            Some(pose) => self.observe(&pose, planner, now, &mut out),
+            Some(pose) => self.observe(&pose, planner, None, now, &mut out),
             None => None,
         };
         (out, ended)
@@ -290,6 +296,41 @@ impl Robot {
         &mut self,
         pose: PoseUpdate,
         planner: &Planner,
+        now: f64,
+    ) -> (Vec<Outgoing>, Option<Ended>) {
+        self.take_pose(pose, planner, None, now)
+    }
+
+    /// [`Robot::on_pose`], unless the pose's step needs a connector (a
+    /// re-capture off every start domain, a stop, a retry while
+    /// balancing): then `None`, and the robot is as it was, for the caller
+    /// to run `on_pose` where the milliseconds of a connector's
+    /// verification hold up no other robot.
+    pub fn on_pose_quick(
+        &mut self,
+        pose: &PoseUpdate,
+        planner: &Planner,
+        now: f64,
+    ) -> Option<(Vec<Outgoing>, Option<Ended>)> {
+        if self.running.is_none() {
+            // Nothing runs, so nothing is decided: no connector either.
+            return Some(self.on_pose(pose.clone(), planner, now));
+        }
+        let deferred = Deferred::default();
+        let mut trial = self.clone();
+        let taken = trial.take_pose(pose.clone(), planner, Some(&deferred), now);
+        if deferred.raised() {
+            return None;
+        }
+        *self = trial;
+        Some(taken)
+    }
+
+    fn take_pose(
+        &mut self,
+        pose: PoseUpdate,
+        planner: &Planner,
+        deferred: Option<&Deferred>,
         now: f64,
     ) -> (Vec<Outgoing>, Option<Ended>) {
         // After a navd restart the executor may still run switches of the
@@ -305,7 +346,7 @@ impl Robot {
             _ => [0.0; 2],
         };
         let mut out = Vec::new();
-        let ended = self.observe(&pose, planner, now, &mut out);
+        let ended = self.observe(&pose, planner, deferred, now, &mut out);
         self.last_pose = Some(pose);
         (out, ended)
     }
@@ -329,6 +370,7 @@ impl Robot {
         &mut self,
         pose: &PoseUpdate,
         planner: &Planner,
+        deferred: Option<&Deferred>,
         now: f64,
         out: &mut Vec<Outgoing>,
     ) -> Option<Ended> {
@@ -344,8 +386,12 @@ impl Robot {
         let next = run.route.after(run.leg);
         let route = run.route.clone();
         let tree = route.tree(run.leg).clone();
+        let planning = planner.planning(&route.overlay().obstacles);
         let decisions = run.supervisor.observe_toward(
-            &planner.planning(&route.overlay().obstacles),
+            &match deferred {
+                Some(d) => planning.deferring(d),
+                None => planning,
+            },
             &tree,
             next.map(|l| &**route.tree(l)),
             &obs,

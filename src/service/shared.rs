@@ -6,7 +6,10 @@
 //! runs the robot's supervisor on the thread that received it. What it may
 //! do there is short: decoding, a supervisor step and queueing what it
 //! decided on the robot's lane; the puts happen on the lane's task, after
-//! the lock is released. A store write happens on a pose only when a goal
+//! the lock is released. A step that needs a connector (milliseconds of
+//! closed-loop verification: a robot pushed off every start domain)
+//! leaves the callback and the lock: it runs on the blocking pool on a copy
+//! of the robot, which the hub takes back after ([`SlowPose`]). A store write happens on a pose only when a goal
 //! is reached or a task ends.
 
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -19,7 +22,7 @@ use zenoh::sample::Sample;
 use zenoh::Session;
 
 use super::clock::{Clock, Now};
-use super::hub::Hub;
+use super::hub::{Hub, SlowPose};
 use super::obstacles::Overlay;
 use super::outbox::Outbox;
 use super::robot::Outgoing;
@@ -74,6 +77,8 @@ pub struct Shared {
     /// When a bad update of each obstacle source was last logged.
     bad_obstacles_logged: Mutex<Throttle>,
     clock: Clock,
+    /// Where steps that need a connector run ([`SlowPose`]).
+    runtime: tokio::runtime::Handle,
 }
 
 impl Shared {
@@ -81,7 +86,8 @@ impl Shared {
     /// decoded within `limits`; decisions are timed on `clock`.
     /// Must be called within a tokio runtime: the robots' lanes run on it.
     pub fn new(core: Core, session: Session, keys: Keys, limits: Limits, clock: Clock) -> Shared {
-        let outbox = Outbox::new(session, keys.clone(), tokio::runtime::Handle::current());
+        let runtime = tokio::runtime::Handle::current();
+        let outbox = Outbox::new(session, keys.clone(), runtime.clone());
         Shared {
             locked: Mutex::new(Locked { core, outbox }),
             keys,
@@ -90,6 +96,7 @@ impl Shared {
             bad_pose_logged: Mutex::default(),
             bad_obstacles_logged: Mutex::default(),
             clock,
+            runtime,
         }
     }
 
@@ -153,7 +160,7 @@ impl Shared {
 
     /// A sample on a robot's pose key: decoded, then given to the robot's
     /// supervisor. A bad one is dropped, counted and logged.
-    pub fn pose(&self, sample: &Sample) {
+    pub fn pose(self: &Arc<Self>, sample: &Sample) {
         let key = sample.key_expr().as_str();
         let Some(robot_key) = self.keys.parse_robot_key(key) else {
             return self.bad_pose(&Echo(key), "a key that names no valid robot");
@@ -172,20 +179,43 @@ impl Shared {
         let now = self.now();
         let admitted = self.act(|core| {
             if !core.hub.admits(&robot_key.robot) {
-                return (false, Vec::new());
+                return (None, Vec::new());
             }
-            let out = core
+            let (out, slow) = core
                 .hub
                 .on_pose(robot_key.robot.clone(), pose, &core.planner, now);
-            (true, out)
+            (Some(slow.map(|s| (s, core.planner.clone()))), out)
         });
-        if !admitted {
+        let Some(slow) = admitted else {
             let count = self.counters.refused_robots.fetch_add(1, Ordering::Relaxed) + 1;
             // A flood of new ids logs a line at 1, 2, 4, 8, … drops, not one each.
             if count.is_power_of_two() {
                 tracing::warn!(robot = %robot_key.robot, count, "pose from a new robot dropped: navd knows max_robots robots, none idle");
             }
+            return;
+        };
+        if let Some((slow, planner)) = slow {
+            self.run_slow(slow, planner);
         }
+    }
+
+    /// Run a pose's step that needs a connector on the blocking pool, on
+    /// the planner it was checked out on, and hand it back to the hub;
+    /// the pose that waited meanwhile may need another.
+    fn run_slow(self: &Arc<Self>, slow: SlowPose, planner: Arc<Planner>) {
+        let shared = self.clone();
+        self.runtime.spawn_blocking(move || {
+            let done = slow.run(&planner);
+            let now = shared.now();
+            let again = shared.act(|core| {
+                let same = Arc::ptr_eq(&planner, &core.planner);
+                let (out, again) = core.hub.checked_in(done, same, &core.planner, now);
+                (again.map(|s| (s, core.planner.clone())), out)
+            });
+            if let Some((slow, planner)) = again {
+                shared.run_slow(slow, planner);
+            }
+        });
     }
 
     /// A pose dropped because of `why`, from `source` (its robot, or its

@@ -312,6 +312,7 @@ impl Planner {
             map: &self.map,
             obstacles,
             connectors: &self.connectors,
+            deferred: None,
         }
     }
 
