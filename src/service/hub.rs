@@ -117,6 +117,11 @@ pub struct SlowPose {
 }
 
 impl SlowPose {
+    /// The robot it is of.
+    pub fn robot(&self) -> &RobotId {
+        self.robot.id()
+    }
+
     /// Run the step, connectors and all, on `planner` (blocking).
     pub fn run(mut self, planner: &Planner) -> SlowDone {
         let (out, ended) = self.robot.on_pose(self.pose.clone(), planner, self.now.posix);
@@ -138,7 +143,53 @@ pub struct SlowDone {
     ended: Option<Ended>,
 }
 
-/// A robot whose step runs off the lock ([`SlowPose`]).
+/// A task about to start at once, with a copy of its robot to compute the
+/// start on ([`Hub::prepare_start`]): checking that the robot's state
+/// leads to the goal and entering the tree may each need a connector.
+#[derive(Debug)]
+pub struct StartJob {
+    robot: Robot,
+    route: Arc<Route>,
+    seq: u64,
+    task: TaskId,
+    now: Now,
+}
+
+impl StartJob {
+    /// Check and start the task on the copy, on `planner` (blocking).
+    pub fn run(mut self, planner: &Planner) -> Started {
+        let leg = Leg::default();
+        let check = self.robot.check_start(&self.route, leg, planner);
+        let (out, replaced) = match check {
+            Ok(()) => self
+                .robot
+                .start(self.task, self.route.clone(), leg, planner, self.now.posix),
+            Err(_) => (Vec::new(), None),
+        };
+        Started {
+            robot: self.robot,
+            route: self.route,
+            seq: self.seq,
+            check,
+            out,
+            replaced,
+        }
+    }
+}
+
+/// A [`StartJob`] run, for [`Hub::submit_started`].
+#[derive(Debug)]
+pub struct Started {
+    robot: Robot,
+    route: Arc<Route>,
+    seq: u64,
+    /// Whether the task may start: `not_covered` or `unreachable` refuse it.
+    check: Result<(), ProtoError>,
+    out: Vec<Outgoing>,
+    replaced: Option<Ended>,
+}
+
+/// A robot whose step runs off the lock ([`SlowPose`], [`StartJob`]).
 #[derive(Debug, Default)]
 struct CheckOut {
     /// Something changed the robot since: the step's result is stale.
@@ -351,14 +402,97 @@ impl Hub {
         planner: &Planner,
         now: Now,
     ) -> Result<(TaskStatus, Vec<Outgoing>), ProtoError> {
+        self.accept(submit, route, None, None, planner, now)
+    }
+
+    /// The first half of a [`Hub::submit`] that starts at once on a robot
+    /// that has sent a pose: the robot is checked out, and its task's start
+    /// is computed off the lock ([`StartJob::run`]); the second half is
+    /// [`Hub::submit_started`]. `Ok(None)` when the task waits, or the robot
+    /// has no pose yet or is checked out already: then `submit` it.
+    pub fn prepare_start(
+        &mut self,
+        submit: &TaskSubmit,
+        route: &Arc<Route>,
+        now: Now,
+    ) -> Result<Option<StartJob>, ProtoError> {
+        self.precheck(submit, now)?;
+        if self.initial_state(submit, now) != TaskState::Running
+            || self.checked_out.contains_key(&submit.robot)
+        {
+            return Ok(None);
+        }
+        let Some(robot) = self.robots.get(&submit.robot).filter(|r| r.last_pose.is_some()) else {
+            return Ok(None);
+        };
+        // The id is the task's if it is accepted, and never used if not.
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        let job = StartJob {
+            robot: robot.clone(),
+            route: route.clone(),
+            seq,
+            task: task_id(seq),
+            now,
+        };
+        self.checked_out.insert(submit.robot.clone(), CheckOut::default());
+        Ok(Some(job))
+    }
+
+    /// The second half of a submit begun by [`Hub::prepare_start`]: accept
+    /// it with the start computed for it, unless the robot changed
+    /// meanwhile or the start is `stale` (another planner, new obstacles):
+    /// then as [`Hub::submit`] would. Then the robot's pose that waited is
+    /// taken, which may check it out again.
+    pub fn submit_started(
+        &mut self,
+        submit: &TaskSubmit,
+        started: Started,
+        stale: bool,
+        planner: &Planner,
+        now: Now,
+    ) -> (Result<TaskStatus, ProtoError>, Vec<Outgoing>, Option<SlowPose>) {
+        let check_out = self.checked_out.remove(&submit.robot).unwrap_or_default();
+        let (route, seq) = (started.route.clone(), started.seq);
+        let started = (!stale && !check_out.void).then_some(started);
+        let (result, mut out) = match self.accept(submit, route, Some(seq), started, planner, now) {
+            Ok((status, out)) => (Ok(status), out),
+            Err(e) => (Err(e), Vec::new()),
+        };
+        let Some(waiting) = check_out.waiting else {
+            return (result, out, None);
+        };
+        let (more, slow) = self.on_pose(submit.robot.clone(), waiting, planner, now);
+        out.extend(more);
+        (result, out, slow)
+    }
+
+    /// [`Hub::submit`], under id number `seq` if one was reserved for it,
+    /// with the start computed off the lock if there is one.
+    fn accept(
+        &mut self,
+        submit: &TaskSubmit,
+        route: Arc<Route>,
+        seq: Option<u64>,
+        started: Option<Started>,
+        planner: &Planner,
+        now: Now,
+    ) -> Result<(TaskStatus, Vec<Outgoing>), ProtoError> {
         self.precheck(submit, now)?;
         let state = self.initial_state(submit, now);
+        let started = started.filter(|_| state == TaskState::Running);
         if state == TaskState::Running {
-            if let Some(robot) = self.robots.get(&submit.robot) {
-                robot.check_start(&route, Leg::default(), planner)?;
+            match &started {
+                Some(s) => s.check.clone()?,
+                None => {
+                    if let Some(robot) = self.robots.get(&submit.robot) {
+                        robot.check_start(&route, Leg::default(), planner)?;
+                    }
+                }
             }
         }
-        let record = self.record(submit, state, now);
+        let seq = seq.unwrap_or(self.next_seq);
+        let record = self.record(seq, submit, state, now);
         let task = record.status.task.clone();
         // Written before anything is announced: an accepted task survives a
         // crash at any later moment.
@@ -369,7 +503,7 @@ impl Hub {
                 format!("the task could not be stored, so it was not accepted: {e}"),
             )
         })?;
-        self.next_seq += 1;
+        self.next_seq = self.next_seq.max(seq + 1);
         self.tasks.push(Task {
             record,
             route: Some(route),
@@ -377,7 +511,7 @@ impl Hub {
         let i = self.tasks.len() - 1;
         let mut out = vec![self.event(i, now, EventKind::Accepted { state })];
         if state == TaskState::Running {
-            out.extend(self.launch(i, planner, now).unwrap_or_default());
+            out.extend(self.launch(i, started, planner, now).unwrap_or_default());
         }
         self.forget_old();
         let status = self
@@ -569,6 +703,20 @@ impl Hub {
         }
     }
 
+    /// Take `robot` back in as it was when it was checked out (what ran off
+    /// the lock failed), then the pose that waited.
+    pub fn release(
+        &mut self,
+        robot: &RobotId,
+        planner: &Planner,
+        now: Now,
+    ) -> (Vec<Outgoing>, Option<SlowPose>) {
+        match self.checked_out.remove(robot).and_then(|c| c.waiting) {
+            Some(waiting) => self.on_pose(robot.clone(), waiting, planner, now),
+            None => (Vec::new(), None),
+        }
+    }
+
     /// What a pose's step decided, taken into the registry: progress,
     /// an ended task, and the next task of a robot left idle.
     fn took_pose(
@@ -685,13 +833,13 @@ impl Hub {
                 .any(|t| t.robot() == robot && matches!(t.state(), TaskState::Paused | TaskState::Queued))
     }
 
-    /// The record of a new task, under the next id.
-    fn record(&self, submit: &TaskSubmit, state: TaskState, now: Now) -> StoredTask {
+    /// The record of a new task, under id number `seq`.
+    fn record(&self, seq: u64, submit: &TaskSubmit, state: TaskState, now: Now) -> StoredTask {
         StoredTask {
-            seq: self.next_seq,
+            seq,
             submit: submit.clone(),
             status: TaskStatus {
-                task: TaskId::new(format!("t{}", self.next_seq)).expect("t<n> is a valid id"),
+                task: task_id(seq),
                 robot: submit.robot.clone(),
                 state,
                 progress: Default::default(),
@@ -718,7 +866,7 @@ impl Hub {
         // Each launch leaves its task running or failed, so none is picked
         // twice; a launch that cannot act stops the loop.
         while let Some(i) = self.next_to_launch(robot, now) {
-            match self.launch(i, planner, now) {
+            match self.launch(i, None, planner, now) {
                 Some(msgs) => out.extend(msgs),
                 None => break,
             }
@@ -764,7 +912,9 @@ impl Hub {
         self.tasks[next].route.is_some().then_some(next)
     }
 
-    /// Start task `i` on its robot: every `Robot::start` goes through here.
+    /// Start task `i` on its robot: every `Robot::start` goes through here,
+    /// or its result computed off the lock (`started`, from [`StartJob::run`]
+    /// on this robot as it is, its check passed).
     /// It starts from its stored leg, from the robot's actual state; a task
     /// whose goal that state no longer leads to fails. A paused task whose
     /// robot still executes a switch waits instead: the robot follows the
@@ -773,7 +923,13 @@ impl Hub {
     /// rest where the last one ends; each pose tries again, and once the
     /// robot holds no switch the task starts or fails. `None` if the task
     /// has no route, its robot is not live, or it waits so.
-    fn launch(&mut self, i: usize, planner: &Planner, now: Now) -> Option<Vec<Outgoing>> {
+    fn launch(
+        &mut self,
+        i: usize,
+        started: Option<Started>,
+        planner: &Planner,
+        now: Now,
+    ) -> Option<Vec<Outgoing>> {
         if self.check_live(self.tasks[i].robot(), now).is_err() {
             return None;
         }
@@ -782,19 +938,27 @@ impl Hub {
         let paused = self.tasks[i].state() == TaskState::Paused;
         let robot_id = self.tasks[i].robot().clone();
         let robot = self.robot_mut(&robot_id)?;
-        let executing = robot.last_pose.as_ref()?.executing.is_some();
-        match robot.check_start(&route, leg, planner) {
-            Ok(()) => {}
-            Err(e) if paused && executing => {
-                tracing::debug!(%task, code = %e.code, message = e.message, "a paused task waits for its robot to end its switches");
-                return None;
+        let (started, replaced) = match started {
+            Some(s) => {
+                *robot = s.robot;
+                (s.out, s.replaced)
             }
-            Err(e) => {
-                tracing::info!(%task, code = %e.code, message = e.message, "a waiting task cannot start");
-                return Some(vec![self.fail(i, e, now)]);
+            None => {
+                let executing = robot.last_pose.as_ref()?.executing.is_some();
+                match robot.check_start(&route, leg, planner) {
+                    Ok(()) => {}
+                    Err(e) if paused && executing => {
+                        tracing::debug!(%task, code = %e.code, message = e.message, "a paused task waits for its robot to end its switches");
+                        return None;
+                    }
+                    Err(e) => {
+                        tracing::info!(%task, code = %e.code, message = e.message, "a waiting task cannot start");
+                        return Some(vec![self.fail(i, e, now)]);
+                    }
+                }
+                robot.start(task.clone(), route, leg, planner, now.posix)
             }
-        }
-        let (started, replaced) = robot.start(task.clone(), route, leg, planner, now.posix);
+        };
         let mut out = Vec::new();
         if paused {
             out.push(self.event(i, now, EventKind::Resumed));
@@ -992,6 +1156,11 @@ impl Hub {
             tracing::error!(error = %e, "cannot delete forgotten tasks from the store");
         }
     }
+}
+
+/// The id of task number `seq`.
+fn task_id(seq: u64) -> TaskId {
+    TaskId::new(format!("t{seq}")).expect("t<n> is a valid id")
 }
 
 fn unknown_task(task: &TaskId) -> ProtoError {
@@ -1609,6 +1778,89 @@ mod tests {
         assert_eq!(states(&hub), [s("t1", Cancelled)]);
         assert!(hub.robots[&robot()].running_task().is_none());
         assert_eq!(hub.robots[&robot()].last_pose.as_ref(), Some(&pushed()));
+    }
+
+    /// `submit` prepared, started off the lock while `meanwhile` runs on the
+    /// hub, and accepted, as navd's loop does it.
+    fn submit_off_the_lock(
+        hub: &mut Hub,
+        submit: &TaskSubmit,
+        now: f64,
+        meanwhile: impl FnOnce(&mut Hub),
+    ) -> (Result<TaskStatus, ProtoError>, Vec<Outgoing>) {
+        let job = hub
+            .prepare_start(submit, &route(submit), at(now))
+            .unwrap()
+            .expect("starts at once on a robot with a pose");
+        let started = job.run(planner());
+        meanwhile(hub);
+        let (result, out, slow) = hub.submit_started(submit, started, false, planner(), at(now));
+        assert!(slow.is_none());
+        (result, out)
+    }
+
+    #[test]
+    fn a_task_started_off_the_lock_is_accepted_as_if_started_under_it_and_its_robots_poses_wait() {
+        let s = submit(r#""now""#);
+        let mut under = hub_with_robot(Store::in_memory().unwrap(), &patient());
+        let (expected, expected_out) = under.submit(&s, route(&s), planner(), at(100.0)).unwrap();
+        assert!(
+            expected_out.iter().any(|o| matches!(o, Outgoing::Switch(_))),
+            "{expected_out:?}"
+        );
+
+        let mut off = hub_with_robot(Store::in_memory().unwrap(), &patient());
+        let later = PoseUpdate { time: 0.01, ..pose() };
+        let (status, out) = submit_off_the_lock(&mut off, &s, 100.0, |hub| {
+            let (out, slow) = hub.on_pose(robot(), later.clone(), planner(), at(100.0));
+            assert!(
+                out.is_empty() && slow.is_none(),
+                "a pose waits while the start is computed"
+            );
+        });
+        assert_eq!(status.unwrap(), expected);
+        assert_eq!(out[..expected_out.len()], expected_out[..]);
+        assert_eq!(
+            off.robots[&robot()].last_pose.as_ref(),
+            Some(&later),
+            "then it is taken"
+        );
+        assert!(off.checked_out.is_empty());
+        assert_eq!(states(&off), states(&under));
+    }
+
+    #[test]
+    fn a_start_off_the_lock_refuses_what_the_lock_would_and_a_change_meanwhile_makes_it_start_again() {
+        use TaskState::*;
+        // Heading for the wall faster than anything stops it: not covered.
+        let stranded = PoseUpdate {
+            state: [0.5, 1.0, 0.0, -1.5],
+            ..pose()
+        };
+        let now = submit(r#""now""#);
+        let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
+        take(&mut hub, robot(), stranded.clone(), at(100.0));
+        let refused = hub.submit(&now, route(&now), planner(), at(100.0)).unwrap_err();
+        assert_eq!(refused.code, ErrorCode::NotCovered);
+        let (result, out) = submit_off_the_lock(&mut hub, &now, 100.0, |_| {});
+        assert_eq!(result.unwrap_err(), refused);
+        assert!(out.is_empty() && hub.checked_out.is_empty() && states(&hub).is_empty());
+
+        // A task started under the lock while another's start is computed
+        // voids that start: it is computed again, on the robot that runs
+        // the other task, and replaces it.
+        take(&mut hub, robot(), pose(), at(100.1));
+        let (result, _) = submit_off_the_lock(&mut hub, &now, 100.2, |hub| {
+            assert!(hub
+                .prepare_start(&now, &route(&now), at(100.2))
+                .unwrap()
+                .is_none());
+            hub.submit(&now, route(&now), planner(), at(100.2)).unwrap();
+        });
+        let status = result.unwrap();
+        assert_eq!(status.state, Running);
+        assert_eq!(hub.robots[&robot()].running_task(), Some(&status.task));
+        assert_eq!(states(&hub), [s("t3", Cancelled), s("t2", Running)]);
     }
 
     #[test]

@@ -63,8 +63,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use gracenav_proto::{
     decode_with, encode, Echo, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, ObstacleUpdate,
-    ProtoError, Reply, RobotId, RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
-    MAX_OBSTACLES, MAX_OBSTACLE_UPDATE_BYTES,
+    ProtoError, Reply, RobotId, RobotTopic, TaskCancel, TaskId, TaskList, TaskStatus, TaskStatusRequest,
+    TaskSubmit, MAX_OBSTACLES, MAX_OBSTACLE_UPDATE_BYTES,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -173,6 +173,18 @@ enum Input {
         /// What it was planned on: node ids mean nothing on another.
         on: Arc<Planner>,
     },
+    /// A submit that starts at once, its start computed on the blocking
+    /// pool ([`hub::StartJob`]).
+    Started {
+        query: Query,
+        submit: TaskSubmit,
+        /// `None` if computing it panicked (a bug): the submit is refused.
+        started: Option<hub::Started>,
+        /// What it was computed on: on another planner, or among other
+        /// obstacles, it is computed again.
+        on: Arc<Planner>,
+        overlay: Arc<Overlay>,
+    },
     /// A task restored from the store, its route rebuilt from its submit.
     Rebuilt {
         task: TaskId,
@@ -193,6 +205,16 @@ enum Input {
     ReplanDue,
     /// The next scheduled start is due.
     Tick,
+}
+
+/// What a submit whose route was built comes to under the lock.
+enum Planned {
+    /// Its planner was replaced: plan again.
+    Again,
+    /// Accepted or refused.
+    Answer(Result<TaskStatus, ProtoError>),
+    /// To be started on the blocking pool, on that planner among those obstacles.
+    Start(hub::StartJob, Arc<Planner>, Arc<Overlay>),
 }
 
 /// The longest the loop sleeps without looking at the clock again: bounds
@@ -592,11 +614,43 @@ impl Service {
                 route,
                 on,
             } => self.planned(query, submit, route, &on).await,
+            Input::Started {
+                query,
+                submit,
+                started,
+                on,
+                overlay,
+            } => {
+                let (result, slow) = self.shared.act(|core| {
+                    let now = self.shared.now();
+                    let (result, out, slow) = match started {
+                        Some(started) => {
+                            let stale =
+                                !Arc::ptr_eq(&on, &core.planner) || !Arc::ptr_eq(&overlay, &core.overlay);
+                            core.hub
+                                .submit_started(&submit, started, stale, &core.planner, now)
+                        }
+                        None => {
+                            let (out, slow) = core.hub.release(&submit.robot, &core.planner, now);
+                            let error =
+                                ProtoError::new(ErrorCode::Internal, "starting the task failed in navd");
+                            (Err(error), out, slow)
+                        }
+                    };
+                    ((result, slow.map(|s| (s, core.planner.clone()))), out)
+                });
+                if let Some((slow, planner)) = slow {
+                    self.shared.run_slow(slow, planner);
+                }
+                self.accepted(&query, &submit, result).await;
+            }
         }
     }
 
     /// Accept a submit whose route was built, unless it was built on a
-    /// planner a map put has replaced since: then plan it again.
+    /// planner a map put has replaced since: then plan it again. A task
+    /// that starts at once on a robot that has sent a pose is started on
+    /// the blocking pool, off the lock, and comes back as [`Input::Started`].
     async fn planned(
         &self,
         query: Query,
@@ -604,25 +658,59 @@ impl Service {
         route: Result<Route, ProtoError>,
         on: &Arc<Planner>,
     ) {
-        let result = self.shared.act(|core| {
+        let planned = self.shared.act(|core| {
             if !Arc::ptr_eq(on, &core.planner) {
-                return (None, Vec::new());
+                return (Planned::Again, Vec::new());
             }
-            let accepted = route.and_then(|route| {
-                let route = avoiding(route, core);
-                core.hub
-                    .submit(&submit, Arc::new(route), &core.planner, self.shared.now())
-            });
-            let (answer, out) = split_answer(accepted);
-            (Some(answer), out)
+            let now = self.shared.now();
+            let route = match route {
+                Ok(route) => Arc::new(avoiding(route, core)),
+                Err(e) => return (Planned::Answer(Err(e)), Vec::new()),
+            };
+            match core.hub.prepare_start(&submit, &route, now) {
+                Ok(Some(job)) => (
+                    Planned::Start(job, core.planner.clone(), core.overlay.clone()),
+                    Vec::new(),
+                ),
+                Ok(None) => {
+                    let (answer, out) = split_answer(core.hub.submit(&submit, route, &core.planner, now));
+                    (Planned::Answer(answer), out)
+                }
+                Err(e) => (Planned::Answer(Err(e)), Vec::new()),
+            }
         });
-        let Some(result) = result else {
-            return self.plan(query, submit);
-        };
+        match planned {
+            Planned::Again => self.plan(query, submit),
+            Planned::Answer(result) => self.accepted(&query, &submit, result).await,
+            Planned::Start(job, on, overlay) => {
+                let tx = self.tx.clone();
+                tokio::spawn(async move {
+                    let planner = on.clone();
+                    let started = tokio::task::spawn_blocking(move || job.run(&planner))
+                        .await
+                        .inspect_err(|e| tracing::error!(error = %e, "starting a task panicked"))
+                        .ok();
+                    // The loop is gone only when navd is shutting down: no reply then.
+                    let _ = tx
+                        .send(Input::Started {
+                            query,
+                            submit,
+                            started,
+                            on,
+                            overlay,
+                        })
+                        .await;
+                });
+            }
+        }
+    }
+
+    /// Reply to a submit with what became of it.
+    async fn accepted(&self, query: &Query, submit: &TaskSubmit, result: Result<TaskStatus, ProtoError>) {
         if let Ok(status) = &result {
             tracing::info!(task = %status.task, robot = %status.robot, goal = ?submit.goal, "task accepted")
         }
-        self.reply(Kind::Submit, &query, result).await;
+        self.reply(Kind::Submit, query, result).await;
     }
 
     /// Rebuild the routes of the tasks restored from the store, one after

@@ -12,6 +12,7 @@
 //! of the robot, which the hub takes back after ([`SlowPose`]). A store write happens on a pose only when a goal
 //! is reached or a task ends.
 
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
@@ -202,14 +203,22 @@ impl Shared {
     /// Run a pose's step that needs a connector on the blocking pool, on
     /// the planner it was checked out on, and hand it back to the hub;
     /// the pose that waited meanwhile may need another.
-    fn run_slow(self: &Arc<Self>, slow: SlowPose, planner: Arc<Planner>) {
+    pub fn run_slow(self: &Arc<Self>, slow: SlowPose, planner: Arc<Planner>) {
         let shared = self.clone();
         self.runtime.spawn_blocking(move || {
-            let done = slow.run(&planner);
+            let robot = slow.robot().clone();
+            // A panic is a bug; the robot must not stay checked out by it.
+            let done = catch_unwind(AssertUnwindSafe(|| slow.run(&planner)))
+                .inspect_err(|_| tracing::error!(%robot, "a robot's step panicked; its pose is dropped"));
             let now = shared.now();
             let again = shared.act(|core| {
-                let same = Arc::ptr_eq(&planner, &core.planner);
-                let (out, again) = core.hub.checked_in(done, same, &core.planner, now);
+                let (out, again) = match done {
+                    Ok(done) => {
+                        let same = Arc::ptr_eq(&planner, &core.planner);
+                        core.hub.checked_in(done, same, &core.planner, now)
+                    }
+                    Err(_) => core.hub.release(&robot, &core.planner, now),
+                };
                 (again.map(|s| (s, core.planner.clone())), out)
             });
             if let Some((slow, planner)) = again {
