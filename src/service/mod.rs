@@ -8,8 +8,9 @@
 //! liveliness, timers) goes through one loop, since answering may need
 //! work off the thread (queries inside a callback can deadlock, ZENOH.md).
 //! Both decide on the one [`hub::Hub`] behind one lock. Loading the library
-//! and building trees run on tokio's blocking pool, so poses are served
-//! meanwhile.
+//! and building trees run on tokio's blocking pool, and connectors (a
+//! robot's re-capture, a task's start) on rayon's, off that lock, so poses
+//! are served meanwhile.
 //!
 //! Served: point goals and patrols (every tree of a task built when it is
 //! accepted), cancel, status, every robot's poses, policy switches and
@@ -24,7 +25,8 @@
 //! - [`robot`]: one robot's task and supervisor; decisions → messages.
 //! - [`route`]: a task's trees, one per goal, and the order of its goals.
 //! - [`switches`]: library nodes as switch payloads, bodies encoded once.
-//! - [`hub`]: robots and the task registry: when each task starts.
+//! - [`hub`]: robots and the task registry: when each task starts; a
+//!   robot's work that needs a connector checked out of it.
 //! - [`shared`]: the hub and planner under their lock; the pose path.
 //! - [`outbox`]: each robot's ordered lane of switches and events, put
 //!   outside the lock.
@@ -173,13 +175,13 @@ enum Input {
         /// What it was planned on: node ids mean nothing on another.
         on: Arc<Planner>,
     },
-    /// A submit that starts at once, its start computed on the blocking
-    /// pool ([`hub::StartJob`]).
+    /// A submit that starts at once, its start computed off the lock
+    /// ([`hub::StartJob`], [`shared::off_lock`]).
     Started {
         query: Query,
         submit: TaskSubmit,
         /// `None` if computing it panicked (a bug): the submit is refused.
-        started: Option<hub::Started>,
+        started: Option<Box<hub::Started>>,
         /// What it was computed on: on another planner, or among other
         /// obstacles, it is computed again.
         on: Arc<Planner>,
@@ -213,8 +215,8 @@ enum Planned {
     Again,
     /// Accepted or refused.
     Answer(Result<TaskStatus, ProtoError>),
-    /// To be started on the blocking pool, on that planner among those obstacles.
-    Start(hub::StartJob, Arc<Planner>, Arc<Overlay>),
+    /// To be started off the lock, on that planner among those obstacles.
+    Start(Box<hub::StartJob>, Arc<Planner>, Arc<Overlay>),
 }
 
 /// The longest the loop sleeps without looking at the clock again: bounds
@@ -628,7 +630,7 @@ impl Service {
                             let stale =
                                 !Arc::ptr_eq(&on, &core.planner) || !Arc::ptr_eq(&overlay, &core.overlay);
                             core.hub
-                                .submit_started(&submit, started, stale, &core.planner, now)
+                                .submit_started(&submit, *started, stale, &core.planner, now)
                         }
                         None => {
                             let (out, slow) = core.hub.release(&submit.robot, &core.planner, now);
@@ -649,8 +651,8 @@ impl Service {
 
     /// Accept a submit whose route was built, unless it was built on a
     /// planner a map put has replaced since: then plan it again. A task
-    /// that starts at once on a robot that has sent a pose is started on
-    /// the blocking pool, off the lock, and comes back as [`Input::Started`].
+    /// that starts at once on a robot that has sent a pose is started off
+    /// the lock ([`shared::off_lock`]) and comes back as [`Input::Started`].
     async fn planned(
         &self,
         query: Query,
@@ -669,7 +671,7 @@ impl Service {
             };
             match core.hub.prepare_start(&submit, &route, now) {
                 Ok(Some(job)) => (
-                    Planned::Start(job, core.planner.clone(), core.overlay.clone()),
+                    Planned::Start(Box::new(job), core.planner.clone(), core.overlay.clone()),
                     Vec::new(),
                 ),
                 Ok(None) => {
@@ -686,10 +688,20 @@ impl Service {
                 let tx = self.tx.clone();
                 tokio::spawn(async move {
                     let planner = on.clone();
-                    let started = tokio::task::spawn_blocking(move || job.run(&planner))
-                        .await
-                        .inspect_err(|e| tracing::error!(error = %e, "starting a task panicked"))
-                        .ok();
+                    let (done, started) = tokio::sync::oneshot::channel();
+                    shared::off_lock(
+                        move || job.run(&planner),
+                        move |started| {
+                            let _ = done.send(started);
+                        },
+                    );
+                    let started = match started.await {
+                        Ok(Ok(started)) => Some(Box::new(started)),
+                        _ => {
+                            tracing::error!("starting a task panicked");
+                            None
+                        }
+                    };
                     // The loop is gone only when navd is shutting down: no reply then.
                     let _ = tx
                         .send(Input::Started {

@@ -8,8 +8,8 @@
 //! decided on the robot's lane; the puts happen on the lane's task, after
 //! the lock is released. A step that needs a connector (milliseconds of
 //! closed-loop verification: a robot pushed off every start domain)
-//! leaves the callback and the lock: it runs on the blocking pool on a copy
-//! of the robot, which the hub takes back after ([`SlowPose`]). A store write happens on a pose only when a goal
+//! leaves the callback and the lock: it runs on rayon's pool on a copy of
+//! the robot, which the hub takes back after ([`SlowPose`], [`off_lock`]). A store write happens on a pose only when a goal
 //! is reached or a task ends.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -78,8 +78,6 @@ pub struct Shared {
     /// When a bad update of each obstacle source was last logged.
     bad_obstacles_logged: Mutex<Throttle>,
     clock: Clock,
-    /// Where steps that need a connector run ([`SlowPose`]).
-    runtime: tokio::runtime::Handle,
 }
 
 impl Shared {
@@ -87,8 +85,7 @@ impl Shared {
     /// decoded within `limits`; decisions are timed on `clock`.
     /// Must be called within a tokio runtime: the robots' lanes run on it.
     pub fn new(core: Core, session: Session, keys: Keys, limits: Limits, clock: Clock) -> Shared {
-        let runtime = tokio::runtime::Handle::current();
-        let outbox = Outbox::new(session, keys.clone(), runtime.clone());
+        let outbox = Outbox::new(session, keys.clone(), tokio::runtime::Handle::current());
         Shared {
             locked: Mutex::new(Locked { core, outbox }),
             keys,
@@ -97,7 +94,6 @@ impl Shared {
             bad_pose_logged: Mutex::default(),
             bad_obstacles_logged: Mutex::default(),
             clock,
-            runtime,
         }
     }
 
@@ -200,31 +196,36 @@ impl Shared {
         }
     }
 
-    /// Run a pose's step that needs a connector on the blocking pool, on
-    /// the planner it was checked out on, and hand it back to the hub;
-    /// the pose that waited meanwhile may need another.
+    /// Run a pose's step that needs a connector off the lock
+    /// ([`off_lock`]), on the planner it was checked out on, and hand it
+    /// back to the hub; the pose that waited meanwhile may need another.
     pub fn run_slow(self: &Arc<Self>, slow: SlowPose, planner: Arc<Planner>) {
         let shared = self.clone();
-        self.runtime.spawn_blocking(move || {
-            let robot = slow.robot().clone();
-            // A panic is a bug; the robot must not stay checked out by it.
-            let done = catch_unwind(AssertUnwindSafe(|| slow.run(&planner)))
-                .inspect_err(|_| tracing::error!(%robot, "a robot's step panicked; its pose is dropped"));
-            let now = shared.now();
-            let again = shared.act(|core| {
-                let (out, again) = match done {
-                    Ok(done) => {
-                        let same = Arc::ptr_eq(&planner, &core.planner);
-                        core.hub.checked_in(done, same, &core.planner, now)
-                    }
-                    Err(_) => core.hub.release(&robot, &core.planner, now),
-                };
-                (again.map(|s| (s, core.planner.clone())), out)
-            });
-            if let Some((slow, planner)) = again {
-                shared.run_slow(slow, planner);
-            }
-        });
+        let robot = slow.robot().clone();
+        let on = planner.clone();
+        off_lock(
+            move || slow.run(&on),
+            move |done| {
+                let now = shared.now();
+                let again = shared.act(|core| {
+                    let (out, again) = match done {
+                        Ok(done) => {
+                            let same = Arc::ptr_eq(&planner, &core.planner);
+                            core.hub.checked_in(done, same, &core.planner, now)
+                        }
+                        // A bug; the robot must not stay checked out by it.
+                        Err(_) => {
+                            tracing::error!(%robot, "a robot's step panicked; its pose is dropped");
+                            core.hub.release(&robot, &core.planner, now)
+                        }
+                    };
+                    (again.map(|s| (s, core.planner.clone())), out)
+                });
+                if let Some((slow, planner)) = again {
+                    shared.run_slow(slow, planner);
+                }
+            },
+        );
     }
 
     /// A pose dropped because of `why`, from `source` (its robot, or its
@@ -261,4 +262,16 @@ fn dropped(counter: &AtomicU64, throttle: &Mutex<Throttle>, source: &str) -> Opt
 struct Locked {
     core: Core,
     outbox: Outbox,
+}
+
+/// Run `job` on rayon's pool, then `done` with its result (a panic caught)
+/// on the same thread. Work off the lock (connectors, milliseconds each)
+/// queues there, one thread per core: tokio's blocking pool would start a
+/// thread for each, hundreds under a fleet's pushes, all sharing the same
+/// cores.
+pub fn off_lock<T>(
+    job: impl FnOnce() -> T + Send + 'static,
+    done: impl FnOnce(std::thread::Result<T>) + Send + 'static,
+) {
+    rayon::spawn_fifo(move || done(catch_unwind(AssertUnwindSafe(job))));
 }
