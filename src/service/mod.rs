@@ -7,10 +7,10 @@
 //! ([`shared`] says why deciding there is safe). Everything else (queries,
 //! liveliness, timers) goes through one loop, since answering may need
 //! work off the thread (queries inside a callback can deadlock, ZENOH.md).
-//! Both decide on the one [`hub::Hub`] behind one lock. Loading the library
-//! and building trees run on tokio's blocking pool, and connectors (a
-//! robot's re-capture, a task's start) on rayon's, off that lock, so poses
-//! are served meanwhile.
+//! Both decide on the one [`hub::Hub`] behind one lock. Loading the library,
+//! building trees and computing connectors (a robot's re-capture, a task's
+//! start) run on tokio's blocking pool, off that lock, so poses are served
+//! meanwhile.
 //!
 //! Served: point goals and patrols (every tree of a task built when it is
 //! accepted), cancel, status, every robot's poses, policy switches and
@@ -176,7 +176,7 @@ enum Input {
         on: Arc<Planner>,
     },
     /// A submit that starts at once, its start computed off the lock
-    /// ([`hub::StartJob`], [`shared::off_lock`]).
+    /// ([`hub::StartJob`], [`shared::OffLock`]).
     Started {
         query: Query,
         submit: TaskSubmit,
@@ -652,7 +652,7 @@ impl Service {
     /// Accept a submit whose route was built, unless it was built on a
     /// planner a map put has replaced since: then plan it again. A task
     /// that starts at once on a robot that has sent a pose is started off
-    /// the lock ([`shared::off_lock`]) and comes back as [`Input::Started`].
+    /// the lock ([`shared::OffLock`]) and comes back as [`Input::Started`].
     async fn planned(
         &self,
         query: Query,
@@ -686,15 +686,15 @@ impl Service {
             Planned::Answer(result) => self.accepted(&query, &submit, result).await,
             Planned::Start(job, on, overlay) => {
                 let tx = self.tx.clone();
+                let planner = on.clone();
+                let (done, started) = tokio::sync::oneshot::channel();
+                self.shared.off_lock.run(
+                    move || job.run(&planner),
+                    move |started| {
+                        let _ = done.send(started);
+                    },
+                );
                 tokio::spawn(async move {
-                    let planner = on.clone();
-                    let (done, started) = tokio::sync::oneshot::channel();
-                    shared::off_lock(
-                        move || job.run(&planner),
-                        move |started| {
-                            let _ = done.send(started);
-                        },
-                    );
                     let started = match started.await {
                         Ok(Ok(started)) => Some(Box::new(started)),
                         _ => {

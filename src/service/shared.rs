@@ -8,8 +8,9 @@
 //! decided on the robot's lane; the puts happen on the lane's task, after
 //! the lock is released. A step that needs a connector (milliseconds of
 //! closed-loop verification: a robot pushed off every start domain)
-//! leaves the callback and the lock: it runs on rayon's pool on a copy of
-//! the robot, which the hub takes back after ([`SlowPose`], [`off_lock`]). A store write happens on a pose only when a goal
+//! leaves the callback and the lock: it runs on the blocking pool, one per
+//! core at a time, on a copy of the robot, which the hub takes back after
+//! ([`SlowPose`], [`OffLock`]). A store write happens on a pose only when a goal
 //! is reached or a task ends.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -18,6 +19,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
 
 use gracenav_proto::{decode_with, Echo, Keys, Limits, PoseUpdate, RobotId, RobotTopic};
+use tokio::sync::Semaphore;
 use tokio::task::JoinHandle;
 use zenoh::sample::Sample;
 use zenoh::Session;
@@ -78,6 +80,8 @@ pub struct Shared {
     /// When a bad update of each obstacle source was last logged.
     bad_obstacles_logged: Mutex<Throttle>,
     clock: Clock,
+    /// Where a robot's work that needs a connector runs.
+    pub off_lock: OffLock,
 }
 
 impl Shared {
@@ -85,7 +89,8 @@ impl Shared {
     /// decoded within `limits`; decisions are timed on `clock`.
     /// Must be called within a tokio runtime: the robots' lanes run on it.
     pub fn new(core: Core, session: Session, keys: Keys, limits: Limits, clock: Clock) -> Shared {
-        let outbox = Outbox::new(session, keys.clone(), tokio::runtime::Handle::current());
+        let runtime = tokio::runtime::Handle::current();
+        let outbox = Outbox::new(session, keys.clone(), runtime.clone());
         Shared {
             locked: Mutex::new(Locked { core, outbox }),
             keys,
@@ -94,6 +99,7 @@ impl Shared {
             bad_pose_logged: Mutex::default(),
             bad_obstacles_logged: Mutex::default(),
             clock,
+            off_lock: OffLock::new(runtime),
         }
     }
 
@@ -197,13 +203,13 @@ impl Shared {
     }
 
     /// Run a pose's step that needs a connector off the lock
-    /// ([`off_lock`]), on the planner it was checked out on, and hand it
+    /// ([`OffLock`]), on the planner it was checked out on, and hand it
     /// back to the hub; the pose that waited meanwhile may need another.
     pub fn run_slow(self: &Arc<Self>, slow: SlowPose, planner: Arc<Planner>) {
         let shared = self.clone();
         let robot = slow.robot().clone();
         let on = planner.clone();
-        off_lock(
+        self.off_lock.run(
             move || slow.run(&on),
             move |done| {
                 let now = shared.now();
@@ -264,14 +270,46 @@ struct Locked {
     outbox: Outbox,
 }
 
-/// Run `job` on rayon's pool, then `done` with its result (a panic caught)
-/// on the same thread. Work off the lock (connectors, milliseconds each)
-/// queues there, one thread per core: tokio's blocking pool would start a
-/// thread for each, hundreds under a fleet's pushes, all sharing the same
-/// cores.
-pub fn off_lock<T>(
-    job: impl FnOnce() -> T + Send + 'static,
-    done: impl FnOnce(std::thread::Result<T>) + Send + 'static,
-) {
-    rayon::spawn_fifo(move || done(catch_unwind(AssertUnwindSafe(job))));
+/// Where work off the lock runs: tokio's blocking pool, at most one job per
+/// core at a time, the others waiting (as tasks, not threads) for their turn.
+/// A connector takes milliseconds: a fleet's pushes would otherwise start a
+/// blocking thread each, hundreds sharing the same cores. Not rayon's pool,
+/// although connectors verify on it: a job that ends under the lock may
+/// compute a connector there (a queued task starting), and a rayon worker
+/// waiting on that computation's parallel runs would take another job,
+/// which would wait for the lock its own thread holds.
+pub struct OffLock {
+    runtime: tokio::runtime::Handle,
+    turns: Arc<Semaphore>,
+}
+
+impl OffLock {
+    /// Jobs spawned on `runtime`'s blocking pool, as many at once as there
+    /// are cores.
+    pub fn new(runtime: tokio::runtime::Handle) -> OffLock {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        OffLock {
+            runtime,
+            turns: Arc::new(Semaphore::new(cores)),
+        }
+    }
+
+    /// Run `job`, then `done` with its result (a panic caught), on one
+    /// thread, in turn.
+    pub fn run<T>(
+        &self,
+        job: impl FnOnce() -> T + Send + 'static,
+        done: impl FnOnce(std::thread::Result<T>) + Send + 'static,
+    ) where
+        T: Send + 'static,
+    {
+        let turns = self.turns.clone();
+        self.runtime.spawn(async move {
+            // Never closed: the semaphore lives as long as this task's Arc.
+            let Ok(_turn) = turns.acquire_owned().await else {
+                return;
+            };
+            let _ = tokio::task::spawn_blocking(move || done(catch_unwind(AssertUnwindSafe(job)))).await;
+        });
+    }
 }
