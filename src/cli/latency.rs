@@ -705,9 +705,13 @@ impl NavdSide {
         }
     }
 
+    /// The task, on the shortest tree: on the fastest, a robot captured at
+    /// rest also gets a connector computed, to take it if it is sooner
+    /// (milliseconds of verification, off the lock, timed by the connector
+    /// benchmarks); this measures navd's pose path, not that planning.
     async fn submit(&self, keys: &Keys) -> anyhow::Result<()> {
         let submit = format!(
-            r#"{{"schema":2,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
+            r#"{{"schema":2,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}},"optimality":"shortest"}}"#,
             GOAL[0], GOAL[1]
         );
         let status: Option<Reply<TaskStatus>> = query(
