@@ -68,6 +68,17 @@ fn hub_with_robot(store: Store, config: &ServiceConfig) -> Hub {
     hub
 }
 
+/// A hub reopened on the store at `path` after one that ran a task and
+/// queued another behind it.
+fn restarted(path: &std::path::Path, config: &ServiceConfig) -> (Hub, Vec<Outgoing>) {
+    {
+        let mut hub = hub_with_robot(Store::open(path).unwrap(), config);
+        accept(&mut hub, r#""now""#, 100.0);
+        accept(&mut hub, r#""after_current""#, 100.0);
+    }
+    open(Store::open(path).unwrap(), config)
+}
+
 /// `pose` from `robot`, taken as navd takes it: a step that needs a
 /// connector is run (here, at once) and checked back in.
 fn take(hub: &mut Hub, robot: RobotId, pose: PoseUpdate, now: Now) -> Vec<Outgoing> {
@@ -195,14 +206,8 @@ fn queued_tasks_wait_their_turn_and_a_scheduled_one_takes_over_at_its_time() {
 fn a_restart_pauses_running_tasks_until_route_and_poses_are_back() {
     use TaskState::*;
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("navd.sqlite");
-    let config = patient();
-    {
-        let mut hub = hub_with_robot(Store::open(&path).unwrap(), &config);
-        accept(&mut hub, r#""now""#, 100.0);
-        accept(&mut hub, r#""after_current""#, 100.0);
-    }
-    let (mut hub, out) = open(Store::open(&path).unwrap(), &config);
+    let (path, config) = (dir.path().join("navd.sqlite"), patient());
+    let (mut hub, out) = restarted(&path, &config);
     assert!(
         matches!(kinds(&out)[..], [(ref t, EventKind::Paused { .. })] if t == "t1"),
         "{out:?}"
@@ -230,14 +235,8 @@ fn a_restart_pauses_running_tasks_until_route_and_poses_are_back() {
 fn a_task_started_now_replaces_a_paused_one_and_a_failed_rebuild_fails_the_task() {
     use TaskState::*;
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("navd.sqlite");
-    let config = patient();
-    {
-        let mut hub = hub_with_robot(Store::open(&path).unwrap(), &config);
-        accept(&mut hub, r#""now""#, 100.0);
-        accept(&mut hub, r#""after_current""#, 100.0);
-    }
-    let (mut hub, _) = open(Store::open(&path).unwrap(), &config);
+    let (path, config) = (dir.path().join("navd.sqlite"), patient());
+    let (mut hub, _) = restarted(&path, &config);
     // Poses are back before the paused task's route.
     take(&mut hub, robot(), pose(), at(101.0));
     let (_, out) = accept(&mut hub, r#""now""#, 102.0);
