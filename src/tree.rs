@@ -66,9 +66,17 @@ impl Goal {
 /// Why a goal cannot be served.
 #[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
 pub enum GoalError {
-    /// Not inside the map's bounds.
-    #[error("goal ({0:.2}, {1:.2}) is outside the map")]
-    OutsideMap(f64, f64),
+    /// Not inside the map's bounds, the `[min, max]` corners that follow
+    /// (m): the message names them, so that a client can say where a goal
+    /// may go without parsing the map itself.
+    #[error(
+        "goal ({0:.2}, {1:.2}) is outside the map's bounds, x in [{x0:.2}, {x1:.2}] and y in [{y0:.2}, {y1:.2}] m",
+        x0 = .2[0][0],
+        x1 = .2[1][0],
+        y0 = .2[0][1],
+        y1 = .2[1][1]
+    )]
+    OutsideMap(f64, f64, [[f64; 2]; 2]),
     /// In or too close to an obstacle for the robot.
     #[error("goal ({0:.2}, {1:.2}) is in an obstacle or closer to one than the robot's radius")]
     InObstacle(f64, f64),
@@ -90,7 +98,7 @@ pub fn goal_node(library: &Library, map: &Map, goal: &Goal) -> Result<u32, GoalE
     let s = goal.state();
     let [min, max] = map.bounds();
     if !(min[0]..=max[0]).contains(&s[0]) || !(min[1]..=max[1]).contains(&s[1]) {
-        return Err(GoalError::OutsideMap(s[0], s[1]));
+        return Err(GoalError::OutsideMap(s[0], s[1], [min, max]));
     }
     if !map.is_free([s[0], s[1]]) || map.exact_clearance([s[0], s[1]]) < library.params.robot_radius {
         return Err(GoalError::InObstacle(s[0], s[1]));

@@ -23,9 +23,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use gracenav::service::config::session_config;
-use gracenav::service::Mode;
 use gracenav::simbot::{Config, SimBot};
+use gracenav_link::{session_config, Mode};
 use gracenav_proto::{
     decode, encode, Event, EventKind, Keys, PoseUpdate, Reply, RobotId, SwitchStart, TaskId, TaskList,
     TaskState, TaskStatus,

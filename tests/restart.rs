@@ -19,7 +19,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use gracenav::cli::surveillance_patrol;
-use gracenav::service;
 use gracenav_proto::{
     decode, encode, Event, EventKind, Keys, Loops, PolicySwitch, PoseUpdate, Reply, RobotId, TaskId,
     TaskList, TaskState, TaskStatus,
@@ -150,12 +149,11 @@ impl World {
 
     /// Until navd answers a status query: it is then loaded and serving.
     async fn wait_ready(&self, navd: &mut Navd) {
-        let served =
-            gracenav::service::wait_serving(&self.session, &self.keys, Duration::from_secs(25), || {
-                let exited = navd.child.try_wait().ok().flatten();
-                exited.map(|status| anyhow::anyhow!("it exited with {status}"))
-            })
-            .await;
+        let served = gracenav_link::wait_serving(&self.session, &self.keys, Duration::from_secs(25), || {
+            let exited = navd.child.try_wait().ok().flatten();
+            exited.map(|status| anyhow::anyhow!("it exited with {status}"))
+        })
+        .await;
         if let Err(e) = served {
             panic!("{e:#}; its log:\n{}", navd.log());
         }
@@ -165,7 +163,7 @@ impl World {
     where
         Reply<T>: gracenav_proto::Message,
     {
-        gracenav::service::query(&self.session, key, payload.into_bytes(), Duration::from_secs(5))
+        gracenav_link::query(&self.session, key, payload.into_bytes(), Duration::from_secs(5))
             .await
             .expect("every reply navd sends decodes")
             .expect("navd answers every query")
@@ -205,7 +203,7 @@ impl World {
     /// Wait until navd has seen the robot's poses.
     async fn wait_robot_known(&self) {
         let robot = RobotId::new(ROBOT).unwrap();
-        service::wait_robot_known(&self.session, &self.keys, &robot, Duration::from_secs(5))
+        gracenav_link::wait_robot_known(&self.session, &self.keys, &robot, Duration::from_secs(5))
             .await
             .unwrap();
     }

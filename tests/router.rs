@@ -25,9 +25,8 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use gracenav::service::config::{participant_config, session_config};
-use gracenav::service::Mode;
 use gracenav::simbot::{Config, SimBot};
+use gracenav_link::{participant_config, session_config, Mode};
 use gracenav_proto::{
     decode, encode, Event, EventKind, Executing, Keys, MapData, MapFile, MapGet, MapName, MapVersion,
     PoseUpdate, Reply, RobotId, SwitchId, TaskList, TaskState, TaskStatus, TaskStatusRequest,
@@ -478,7 +477,7 @@ async fn a_secured_site_refuses_the_unauthorised_and_still_serves_the_robot() {
         )),
         "navd heard a spoofed pose: {kinds:?}"
     );
-    let ghost_known = gracenav::service::robot_status(&operator, keys, &ghost)
+    let ghost_known = gracenav_link::robot_status(&operator, keys, &ghost)
         .await
         .unwrap();
     assert!(

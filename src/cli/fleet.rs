@@ -39,6 +39,7 @@ use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use gracenav_link::{query, wait_serving};
 use gracenav_proto::{
     decode, encode, Event, EventKind, Keys, PolicySwitch, Reply, RobotId, RobotTopic, SwitchStart, TaskList,
     TaskStatus,
@@ -55,7 +56,7 @@ use crate::executor::{Executor, Plan, SwitchPlan};
 use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
-use crate::service::{query, wait_serving, ServiceConfig};
+use crate::service::ServiceConfig;
 
 /// Goal points the robots are sent to, seeded.
 const GOALS: usize = 16;

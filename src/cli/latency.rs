@@ -63,6 +63,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use gracenav_link::query;
 use gracenav_proto::{
     decode, encode, Keys, Obstacle, ObstacleId, ObstacleShape, ObstacleUpdate, PolicySwitch, Reply, RobotId,
     SourceId, SwitchId, SwitchStart, TaskStatus,
@@ -79,7 +80,7 @@ use zenoh::{Session, Wait};
 
 use super::walk::walker_update;
 use crate::executor::{Executor, Plan, SwitchPlan};
-use crate::service::{self, query, ServiceConfig};
+use crate::service::{self, ServiceConfig};
 
 /// Round trips before measuring, of each kind.
 const WARMUP: usize = 100;
@@ -652,7 +653,7 @@ impl NavdSide {
             let _ = stopped.await;
         }));
         let keys = Keys::new(prefix)?;
-        let serving = service::wait_serving(&session, &keys, Duration::from_secs(60), || {
+        let serving = gracenav_link::wait_serving(&session, &keys, Duration::from_secs(60), || {
             service.is_finished().then(|| anyhow::anyhow!("its task ended"))
         })
         .await;
@@ -694,7 +695,7 @@ impl NavdSide {
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
             self.put_pose([START[0], START[1], 0.0, 0.0]).await?;
-            let r = service::robot_status(&self.session, keys, &robot).await?;
+            let r = gracenav_link::robot_status(&self.session, keys, &robot).await?;
             if let Some(Reply::Ok(_)) = r {
                 return Ok(());
             }

@@ -10,9 +10,9 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
+use gracenav_link::{router_config, NAVD_ENDPOINT};
 
 use super::serve::{init_logging, runtime, shutdown_signal};
-use crate::service::config::router_config;
 
 /// Arguments of `navd router`.
 #[derive(Debug, clap::Args)]
@@ -35,7 +35,7 @@ impl Args {
         // The default endpoint is the one navd serve, navctl and simbot
         // connect to by default.
         let listen = match (self.listen.is_empty(), &self.zenoh_config) {
-            (true, None) => vec!["tcp/127.0.0.1:7447".to_owned()],
+            (true, None) => vec![NAVD_ENDPOINT.to_owned()],
             _ => self.listen.clone(),
         };
         router_config(self.zenoh_config.as_deref(), &listen, &self.connect)

@@ -2,7 +2,9 @@
 //! file it can be read from ([`Settings`], layered defaults < file < command
 //! line), and the Zenoh configuration it derives: multicast scouting off and
 //! explicit endpoints always, so a session opens in milliseconds and never
-//! listens on every interface (ZENOH.md).
+//! listens on every interface (ZENOH.md). The Zenoh configurations
+//! themselves ([`Mode`], the participant's and the router's) are
+//! `gracenav-link`'s, which the clients share without this crate.
 //!
 //! `navd.example.toml` at the repository root documents every key. The
 //! `[planner]` table (flags `--repertoire`, `--composition`) chooses what
@@ -15,130 +17,18 @@
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 
 use anyhow::Context;
+use gracenav_link::{check_endpoints, file_mode, participant_config, NAVD_ENDPOINT};
 use gracenav_proto::Limits;
 use serde::Deserialize;
 
 use crate::primitive::Repertoire;
 use crate::supervisor::Composition;
 
-/// How a gracenav process (navd, navctl) joins the Zenoh network.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    /// An embedded peer: listens on its endpoints, connects to others directly.
-    #[default]
-    Peer,
-    /// A client of `zenohd` routers (the `connect` endpoints): how a site scales.
-    Client,
-}
-
-/// A Zenoh session configuration in `mode` with exactly these endpoints and
-/// multicast scouting off (ZENOH.md: a peer given no listen endpoints would
-/// listen on every interface; an explicitly empty list listens nowhere).
-pub fn session_config(mode: Mode, listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
-    let mut config = zenoh::Config::default();
-    set(&mut config, "listen/endpoints", listen.into())?;
-    set(&mut config, "connect/endpoints", connect.into())?;
-    restrict(&mut config, mode.as_str())?;
-    Ok(config)
-}
-
-/// The session configuration of a participant (navd serve, simbot,
-/// navctl, a recorder): the Zenoh file `file` if there is one (TLS, a
-/// login, …; else zenoh's defaults), then `mode`, the endpoints and
-/// multicast scouting off. A client has no listen endpoints; with a file,
-/// an empty list keeps the file's.
-pub fn participant_config(
-    file: Option<&Path>,
-    mode: Mode,
-    listen: &[String],
-    connect: &[String],
-) -> anyhow::Result<zenoh::Config> {
-    let listen: &[String] = if mode == Mode::Peer { listen } else { &[] };
-    let mut config = over_file(file, listen, connect)?;
-    restrict(&mut config, mode.as_str())?;
-    Ok(config)
-}
-
-/// The Zenoh file `file` (else zenoh's defaults) with `listen` and
-/// `connect` laid over its endpoints; with a file, an empty list keeps the
-/// file's.
-fn over_file(file: Option<&Path>, listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
-    let mut config = match file {
-        Some(path) => zenoh_file(path)?,
-        None => zenoh::Config::default(),
-    };
-    for (key, endpoints) in [("listen", listen), ("connect", connect)] {
-        if file.is_none() || !endpoints.is_empty() {
-            set(&mut config, &format!("{key}/endpoints"), endpoints.into())?;
-        }
-    }
-    Ok(config)
-}
-
-/// The configuration of `navd router`: a Zenoh router (what `zenohd` is,
-/// without plugins) listening on `listen` and linked to the other routers
-/// in `connect`, over the Zenoh file `base` if one is given (TLS, access
-/// control; its endpoints are kept where these lists are empty). Multicast
-/// scouting is off and the router does not wait `scouting/delay` before
-/// serving, so it opens in milliseconds (ZENOH.md).
-///
-/// A router is not a [`Mode`]: navd serve, navctl and simbot join a network,
-/// they never route one.
-pub fn router_config(
-    base: Option<&Path>,
-    listen: &[String],
-    connect: &[String],
-) -> anyhow::Result<zenoh::Config> {
-    anyhow::ensure!(
-        base.is_some() || !listen.is_empty(),
-        "a router needs a listen endpoint (else zenoh listens on every interface)"
-    );
-    check_endpoints("listen", listen)?;
-    check_endpoints("connect", connect)?;
-    let mut config = over_file(base, listen, connect)?;
-    restrict(&mut config, "router")?;
-    set(&mut config, "scouting/delay", 0.into())?;
-    Ok(config)
-}
-
-/// Set the mode (zenoh's name for it) and turn multicast scouting off:
-/// peers and routers are named by endpoints, never discovered.
-fn restrict(config: &mut zenoh::Config, mode: &str) -> anyhow::Result<()> {
-    set(config, "mode", mode.into())?;
-    set(config, "scouting/multicast/enabled", false.into())
-}
-
-/// Every endpoint in `endpoints` (of the `key` list) parses, or the error
-/// names the first that does not.
-fn check_endpoints(key: &str, endpoints: &[String]) -> anyhow::Result<()> {
-    for endpoint in endpoints {
-        zenoh::config::EndPoint::from_str(endpoint)
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("zenoh {key} endpoint {endpoint:?}"))?;
-    }
-    Ok(())
-}
-
-fn set(config: &mut zenoh::Config, key: &str, value: serde_json::Value) -> anyhow::Result<()> {
-    config
-        .insert_json5(key, &value.to_string())
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("zenoh config {key} = {value}"))
-}
-
-impl Mode {
-    /// The name zenoh's configuration uses.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Mode::Peer => "peer",
-            Mode::Client => "client",
-        }
-    }
-}
+/// How navd joins the Zenoh network; defined with the clients' Zenoh
+/// configuration in `gracenav-link`, so that navctl needs no server crate.
+pub use gracenav_link::Mode;
 
 /// Everything the service needs to start.
 #[derive(Debug, Clone)]
@@ -268,7 +158,7 @@ impl Default for ServiceConfig {
             record: None,
             foxglove: None,
             zenoh_file: None,
-            listen: vec!["tcp/127.0.0.1:7447".to_owned()],
+            listen: vec![NAVD_ENDPOINT.to_owned()],
             connect: Vec::new(),
             mode: Mode::Peer,
             reference_period: 0.05,
@@ -346,29 +236,6 @@ impl ServiceConfig {
         }
         // What only zenoh checks (its file, its other keys), before startup.
         self.zenoh_config().map(drop)
-    }
-}
-
-fn zenoh_file(path: &Path) -> anyhow::Result<zenoh::Config> {
-    zenoh::Config::from_file(path)
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("zenoh configuration {}", path.display()))
-}
-
-/// The mode a Zenoh file asks for, if it names one navd can run in.
-fn zenoh_file_mode(path: &Path) -> anyhow::Result<Option<Mode>> {
-    let mode = zenoh_file(path)?
-        .get_json("mode")
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("zenoh configuration {}: mode", path.display()))?;
-    match serde_json::from_str::<Option<String>>(&mode)?.as_deref() {
-        None => Ok(None),
-        Some("peer") => Ok(Some(Mode::Peer)),
-        Some("client") => Ok(Some(Mode::Client)),
-        Some(other) => anyhow::bail!(
-            "zenoh configuration {}: mode {other:?}: navd runs as a peer or a client",
-            path.display()
-        ),
     }
 }
 
@@ -544,7 +411,7 @@ impl Settings {
         let d = ServiceConfig::default();
         let z = self.zenoh;
         let file_mode = match &z.config {
-            Some(path) if z.mode.is_none() => zenoh_file_mode(path)?,
+            Some(path) if z.mode.is_none() => file_mode(path)?,
             _ => None,
         };
         let default_endpoints = |endpoints: Vec<String>| match z.config {
@@ -857,34 +724,6 @@ connect = ["tcp/127.0.0.1:7002"]
         };
         let e = message(missing.resolve().unwrap_err());
         assert!(e.contains("absent.json5"), "{e}");
-    }
-
-    #[test]
-    fn a_router_config_routes_on_its_endpoints_without_scouting() {
-        let listen = ["tcp/127.0.0.1:7447".to_owned()];
-        let z = router_config(None, &listen, &[]).unwrap();
-        assert_eq!(z.get_json("mode").unwrap(), r#""router""#);
-        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
-        assert_eq!(z.get_json("scouting/delay").unwrap(), "0");
-        assert!(z.get_json("listen/endpoints").unwrap().contains("127.0.0.1:7447"));
-        let e = message(router_config(None, &[], &[]).unwrap_err());
-        assert!(e.contains("listen endpoint"), "{e}");
-        let e = message(router_config(None, &listen, &["nonsense".to_owned()]).unwrap_err());
-        assert!(e.contains("\"nonsense\""), "{e}");
-
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("zenoh.json5");
-        std::fs::write(
-            &path,
-            r#"{ listen: { endpoints: ["tcp/127.0.0.1:7999"] }, scouting: { multicast: { enabled: true } } }"#,
-        )
-        .unwrap();
-        let z = router_config(Some(&path), &[], &[]).unwrap();
-        assert!(
-            z.get_json("listen/endpoints").unwrap().contains("7999"),
-            "the file's"
-        );
-        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
     }
 
     #[test]

@@ -19,7 +19,9 @@
 //!
 //! - [`clock`]: navd's two clocks, POSIX for stamps and schedules,
 //!   monotonic for how long ago.
-//! - [`config`]: [`ServiceConfig`] and the Zenoh configuration.
+//! - [`config`]: [`ServiceConfig`] and the Zenoh configuration, built with
+//!   `gracenav-link`, which also holds [`Mode`] and the queries a client
+//!   asks navd ([`gracenav_link::query`], [`gracenav_link::wait_serving`], …).
 //! - [`state`]: the [`state::Planner`]: map, library, graph, cached trees.
 //! - [`robot`]: one robot's task and supervisor; decisions → messages.
 //! - [`route`]: a task's trees, one per goal, and the order of its goals.
@@ -63,15 +65,14 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use gracenav_proto::{
     decode_with, encode, Echo, ErrorCode, Keys, MapFile, MapGet, MapVersion, Message, ObstacleUpdate,
-    ProtoError, Reply, RobotId, RobotTopic, TaskCancel, TaskId, TaskList, TaskStatusRequest, TaskSubmit,
-    MAX_OBSTACLES, MAX_OBSTACLE_UPDATE_BYTES,
+    ProtoError, Reply, RobotTopic, TaskCancel, TaskId, TaskStatusRequest, TaskSubmit, MAX_OBSTACLES,
+    MAX_OBSTACLE_UPDATE_BYTES,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
 use zenoh::bytes::Encoding;
 use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
-use zenoh::Session;
 
 pub use config::{Mode, ServiceConfig};
 
@@ -940,110 +941,5 @@ where
     let sent = query.reply(on, bytes).encoding(Encoding::APPLICATION_JSON).await;
     if let Err(e) = sent {
         tracing::warn!(key = %Echo(query.key_expr().as_str()), error = %e, "reply failed");
-    }
-}
-
-/// One query to navd and its one reply, decoded; `None` if nothing answered
-/// in time. For clients in tests and benchmarks that talk to navd.
-pub async fn query<T>(
-    session: &Session,
-    key: &str,
-    payload: Vec<u8>,
-    timeout: Duration,
-) -> anyhow::Result<Option<Reply<T>>>
-where
-    Reply<T>: gracenav_proto::Message,
-{
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .encoding(Encoding::APPLICATION_JSON)
-        .timeout(timeout)
-        .await
-        .map_err(|e| anyhow::anyhow!(e))?;
-    let Ok(reply) = replies.recv_async().await else {
-        return Ok(None);
-    };
-    let sample = match reply.result() {
-        Ok(sample) => sample,
-        // Zenoh answers a query whose queryable went quiet (a navd that was
-        // killed, not yet forgotten) with this error once the time is up:
-        // nothing answered in time, as the contract says.
-        Err(e) if e.payload().to_bytes().as_ref() == b"Timeout" => return Ok(None),
-        Err(e) => anyhow::bail!("zenoh error reply: {e:?}"),
-    };
-    Ok(Some(
-        gracenav_proto::decode(&sample.payload().to_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?,
-    ))
-}
-
-/// One status query for `robot`'s tasks, with a 1 s timeout: `Reply::Ok`
-/// once navd knows the robot (it has had its poses), `None` if nothing
-/// answered in time.
-pub async fn robot_status(
-    session: &Session,
-    keys: &Keys,
-    robot: &RobotId,
-) -> anyhow::Result<Option<Reply<TaskList>>> {
-    let request = TaskStatusRequest {
-        task: None,
-        robot: Some(robot.clone()),
-    };
-    let payload = encode(&request).map_err(|e| anyhow::anyhow!("{e}"))?;
-    query(session, &keys.task_status(), payload, Duration::from_secs(1)).await
-}
-
-/// Wait up to `within` until navd knows `robot` ([`robot_status`]). For
-/// clients that start a robot and then give it a task.
-pub async fn wait_robot_known(
-    session: &Session,
-    keys: &Keys,
-    robot: &RobotId,
-    within: Duration,
-) -> anyhow::Result<()> {
-    let deadline = std::time::Instant::now() + within;
-    loop {
-        let r = robot_status(session, keys, robot).await?;
-        if let Some(Reply::Ok(_)) = r {
-            return Ok(());
-        }
-        anyhow::ensure!(
-            std::time::Instant::now() < deadline,
-            "navd never saw robot {robot}'s poses within {within:?}: {r:?}"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-}
-
-/// Wait up to `within` until navd answers a status query under `keys`: it
-/// has loaded its map and serves. `stopped` is asked between tries and
-/// ends the wait with its error once navd is known to have stopped (a
-/// child process that exited, a task that ended). For clients that start
-/// navd.
-pub async fn wait_serving(
-    session: &Session,
-    keys: &Keys,
-    within: Duration,
-    mut stopped: impl FnMut() -> Option<anyhow::Error>,
-) -> anyhow::Result<()> {
-    let deadline = std::time::Instant::now() + within;
-    loop {
-        let r: Option<Reply<TaskList>> = query(
-            session,
-            &keys.task_status(),
-            br#"{"schema":2}"#.to_vec(),
-            Duration::from_millis(300),
-        )
-        .await?;
-        if r.is_some() {
-            return Ok(());
-        }
-        if let Some(e) = stopped() {
-            return Err(e.context("navd stopped before serving"));
-        }
-        anyhow::ensure!(
-            std::time::Instant::now() < deadline,
-            "navd did not answer a status query within {within:?}"
-        );
     }
 }

@@ -353,16 +353,7 @@ impl Planner {
 /// no valid map id travels as `map`.
 fn map_file(map: &Map, source: MapSource) -> MapFile {
     let name = MapName::new(map.name()).unwrap_or_else(|_| MapName::new("map").expect("a valid name"));
-    travelling(name, source)
-}
-
-/// `source` as the map file `name` travels in: a ROS map with its image, or
-/// a shapes map.
-pub fn travelling(name: MapName, source: MapSource) -> MapFile {
-    match source.image {
-        Some(image) => MapFile::ros(name, source.text, image),
-        None => MapFile::shapes(name, source.text),
-    }
+    MapFile::new(name, source.text, source.image)
 }
 
 /// A map put's refusal; `why` may quote the client's YAML, so its quotes are
@@ -487,6 +478,11 @@ mod tests {
         let outside = proto::Goal::Point { x: -5.0, y: 2.0 };
         let e = planner.route(&outside, Optimality::Fastest).unwrap_err();
         assert_eq!(e.code, ErrorCode::OutsideMap, "{e}");
+        // With the bounds, which navctl prints rather than parse the map.
+        assert!(
+            e.message.ends_with("x in [0.00, 3.50] and y in [0.00, 3.50] m"),
+            "{e}"
+        );
         assert_eq!(planner.route(&outside, Optimality::Fastest).unwrap_err(), e);
     }
 }

@@ -8,12 +8,11 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
+use gracenav_link::{participant_config, Mode, NAVD_ENDPOINT};
 use gracenav_proto::{Keys, RobotId};
 use tracing_subscriber::EnvFilter;
 
 use super::{run, Config, Noise, Summary};
-use crate::service::config::participant_config;
-use crate::service::Mode;
 use crate::sim::{Disturbance, Drag};
 
 /// A simulated ballbot that follows navd's policy switches over Zenoh.
@@ -36,7 +35,7 @@ pub struct Args {
     #[arg(long = "listen", value_name = "EP")]
     listen: Vec<String>,
     /// Zenoh endpoint to connect to (repeatable): navd, or routers in client mode.
-    #[arg(long = "connect", value_name = "EP", default_value = "tcp/127.0.0.1:7447")]
+    #[arg(long = "connect", value_name = "EP", default_value = NAVD_ENDPOINT)]
     connect: Vec<String>,
     /// Join as an embedded peer or as a client of zenohd routers.
     #[arg(long, value_enum, default_value = "peer")]

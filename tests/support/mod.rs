@@ -13,13 +13,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use gracenav::service::config::session_config;
-use gracenav::service::Mode;
 use std::collections::HashMap;
 
 use gracenav::library::LibraryParams;
 use gracenav::map::Map;
 use gracenav::simbot::LogLine;
+use gracenav_link::{session_config, Mode};
 use gracenav_proto::{decode, Event, EventKind, Keys, Reply, RobotId, TaskStatus};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -57,7 +56,7 @@ pub async fn query<T>(session: &Session, key: &str, payload: Vec<u8>, timeout: D
 where
     Reply<T>: gracenav_proto::Message,
 {
-    gracenav::service::query(session, key, payload, timeout)
+    gracenav_link::query(session, key, payload, timeout)
         .await
         .expect("navd answers errors in the envelope, and every reply it sends decodes")
 }
@@ -65,7 +64,7 @@ where
 /// Wait until navd knows `robot` (it has had its poses); panics after 5 s.
 pub async fn wait_robot_known(session: &Session, keys: &Keys, robot: &str) {
     let robot = gracenav_proto::RobotId::new(robot).unwrap();
-    gracenav::service::wait_robot_known(session, keys, &robot, Duration::from_secs(5))
+    gracenav_link::wait_robot_known(session, keys, &robot, Duration::from_secs(5))
         .await
         .unwrap_or_else(|e| panic!("{e}"));
 }
@@ -258,7 +257,7 @@ impl Stage {
         let deadline = Instant::now() + Duration::from_secs(20);
         let robot = RobotId::new(&bot.id).expect("a valid robot id");
         loop {
-            let r = gracenav::service::robot_status(&self.session, &self.keys, &robot)
+            let r = gracenav_link::robot_status(&self.session, &self.keys, &robot)
                 .await
                 .expect("navd answers errors in the envelope, and every reply it sends decodes");
             if let Some(Reply::Ok(_)) = r {

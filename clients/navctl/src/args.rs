@@ -17,7 +17,7 @@ pub struct Cli {
     #[arg(long, global = true, default_value = gracenav_proto::keys::DEFAULT_PREFIX)]
     pub prefix: String,
     /// Zenoh endpoint to connect to: navd itself (peer mode) or a router (client mode).
-    #[arg(long, global = true, value_name = "EP", default_value = "tcp/127.0.0.1:7447")]
+    #[arg(long, global = true, value_name = "EP", default_value = gracenav_link::NAVD_ENDPOINT)]
     pub connect: String,
     /// Join as a peer (connects straight to navd) or as a client of a zenoh router.
     #[arg(long, global = true, value_enum, default_value = "peer")]
@@ -37,7 +37,7 @@ pub struct Cli {
     pub command: Command,
 }
 
-pub use gracenav::service::Mode;
+pub use gracenav_link::Mode;
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]

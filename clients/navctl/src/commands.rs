@@ -4,8 +4,8 @@
 
 use anyhow::Context;
 use gracenav_proto::{
-    encode_pretty, ErrorCode, Event, EventKind, Goal, Loops, Message, Reply, Start, TaskCancel, TaskList,
-    TaskState, TaskStatus, TaskStatusRequest, TaskSubmit,
+    encode_pretty, Event, EventKind, Goal, Loops, Message, Reply, Start, TaskCancel, TaskList, TaskState,
+    TaskStatus, TaskStatusRequest, TaskSubmit,
 };
 
 use crate::args::{Cli, Command, MapCommand};
@@ -101,13 +101,9 @@ pub async fn status(client: &Client, request: &TaskStatusRequest) -> anyhow::Res
 /// waiting task will start.
 async fn submit_task(cli: &Cli, client: &Client, submit: &TaskSubmit) -> anyhow::Result<()> {
     let reply: Reply<TaskStatus> = client.query(&client.keys.task_submit(), submit).await?;
-    let status = match answer(cli, Request::Submit, reply) {
-        Ok(status) => status,
-        Err(e) => match e.downcast::<Refused>() {
-            Ok(refused) => return Err(with_bounds(client, refused).await.into()),
-            Err(e) => return Err(e),
-        },
-    };
+    // An `outside_map` refusal names the map's bounds itself: nothing to
+    // add from the map, which navctl does not parse.
+    let status = answer(cli, Request::Submit, reply)?;
     if !cli.json {
         println!("{}", status.task);
         if let Some(note) = start_note(&status, submit.start) {
@@ -115,20 +111,6 @@ async fn submit_task(cli: &Cli, client: &Client, submit: &TaskSubmit) -> anyhow:
         }
     }
     Ok(())
-}
-
-/// An `outside_map` refusal, with the map's bounds in its hint when navd
-/// shares its map.
-async fn with_bounds(client: &Client, mut refused: Refused) -> Refused {
-    if refused.error.code == ErrorCode::OutsideMap {
-        if let Some([[x0, y0], [x1, y1]]) = map::bounds(client).await {
-            refused.hint = format!(
-                "pick a goal inside the map bounds, x in [{x0}, {x1}] and y in [{y0}, {y1}] m \
-                 (`navctl map get` names the map)"
-            );
-        }
-    }
-    refused
 }
 
 /// For a task that waits: when it starts.
@@ -327,7 +309,7 @@ pub fn describe_event(e: &Event) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use gracenav_proto::{Progress, ProtoError, RobotId, TaskId, TaskTimes};
+    use gracenav_proto::{ErrorCode, Progress, ProtoError, RobotId, TaskId, TaskTimes};
 
     fn status(task: &str, state: TaskState, error: Option<ProtoError>) -> TaskStatus {
         let started = (state != TaskState::Scheduled).then_some(1_797_271_100.0);

@@ -122,7 +122,9 @@ fn hint(request: Request, e: &ProtoError) -> &'static str {
     use ErrorCode as C;
     use Request as R;
     match (e.code, request) {
-        (C::OutsideMap, _) => "pick a goal inside the map bounds; `navctl map get` names the map",
+        (C::OutsideMap, _) => {
+            "pick a goal inside the map bounds, which navd's message names; `navctl map get` names the map"
+        }
         (C::InObstacle, _) => {
             "pick a free point: obstacles are grown by the robot's radius; `navctl map get --out map.yaml` writes the map"
         }

@@ -1,13 +1,13 @@
 //! `navctl map get` and `navctl map put`: the map file as it lies on disk
 //! (a shapes YAML, or a ROS map YAML beside its PGM image) and as it travels
-//! ([`MapFile`], the image inline).
+//! ([`MapFile`], the image inline). navctl reads only the entries it needs
+//! to send or write the file (`name:`, `image:`); navd parses and checks the
+//! map, and its refusal names the field at fault.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
-use gracenav::map::Map;
-use gracenav::service::state::travelling;
 use gracenav_proto::{MapData, MapFile, MapFormat, MapGet, MapName, MapVersion, Reply};
 use serde::Deserialize;
 
@@ -48,18 +48,6 @@ pub async fn put(cli: &Cli, client: &Client, path: &Path) -> anyhow::Result<()> 
     Ok(())
 }
 
-/// The bounds of navd's map, `[[x_min, y_min], [x_max, y_max]]` (m), for a
-/// hint; `None` if navd will not say or its map does not parse here.
-pub async fn bounds(client: &Client) -> Option<[[f64; 2]; 2]> {
-    let reply: Reply<MapData> = client.query(&client.keys.map_get(), &MapGet {}).await.ok()?;
-    let file = reply.into_result().ok()?.map;
-    let map = match &file.image {
-        Some(image) => Map::from_ros(file.name.as_str(), &file.text, &image.0),
-        None => Map::from_shapes_yaml(file.name.as_str(), &file.text),
-    };
-    map.ok().map(|m| m.bounds())
-}
-
 /// `name`, `version` and `format`, one a line.
 fn describe(data: &MapData) -> String {
     let format = match data.map.format {
@@ -72,24 +60,62 @@ fn describe(data: &MapData) -> String {
     )
 }
 
-/// The map file at `path` as it travels: checked here first with the core's
-/// own parser (so a broken file is named before navd is asked), its ROS
-/// image read from the YAML's `image:` entry, relative to the YAML.
+/// The entries of a map YAML navctl reads itself; every other key is
+/// navd's to parse and check.
+#[derive(Deserialize)]
+struct Header {
+    /// A shapes map's name; without it, a map is named after its file.
+    name: Option<String>,
+    /// A ROS map's image file; present exactly in a ROS map.
+    image: Option<String>,
+}
+
+impl Header {
+    /// The entries of the map YAML `text`.
+    fn of(text: &str) -> Result<Header, serde_saphyr::Error> {
+        serde_saphyr::from_str(text)
+    }
+}
+
+/// The map file at `path` as it travels: a ROS map (the YAML has `image:`)
+/// with its image read from that entry, relative to the YAML, else a shapes
+/// map; named by a shapes map's `name:`, else by the file's stem, as navd
+/// names its own map. Only what navctl cannot send is refused here (an
+/// unreadable file or image, YAML that does not parse, a name that is no
+/// map id); navd checks the map itself when it is put.
 pub fn read(path: &Path) -> anyhow::Result<MapFile> {
-    let (map, source) = Map::load_with_source(path).map_err(|e| {
+    let fix = |why: String| {
         BadInput(format!(
-            "{e}\n  what to do: fix the map file: the message names the field at fault"
+            "{}: {why}\n  what to do: fix the map file, or the path to it or to its image",
+            path.display()
         ))
-    })?;
-    let name = MapName::new(map.name()).map_err(|e| {
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| fix(format!("cannot read it: {e}")))?;
+    let header = Header::of(&text).map_err(|e| fix(e.to_string()))?;
+    let image = match &header.image {
+        Some(entry) => {
+            let image = path.parent().unwrap_or(Path::new("")).join(entry);
+            let bytes = std::fs::read(&image)
+                .map_err(|e| fix(format!("cannot read its image {}: {e}", image.display())))?;
+            Some(bytes)
+        }
+        None => None,
+    };
+    let name = match (header.name, &image) {
+        (Some(name), None) => name,
+        _ => path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+    };
+    let name = MapName::new(&name).map_err(|e| {
         BadInput(format!(
-            "{}: the map's name {:?} is no valid map id ({e})\n  what to do: set `name:` in a shapes map, \
+            "{}: the map's name {name:?} is no valid map id ({e})\n  what to do: set `name:` in a shapes map, \
              or rename a ROS map's YAML file, to 1 to 64 of A-Z a-z 0-9 _ -",
             path.display(),
-            map.name()
         ))
     })?;
-    Ok(travelling(name, source))
+    Ok(MapFile::new(name, text, image))
 }
 
 /// Write `map` to `out`, and a ROS map's image beside it; the paths written.
@@ -109,14 +135,10 @@ fn write(map: &MapFile, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
 /// of the YAML's `image:` entry, so the pair loads as written. Only the
 /// file name is kept, so a map from navd cannot write elsewhere.
 fn image_path(out: &Path, yaml: &str) -> anyhow::Result<PathBuf> {
-    /// The one key of a ROS map YAML this needs.
-    #[derive(Deserialize)]
-    struct ImageKey {
-        image: String,
-    }
-    let entry = serde_saphyr::from_str::<ImageKey>(yaml)
-        .context("navd's ROS map has no readable `image:` entry: a navd bug; see navd's log")?
-        .image;
+    let entry = Header::of(yaml)
+        .ok()
+        .and_then(|h| h.image)
+        .context("navd's ROS map has no readable `image:` entry: a navd bug; see navd's log")?;
     let name = Path::new(&entry).file_name().with_context(|| {
         format!("navd's ROS map names its image {entry:?}, which has no file name: a navd bug")
     })?;
@@ -148,18 +170,38 @@ mod tests {
     }
 
     #[test]
-    fn a_broken_map_file_says_what_to_fix() {
+    fn a_map_file_navctl_cannot_send_says_what_to_fix() {
         let dir = std::env::temp_dir().join(format!("navctl-map-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let bad = dir.join("bad.yaml");
-        std::fs::write(&bad, "bounds: {min: [0, 0], max: [-1, 2]}\n").unwrap();
-        let e = read(&bad).unwrap_err();
-        assert!(e.is::<BadInput>(), "{e:#}");
-        let text = e.to_string();
-        assert!(
-            text.contains("bad.yaml") && text.contains("fix the map file"),
-            "{text}"
-        );
+        for (file, text, needle) in [
+            ("bad.yaml", "bounds: {min: [0, 0], max: [-1, 2]\n", "bad.yaml"),
+            ("lost.yaml", "image: lost.pgm\nresolution: 0.05\n", "lost.pgm"),
+            (
+                "no id.yaml",
+                "bounds: {min: [0, 0], max: [1, 1]}\n",
+                "no valid map id",
+            ),
+        ] {
+            let path = dir.join(file);
+            std::fs::write(&path, text).unwrap();
+            let e = read(&path).unwrap_err();
+            assert!(e.is::<BadInput>(), "{file}: {e:#}");
+            let text = e.to_string();
+            assert!(
+                text.contains(needle) && text.contains("what to do"),
+                "{file}: {text}"
+            );
+        }
+        // What only navd's parser finds (bounds that enclose nothing) is
+        // sent, for navd to refuse with the field at fault.
+        let inside_out = dir.join("inside_out.yaml");
+        std::fs::write(
+            &inside_out,
+            "name: flipped\nbounds: {min: [0, 0], max: [-1, 2]}\n",
+        )
+        .unwrap();
+        let file = read(&inside_out).unwrap();
+        assert_eq!((file.name.as_str(), file.format), ("flipped", MapFormat::Shapes));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -5,13 +5,13 @@ use std::fmt;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use gracenav_link::participant_config;
 use gracenav_proto::{decode, encode, Keys, Message, Reply};
 use zenoh::bytes::Encoding;
 use zenoh::sample::SampleKind;
 use zenoh::Session;
 
 use crate::args::{Cli, Mode};
-use gracenav::service::config::participant_config;
 
 /// navd could not be reached: nothing answered in time, or the session could
 /// not even open. Its text says what to check.

@@ -99,17 +99,31 @@ fn maps_go_in_and_out_and_bad_ones_are_refused_with_what_to_fix() {
     assert_eq!(read(&out_file), read(&ros));
     assert_eq!(read(tmp.path("tb3_sandbox.pgm")), read(map("tb3_sandbox.pgm")));
 
-    // A file that does not parse is refused before navd is asked (exit 2).
+    // A file that is not even YAML is refused before navd is asked (exit 2).
     let broken = tmp.path("broken.yaml");
-    std::fs::write(
-        &broken,
-        "name: broken\nbounds: {min: [0, 0], max: [3, 3]}\nobstacles: [{box: {center: [1, 1]}}]\n",
-    )
-    .unwrap();
+    std::fs::write(&broken, "name: broken\nbounds: {min: [0, 0], max: [3, 3]\n").unwrap();
     let out = navd.navctl(&["map", "put", &broken]);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(
         stderr(&out).contains("broken.yaml") && stderr(&out).contains("what to do: fix the map file"),
+        "{}",
+        text(&out)
+    );
+
+    // A map navd's parser refuses (navctl parses no map) is navd's refusal
+    // (exit 1), naming the field at fault.
+    let incomplete = tmp.path("incomplete.yaml");
+    std::fs::write(
+        &incomplete,
+        "name: incomplete\nbounds: {min: [0, 0], max: [3, 3]}\nobstacles: [{box: {center: [1, 1]}}]\n",
+    )
+    .unwrap();
+    let out = navd.navctl(&["map", "put", &incomplete]);
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    assert!(
+        stderr(&out).contains("bad_request")
+            && stderr(&out).contains("obstacles[0]")
+            && stderr(&out).contains("what to do: fix the map file"),
         "{}",
         text(&out)
     );

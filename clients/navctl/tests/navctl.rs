@@ -43,8 +43,10 @@ async fn navctl_talks_to_navd() {
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("outside_map"), "{}", text(&out));
+    // navd's message names the bounds; navctl parses no map.
     assert!(
-        stderr.contains("what to do: pick a goal inside the map bounds, x in [0, 3.5] and y in [0, 3.5] m"),
+        stderr.contains("x in [0.00, 3.50] and y in [0.00, 3.50] m")
+            && stderr.contains("what to do: pick a goal inside the map bounds"),
         "{}",
         text(&out)
     );
@@ -114,8 +116,8 @@ async fn a_peers_wildcard_token_is_not_navd() {
     // A peer's token on every key under the prefix matches navctl's
     // subscription to navd's token; only navd's exact key may count.
     let impostor_port = port(3);
-    let config = gracenav::service::config::session_config(
-        gracenav::service::Mode::Peer,
+    let config = gracenav_link::session_config(
+        gracenav_link::Mode::Peer,
         &[format!("tcp/127.0.0.1:{impostor_port}")],
         &[],
     )

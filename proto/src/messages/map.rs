@@ -58,6 +58,17 @@ impl MapFile {
             image: Some(Base64Bytes(image)),
         }
     }
+
+    /// The map file `name` travels as, from its YAML `text` and, for a ROS
+    /// map, its image's bytes: a ROS map if there is an image, else a
+    /// shapes map. For a file read from disk (navd's startup map, navctl's
+    /// map put), where the image is what tells the formats apart.
+    pub fn new(name: MapName, text: impl Into<String>, image: Option<Vec<u8>>) -> MapFile {
+        match image {
+            Some(image) => MapFile::ros(name, text, image),
+            None => MapFile::shapes(name, text),
+        }
+    }
 }
 
 /// The formats a map can travel in.

@@ -30,6 +30,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use gracenav_link::{query, session_config, Mode};
 use gracenav_proto::{encode, Goal, Keys, Loops, MapFile, MapName, MapVersion, MovingGoal, Reply};
 use tracing_subscriber::EnvFilter;
 use zenoh::Session;
@@ -38,8 +39,7 @@ use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
 use crate::record::Playback;
-use crate::service::config::session_config;
-use crate::service::{self, query, Mode, ServiceConfig};
+use crate::service::{self, ServiceConfig};
 use crate::sim::{Disturbance, Drag};
 
 use scenario::{Outcome, Scenario};

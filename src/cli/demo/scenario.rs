@@ -8,6 +8,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use gracenav_link::{query, wait_robot_known};
 use gracenav_proto::{
     decode, encode, Event, EventKind, Goal, Keys, ObstacleId, ObstacleShape, PolicySwitch, Reply, RobotId,
     SourceId, TaskState, TaskStatus, TaskSubmit,
@@ -18,7 +19,6 @@ use zenoh::Session;
 use crate::cli::walk;
 use crate::library::LibraryParams;
 use crate::map::Map;
-use crate::service::{query, wait_robot_known};
 use crate::sim::Disturbance;
 use crate::simbot::log::{self, LogLine};
 use crate::simbot::{Config, SimBot};

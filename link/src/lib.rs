@@ -1,0 +1,21 @@
+//! How a gracenav process reaches navd over Zenoh, without the server:
+//! the session configurations every participant (navd serve, navd router,
+//! simbot, navctl, a recorder) is built from, and the queries a client asks
+//! navd. A client such as navctl depends on this crate and on
+//! `gracenav-proto` only, not on the planner behind navd.
+//!
+//! - [`config`]: [`Mode`] and the Zenoh configurations: multicast scouting
+//!   off and explicit endpoints always, so a session opens in milliseconds
+//!   and never listens on every interface (ZENOH.md).
+//! - [`client`]: one query and its one reply, and the waits for navd to
+//!   serve and to know a robot.
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod client;
+pub mod config;
+
+pub use client::{query, robot_status, wait_robot_known, wait_serving};
+pub use config::{
+    check_endpoints, file_mode, participant_config, router_config, session_config, Mode, NAVD_ENDPOINT,
+};
