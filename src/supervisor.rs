@@ -66,21 +66,12 @@ pub struct Planning<'a> {
     pub deferred: Option<&'a Deferred>,
 }
 
-impl<'a> Planning<'a> {
+impl Planning<'_> {
     /// The map and the obstacles: what connectors keep clear of.
     pub fn world(&self) -> World<'_> {
         World {
             map: self.map,
             obstacles: self.obstacles,
-        }
-    }
-
-    /// The same planning, computing no connector but raising `deferred`
-    /// where a step would.
-    pub fn deferring(self, deferred: &'a Deferred) -> Planning<'a> {
-        Planning {
-            deferred: Some(deferred),
-            ..self
         }
     }
 
@@ -108,9 +99,9 @@ impl<'a> Planning<'a> {
 }
 
 /// Raised by a step that needed a connector its [`Planning`] was told not
-/// to compute ([`Planning::deferring`]). A connector costs milliseconds of
+/// to compute ([`Planning::deferred`]). A connector costs milliseconds of
 /// closed-loop verification; navd's pose callback runs a robot's step with
-/// connectors deferred on a copy of its supervisor, and only a step that
+/// connectors deferred on a copy of the robot, and only a step that
 /// raised this is run again on the blocking pool, off the lock every robot
 /// shares. What a deferred step decided is never used.
 #[derive(Debug, Default)]

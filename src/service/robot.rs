@@ -11,7 +11,7 @@ use proto::{Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, T
 use crate::connector::Measured;
 use crate::library::Library;
 use crate::supervisor::{
-    is_stop, leads_on, Composition, Decision, Deferred, Observation, StartWhen, Step, Supervisor,
+    is_stop, leads_on, Composition, Decision, Deferred, Observation, Planning, StartWhen, Step, Supervisor,
     SwitchReason,
 };
 use crate::tree::Tree;
@@ -386,16 +386,13 @@ impl Robot {
         let next = run.route.after(run.leg);
         let route = run.route.clone();
         let tree = route.tree(run.leg).clone();
-        let planning = planner.planning(&route.overlay().obstacles);
-        let decisions = run.supervisor.observe_toward(
-            &match deferred {
-                Some(d) => planning.deferring(d),
-                None => planning,
-            },
-            &tree,
-            next.map(|l| &**route.tree(l)),
-            &obs,
-        );
+        let planning = Planning {
+            deferred,
+            ..planner.planning(&route.overlay().obstacles)
+        };
+        let decisions = run
+            .supervisor
+            .observe_toward(&planning, &tree, next.map(|l| &**route.tree(l)), &obs);
         let mut reached = false;
         let mut events = Vec::new();
         for d in decisions {
