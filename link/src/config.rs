@@ -8,14 +8,14 @@ use std::path::Path;
 use std::str::FromStr;
 
 use anyhow::Context;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// Where navd serve listens unless told otherwise, and so where its
 /// clients connect by default: loopback only, zenoh's usual port.
 pub const NAVD_ENDPOINT: &str = "tcp/127.0.0.1:7447";
 
 /// How a gracenav process (navd, navctl) joins the Zenoh network.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// An embedded peer: listens on its endpoints, connects to others directly.

@@ -32,7 +32,7 @@ use serde::Serialize;
 use crate::map::Map;
 use crate::metrics::{self, Metrics};
 use crate::primitive::Repertoire;
-use crate::service::ServiceConfig;
+use crate::service::config::{PlannerConfig, ServiceConfig};
 use crate::simbot::log;
 use crate::supervisor::Composition;
 
@@ -129,8 +129,10 @@ async fn compare(args: &Args) -> anyhow::Result<Vec<Row>> {
     let deployments = futures::future::join_all(BASELINES.iter().zip(0u16..).map(|(b, i)| {
         let config = ServiceConfig {
             map: lab_path.clone(),
-            repertoire: b.repertoire,
-            composition: b.composition,
+            planner: PlannerConfig {
+                repertoire: b.repertoire,
+                composition: b.composition,
+            },
             ..ServiceConfig::default()
         };
         Deployment::start(b.name, config, args.port + 2 * i)

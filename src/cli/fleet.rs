@@ -56,7 +56,7 @@ use crate::executor::{Executor, Plan, SwitchPlan};
 use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
-use crate::service::ServiceConfig;
+use crate::service::config::ZenohConfig;
 
 /// Goal points the robots are sent to, seeded.
 const GOALS: usize = 16;
@@ -502,11 +502,11 @@ impl Drop for Navd {
 
 /// This side's peer, configured as navd configures its own.
 fn peer_config(listen: u16) -> anyhow::Result<zenoh::Config> {
-    ServiceConfig {
-        listen: vec![endpoint(listen)],
-        ..ServiceConfig::default()
+    ZenohConfig {
+        listen: Some(vec![endpoint(listen)]),
+        ..ZenohConfig::default()
     }
-    .zenoh_config()
+    .session()
 }
 
 fn endpoint(port: u16) -> String {

@@ -80,6 +80,7 @@ use zenoh::{Session, Wait};
 
 use super::walk::walker_update;
 use crate::executor::{Executor, Plan, SwitchPlan};
+use crate::service::config::ZenohConfig;
 use crate::service::{self, ServiceConfig};
 
 /// Round trips before measuring, of each kind.
@@ -432,12 +433,12 @@ fn print_table(r: &Report) {
 
 /// A loopback peer's Zenoh configuration, built as navd builds its own.
 fn peer_config(listen: u16, connect: Option<u16>) -> anyhow::Result<zenoh::Config> {
-    ServiceConfig {
-        listen: vec![endpoint(listen)],
-        connect: connect.map(endpoint).into_iter().collect(),
-        ..ServiceConfig::default()
+    ZenohConfig {
+        listen: Some(vec![endpoint(listen)]),
+        connect: Some(connect.map(endpoint).into_iter().collect()),
+        ..ZenohConfig::default()
     }
-    .zenoh_config()
+    .session()
 }
 
 fn endpoint(port: u16) -> String {
@@ -643,8 +644,11 @@ impl NavdSide {
             prefix: prefix.to_owned(),
             map: args.map.clone(),
             palette_cache: args.cache.clone(),
-            listen: vec![endpoint(navd_port)],
-            connect: vec![endpoint(own_port)],
+            zenoh: ZenohConfig {
+                listen: Some(vec![endpoint(navd_port)]),
+                connect: Some(vec![endpoint(own_port)]),
+                ..ZenohConfig::default()
+            },
             ..ServiceConfig::default()
         };
         let session = open(peer_config(own_port, None)?).await?;

@@ -6,8 +6,11 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use crate::service::config::ZenohSettings;
-use crate::service::{Mode, ServiceConfig};
+use figment::Figment;
+
+use super::serve::given;
+use crate::service::config::ZenohConfig;
+use crate::service::Mode;
 
 /// How a subcommand joins the Zenoh network.
 #[derive(Debug, Clone, clap::Args)]
@@ -31,36 +34,32 @@ pub struct ZenohArgs {
 }
 
 impl ZenohArgs {
-    /// What the flags give of `navd serve`'s `[zenoh]` table, to lay over
-    /// the file's.
-    pub fn settings(&self) -> ZenohSettings {
-        let given = |v: &Vec<String>| (!v.is_empty()).then(|| v.clone());
-        ZenohSettings {
-            mode: self.mode,
-            listen: given(&self.listen),
-            connect: given(&self.connect),
-            config: self.zenoh_config.clone(),
-        }
+    /// `flags` with the `[zenoh]` keys these flags give laid over them.
+    pub fn over(&self, flags: Figment) -> Figment {
+        let given_list = |v: &Vec<String>| (!v.is_empty()).then(|| v.clone());
+        flags
+            .merge(given("zenoh.mode", &self.mode))
+            .merge(given("zenoh.listen", &given_list(&self.listen)))
+            .merge(given("zenoh.connect", &given_list(&self.connect)))
+            .merge(given("zenoh.config", &self.zenoh_config))
     }
 
     /// The session of a participant beside navd (a recorder, a replay):
-    /// built as navd builds its own ([`ServiceConfig::zenoh_config`]), but
+    /// built as navd builds its own ([`ZenohConfig::session`]), but
     /// listening nowhere unless told to and, without endpoints or a Zenoh
     /// file, connecting to where navd serve listens by default.
     pub fn participant_config(&self) -> anyhow::Result<zenoh::Config> {
-        let navd = ServiceConfig::default();
         let connect = match (self.connect.is_empty(), &self.zenoh_config) {
-            (true, None) => navd.listen.clone(),
+            (true, None) => ZenohConfig::default().listen(),
             _ => self.connect.clone(),
         };
-        ServiceConfig {
-            zenoh_file: self.zenoh_config.clone(),
-            listen: self.listen.clone(),
-            connect,
-            mode: self.mode.unwrap_or_default(),
-            ..navd
+        ZenohConfig {
+            mode: self.mode,
+            listen: Some(self.listen.clone()),
+            connect: Some(connect),
+            config: self.zenoh_config.clone(),
         }
-        .zenoh_config()
+        .session()
     }
 
     /// Open the session of [`participant_config`](Self::participant_config).

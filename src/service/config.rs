@@ -1,12 +1,14 @@
-//! What `navd serve` is configured with: the [`ServiceConfig`], the TOML
-//! file it can be read from ([`Settings`], layered defaults < file < command
-//! line), and the Zenoh configuration it derives: multicast scouting off and
-//! explicit endpoints always, so a session opens in milliseconds and never
-//! listens on every interface (ZENOH.md). The Zenoh configurations
+//! What `navd serve` is configured with: one [`ServiceConfig`], whose
+//! fields and tables are the TOML file's keys and tables, layered defaults
+//! < `--config` file < command-line flags ([`ServiceConfig::layered`], with
+//! figment), and the Zenoh configuration it derives: multicast scouting off
+//! and explicit endpoints always, so a session opens in milliseconds and
+//! never listens on every interface (ZENOH.md). The Zenoh configurations
 //! themselves ([`Mode`], the participant's and the router's) are
 //! `gracenav-link`'s, which the clients share without this crate.
 //!
-//! `navd.example.toml` at the repository root documents every key. The
+//! `navd.example.toml` at the repository root documents every key, and is
+//! exactly the defaults (a test checks both). The
 //! `[planner]` table (flags `--repertoire`, `--composition`) chooses what
 //! navd plans with: `repertoire = "graceful" | "stop_and_go"` (the palette's
 //! primitives; stop-and-go keeps hold and rest→rest moves only, in a palette
@@ -19,9 +21,11 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use figment::providers::{Format, Serialized, Toml};
+use figment::{Figment, Provider, Source};
 use gracenav_link::{check_endpoints, file_mode, participant_config, NAVD_ENDPOINT};
 use gracenav_proto::Limits;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::primitive::Repertoire;
 use crate::supervisor::Composition;
@@ -30,8 +34,11 @@ use crate::supervisor::Composition;
 /// configuration in `gracenav-link`, so that navctl needs no server crate.
 pub use gracenav_link::Mode;
 
-/// Everything the service needs to start.
-#[derive(Debug, Clone)]
+/// Everything the service needs to start: the TOML file's keys, table by
+/// table. A key left out of a file takes [`ServiceConfig::default`]'s
+/// value; an unknown key is an error naming it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ServiceConfig {
     /// Key prefix of every key (`gracenav`); see `proto/README.md`.
     pub prefix: String,
@@ -40,15 +47,6 @@ pub struct ServiceConfig {
     /// The palette file; `None` for the default cache path of the
     /// repertoire ([`crate::palette::cache::default_path_for`]).
     pub palette_cache: Option<PathBuf>,
-    /// The primitives the palette is built from: the graceful set, or the
-    /// stop-and-go baseline (hold and rest→rest moves only).
-    pub repertoire: Repertoire,
-    /// How each robot's supervisor composes policies: the gracefully
-    /// prepares graph (the next policy sent ahead, taking over at t_f with
-    /// σ, σ̇, σ̈ continuous), or the prepares-only baseline (a policy with a
-    /// lower cost to go started as soon as its start domain holds the
-    /// state, its reference from its own start).
-    pub composition: Composition,
     /// The task database (SQLite); `None` keeps tasks in memory only, so
     /// they do not survive a restart.
     pub database: Option<PathBuf>,
@@ -58,44 +56,105 @@ pub struct ServiceConfig {
     /// Where navd serves its live view to Foxglove ([`super::live`]), as
     /// `host:port`; `None` serves none.
     pub foxglove: Option<SocketAddr>,
-    /// A Zenoh JSON5 configuration to start from (TLS, access control,
-    /// router lists). `mode` is set over it; `listen` and `connect` only
-    /// when not empty, so the file's own endpoints are used otherwise.
-    pub zenoh_file: Option<PathBuf>,
-    /// Endpoints to listen on (peer mode only).
-    pub listen: Vec<String>,
-    /// Endpoints to connect to: other peers, or the routers in client mode.
-    pub connect: Vec<String>,
-    /// Peer or client.
-    pub mode: Mode,
     /// Spacing of the reference samples in each policy switch (s).
     pub reference_period: f64,
-    /// Size limits on what navd receives.
-    pub limits: Limits,
-    /// Single-goal trees kept in memory; the least recently used goes first.
-    pub max_trees: usize,
-    /// Finished tasks remembered for status queries; the oldest go first.
+    /// What navd plans with (`[planner]`).
+    pub planner: PlannerConfig,
+    /// What navd keeps and accepts at most (`[limits]`).
+    pub limits: LimitsConfig,
+    /// How reported obstacles are kept and swept (`[obstacles]`).
+    pub obstacles: ObstacleParams,
+    /// How navd joins the Zenoh network (`[zenoh]`).
+    pub zenoh: ZenohConfig,
+}
+
+/// The `[planner]` table: the paper's graceful navigation by default, or
+/// one of the baselines it improves on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlannerConfig {
+    /// The primitives the palette is built from: the graceful set, or the
+    /// stop-and-go baseline (hold and rest→rest moves only).
+    pub repertoire: Repertoire,
+    /// How each robot's supervisor composes policies: the gracefully
+    /// prepares graph (the next policy sent ahead, taking over at t_f with
+    /// σ, σ̇, σ̈ continuous), or the prepares-only baseline (a policy with a
+    /// lower cost to go started as soon as its start domain holds the
+    /// state, its reference from its own start).
+    pub composition: Composition,
+}
+
+/// The `[limits]` table: what navd keeps, and what it accepts, at most.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LimitsConfig {
+    /// Finished tasks remembered for status queries (memory and database);
+    /// the oldest go first.
     pub max_finished_tasks: usize,
     /// Queued, scheduled and paused tasks at most, over all robots; a submit
     /// that would wait beyond this is refused with `busy`.
     pub max_waiting_tasks: usize,
+    /// Goals in one patrol at most: each goal costs a single-goal tree.
+    pub max_goals: usize,
+    /// Single-goal trees kept in memory; the least recently used goes first.
+    pub max_trees: usize,
+    /// Largest request payload accepted before parsing (bytes).
+    pub max_payload_bytes: usize,
     /// Robots navd keeps at most. Robots that hold no task and have sent
     /// nothing for [`FORGET_AFTER`] are forgotten first; beyond the limit a
     /// new robot's poses are dropped and counted, so a flood of made-up ids
     /// costs bounded memory and never touches a known robot.
     pub max_robots: usize,
-    /// What a map (the startup map or a map put) may cost: over it, the map
-    /// is refused with `too_large` and the running map stays.
-    pub map_budget: MapBudget,
+    /// Cells of a map's grid at most ([`MapBudget::max_map_cells`]).
+    pub max_map_cells: usize,
+    /// Policies placed on a map at most ([`MapBudget::max_policies`]).
+    pub max_policies: usize,
     /// How long a robot may go without a pose (s, navd's clock of receipt)
     /// before its running task pauses and it is told to balance in place.
     pub pose_timeout: f64,
-    /// How reported obstacles are kept and swept (`[obstacles]`).
-    pub obstacles: ObstacleParams,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        let wire = Limits::default();
+        let budget = MapBudget::default();
+        LimitsConfig {
+            max_finished_tasks: 1024,
+            max_waiting_tasks: 1024,
+            max_goals: wire.max_goals,
+            max_trees: 64,
+            max_payload_bytes: wire.max_payload_bytes,
+            max_robots: 4096,
+            max_map_cells: budget.max_map_cells,
+            max_policies: budget.max_policies,
+            pose_timeout: 0.5,
+        }
+    }
+}
+
+impl LimitsConfig {
+    /// The limits every message navd receives is decoded and checked
+    /// against: the protocol's, with the two this table sets.
+    pub fn wire(&self) -> Limits {
+        Limits {
+            max_goals: self.max_goals,
+            max_payload_bytes: self.max_payload_bytes,
+            ..Limits::default()
+        }
+    }
+
+    /// What a map may cost.
+    pub fn map_budget(&self) -> MapBudget {
+        MapBudget {
+            max_map_cells: self.max_map_cells,
+            max_policies: self.max_policies,
+        }
+    }
 }
 
 /// How navd keeps the obstacles sources report (`[obstacles]`).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct ObstacleParams {
     /// How long an obstacle reported without a time to live lasts (s).
     pub ttl: f64,
@@ -110,6 +169,60 @@ impl Default for ObstacleParams {
             ttl: 2.0,
             horizon: 2.0,
         }
+    }
+}
+
+/// The `[zenoh]` table. Left out, the mode and endpoints are a Zenoh
+/// file's when `config` names one, navd's own defaults otherwise.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohConfig {
+    /// Peer or client; `None`: the Zenoh file's mode, else peer.
+    pub mode: Option<Mode>,
+    /// Endpoints to listen on (peer mode); `None`: the Zenoh file's, else
+    /// [`NAVD_ENDPOINT`].
+    pub listen: Option<Vec<String>>,
+    /// Endpoints to connect to: other peers, or the routers in client mode;
+    /// `None`: the Zenoh file's, else none.
+    pub connect: Option<Vec<String>>,
+    /// A Zenoh JSON5 configuration to start from (TLS, access control,
+    /// router lists); the keys above go over it where given.
+    pub config: Option<PathBuf>,
+}
+
+impl ZenohConfig {
+    /// The mode navd joins in: the given one, the Zenoh file's, or peer.
+    pub fn mode(&self) -> anyhow::Result<Mode> {
+        let file = match (&self.mode, &self.config) {
+            (None, Some(path)) => file_mode(path)?,
+            _ => None,
+        };
+        Ok(self.mode.or(file).unwrap_or_default())
+    }
+
+    /// The endpoints navd listens on; empty with a Zenoh file that gives them.
+    pub fn listen(&self) -> Vec<String> {
+        self.listen.clone().unwrap_or_else(|| match self.config {
+            Some(_) => Vec::new(),
+            None => vec![NAVD_ENDPOINT.to_owned()],
+        })
+    }
+
+    /// The endpoints navd connects to.
+    pub fn connect(&self) -> &[String] {
+        self.connect.as_deref().unwrap_or_default()
+    }
+
+    /// The Zenoh session configuration: the Zenoh file if there is one (else
+    /// zenoh's defaults), the mode, the endpoints and multicast scouting
+    /// off. A client has no listen endpoints.
+    pub fn session(&self) -> anyhow::Result<zenoh::Config> {
+        participant_config(
+            self.config.as_deref(),
+            self.mode()?,
+            &self.listen(),
+            self.connect(),
+        )
     }
 }
 
@@ -152,34 +265,93 @@ impl Default for ServiceConfig {
             prefix: gracenav_proto::keys::DEFAULT_PREFIX.to_owned(),
             map: PathBuf::from("maps/lab.yaml"),
             palette_cache: None,
-            repertoire: Repertoire::Graceful,
-            composition: Composition::Graceful,
             database: None,
             record: None,
             foxglove: None,
-            zenoh_file: None,
-            listen: vec![NAVD_ENDPOINT.to_owned()],
-            connect: Vec::new(),
-            mode: Mode::Peer,
             reference_period: 0.05,
-            limits: Limits::default(),
-            max_trees: 64,
-            max_finished_tasks: 1024,
-            max_waiting_tasks: 1024,
-            max_robots: 4096,
-            map_budget: MapBudget::default(),
-            pose_timeout: 0.5,
+            planner: PlannerConfig::default(),
+            limits: LimitsConfig::default(),
             obstacles: ObstacleParams::default(),
+            zenoh: ZenohConfig::default(),
         }
     }
 }
 
+/// Figment's errors as an operator reads them: the file, the key (as the
+/// file spells it, without figment's profile) and what is wrong with it.
+fn described(errors: figment::Error) -> anyhow::Error {
+    let lines: Vec<String> = errors
+        .into_iter()
+        .map(|e| {
+            let place = match e.metadata.as_ref().and_then(|m| m.source.as_ref()) {
+                Some(Source::File(path)) => format!("config file {}", path.display()),
+                _ => e
+                    .metadata
+                    .as_ref()
+                    .map_or("configuration".to_owned(), |m| m.name.to_string()),
+            };
+            match e.path.join(".") {
+                key if key.is_empty() => format!("{place}: {}", e.kind),
+                key => format!("{place}: `{key}`: {}", e.kind),
+            }
+        })
+        .collect();
+    anyhow::anyhow!(lines.join("\n"))
+}
+
+/// The keys holding paths: relative in a file, they are relative to the
+/// file's directory, so a service's file means the same from any working
+/// directory; given as flags, to the working directory.
+const PATH_KEYS: [&str; 5] = ["map", "palette_cache", "database", "record", "zenoh.config"];
+
 impl ServiceConfig {
-    /// The Zenoh session configuration: the Zenoh file if there is one (else
-    /// zenoh's defaults), the mode, the endpoints and multicast scouting off.
-    /// A client has no listen endpoints.
+    /// The configuration of `navd serve`: the defaults, then the TOML file
+    /// `file` if given, then `flags` (any figment provider, e.g.
+    /// [`Serialized::default`] per given flag), each key of a later layer
+    /// over an earlier's; checked.
+    pub fn layered(file: Option<&Path>, flags: impl Provider) -> anyhow::Result<ServiceConfig> {
+        let mut figment = Figment::from(Serialized::defaults(ServiceConfig::default()));
+        if let Some(path) = file {
+            anyhow::ensure!(path.is_file(), "config file {}: not found", path.display());
+            figment = figment.merge(Toml::file_exact(path));
+        }
+        ServiceConfig::extract(figment.merge(flags))
+    }
+
+    /// The configuration `figment` gives, its file paths relative to the
+    /// files that named them, checked.
+    fn extract(figment: Figment) -> anyhow::Result<ServiceConfig> {
+        let mut config: ServiceConfig = figment.extract().map_err(described)?;
+        for key in PATH_KEYS {
+            let dir = figment.find_metadata(key).and_then(|m| match &m.source {
+                Some(Source::File(file)) => file.parent().map(Path::to_path_buf),
+                _ => None,
+            });
+            if let (Some(dir), Some(path)) = (dir, config.path_mut(key)) {
+                if path.is_relative() {
+                    *path = dir.join(&*path);
+                }
+            }
+        }
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The path at one of [`PATH_KEYS`], if it is set.
+    fn path_mut(&mut self, key: &str) -> Option<&mut PathBuf> {
+        match key {
+            "map" => Some(&mut self.map),
+            "palette_cache" => self.palette_cache.as_mut(),
+            "database" => self.database.as_mut(),
+            "record" => self.record.as_mut(),
+            "zenoh.config" => self.zenoh.config.as_mut(),
+            _ => None,
+        }
+    }
+
+    /// The Zenoh session configuration ([`ZenohConfig::session`]).
     pub fn zenoh_config(&self) -> anyhow::Result<zenoh::Config> {
-        participant_config(self.zenoh_file.as_deref(), self.mode, &self.listen, &self.connect)
+        self.zenoh.session()
     }
 
     /// Check what the types cannot: a usable prefix, period, limits,
@@ -202,35 +374,38 @@ impl ServiceConfig {
             self.obstacles.ttl,
             self.obstacles.horizon
         );
+        let l = &self.limits;
         anyhow::ensure!(
-            self.pose_timeout.is_finite() && self.pose_timeout >= MIN_POSE_TIMEOUT,
+            l.pose_timeout.is_finite() && l.pose_timeout >= MIN_POSE_TIMEOUT,
             "pose_timeout: must be at least {MIN_POSE_TIMEOUT} s, got {}",
-            self.pose_timeout
+            l.pose_timeout
         );
-        anyhow::ensure!(self.max_trees >= 1, "max_trees: keep at least one tree");
-        anyhow::ensure!(self.max_robots >= 1, "max_robots: allow at least one robot");
+        anyhow::ensure!(l.max_trees >= 1, "max_trees: keep at least one tree");
+        anyhow::ensure!(l.max_robots >= 1, "max_robots: allow at least one robot");
         anyhow::ensure!(
-            self.map_budget.max_map_cells >= 1 && self.map_budget.max_policies >= 1,
+            l.max_map_cells >= 1 && l.max_policies >= 1,
             "max_map_cells, max_policies: allow at least one"
         );
-        anyhow::ensure!(self.limits.max_goals >= 1, "max_goals: allow at least one goal");
+        anyhow::ensure!(l.max_goals >= 1, "max_goals: allow at least one goal");
         anyhow::ensure!(
-            self.limits.max_payload_bytes >= 1024,
+            l.max_payload_bytes >= 1024,
             "max_payload_bytes: {} bytes is too small for any request",
-            self.limits.max_payload_bytes
+            l.max_payload_bytes
         );
-        for (key, endpoints) in [("listen", &self.listen), ("connect", &self.connect)] {
+        let z = &self.zenoh;
+        let listen = z.listen();
+        for (key, endpoints) in [("listen", listen.as_slice()), ("connect", z.connect())] {
             check_endpoints(key, endpoints)?;
         }
         // With a Zenoh file, empty lists mean "the file's endpoints".
-        if self.zenoh_file.is_none() {
-            match self.mode {
+        if z.config.is_none() {
+            match z.mode()? {
                 Mode::Peer => anyhow::ensure!(
-                    !self.listen.is_empty(),
+                    !listen.is_empty(),
                     "a peer needs a listen endpoint (else zenoh listens on every interface)"
                 ),
                 Mode::Client => {
-                    anyhow::ensure!(!self.connect.is_empty(), "a client needs a router to connect to")
+                    anyhow::ensure!(!z.connect().is_empty(), "a client needs a router to connect to")
                 }
             }
         }
@@ -239,230 +414,15 @@ impl ServiceConfig {
     }
 }
 
-/// `navd serve`'s settings as a TOML file or the command line gives them:
-/// every key optional, unknown keys an error. [`Settings::over`] layers the
-/// command line over the file; [`Settings::resolve`] fills in the defaults.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Settings {
-    /// Key prefix of every key.
-    pub prefix: Option<String>,
-    /// The map to plan on.
-    pub map: Option<PathBuf>,
-    /// The palette file.
-    pub palette_cache: Option<PathBuf>,
-    /// The task database.
-    pub database: Option<PathBuf>,
-    /// The MCAP recording.
-    pub record: Option<PathBuf>,
-    /// The Foxglove live view's address.
-    pub foxglove: Option<SocketAddr>,
-    /// Spacing of the reference samples in each switch (s).
-    pub reference_period: Option<f64>,
-    /// `[planner]`.
-    #[serde(default)]
-    pub planner: PlannerSettings,
-    /// `[limits]`.
-    #[serde(default)]
-    pub limits: LimitSettings,
-    /// `[zenoh]`.
-    #[serde(default)]
-    pub zenoh: ZenohSettings,
-    /// `[obstacles]`.
-    #[serde(default)]
-    pub obstacles: ObstacleSettings,
-}
-
-/// The `[obstacles]` table.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ObstacleSettings {
-    /// How long an obstacle without a time to live lasts (s).
-    pub ttl: Option<f64>,
-    /// How far ahead a moving obstacle's sweep reaches (s).
-    pub horizon: Option<f64>,
-}
-
-/// The `[planner]` table: what navd plans with, the paper's graceful
-/// navigation by default, or one of the baselines it improves on.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PlannerSettings {
-    /// `"graceful"` or `"stop_and_go"`.
-    pub repertoire: Option<Repertoire>,
-    /// `"graceful"` or `"prepares"`.
-    pub composition: Option<Composition>,
-}
-
-/// The `[limits]` table.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LimitSettings {
-    /// Finished tasks remembered (memory and database).
-    pub max_finished_tasks: Option<usize>,
-    /// Queued, scheduled and paused tasks at most.
-    pub max_waiting_tasks: Option<usize>,
-    /// Goals per patrol at most.
-    pub max_goals: Option<usize>,
-    /// Single-goal trees cached.
-    pub max_trees: Option<usize>,
-    /// Largest request payload (bytes).
-    pub max_payload_bytes: Option<usize>,
-    /// Seconds without a pose before a running task pauses.
-    pub pose_timeout: Option<f64>,
-    /// Robots kept at most.
-    pub max_robots: Option<usize>,
-    /// Cells of a map's grid at most.
-    pub max_map_cells: Option<usize>,
-    /// Policies placed on a map at most.
-    pub max_policies: Option<usize>,
-}
-
-/// The `[zenoh]` table.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ZenohSettings {
-    /// Peer or client.
-    pub mode: Option<Mode>,
-    /// Endpoints to listen on.
-    pub listen: Option<Vec<String>>,
-    /// Endpoints to connect to.
-    pub connect: Option<Vec<String>>,
-    /// A Zenoh JSON5 configuration file to start from.
-    pub config: Option<PathBuf>,
-}
-
-impl Settings {
-    /// The settings of a TOML file. Relative paths in it are relative to
-    /// the file's directory, so a service's file means the same from any
-    /// working directory.
-    pub fn from_file(path: &Path) -> anyhow::Result<Settings> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading config file {}", path.display()))?;
-        let settings: Settings =
-            toml::from_str(&text).with_context(|| format!("config file {}", path.display()))?;
-        let dir = path.parent().unwrap_or(Path::new(""));
-        Ok(settings.relative_to(dir))
-    }
-
-    fn relative_to(mut self, dir: &Path) -> Settings {
-        for path in [
-            &mut self.map,
-            &mut self.palette_cache,
-            &mut self.database,
-            &mut self.record,
-            &mut self.zenoh.config,
-        ]
-        .into_iter()
-        .flatten()
-        {
-            if path.is_relative() {
-                *path = dir.join(&*path);
-            }
-        }
-        self
-    }
-
-    /// These settings where given, `base`'s elsewhere.
-    pub fn over(self, base: Settings) -> Settings {
-        let (l, b) = (self.limits, base.limits);
-        let (z, bz) = (self.zenoh, base.zenoh);
-        let (p, bp) = (self.planner, base.planner);
-        Settings {
-            prefix: self.prefix.or(base.prefix),
-            map: self.map.or(base.map),
-            palette_cache: self.palette_cache.or(base.palette_cache),
-            database: self.database.or(base.database),
-            record: self.record.or(base.record),
-            foxglove: self.foxglove.or(base.foxglove),
-            reference_period: self.reference_period.or(base.reference_period),
-            planner: PlannerSettings {
-                repertoire: p.repertoire.or(bp.repertoire),
-                composition: p.composition.or(bp.composition),
-            },
-            limits: LimitSettings {
-                max_finished_tasks: l.max_finished_tasks.or(b.max_finished_tasks),
-                max_waiting_tasks: l.max_waiting_tasks.or(b.max_waiting_tasks),
-                max_goals: l.max_goals.or(b.max_goals),
-                max_trees: l.max_trees.or(b.max_trees),
-                max_payload_bytes: l.max_payload_bytes.or(b.max_payload_bytes),
-                pose_timeout: l.pose_timeout.or(b.pose_timeout),
-                max_robots: l.max_robots.or(b.max_robots),
-                max_map_cells: l.max_map_cells.or(b.max_map_cells),
-                max_policies: l.max_policies.or(b.max_policies),
-            },
-            zenoh: ZenohSettings {
-                mode: z.mode.or(bz.mode),
-                listen: z.listen.or(bz.listen),
-                connect: z.connect.or(bz.connect),
-                config: z.config.or(bz.config),
-            },
-            obstacles: ObstacleSettings {
-                ttl: self.obstacles.ttl.or(base.obstacles.ttl),
-                horizon: self.obstacles.horizon.or(base.obstacles.horizon),
-            },
-        }
-    }
-
-    /// The service configuration: these settings, [`ServiceConfig::default`]
-    /// where absent, checked. With a Zenoh file, absent endpoints and mode
-    /// are the file's rather than navd's defaults.
-    pub fn resolve(self) -> anyhow::Result<ServiceConfig> {
-        let d = ServiceConfig::default();
-        let z = self.zenoh;
-        let file_mode = match &z.config {
-            Some(path) if z.mode.is_none() => file_mode(path)?,
-            _ => None,
-        };
-        let default_endpoints = |endpoints: Vec<String>| match z.config {
-            Some(_) => Vec::new(),
-            None => endpoints,
-        };
-        let l = self.limits;
-        let config = ServiceConfig {
-            prefix: self.prefix.unwrap_or(d.prefix),
-            map: self.map.unwrap_or(d.map),
-            palette_cache: self.palette_cache.or(d.palette_cache),
-            repertoire: self.planner.repertoire.unwrap_or(d.repertoire),
-            composition: self.planner.composition.unwrap_or(d.composition),
-            database: self.database.or(d.database),
-            record: self.record.or(d.record),
-            foxglove: self.foxglove.or(d.foxglove),
-            listen: z.listen.unwrap_or_else(|| default_endpoints(d.listen)),
-            connect: z.connect.unwrap_or_else(|| default_endpoints(d.connect)),
-            mode: z.mode.or(file_mode).unwrap_or(d.mode),
-            zenoh_file: z.config,
-            reference_period: self.reference_period.unwrap_or(d.reference_period),
-            limits: Limits {
-                max_goals: l.max_goals.unwrap_or(d.limits.max_goals),
-                max_payload_bytes: l.max_payload_bytes.unwrap_or(d.limits.max_payload_bytes),
-                ..d.limits
-            },
-            max_trees: l.max_trees.unwrap_or(d.max_trees),
-            max_finished_tasks: l.max_finished_tasks.unwrap_or(d.max_finished_tasks),
-            max_waiting_tasks: l.max_waiting_tasks.unwrap_or(d.max_waiting_tasks),
-            max_robots: l.max_robots.unwrap_or(d.max_robots),
-            map_budget: MapBudget {
-                max_map_cells: l.max_map_cells.unwrap_or(d.map_budget.max_map_cells),
-                max_policies: l.max_policies.unwrap_or(d.map_budget.max_policies),
-            },
-            pose_timeout: l.pose_timeout.unwrap_or(d.pose_timeout),
-            obstacles: ObstacleParams {
-                ttl: self.obstacles.ttl.unwrap_or(d.obstacles.ttl),
-                horizon: self.obstacles.horizon.unwrap_or(d.obstacles.horizon),
-            },
-        };
-        config.validate()?;
-        Ok(config)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn parse(text: &str) -> anyhow::Result<Settings> {
-        Ok(toml::from_str(text)?)
+    /// The configuration of a file's text laid over the defaults.
+    fn parse(text: &str) -> anyhow::Result<ServiceConfig> {
+        ServiceConfig::extract(
+            Figment::from(Serialized::defaults(ServiceConfig::default())).merge(Toml::string(text)),
+        )
     }
 
     /// The whole chain of causes, as navd prints it.
@@ -478,26 +438,15 @@ mod tests {
     }
 
     #[test]
-    fn no_settings_resolve_to_the_defaults() {
-        let c = Settings::default().resolve().unwrap();
-        let d = ServiceConfig::default();
-        assert_eq!(c.prefix, d.prefix);
-        assert_eq!(c.map, d.map);
-        assert_eq!(c.listen, ["tcp/127.0.0.1:7447"]);
-        assert!(c.connect.is_empty());
-        assert_eq!(c.mode, Mode::Peer);
+    fn no_file_and_no_flags_are_the_defaults() {
+        let c = ServiceConfig::layered(None, Figment::new()).unwrap();
+        assert_eq!(c, ServiceConfig::default());
+        assert_eq!(c.zenoh.listen(), ["tcp/127.0.0.1:7447"]);
+        assert!(c.zenoh.connect().is_empty());
+        assert_eq!(c.zenoh.mode().unwrap(), Mode::Peer);
         assert_eq!(c.database, None);
-        assert_eq!(c.limits, Limits::default());
-        assert_eq!(c.pose_timeout, 0.5);
-        assert_eq!(
-            (c.repertoire, c.composition),
-            (Repertoire::Graceful, Composition::Graceful)
-        );
-        assert_eq!(
-            (c.max_trees, c.max_finished_tasks, c.max_waiting_tasks),
-            (d.max_trees, d.max_finished_tasks, d.max_waiting_tasks)
-        );
-        assert_eq!((c.map_budget, c.max_robots), (d.map_budget, d.max_robots));
+        assert_eq!(c.limits.wire(), Limits::default());
+        assert_eq!(c.limits.map_budget(), MapBudget::default());
         let z = c.zenoh_config().unwrap();
         assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
     }
@@ -513,6 +462,8 @@ prefix = "site-a/gracenav"
 map = "maps/depot.yaml"
 palette_cache = "/var/cache/gracenav/palette.json"
 database = "navd.sqlite"
+record = "navd.mcap"
+foxglove = "127.0.0.1:8765"
 reference_period = 0.02
 
 [planner]
@@ -525,7 +476,14 @@ max_waiting_tasks = 5
 max_goals = 8
 max_trees = 3
 max_payload_bytes = 65536
+max_robots = 7
+max_map_cells = 1000
+max_policies = 2000
 pose_timeout = 0.25
+
+[obstacles]
+ttl = 1.5
+horizon = 0.5
 
 [zenoh]
 mode = "client"
@@ -533,59 +491,81 @@ connect = ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
 "#,
         )
         .unwrap();
-        let c = Settings::from_file(&path).unwrap().resolve().unwrap();
-        assert_eq!(c.prefix, "site-a/gracenav");
-        assert_eq!(c.map, dir.path().join("maps/depot.yaml"));
-        assert_eq!(
-            c.palette_cache,
-            Some(PathBuf::from("/var/cache/gracenav/palette.json"))
-        );
-        assert_eq!(c.database, Some(dir.path().join("navd.sqlite")));
-        assert_eq!(c.reference_period, 0.02);
-        assert_eq!(
-            (c.repertoire, c.composition),
-            (Repertoire::StopAndGo, Composition::Prepares)
-        );
-        assert_eq!(
-            (c.max_finished_tasks, c.max_waiting_tasks, c.max_trees),
-            (10, 5, 3)
-        );
-        assert_eq!((c.limits.max_goals, c.limits.max_payload_bytes), (8, 65536));
-        assert_eq!(c.pose_timeout, 0.25);
-        assert_eq!(c.mode, Mode::Client);
-        assert_eq!(c.connect, ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]);
+        let c = ServiceConfig::layered(Some(&path), Figment::new()).unwrap();
+        let expected = ServiceConfig {
+            prefix: "site-a/gracenav".into(),
+            map: dir.path().join("maps/depot.yaml"),
+            palette_cache: Some(PathBuf::from("/var/cache/gracenav/palette.json")),
+            database: Some(dir.path().join("navd.sqlite")),
+            record: Some(dir.path().join("navd.mcap")),
+            foxglove: Some("127.0.0.1:8765".parse().unwrap()),
+            reference_period: 0.02,
+            planner: PlannerConfig {
+                repertoire: Repertoire::StopAndGo,
+                composition: Composition::Prepares,
+            },
+            limits: LimitsConfig {
+                max_finished_tasks: 10,
+                max_waiting_tasks: 5,
+                max_goals: 8,
+                max_trees: 3,
+                max_payload_bytes: 65536,
+                max_robots: 7,
+                max_map_cells: 1000,
+                max_policies: 2000,
+                pose_timeout: 0.25,
+            },
+            obstacles: ObstacleParams {
+                ttl: 1.5,
+                horizon: 0.5,
+            },
+            zenoh: ZenohConfig {
+                mode: Some(Mode::Client),
+                listen: None,
+                connect: Some(vec!["tcp/10.0.0.1:7447".into(), "tcp/10.0.0.2:7447".into()]),
+                config: None,
+            },
+        };
+        assert_eq!(c, expected);
         let z = c.zenoh_config().unwrap();
         assert_eq!(z.get_json("mode").unwrap(), r#""client""#);
     }
 
     #[test]
-    fn given_settings_override_the_file_key_by_key() {
-        let file = parse(
+    fn flags_override_the_file_key_by_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("navd.toml");
+        std::fs::write(
+            &path,
             r#"
 prefix = "from-file"
 map = "file.yaml"
 [limits]
 max_trees = 3
+pose_timeout = 2.0
 [zenoh]
 listen = ["tcp/127.0.0.1:7001"]
 connect = ["tcp/127.0.0.1:7002"]
 "#,
         )
         .unwrap();
-        let flags = Settings {
-            prefix: Some("from-flags".into()),
-            zenoh: ZenohSettings {
-                listen: Some(vec!["tcp/127.0.0.1:7003".into()]),
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let c = flags.over(file).resolve().unwrap();
+        let flags = Figment::new()
+            .merge(Serialized::default("prefix", "from-flags"))
+            .merge(Serialized::default("limits.pose_timeout", 0.3))
+            .merge(Serialized::default("zenoh.listen", ["tcp/127.0.0.1:7003"]))
+            .merge(Serialized::default("database", "tasks.sqlite"));
+        let c = ServiceConfig::layered(Some(&path), flags).unwrap();
         assert_eq!(c.prefix, "from-flags");
-        assert_eq!(c.map, PathBuf::from("file.yaml"));
-        assert_eq!(c.max_trees, 3);
-        assert_eq!(c.listen, ["tcp/127.0.0.1:7003"]);
-        assert_eq!(c.connect, ["tcp/127.0.0.1:7002"]);
+        assert_eq!(c.map, dir.path().join("file.yaml"));
+        assert_eq!(c.limits.max_trees, 3);
+        assert_eq!(c.limits.pose_timeout, 0.3);
+        assert_eq!(c.zenoh.listen(), ["tcp/127.0.0.1:7003"]);
+        assert_eq!(c.zenoh.connect(), ["tcp/127.0.0.1:7002"]);
+        assert_eq!(
+            c.database,
+            Some(PathBuf::from("tasks.sqlite")),
+            "a flag's path is the working directory's"
+        );
     }
 
     #[test]
@@ -598,7 +578,10 @@ connect = ["tcp/127.0.0.1:7002"]
             ("[planner]\nrepertory = \"graceful\"", "repertory"),
         ] {
             let e = message(parse(text).unwrap_err());
-            assert!(e.contains(&format!("unknown field `{key}`")), "{text}: {e}");
+            assert!(
+                e.contains("unknown field") && e.contains(&format!("`{key}`")),
+                "{text}: {e}"
+            );
         }
     }
 
@@ -608,41 +591,28 @@ connect = ["tcp/127.0.0.1:7002"]
             ("[zenoh]\nmode = \"router\"", "router"),
             ("reference_period = \"fast\"", "reference_period"),
             ("[limits]\nmax_trees = -1", "max_trees"),
-        ] {
-            let e = message(parse(text).unwrap_err());
-            assert!(e.contains(needle), "{text}: {e}");
-        }
-        for (text, needle) in [
             ("[limits]\nmax_trees = 0", "max_trees"),
             ("reference_period = -0.01", "period"),
             ("[limits]\npose_timeout = 0.0", "pose_timeout"),
             ("[limits]\npose_timeout = nan", "pose_timeout"),
+            ("[obstacles]\nttl = 0.0", "ttl"),
             ("prefix = \"a/*\"", "prefix"),
+            ("prefix = ", "TOML"),
         ] {
-            let e = message(parse(text).unwrap().resolve().unwrap_err());
+            let e = message(parse(text).unwrap_err());
             assert!(e.contains(needle), "{text}: {e}");
         }
     }
 
     #[test]
     fn the_planner_table_picks_a_baseline_key_by_key_and_a_bad_value_names_the_choices() {
-        let file = parse("[planner]\nrepertoire = \"stop_and_go\"\n").unwrap();
-        let c = file.clone().resolve().unwrap();
+        let c = parse("[planner]\nrepertoire = \"stop_and_go\"\n").unwrap();
         assert_eq!(
-            (c.repertoire, c.composition),
-            (Repertoire::StopAndGo, Composition::Graceful)
-        );
-        let flags = Settings {
-            planner: PlannerSettings {
-                composition: Some(Composition::Prepares),
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let c = flags.over(file).resolve().unwrap();
-        assert_eq!(
-            (c.repertoire, c.composition),
-            (Repertoire::StopAndGo, Composition::Prepares)
+            c.planner,
+            PlannerConfig {
+                repertoire: Repertoire::StopAndGo,
+                composition: Composition::Graceful
+            }
         );
         for (text, choices) in [
             (
@@ -655,10 +625,7 @@ connect = ["tcp/127.0.0.1:7002"]
             ),
         ] {
             let e = message(parse(text).unwrap_err());
-            assert!(
-                e.contains("unknown variant") && e.contains(choices),
-                "{text}: {e}"
-            );
+            assert!(e.contains(choices), "{text}: {e}");
         }
     }
 
@@ -668,14 +635,11 @@ connect = ["tcp/127.0.0.1:7002"]
             "[zenoh]\nlisten = [\"nonsense\"]",
             "[zenoh]\nconnect = [\"tcp/127.0.0.1:7447\", \"nonsense\"]",
         ] {
-            let e = message(parse(text).unwrap().resolve().unwrap_err());
+            let e = message(parse(text).unwrap_err());
             assert!(e.contains("\"nonsense\""), "{text}: {e}");
         }
-        let c = ServiceConfig {
-            mode: Mode::Client,
-            ..Default::default()
-        };
-        assert!(c.validate().is_err(), "a client needs a router");
+        let e = message(parse("[zenoh]\nmode = \"client\"").unwrap_err());
+        assert!(e.contains("a client needs a router"), "{e}");
     }
 
     #[test]
@@ -687,53 +651,88 @@ connect = ["tcp/127.0.0.1:7002"]
             r#"{ mode: "client", connect: { endpoints: ["tcp/10.0.0.9:7447"] }, scouting: { multicast: { enabled: true } } }"#,
         )
         .unwrap();
-        let file = Settings {
-            zenoh: ZenohSettings {
-                config: Some(path.clone()),
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let c = file.clone().resolve().unwrap();
-        assert_eq!(c.mode, Mode::Client, "the file's mode");
-        assert!(c.listen.is_empty() && c.connect.is_empty(), "{c:?}");
+        let file = format!("[zenoh]\nconfig = {:?}\n", path.display().to_string());
+        let c = parse(&file).unwrap();
+        assert_eq!(c.zenoh.mode().unwrap(), Mode::Client, "the file's mode");
+        assert!(
+            c.zenoh.listen().is_empty() && c.zenoh.connect().is_empty(),
+            "{c:?}"
+        );
         let z = c.zenoh_config().unwrap();
         assert!(z.get_json("connect/endpoints").unwrap().contains("10.0.0.9"));
         assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
 
-        let flags = Settings {
-            zenoh: ZenohSettings {
-                connect: Some(vec!["tcp/10.0.0.1:7447".into()]),
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let z = flags.over(file).resolve().unwrap().zenoh_config().unwrap();
-        let connect = z.get_json("connect/endpoints").unwrap();
+        let c = parse(&format!("{file}connect = [\"tcp/10.0.0.1:7447\"]\n")).unwrap();
+        let connect = c.zenoh_config().unwrap().get_json("connect/endpoints").unwrap();
         assert!(
             connect.contains("10.0.0.1") && !connect.contains("10.0.0.9"),
             "{connect}"
         );
 
-        let missing = Settings {
-            zenoh: ZenohSettings {
-                config: Some(dir.path().join("absent.json5")),
-                ..Default::default()
-            },
-            ..Default::default()
-        };
-        let e = message(missing.resolve().unwrap_err());
+        let missing = dir.path().join("absent.json5");
+        let e = message(
+            parse(&format!(
+                "[zenoh]\nconfig = {:?}\n",
+                missing.display().to_string()
+            ))
+            .unwrap_err(),
+        );
         assert!(e.contains("absent.json5"), "{e}");
     }
 
     #[test]
-    fn the_example_config_parses_and_resolves() {
+    fn a_missing_config_file_is_an_error_naming_it() {
+        let e = message(
+            ServiceConfig::layered(Some(Path::new("/nonexistent/navd.toml")), Figment::new()).unwrap_err(),
+        );
+        assert!(e.contains("/nonexistent/navd.toml"), "{e}");
+    }
+
+    /// The example documents every key, and the keys it sets are the
+    /// defaults: an operator who copies it gets what navd does without it.
+    #[test]
+    fn the_example_config_is_exactly_the_defaults_and_names_every_key() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("navd.example.toml");
-        let c = Settings::from_file(&path).unwrap().resolve().unwrap();
-        c.zenoh_config().unwrap();
-        assert_eq!(c.prefix, "gracenav");
-        assert!(c.map.ends_with("maps/lab.yaml"), "{}", c.map.display());
-        assert!(c.database.is_some());
-        assert_eq!(c.pose_timeout, ServiceConfig::default().pose_timeout);
+        let mut c = ServiceConfig::layered(Some(&path), Figment::new()).unwrap();
+        // The file's relative map is its directory's; the default is the
+        // working directory's. Both name maps/lab.yaml.
+        assert_eq!(c.map, path.parent().unwrap().join("maps/lab.yaml"));
+        c.map = ServiceConfig::default().map;
+        assert_eq!(c, ServiceConfig::default());
+
+        // Every key, the options set so that they serialize.
+        let every = ServiceConfig {
+            palette_cache: Some("p".into()),
+            database: Some("d".into()),
+            record: Some("r".into()),
+            foxglove: Some("127.0.0.1:8765".parse().unwrap()),
+            zenoh: ZenohConfig {
+                mode: Some(Mode::Peer),
+                listen: Some(Vec::new()),
+                connect: Some(Vec::new()),
+                config: Some("z".into()),
+            },
+            ..ServiceConfig::default()
+        };
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut data = Serialized::defaults(every).data().unwrap();
+        for (key, value) in data.remove(&figment::Profile::Default).unwrap() {
+            let keys: Vec<String> = match value.into_dict() {
+                Some(table) => {
+                    assert!(
+                        text.contains(&format!("\n[{key}]\n")),
+                        "the example has no [{key}] table"
+                    );
+                    table.into_keys().collect()
+                }
+                None => vec![key],
+            };
+            for key in keys {
+                assert!(
+                    text.contains(&format!("\n{key} = ")) || text.contains(&format!("\n# {key} = ")),
+                    "navd.example.toml does not document `{key}`"
+                );
+            }
+        }
     }
 }

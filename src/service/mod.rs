@@ -261,7 +261,7 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         },
         session.clone(),
         keys.clone(),
-        config.limits,
+        config.limits.wire(),
         clock,
     ));
 
@@ -367,8 +367,8 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
         .await
         .map_err(|e| anyhow::anyhow!(e))
         .context("declaring navd's liveliness token")?;
-    tracing::info!(prefix = keys.prefix(), listen = ?config.listen, connect = ?config.connect, "navd serving");
-    let mut pose_check = tokio::time::interval(pose_check_period(config.pose_timeout));
+    tracing::info!(prefix = keys.prefix(), listen = ?config.zenoh.listen(), connect = ?config.zenoh.connect(), "navd serving");
+    let mut pose_check = tokio::time::interval(pose_check_period(config.limits.pose_timeout));
     pose_check.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
 
     let replanner = Replanner::start(tx.clone()).context("starting the obstacle planning thread")?;
@@ -871,7 +871,10 @@ impl Service {
             SampleKind::Put => {
                 let update = wire::readable(sample.encoding())
                     .and_then(|()| {
-                        decode_with::<ObstacleUpdate>(&sample.payload().to_bytes(), &self.config.limits)
+                        decode_with::<ObstacleUpdate>(
+                            &sample.payload().to_bytes(),
+                            &self.config.limits.wire(),
+                        )
                     })
                     .map_err(|e| format!("{}: {}", e.code, e.message));
                 let ttl = self.config.obstacles.ttl;
@@ -984,7 +987,7 @@ impl Service {
             wire::readable(encoding)?;
         }
         let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
-        decode_with(&bytes, &self.config.limits)
+        decode_with(&bytes, &self.config.limits.wire())
     }
 
     /// Answer `query`, which reached navd's queryable of `kind`, on that

@@ -74,23 +74,23 @@ impl Planner {
     /// built.
     pub fn load(config: &ServiceConfig) -> anyhow::Result<Planner> {
         let mut params = PaletteParams::default();
-        params.primitives.repertoire = config.repertoire;
+        params.primitives.repertoire = config.planner.repertoire;
         let path = config
             .palette_cache
             .clone()
-            .unwrap_or_else(|| cache::default_path_for(config.repertoire));
+            .unwrap_or_else(|| cache::default_path_for(config.planner.repertoire));
         let (palette, _, origin) = cache::load_or_build(&path, &params, false)
             .map_err(|e| anyhow::anyhow!(e))
             .with_context(|| format!("palette {}", path.display()))?;
-        tracing::info!(palette = %path.display(), ?origin, repertoire = ?config.repertoire, policies = palette.policies.len(), "palette ready");
+        tracing::info!(palette = %path.display(), ?origin, repertoire = ?config.planner.repertoire, policies = palette.policies.len(), "palette ready");
         let planner = Planner::open(
             &config.map,
             Arc::new(palette),
-            config.max_trees,
+            config.limits.max_trees,
             config.reference_period,
-            config.map_budget,
+            config.limits.map_budget(),
         )?
-        .composing(config.composition);
+        .composing(config.planner.composition);
         tracing::info!(
             map = planner.map.name(),
             policies = planner.library.len(),

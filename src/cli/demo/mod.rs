@@ -39,6 +39,7 @@ use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
 use crate::record::Playback;
+use crate::service::config::ZenohConfig;
 use crate::service::{self, ServiceConfig};
 use crate::sim::{Disturbance, Drag};
 
@@ -245,7 +246,10 @@ impl Deployment {
         let navd_endpoint = format!("tcp/127.0.0.1:{port}");
         let config = ServiceConfig {
             prefix,
-            listen: vec![navd_endpoint.clone()],
+            zenoh: ZenohConfig {
+                listen: Some(vec![navd_endpoint.clone()]),
+                ..config.zenoh
+            },
             ..config
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();

@@ -150,10 +150,10 @@ impl Hub {
                 .collect(),
             next_seq: loaded.next_seq,
             store,
-            max_finished_tasks: config.max_finished_tasks,
-            max_waiting_tasks: config.max_waiting_tasks,
-            max_robots: config.max_robots,
-            pose_timeout: config.pose_timeout,
+            max_finished_tasks: config.limits.max_finished_tasks,
+            max_waiting_tasks: config.limits.max_waiting_tasks,
+            max_robots: config.limits.max_robots,
+            pose_timeout: config.limits.pose_timeout,
         };
         let mut out = Vec::new();
         for i in 0..hub.tasks.len() {

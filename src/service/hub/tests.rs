@@ -51,10 +51,9 @@ fn route(submit: &TaskSubmit) -> Arc<Route> {
 /// A configuration whose pose timeout outlasts every test's clock, for
 /// the tests that do not send a pose each time they move it.
 fn patient() -> ServiceConfig {
-    ServiceConfig {
-        pose_timeout: 60.0,
-        ..Default::default()
-    }
+    let mut config = ServiceConfig::default();
+    config.limits.pose_timeout = 60.0;
+    config
 }
 
 fn open(store: Store, config: &ServiceConfig) -> (Hub, Vec<Outgoing>) {
@@ -372,10 +371,8 @@ fn a_paused_task_fails_once_its_robot_holds_no_switch_where_nothing_leads_to_the
 
 #[test]
 fn robots_beyond_max_robots_are_refused_until_idle_ones_are_forgotten_and_a_busy_one_never_is() {
-    let config = ServiceConfig {
-        max_robots: 2,
-        ..patient()
-    };
+    let mut config = patient();
+    config.limits.max_robots = 2;
     let mut hub = hub_with_robot(Store::in_memory().unwrap(), &config);
     accept(&mut hub, r#"{"at":10000.0}"#, 100.0); // bb1 holds a scheduled task
     let (bb2, bb3) = (RobotId::new("bb2").unwrap(), RobotId::new("bb3").unwrap());
@@ -408,10 +405,8 @@ fn robots_beyond_max_robots_are_refused_until_idle_ones_are_forgotten_and_a_busy
 
 #[test]
 fn waiting_tasks_are_bounded_and_status_knows_a_restored_robot() {
-    let config = ServiceConfig {
-        max_waiting_tasks: 1,
-        ..patient()
-    };
+    let mut config = patient();
+    config.limits.max_waiting_tasks = 1;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("navd.sqlite");
     {
