@@ -101,6 +101,15 @@ pub fn check_endpoints(key: &str, endpoints: &[String]) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The mode a participant joins in: `given`, else the Zenoh file's, else peer.
+pub fn mode_or_file(given: Option<Mode>, file: Option<&Path>) -> anyhow::Result<Mode> {
+    let from_file = match (given, file) {
+        (None, Some(path)) => file_mode(path)?,
+        _ => None,
+    };
+    Ok(given.or(from_file).unwrap_or_default())
+}
+
 /// The mode a Zenoh file asks for, if it names one navd can run in.
 pub fn file_mode(path: &Path) -> anyhow::Result<Option<Mode>> {
     let mode = zenoh_file(path)?

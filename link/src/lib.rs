@@ -7,15 +7,20 @@
 //! - [`config`]: [`Mode`] and the Zenoh configurations: multicast scouting
 //!   off and explicit endpoints always, so a session opens in milliseconds
 //!   and never listens on every interface (ZENOH.md).
+//! - [`args`]: [`ZenohArgs`], the connection flags (`--listen`,
+//!   `--connect`, `--mode`, `--zenoh-config`) every program flattens.
 //! - [`client`]: one query and its one reply, and the waits for navd to
 //!   serve and to know a robot.
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod args;
 pub mod client;
 pub mod config;
 
+pub use args::ZenohArgs;
 pub use client::{query, robot_status, wait_robot_known, wait_serving};
 pub use config::{
-    check_endpoints, file_mode, participant_config, router_config, session_config, Mode, NAVD_ENDPOINT,
+    check_endpoints, file_mode, mode_or_file, participant_config, router_config, session_config, Mode,
+    NAVD_ENDPOINT,
 };

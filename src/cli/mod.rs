@@ -14,7 +14,6 @@ mod replay;
 mod router;
 mod serve;
 mod walk;
-mod zenoh_args;
 
 use std::path::PathBuf;
 use std::process::ExitCode;

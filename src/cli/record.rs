@@ -6,10 +6,10 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
+use gracenav_link::ZenohArgs;
 use gracenav_proto::Keys;
 
 use super::serve::{init_logging, runtime, shutdown_signal};
-use super::zenoh_args::ZenohArgs;
 use crate::service::recorder::Recorder;
 
 /// Arguments of `navd record`.

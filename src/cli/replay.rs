@@ -12,13 +12,13 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
+use gracenav_link::ZenohArgs;
 use gracenav_proto::{Keys, RobotTopic};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::Session;
 
 use super::serve::{init_logging, runtime, shutdown_signal};
-use super::zenoh_args::ZenohArgs;
 use crate::record::{Playback, ReadError, Recorded, MESSAGE_ENCODING, PREFIX_METADATA};
 
 /// Arguments of `navd replay`.

@@ -7,26 +7,16 @@
 //! each other (`--connect`) carry a deployment past one machine. Multicast
 //! scouting is off, as everywhere in gracenav: name the endpoints.
 
-use std::path::PathBuf;
-
 use anyhow::Context;
-use gracenav_link::{router_config, NAVD_ENDPOINT};
+use gracenav_link::{router_config, ZenohArgs, NAVD_ENDPOINT};
 
 use super::serve::{init_logging, runtime, shutdown_signal};
 
 /// Arguments of `navd router`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447, or the Zenoh file's].
-    #[arg(long = "listen", value_name = "EP")]
-    listen: Vec<String>,
-    /// Another router to connect to (repeatable).
-    #[arg(long = "connect", value_name = "EP")]
-    connect: Vec<String>,
-    /// A Zenoh JSON5 configuration to start from (TLS, access control); the
-    /// endpoints given here go over its own.
-    #[arg(long, value_name = "FILE")]
-    zenoh_config: Option<PathBuf>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
 }
 
 impl Args {
@@ -34,11 +24,16 @@ impl Args {
     fn config(&self) -> anyhow::Result<zenoh::Config> {
         // The default endpoint is the one navd serve, navctl and simbot
         // connect to by default.
-        let listen = match (self.listen.is_empty(), &self.zenoh_config) {
+        let z = &self.zenoh;
+        anyhow::ensure!(
+            z.mode.is_none(),
+            "--mode: navd router is a router; peers and clients connect to it"
+        );
+        let listen = match (z.listen.is_empty(), &z.zenoh_config) {
             (true, None) => vec![NAVD_ENDPOINT.to_owned()],
-            _ => self.listen.clone(),
+            _ => z.listen.clone(),
         };
-        router_config(self.zenoh_config.as_deref(), &listen, &self.connect)
+        router_config(z.zenoh_config.as_deref(), &listen, &z.connect)
     }
 }
 

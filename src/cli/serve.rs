@@ -7,11 +7,11 @@ use std::path::PathBuf;
 use anyhow::Context;
 use figment::providers::Serialized;
 use figment::Figment;
+use gracenav_link::ZenohArgs;
 use serde::de::{DeserializeOwned, IntoDeserializer};
 use serde::Serialize;
 use tracing_subscriber::EnvFilter;
 
-use super::zenoh_args::ZenohArgs;
 use crate::primitive::Repertoire;
 use crate::service;
 use crate::service::ServiceConfig;
@@ -86,7 +86,13 @@ impl Args {
             .merge(given("planner.composition", &self.composition))
             .merge(given("reference_period", &self.reference_period))
             .merge(given("limits.pose_timeout", &self.pose_timeout));
-        self.zenoh.over(flags)
+        let z = &self.zenoh;
+        let list = |v: &Vec<String>| (!v.is_empty()).then(|| v.clone());
+        flags
+            .merge(given("zenoh.mode", &z.mode))
+            .merge(given("zenoh.listen", &list(&z.listen)))
+            .merge(given("zenoh.connect", &list(&z.connect)))
+            .merge(given("zenoh.config", &z.zenoh_config))
     }
 
     /// The service configuration: defaults < `--config` file < flags.
@@ -96,7 +102,7 @@ impl Args {
 }
 
 /// The key `key` set to `value` if the flag was given, else nothing.
-pub(super) fn given<T: Serialize>(key: &str, value: &Option<T>) -> Figment {
+fn given<T: Serialize>(key: &str, value: &Option<T>) -> Figment {
     match value {
         Some(value) => Figment::from(Serialized::default(key, value)),
         None => Figment::new(),

@@ -8,10 +8,10 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use gracenav_link::ZenohArgs;
 use gracenav_proto::{encode, Keys, Obstacle, ObstacleId, ObstacleShape, ObstacleUpdate, SourceId};
 
 use super::serve::{init_logging, runtime, shutdown_signal};
-use super::zenoh_args::ZenohArgs;
 
 /// How often the position is put.
 pub(crate) const PERIOD: Duration = Duration::from_millis(100);

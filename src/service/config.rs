@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use figment::providers::{Format, Serialized, Toml};
 use figment::{Figment, Provider, Source};
-use gracenav_link::{check_endpoints, file_mode, participant_config, NAVD_ENDPOINT};
+use gracenav_link::{check_endpoints, mode_or_file, participant_config, NAVD_ENDPOINT};
 use gracenav_proto::Limits;
 use serde::{Deserialize, Serialize};
 
@@ -193,11 +193,7 @@ pub struct ZenohConfig {
 impl ZenohConfig {
     /// The mode navd joins in: the given one, the Zenoh file's, or peer.
     pub fn mode(&self) -> anyhow::Result<Mode> {
-        let file = match (&self.mode, &self.config) {
-            (None, Some(path)) => file_mode(path)?,
-            _ => None,
-        };
-        Ok(self.mode.or(file).unwrap_or_default())
+        mode_or_file(self.mode, self.config.as_deref())
     }
 
     /// The endpoints navd listens on; empty with a Zenoh file that gives them.

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use gracenav_link::{participant_config, Mode, NAVD_ENDPOINT};
+use gracenav_link::ZenohArgs;
 use gracenav_proto::{Keys, RobotId};
 use tracing_subscriber::EnvFilter;
 
@@ -30,20 +30,8 @@ pub struct Args {
     /// Key prefix of every key.
     #[arg(long, default_value = gracenav_proto::keys::DEFAULT_PREFIX)]
     prefix: String,
-    /// Zenoh endpoint to listen on (repeatable; peer mode). None by default:
-    /// simbot connects to navd and needs no one to connect to it.
-    #[arg(long = "listen", value_name = "EP")]
-    listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable): navd, or routers in client mode.
-    #[arg(long = "connect", value_name = "EP", default_value = NAVD_ENDPOINT)]
-    connect: Vec<String>,
-    /// Join as an embedded peer or as a client of zenohd routers.
-    #[arg(long, value_enum, default_value = "peer")]
-    mode: Mode,
-    /// A Zenoh JSON5 configuration to start from (TLS, the robot's login);
-    /// the mode and endpoints given here go over it.
-    #[arg(long = "zenoh-config", value_name = "FILE")]
-    zenoh_file: Option<PathBuf>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
     /// When to push the robot (simulated s).
     #[arg(long, value_name = "T", requires = "push")]
     push_at: Option<f64>,
@@ -118,7 +106,7 @@ impl Args {
 
     /// The Zenoh configuration: a client listens nowhere.
     pub fn zenoh_config(&self) -> anyhow::Result<zenoh::Config> {
-        participant_config(self.zenoh_file.as_deref(), self.mode, &self.listen, &self.connect)
+        self.zenoh.participant_config()
     }
 }
 
@@ -168,7 +156,12 @@ fn run_args(args: &Args) -> anyhow::Result<Summary> {
         let session = zenoh::open(zenoh_config)
             .await
             .map_err(|e| anyhow::anyhow!(e))
-            .with_context(|| format!("opening a zenoh session to {:?}", args.connect))?;
+            .with_context(|| {
+                format!(
+                    "opening a zenoh session to {:?}",
+                    args.zenoh.participant_connect()
+                )
+            })?;
         let summary = run(session.clone(), config, shutdown_signal()).await;
         session.close().await.map_err(|e| anyhow::anyhow!(e))?;
         summary

@@ -5,6 +5,7 @@ use std::time::Duration;
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use gracenav_link::ZenohArgs;
 use gracenav_proto::{MovingGoal, Optimality, RobotId, Start, TaskId};
 
 use crate::when;
@@ -16,16 +17,10 @@ pub struct Cli {
     /// Key prefix navd serves under.
     #[arg(long, global = true, default_value = gracenav_proto::keys::DEFAULT_PREFIX)]
     pub prefix: String,
-    /// Zenoh endpoint to connect to: navd itself (peer mode) or a router (client mode).
-    #[arg(long, global = true, value_name = "EP", default_value = gracenav_link::NAVD_ENDPOINT)]
-    pub connect: String,
-    /// Join as a peer (connects straight to navd) or as a client of a zenoh router.
-    #[arg(long, global = true, value_enum, default_value = "peer")]
-    pub mode: Mode,
-    /// A Zenoh JSON5 configuration to start from (TLS, the operator's
-    /// login); the mode and `--connect` go over it.
-    #[arg(long = "zenoh-config", global = true, value_name = "FILE")]
-    pub zenoh_file: Option<std::path::PathBuf>,
+    /// How navctl reaches navd: `--connect` navd itself (peer mode) or a
+    /// router (client mode).
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
     /// How long to wait for navd (s).
     #[arg(long, global = true, value_name = "SECS", default_value = "5", value_parser = parse_timeout)]
     pub timeout: Duration,

@@ -5,7 +5,6 @@ use std::fmt;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use gracenav_link::participant_config;
 use gracenav_proto::{decode, encode, Keys, Message, Reply};
 use zenoh::bytes::Encoding;
 use zenoh::sample::SampleKind;
@@ -35,22 +34,17 @@ pub struct Client {
     endpoint: String,
 }
 
-/// The Zenoh configuration for `cli`: the `--zenoh-config` file if given,
-/// its mode and `--connect` as the only endpoint; navctl listens nowhere.
+/// The Zenoh configuration for `cli`: a participant's
+/// ([`ZenohArgs::participant_config`](gracenav_link::ZenohArgs)), which
+/// listens nowhere unless `--listen` is given.
 pub fn zenoh_config(cli: &Cli) -> anyhow::Result<zenoh::Config> {
-    let connect = std::slice::from_ref(&cli.connect);
-    participant_config(cli.zenoh_file.as_deref(), cli.mode, &[], connect).with_context(|| {
-        match &cli.zenoh_file {
-            Some(file) => format!(
-                "--connect {:?} with --zenoh-config {}",
-                cli.connect,
-                file.display()
-            ),
-            None => format!(
-                "--connect {:?} is not a zenoh endpoint (e.g. tcp/127.0.0.1:7447)",
-                cli.connect
-            ),
-        }
+    let z = &cli.zenoh;
+    z.participant_config().with_context(|| match &z.zenoh_config {
+        Some(file) => format!("--connect {:?} with --zenoh-config {}", z.connect, file.display()),
+        None => format!(
+            "--connect {:?}: a zenoh endpoint is e.g. tcp/127.0.0.1:7447",
+            z.connect
+        ),
     })
 }
 
@@ -60,25 +54,29 @@ impl Client {
     pub async fn open(cli: &Cli) -> anyhow::Result<Client> {
         let keys = Keys::new(&cli.prefix).with_context(|| format!("--prefix {:?}", cli.prefix))?;
         let config = zenoh_config(cli)?;
+        let endpoint = match cli.zenoh.participant_connect() {
+            connect if connect.is_empty() => "the --zenoh-config file's endpoints".to_owned(),
+            connect => connect.join(", "),
+        };
+        let mode = cli.zenoh.mode()?;
         let session = zenoh::open(config).await.map_err(|e| {
-            let hint = match cli.mode {
+            let hint = match mode {
                 Mode::Client => format!(
                     "in client mode navctl needs a zenoh router (zenohd) or a navd listening at {ep}: \
                      start one there, point --connect at the right endpoint, or use --mode peer",
-                    ep = cli.connect
+                    ep = endpoint
                 ),
-                Mode::Peer => format!("check --connect {}", cli.connect),
+                Mode::Peer => format!("check --connect {endpoint}"),
             };
             anyhow::Error::new(Unreachable(format!(
-                "cannot open a zenoh session to {}: {e}; {hint}",
-                cli.connect
+                "cannot open a zenoh session to {endpoint}: {e}; {hint}"
             )))
         })?;
         Ok(Client {
             session,
             keys,
             timeout: cli.timeout,
-            endpoint: cli.connect.clone(),
+            endpoint,
         })
     }
 
