@@ -955,3 +955,31 @@ fn events_name_an_obstacle_by_its_source_and_id() {
     assert_eq!(keys.obstacles(&source), "gracenav/obstacles/cam-1");
     assert_eq!(keys.parse_obstacle_key("gracenav/obstacles/cam-1"), Some(source));
 }
+
+/// The lifecycle's shape: a final state goes nowhere, every other state can
+/// still be cancelled or fail, and every state navd creates a task in
+/// (`queued`, `scheduled`, `running`) reaches `done` only through `running`.
+#[test]
+fn the_task_lifecycle_ends_at_final_states_and_done_only_follows_running() {
+    use TaskState::*;
+    let all = [Queued, Scheduled, Running, Paused, Done, Failed, Cancelled];
+    for from in all {
+        for to in all {
+            if from.is_final() {
+                assert!(!from.may_become(to), "{from:?} → {to:?}");
+            }
+            if to == Done {
+                assert_eq!(from.may_become(to), from == Running, "{from:?} → done");
+            }
+            if matches!(to, Queued | Scheduled) {
+                assert!(
+                    !from.may_become(to),
+                    "a task never goes back to waiting: {from:?} → {to:?}"
+                );
+            }
+        }
+        if !from.is_final() {
+            assert!(from.may_become(Cancelled) && from.may_become(Failed), "{from:?}");
+        }
+    }
+}

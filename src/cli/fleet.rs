@@ -24,6 +24,15 @@
 //!   arrives after switch k reached its t_f, so the hand-over could not be
 //!   graceful.
 //! - **Queries under load**: a task status query every 100 ms, timed.
+//! - **Pauses**: `paused` events of the fleet's tasks in the window (a
+//!   robot whose poses navd did not take in time).
+//! - **A pose flood** (`--flood-ids K`): from the window's start, poses
+//!   under K made-up robot ids, each id once, as fast as one thread of this
+//!   side can put them, beside the fleet; navd must keep at most
+//!   `max_robots` of them and serve the fleet meanwhile. Reported: how
+//!   long the flood took and, after it, how soon navd's CPU (over 1 s)
+//!   settles under [`SETTLED`] of a core above what the fleet itself cost
+//!   before the flood.
 //! - **navd's cost**: CPU (utime + stime from `/proc/PID/stat`) over the
 //!   measured window, per second and per pose sent, and peak RSS
 //!   (`VmHWM`).
@@ -71,6 +80,9 @@ const PERIOD: Duration = Duration::from_millis(10);
 /// How long the fleet runs before the window measured: every robot known
 /// and sent its first goal.
 const WARMUP: Duration = Duration::from_secs(4);
+/// navd's CPU above the fleet's own at which a flood counts as absorbed
+/// (cores): issue 15's "idle CPU back under 5 %".
+const SETTLED: f64 = 0.05;
 
 /// Arguments of `navd fleet-bench`.
 #[derive(Debug, clap::Args)]
@@ -90,6 +102,10 @@ pub struct Args {
     /// Seed of starts, goals and pushes.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Also flood navd with poses under this many made-up robot ids from
+    /// the window's start (see the module doc); 0 for none.
+    #[arg(long, default_value_t = 0, value_name = "K")]
+    flood_ids: usize,
     /// Print the report as JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -133,8 +149,28 @@ struct Row {
     switches: usize,
     late_switches: usize,
     submits_refused: usize,
+    /// `paused` events of the fleet's tasks.
+    paused: usize,
     /// Task status round trip while loaded (ms).
     status_ms: Option<Percentiles>,
+    /// The pose flood, if one was sent.
+    flood: Option<Flood>,
+}
+
+/// What a pose flood cost navd.
+#[derive(Debug, Serialize)]
+struct Flood {
+    /// Made-up ids, one pose each.
+    ids: usize,
+    /// How long putting them took (s).
+    seconds: f64,
+    /// navd's CPU over the second before the flood (cores): the fleet's own.
+    cores_before: f64,
+    /// navd's CPU over each second after the flood ended (cores).
+    cores_after: Vec<f64>,
+    /// Seconds after the flood's end until navd's CPU over a second was
+    /// within [`SETTLED`] of `cores_before`; `None` if not in the window.
+    settled_after_s: Option<f64>,
 }
 
 /// Run every fleet size in turn and print the report.
@@ -239,7 +275,7 @@ async fn measure(args: &Args, n: usize, port: u16) -> anyhow::Result<Row> {
 
     // Which robots run a task: only those are pushed (navd supervises no
     // other), from their events, in order.
-    let (events_tx, events_rx) = mpsc::channel::<(usize, bool)>();
+    let (events_tx, events_rx) = mpsc::channel::<(usize, Change)>();
     let parse_keys = keys.clone();
     let _events = session
         .declare_subscriber(keys.all_events())
@@ -250,12 +286,15 @@ async fn measure(args: &Args, n: usize, port: u16) -> anyhow::Result<Row> {
             else {
                 return;
             };
-            let running = match decode::<Event>(&sample.payload().to_bytes()).map(|e| e.kind) {
-                Ok(EventKind::Started) => true,
-                Ok(EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled) => false,
+            let change = match decode::<Event>(&sample.payload().to_bytes()).map(|e| e.kind) {
+                Ok(EventKind::Started) => Change::Running(true),
+                Ok(EventKind::Done | EventKind::Failed { .. } | EventKind::Cancelled) => {
+                    Change::Running(false)
+                }
+                Ok(EventKind::Paused { .. }) => Change::Paused,
                 _ => return,
             };
-            let _ = events_tx.send((i, running));
+            let _ = events_tx.send((i, change));
         })
         .await
         .map_err(|e| anyhow::anyhow!(e))?;
@@ -289,6 +328,7 @@ async fn measure(args: &Args, n: usize, port: u16) -> anyhow::Result<Row> {
     let end = t0 + WARMUP + window;
     let mut counts = Counts::default();
     let mut cpu0 = None;
+    let mut flood = Flooding::default();
     let submits = Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let status = tokio::spawn(status_load(session.clone(), keys.clone(), t0 + WARMUP, end));
     let mut tick = tokio::time::interval(PERIOD);
@@ -302,12 +342,29 @@ async fn measure(args: &Args, n: usize, port: u16) -> anyhow::Result<Row> {
         let measuring = now >= t0 + WARMUP;
         if measuring && cpu0.is_none() {
             cpu0 = Some((cpu_seconds(navd.pid())?, now));
+            if args.flood_ids > 0 {
+                flood.start(
+                    session.clone(),
+                    keys.clone(),
+                    args.flood_ids,
+                    points[GOALS],
+                    navd.pid(),
+                )?;
+            }
+        }
+        if !measuring && now + Duration::from_secs(1) >= t0 + WARMUP {
+            flood.before(now, navd.pid())?;
         }
         let t = (now - t0).as_secs_f64();
-        while let Ok((i, running)) = events_rx.try_recv() {
-            if let Some(bot) = bots.get_mut(i) {
-                bot.running = running;
+        while let Ok((i, change)) = events_rx.try_recv() {
+            match (change, bots.get_mut(i)) {
+                (Change::Running(running), Some(bot)) => bot.running = running,
+                (Change::Paused, _) if measuring => counts.paused += 1,
+                _ => {}
             }
+        }
+        if measuring {
+            flood.tick(now, navd.pid())?;
         }
         while let Ok((i, switch, arrived)) = rx.try_recv() {
             let Some(bot) = bots.get_mut(i) else { continue };
@@ -401,7 +458,9 @@ async fn measure(args: &Args, n: usize, port: u16) -> anyhow::Result<Row> {
         switches: counts.switches,
         late_switches: counts.late,
         submits_refused: submits.load(std::sync::atomic::Ordering::Relaxed),
+        paused: counts.paused,
         status_ms: Percentiles::of(status_ms),
+        flood: flood.report(),
     })
 }
 
@@ -414,6 +473,110 @@ struct Counts {
     push_ms: Vec<f64>,
     switches: usize,
     late: usize,
+    paused: usize,
+}
+
+/// A fleet event that matters to the bench.
+enum Change {
+    /// The robot's task started (`true`) or ended.
+    Running(bool),
+    /// Its task paused.
+    Paused,
+}
+
+/// A pose flood under way, and navd's CPU around it.
+#[derive(Default)]
+struct Flooding {
+    /// navd's CPU time and when, a second before the window.
+    before: Option<(f64, Instant)>,
+    /// navd's CPU over that second (cores): the fleet's own cost.
+    cores_before: f64,
+    /// The flooding thread: ids put and how long it took.
+    thread: Option<std::thread::JoinHandle<anyhow::Result<(usize, f64)>>>,
+    done: Option<(usize, f64)>,
+    /// Since the flood ended: the last CPU sample and each second's cores.
+    last: Option<(f64, Instant)>,
+    cores_after: Vec<f64>,
+}
+
+impl Flooding {
+    /// Take navd's CPU a second before the window, once.
+    fn before(&mut self, now: Instant, pid: u32) -> anyhow::Result<()> {
+        if self.before.is_none() {
+            self.before = Some((cpu_seconds(pid)?, now));
+        }
+        Ok(())
+    }
+
+    /// Start putting one pose at rest at `at` under each of `ids` made-up
+    /// ids, on a thread of its own (puts wait; the fleet's loop must not).
+    fn start(
+        &mut self,
+        session: Session,
+        keys: Keys,
+        ids: usize,
+        at: [f64; 2],
+        pid: u32,
+    ) -> anyhow::Result<()> {
+        if let Some((cpu, when)) = self.before {
+            self.cores_before = round3((cpu_seconds(pid)? - cpu) / when.elapsed().as_secs_f64());
+        }
+        let pose = encode(&Executor::<SwitchPlan>::default().pose(0.0, [at[0], at[1], 0.0, 0.0], [0.0; 2]));
+        self.thread = Some(std::thread::spawn(move || {
+            let pose = pose.map_err(|e| anyhow::anyhow!("{e}"))?;
+            let started = Instant::now();
+            for k in 0..ids {
+                let id = RobotId::new(format!("flood{k}"))?;
+                session
+                    .put(keys.pose(&id), pose.clone())
+                    .encoding(Encoding::APPLICATION_JSON)
+                    .congestion_control(CongestionControl::Drop)
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!(e))?;
+            }
+            Ok((ids, started.elapsed().as_secs_f64()))
+        }));
+        Ok(())
+    }
+
+    /// Each tick of the window: when the flood has ended, one CPU sample a
+    /// second.
+    fn tick(&mut self, now: Instant, pid: u32) -> anyhow::Result<()> {
+        if self.thread.as_ref().is_some_and(|t| t.is_finished()) {
+            let thread = self.thread.take().context("checked")?;
+            self.done = Some(
+                thread
+                    .join()
+                    .map_err(|_| anyhow::anyhow!("the flood thread panicked"))??,
+            );
+            self.last = Some((cpu_seconds(pid)?, now));
+        }
+        if let Some((cpu, at)) = self.last {
+            if now - at >= Duration::from_secs(1) {
+                let cpu_now = cpu_seconds(pid)?;
+                self.cores_after
+                    .push(round3((cpu_now - cpu) / (now - at).as_secs_f64()));
+                self.last = Some((cpu_now, now));
+            }
+        }
+        Ok(())
+    }
+
+    /// The flood's report, if one ended.
+    fn report(&self) -> Option<Flood> {
+        let (ids, seconds) = self.done?;
+        let settled = self
+            .cores_after
+            .iter()
+            .position(|&c| c <= self.cores_before + SETTLED);
+        Some(Flood {
+            ids,
+            seconds: round3(seconds),
+            cores_before: self.cores_before,
+            cores_after: self.cores_after.clone(),
+            settled_after_s: settled.map(|k| (k + 1) as f64),
+        })
+    }
 }
 
 /// Send `robot` to `goal` now; a refusal or no answer is counted.
@@ -545,7 +708,7 @@ fn round3(x: f64) -> f64 {
 
 fn print_table(rows: &[Row]) {
     println!(
-        "{:>6} {:>9} {:>7} {:>8} {:>8} {:>7} {:>7} {:>23} {:>6} {:>6} {:>15}",
+        "{:>6} {:>9} {:>7} {:>8} {:>8} {:>7} {:>7} {:>23} {:>6} {:>6} {:>6} {:>15}",
         "robots",
         "poses/s",
         "cores",
@@ -556,6 +719,7 @@ fn print_table(rows: &[Row]) {
         "push→switch p50/99/99.9",
         "late",
         "refus",
+        "paused",
         "status p50/99"
     );
     let ms = |p: &Option<Percentiles>| {
@@ -565,7 +729,7 @@ fn print_table(rows: &[Row]) {
     };
     for r in rows {
         println!(
-            "{:>6} {:>9.0} {:>7.3} {:>8.1} {:>8.1} {:>7} {:>7} {:>23} {:>6} {:>6} {:>15}",
+            "{:>6} {:>9.0} {:>7.3} {:>8.1} {:>8.1} {:>7} {:>7} {:>23} {:>6} {:>6} {:>6} {:>15}",
             r.robots,
             r.poses_sent_per_s,
             r.navd_cores,
@@ -576,9 +740,19 @@ fn print_table(rows: &[Row]) {
             ms(&r.push_to_switch_ms),
             r.late_switches,
             r.submits_refused,
+            r.paused,
             r.status_ms
                 .as_ref()
                 .map_or("–".to_owned(), |p| format!("{:.1}/{:.1}", p.p50, p.p99)),
         );
+        if let Some(f) = &r.flood {
+            let settled = f
+                .settled_after_s
+                .map_or("not in the window".to_owned(), |s| format!("within {s} s"));
+            println!(
+                "       flood: {} ids in {:.1} s; navd {:.3} cores before, after {:?}; settled {settled}",
+                f.ids, f.seconds, f.cores_before, f.cores_after
+            );
+        }
     }
 }

@@ -303,6 +303,25 @@ impl TaskState {
     pub fn is_final(self) -> bool {
         matches!(self, TaskState::Done | TaskState::Failed | TaskState::Cancelled)
     }
+
+    /// Whether a task in this state may go to `next`: the lifecycle's
+    /// transitions, the only ones navd makes.
+    ///
+    /// | from | to |
+    /// | --- | --- |
+    /// | `queued`, `scheduled` | `running`, `cancelled`, `failed` |
+    /// | `running` | `paused`, `done`, `cancelled`, `failed` |
+    /// | `paused` | `running`, `paused` (paused again, for a new reason: navd restarted), `cancelled`, `failed` |
+    /// | `done`, `failed`, `cancelled` | none |
+    pub fn may_become(self, next: TaskState) -> bool {
+        use TaskState::*;
+        match self {
+            Queued | Scheduled => matches!(next, Running | Cancelled | Failed),
+            Running => matches!(next, Paused | Done | Cancelled | Failed),
+            Paused => matches!(next, Running | Paused | Cancelled | Failed),
+            Done | Failed | Cancelled => false,
+        }
+    }
 }
 
 /// How far a task has come.

@@ -158,7 +158,7 @@ impl Hub {
         let mut out = Vec::new();
         for i in 0..hub.tasks.len() {
             if matches!(hub.tasks[i].state(), TaskState::Running | TaskState::Paused) {
-                hub.set_state(i, TaskState::Paused);
+                hub.transition(i, TaskState::Paused, |_| {});
                 out.push(hub.event(
                     i,
                     now,
@@ -708,8 +708,16 @@ impl Hub {
         }
         out.extend(self.replace_paused(i, now));
         let was = self.tasks[i].state();
-        self.tasks[i].record.status.times.started.get_or_insert(now.posix);
-        self.set_state(i, TaskState::Running);
+        let start = |task: &mut Task| {
+            task.record.status.times.started.get_or_insert(now.posix);
+        };
+        if was == TaskState::Running {
+            // Accepted running: it starts now, in the state it has.
+            start(&mut self.tasks[i]);
+            self.save(i);
+        } else {
+            self.transition(i, TaskState::Running, start);
+        }
         tracing::info!(%task, from = ?was, "task running");
         Some(out)
     }
@@ -723,7 +731,7 @@ impl Hub {
             progress.goal_index = leg.goal_index;
             progress.loop_index = leg.loop_index;
         }
-        self.set_state(i, TaskState::Paused);
+        self.transition(i, TaskState::Paused, |_| {});
         tracing::info!(task = %self.tasks[i].id(), reason, "task paused");
         self.event(i, now, EventKind::Paused { reason })
     }
@@ -819,18 +827,34 @@ impl Hub {
 
     /// Put task `i` in its final `state`.
     fn finish(&mut self, i: usize, state: TaskState, error: Option<ProtoError>, now: Now) {
-        let task = &mut self.tasks[i];
-        task.route = None;
-        task.record.status.times.ended = Some(now.posix);
-        task.record.status.error = error;
-        task.record.status.progress.policies_to_go = None;
-        task.record.status.progress.time_to_go = None;
-        self.set_state(i, state);
+        self.transition(i, state, |task| {
+            task.route = None;
+            task.record.status.times.ended = Some(now.posix);
+            task.record.status.error = error;
+            task.record.status.progress.policies_to_go = None;
+            task.record.status.progress.time_to_go = None;
+        });
     }
 
-    fn set_state(&mut self, i: usize, state: TaskState) {
-        self.tasks[i].record.status.state = state;
+    /// Move task `i` to `next`, with what changes with it, and store it:
+    /// the only writer of a task's state, and only along the lifecycle
+    /// ([`TaskState::may_become`]). Any other move would be a bug here: it
+    /// is refused and logged (in debug builds, a panic, so tests find it).
+    fn transition(&mut self, i: usize, next: TaskState, change: impl FnOnce(&mut Task)) -> bool {
+        let from = self.tasks[i].state();
+        debug_assert!(
+            from.may_become(next),
+            "task {}: {from:?} → {next:?}",
+            self.tasks[i].id()
+        );
+        if !from.may_become(next) {
+            tracing::error!(task = %self.tasks[i].id(), ?from, to = ?next, "a task may not make this transition; refused");
+            return false;
+        }
+        change(&mut self.tasks[i]);
+        self.tasks[i].record.status.state = next;
         self.save(i);
+        true
     }
 
     /// Write task `i`'s record. A failed write is logged, not undone: the
