@@ -51,13 +51,6 @@ const RUNS: [(&str, &[&str]); 3] = [
     ("stop_and_go", &["--repertoire", "stop_and_go"]),
 ];
 
-/// Port block `index` of three: navd's port and the test session's, in
-/// 32000–32999, spread by process id so concurrent runs do not collide.
-fn ports(index: u16) -> (u16, u16) {
-    let base = 32000 + (std::process::id() % 166) as u16 * 6 + index * 2;
-    (base, base + 1)
-}
-
 /// How a run ended, and what its log measures.
 struct Run {
     name: &'static str,
@@ -114,8 +107,7 @@ async fn graceful_and_stop_and_go_switches_keep_the_reference_acceleration_and_p
     // would take the CPU from the robots' control loops.
     let stages = futures::future::join_all(
         RUNS.iter()
-            .zip(0..)
-            .map(|(&(name, flags), i)| Stage::start(name, ports(i), "lab.yaml", flags)),
+            .map(|&(name, flags)| Stage::start(name, "lab.yaml", flags)),
     )
     .await;
     let runs = futures::future::join_all(stages.iter().map(run)).await;

@@ -33,10 +33,6 @@ use support::{arrival_faults, assert_no_faults, clearance_faults, query, Simbot,
 const PAIRS: usize = 10;
 const BATCH: usize = 5;
 
-fn ports(index: u16) -> (u16, u16) {
-    support::ports(27000, 8, index)
-}
-
 fn map(name: &str) -> Map {
     Map::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("maps").join(name)).unwrap()
 }
@@ -73,11 +69,11 @@ fn pairs(name: &str, map: &Map, n: usize, seed: u64) -> Vec<([f64; 2], [f64; 2])
 }
 
 /// Every pair of `map_file` as a robot of one navd, a batch at a time.
-async fn serve_random_pairs(name: &'static str, index: u16, map_file: &str, default_seed: u64) {
+async fn serve_random_pairs(name: &'static str, map_file: &str, default_seed: u64) {
     let seed = seed(default_seed);
     let map = map(map_file);
     let pairs = pairs(name, &map, PAIRS, seed);
-    let stage = Stage::start(name, ports(index), map_file, &[]).await;
+    let stage = Stage::start(name, map_file, &[]).await;
     let mut faults = Vec::new();
     for (b, batch) in pairs.chunks(BATCH).enumerate() {
         let mut bots = Vec::new();
@@ -104,17 +100,17 @@ async fn serve_random_pairs(name: &'static str, index: u16, map_file: &str, defa
 
 #[tokio::test(flavor = "multi_thread")]
 async fn seeded_random_servable_pairs_arrive_on_the_lab() {
-    serve_random_pairs("lab pairs", 0, "lab.yaml", 12).await;
+    serve_random_pairs("lab pairs", "lab.yaml", 12).await;
 }
 
 #[tokio::test(flavor = "multi_thread")]
 async fn seeded_random_servable_pairs_arrive_on_lab_patrol() {
-    serve_random_pairs("lab_patrol pairs", 1, "lab_patrol.yaml", 13).await;
+    serve_random_pairs("lab_patrol pairs", "lab_patrol.yaml", 13).await;
 }
 
 #[tokio::test(flavor = "multi_thread")]
 async fn seeded_random_servable_pairs_arrive_on_tb3_sandbox() {
-    serve_random_pairs("tb3_sandbox pairs", 5, "tb3_sandbox.yaml", 14).await;
+    serve_random_pairs("tb3_sandbox pairs", "tb3_sandbox.yaml", 14).await;
 }
 
 /// Wait for `bot`'s task event satisfying `want`, panicking on a failure
@@ -151,7 +147,7 @@ async fn wait_for(
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_robot_cancelled_mid_motion_stops_within_its_braking_distance_then_reaches_a_new_goal() {
-    let stage = Stage::start("cancel", ports(3), "lab.yaml", &[]).await;
+    let stage = Stage::start("cancel", "lab.yaml", &[]).await;
     let bot = stage.robot("stopper", [1.0, 1.0], &[]).await;
     let first = stage.submit(&bot, [2.0, 2.0]).await;
     // Under way: 2 s into the first policy (a 3.3 s move from rest to
@@ -251,7 +247,7 @@ const PUSHED_ARRIVING: usize = 7;
 #[tokio::test(flavor = "multi_thread")]
 async fn seeded_random_pushes_mid_run_are_recaptured_and_the_robots_still_arrive() {
     let seed = seed(15);
-    let stage = Stage::start("pushes", ports(4), "lab.yaml", &[]).await;
+    let stage = Stage::start("pushes", "lab.yaml", &[]).await;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let starts = [[0.5, 1.0], [2.5, 0.5], [0.5, 2.5], [1.5, 0.5], [0.75, 0.75]];
     let mut faults = Vec::new();

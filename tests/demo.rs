@@ -8,8 +8,9 @@ use serde_json::Value;
 #[test]
 fn the_demo_reaches_every_goal_and_writes_its_figures() {
     let out = tempfile::tempdir().unwrap();
-    // A port block no other test binary uses (see tests/support/mod.rs).
-    let port = 27000 + (std::process::id() % 400) as u16 * 2;
+    // navd demo takes navd's loopback TCP port and puts the robots' peer
+    // on the next (its endpoints are built from it): two the OS found free.
+    let port = gracenav_testkit::free_ports(2);
     let run = Command::new(env!("CARGO_BIN_EXE_navd"))
         .args(["demo", "--json", "--port", &port.to_string(), "--out"])
         .arg(out.path())

@@ -8,8 +8,9 @@ use serde_json::Value;
 
 #[test]
 fn a_small_fleet_is_served_every_push_answered_and_its_report_is_complete() {
-    // A port block no other test binary uses (see tests/support/mod.rs).
-    let port = 35000 + (std::process::id() % 400) as u16 * 2;
+    // navd fleet-bench takes the first of two loopback TCP ports (navd's,
+    // its own) for its one fleet size: two the OS found free.
+    let port = gracenav_testkit::free_ports(2);
     let run = Command::new(env!("CARGO_BIN_EXE_navd"))
         .args(["fleet-bench", "--robots", "4", "--seconds", "4", "--json"])
         .args(["--port", &port.to_string()])

@@ -10,10 +10,8 @@
 //!    is told to balance (`balancing`) and its task pauses; its poses
 //!    coming back resume it.
 //!
-//! Ports: a block of two per test in the 25000s (navd's and the test
-//! session's), spread by process id like every other test file's. Each test
-//! has its own key prefix, so tests run in parallel without hearing each
-//! other.
+//! Each test has its own key prefix and Unix sockets, so tests run in
+//! parallel without hearing each other.
 
 // Each test binary uses a part of the shared support.
 #[allow(dead_code)]
@@ -24,7 +22,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use gracenav::simbot::{Config, SimBot};
-use gracenav_link::{session_config, Mode};
 use gracenav_proto::{
     decode, encode, Event, EventKind, Keys, PoseUpdate, Reply, RobotId, SwitchStart, TaskId, TaskList,
     TaskState, TaskStatus,
@@ -35,7 +32,7 @@ use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 use zenoh::Session;
 
-use support::{endpoint, query, Navd};
+use support::{query, NavdProcess, Sockets};
 
 /// The robot every test drives, where it starts and where it goes.
 const ROBOT: &str = "bb1";
@@ -44,31 +41,25 @@ const GOAL: [f64; 2] = [2.0, 2.0];
 
 type Events = Subscriber<FifoChannelHandler<Sample>>;
 
-/// navd's and the test session's ports for test `index` (of two).
-fn ports(index: u16) -> (u16, u16) {
-    support::ports(25000, 2, index)
-}
-
 fn robot() -> RobotId {
     RobotId::new(ROBOT).unwrap()
 }
 
-/// navd on the lab map under `keys` with `extra` flags, listening on
-/// `listen`, connected to the test's session at `connect`, ready to serve.
-async fn ready_navd(keys: &Keys, listen: u16, connect: u16, session: &Session, extra: &[&str]) -> Navd {
-    let mut navd = Navd::start_with("lab.yaml", keys.prefix(), listen, connect, extra);
+/// navd on the lab map under `keys` with `extra` flags, on `sockets`,
+/// ready to serve.
+async fn ready_navd(keys: &Keys, sockets: &Sockets, session: &Session, extra: &[&str]) -> NavdProcess {
+    let mut navd = NavdProcess::serve(keys.prefix()).on(sockets).args(extra).spawn();
     navd.wait_ready(session, keys).await;
     navd
 }
 
 /// The robot's own session: a peer that connects to navd and listens nowhere.
-async fn robot_session(navd_port: u16) -> Session {
-    let config = session_config(Mode::Peer, &[], &[endpoint(navd_port)]).unwrap();
-    zenoh::open(config).await.unwrap()
+async fn robot_session(sockets: &Sockets) -> Session {
+    support::peer(&sockets.navd()).await
 }
 
 /// Submit the point goal; navd must accept it running.
-async fn submit(session: &Session, keys: &Keys, navd: &Navd) -> TaskId {
+async fn submit(session: &Session, keys: &Keys, navd: &NavdProcess) -> TaskId {
     let payload = format!(
         r#"{{"schema":2,"robot":"{ROBOT}","goal":{{"kind":"point","x":{},"y":{}}}}}"#,
         GOAL[0], GOAL[1]
@@ -105,7 +96,7 @@ async fn wait_event(
     task: &TaskId,
     what: &str,
     within: Duration,
-    navd: &Navd,
+    navd: &NavdProcess,
     wanted: impl Fn(&EventKind) -> bool,
 ) -> (EventKind, Instant) {
     let deadline = Instant::now() + within;
@@ -129,13 +120,13 @@ async fn wait_event(
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_task_pauses_when_its_executor_goes_and_resumes_when_a_new_one_comes_back() {
-    let (navd_port, test_port) = ports(0);
+    let sockets = Sockets::new();
     let keys = Keys::new(&format!("live-{}-offline", std::process::id())).unwrap();
-    let session = support::session(test_port).await;
-    let navd = ready_navd(&keys, navd_port, test_port, &session, &[]).await;
+    let session = support::session(&sockets.test()).await;
+    let navd = ready_navd(&keys, &sockets, &session, &[]).await;
     let events = session.declare_subscriber(keys.events(&robot())).await.unwrap();
 
-    let first_session = robot_session(navd_port).await;
+    let first_session = robot_session(&sockets).await;
     let first = SimBot::spawn(first_session.clone(), Config::new(robot(), keys.clone(), START));
     support::wait_robot_known(&session, &keys, ROBOT).await;
     let task = submit(&session, &keys, &navd).await;
@@ -170,7 +161,7 @@ async fn a_task_pauses_when_its_executor_goes_and_resumes_when_a_new_one_comes_b
     // the first one: the task resumes from the state it reports. (Where the
     // first one stopped, at rest, need not be a state any policy chain to
     // the goal leads from: the library does not cover every rest state.)
-    let second_session = robot_session(navd_port).await;
+    let second_session = robot_session(&sockets).await;
     let back = Instant::now();
     let second = SimBot::spawn(second_session.clone(), Config::new(robot(), keys.clone(), START));
     let (_, resumed) = wait_event(&events, &task, "resumed", Duration::from_secs(5), &navd, |k| {
@@ -284,21 +275,14 @@ impl Drop for PosePublisher {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_robot_without_poses_is_told_to_balance_and_its_task_pauses_until_they_are_back() {
     const POSE_TIMEOUT: f64 = 0.3;
-    let (navd_port, test_port) = ports(1);
+    let sockets = Sockets::new();
     let keys = Keys::new(&format!("live-{}-silent", std::process::id())).unwrap();
-    let session = support::session(test_port).await;
+    let session = support::session(&sockets.test()).await;
     let timeout = POSE_TIMEOUT.to_string();
-    let navd = ready_navd(
-        &keys,
-        navd_port,
-        test_port,
-        &session,
-        &["--pose-timeout", &timeout],
-    )
-    .await;
+    let navd = ready_navd(&keys, &sockets, &session, &["--pose-timeout", &timeout]).await;
     let events = session.declare_subscriber(keys.events(&robot())).await.unwrap();
 
-    let publisher = PosePublisher::spawn(robot_session(navd_port).await, &keys).await;
+    let publisher = PosePublisher::spawn(robot_session(&sockets).await, &keys).await;
     support::wait_robot_known(&session, &keys, ROBOT).await;
     let task = submit(&session, &keys, &navd).await;
     wait_event(&events, &task, "started", Duration::from_secs(5), &navd, |k| {

@@ -3,7 +3,7 @@
 //! a robot standing off the library's lattice when a map is put reaches a
 //! new goal off the lattice too; a bad put changes nothing.
 //!
-//! Ports: blocks of two from 24000 (see `support::ports`).
+//! Each test has its own key prefix and Unix sockets (see `support`).
 
 // Each test binary uses a part of the shared support.
 #[allow(dead_code)]
@@ -22,13 +22,11 @@ use gracenav_proto::{
 };
 use zenoh::Session;
 
-use support::{arrival_faults, assert_no_faults, clearance_faults, ends_task, next_event, query, Navd};
+use support::{
+    arrival_faults, assert_no_faults, clearance_faults, ends_task, next_event, query, NavdProcess, Sockets,
+};
 
 const ROBOT: &str = "bb1";
-
-fn ports(index: u16) -> (u16, u16) {
-    support::ports(24000, 3, index)
-}
 
 /// The lab with its round obstacle moved out of the way of the run to (2, 2).
 const MOVED: &str = "name: lab_moved\nbounds: {min: [0.0, 0.0], max: [3.5, 3.5]}\nobstacles:\n  - box: {center: [1.25, 2.25], half_extents: [0.2, 0.2]}\n  - circle: {center: [3.0, 0.5], radius: 0.2}\n";
@@ -37,13 +35,13 @@ fn shapes(name: &str, text: &str) -> MapFile {
     MapFile::shapes(MapName::new(name).unwrap(), text)
 }
 
-async fn start(prefix: &str, index: u16) -> (Session, Keys, Navd) {
-    let (navd_port, test_port) = ports(index);
+async fn start(prefix: &str) -> (Session, Keys, NavdProcess, Sockets) {
+    let sockets = Sockets::new();
     let keys = Keys::new(prefix).unwrap();
-    let session = support::session(test_port).await;
-    let mut navd = Navd::start(prefix, navd_port, test_port);
+    let session = support::session(&sockets.test()).await;
+    let mut navd = NavdProcess::serve(prefix).on(&sockets).spawn();
     navd.wait_ready(&session, &keys).await;
-    (session, keys, navd)
+    (session, keys, navd, sockets)
 }
 
 async fn map_get(session: &Session, keys: &Keys) -> MapData {
@@ -96,7 +94,7 @@ async fn submit(session: &Session, keys: &Keys, x: f64, y: f64) -> TaskStatus {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_map_put_during_a_task_replans_it_and_the_robot_still_arrives() {
     let prefix = format!("test-{}-map-swap", std::process::id());
-    let (session, keys, navd) = start(&prefix, 0).await;
+    let (session, keys, navd, _sockets) = start(&prefix).await;
     let before = map_get(&session, &keys).await;
     assert_eq!(before.map.name.as_str(), "lab");
     assert_eq!(before.map.format, MapFormat::Shapes);
@@ -179,7 +177,7 @@ async fn a_map_put_during_a_task_replans_it_and_the_robot_still_arrives() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_bad_map_put_is_refused_and_changes_nothing() {
     let prefix = format!("test-{}-map-bad", std::process::id());
-    let (session, keys, _navd) = start(&prefix, 1).await;
+    let (session, keys, _navd, _sockets) = start(&prefix).await;
     let before = map_get(&session, &keys).await;
     let no_free_space = "name: full\nbounds: {min: [0.0, 0.0], max: [1.0, 1.0]}\nobstacles:\n  - box: {center: [0.5, 0.5], half_extents: [0.6, 0.6]}\n";
     let with_image = MapFile {
@@ -331,7 +329,7 @@ async fn a_robot_left_off_the_lattice_by_a_map_put_reaches_a_new_goal() {
     assert!(on_moved.is_servable(&moved, from, goal));
 
     let prefix = format!("test-{}-map-off-lattice", std::process::id());
-    let (session, keys, navd) = start(&prefix, 2).await;
+    let (session, keys, navd, _sockets) = start(&prefix).await;
     let robot = RobotId::new(ROBOT).unwrap();
     let events = session.declare_subscriber(keys.events(&robot)).await.unwrap();
     let dir = tempfile::tempdir().unwrap();

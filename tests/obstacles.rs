@@ -80,7 +80,7 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
     let seed = seed();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let start = [0.5 + 0.25 * rng.random_range(0..3) as f64, 0.5];
-    let stage = Stage::start("obstacles", support::ports(28000, 4, 0), "lab.yaml", &[]).await;
+    let stage = Stage::start("obstacles", "lab.yaml", &[]).await;
     let source = SourceId::new("test-tracker").unwrap();
     let key = stage.keys.obstacles(&source);
     let token = stage.session.liveliness().declare_token(&key).await.unwrap();
@@ -182,8 +182,8 @@ async fn a_person_on_the_way_is_gone_around_and_forgotten_with_its_source() {
 async fn navd_walk_puts_a_walking_person_and_its_token_goes_on_sigterm() {
     use gracenav_proto::{decode, ObstacleShape, ObstacleUpdate};
     use zenoh::sample::SampleKind;
-    let (_, test_port) = support::ports(28000, 4, 1);
-    let session = support::session(test_port).await;
+    let sockets = support::Sockets::new();
+    let session = support::session(&sockets.test()).await;
     let keys = gracenav_proto::Keys::new(&format!("test-{}-walk", std::process::id())).unwrap();
     let key = keys.obstacles(&SourceId::new("walker").unwrap());
     let updates = session.declare_subscriber(&key).await.unwrap();
@@ -193,19 +193,13 @@ async fn navd_walk_puts_a_walking_person_and_its_token_goes_on_sigterm() {
         .history(true)
         .await
         .unwrap();
-    let mut walk = std::process::Command::new(env!("CARGO_BIN_EXE_navd"))
+    let mut walk = support::NavdProcess::run("walk")
         .args([
-            "walk", "--via", "1,1", "--via", "2,1", "--speed", "0.5", "--source", "walker",
+            "--via", "1,1", "--via", "2,1", "--speed", "0.5", "--source", "walker",
         ])
-        .args([
-            "--prefix",
-            keys.prefix(),
-            "--connect",
-            &support::endpoint(test_port),
-        ])
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .expect("cannot start navd walk");
+        .args(["--prefix", keys.prefix()])
+        .connect(&sockets.test())
+        .spawn();
     let first = Instant::now();
     let mut seen = Vec::new();
     while seen.len() < 10 {
@@ -238,7 +232,7 @@ async fn navd_walk_puts_a_walking_person_and_its_token_goes_on_sigterm() {
     );
     let deadline = Instant::now() + Duration::from_secs(10);
     let mut put = false;
-    let status = support::signal(&mut walk, "-TERM").expect("navd walk exits on SIGTERM");
+    let status = walk.signal("-TERM").expect("navd walk exits on SIGTERM");
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
         let sample = tokio::time::timeout(left, alive.recv_async())
@@ -280,7 +274,7 @@ async fn a_person_walking_across_the_way_is_let_by_or_gone_around_gracefully() {
     eprintln!(
         "seed {seed} (GRACENAV_SEED): start {start:?}, a person from {from:.2?} at {velocity:.2?} m/s for {walk:.1} s"
     );
-    let stage = Stage::start("obstacles", support::ports(28000, 4, 2), "lab.yaml", &[]).await;
+    let stage = Stage::start("obstacles", "lab.yaml", &[]).await;
     let source = SourceId::new("test-tracker").unwrap();
     let key = stage.keys.obstacles(&source);
     let _token = stage.session.liveliness().declare_token(&key).await.unwrap();
@@ -422,7 +416,7 @@ async fn bad_obstacle_updates_are_dropped_counted_logged_once_a_second_and_chang
     let seed = seed();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let start = [0.5 + 0.25 * rng.random_range(0..3) as f64, 0.5];
-    let mut stage = Stage::start("obstacles", support::ports(28000, 4, 3), "lab.yaml", &[]).await;
+    let mut stage = Stage::start("obstacles", "lab.yaml", &[]).await;
     let key = |source: &str| format!("{}/obstacles/{source}", stage.keys.prefix());
     let disc = |center: String, radius: f64| {
         format!(r#"{{"id":"p","shape":{{"circle":{{"center":{center},"radius":{radius}}}}}}}"#)
@@ -560,8 +554,9 @@ async fn bad_obstacle_updates_are_dropped_counted_logged_once_a_second_and_chang
 /// figures are the benchmark's, not this test's) and reports every kind.
 #[test]
 fn navd_latency_measures_obstacle_rounds_and_poses_under_load() {
-    // Seven ports of its own, in a block no other test binary uses.
-    let port = 29000 + (std::process::id() % 100) as u16 * 8;
+    // navd latency takes its first of seven loopback TCP ports and builds
+    // its endpoints from it: seven the OS found free.
+    let port = support::free_ports(7);
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_navd"))
         .args([
             "latency",

@@ -18,17 +18,16 @@
 //! Every file also holds the view ([`gracenav::view`]): its channels decode
 //! as their Foxglove messages.
 //!
-//! Ports: each of the four tests takes two blocks of two from 23000 (`support::ports`,
-//! a range no other test binary uses): navd's, the test session's, and the
-//! recorder's listen port or the live view's.
+//! Each test has its own key prefix and Unix sockets (navd's, the test
+//! session's, the recorder's); the live view's WebSocket is on loopback TCP,
+//! on a port the OS picked.
 
 // Each test binary uses a part of the shared support.
 #[allow(dead_code)]
 mod support;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::path::Path;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use foxglove::messages::SceneUpdate;
@@ -37,69 +36,20 @@ use gracenav::record::{Playback, Recorded, MESSAGE_ENCODING, SCHEMA_ENCODING};
 use gracenav::view::Message as ViewMessage;
 use gracenav_proto::Keys;
 
-use support::{endpoint, Stage};
+use support::{NavdProcess, Stage};
 
-/// Ports of test `index` (of four): navd's, the test session's, the
-/// recorder's or the live view's.
-fn ports(index: u16) -> (u16, u16, u16) {
-    let (navd, session) = support::ports(23000, 8, 2 * index);
-    (navd, session, support::ports(23000, 8, 2 * index + 1).0)
-}
-
-/// `navd record` as a child process, killed if dropped while it runs.
-struct Recorder {
-    child: Child,
-    stderr: PathBuf,
-}
-
-impl Recorder {
-    /// Record `keys`' prefix into `out`, connected to navd on `navd_port`
-    /// and listening on `listen`; returns once it records.
-    fn start(out: &Path, keys: &Keys, navd_port: u16, listen: u16) -> Recorder {
-        let stderr = out.with_extension("stderr");
-        let child = Command::new(env!("CARGO_BIN_EXE_navd"))
-            .arg("record")
-            .arg("--out")
-            .arg(out)
-            .args(["--prefix", keys.prefix()])
-            .args(["--connect", &endpoint(navd_port), "--listen", &endpoint(listen)])
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&stderr).unwrap())
-            .spawn()
-            .expect("cannot start navd record");
-        let mut recorder = Recorder { child, stderr };
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while !recorder.log().contains("recording") {
-            if let Ok(Some(status)) = recorder.child.try_wait() {
-                panic!("navd record exited with {status}: {}", recorder.log());
-            }
-            assert!(
-                Instant::now() < deadline,
-                "navd record did not start: {}",
-                recorder.log()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        recorder
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.stderr).unwrap_or_default()
-    }
-
-    /// Send `signal` and wait (10 s at most) for the recorder to exit.
-    fn signal(&mut self, signal: &str) -> ExitStatus {
-        support::signal(&mut self.child, signal)
-            .unwrap_or_else(|| panic!("navd record ignored {signal}: {}", self.log()))
-    }
-}
-
-impl Drop for Recorder {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+/// `navd record` of `stage`'s prefix into `out`, connected to its navd
+/// and listening on a socket of its own; returns once it records.
+fn recorder(stage: &Stage, out: &Path) -> NavdProcess {
+    let mut recorder = NavdProcess::run("record")
+        .arg("--out")
+        .arg(out)
+        .args(["--prefix", stage.keys.prefix()])
+        .connect(&stage.sockets.navd())
+        .listen(&stage.sockets.endpoint("recorder"))
+        .spawn();
+    recorder.wait_log("recording", Duration::from_secs(10));
+    recorder
 }
 
 /// The messages of the file at `path`, each channel's log times checked
@@ -192,17 +142,16 @@ fn finished_run(out: &Path, keys: &Keys) -> (Playback, Vec<Recorded>, BTreeMap<S
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_recorded_run_has_every_key_with_its_schema_and_times_that_never_go_back() {
-    let (navd_port, test_port, recorder_port) = ports(0);
-    let stage = Stage::start("record", (navd_port, test_port), "lab.yaml", &[]).await;
+    let stage = Stage::start("record", "lab.yaml", &[]).await;
     let out = stage.dir.path().join("run.mcap");
-    let mut recorder = Recorder::start(&out, &stage.keys, navd_port, recorder_port);
+    let mut recorder = recorder(&stage, &out);
     let started = Instant::now();
     let bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
     stage.submit(&bot, [2.0, 2.0]).await;
     stage.until_arrived(&[&bot]).await;
     // The arrival's event and a few poses at rest after it.
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let status = recorder.signal("-TERM");
+    let status = recorder.terminate();
     let recorded_for = started.elapsed();
     assert!(
         status.success(),
@@ -243,15 +192,16 @@ async fn a_recorded_run_has_every_key_with_its_schema_and_times_that_never_go_ba
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_killed_recorder_leaves_a_file_read_up_to_its_last_chunk() {
-    let (navd_port, test_port, recorder_port) = ports(1);
-    let stage = Stage::start("record-kill", (navd_port, test_port), "lab.yaml", &[]).await;
+    let stage = Stage::start("record-kill", "lab.yaml", &[]).await;
     let out = stage.dir.path().join("killed.mcap");
-    let mut recorder = Recorder::start(&out, &stage.keys, navd_port, recorder_port);
+    let mut recorder = recorder(&stage, &out);
     // A robot standing still still sends its poses at 100 Hz.
     let _bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
     tokio::time::sleep(Duration::from_secs(3)).await;
     let killed_at = SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_nanos() as u64;
-    let status = recorder.signal("-KILL");
+    let status = recorder
+        .signal("-KILL")
+        .unwrap_or_else(|| panic!("navd record ignored -KILL: {}", recorder.log()));
     assert!(!status.success());
 
     let playback = Playback::open(&out).unwrap();
@@ -275,11 +225,10 @@ async fn a_killed_recorder_leaves_a_file_read_up_to_its_last_chunk() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn navd_serve_records_its_own_run_and_sigterm_finishes_the_file() {
-    let (navd_port, test_port, _) = ports(2);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("navd.mcap");
     let flags = ["--record", out.to_str().unwrap()];
-    let mut stage = Stage::start("record-serve", (navd_port, test_port), "lab.yaml", &flags).await;
+    let mut stage = Stage::start("record-serve", "lab.yaml", &flags).await;
     let bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
     stage.submit(&bot, [2.0, 2.0]).await;
     stage.until_arrived(&[&bot]).await;
@@ -315,6 +264,17 @@ async fn navd_serve_records_its_own_run_and_sigterm_finishes_the_file() {
     );
 }
 
+/// The address of navd's Foxglove server, from its log's line
+/// `Foxglove live view url=ws://{address}`.
+fn foxglove_address(log: &str) -> String {
+    let (_, url) = log
+        .split_once("ws://")
+        .unwrap_or_else(|| panic!("no Foxglove server in navd's log:\n{log}"));
+    url.chars()
+        .take_while(|c| c.is_ascii_digit() || matches!(c, '.' | ':'))
+        .collect()
+}
+
 /// `update` draws bb1's tree: ways toward a goal disc at `goal`.
 fn assert_drawn_tree(update: &SceneUpdate, goal: [f64; 2]) {
     let e = &update.entities[0];
@@ -338,15 +298,10 @@ async fn navd_serve_foxglove_serves_the_map_a_robots_pose_and_its_tree_to_a_webs
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
     use tokio_tungstenite::tungstenite::Message as Ws;
 
-    let (navd_port, test_port, live_port) = ports(3);
-    let addr = format!("127.0.0.1:{live_port}");
-    let stage = Stage::start(
-        "foxglove",
-        (navd_port, test_port),
-        "lab.yaml",
-        &["--foxglove", &addr],
-    )
-    .await;
+    // A WebSocket on loopback TCP: port 0, the one the OS gives navd is in
+    // its log.
+    let stage = Stage::start("foxglove", "lab.yaml", &["--foxglove", "127.0.0.1:0"]).await;
+    let addr = foxglove_address(&stage.navd.log());
     let bot = stage.robot("bb1", [0.5, 1.0], &[]).await;
 
     let mut request = format!("ws://{addr}").into_client_request().unwrap();

@@ -5,15 +5,15 @@
 //! (enough for a task to be running: navd sends its first switches and
 //! waits for the robot to execute them).
 //!
-//! Ports: each test uses three loopback ports in 21000–22999 (the test's
-//! session, the first navd, the restarted navd), spread by process id; clear
-//! of tests/serve.rs (17000s) and clients/navctl's tests (18000s). Each test
-//! has its own key prefix, so tests run in parallel without hearing each
-//! other. The restarted navd listens on a fresh port so it never waits for
-//! the killed one's socket.
+//! Each test has its own key prefix and Unix sockets, so tests run in
+//! parallel without hearing each other. The restarted navd listens on the
+//! killed one's socket: zenoh takes over a socket whose owner is gone (its
+//! lock file's lock went with the process).
 
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
+// Each test binary uses a part of the shared support.
+#[allow(dead_code)]
+mod support;
+
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -26,89 +26,36 @@ use gracenav_proto::{
 use zenoh::bytes::Encoding;
 use zenoh::Session;
 
+use support::{NavdProcess, Sockets};
+
 /// The robot every test drives.
 const ROBOT: &str = "bb1";
 /// The point-goal tests: the lab map, the robot standing at (0.5, 1).
 const LAB: Site = Site {
-    map: "maps/lab.yaml",
+    map: "lab.yaml",
     at: [0.5, 1.0],
 };
 /// The patrol test: the surveillance map, the robot standing where the
 /// paper's surveillance run starts.
 const LAB_PATROL: Site = Site {
-    map: "maps/lab_patrol.yaml",
+    map: "lab_patrol.yaml",
     at: [0.75, 0.75],
 };
 /// A point goal (2, 2).
 const POINT: &str = r#"{"kind":"point","x":2.0,"y":2.0}"#;
 
-/// A map (relative to the crate) and where the robot stands on it.
+/// A map (of `maps/`) and where the robot stands on it.
 #[derive(Clone, Copy)]
 struct Site {
     map: &'static str,
     at: [f64; 2],
 }
 
-/// navd as a child process, killed when dropped (also when a test panics).
-struct Navd {
-    child: Child,
-    log: tempfile::NamedTempFile,
-}
-
-impl Navd {
-    fn start(prefix: &str, map: &str, listen: u16, connect: u16, db: &Path) -> Navd {
-        let log = tempfile::NamedTempFile::new().unwrap();
-        let map = Path::new(env!("CARGO_MANIFEST_DIR")).join(map);
-        let child = Command::new(env!("CARGO_BIN_EXE_navd"))
-            .args(["serve", "--prefix", prefix, "--map"])
-            .arg(map)
-            .arg("--db")
-            .arg(db)
-            .args(["--listen", &format!("tcp/127.0.0.1:{listen}")])
-            .args(["--connect", &format!("tcp/127.0.0.1:{connect}")])
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdout(Stdio::null())
-            .stderr(log.reopen().unwrap())
-            .spawn()
-            .expect("cannot start navd");
-        Navd { child, log }
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(self.log.path()).unwrap_or_default()
-    }
-
-    /// SIGKILL, as the OOM killer or a power switch would: no shutdown code runs.
-    fn kill(mut self) -> String {
-        self.child.kill().unwrap();
-        self.child.wait().unwrap();
-        self.log()
-    }
-}
-
-impl Drop for Navd {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// The ports of test `index`: the test's session, the first navd, the
-/// restarted navd.
-fn ports(index: u16) -> (u16, u16, u16) {
-    let base = 21000 + (std::process::id() % 200) as u16 * 10 + index * 3;
-    (base, base + 1, base + 2)
-}
-
-/// The test's peer: listens on its own port (navd connects to it),
-/// multicast scouting off.
-async fn session(listen: u16) -> Session {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", r#""peer""#).unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    c.insert_json5("listen/endpoints", &format!(r#"["tcp/127.0.0.1:{listen}"]"#))
-        .unwrap();
-    zenoh::open(c).await.unwrap()
+/// SIGKILL, as the OOM killer or a power switch would: no shutdown code
+/// runs; its log.
+async fn killed(mut navd: NavdProcess) -> String {
+    navd.kill().await;
+    navd.log()
 }
 
 /// A test's world: its keys, session, database and robot.
@@ -117,15 +64,15 @@ struct World {
     keys: Keys,
     session: Session,
     db: tempfile::TempDir,
-    ports: (u16, u16, u16),
+    sockets: Sockets,
     stop: Arc<AtomicBool>,
 }
 
 impl World {
-    async fn new(index: u16, name: &str, site: Site) -> World {
-        let ports = ports(index);
+    async fn new(name: &str, site: Site) -> World {
+        let sockets = Sockets::new();
         let keys = Keys::new(&format!("test-{}-{name}", std::process::id())).unwrap();
-        let session = session(ports.0).await;
+        let session = support::session(&sockets.test()).await;
         let stop = Arc::new(AtomicBool::new(false));
         stand_still(session.clone(), keys.clone(), site.at, stop.clone());
         World {
@@ -133,30 +80,22 @@ impl World {
             keys,
             session,
             db: tempfile::tempdir().unwrap(),
-            ports,
+            sockets,
             stop,
         }
     }
 
-    /// Start navd (the first or the restarted one) and wait until it serves.
-    async fn navd(&self, restarted: bool) -> Navd {
-        let listen = if restarted { self.ports.2 } else { self.ports.1 };
-        let db = self.db.path().join("navd.sqlite");
-        let mut navd = Navd::start(self.keys.prefix(), self.site.map, listen, self.ports.0, &db);
-        self.wait_ready(&mut navd).await;
+    /// Start navd (the first or the restarted one) on the world's
+    /// database and wait until it serves.
+    async fn navd(&self) -> NavdProcess {
+        let mut navd = NavdProcess::serve(self.keys.prefix())
+            .map(self.site.map)
+            .on(&self.sockets)
+            .arg("--db")
+            .arg(self.db.path().join("navd.sqlite"))
+            .spawn();
+        navd.wait_ready(&self.session, &self.keys).await;
         navd
-    }
-
-    /// Until navd answers a status query: it is then loaded and serving.
-    async fn wait_ready(&self, navd: &mut Navd) {
-        let served = gracenav_link::wait_serving(&self.session, &self.keys, Duration::from_secs(25), || {
-            let exited = navd.child.try_wait().ok().flatten();
-            exited.map(|status| anyhow::anyhow!("it exited with {status}"))
-        })
-        .await;
-        if let Err(e) = served {
-            panic!("{e:#}; its log:\n{}", navd.log());
-        }
     }
 
     async fn query<T>(&self, key: &str, payload: String) -> Reply<T>
@@ -186,7 +125,7 @@ impl World {
     }
 
     /// Submit `goal` with `start` (both JSON); navd must accept it.
-    async fn submit(&self, goal: &str, start: &str, navd: &Navd) -> TaskStatus {
+    async fn submit(&self, goal: &str, start: &str, navd: &NavdProcess) -> TaskStatus {
         let payload = format!(r#"{{"schema":2,"robot":"{ROBOT}","goal":{goal},"start":{start}}}"#);
         match self.query(&self.keys.task_submit(), payload).await {
             Reply::Ok(status) => status,
@@ -209,7 +148,13 @@ impl World {
     }
 
     /// Poll `task` until it is in `state`; the time it was first seen so.
-    async fn wait_state(&self, task: &TaskId, state: TaskState, within: Duration, navd: &Navd) -> Instant {
+    async fn wait_state(
+        &self,
+        task: &TaskId,
+        state: TaskState,
+        within: Duration,
+        navd: &NavdProcess,
+    ) -> Instant {
         let deadline = Instant::now() + within;
         loop {
             let status = self.task(task).await;
@@ -289,14 +234,14 @@ async fn wait_event(
 #[tokio::test(flavor = "multi_thread")]
 async fn a_running_task_survives_sigkill_and_resumes_under_its_id() {
     let started = Instant::now();
-    let world = World::new(0, "resume", LAB).await;
+    let world = World::new("resume", LAB).await;
     let robot = RobotId::new(ROBOT).unwrap();
-    let navd = world.navd(false).await;
+    let navd = world.navd().await;
     world.wait_robot_known().await;
     let running = world.submit(POINT, r#""now""#, &navd).await;
     assert_eq!(running.state, TaskState::Running);
 
-    let log = navd.kill();
+    let log = killed(navd).await;
     let switches = world
         .session
         .declare_subscriber(world.keys.switch(&robot))
@@ -307,7 +252,7 @@ async fn a_running_task_survives_sigkill_and_resumes_under_its_id() {
         .declare_subscriber(world.keys.events(&robot))
         .await
         .unwrap();
-    let navd = world.navd(true).await;
+    let navd = world.navd().await;
 
     // Still known, and running again once the robot's poses reach the new navd.
     world
@@ -348,9 +293,9 @@ async fn a_running_task_survives_sigkill_and_resumes_under_its_id() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_scheduled_patrol_survives_a_restart_and_starts_at_its_time() {
-    let world = World::new(1, "scheduled", LAB_PATROL).await;
+    let world = World::new("scheduled", LAB_PATROL).await;
     let t0 = Instant::now();
-    let navd = world.navd(false).await;
+    let navd = world.navd().await;
     let ready = t0.elapsed();
     world.wait_robot_known().await;
 
@@ -361,8 +306,8 @@ async fn a_scheduled_patrol_survives_a_restart_and_starts_at_its_time() {
     let scheduled = world.submit(&patrol, &format!(r#"{{"at":{at}}}"#), &navd).await;
     assert_eq!(scheduled.state, TaskState::Scheduled);
 
-    navd.kill();
-    let navd = world.navd(true).await;
+    killed(navd).await;
+    let navd = world.navd().await;
     let status = world.task(&scheduled.task).await;
     assert!(
         posix_now() < at,
@@ -386,8 +331,8 @@ async fn a_scheduled_patrol_survives_a_restart_and_starts_at_its_time() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn queued_tasks_survive_a_restart_and_start_when_the_current_one_ends() {
-    let world = World::new(2, "queued", LAB).await;
-    let navd = world.navd(false).await;
+    let world = World::new("queued", LAB).await;
+    let navd = world.navd().await;
     world.wait_robot_known().await;
     let first = world.submit(POINT, r#""now""#, &navd).await;
     let second = world.submit(POINT, r#""after_current""#, &navd).await;
@@ -397,8 +342,8 @@ async fn queued_tasks_survive_a_restart_and_start_when_the_current_one_ends() {
         [TaskState::Running, TaskState::Queued, TaskState::Queued]
     );
 
-    navd.kill();
-    let navd = world.navd(true).await;
+    killed(navd).await;
+    let navd = world.navd().await;
     world
         .wait_state(&first.task, TaskState::Running, Duration::from_secs(10), &navd)
         .await;

@@ -13,16 +13,15 @@
 //!    operator's spoofed poses and its map put are all refused, while the
 //!    robot still reaches its goal untouched.
 //!
-//! Ports: one loopback port (the router's) per test in the 26000s, spread by
-//! process id like every other test file's; the key prefixes are the tests'
-//! own.
+//! The router listens on loopback TCP (plain, then TLS: what a site runs, and
+//! what the second test is about), on a port the OS picked
+//! ([`support::free_ports`]); the key prefixes are the tests' own.
 
-// Its navd launcher knows only peer mode, so this file has its own.
+// Each test binary uses a part of the shared support.
 #[allow(dead_code)]
 mod support;
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use gracenav::simbot::{Config, SimBot};
@@ -31,82 +30,46 @@ use gracenav_proto::{
     decode, encode, Event, EventKind, Executing, Keys, MapData, MapFile, MapGet, MapName, MapVersion,
     PoseUpdate, Reply, RobotId, SwitchId, TaskList, TaskState, TaskStatus, TaskStatusRequest,
 };
-use zenoh::sample::SampleKind;
 use zenoh::Session;
 
-use support::{endpoint, query};
+use support::{query, NavdProcess, Process};
 
 const ROBOT: &str = "bb1";
 const START: [f64; 2] = [0.5, 1.0];
 const GOAL: [f64; 2] = [2.0, 2.0];
 
-/// A `navd` subcommand as a child process, its stderr in a temporary file,
-/// killed when dropped (also when the test panics).
-struct Process {
-    name: &'static str,
-    child: Child,
-    log: tempfile::NamedTempFile,
-}
-
-impl Process {
-    fn start(name: &'static str, args: &[&str]) -> Process {
-        let log = tempfile::NamedTempFile::new().unwrap();
-        let child = Command::new(env!("CARGO_BIN_EXE_navd"))
-            .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdout(Stdio::null())
-            .stderr(log.reopen().unwrap())
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
-        Process { name, child, log }
-    }
-
-    fn log(&self) -> String {
-        let text = std::fs::read_to_string(self.log.path()).unwrap_or_default();
-        format!("--- {} log ---\n{text}", self.name)
-    }
-
-    /// Panics with its log if it has exited.
-    fn assert_running(&mut self) {
-        if let Ok(Some(status)) = self.child.try_wait() {
-            panic!("{} exited with {status}; {}", self.name, self.log());
-        }
-    }
-}
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 /// `navd serve` on the lab under `keys`, a client of the router at
 /// `router`, with `extra` flags.
-fn navd_client(keys: &Keys, router: &str, extra: &[&str]) -> Process {
-    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps/lab.yaml");
-    let mut args = vec![
-        "serve",
-        "--prefix",
-        keys.prefix(),
-        "--map",
-        map.to_str().unwrap(),
-        "--mode",
-        "client",
-        "--connect",
-        router,
-    ];
-    args.extend_from_slice(extra);
-    Process::start("navd serve", &args)
+fn navd_client(keys: &Keys, router: &str, extra: &[&str]) -> NavdProcess {
+    NavdProcess::serve(keys.prefix())
+        .args(["--mode", "client"])
+        .connect(router)
+        .args(extra)
+        .spawn()
 }
 
-/// A client session of the router at `port`. A client fails at once while
-/// nothing listens there (ZENOH.md), so this retries while the router starts.
-async fn client(port: u16, router: &mut Process) -> Session {
+/// `tcp/127.0.0.1:{port}`.
+fn tcp(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// A client session of the router at `endpoint`. A client fails at once
+/// while nothing listens there (ZENOH.md), so this retries while the router
+/// starts.
+async fn client(endpoint: &str, router: &mut Process) -> Session {
     client_with(router, || {
-        session_config(Mode::Client, &[], &[endpoint(port)]).unwrap()
+        session_config(Mode::Client, &[], &[endpoint.to_owned()]).unwrap()
     })
     .await
+}
+
+/// navd's and the router's logs, for failure messages.
+fn logs(navd: &Process, router: &Process) -> String {
+    format!(
+        "--- navd serve log ---\n{}\n--- navd router log ---\n{}",
+        navd.log(),
+        router.log()
+    )
 }
 
 /// A client session of `router` made with `config`, retried while the
@@ -120,7 +83,7 @@ async fn client_with(router: &mut Process, config: impl Fn() -> zenoh::Config) -
                 router.assert_running();
                 assert!(
                     Instant::now() < deadline,
-                    "no router within 10 s: {e}; {}",
+                    "no router within 10 s: {e}; its log:\n{}",
                     router.log()
                 );
                 tokio::time::sleep(Duration::from_millis(50)).await;
@@ -134,31 +97,6 @@ async fn assert_routed(session: &Session, what: &str) {
     let info = session.info();
     assert_eq!(info.peers_zid().await.count(), 0, "{what} has a direct peer");
     assert_eq!(info.routers_zid().await.count(), 1, "{what} is not on one router");
-}
-
-/// Until navd's liveliness token shows through the router.
-async fn wait_navd(session: &Session, keys: &Keys, navd: &mut Process, router: &Process) {
-    let alive = session
-        .liveliness()
-        .declare_subscriber(keys.navd_alive())
-        .history(true)
-        .await
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(25);
-    loop {
-        if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_millis(200), alive.recv_async()).await {
-            if s.kind() == SampleKind::Put && s.key_expr().as_str() == keys.navd_alive() {
-                return;
-            }
-        }
-        navd.assert_running();
-        assert!(
-            Instant::now() < deadline,
-            "navd not seen through the router in 25 s; {}\n{}",
-            navd.log(),
-            router.log()
-        );
-    }
 }
 
 /// The events of `task` on `events` until it is done, and the robot's
@@ -177,11 +115,7 @@ async fn until_done(
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
         let Ok(Ok(sample)) = tokio::time::timeout(left, events.recv_async()).await else {
-            panic!(
-                "no done within 30 s; events {kinds:?}; {}\n{}",
-                navd.log(),
-                router.log()
-            );
+            panic!("no done within 30 s; events {kinds:?}; {}", logs(navd, router));
         };
         let event: Event = decode(&sample.payload().to_bytes()).unwrap();
         assert_eq!(&event.task, task);
@@ -201,20 +135,19 @@ async fn until_done(
 #[tokio::test(flavor = "multi_thread")]
 async fn a_point_goal_is_served_through_a_router_to_clients_only() {
     let started = Instant::now();
-    let port = support::ports(26000, 2, 0).0;
-    let router_ep = endpoint(port);
+    let router_ep = tcp(support::free_ports(1));
     let keys = Keys::new(&format!("routed-{}", std::process::id())).unwrap();
-    let mut router = Process::start("navd router", &["router", "--listen", &router_ep]);
-    let session = client(port, &mut router).await;
+    let mut router = NavdProcess::run("router").listen(&router_ep).spawn();
+    let session = client(&router_ep, &mut router).await;
     let router_up = started.elapsed();
 
     let mut navd = navd_client(&keys, &router_ep, &[]);
-    wait_navd(&session, &keys, &mut navd, &router).await;
+    navd.wait_ready(&session, &keys).await;
     let navd_up = started.elapsed();
 
     let robot = RobotId::new(ROBOT).unwrap();
     let events = session.declare_subscriber(keys.events(&robot)).await.unwrap();
-    let robot_session = client(port, &mut router).await;
+    let robot_session = client(&router_ep, &mut router).await;
     let bot = SimBot::spawn(
         robot_session.clone(),
         Config::new(robot.clone(), keys.clone(), START),
@@ -348,14 +281,16 @@ impl Site {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_secured_site_refuses_the_unauthorised_and_still_serves_the_robot() {
-    let site = Site::new(support::ports(26000, 2, 1).0);
+    let site = Site::new(support::free_ports(1));
     let keys = &site.keys;
     let router_file = site.file("router.json5");
-    let mut router = Process::start("navd router", &["router", "--zenoh-config", &router_file]);
+    let mut router = NavdProcess::run("router")
+        .args(["--zenoh-config", &router_file])
+        .spawn();
     let operator = client_with(&mut router, || site.client("operator")).await;
     let navd_file = site.file("navd.json5");
     let mut navd = navd_client(keys, &site.endpoint(), &["--zenoh-config", &navd_file]);
-    wait_navd(&operator, keys, &mut navd, &router).await;
+    navd.wait_ready(&operator, keys).await;
 
     // At the door: a wrong password, and plain TCP to the TLS port.
     let mut wrong = site.client("operator");
@@ -364,7 +299,7 @@ async fn a_secured_site_refuses_the_unauthorised_and_still_serves_the_robot() {
         .unwrap();
     let wrong = zenoh::open(wrong).await;
     assert!(wrong.is_err(), "a wrong password got in");
-    let tcp = format!("tcp/127.0.0.1:{}", site.port);
+    let tcp = tcp(site.port);
     let plain = tokio::time::timeout(
         Duration::from_secs(15),
         zenoh::open(session_config(Mode::Client, &[], &[tcp]).unwrap()),

@@ -35,16 +35,15 @@ use support::{arrival_faults, assert_no_faults, clearance_faults, Stage, ARRIVAL
 const GOAL: [f64; 2] = [2.0, 2.0];
 
 impl Stage {
-    /// navd serving the lab under a prefix of its own on port block `index`,
-    /// ready, with the test subscribed to every robot's events.
-    async fn open(name: &'static str, index: u16) -> Stage {
-        Stage::open_on(name, index, "lab.yaml").await
+    /// navd serving the lab under a prefix of its own, ready, with the test
+    /// subscribed to every robot's events.
+    async fn open(name: &'static str) -> Stage {
+        Stage::open_on(name, "lab.yaml").await
     }
 
     /// [`Stage::open`] on `maps/{map}`.
-    async fn open_on(name: &'static str, index: u16, map: &str) -> Stage {
-        // Eight blocks: room for scenarios to come.
-        Stage::start(name, support::ports(19000, 8, index), map, &[]).await
+    async fn open_on(name: &'static str, map: &str) -> Stage {
+        Stage::start(name, map, &[]).await
     }
 }
 
@@ -73,7 +72,7 @@ fn in_order(kinds: &[EventKind], first: fn(&EventKind) -> bool, second: fn(&Even
 #[tokio::test(flavor = "multi_thread")]
 async fn point_to_point_from_four_starts_arrives_at_rest_without_touching_an_obstacle() {
     const STARTS: [[f64; 2]; 4] = [[0.5, 1.0], [2.5, 0.5], [0.5, 2.5], [1.5, 0.5]];
-    let stage = Stage::open("point to point", 0).await;
+    let stage = Stage::open("point to point").await;
     let mut bots = Vec::new();
     for (i, start) in STARTS.into_iter().enumerate() {
         bots.push(stage.robot(&format!("p2p{i}"), start, &[]).await);
@@ -105,7 +104,7 @@ async fn a_drag_mid_run_is_a_domain_exit_then_a_recapture_and_still_an_arrival()
     // Dragged 4 s into simbot's run (about 3 s into the task) to the paper's
     // Fig. 7 release point, over 1.5 s.
     const DRAG_AT: f64 = 4.0;
-    let stage = Stage::open("disturbance", 1).await;
+    let stage = Stage::open("disturbance").await;
     let flags = ["--drag-at", "4.0", "--drag-to", "1.6,1.1", "--drag-for", "1.5"];
     let bot = stage.robot("drag0", [0.5, 1.0], &flags).await;
     stage.submit(&bot, GOAL).await;
@@ -138,7 +137,7 @@ async fn a_drag_mid_run_is_a_domain_exit_then_a_recapture_and_still_an_arrival()
 
 #[tokio::test(flavor = "multi_thread")]
 async fn two_robots_of_one_navd_each_reach_their_own_goal() {
-    let stage = Stage::open("two robots", 2).await;
+    let stage = Stage::open("two robots").await;
     let a = stage.robot("duo-a", [0.5, 1.0], &[]).await;
     let b = stage.robot("duo-b", [2.5, 0.5], &[]).await;
     let goals = [(&a, GOAL), (&b, [0.5, 2.5])];
@@ -158,7 +157,7 @@ async fn two_robots_of_one_navd_each_reach_their_own_goal() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn surveillance_passes_four_moving_goals_in_order_five_times_then_rests() {
-    let stage = Stage::open_on("surveillance", 3, "lab_patrol.yaml").await;
+    let stage = Stage::open_on("surveillance", "lab_patrol.yaml").await;
     let bot = stage.robot("patrol", [0.75, 0.75], &[]).await;
     let goal = serde_json::to_string(&surveillance_patrol(Loops::Count(5))).unwrap();
     let task = stage.submit_goal(&bot, &goal).await.task;

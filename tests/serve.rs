@@ -3,8 +3,8 @@
 //! robot, following the switches navd sends with the same executor and
 //! closed loop that `offline` uses.
 //!
-//! Each test has its own key prefix and loopback ports, so tests run in
-//! parallel without hearing each other.
+//! Each test has its own key prefix and its own Unix sockets, so tests run
+//! in parallel without hearing each other.
 //!
 //! The hostile flood's size and seed come from `HOSTILE_MESSAGES` (600 by
 //! default, a smoke run) and `HOSTILE_SEED` (1): the long run is
@@ -25,15 +25,10 @@ use zenoh::bytes::Encoding;
 use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Session;
 
-use support::{query, Navd};
+use support::{query, NavdProcess, Sockets};
 
 /// The robot every test drives.
 const ROBOT: &str = "bb1";
-
-/// navd's and the test session's ports for test `index` (of four), in the 17000s.
-fn ports(index: u16) -> (u16, u16) {
-    support::ports(17000, 4, index)
-}
 
 /// simbot as the robot, standing at rest at `start`.
 fn spawn_robot(session: &Session, keys: &Keys, start: [f64; 2]) -> SimBot {
@@ -68,11 +63,11 @@ async fn tasks(session: &Session, keys: &Keys) -> TaskList {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn point_goal_is_served_and_the_simulated_robot_reaches_it() {
-    let (navd_port, test_port) = ports(0);
+    let sockets = Sockets::new();
     let prefix = format!("test-{}-reach", std::process::id());
     let keys = Keys::new(&prefix).unwrap();
-    let session = support::session(test_port).await;
-    let mut navd = Navd::start(&prefix, navd_port, test_port);
+    let session = support::session(&sockets.test()).await;
+    let mut navd = NavdProcess::serve(&prefix).on(&sockets).spawn();
     let started = Instant::now();
     navd.wait_ready(&session, &keys).await;
     let ready = started.elapsed();
@@ -136,11 +131,11 @@ async fn point_goal_is_served_and_the_simulated_robot_reaches_it() {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn bad_inputs_get_their_error_codes_and_change_nothing() {
-    let (navd_port, test_port) = ports(1);
+    let sockets = Sockets::new();
     let prefix = format!("test-{}-bad", std::process::id());
     let keys = Keys::new(&prefix).unwrap();
-    let session = support::session(test_port).await;
-    let mut navd = Navd::start(&prefix, navd_port, test_port);
+    let session = support::session(&sockets.test()).await;
+    let mut navd = NavdProcess::serve(&prefix).on(&sockets).spawn();
     navd.wait_ready(&session, &keys).await;
 
     // Before any pose, the robot is unknown.
@@ -276,10 +271,10 @@ async fn replies(
 
 #[tokio::test(flavor = "multi_thread")]
 async fn wildcards_and_foreign_encodings_are_refused_and_change_nothing() {
-    let (navd_port, test_port) = ports(2);
+    let sockets = Sockets::new();
     let prefix = format!("test-{}-wire", std::process::id());
     let keys = Keys::new(&prefix).unwrap();
-    let session = support::session(test_port).await;
+    let session = support::session(&sockets.test()).await;
     // A peer's wildcard liveliness token, declared before navd starts: a
     // client that took any token under the prefix for navd would think it
     // up already. wait_ready takes navd's exact key only.
@@ -288,7 +283,7 @@ async fn wildcards_and_foreign_encodings_are_refused_and_change_nothing() {
         .declare_token(format!("{prefix}/**"))
         .await
         .unwrap();
-    let mut navd = Navd::start(&prefix, navd_port, test_port);
+    let mut navd = NavdProcess::serve(&prefix).on(&sockets).spawn();
     navd.wait_ready(&session, &keys).await;
     let bot = spawn_robot(&session, &keys, [0.5, 1.0]);
     support::wait_robot_known(&session, &keys, ROBOT).await;
@@ -603,11 +598,11 @@ async fn a_hostile_flood_gets_documented_codes_and_changes_nothing_while_the_rob
     let count: usize = std::env::var("HOSTILE_MESSAGES").map_or(600, |v| v.parse().unwrap());
     let seed: u64 = std::env::var("HOSTILE_SEED").map_or(1, |v| v.parse().unwrap());
     eprintln!("hostile flood: {count} messages, seed {seed} (HOSTILE_MESSAGES, HOSTILE_SEED replay it)");
-    let (navd_port, test_port) = ports(3);
+    let sockets = Sockets::new();
     let prefix = format!("test-{}-hostile", std::process::id());
     let keys = Keys::new(&prefix).unwrap();
-    let session = support::session(test_port).await;
-    let mut navd = Navd::start(&prefix, navd_port, test_port);
+    let session = support::session(&sockets.test()).await;
+    let mut navd = NavdProcess::serve(&prefix).on(&sockets).spawn();
     navd.wait_ready(&session, &keys).await;
     let robot = RobotId::new(ROBOT).unwrap();
     let events = session.declare_subscriber(keys.events(&robot)).await.unwrap();

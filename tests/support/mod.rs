@@ -1,55 +1,28 @@
-//! What the multi-process tests share: navd and simbot as child processes
-//! (killed when dropped, also when a test panics), readiness by navd's
-//! liveliness token, the test's own Zenoh peer and one query with its reply.
+//! What the multi-process tests share beyond the test kit
+//! ([`gracenav_testkit`]: navd and simbot as child processes, readiness by
+//! navd's liveliness token, endpoints on Unix sockets): a scenario's stage
+//! (navd, the test's session and its robots), one query with its reply, and
+//! the checks of a run.
 //!
-//! Every test has its own key prefix and a block of two loopback ports
-//! (navd's and the test session's), so tests run in parallel without
-//! hearing each other.
-//!
-//! Both are binaries of this package, so cargo builds them with the test
-//! and names them (`CARGO_BIN_EXE_navd`, `CARGO_BIN_EXE_simbot`).
-
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::time::{Duration, Instant};
+//! Every test has its own key prefix and its own directory of sockets, so
+//! tests run in parallel, and runs at once, without hearing each other.
 
 use std::collections::HashMap;
+use std::ops::Deref;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 use gracenav::library::LibraryParams;
 use gracenav::map::Map;
 use gracenav::simbot::LogLine;
-use gracenav_link::{session_config, Mode};
 use gracenav_proto::{decode, Event, EventKind, Keys, Reply, RobotId, TaskStatus};
+// Each test binary uses a part of the kit too.
+#[allow(unused_imports)]
+pub use gracenav_testkit::{free_ports, peer, session, NavdProcess, Process, SimbotProcess, Sockets};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
-use zenoh::sample::{Sample, SampleKind};
+use zenoh::sample::Sample;
 use zenoh::Session;
-
-/// Ports a test binary may use from its `first`: each binary owns a block
-/// of this many, and the blocks do not overlap.
-pub const PORT_BLOCK: u16 = 1000;
-
-/// The two loopback ports of test `index` of a test binary whose
-/// `tests_per_binary` tests share the block from `first`: navd's and the
-/// test session's. Spread by process id within the block so that
-/// concurrent runs of the binary seldom collide.
-pub fn ports(first: u16, tests_per_binary: u16, index: u16) -> (u16, u16) {
-    let run = 2 * tests_per_binary;
-    let base = first + (std::process::id() % u32::from(PORT_BLOCK / run)) as u16 * run + index * 2;
-    (base, base + 1)
-}
-
-/// The test's peer: listens on its own loopback port (navd connects to it
-/// at once), configured as navd configures its own session.
-pub async fn session(listen: u16) -> Session {
-    let config = session_config(Mode::Peer, &[endpoint(listen)], &[]).unwrap();
-    zenoh::open(config).await.unwrap()
-}
-
-/// `tcp/127.0.0.1:{port}`.
-pub fn endpoint(port: u16) -> String {
-    format!("tcp/127.0.0.1:{port}")
-}
 
 /// One query, its one reply decoded; `None` if nothing answered in time.
 pub async fn query<T>(session: &Session, key: &str, payload: Vec<u8>, timeout: Duration) -> Option<Reply<T>>
@@ -69,138 +42,14 @@ pub async fn wait_robot_known(session: &Session, keys: &Keys, robot: &str) {
         .unwrap_or_else(|e| panic!("{e}"));
 }
 
-/// Send `signal` (`-TERM`, `-KILL`) to `child` and wait for it to exit;
-/// its exit status, or `None` if it still runs after 10 s.
-pub fn signal(child: &mut Child, signal: &str) -> Option<ExitStatus> {
-    let sent = Command::new("kill")
-        .args([signal, &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(sent.success(), "cannot send {signal} to process {}", child.id());
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while Instant::now() < deadline {
-        if let Some(status) = child.try_wait().unwrap() {
-            return Some(status);
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    None
-}
-
-/// navd as a child process.
-pub struct Navd {
-    child: Child,
-    log: tempfile::NamedTempFile,
-}
-
-impl Navd {
-    /// `navd serve` on the lab map under `prefix`, listening on `listen` and
-    /// connecting to the test session at `connect`.
-    pub fn start(prefix: &str, listen: u16, connect: u16) -> Navd {
-        Navd::start_on("lab.yaml", prefix, listen, connect)
-    }
-
-    /// [`Navd::start`] on `maps/{map}`.
-    pub fn start_on(map: &str, prefix: &str, listen: u16, connect: u16) -> Navd {
-        Navd::start_with(map, prefix, listen, connect, &[])
-    }
-
-    /// [`Navd::start_on`] with `extra` flags for `navd serve`.
-    pub fn start_with(map: &str, prefix: &str, listen: u16, connect: u16, extra: &[&str]) -> Navd {
-        let log = tempfile::NamedTempFile::new().unwrap();
-        let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps").join(map);
-        let child = Command::new(env!("CARGO_BIN_EXE_navd"))
-            .args(["serve", "--prefix", prefix, "--map"])
-            .arg(map)
-            .args(["--listen", &endpoint(listen), "--connect", &endpoint(connect)])
-            .args(extra)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdout(Stdio::null())
-            .stderr(log.reopen().unwrap())
-            .spawn()
-            .expect("cannot start navd");
-        Navd { child, log }
-    }
-
-    /// What navd has logged so far.
-    pub fn log(&self) -> String {
-        std::fs::read_to_string(self.log.path()).unwrap_or_default()
-    }
-
-    /// Wait until navd's liveliness token shows on `session`: navd declares
-    /// it last, once it serves. Panics with navd's log if navd exits first
-    /// or takes longer than 25 s.
-    pub async fn wait_ready(&mut self, session: &Session, keys: &Keys) {
-        let alive = session
-            .liveliness()
-            .declare_subscriber(keys.navd_alive())
-            .history(true)
-            .await
-            .unwrap();
-        let deadline = Instant::now() + Duration::from_secs(25);
-        loop {
-            if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(200), alive.recv_async()).await
-            {
-                // Only navd's exact key: a wildcard token is not navd.
-                if sample.kind() == SampleKind::Put && sample.key_expr().as_str() == keys.navd_alive() {
-                    return;
-                }
-            }
-            if let Ok(Some(status)) = self.child.try_wait() {
-                panic!(
-                    "navd exited with {status} before serving; its log:\n{}",
-                    self.log()
-                );
-            }
-            assert!(
-                Instant::now() < deadline,
-                "navd's liveliness token did not show within 25 s; its log:\n{}",
-                self.log()
-            );
-        }
-    }
-}
-
-impl Navd {
-    /// Stop navd as an operator would (SIGTERM) and wait for it to exit
-    /// (10 s at most); its exit status.
-    pub fn terminate(&mut self) -> ExitStatus {
-        signal(&mut self.child, "-TERM")
-            .unwrap_or_else(|| panic!("navd ignored SIGTERM for 10 s:\n{}", self.log()))
-    }
-
-    /// Whether navd still runs.
-    pub fn running(&mut self) -> bool {
-        matches!(self.child.try_wait(), Ok(None))
-    }
-
-    /// navd's resident memory now (bytes), from `/proc/{pid}/status`.
-    pub fn rss(&self) -> u64 {
-        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).unwrap();
-        let kb = status
-            .lines()
-            .find_map(|l| l.strip_prefix("VmRSS:"))
-            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
-            .expect("VmRSS in /proc/{pid}/status");
-        kb * 1024
-    }
-}
-
-impl Drop for Navd {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 /// A scenario's navd, the test's session on it and a folder for the logs.
 pub struct Stage {
     /// The scenario, for failure messages.
     pub name: &'static str,
     /// navd.
-    pub navd: Navd,
-    /// The port navd listens on.
-    pub navd_port: u16,
+    pub navd: NavdProcess,
+    /// The stage's sockets: navd's and the test session's.
+    pub sockets: Sockets,
     /// The test's session.
     pub session: Session,
     /// The scenario's keys, under a prefix of its own.
@@ -212,24 +61,24 @@ pub struct Stage {
 }
 
 impl Stage {
-    /// navd serving `maps/{map}` under a prefix of its own on `ports`
-    /// (navd's, the test session's) with `extra` flags for `navd serve`,
-    /// ready, with the test subscribed to every robot's events.
-    pub async fn start(
-        name: &'static str,
-        (navd_port, test_port): (u16, u16),
-        map: &str,
-        extra: &[&str],
-    ) -> Stage {
+    /// navd serving `maps/{map}` under a prefix of its own on sockets of
+    /// its own, with `extra` flags for `navd serve`, ready, with the test
+    /// subscribed to every robot's events.
+    pub async fn start(name: &'static str, map: &str, extra: &[&str]) -> Stage {
         let keys = Keys::new(&format!("scenario-{}-{name}", std::process::id())).unwrap();
-        let session = session(test_port).await;
-        let mut navd = Navd::start_with(map, keys.prefix(), navd_port, test_port, extra);
+        let sockets = Sockets::new();
+        let session = session(&sockets.test()).await;
+        let mut navd = NavdProcess::serve(keys.prefix())
+            .map(map)
+            .on(&sockets)
+            .args(extra)
+            .spawn();
         navd.wait_ready(&session, &keys).await;
         let events = session.declare_subscriber(keys.all_events()).await.unwrap();
         Stage {
             name,
             navd,
-            navd_port,
+            sockets,
             session,
             keys,
             dir: tempfile::tempdir().unwrap(),
@@ -240,14 +89,14 @@ impl Stage {
     /// A simbot process playing `robot` from `start`, with `extra` flags;
     /// returns once navd has seen its poses.
     pub async fn robot(&self, robot: &str, start: [f64; 2], extra: &[&str]) -> Simbot {
-        let mut bot = Simbot::spawn(
-            self.dir.path(),
-            robot,
-            self.keys.prefix(),
-            self.navd_port,
-            start,
-            extra,
-        );
+        let process = SimbotProcess::builder(robot, self.keys.prefix())
+            .at(start)
+            .connect(&self.sockets.navd())
+            .log_in(self.dir.path())
+            .args(extra)
+            .spawn();
+        let log = process.log_file.clone().expect("a stage's robot keeps its log");
+        let mut bot = Simbot { process, log };
         self.wait_known(&mut bot).await;
         bot
     }
@@ -263,12 +112,12 @@ impl Stage {
             if let Some(Reply::Ok(_)) = r {
                 return;
             }
-            if let Ok(Some(status)) = bot.child.try_wait() {
+            if let Some(status) = bot.process.exited() {
                 panic!(
                     "{}: simbot {} exited with {status}: {}",
                     self.name,
                     bot.id,
-                    bot.stderr()
+                    bot.process.log()
                 );
             }
             assert!(
@@ -276,7 +125,7 @@ impl Stage {
                 "{}: navd never saw {}'s poses: {r:?}; simbot's log:\n{}",
                 self.name,
                 bot.id,
-                bot.stderr()
+                bot.process.log()
             );
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
@@ -310,7 +159,7 @@ impl Stage {
 pub async fn next_event(
     events: &Subscriber<FifoChannelHandler<Sample>>,
     deadline: Instant,
-    navd: &Navd,
+    navd: &NavdProcess,
     what: impl FnOnce() -> String,
 ) -> Event {
     let left = deadline.saturating_duration_since(Instant::now());
@@ -326,7 +175,7 @@ pub async fn next_event(
 pub async fn task_events(
     events: &Subscriber<FifoChannelHandler<Sample>>,
     within: Duration,
-    navd: &Navd,
+    navd: &NavdProcess,
     what: &str,
 ) -> Vec<EventKind> {
     let mut kinds = Vec::new();
@@ -441,75 +290,25 @@ pub fn assert_no_faults(faults: &[String]) {
     assert!(faults.is_empty(), "{}", faults.join("\n"));
 }
 
-/// One simbot process; killed if dropped before it is stopped.
+/// A stage's simbot: the kit's process, its log read back when it stops.
 pub struct Simbot {
-    /// The robot it plays.
-    pub id: String,
-    /// Where it stood at first.
-    pub start: [f64; 2],
-    /// The process.
-    pub child: Child,
+    process: SimbotProcess,
     /// Its log (JSON lines).
     pub log: PathBuf,
-    stderr: PathBuf,
+}
+
+impl Deref for Simbot {
+    type Target = SimbotProcess;
+    fn deref(&self) -> &SimbotProcess {
+        &self.process
+    }
 }
 
 impl Simbot {
-    /// simbot playing `robot` under `prefix` from `start`, connected to navd
-    /// on `navd_port`, with `extra` flags; its log and stderr go to `dir`.
-    pub fn spawn(
-        dir: &Path,
-        robot: &str,
-        prefix: &str,
-        navd_port: u16,
-        start: [f64; 2],
-        extra: &[&str],
-    ) -> Simbot {
-        let log = dir.join(format!("{robot}.jsonl"));
-        let stderr = dir.join(format!("{robot}.stderr"));
-        let child = Command::new(env!("CARGO_BIN_EXE_simbot"))
-            .args(["--robot", robot, "--prefix", prefix])
-            .args(["--start", &format!("{},{}", start[0], start[1])])
-            .args(["--connect", &endpoint(navd_port), "--log"])
-            .arg(&log)
-            .args(extra)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdout(Stdio::piped())
-            .stderr(std::fs::File::create(&stderr).unwrap())
-            .spawn()
-            .expect("cannot start simbot");
-        Simbot {
-            id: robot.to_owned(),
-            start,
-            child,
-            log,
-            stderr,
-        }
-    }
-
-    /// What it has logged to stderr so far.
-    pub fn stderr(&self) -> String {
-        std::fs::read_to_string(&self.stderr).unwrap_or_default()
-    }
-
     /// Stop it as an operator would (SIGTERM) and read its log; its clean
     /// exit and summary line are part of the check.
-    pub fn stop(mut self) -> Vec<LogLine> {
-        let status = signal(&mut self.child, "-TERM")
-            .unwrap_or_else(|| panic!("simbot {} ignored SIGTERM for 10 s", self.id));
-        let mut summary = String::new();
-        std::io::Read::read_to_string(&mut self.child.stdout.take().unwrap(), &mut summary).unwrap();
-        assert!(status.success(), "simbot {} exited with {status}", self.id);
-        let summary: serde_json::Value = serde_json::from_str(summary.trim())
-            .unwrap_or_else(|e| panic!("simbot {}'s summary line {summary:?}: {e}", self.id));
-        assert_eq!(summary["robot"], self.id.as_str());
+    pub fn stop(self) -> Vec<LogLine> {
+        self.process.stop();
         gracenav::simbot::log::read(&self.log).unwrap()
-    }
-}
-
-impl Drop for Simbot {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
