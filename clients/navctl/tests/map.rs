@@ -8,7 +8,7 @@ mod support;
 
 use std::path::Path;
 
-use support::{map, port, stderr, stdout, text, Navd};
+use support::{map, stderr, stdout, text, Navd};
 
 /// `map get`'s text: its `name`, `version` and `format` lines.
 fn fields(out: &str) -> [String; 3] {
@@ -44,11 +44,10 @@ fn read(path: impl AsRef<Path>) -> Vec<u8> {
     std::fs::read(path.as_ref()).unwrap_or_else(|e| panic!("{}: {e}", path.as_ref().display()))
 }
 
-#[test]
-fn maps_go_in_and_out_and_bad_ones_are_refused_with_what_to_fix() {
+#[tokio::test(flavor = "multi_thread")]
+async fn maps_go_in_and_out_and_bad_ones_are_refused_with_what_to_fix() {
     let prefix = format!("navctl-map-{}", std::process::id());
-    let mut navd = Navd::start(&prefix, port(1));
-    navd.ready();
+    let navd = Navd::start(&prefix).await;
     let tmp = TempDir::new();
 
     // The lab map, and with --out its file exactly as navd loaded it.

@@ -1,5 +1,5 @@
 //! `navctl` against the real `navd serve`: navd as a child process on its own
-//! loopback port and key prefix, a stand-in robot publishing idle poses, and
+//! Unix socket and key prefix, a stand-in robot publishing idle poses, and
 //! navctl run as the binary an operator would run.
 
 #[allow(dead_code)]
@@ -7,19 +7,12 @@ mod support;
 
 use std::time::{Duration, Instant};
 
-use support::{idle_robot, navctl, text, Navd};
-
-/// Loopback ports for test `index`, in 18000–18959, spread by process id so
-/// concurrent runs do not collide (and clear of tests/serve.rs's 17000s).
-fn port(index: u16) -> u16 {
-    18000 + (std::process::id() % 240) as u16 * 4 + index
-}
+use support::{idle_robot, navctl, text, Navd, Sockets};
 
 #[tokio::test(flavor = "multi_thread")]
 async fn navctl_talks_to_navd() {
-    let navd_port = port(0);
     let prefix = format!("navctl-{}", std::process::id());
-    let mut navd = Navd::start(&prefix, navd_port);
+    let mut navd = Navd::start(&prefix).await;
 
     // Status answers (once navd has loaded), as navd's JSON envelope.
     let out = navd.until_ok(&["--json", "status"], Duration::from_secs(20));
@@ -27,7 +20,7 @@ async fn navctl_talks_to_navd() {
     assert!(reply["ok"]["tasks"].is_array(), "{}", text(&out));
 
     // Before any pose, navd does not know the robot: refused, with a hint.
-    let out = navctl(&prefix, navd_port, &["goal", "2", "2"]);
+    let out = navctl(&prefix, &navd.endpoint, &["goal", "2", "2"]);
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("unknown_robot"),
@@ -35,11 +28,11 @@ async fn navctl_talks_to_navd() {
         text(&out)
     );
 
-    let (session, robot) = idle_robot(&prefix, navd_port).await;
+    let (session, robot) = idle_robot(&prefix, &navd.endpoint).await;
     navd.until_ok(&["status", "--robot", "bb1"], Duration::from_secs(5));
 
     // A goal outside the map is refused with its code, and navctl fails.
-    let out = navctl(&prefix, navd_port, &["goal", "5", "1"]);
+    let out = navctl(&prefix, &navd.endpoint, &["goal", "5", "1"]);
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("outside_map"), "{}", text(&out));
@@ -55,7 +48,7 @@ async fn navctl_talks_to_navd() {
     // refusal names the goal and the code.
     let out = navctl(
         &prefix,
-        navd_port,
+        &navd.endpoint,
         &["patrol", "--robot", "bb1", "--goal", "1,1,0.5,0"],
     );
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));
@@ -68,7 +61,7 @@ async fn navctl_talks_to_navd() {
     );
 
     // Cancelling an unknown task names the code.
-    let out = navctl(&prefix, navd_port, &["cancel", "t999"]);
+    let out = navctl(&prefix, &navd.endpoint, &["cancel", "t999"]);
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("unknown_task"),
@@ -82,9 +75,11 @@ async fn navctl_talks_to_navd() {
 
 #[test]
 fn without_navd_navctl_fails_fast_and_says_why() {
-    let dead = port(2);
+    // A socket nothing listens on.
+    let sockets = Sockets::new();
+    let dead = sockets.endpoint("nobody");
     let start = Instant::now();
-    let out = navctl("nobody-home", dead, &["--timeout", "1", "status"]);
+    let out = navctl("nobody-home", &dead, &["--timeout", "1", "status"]);
     let took = start.elapsed();
     assert_ne!(out.status.code(), Some(0), "{}", text(&out));
     assert!(took < Duration::from_secs(3), "took {took:?}");
@@ -101,7 +96,7 @@ fn without_navd_navctl_fails_fast_and_says_why() {
     );
 
     // A client with nothing at its endpoint fails at once, and says what to do.
-    let out = navctl("nobody-home", dead, &["--mode", "client", "status"]);
+    let out = navctl("nobody-home", &dead, &["--mode", "client", "status"]);
     assert_ne!(out.status.code(), Some(0), "{}", text(&out));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -115,19 +110,18 @@ fn without_navd_navctl_fails_fast_and_says_why() {
 async fn a_peers_wildcard_token_is_not_navd() {
     // A peer's token on every key under the prefix matches navctl's
     // subscription to navd's token; only navd's exact key may count.
-    let impostor_port = port(3);
-    let config = gracenav_link::session_config(
-        gracenav_link::Mode::Peer,
-        &[format!("tcp/127.0.0.1:{impostor_port}")],
-        &[],
-    )
-    .unwrap();
-    let impostor = zenoh::open(config).await.unwrap();
+    let sockets = Sockets::new();
+    let impostor = support::session(&sockets.endpoint("impostor")).await;
     let _token = impostor.liveliness().declare_token("impostor/**").await.unwrap();
-    let out =
-        tokio::task::spawn_blocking(move || navctl("impostor", impostor_port, &["--timeout", "1", "status"]))
-            .await
-            .unwrap();
+    let out = tokio::task::spawn_blocking(move || {
+        navctl(
+            "impostor",
+            &sockets.endpoint("impostor"),
+            &["--timeout", "1", "status"],
+        )
+    })
+    .await
+    .unwrap();
     assert_ne!(out.status.code(), Some(0), "{}", text(&out));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("no navd answered"), "{}", text(&out));

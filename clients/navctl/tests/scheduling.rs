@@ -8,14 +8,13 @@ mod support;
 
 use std::time::Duration;
 
-use support::{await_stderr, idle_robot, port, stderr, stdout, text, wait, Navd};
+use support::{await_stderr, idle_robot, stderr, stdout, text, wait, Navd};
 
 #[tokio::test(flavor = "multi_thread")]
 async fn a_scheduled_goal_is_listed_watched_and_cancelled() {
     let prefix = format!("navctl-sched-{}", std::process::id());
-    let mut navd = Navd::start(&prefix, port(0));
-    navd.ready();
-    let (session, robot) = idle_robot(&prefix, navd.port).await;
+    let mut navd = Navd::start(&prefix).await;
+    let (session, robot) = idle_robot(&prefix, &navd.endpoint).await;
     navd.until_ok(&["status", "--robot", "bb1"], Duration::from_secs(5));
 
     // Nothing to follow yet: a usage error that says what to do.

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use gracenav::simbot::{Config, SimBot};
 use gracenav_proto::{Keys, RobotId};
-use support::{await_stderr, peer, port, stderr, stdout, text, wait, Navd};
+use support::{await_stderr, peer, stderr, stdout, text, wait, Navd};
 
 /// Two trips across the lab, with room for a slow machine.
 const TRIPS: Duration = Duration::from_secs(90);
@@ -18,9 +18,8 @@ const TRIPS: Duration = Duration::from_secs(90);
 #[tokio::test(flavor = "multi_thread")]
 async fn watch_follows_a_task_and_a_queued_one_to_done() {
     let prefix = format!("navctl-watch-{}", std::process::id());
-    let mut navd = Navd::start(&prefix, port(2));
-    navd.ready();
-    let session = peer(navd.port).await;
+    let mut navd = Navd::start(&prefix).await;
+    let session = peer(&navd.endpoint).await;
     let keys = Keys::new(&prefix).unwrap();
     let bot = SimBot::spawn(
         session.clone(),

@@ -1,105 +1,62 @@
-//! What navctl's tests share: the real `navd serve` as a child process on its
-//! own loopback port and key prefix (killed when dropped, also when a test
-//! panics), navctl run as the binary an operator would run, and robots for
-//! navd to hear: one standing still, or a simulated one that moves.
-//!
-//! Ports: `tests/navctl.rs` keeps its 18000s; the other test binaries take
-//! blocks of [`PORTS_PER_RUN`] from 28000, spread by process id, one port
-//! per test by a distinct index across the binaries.
+//! What navctl's tests share: the real `navd serve` as a child process
+//! (the workspace's test kit, [`gracenav_testkit`]: on a Unix socket in a
+//! directory of the test's own, so tests and runs never meet, and ready
+//! once its liveliness token shows), navctl run as the binary an operator
+//! would run, and robots for navd to hear: one standing still, or a
+//! simulated one that moves.
 
-use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use gracenav_proto::{encode, Keys, PoseUpdate, RobotId};
+use gracenav_testkit::NavdProcess;
+// Each test binary uses a part of the kit too.
+#[allow(unused_imports)]
+pub use gracenav_testkit::{map, peer, session, Sockets};
 use zenoh::bytes::Encoding;
-
-/// Ports one run of the 28000s tests may use.
-const PORTS_PER_RUN: u16 = 8;
-
-/// The workspace root (navd's crate and its maps).
-pub fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-/// A map of the workspace's `maps/`.
-pub fn map(name: &str) -> PathBuf {
-    workspace().join("maps").join(name)
-}
-
-/// navd's loopback port for test `index` (below [`PORTS_PER_RUN`]) of the
-/// 28000s tests: 28000–29919.
-pub fn port(index: u16) -> u16 {
-    assert!(index < PORTS_PER_RUN);
-    28000 + (std::process::id() % 240) as u16 * PORTS_PER_RUN + index
-}
-
-/// The navd binary beside navctl in the target directory; built once if missing.
-fn navd_binary() -> PathBuf {
-    if let Some(p) = std::env::var_os("NAVD_BIN") {
-        return p.into();
-    }
-    let navctl = Path::new(env!("CARGO_BIN_EXE_navctl"));
-    let navd = navctl.with_file_name(format!("navd{}", std::env::consts::EXE_SUFFIX));
-    if !navd.exists() {
-        let profile_dir = navctl.parent().expect("navctl lives in a directory");
-        let target_dir = profile_dir.parent().expect("the profile directory has a parent");
-        let status = Command::new(env!("CARGO"))
-            .args(["build", "-p", "gracenav", "--bin", "navd"])
-            .arg("--target-dir")
-            .arg(target_dir)
-            .current_dir(workspace())
-            .status()
-            .expect("cannot run cargo to build navd");
-        assert!(status.success(), "building navd failed");
-    }
-    navd
-}
 
 /// navd as a child process, killed when dropped (also when a test panics).
 pub struct Navd {
-    child: Child,
-    log: PathBuf,
+    process: NavdProcess,
     /// Its key prefix.
     pub prefix: String,
-    /// The loopback port it listens on.
-    pub port: u16,
+    /// The endpoint it listens on, a socket in `sockets`.
+    pub endpoint: String,
+    /// The session navd was seen ready on; navd stays connected to it.
+    _session: zenoh::Session,
+    _sockets: Sockets,
 }
 
 impl Navd {
-    /// navd on the lab map, under `prefix`, listening on `port`.
-    pub fn start(prefix: &str, port: u16) -> Navd {
-        let log = std::env::temp_dir().join(format!("navctl-test-{prefix}.log"));
-        let child = Command::new(navd_binary())
-            .args(["serve", "--prefix", prefix, "--map"])
-            .arg(map("lab.yaml"))
-            .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).expect("cannot create navd's log"))
-            .spawn()
-            .expect("cannot start navd");
+    /// navd on the lab map, under `prefix`, on a socket of its own; returns
+    /// once it serves (it builds its palette and library first).
+    pub async fn start(prefix: &str) -> Navd {
+        let sockets = Sockets::new();
+        let session = session(&sockets.test()).await;
+        let mut process = NavdProcess::serve(prefix).on(&sockets).spawn();
+        process.wait_ready(&session, &Keys::new(prefix).unwrap()).await;
         Navd {
-            child,
-            log,
+            process,
             prefix: prefix.to_owned(),
-            port,
+            endpoint: sockets.navd(),
+            _session: session,
+            _sockets: sockets,
         }
     }
 
     /// navd's log so far.
     pub fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
+        self.process.log()
     }
 
     /// Run navctl against this navd.
     pub fn navctl(&self, args: &[&str]) -> Output {
-        navctl(&self.prefix, self.port, args)
+        navctl(&self.prefix, &self.endpoint, args)
     }
 
     /// navctl against this navd as a child process, its stdout piped.
     pub fn spawn_navctl(&self, args: &[&str]) -> Child {
-        navctl_command(&self.prefix, self.port, args)
+        navctl_command(&self.prefix, &self.endpoint, args)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -114,9 +71,7 @@ impl Navd {
             if out.status.success() {
                 return out;
             }
-            if let Ok(Some(status)) = self.child.try_wait() {
-                panic!("navd exited with {status}; its log:\n{}", self.log());
-            }
+            self.process.assert_running();
             assert!(
                 Instant::now() < deadline,
                 "navctl {args:?} never succeeded: {}\nnavd's log:\n{}",
@@ -126,31 +81,17 @@ impl Navd {
             std::thread::sleep(Duration::from_millis(100));
         }
     }
-
-    /// Wait until navd answers (it builds its palette and library first).
-    pub fn ready(&mut self) {
-        self.until_ok(&["status"], Duration::from_secs(30));
-    }
 }
 
-impl Drop for Navd {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        let _ = std::fs::remove_file(&self.log);
-    }
-}
-
-fn navctl_command(prefix: &str, port: u16, args: &[&str]) -> Command {
+fn navctl_command(prefix: &str, endpoint: &str, args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_navctl"));
-    c.args(["--prefix", prefix, "--connect", &format!("tcp/127.0.0.1:{port}")])
-        .args(args);
+    c.args(["--prefix", prefix, "--connect", endpoint]).args(args);
     c
 }
 
-/// Run navctl with `args`, connected to `port` under `prefix`.
-pub fn navctl(prefix: &str, port: u16, args: &[&str]) -> Output {
-    navctl_command(prefix, port, args)
+/// Run navctl with `args`, connected to `endpoint` under `prefix`.
+pub fn navctl(prefix: &str, endpoint: &str, args: &[&str]) -> Output {
+    navctl_command(prefix, endpoint, args)
         .output()
         .expect("cannot run navctl")
 }
@@ -224,20 +165,10 @@ pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// A Zenoh peer connected to navd at `navd_port`, listening nowhere.
-pub async fn peer(navd_port: u16) -> zenoh::Session {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", r#""peer""#).unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    c.insert_json5("listen/endpoints", "[]").unwrap();
-    c.insert_json5("connect/endpoints", &format!(r#"["tcp/127.0.0.1:{navd_port}"]"#))
-        .unwrap();
-    zenoh::open(c).await.unwrap()
-}
-
-/// Robot bb1 at rest at (0.5, 1.0) that navd hears: 100 Hz idle poses.
-pub async fn idle_robot(prefix: &str, navd_port: u16) -> (zenoh::Session, tokio::task::JoinHandle<()>) {
-    let session = peer(navd_port).await;
+/// Robot bb1 at rest at (0.5, 1.0) that navd at `navd` hears: 100 Hz
+/// idle poses.
+pub async fn idle_robot(prefix: &str, navd: &str) -> (zenoh::Session, tokio::task::JoinHandle<()>) {
+    let session = peer(navd).await;
     let key = Keys::new(prefix).unwrap().pose(&RobotId::new("bb1").unwrap());
     let s = session.clone();
     let handle = tokio::spawn(async move {
