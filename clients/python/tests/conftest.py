@@ -5,19 +5,17 @@ them with ``cargo build --profile test --workspace --all-targets`` and sets it
 to ``$CARGO_TARGET_DIR/debug``), else ``$CARGO_TARGET_DIR/debug``, else
 ``/var/tmp/gracenav-target/debug``.
 
-Ports: the Python tests use the loopback block 31000–31999, clear of the Rust
-tests (tests/serve.rs 17000s, clients/navctl/tests 18000s, tests/scenarios.rs
-19000–22839, tests/restart.rs 21000–22999). A run takes 40 ports from it,
-picked by process id so concurrent runs do not collide, and hands them out
-one at a time. Every test has its own key prefix
-too, so even a stray navd of another test is never heard.
+Endpoints: every test has a directory of Unix sockets of its own
+(:class:`Sockets`, under ``/tmp``: a socket's path must fit in about 108
+bytes), as the Rust tests do, so tests and concurrent runs never meet and no
+port is handed out. Every test has its own key prefix too.
 """
 
 from __future__ import annotations
 
-import itertools
 import os
 import re
+import shutil
 import signal
 import subprocess
 import tempfile
@@ -36,21 +34,31 @@ BIN_DIR = Path(
     os.environ.get("GRACENAV_BIN_DIR") or Path(os.environ.get("CARGO_TARGET_DIR", "/var/tmp/gracenav-target")) / "debug"
 )
 
-PORT_BLOCK = range(31000, 32000)
-PORTS_PER_RUN = 40
-_RUN_BASE = PORT_BLOCK.start + (os.getpid() % (len(PORT_BLOCK) // PORTS_PER_RUN)) * PORTS_PER_RUN
-_ports = itertools.count(_RUN_BASE)
-
 # navd loads its palette and library in well under a second, but builds the
 # palette first when its cache is missing or stale (a few seconds).
 NAVD_READY_TIMEOUT = 30.0
 
 
-def free_port() -> int:
-    """The next port of this run's block."""
-    port = next(_ports)
-    assert port < _RUN_BASE + PORTS_PER_RUN, "this run used up its port block: raise PORTS_PER_RUN"
-    return port
+class Sockets:
+    """A test's directory of Unix sockets; :meth:`cleanup` removes it."""
+
+    def __init__(self) -> None:
+        self.dir = Path(tempfile.mkdtemp(prefix="gracenav-py-", dir="/tmp"))
+
+    def endpoint(self, name: str) -> str:
+        """``unixsock-stream/{dir}/{name}``: a Zenoh endpoint of this test only."""
+        return f"unixsock-stream/{self.dir / name}"
+
+    def cleanup(self) -> None:
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+@pytest.fixture
+def sockets() -> Iterator[Sockets]:
+    """The test's own directory of Unix sockets."""
+    s = Sockets()
+    yield s
+    s.cleanup()
 
 
 def binary(name: str) -> Path:
@@ -117,7 +125,7 @@ def _temp(prefix: str, suffix: str) -> Path:
 
 @dataclass
 class Navd:
-    """A running ``navd serve`` on its own prefix and loopback port."""
+    """A running ``navd serve`` on its own prefix and Unix socket."""
 
     prefix: str
     endpoint: str
@@ -140,13 +148,13 @@ def prefix(request: pytest.FixtureRequest) -> str:
 
 
 @pytest.fixture
-def navd(prefix: str, request: pytest.FixtureRequest) -> Iterator[Navd]:
+def navd(prefix: str, sockets: Sockets, request: pytest.FixtureRequest) -> Iterator[Navd]:
     """navd serving the lab map (or the one a ``@pytest.mark.map("file")``
     names, in maps/) under the test's prefix, ready for queries: its
     liveliness token is seen, and navd declares it after its queryables."""
     marker = request.node.get_closest_marker("map")
     map_file = REPO / "maps" / marker.args[0] if marker else LAB_MAP
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = sockets.endpoint("navd")
     process = Process(
         "navd",
         [str(binary("navd")), "serve", "--prefix", prefix, "--map", str(map_file), "--listen", endpoint],

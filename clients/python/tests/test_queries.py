@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import pytest
 import zenoh
-from conftest import LAB_MAP, Navd, Process, binary, free_port
+from conftest import LAB_MAP, Navd, Process, Sockets, binary
 
 from gracenav import Client, ErrorCode, NavdError, NavdTimeout, NavdUnreachable
 
@@ -45,8 +45,8 @@ def test_a_client_mode_session_talks_to_navd_directly(navd: Navd) -> None:
         assert c.status() == []
 
 
-def test_no_navd_is_a_timeout_that_says_what_to_check(prefix: str) -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+def test_no_navd_is_a_timeout_that_says_what_to_check(prefix: str, sockets: Sockets) -> None:
+    endpoint = sockets.endpoint("nobody")
     with Client(prefix=prefix, connect=[endpoint], timeout=0.5) as c:
         started = time.monotonic()
         with pytest.raises(NavdTimeout) as e:
@@ -60,10 +60,10 @@ def test_no_navd_is_a_timeout_that_says_what_to_check(prefix: str) -> None:
     assert "navd runs" in message and endpoint in message and prefix in message
 
 
-def test_a_peers_wildcard_token_is_not_navd(prefix: str) -> None:
+def test_a_peers_wildcard_token_is_not_navd(prefix: str, sockets: Sockets) -> None:
     # A peer's token on every key under the prefix matches the client's
     # subscription to navd's key; only navd's exact key may count.
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = sockets.endpoint("impostor")
     config = zenoh.Config()
     config.insert_json5("listen/endpoints", json.dumps([endpoint]))
     config.insert_json5("scouting/multicast/enabled", "false")
@@ -84,8 +84,8 @@ def test_another_prefix_is_a_timeout_too(navd: Navd) -> None:
             c.status()
 
 
-def test_client_mode_with_nothing_listening_fails_at_once(prefix: str) -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+def test_client_mode_with_nothing_listening_fails_at_once(prefix: str, sockets: Sockets) -> None:
+    endpoint = sockets.endpoint("nobody")
     started = time.monotonic()
     with pytest.raises(NavdUnreachable, match="client mode") as e:
         Client(prefix=prefix, connect=[endpoint], mode="client")
@@ -101,8 +101,8 @@ def test_navd_stopping_is_noticed_through_its_liveliness_token(navd: Navd) -> No
             c.status()
 
 
-def test_a_navd_started_after_the_client_is_found(prefix: str) -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+def test_a_navd_started_after_the_client_is_found(prefix: str, sockets: Sockets) -> None:
+    endpoint = sockets.endpoint("navd")
     with Client(prefix=prefix, connect=[endpoint], timeout=10.0) as c:
         process = Process(
             "navd", [str(binary("navd")), "serve", "--prefix", prefix, "--map", str(LAB_MAP), "--listen", endpoint]
@@ -114,7 +114,7 @@ def test_a_navd_started_after_the_client_is_found(prefix: str) -> None:
             process.cleanup()
 
 
-def test_what_the_schema_forbids_is_refused_before_sending(prefix: str) -> None:
+def test_what_the_schema_forbids_is_refused_before_sending(prefix: str, sockets: Sockets) -> None:
     # No navd: anything that reached the network would end in NavdTimeout instead.
     calls: list[tuple[type[Exception], Callable[[Client], object]]] = [
         (ValueError, lambda c: c.submit_point("bb 1", 1.0, 1.0)),
@@ -130,7 +130,7 @@ def test_what_the_schema_forbids_is_refused_before_sending(prefix: str) -> None:
         (ValueError, lambda c: c.status(robot="*")),
         (ValueError, lambda c: c.events(robot="a/b")),
     ]
-    with Client(prefix=prefix, connect=[f"tcp/127.0.0.1:{free_port()}"], timeout=0.2) as c:
+    with Client(prefix=prefix, connect=[sockets.endpoint("nobody")], timeout=0.2) as c:
         for error, call in calls:
             with pytest.raises(error):
                 call(c)

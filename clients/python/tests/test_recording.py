@@ -11,7 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import jsonschema
-from conftest import Navd, Process, binary, free_port
+from conftest import Navd, Process, Sockets, binary
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -19,7 +19,7 @@ ROBOT = "bb1"
 
 
 def test_a_recorded_run_reads_back_with_its_schemas(
-    navd: Navd, simbot: Callable[..., Process], tmp_path: Path
+    navd: Navd, simbot: Callable[..., Process], sockets: Sockets, tmp_path: Path
 ) -> None:
     out = tmp_path / "run.mcap"
     recorder = Process(
@@ -34,7 +34,7 @@ def test_a_recorded_run_reads_back_with_its_schemas(
             "--connect",
             navd.endpoint,
             "--listen",
-            f"tcp/127.0.0.1:{free_port()}",
+            sockets.endpoint("recorder"),
         ],
     )
     try:
