@@ -14,7 +14,8 @@
 //!    rest after the last.
 //!
 //! The baselines (the prepares-only composition and stop-and-go) are
-//! `tests/baselines.rs`. How the simbot binary is found: `tests/support`.
+//! `tests/baselines.rs`. How navd and simbot are found and started: the test kit
+//! (`testkit/`, [`gracenav_testkit`]).
 
 // Each test binary uses a part of the shared support.
 #[allow(dead_code)]
