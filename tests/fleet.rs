@@ -39,3 +39,43 @@ fn a_small_fleet_is_served_every_push_answered_and_its_report_is_complete() {
     }
     assert!(row["status_ms"]["p50"].as_f64().unwrap() > 0.0, "{row}");
 }
+
+/// The flood's smoke run: poses under more made-up ids than navd keeps
+/// robots (`max_robots`, 4096 by default), beside a small fleet. navd
+/// drops what it cannot keep, never pauses the fleet's tasks, and its CPU
+/// comes back to the fleet's own within the window.
+#[test]
+fn a_pose_flood_under_made_up_ids_pauses_no_task_and_navd_settles() {
+    let port = gracenav_testkit::free_ports(2);
+    let run = Command::new(env!("CARGO_BIN_EXE_navd"))
+        .args([
+            "fleet-bench",
+            "--robots",
+            "2",
+            "--seconds",
+            "6",
+            "--flood-ids",
+            "20000",
+            "--json",
+        ])
+        .args(["--port", &port.to_string()])
+        .output()
+        .expect("navd runs");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "navd fleet-bench failed: {stderr}");
+    let rows: Value = serde_json::from_slice(&run.stdout).expect("the report is JSON");
+    let row = &rows[0];
+    let flood = &row["flood"];
+    assert_eq!(flood["ids"], 20000, "{row}");
+    assert!(!flood["cores_after"].as_array().unwrap().is_empty(), "{row}");
+    assert!(
+        flood["settled_after_s"].as_f64().is_some(),
+        "navd's CPU did not settle: {row}"
+    );
+    assert_eq!(row["paused"], 0, "a fleet task paused under the flood: {row}");
+    assert_eq!(row["submits_refused"], 0, "{row}");
+    assert!(
+        stderr.contains("pose from a new robot dropped"),
+        "navd should drop the ids beyond max_robots, and say so: {stderr}"
+    );
+}
