@@ -1,0 +1,400 @@
+//! When each task starts, pauses and ends: the lifecycle's side of the
+//! [`Hub`]. A task waits (`queued`, `scheduled`, `paused`) until its robot
+//! is live and its turn has come ([`Hub::advance`], [`Hub::start_due`]),
+//! starts from the robot's actual state ([`Hub::launch`]), pauses when its
+//! robot stops being live ([`Hub::pause_silent`], [`Hub::executor_gone`])
+//! and ends `done`, `failed` or `cancelled`; every change of its state goes
+//! through [`Hub::transition`], along [`TaskState::may_become`].
+
+use std::collections::HashSet;
+
+use gracenav_proto::{ErrorCode, Event, EventKind, ProtoError, RobotId, Start, TaskState, TaskSubmit};
+
+use super::super::clock::Now;
+use super::super::robot::{Ended, Outgoing, Robot};
+use super::super::state::Planner;
+use super::off_lock::Started;
+use super::{Hub, Link, Task, OFFLINE_PAUSE};
+
+impl Hub {
+    /// The map was replaced: every task still to run is planned again
+    /// ([`Hub::unplanned`], then [`Hub::rebuilt`]). A running one pauses:
+    /// its robot follows the self-contained switches it has, and the task
+    /// resumes from wherever the robot is once its new route is built.
+    pub fn map_changed(&mut self, now: Now) -> Vec<Outgoing> {
+        let mut out = Vec::new();
+        for i in 0..self.tasks.len() {
+            if self.tasks[i].state().is_final() {
+                continue;
+            }
+            self.tasks[i].route = None;
+            if self.tasks[i].state() == TaskState::Running {
+                out.push(self.pause(i, "the map was replaced: planning again".to_owned(), now));
+            }
+        }
+        out
+    }
+
+    /// `robot`'s liveliness token went (its executor ended, or the link
+    /// dropped): its running task pauses, and no task of it starts until the
+    /// token is back and a pose has arrived since it went.
+    pub fn executor_gone(&mut self, robot: &RobotId, now: Now) -> Vec<Outgoing> {
+        // The poses before are the old executor's, not a sign of the new one.
+        *self.links.entry(robot.clone()).or_default() = Link {
+            heard: None,
+            offline: true,
+        };
+        tracing::info!(%robot, "executor offline");
+        match self.running_index(robot) {
+            Some(i) => vec![self.pause(i, OFFLINE_PAUSE.to_owned(), now)],
+            None => Vec::new(),
+        }
+    }
+
+    /// `robot`'s liveliness token is there (again): with a pose since it
+    /// went, its paused task resumes at once, else on its next pose.
+    pub fn executor_back(&mut self, robot: &RobotId, planner: &Planner, now: Now) -> Vec<Outgoing> {
+        match self.links.get_mut(robot) {
+            Some(link) if link.offline => link.offline = false,
+            // Already known live (or never seen): nothing changes.
+            _ => return Vec::new(),
+        }
+        tracing::info!(%robot, "executor back online");
+        self.advance(robot, planner, now)
+    }
+
+    /// Robots running a task that sent no pose for longer than the pose
+    /// timeout are told to balance in place where they last were
+    /// (`balancing`), and their tasks pause; the next pose resumes them.
+    pub fn pause_silent(&mut self, now: Now) -> Vec<Outgoing> {
+        let silent: Vec<(usize, [f64; 4])> = self
+            .robots
+            .iter()
+            .filter(|(id, _)| !self.heard_within(id, now))
+            .filter_map(|(_, r)| {
+                let i = self.index(r.running_task()?)?;
+                Some((i, r.last_pose.as_ref()?.state))
+            })
+            .collect();
+        let reason = format!("no pose for {:.2} s", self.pose_timeout);
+        let mut out = Vec::new();
+        for (i, state) in silent {
+            tracing::info!(task = %self.tasks[i].id(), robot = %self.tasks[i].robot(), "robot silent");
+            out.push(self.event(i, now, EventKind::Balancing { state, why: None }));
+            out.push(self.pause(i, reason.clone(), now));
+        }
+        out
+    }
+
+    /// When the next scheduled task is due (POSIX s), if one is later than
+    /// `now`. Due tasks that still wait (for a route, for poses) start when
+    /// those arrive, not on a timer.
+    pub fn next_start(&self, now: Now) -> Option<f64> {
+        self.tasks
+            .iter()
+            .filter(|t| t.state() == TaskState::Scheduled)
+            .filter_map(|t| t.record.status.times.start_at)
+            .filter(|&at| at > now.posix)
+            .min_by(f64::total_cmp)
+    }
+
+    /// Start the scheduled tasks whose time has come.
+    pub fn start_due(&mut self, planner: &Planner, now: Now) -> Vec<Outgoing> {
+        let robots: HashSet<RobotId> = self
+            .tasks
+            .iter()
+            .filter(|t| t.due(now))
+            .map(|t| t.robot().clone())
+            .collect();
+        robots
+            .iter()
+            .flat_map(|robot| self.advance(robot, planner, now))
+            .collect()
+    }
+
+    /// What a submit becomes at once: running, or waiting its turn.
+    pub(super) fn initial_state(&self, submit: &TaskSubmit, now: Now) -> TaskState {
+        match submit.start {
+            Start::Now => TaskState::Running,
+            Start::At(t) if t <= now.posix => TaskState::Running,
+            Start::At(_) => TaskState::Scheduled,
+            Start::AfterCurrent if self.idle(&submit.robot) => TaskState::Running,
+            Start::AfterCurrent => TaskState::Queued,
+        }
+    }
+
+    /// The robot runs nothing and nothing of its waits to resume or queues.
+    pub(super) fn idle(&self, robot: &RobotId) -> bool {
+        self.robots.get(robot).is_none_or(|r| r.running_task().is_none())
+            && !self
+                .tasks
+                .iter()
+                .any(|t| t.robot() == robot && matches!(t.state(), TaskState::Paused | TaskState::Queued))
+    }
+
+    /// Start whatever of `robot`'s tasks may start now, in turn.
+    pub(super) fn advance(&mut self, robot: &RobotId, planner: &Planner, now: Now) -> Vec<Outgoing> {
+        let mut out = Vec::new();
+        // Each launch leaves its task running or failed, so none is picked
+        // twice; a launch that cannot act stops the loop.
+        while let Some(i) = self.next_to_launch(robot, now) {
+            match self.launch(i, None, planner, now) {
+                Some(msgs) => out.extend(msgs),
+                None => break,
+            }
+        }
+        out
+    }
+
+    /// The task of `robot` to start now, if it is ready (has its route, and
+    /// the robot has sent a pose): a due scheduled task, the earliest first,
+    /// even over a running one; else, if the robot is idle, its paused task
+    /// or the head of its queue.
+    pub(super) fn next_to_launch(&self, robot: &RobotId, now: Now) -> Option<usize> {
+        let running = self.robots.get(robot)?.running_task().is_some();
+        let mine = |t: &Task| t.robot() == robot;
+        let due = (0..self.tasks.len())
+            .filter(|&i| mine(&self.tasks[i]) && self.tasks[i].due(now))
+            .min_by(|&a, &b| {
+                let at = |i: usize| {
+                    self.tasks[i]
+                        .record
+                        .status
+                        .times
+                        .start_at
+                        .unwrap_or(f64::NEG_INFINITY)
+                };
+                at(a).total_cmp(&at(b))
+            });
+        let next = match due {
+            Some(i) => Some(i),
+            None if running => None,
+            None => self
+                .tasks
+                .iter()
+                .position(|t| mine(t) && t.state() == TaskState::Paused)
+                .or_else(|| {
+                    self.tasks
+                        .iter()
+                        .position(|t| mine(t) && t.state() == TaskState::Queued)
+                }),
+        }?;
+        // The one whose turn it is waits for its route rather than let a
+        // later one overtake it.
+        self.tasks[next].route.is_some().then_some(next)
+    }
+
+    /// Start task `i` on its robot: every `Robot::start` goes through here,
+    /// or its result computed off the lock (`started`, from [`StartJob::run`]
+    /// on this robot as it is, its check passed).
+    /// It starts from its stored leg, from the robot's actual state; a task
+    /// whose goal that state no longer leads to fails. A paused task whose
+    /// robot still executes a switch waits instead: the robot follows the
+    /// self-contained switches it had (after a map put, say), between the
+    /// new library's funnels or in ones that lead elsewhere, and comes to
+    /// rest where the last one ends; each pose tries again, and once the
+    /// robot holds no switch the task starts or fails. `None` if the task
+    /// has no route, its robot is not live, or it waits so.
+    pub(super) fn launch(
+        &mut self,
+        i: usize,
+        started: Option<Started>,
+        planner: &Planner,
+        now: Now,
+    ) -> Option<Vec<Outgoing>> {
+        if self.check_live(self.tasks[i].robot(), now).is_err() {
+            return None;
+        }
+        let route = self.tasks[i].route.clone()?;
+        let (task, leg) = (self.tasks[i].id().clone(), self.tasks[i].leg());
+        let paused = self.tasks[i].state() == TaskState::Paused;
+        let robot_id = self.tasks[i].robot().clone();
+        let robot = self.robot_mut(&robot_id)?;
+        let (started, replaced) = match started {
+            Some(s) => {
+                *robot = s.robot;
+                (s.out, s.replaced)
+            }
+            None => {
+                let executing = robot.last_pose.as_ref()?.executing.is_some();
+                match robot.check_start(&route, leg, planner) {
+                    Ok(()) => {}
+                    Err(e) if paused && executing => {
+                        tracing::debug!(%task, code = %e.code, message = e.message, "a paused task waits for its robot to end its switches");
+                        return None;
+                    }
+                    Err(e) => {
+                        tracing::info!(%task, code = %e.code, message = e.message, "a waiting task cannot start");
+                        return Some(vec![self.fail(i, e, now)]);
+                    }
+                }
+                robot.start(task.clone(), route, leg, planner, now.posix)
+            }
+        };
+        let mut out = Vec::new();
+        if paused {
+            out.push(self.event(i, now, EventKind::Resumed));
+        }
+        out.extend(started);
+        if let Some(ended) = replaced {
+            self.ended(ended, now);
+        }
+        out.extend(self.replace_paused(i, now));
+        let was = self.tasks[i].state();
+        let start = |task: &mut Task| {
+            task.record.status.times.started.get_or_insert(now.posix);
+        };
+        if was == TaskState::Running {
+            // Accepted running: it starts now, in the state it has.
+            start(&mut self.tasks[i]);
+            self.save(i);
+        } else {
+            self.transition(i, TaskState::Running, start);
+        }
+        tracing::info!(%task, from = ?was, "task running");
+        Some(out)
+    }
+
+    /// Pause running task `i`, saying why: its robot's supervisor goes, and
+    /// the leg it had come to is kept, so that the task resumes there.
+    pub(super) fn pause(&mut self, i: usize, reason: String, now: Now) -> Outgoing {
+        let robot = self.tasks[i].robot().clone();
+        if let Some(leg) = self.robot_mut(&robot).and_then(Robot::suspend) {
+            let progress = &mut self.tasks[i].record.status.progress;
+            progress.goal_index = leg.goal_index;
+            progress.loop_index = leg.loop_index;
+        }
+        self.transition(i, TaskState::Paused, |_| {});
+        tracing::info!(task = %self.tasks[i].id(), reason, "task paused");
+        self.event(i, now, EventKind::Paused { reason })
+    }
+
+    /// The index of the task `robot` runs.
+    pub(super) fn running_index(&self, robot: &RobotId) -> Option<usize> {
+        self.index(self.robots.get(robot)?.running_task()?)
+    }
+
+    /// A pose from `robot` arrived at most the pose timeout before `now`.
+    pub(super) fn heard_within(&self, robot: &RobotId, now: Now) -> bool {
+        self.links
+            .get(robot)
+            .and_then(|l| l.heard)
+            .is_some_and(|t| now.mono - t <= self.pose_timeout)
+    }
+
+    /// `Ok` if a task may run on `robot` now: its token has not gone and
+    /// its last pose is recent; else `robot_offline` saying which.
+    pub(super) fn check_live(&self, robot: &RobotId, now: Now) -> Result<(), ProtoError> {
+        let link = self.links.get(robot).copied().unwrap_or_default();
+        let why = if link.offline {
+            format!("robot {robot}'s executor is offline: its liveliness token is gone")
+        } else if !self.heard_within(robot, now) {
+            let silent = link.heard.map_or(f64::INFINITY, |t| now.mono - t);
+            format!("no pose from robot {robot} for {silent:.2} s")
+        } else {
+            return Ok(());
+        };
+        Err(ProtoError::new(ErrorCode::RobotOffline, why))
+    }
+
+    /// Task `i` starts over its robot's paused task (restored after a
+    /// restart, waiting for poses), which is replaced like a running one.
+    pub(super) fn replace_paused(&mut self, i: usize, now: Now) -> Vec<Outgoing> {
+        let robot = self.tasks[i].robot().clone();
+        let paused: Vec<usize> = (0..self.tasks.len())
+            .filter(|&j| j != i && self.tasks[j].robot() == &robot)
+            .filter(|&j| self.tasks[j].state() == TaskState::Paused)
+            .collect();
+        paused
+            .into_iter()
+            .map(|j| {
+                self.finish(j, TaskState::Cancelled, None, now);
+                self.event(j, now, EventKind::Cancelled)
+            })
+            .collect()
+    }
+
+    /// A goal reached or a loop done moves the running task's stored
+    /// progress, so a restart resumes from there.
+    pub(super) fn note_progress(&mut self, robot: &RobotId, out: &[Outgoing], planner: &Planner) {
+        let moved = out.iter().any(|m| {
+            matches!(
+                m,
+                Outgoing::Event(Event {
+                    kind: EventKind::GoalReached { .. } | EventKind::LoopDone { .. },
+                    ..
+                })
+            )
+        });
+        if !moved {
+            return;
+        }
+        // A task that ended with that goal is recorded by `ended`.
+        let Some(r) = self.robots.get(robot) else { return };
+        let Some(i) = r.running_task().and_then(|task| self.index(task)) else {
+            return;
+        };
+        let now = r.progress(&planner.library);
+        let progress = &mut self.tasks[i].record.status.progress;
+        progress.goal_index = now.goal_index;
+        progress.loop_index = now.loop_index;
+        self.save(i);
+    }
+
+    /// A task the robot ended (`done`, `cancelled`, replaced).
+    pub(super) fn ended(&mut self, ended: Ended, now: Now) {
+        if let Some(i) = self.index(&ended.task) {
+            self.finish(i, ended.state, None, now);
+        }
+    }
+
+    /// Task `i` failed with `error`; the `failed` event.
+    pub(super) fn fail(&mut self, i: usize, error: ProtoError, now: Now) -> Outgoing {
+        let kind = EventKind::Failed {
+            code: error.code,
+            message: error.message.clone(),
+        };
+        self.finish(i, TaskState::Failed, Some(error), now);
+        self.event(i, now, kind)
+    }
+
+    /// Put task `i` in its final `state`.
+    pub(super) fn finish(&mut self, i: usize, state: TaskState, error: Option<ProtoError>, now: Now) {
+        self.transition(i, state, |task| {
+            task.route = None;
+            task.record.status.times.ended = Some(now.posix);
+            task.record.status.error = error;
+            task.record.status.progress.policies_to_go = None;
+            task.record.status.progress.time_to_go = None;
+        });
+    }
+
+    /// Move task `i` to `next`, with what changes with it, and store it:
+    /// the only writer of a task's state, and only along the lifecycle
+    /// ([`TaskState::may_become`]). Any other move would be a bug here: it
+    /// is refused and logged (in debug builds, a panic, so tests find it).
+    pub(super) fn transition(&mut self, i: usize, next: TaskState, change: impl FnOnce(&mut Task)) -> bool {
+        let from = self.tasks[i].state();
+        debug_assert!(
+            from.may_become(next),
+            "task {}: {from:?} → {next:?}",
+            self.tasks[i].id()
+        );
+        if !from.may_become(next) {
+            tracing::error!(task = %self.tasks[i].id(), ?from, to = ?next, "a task may not make this transition; refused");
+            return false;
+        }
+        change(&mut self.tasks[i]);
+        self.tasks[i].record.status.state = next;
+        self.save(i);
+        true
+    }
+
+    /// Write task `i`'s record. A failed write is logged, not undone: the
+    /// robot has already moved on, and memory stays the truth for this run.
+    pub(super) fn save(&self, i: usize) {
+        if let Err(e) = self.store.update(&self.tasks[i].record) {
+            tracing::error!(task = %self.tasks[i].id(), error = %e, "cannot store a task's change");
+        }
+    }
+}
