@@ -6,19 +6,26 @@ use std::process::Command;
 
 use serde_json::Value;
 
-#[test]
-fn a_small_fleet_is_served_every_push_answered_and_its_report_is_complete() {
-    // navd fleet-bench takes the first of two loopback TCP ports (navd's,
-    // its own) for its one fleet size: two the OS found free.
+/// `navd fleet-bench --json` with `args`: its report and its stderr (navd's
+/// log). It takes the first of two loopback TCP ports (navd's, its own)
+/// for its one fleet size: two the OS found free.
+fn fleet_bench(args: &[&str]) -> (Value, String) {
     let port = gracenav_testkit::free_ports(2);
     let run = Command::new(env!("CARGO_BIN_EXE_navd"))
-        .args(["fleet-bench", "--robots", "4", "--seconds", "4", "--json"])
-        .args(["--port", &port.to_string()])
+        .arg("fleet-bench")
+        .args(args)
+        .args(["--json", "--port", &port.to_string()])
         .output()
         .expect("navd runs");
-    let stderr = String::from_utf8_lossy(&run.stderr);
+    let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
     assert!(run.status.success(), "navd fleet-bench failed: {stderr}");
-    let rows: Value = serde_json::from_slice(&run.stdout).expect("the report is JSON");
+    let rows = serde_json::from_slice(&run.stdout).expect("the report is JSON");
+    (rows, stderr)
+}
+
+#[test]
+fn a_small_fleet_is_served_every_push_answered_and_its_report_is_complete() {
+    let (rows, _) = fleet_bench(&["--robots", "4", "--seconds", "4"]);
     let [row] = rows.as_array().expect("one row per fleet size").as_slice() else {
         panic!("one fleet size, one row: {rows}");
     };
@@ -46,24 +53,7 @@ fn a_small_fleet_is_served_every_push_answered_and_its_report_is_complete() {
 /// comes back to the fleet's own within the window.
 #[test]
 fn a_pose_flood_under_made_up_ids_pauses_no_task_and_navd_settles() {
-    let port = gracenav_testkit::free_ports(2);
-    let run = Command::new(env!("CARGO_BIN_EXE_navd"))
-        .args([
-            "fleet-bench",
-            "--robots",
-            "2",
-            "--seconds",
-            "6",
-            "--flood-ids",
-            "20000",
-            "--json",
-        ])
-        .args(["--port", &port.to_string()])
-        .output()
-        .expect("navd runs");
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(run.status.success(), "navd fleet-bench failed: {stderr}");
-    let rows: Value = serde_json::from_slice(&run.stdout).expect("the report is JSON");
+    let (rows, stderr) = fleet_bench(&["--robots", "2", "--seconds", "6", "--flood-ids", "20000"]);
     let row = &rows[0];
     let flood = &row["flood"];
     assert_eq!(flood["ids"], 20000, "{row}");

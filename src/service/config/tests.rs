@@ -1,4 +1,3 @@
-
 use super::*;
 
 /// The configuration of a file's text laid over the defaults.
