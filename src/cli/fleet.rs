@@ -61,11 +61,11 @@ use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait};
 
 use super::coverage::nearest_rank;
+use super::{loopback, loopback_peer};
 use crate::executor::{Executor, Plan, SwitchPlan};
 use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
-use crate::service::config::ZenohConfig;
 
 /// Goal points the robots are sent to, seeded.
 const GOALS: usize = 16;
@@ -241,7 +241,7 @@ async fn measure(args: &Args, n: usize, port: u16) -> anyhow::Result<Row> {
     let prefix = format!("fleet-{}-{n}", std::process::id());
     let keys = Keys::new(&prefix)?;
     let (navd_port, own_port) = (port, port + 1);
-    let session = zenoh::open(peer_config(own_port)?)
+    let session = zenoh::open(loopback_peer(own_port, None)?)
         .await
         .map_err(|e| anyhow::anyhow!(e))?;
     let mut navd = Navd::start(&args.map, &prefix, navd_port, own_port)?;
@@ -635,7 +635,7 @@ impl Navd {
         let child = Command::new(std::env::current_exe()?)
             .args(["serve", "--prefix", prefix, "--map"])
             .arg(map)
-            .args(["--listen", &endpoint(listen), "--connect", &endpoint(connect)])
+            .args(["--listen", &loopback(listen), "--connect", &loopback(connect)])
             // navd's log on this stderr: warnings, unless RUST_LOG says.
             .env(
                 "RUST_LOG",
@@ -661,19 +661,6 @@ impl Drop for Navd {
     fn drop(&mut self) {
         self.stop();
     }
-}
-
-/// This side's peer, configured as navd configures its own.
-fn peer_config(listen: u16) -> anyhow::Result<zenoh::Config> {
-    ZenohConfig {
-        listen: Some(vec![endpoint(listen)]),
-        ..ZenohConfig::default()
-    }
-    .session()
-}
-
-fn endpoint(port: u16) -> String {
-    format!("tcp/127.0.0.1:{port}")
 }
 
 /// A process's CPU time so far (s): utime + stime.

@@ -79,6 +79,7 @@ use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use super::walk::walker_update;
+use super::{loopback, loopback_peer};
 use crate::executor::{Executor, Plan, SwitchPlan};
 use crate::service::config::ZenohConfig;
 use crate::service::{self, ServiceConfig};
@@ -431,20 +432,6 @@ fn print_table(r: &Report) {
     );
 }
 
-/// A loopback peer's Zenoh configuration, built as navd builds its own.
-fn peer_config(listen: u16, connect: Option<u16>) -> anyhow::Result<zenoh::Config> {
-    ZenohConfig {
-        listen: Some(vec![endpoint(listen)]),
-        connect: Some(connect.map(endpoint).into_iter().collect()),
-        ..ZenohConfig::default()
-    }
-    .session()
-}
-
-fn endpoint(port: u16) -> String {
-    format!("tcp/127.0.0.1:{port}")
-}
-
 fn z(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!(e)
 }
@@ -518,8 +505,8 @@ impl PingPong {
         pong_bytes: usize,
         gap: Duration,
     ) -> anyhow::Result<PingPong> {
-        let ping = open(peer_config(port, None)?).await?;
-        let pong = open(peer_config(port + 1, Some(port))?).await?;
+        let ping = open(loopback_peer(port, None)?).await?;
+        let pong = open(loopback_peer(port + 1, Some(port))?).await?;
         let ping_key = format!("{prefix}/latency/{name}/ping");
         let pong_key = format!("{prefix}/latency/{name}/pong");
 
@@ -645,13 +632,13 @@ impl NavdSide {
             map: args.map.clone(),
             palette_cache: args.cache.clone(),
             zenoh: ZenohConfig {
-                listen: Some(vec![endpoint(navd_port)]),
-                connect: Some(vec![endpoint(own_port)]),
+                listen: Some(vec![loopback(navd_port)]),
+                connect: Some(vec![loopback(own_port)]),
                 ..ZenohConfig::default()
             },
             ..ServiceConfig::default()
         };
-        let session = open(peer_config(own_port, None)?).await?;
+        let session = open(loopback_peer(own_port, None)?).await?;
         let (stop, stopped) = oneshot::channel::<()>();
         let mut service = tokio::spawn(service::run(config, async {
             let _ = stopped.await;
@@ -919,7 +906,7 @@ struct Load {
 
 impl Load {
     async fn start(prefix: &str, listen: u16, navd: u16, sources: usize) -> anyhow::Result<Load> {
-        let session = open(peer_config(listen, Some(navd))?).await?;
+        let session = open(loopback_peer(listen, Some(navd))?).await?;
         let keys = Keys::new(prefix)?;
         let keys: Vec<String> = (0..sources)
             .map(|k| Ok(keys.obstacles(&SourceId::new(format!("load-{k}"))?)))

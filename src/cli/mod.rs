@@ -159,3 +159,20 @@ pub fn parse_goal(text: &str) -> Result<Goal, String> {
 pub fn bytes_per_policy(library: &Library, graph: &Graph, tree: &Tree) -> f64 {
     (library.bytes() + graph.bytes() + tree.bytes()) as f64 / library.len().max(1) as f64
 }
+
+/// `tcp/127.0.0.1:{port}`: the loopback endpoints of the benches and the
+/// demo, which take a base `--port`.
+fn loopback(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// A loopback peer listening on `listen` and connecting to `connect`,
+/// configured as navd configures its own session.
+fn loopback_peer(listen: u16, connect: Option<u16>) -> anyhow::Result<zenoh::Config> {
+    crate::service::config::ZenohConfig {
+        listen: Some(vec![loopback(listen)]),
+        connect: Some(connect.map(loopback).into_iter().collect()),
+        ..Default::default()
+    }
+    .session()
+}

@@ -35,6 +35,7 @@ use gracenav_proto::{encode, Goal, Keys, Loops, MapFile, MapName, MapVersion, Mo
 use tracing_subscriber::EnvFilter;
 use zenoh::Session;
 
+use super::loopback;
 use crate::library::LibraryParams;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
@@ -243,7 +244,7 @@ impl Deployment {
     pub async fn start(name: &str, config: ServiceConfig, port: u16) -> anyhow::Result<Deployment> {
         let prefix = format!("gracenav-{name}-{}", std::process::id());
         let keys = Keys::new(&prefix)?;
-        let navd_endpoint = format!("tcp/127.0.0.1:{port}");
+        let navd_endpoint = loopback(port);
         let config = ServiceConfig {
             prefix,
             zenoh: ZenohConfig {
@@ -256,7 +257,7 @@ impl Deployment {
         let navd = tokio::spawn(service::run(config, async {
             let _ = stopped.await;
         }));
-        let robots = format!("tcp/127.0.0.1:{}", port + 1);
+        let robots = loopback(port + 1);
         let session = zenoh::open(session_config(
             Mode::Peer,
             &[robots],
