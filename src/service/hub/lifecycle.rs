@@ -8,7 +8,7 @@
 
 use std::collections::HashSet;
 
-use gracenav_proto::{ErrorCode, Event, EventKind, ProtoError, RobotId, Start, TaskState, TaskSubmit};
+use gracenav_proto::{ErrorCode, EventKind, ProtoError, RobotId, Start, TaskState, TaskSubmit};
 
 use super::super::clock::Now;
 use super::super::robot::{Ended, Outgoing, Robot};
@@ -314,30 +314,21 @@ impl Hub {
             .collect()
     }
 
-    /// A goal reached or a loop done moves the running task's stored
-    /// progress, so a restart resumes from there.
-    pub(super) fn note_progress(&mut self, robot: &RobotId, out: &[Outgoing], planner: &Planner) {
-        let moved = out.iter().any(|m| {
-            matches!(
-                m,
-                Outgoing::Event(Event {
-                    kind: EventKind::GoalReached { .. } | EventKind::LoopDone { .. },
-                    ..
-                })
-            )
-        });
-        if !moved {
-            return;
-        }
-        // A task that ended with that goal is recorded by `ended`.
-        let Some(r) = self.robots.get(robot) else { return };
-        let Some(i) = r.running_task().and_then(|task| self.index(task)) else {
+    /// Record the progress of `robot`'s running task if its last step
+    /// brought it to a new leg, a goal reached or a loop done
+    /// ([`Robot::moved_on`]), so that a restart resumes from there; a task
+    /// that ended with that goal is recorded by [`Hub::ended`].
+    pub(super) fn note_progress(&mut self, robot: &RobotId) {
+        let Some(r) = self.robots.get_mut(robot) else {
             return;
         };
-        let now = r.progress(&planner.library);
+        let Some(leg) = r.moved_on() else { return };
+        let Some(i) = r.running_task().cloned().and_then(|task| self.index(&task)) else {
+            return;
+        };
         let progress = &mut self.tasks[i].record.status.progress;
-        progress.goal_index = now.goal_index;
-        progress.loop_index = now.loop_index;
+        progress.goal_index = leg.goal_index;
+        progress.loop_index = leg.loop_index;
         self.save(i);
     }
 

@@ -448,7 +448,7 @@ impl Hub {
                 continue;
             };
             let (sent, ended) = robot.reroute(new, planner, now.posix);
-            self.note_progress(&robot_id, &sent, planner);
+            self.note_progress(&robot_id);
             out.extend(sent);
             if let Some(ended) = ended {
                 self.ended(ended, now);

@@ -282,7 +282,7 @@ impl Hub {
         now: Now,
     ) -> Vec<Outgoing> {
         let idle = self.robots.get(robot).is_none_or(|r| r.running_task().is_none());
-        self.note_progress(robot, &out, planner);
+        self.note_progress(robot);
         if let Some(ended) = ended {
             self.ended(ended, now);
         }

@@ -86,6 +86,9 @@ struct Running {
     /// Obstacles blocked every way on: the robot was stopped and waits, and
     /// the switch that takes it on is a re-route.
     blocked: bool,
+    /// It came to a new leg (a goal reached, a loop done) since the task
+    /// registry last took its progress ([`Robot::moved_on`]).
+    moved: bool,
 }
 
 /// One robot.
@@ -170,6 +173,7 @@ impl Robot {
             first_switch,
             rerouted_by: Vec::new(),
             blocked: false,
+            moved: false,
         });
         if let Some(pose) = self.last_pose.clone() {
             self.observe(&pose, planner, None, now, &mut out);
@@ -351,6 +355,14 @@ impl Robot {
         (out, ended)
     }
 
+    /// The leg the running task came to, if it moved on to it since this
+    /// was last asked: the registry records a task's progress from this,
+    /// not from the events the step sent.
+    pub fn moved_on(&mut self) -> Option<Leg> {
+        let run = self.running.as_mut()?;
+        std::mem::take(&mut run.moved).then_some(run.leg)
+    }
+
     /// The running task's progress along its route.
     pub fn progress(&self, library: &Library) -> Progress {
         let mut progress = Progress::default();
@@ -498,7 +510,10 @@ impl Robot {
                         });
                     }
                     match run.route.after(leg) {
-                        Some(next) => run.leg = next,
+                        Some(next) => {
+                            run.leg = next;
+                            run.moved = true;
+                        }
                         None => reached = true,
                     }
                 }

@@ -44,7 +44,7 @@ fn closed_loop(
     goal: &proto::Goal,
     start: [f64; 2],
     limit: f64,
-) -> Vec<(EventKind, [f64; 4])> {
+) -> (Vec<(EventKind, [f64; 4])>, Vec<Leg>) {
     let route = Arc::new(planner.route(goal, Optimality::Fastest).unwrap());
     let model = palette().params.model;
     let mut sim: SimExecutor<SwitchPlan> = SimExecutor::new(
@@ -57,6 +57,7 @@ fn closed_loop(
     let task = TaskId::new("t1").unwrap();
     let (mut out, _) = robot.start(task, route, Leg::default(), planner, 0.0);
     let mut events = Vec::new();
+    let mut moves = Vec::new();
     while sim.time() < limit {
         let state = sim.state();
         events.extend(deliver(&mut out, &mut sim, planner).map(|e| (e.kind, state)));
@@ -67,8 +68,9 @@ fn closed_loop(
         let t = sim.time();
         let pose = sim.executor.pose(t, sim.state(), sim.robot.lean());
         out = robot.on_pose(pose, planner, t).0;
+        moves.extend(robot.moved_on());
     }
-    events
+    (events, moves)
 }
 
 /// A person on the lab's way from `start` to (2.5, 2.75), as a swept
@@ -303,7 +305,7 @@ fn a_patrol_passes_its_goals_in_order_at_speed_loop_after_loop_then_rests() {
     let proto::Goal::Patrol { goals, .. } = &patrol else {
         unreachable!("the surveillance goal is a patrol")
     };
-    let events = closed_loop(&planner, &patrol, [0.75, 0.75], 60.0);
+    let (events, moves) = closed_loop(&planner, &patrol, [0.75, 0.75], 60.0);
     let reached: Vec<(u32, u32)> = events
         .iter()
         .filter_map(|(k, _)| match k {
@@ -316,6 +318,15 @@ fn a_patrol_passes_its_goals_in_order_at_speed_loop_after_loop_then_rests() {
         .collect();
     let want: Vec<(u32, u32)> = (0..2).flat_map(|l| (0..4).map(move |g| (g, l))).collect();
     assert_eq!(reached, want, "events: {events:?}");
+    // The registry records progress from the legs the robot moved on to:
+    // after each goal reached, the next, then the rest after the last.
+    let moved: Vec<(u32, u32)> = moves
+        .iter()
+        .filter(|l| !l.resting)
+        .map(|l| (l.goal_index, l.loop_index))
+        .collect();
+    assert_eq!(moved, want[1..], "moved on to {moves:?}");
+    assert!(moves.last().is_some_and(|l| l.resting), "{moves:?}");
     for (kind, s) in &events {
         if let EventKind::GoalReached { goal_index, .. } = kind {
             let g = &goals[*goal_index as usize];
