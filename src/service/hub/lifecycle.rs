@@ -151,6 +151,9 @@ impl Hub {
     /// even over a running one; else, if the robot is idle, its paused task
     /// or the head of its queue.
     pub(super) fn next_to_launch(&self, robot: &RobotId, now: Now) -> Option<usize> {
+        if !self.has_waiting(robot) {
+            return None;
+        }
         let running = self.robots.get(robot)?.running_task().is_some();
         let mine = |t: &Task| t.robot() == robot;
         let due = (0..self.tasks.len())
@@ -375,10 +378,45 @@ impl Hub {
             tracing::error!(task = %self.tasks[i].id(), ?from, to = ?next, "a task may not make this transition; refused");
             return false;
         }
+        let was_waiting = self.tasks[i].waiting();
         change(&mut self.tasks[i]);
         self.tasks[i].record.status.state = next;
+        self.count_waiting(i, was_waiting, self.tasks[i].waiting());
         self.save(i);
         true
+    }
+
+    /// Keep [`Hub::waiting`] for task `i`, which waited (`was`) and waits
+    /// now (`is`).
+    pub(super) fn count_waiting(&mut self, i: usize, was: bool, is: bool) {
+        let robot = self.tasks[i].robot();
+        match (was, is) {
+            (false, true) => *self.waiting.entry(robot.clone()).or_default() += 1,
+            (true, false) => {
+                if let Some(n) = self.waiting.get_mut(robot) {
+                    *n -= 1;
+                    if *n == 0 {
+                        self.waiting.remove(robot);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Whether `robot` has a task waiting; checked against the tasks
+    /// themselves in debug builds, so that every test checks the count.
+    fn has_waiting(&self, robot: &RobotId) -> bool {
+        let counted = self.waiting.get(robot).copied().unwrap_or(0);
+        debug_assert_eq!(
+            counted,
+            self.tasks
+                .iter()
+                .filter(|t| t.robot() == robot && t.waiting())
+                .count(),
+            "{robot}'s waiting tasks miscounted"
+        );
+        counted > 0
     }
 
     /// Write task `i`'s record. A failed write is logged, not undone: the

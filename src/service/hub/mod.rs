@@ -124,6 +124,10 @@ pub struct Hub {
     links: HashMap<RobotId, Link>,
     /// Every known task, oldest first.
     tasks: Vec<Task>,
+    /// How many tasks wait (queued, scheduled, paused), by robot: a robot
+    /// with none has nothing to start, so its poses need not look through
+    /// the tasks. Kept where tasks are added and by [`Hub::transition`].
+    waiting: HashMap<RobotId, usize>,
     /// The number of the next task id, `t<n>`; never one a store has held.
     next_seq: u64,
     store: Store,
@@ -149,6 +153,7 @@ impl Hub {
                 .into_iter()
                 .map(|record| Task { record, route: None })
                 .collect(),
+            waiting: HashMap::new(),
             next_seq: loaded.next_seq,
             store,
             max_finished_tasks: config.limits.max_finished_tasks,
@@ -156,6 +161,9 @@ impl Hub {
             max_robots: config.limits.max_robots,
             pose_timeout: config.limits.pose_timeout,
         };
+        for i in 0..hub.tasks.len() {
+            hub.count_waiting(i, false, hub.tasks[i].waiting());
+        }
         let mut out = Vec::new();
         for i in 0..hub.tasks.len() {
             if matches!(hub.tasks[i].state(), TaskState::Running | TaskState::Paused) {
@@ -294,6 +302,7 @@ impl Hub {
             route: Some(route),
         });
         let i = self.tasks.len() - 1;
+        self.count_waiting(i, false, self.tasks[i].waiting());
         let mut out = vec![self.event(i, now, EventKind::Accepted { state })];
         if state == TaskState::Running {
             out.extend(self.launch(i, started, planner, now).unwrap_or_default());
