@@ -27,7 +27,7 @@
 //! - [`robot`]: one robot's task and supervisor; decisions → messages.
 //! - [`route`]: a task's trees, one per goal, and the order of its goals.
 //! - [`switches`]: library nodes as switch payloads, bodies encoded once.
-//! - [`dispatch`]: the loop's side: what each query, built plan, map put,
+//! - `dispatch`: the loop's side: what each query, built plan, map put,
 //!   obstacle update or liveliness change does, one input at a time.
 //! - [`hub`]: robots and the task registry: when each task starts; a
 //!   robot's work that needs a connector checked out of it.
