@@ -1,14 +1,68 @@
 //! What a client asks navd: one query and its one reply, and the waits
 //! built on a status query, for clients in tests and benchmarks (and
 //! `navd demo`, `navd latency`, the fleet bench) that start navd or a robot
-//! and then talk to it. navctl has its own query, which waits for navd's
-//! liveliness token first and words its errors for an operator.
+//! and then talk to it; and the wait for navd's liveliness token
+//! ([`watch_navd`], [`navd_shows`]), which navctl, the demo and the test
+//! kit share. navctl has its own query, which waits for that token first
+//! and words its errors for an operator.
 
 use std::time::{Duration, Instant};
 
+use anyhow::Context;
 use gracenav_proto::{encode, Keys, Reply, RobotId, TaskList, TaskStatusRequest};
 use zenoh::bytes::Encoding;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
+
+/// A subscriber to navd's liveliness token under `keys` (with history, so
+/// a token already there shows at once): what [`navd_shows`] waits on, and
+/// what then sees the token go.
+pub async fn watch_navd(
+    session: &Session,
+    keys: &Keys,
+) -> anyhow::Result<Subscriber<FifoChannelHandler<Sample>>> {
+    session
+        .liveliness()
+        .declare_subscriber(keys.navd_alive())
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .context("watching navd's liveliness token")
+}
+
+/// Wait on `alive` ([`watch_navd`]) up to `within` until navd's token shows:
+/// navd declares it last, once it serves. Only navd's exact key counts: a
+/// peer's wildcard token (`gracenav/**`) matches the subscription too but
+/// is not navd. `stopped` is asked between polls, as by [`wait_serving`].
+pub async fn navd_shows(
+    alive: &Subscriber<FifoChannelHandler<Sample>>,
+    keys: &Keys,
+    within: Duration,
+    mut stopped: impl FnMut() -> Option<anyhow::Error>,
+) -> anyhow::Result<()> {
+    let deadline = Instant::now() + within;
+    loop {
+        let poll = Duration::from_millis(200).min(deadline.saturating_duration_since(Instant::now()));
+        match tokio::time::timeout(poll, alive.recv_async()).await {
+            Ok(Ok(sample))
+                if sample.kind() == SampleKind::Put && sample.key_expr().as_str() == keys.navd_alive() =>
+            {
+                return Ok(())
+            }
+            Ok(Ok(_)) | Err(_) => {}
+            Ok(Err(e)) => anyhow::bail!("navd's liveliness token: the subscription ended: {e}"),
+        }
+        if let Some(e) = stopped() {
+            return Err(e.context("navd stopped before serving"));
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "navd's liveliness token did not show within {within:?}"
+        );
+    }
+}
 
 /// One query to navd and its one reply, decoded; `None` if nothing answered
 /// in time. For clients in tests and benchmarks that talk to navd.
@@ -192,6 +246,40 @@ mod tests {
             .unwrap_err();
         assert!(e.to_string().contains("ghost"), "{e}");
         navd.abort();
+        session.close().await.unwrap();
+    }
+
+    #[tokio::test(flavor = "multi_thread")]
+    async fn only_navds_exact_token_ends_the_wait_and_the_watch_sees_it_go() {
+        let session = alone().await;
+        let keys = Keys::new("link-token").unwrap();
+        let alive = watch_navd(&session, &keys).await.unwrap();
+        // A peer's wildcard token matches the subscription but is not navd.
+        let _wildcard = session.liveliness().declare_token("link-token/**").await.unwrap();
+        let e = navd_shows(&alive, &keys, Duration::from_millis(300), || None)
+            .await
+            .unwrap_err();
+        assert!(e.to_string().contains("did not show"), "{e}");
+        let e = navd_shows(&alive, &keys, Duration::from_secs(5), || {
+            Some(anyhow::anyhow!("exit status 1"))
+        })
+        .await
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("exit status 1"), "{e:#}");
+        let token = session
+            .liveliness()
+            .declare_token(keys.navd_alive())
+            .await
+            .unwrap();
+        navd_shows(&alive, &keys, Duration::from_secs(5), || None)
+            .await
+            .unwrap();
+        token.undeclare().await.unwrap();
+        let gone = tokio::time::timeout(Duration::from_secs(5), alive.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(gone.kind(), SampleKind::Delete);
         session.close().await.unwrap();
     }
 }

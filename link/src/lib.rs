@@ -19,7 +19,7 @@ pub mod client;
 pub mod config;
 
 pub use args::ZenohArgs;
-pub use client::{query, robot_status, wait_robot_known, wait_serving};
+pub use client::{navd_shows, query, robot_status, wait_robot_known, wait_serving, watch_navd};
 pub use config::{
     check_endpoints, file_mode, mode_or_file, participant_config, router_config, session_config, Mode,
     NAVD_ENDPOINT,

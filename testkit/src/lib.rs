@@ -42,7 +42,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use gracenav_link::{session_config, Mode};
+use gracenav_link::{navd_shows, session_config, watch_navd, Mode};
 use gracenav_proto::Keys;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -361,34 +361,18 @@ impl NavdProcess {
     /// navd declares it last, once it serves. Panics with navd's log if navd
     /// exits first or takes longer than 25 s.
     pub async fn wait_ready(&mut self, session: &Session, keys: &Keys) {
-        let alive = session
-            .liveliness()
-            .declare_subscriber(keys.navd_alive())
-            .history(true)
-            .await
-            .unwrap();
-        let deadline = Instant::now() + READY_WITHIN;
-        loop {
-            if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(200), alive.recv_async()).await
-            {
-                // Only navd's exact key: a wildcard token is not navd.
-                if sample.kind() == SampleKind::Put && sample.key_expr().as_str() == keys.navd_alive() {
-                    self.alive = Some(alive);
-                    return;
-                }
-            }
-            if let Some(status) = self.exited() {
-                panic!(
-                    "navd exited with {status} before serving; its log:\n{}",
-                    self.log()
-                );
-            }
-            assert!(
-                Instant::now() < deadline,
-                "navd's liveliness token did not show within {READY_WITHIN:?}; its log:\n{}",
-                self.log()
-            );
+        let alive = watch_navd(session, keys).await.unwrap();
+        let process = &mut self.process;
+        let shown = navd_shows(&alive, keys, READY_WITHIN, || {
+            process
+                .exited()
+                .map(|status| anyhow::anyhow!("navd exited with {status}"))
+        })
+        .await;
+        if let Err(e) = shown {
+            panic!("{e:#}; its log:\n{}", self.log());
         }
+        self.alive = Some(alive);
     }
 
     /// SIGKILL, as the OOM killer or a power switch would: no shutdown code

@@ -5,9 +5,9 @@ use std::fmt;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use gracenav_link::{navd_shows, watch_navd};
 use gracenav_proto::{decode, encode, Keys, Message, Reply};
 use zenoh::bytes::Encoding;
-use zenoh::sample::SampleKind;
 use zenoh::Session;
 
 use crate::args::{Cli, Mode};
@@ -152,29 +152,11 @@ impl Client {
 
     /// Wait until navd's liveliness token is seen, or fail at `deadline`.
     async fn wait_navd(&self, key: &str, deadline: Instant) -> anyhow::Result<()> {
-        let alive = self
-            .session
-            .liveliness()
-            .declare_subscriber(self.keys.navd_alive())
-            .history(true)
+        let alive = watch_navd(&self.session, &self.keys).await?;
+        let within = deadline.saturating_duration_since(Instant::now());
+        navd_shows(&alive, &self.keys, within, || None)
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .context("watching navd's liveliness token")?;
-        loop {
-            let remaining = deadline.saturating_duration_since(Instant::now());
-            match tokio::time::timeout(remaining, alive.recv_async()).await {
-                // A peer's wildcard token (`gracenav/**`) matches the
-                // subscription too but is not navd: only its exact key counts.
-                Ok(Ok(sample))
-                    if sample.kind() == SampleKind::Put
-                        && sample.key_expr().as_str() == self.keys.navd_alive() =>
-                {
-                    return Ok(())
-                }
-                Ok(Ok(_)) => continue,
-                Ok(Err(_)) | Err(_) => return Err(self.no_navd(key).into()),
-            }
-        }
+            .map_err(|_| self.no_navd(key).into())
     }
 
     /// No navd token seen under the prefix within `--timeout`.

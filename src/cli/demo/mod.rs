@@ -27,10 +27,10 @@ mod figures;
 pub(crate) mod scenario;
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{bail, Context};
-use gracenav_link::{query, session_config, Mode};
+use gracenav_link::{navd_shows, query, session_config, watch_navd, Mode};
 use gracenav_proto::{encode, Goal, Keys, Loops, MapFile, MapName, MapVersion, MovingGoal, Reply};
 use tracing_subscriber::EnvFilter;
 use zenoh::Session;
@@ -412,28 +412,12 @@ async fn wait_for_navd(
     navd: &tokio::task::JoinHandle<anyhow::Result<()>>,
     endpoint: &str,
 ) -> anyhow::Result<()> {
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while Instant::now() < deadline {
-        if navd.is_finished() {
-            bail!("navd stopped before serving (is {endpoint} taken? try --port)");
-        }
-        let replies = session
-            .liveliness()
-            .get(keys.navd_alive())
-            .await
-            .map_err(|e| anyhow::anyhow!(e))?;
-        if let Ok(Ok(reply)) = tokio::time::timeout(Duration::from_millis(500), replies.recv_async()).await {
-            // Only navd's exact key: a peer's wildcard token is not navd.
-            if reply
-                .result()
-                .is_ok_and(|s| s.key_expr().as_str() == keys.navd_alive())
-            {
-                return Ok(());
-            }
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    bail!("navd did not come up within 120 s")
+    let alive = watch_navd(session, keys).await?;
+    navd_shows(&alive, keys, Duration::from_secs(120), || {
+        navd.is_finished()
+            .then(|| anyhow::anyhow!("is {endpoint} taken? try --port"))
+    })
+    .await
 }
 
 async fn put_map(session: &Session, keys: &Keys, name: &str, text: &str) -> anyhow::Result<()> {
