@@ -54,11 +54,6 @@ impl<T: Copy> Chunked<T> {
         Arc::get_mut(chunk).expect("a chunk just copied has one owner")[i & MASK] = value;
     }
 
-    /// Every entry, in order.
-    pub(crate) fn iter(&self) -> impl Iterator<Item = T> + '_ {
-        self.chunks.iter().flat_map(|c| c.iter().copied())
-    }
-
     /// Chunks held by this array and not by `other`: what a write since a
     /// clone has copied.
     #[cfg(test)]
@@ -93,8 +88,8 @@ mod tests {
         b.set(5001, 8);
         assert_eq!((a.get(5000), b.get(5000), b.get(5001)), (5000, 7, 8));
         assert_eq!(b.unshared_with(&a), 1, "only the chunk written is copied");
-        assert!(a.iter().eq(0..10_000));
-        assert_eq!(b.iter().enumerate().filter(|&(i, v)| v != i as u32).count(), 2);
+        assert!((0..10_000).all(|i| a.get(i) == i as u32));
+        assert_eq!((0..10_000).filter(|&i| b.get(i) != i as u32).count(), 2);
         assert_eq!(b.len(), 10_000);
     }
 }

@@ -10,10 +10,13 @@
 //! small palette × palette table.
 //!
 //! Storage is a hub CSR in both directions: trim state → policies that start
-//! there, trim state → policies that end there, plus each policy's two state
-//! ids. The successors of Φ₁ are the policies starting at Φ₁'s end state that
+//! there, trim state → policies that end there, plus each policy's start
+//! state id and its end key ([`NodeKeys`]), which trees read their costs
+//! off. The successors of Φ₁ are the policies starting at Φ₁'s end state that
 //! the table allows; the explicit edge list (for export and checks) is derived
 //! from it.
+
+use std::sync::Arc;
 
 use serde::Serialize;
 
@@ -67,11 +70,51 @@ impl Csr {
     }
 }
 
+/// What a tree needs of each node to read the node's cost to go off its
+/// keys ([`crate::tree::Tree`]): its end key, (trim state s where it ends) ·
+/// classes + (its junction class c), and its palette entry, for its weight.
+/// 6 B a node, shared by the graph and every tree built on it.
+#[derive(Debug)]
+pub struct NodeKeys {
+    end_key: Vec<u32>,
+    palette: Vec<u16>,
+    classes: u32,
+}
+
+impl NodeKeys {
+    /// Node `a`'s end key: end state · classes + junction class.
+    #[inline]
+    pub fn end_key(&self, a: u32) -> u32 {
+        self.end_key[a as usize]
+    }
+
+    /// Node `a`'s palette entry.
+    #[inline]
+    pub fn palette(&self, a: u32) -> usize {
+        usize::from(self.palette[a as usize])
+    }
+
+    /// Number of nodes.
+    pub fn len(&self) -> usize {
+        self.end_key.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.end_key.is_empty()
+    }
+
+    /// Heap bytes.
+    pub fn bytes(&self) -> usize {
+        self.end_key.len() * std::mem::size_of::<u32>() + self.palette.len() * std::mem::size_of::<u16>()
+    }
+}
+
 /// The gracefully prepares graph of a library.
 #[derive(Debug, Clone)]
 pub struct Graph {
     start_state: Vec<u32>,
-    end_state: Vec<u32>,
+    nodes: Arc<NodeKeys>,
     starting: Csr,
     ending: Csr,
     graceful: Vec<bool>,
@@ -135,9 +178,23 @@ impl Graph {
             .map(|ab| prepares_at_trim(palette, &palette.policies[ab / m], &palette.policies[ab % m]))
             .collect();
         let (class, class_rep) = junction_classes(&graceful, m);
+        let classes = class_rep.len() as u32;
+        assert!(
+            u64::from(states) * u64::from(classes) <= u64::from(u32::MAX),
+            "{states} trim states × {classes} junction classes do not fit u32 keys"
+        );
+        let palette_of: Vec<u16> = library.policies.iter().map(|p| p.palette).collect();
+        let mut end_key = end_state;
+        for (k, &p) in end_key.iter_mut().zip(&palette_of) {
+            *k = *k * classes + u32::from(class[usize::from(p)]);
+        }
         let mut graph = Graph {
             start_state,
-            end_state,
+            nodes: Arc::new(NodeKeys {
+                end_key,
+                palette: palette_of,
+                classes,
+            }),
             starting,
             ending,
             graceful,
@@ -146,11 +203,11 @@ impl Graph {
             class_rep,
             edges: 0,
         };
-        graph.edges = graph.count_edges(library);
+        graph.edges = graph.count_edges();
         graph
     }
 
-    fn count_edges(&self, library: &Library) -> usize {
+    fn count_edges(&self) -> usize {
         // Per state: (policies ending there by palette index) × (starting there by palette index).
         let m = self.palette_len;
         let mut ends = vec![0usize; m];
@@ -160,10 +217,10 @@ impl Graph {
             ends.iter_mut().for_each(|c| *c = 0);
             starts.iter_mut().for_each(|c| *c = 0);
             for &a in self.ending.row(s) {
-                ends[library.policies[a as usize].palette as usize] += 1;
+                ends[self.nodes.palette(a)] += 1;
             }
             for &b in self.starting.row(s) {
-                starts[library.policies[b as usize].palette as usize] += 1;
+                starts[self.nodes.palette(b)] += 1;
             }
             for (a, &ea) in ends.iter().enumerate().filter(|(_, &e)| e > 0) {
                 for (b, &sb) in starts.iter().enumerate().filter(|(_, &e)| e > 0) {
@@ -178,28 +235,27 @@ impl Graph {
 
     /// Whether node `a` gracefully prepares node `b`.
     #[inline]
-    pub fn prepares(&self, library: &Library, a: u32, b: u32) -> bool {
-        self.end_state[a as usize] == self.start_state[b as usize]
-            && self.graceful[library.policies[a as usize].palette as usize * self.palette_len
-                + library.policies[b as usize].palette as usize]
+    pub fn prepares(&self, a: u32, b: u32) -> bool {
+        self.end_state_of(a) == self.start_state[b as usize]
+            && self.graceful[self.nodes.palette(a) * self.palette_len + self.nodes.palette(b)]
     }
 
     /// Nodes that `a` gracefully prepares.
-    pub fn successors<'a>(&'a self, library: &'a Library, a: u32) -> impl Iterator<Item = u32> + 'a {
+    pub fn successors(&self, a: u32) -> impl Iterator<Item = u32> + '_ {
         self.starting
-            .row(self.end_state[a as usize])
+            .row(self.end_state_of(a))
             .iter()
             .copied()
-            .filter(move |&b| self.prepares(library, a, b))
+            .filter(move |&b| self.prepares(a, b))
     }
 
     /// Nodes that gracefully prepare `b`.
-    pub fn predecessors<'a>(&'a self, library: &'a Library, b: u32) -> impl Iterator<Item = u32> + 'a {
+    pub fn predecessors(&self, b: u32) -> impl Iterator<Item = u32> + '_ {
         self.ending
             .row(self.start_state[b as usize])
             .iter()
             .copied()
-            .filter(move |&a| self.prepares(library, a, b))
+            .filter(move |&a| self.prepares(a, b))
     }
 
     /// Number of junction classes: sets of palette policies that gracefully
@@ -237,7 +293,12 @@ impl Graph {
     /// The trim state id where node `a` ends.
     #[inline]
     pub(crate) fn end_state_of(&self, a: u32) -> u32 {
-        self.end_state[a as usize]
+        self.nodes.end_key(a) / self.nodes.classes
+    }
+
+    /// Each node's end key and palette entry, as trees read them.
+    pub fn nodes(&self) -> &Arc<NodeKeys> {
+        &self.nodes
     }
 
     /// The trim state id where node `b` starts.
@@ -257,17 +318,17 @@ impl Graph {
     }
 
     /// The explicit forward edge list, for export and checks.
-    pub fn to_csr(&self, library: &Library) -> Csr {
+    pub fn to_csr(&self) -> Csr {
         let n = self.start_state.len();
         let pairs: Vec<(u32, u32)> = (0..n as u32)
-            .flat_map(|a| self.successors(library, a).map(move |b| (a, b)))
+            .flat_map(|a| self.successors(a).map(move |b| (a, b)))
             .collect();
         Csr::from_pairs(n, &pairs)
     }
 
     /// Heap bytes of the graph.
     pub fn bytes(&self) -> usize {
-        4 * (self.start_state.len() + self.end_state.len()) + self.starting.bytes() + self.ending.bytes()
+        4 * self.start_state.len() + self.nodes.bytes() + self.starting.bytes() + self.ending.bytes()
     }
 }
 
@@ -385,7 +446,7 @@ mod tests {
         let (_, lib) = small_library();
         let graph = Graph::build(lib);
         let found: BTreeSet<(u32, u32)> = {
-            let csr = graph.to_csr(lib);
+            let csr = graph.to_csr();
             (0..lib.len() as u32)
                 .flat_map(|a| csr.row(a).iter().map(move |&b| (a, b)))
                 .collect()
@@ -432,7 +493,7 @@ mod tests {
         let graph = Graph::build(lib);
         assert!(prepares_edge_count(lib) >= graph.edge_count());
         for a in (0..lib.len() as u32).step_by(7) {
-            for b in graph.successors(lib, a) {
+            for b in graph.successors(a) {
                 let fa = &lib.policy(a).funnel;
                 assert!(goal_inside_start(
                     fa,
@@ -440,7 +501,7 @@ mod tests {
                     &lib.policy(b).funnel,
                     &lib.start_state(b)
                 ));
-                assert!(graph.predecessors(lib, b).any(|p| p == a));
+                assert!(graph.predecessors(b).any(|p| p == a));
             }
         }
     }
@@ -449,6 +510,6 @@ mod tests {
     fn graph_numbering_is_deterministic() {
         let (map, lib) = small_library();
         let again = crate::library::Library::instantiate(lib.palette.clone(), map, &lib.params);
-        assert_eq!(Graph::build(&again).to_csr(&again), Graph::build(lib).to_csr(lib));
+        assert_eq!(Graph::build(&again).to_csr(), Graph::build(lib).to_csr());
     }
 }

@@ -21,6 +21,8 @@
 //! Everything here is pure: which obstacles exist, and for how long, is the
 //! service's business.
 
+use std::sync::Arc;
+
 use fixedbitset::FixedBitSet;
 use parry2d_f64::math::Vector;
 use parry2d_f64::query::PointQuery;
@@ -223,7 +225,7 @@ impl Obstacles {
         set.extend(ids.iter().map(|&id| id as usize));
         Blocked {
             ids,
-            set,
+            set: Arc::new(set),
             by_obstacle,
         }
     }
@@ -280,8 +282,9 @@ impl<'a> World<'a> {
 pub struct Blocked {
     /// Sorted, each once.
     ids: Vec<u32>,
-    /// The same as a bitset over node ids, for repair's inner loops.
-    set: FixedBitSet,
+    /// The same as a bitset over node ids, for repair's inner loops; shared
+    /// with the trees repaired around them.
+    set: Arc<FixedBitSet>,
     /// For obstacle k, the nodes it blocks (sorted).
     by_obstacle: Vec<Vec<u32>>,
 }
@@ -298,6 +301,12 @@ impl Blocked {
         self.set.contains(id as usize)
     }
 
+    /// The blocked nodes as a bitset over node ids, or `None` when there are
+    /// none: what a tree repaired around them keeps.
+    pub(crate) fn bitset(&self) -> Option<Arc<FixedBitSet>> {
+        (!self.ids.is_empty()).then(|| self.set.clone())
+    }
+
     /// The blocked nodes, sorted.
     pub fn ids(&self) -> &[u32] {
         &self.ids
@@ -310,8 +319,9 @@ impl Blocked {
         let mut out = self.clone();
         if let Err(at) = out.ids.binary_search(&id) {
             out.ids.insert(at, id);
-            out.set.grow(id as usize + 1);
-            out.set.insert(id as usize);
+            let set = Arc::make_mut(&mut out.set);
+            set.grow(id as usize + 1);
+            set.insert(id as usize);
         }
         out
     }

@@ -841,7 +841,7 @@ pub fn leads_on(planning: &Planning, tree: &Tree, step: &Step) -> bool {
 fn best_after(planning: &Planning, tree: &Tree, n: u32) -> Option<u32> {
     planning
         .graph
-        .successors(planning.library, n)
+        .successors(n)
         .filter_map(|b| tree.cost_to_go(b).map(|c| (c, b)))
         .min_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)))
         .map(|(_, b)| b)

@@ -20,13 +20,14 @@
 //! gives a cheaper way, are looked at again.
 
 use std::cmp::Reverse;
-use std::collections::BinaryHeap;
+use std::collections::{BinaryHeap, HashSet};
 use std::sync::Arc;
 
+use fixedbitset::FixedBitSet;
 use serde::{Deserialize, Serialize};
 
 use crate::chunked::Chunked;
-use crate::graph::Graph;
+use crate::graph::{Graph, NodeKeys};
 use crate::library::{diff, Connector, Library};
 use crate::map::Map;
 use crate::obstacle::Blocked;
@@ -123,23 +124,31 @@ pub fn goal_node(library: &Library, map: &Map, goal: &Goal) -> Result<u32, GoalE
         .ok_or(GoalError::NotCovered(s, if moving { "cruise" } else { "hold" }))
 }
 
-/// The tree toward one goal node. Its arrays are shared, chunk by chunk,
-/// with the trees repaired from it ([`Chunked`]): a clone or a repair costs
-/// what it changes, not the library's size.
+/// The tree toward one goal node, kept per (trim state, junction class)
+/// key, not per node: a node's cost to go and next node are its end key's,
+/// C(a) = w(a) + C(end(a), class(a)) and next(a) = the policy attaining it
+/// ([`Tree::build`]), read through the graph's [`NodeKeys`]. Keys are a few
+/// per grid point where nodes are dozens, so a tree costs 12 B a key and no
+/// bytes a node. Its key arrays are shared, chunk by chunk, with the trees
+/// repaired from it ([`Chunked`]): a clone or a repair costs what it
+/// changes, not the library's size.
 #[derive(Debug, Clone)]
 pub struct Tree {
     /// The goal node.
     pub goal: u32,
     /// What it minimises.
     pub criterion: Criterion,
-    /// C(a) per node (∞ where the goal cannot be reached).
-    cost: Chunked<f64>,
-    /// The node after each, [`NONE`] at the goal and where unreachable.
-    next: Chunked<u32>,
     /// C(s, c) per (trim state s, junction class c), key s · classes + c.
     key_cost: Chunked<f64>,
     /// The policy leaving s that attains C(s, c), [`NONE`] where ∞.
     key_next: Chunked<u32>,
+    /// Each node's end key and palette entry (the graph's).
+    nodes: Arc<NodeKeys>,
+    /// w per palette entry under `criterion`.
+    weights: Arc<[f64]>,
+    /// The nodes taken out of the graph (a repaired tree's), none for a
+    /// tree built on the whole graph.
+    blocked: Option<Arc<FixedBitSet>>,
     reachable: usize,
     arrival: Option<Arc<Connector>>,
 }
@@ -159,57 +168,22 @@ impl Tree {
     /// junction, this is Dijkstra over trim states alone. The goal policy's
     /// cost is 0.
     pub fn build(library: &Library, graph: &Graph, goal: u32, criterion: Criterion) -> Tree {
-        let weights = edge_weights(library, criterion);
-        let classes = graph.junction_classes();
-        let palette_of = |id: u32| library.policies[id as usize].palette as usize;
-        let mut cost = vec![f64::INFINITY; library.len()];
-        let mut next = vec![NONE; library.len()];
-        let mut state_cost = vec![f64::INFINITY; graph.state_count() * classes];
-        let mut best_leaving = vec![NONE; graph.state_count() * classes];
-        let mut heap = BinaryHeap::new();
-        // A policy b reached at cost `via`: the best way on from its start
-        // state for every class that may take it.
-        let offer =
-            |b: u32, via: f64, state_cost: &mut [f64], best_leaving: &mut [u32], heap: &mut BinaryHeap<_>| {
-                let t = graph.start_state_of(b) as usize;
-                for c in 0..classes {
-                    let k = t * classes + c;
-                    if via < state_cost[k] && graph.class_prepares(c, palette_of(b)) {
-                        state_cost[k] = via;
-                        best_leaving[k] = b;
-                        heap.push(Reverse((Cost(via), k as u32)));
-                    }
-                }
-            };
-        cost[goal as usize] = 0.0;
-        offer(goal, 0.0, &mut state_cost, &mut best_leaving, &mut heap);
-        let mut reachable = 1;
-        while let Some(Reverse((Cost(c), k))) = heap.pop() {
-            if c > state_cost[k as usize] {
-                continue; // a stale entry
-            }
-            let (s, class) = (k as usize / classes, k as usize % classes);
-            for &a in graph.ending_at(s as u32) {
-                if a == goal || next[a as usize] != NONE || graph.junction_class(palette_of(a)) != class {
-                    continue;
-                }
-                let via = c + weights[palette_of(a)];
-                cost[a as usize] = via;
-                next[a as usize] = best_leaving[k as usize];
-                reachable += 1;
-                offer(a, via, &mut state_cost, &mut best_leaving, &mut heap);
-            }
-        }
-        Tree {
+        let keys = graph.state_count() * graph.junction_classes();
+        let mut tree = Tree {
             goal,
             criterion,
-            cost: Chunked::from_slice(&cost),
-            next: Chunked::from_slice(&next),
-            key_cost: Chunked::from_slice(&state_cost),
-            key_next: Chunked::from_slice(&best_leaving),
-            reachable,
+            key_cost: Chunked::from_slice(&vec![f64::INFINITY; keys]),
+            key_next: Chunked::from_slice(&vec![NONE; keys]),
+            nodes: graph.nodes().clone(),
+            weights: edge_weights(library, criterion).into(),
+            blocked: None,
+            reachable: 1,
             arrival: None,
-        }
+        };
+        let mut heap = BinaryHeap::new();
+        tree.offer(graph, goal, 0.0, &mut heap);
+        tree.relax(graph, heap);
+        tree
     }
 
     /// The tree to `goal`: its goal node, then Dijkstra; a goal that no other
@@ -265,9 +239,9 @@ impl Tree {
     ///    attained and every node of those keys (the nodes ending at s in
     ///    class c, whose next it is), and on through the keys those
     ///    attained;
-    /// 2. each lost key takes the best unblocked node leaving its state
-    ///    that kept a cost; each freed node takes its key's cost and offers
-    ///    itself to the keys of its start state;
+    /// 2. each freed node that its key gives a cost offers itself to the
+    ///    keys of its start state; each lost key takes the best unblocked
+    ///    node leaving its state that kept a cost;
     /// 3. Dijkstra from those keys lowers C wherever it improves and
     ///    carries each decrease on, as the build does.
     ///
@@ -277,24 +251,24 @@ impl Tree {
     /// against a brute-force shortest path). The work is proportional to
     /// the nodes whose cost changes and their keys' rows of the graph, and
     /// the new tree shares every other chunk of its arrays with this one.
-    pub fn repaired(&self, library: &Library, graph: &Graph, blocked: &Blocked, changed: &[u32]) -> Tree {
-        let weights = edge_weights(library, self.criterion);
+    pub fn repaired(&self, graph: &Graph, blocked: &Blocked, changed: &[u32]) -> Tree {
+        debug_assert!(Arc::ptr_eq(&self.nodes, graph.nodes()), "a tree of another graph");
         let classes = graph.junction_classes();
-        let palette_of = |id: u32| library.policies[id as usize].palette as usize;
-        let class_of = |id: u32| graph.junction_class(palette_of(id));
         let mut tree = self.clone();
+        tree.blocked = blocked.bitset();
+        // 1. Losses. A node counts out of `reachable` once, if this tree
+        // (before the repair) gave it a cost.
         let mut lost_keys = Vec::new();
+        let mut lost = HashSet::new();
         let mut stack: Vec<u32> = changed
             .iter()
             .copied()
             .filter(|&id| blocked.contains(id))
             .collect();
         while let Some(b) = stack.pop() {
-            if tree.cost.get(b as usize).is_infinite() {
+            if self.cost_to_go(b).is_none() || !lost.insert(b) {
                 continue; // unreachable already, and so is every node through it
             }
-            tree.cost.set(b as usize, f64::INFINITY);
-            tree.next.set(b as usize, NONE);
             tree.reachable -= 1;
             let s = graph.start_state_of(b);
             for c in 0..classes {
@@ -305,105 +279,140 @@ impl Tree {
                 tree.key_cost.set(k, f64::INFINITY);
                 tree.key_next.set(k, NONE);
                 lost_keys.push(k);
-                stack.extend(graph.ending_at(s).iter().copied().filter(|&a| class_of(a) == c));
+                stack.extend(
+                    graph
+                        .ending_at(s)
+                        .iter()
+                        .copied()
+                        .filter(|&a| self.nodes.end_key(a) == k as u32),
+                );
             }
         }
+        // 2. Freed nodes, each costed off its key as step 1 left it (a key
+        // opened from here on counts its nodes itself), then the lost keys.
         let mut heap = BinaryHeap::new();
+        let freed: Vec<(u32, f64)> = changed
+            .iter()
+            .copied()
+            .filter(|&id| !blocked.contains(id))
+            .filter_map(|f| tree.cost_to_go(f).map(|via| (f, via)))
+            .collect();
+        tree.reachable += freed.len();
+        for (f, via) in freed {
+            tree.offer(graph, f, via, &mut heap);
+        }
         for k in lost_keys {
             let (s, c) = ((k / classes) as u32, k % classes);
             let best = graph
                 .starting_at(s)
                 .iter()
                 .copied()
-                .filter(|&b| !blocked.contains(b) && graph.class_prepares(c, palette_of(b)))
-                .map(|b| (tree.cost.get(b as usize), b))
-                .filter(|(cost, _)| cost.is_finite())
+                .filter(|&b| graph.class_prepares(c, tree.nodes.palette(b)))
+                .filter_map(|b| tree.cost_to_go(b).map(|cost| (cost, b)))
                 .min_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
             if let Some((cost, b)) = best {
-                tree.key_cost.set(k, cost);
-                tree.key_next.set(k, b);
-                heap.push(Reverse((Cost(cost), k as u32)));
+                tree.lower(graph, k, cost, b, &mut heap);
             }
         }
-        for &f in changed.iter().filter(|&&id| !blocked.contains(id)) {
-            let key = graph.end_state_of(f) as usize * classes + class_of(f);
-            let (via, next) = if f == tree.goal {
-                (0.0, NONE)
-            } else {
-                (
-                    weights[palette_of(f)] + tree.key_cost.get(key),
-                    tree.key_next.get(key),
-                )
-            };
-            if via < tree.cost.get(f as usize) {
-                tree.settle(f, via, next);
-                tree.offer(graph, palette_of(f), f, via, &mut heap);
-            }
-        }
-        while let Some(Reverse((Cost(c), k))) = heap.pop() {
-            if c > tree.key_cost.get(k as usize) {
-                continue; // a stale entry
-            }
-            let (s, class) = (k / classes as u32, k as usize % classes);
-            let leaving = tree.key_next.get(k as usize);
-            for &a in graph.ending_at(s) {
-                if a == tree.goal || class_of(a) != class || blocked.contains(a) {
-                    continue;
-                }
-                let via = c + weights[palette_of(a)];
-                let was = tree.cost.get(a as usize);
-                if via < was {
-                    tree.settle(a, via, leaving);
-                    tree.offer(graph, palette_of(a), a, via, &mut heap);
-                } else if via == was && tree.next.get(a as usize) != leaving {
-                    // The key's cost fell by less than w(a) can show: the
-                    // node keeps its cost, but it must go the key's way, or
-                    // blocking that way later would not find it (step 1).
-                    tree.next.set(a as usize, leaving);
-                }
-            }
+        // 3.
+        tree.relax(graph, heap);
+        #[cfg(debug_assertions)]
+        {
+            let counted = (0..tree.nodes.len() as u32)
+                .filter(|&id| tree.cost_to_go(id).is_some())
+                .count();
+            debug_assert_eq!(
+                tree.reachable, counted,
+                "reachable nodes, counted as the repair went"
+            );
         }
         tree
     }
 
-    /// Give node `a` cost `via` by way of `next`.
-    fn settle(&mut self, a: u32, via: f64, next: u32) {
-        self.reachable += usize::from(self.cost.get(a as usize).is_infinite());
-        self.cost.set(a as usize, via);
-        self.next.set(a as usize, next);
-    }
-
-    /// Node `b` (of palette policy `palette`) now costs `via`: lower each
-    /// key of its start state that it improves, and queue it.
-    fn offer(
-        &mut self,
-        graph: &Graph,
-        palette: usize,
-        b: u32,
-        via: f64,
-        heap: &mut BinaryHeap<Reverse<(Cost, u32)>>,
-    ) {
-        let classes = graph.junction_classes();
-        let s = graph.start_state_of(b) as usize;
-        for c in 0..classes {
-            let k = s * classes + c;
-            if via < self.key_cost.get(k) && graph.class_prepares(c, palette) {
-                self.key_cost.set(k, via);
-                self.key_next.set(k, b);
-                heap.push(Reverse((Cost(via), k as u32)));
+    /// Dijkstra over keys from the entries of `heap`: each key settled
+    /// gives every unblocked node ending there (in its class) its cost,
+    /// which that node offers to the keys of its start state.
+    fn relax(&mut self, graph: &Graph, mut heap: BinaryHeap<Reverse<(Cost, u32)>>) {
+        let classes = graph.junction_classes() as u32;
+        while let Some(Reverse((Cost(c), k))) = heap.pop() {
+            if c > self.key_cost.get(k as usize) {
+                continue; // a stale entry
+            }
+            for &a in graph.ending_at(k / classes) {
+                if a == self.goal || self.nodes.end_key(a) != k || self.is_blocked(a) {
+                    continue;
+                }
+                let via = c + self.weights[self.nodes.palette(a)];
+                self.offer(graph, a, via, &mut heap);
             }
         }
     }
 
-    /// Cost to go from node `id`, or `None` if the goal cannot be reached from it.
+    /// Node `b` now costs `via`: lower each key of its start state that it
+    /// improves, and queue it.
+    fn offer(&mut self, graph: &Graph, b: u32, via: f64, heap: &mut BinaryHeap<Reverse<(Cost, u32)>>) {
+        let classes = graph.junction_classes();
+        let s = graph.start_state_of(b) as usize;
+        let palette = self.nodes.palette(b);
+        for c in 0..classes {
+            if graph.class_prepares(c, palette) {
+                self.lower(graph, s * classes + c, via, b, heap);
+            }
+        }
+    }
+
+    /// C(k) = `via` by way of `b`, if that is lower. A key that had no cost
+    /// gives one to the unblocked nodes ending there, which `reachable`
+    /// counts.
+    fn lower(
+        &mut self,
+        graph: &Graph,
+        k: usize,
+        via: f64,
+        b: u32,
+        heap: &mut BinaryHeap<Reverse<(Cost, u32)>>,
+    ) {
+        let was = self.key_cost.get(k);
+        if via >= was {
+            return;
+        }
+        if was.is_infinite() {
+            let classes = graph.junction_classes();
+            self.reachable += graph
+                .ending_at((k / classes) as u32)
+                .iter()
+                .filter(|&&a| a != self.goal && self.nodes.end_key(a) == k as u32 && !self.is_blocked(a))
+                .count();
+        }
+        self.key_cost.set(k, via);
+        self.key_next.set(k, b);
+        heap.push(Reverse((Cost(via), k as u32)));
+    }
+
+    /// Whether node `id` is taken out of this tree's graph.
+    fn is_blocked(&self, id: u32) -> bool {
+        self.blocked.as_ref().is_some_and(|set| set.contains(id as usize))
+    }
+
+    /// Cost to go from node `id`, or `None` if the goal cannot be reached
+    /// from it: 0 at the goal, else w(id) + C(end key of id).
     pub fn cost_to_go(&self, id: u32) -> Option<f64> {
-        let c = self.cost.get(id as usize);
-        c.is_finite().then_some(c)
+        if self.is_blocked(id) {
+            return None;
+        }
+        if id == self.goal {
+            return Some(0.0);
+        }
+        let c = self.key_cost.get(self.nodes.end_key(id) as usize);
+        c.is_finite().then(|| c + self.weights[self.nodes.palette(id)])
     }
 
     /// The node after `id` on the way to the goal.
     pub fn next(&self, id: u32) -> Option<u32> {
-        let n = self.next.get(id as usize);
+        if id == self.goal || self.is_blocked(id) {
+            return None;
+        }
+        let n = self.key_next.get(self.nodes.end_key(id) as usize);
         (n != NONE).then_some(n)
     }
 
@@ -504,14 +513,16 @@ impl Tree {
         out
     }
 
-    /// Heap bytes of the tree.
+    /// Heap bytes of the tree's own: its keys (12 B each). The nodes' end
+    /// keys are the graph's ([`Graph::bytes`]), and a repaired tree's
+    /// blocked set is the [`Blocked`] it was repaired around.
     pub fn bytes(&self) -> usize {
-        (self.cost.len() + self.key_cost.len()) * (std::mem::size_of::<f64>() + std::mem::size_of::<u32>())
+        self.key_cost.len() * (std::mem::size_of::<f64>() + std::mem::size_of::<u32>())
     }
 
     /// Every node's cost to go, for export and checks (∞ where unreachable).
     pub fn costs(&self) -> impl Iterator<Item = f64> + '_ {
-        self.cost.iter()
+        (0..self.nodes.len() as u32).map(|id| self.cost_to_go(id).unwrap_or(f64::INFINITY))
     }
 }
 
@@ -645,7 +656,7 @@ pub(crate) mod tests {
         criterion: Criterion,
         blocked: &Blocked,
     ) -> Vec<f64> {
-        let csr = graph.to_csr(library);
+        let csr = graph.to_csr();
         let w = edge_weights(library, criterion);
         let mut cost = vec![f64::INFINITY; library.len()];
         if !blocked.contains(goal) {
@@ -702,8 +713,8 @@ pub(crate) mod tests {
             );
             if let Some(n) = tree.next(id) {
                 assert!(!blocked.contains(n), "{what}: node {id} leads into blocked {n}");
-                assert!(graph.prepares(lib, id, n));
-                let via = w[lib.policies[id as usize].palette as usize] + tree.cost.get(n as usize);
+                assert!(graph.prepares(id, n));
+                let via = w[lib.policies[id as usize].palette as usize] + tree.cost_to_go(n).unwrap();
                 assert!((via - got).abs() < 1e-9, "{what}: node {id}");
             }
         }
@@ -724,9 +735,9 @@ pub(crate) mod tests {
             let obstacles = random_obstacles(100 + seed, n);
             let blocked = Obstacles::new(&obstacles, 1.5, seed + 1).blocked(lib);
             let what = format!("seed {} ({} obstacles: {obstacles:?})", 100 + seed, n);
-            let fresh = tree.repaired(lib, graph, &blocked, blocked.ids());
+            let fresh = tree.repaired(graph, &blocked, blocked.ids());
             assert_avoids(lib, graph, &fresh, &blocked, &what);
-            repaired = repaired.repaired(lib, graph, &blocked, &blocked.changes_from(&before));
+            repaired = repaired.repaired(graph, &blocked, &blocked.changes_from(&before));
             assert_avoids(
                 lib,
                 graph,
@@ -736,7 +747,7 @@ pub(crate) mod tests {
             );
             before = blocked;
         }
-        let cleared = repaired.repaired(lib, graph, &Blocked::default(), before.ids());
+        let cleared = repaired.repaired(graph, &Blocked::default(), before.ids());
         assert_avoids(lib, graph, &cleared, &Blocked::default(), "every obstacle gone");
         assert_eq!(cleared.reachable(), tree.reachable());
     }
@@ -756,7 +767,7 @@ pub(crate) mod tests {
                 .map(|&n| w[lib.policies[n as usize].palette as usize])
                 .sum();
             assert!((total - tree.cost_to_go(id).unwrap()).abs() < 1e-9);
-            assert!(path.windows(2).all(|p| graph.prepares(lib, p[0], p[1])));
+            assert!(path.windows(2).all(|p| graph.prepares(p[0], p[1])));
         }
     }
 
@@ -832,6 +843,6 @@ pub(crate) mod tests {
         // Full size across the room, narrow into the alcove.
         assert_eq!(scales[0], 0, "{scales:?}");
         assert!(scales.iter().any(|&k| k > 0), "{scales:?}");
-        assert!(path.windows(2).all(|w| graph.prepares(&lib, w[0], w[1])));
+        assert!(path.windows(2).all(|w| graph.prepares(w[0], w[1])));
     }
 }

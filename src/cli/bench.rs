@@ -249,10 +249,10 @@ fn time_repairs(
             blocked.ids().to_vec()
         };
         let clock = Instant::now();
-        let next = from.repaired(library, graph, &blocked, &changed);
+        let next = from.repaired(graph, &blocked, &changed);
         let fixed = clock.elapsed().as_secs_f64() * 1e3;
         if k % 10 == 0 {
-            let fresh = tree.repaired(library, graph, &blocked, blocked.ids());
+            let fresh = tree.repaired(graph, &blocked, blocked.ids());
             *consistent &= fresh.reachable() == next.reachable()
                 && fresh
                     .costs()
@@ -501,7 +501,7 @@ fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow:
     let ours_ms = median_ms(runs, || {
         Tree::build(&library, &graph, tree.goal, Criterion::Fastest)
     });
-    let csr = graph.to_csr(&library);
+    let csr = graph.to_csr();
     let weights = crate::tree::edge_weights(&library, Criterion::Fastest);
     let data: Vec<f64> = (0..library.len() as u32)
         .flat_map(|a| csr.row(a).iter().map(move |_| a))

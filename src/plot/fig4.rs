@@ -94,7 +94,7 @@ fn pick_branches(library: &Library, graph: &Graph, tree: &Tree) -> anyhow::Resul
             );
             for step in path.windows(2) {
                 ensure!(
-                    graph.prepares(library, step[0], step[1]),
+                    graph.prepares(step[0], step[1]),
                     "tree step {} -> {} is not an edge of the graph",
                     step[0],
                     step[1]

@@ -14,7 +14,6 @@ use gracenav_proto::{ErrorCode, Loops, ProtoError};
 
 use crate::connector::Connectors;
 use crate::graph::Graph;
-use crate::library::Library;
 use crate::map::Map;
 use crate::obstacle::World;
 use crate::tree::Tree;
@@ -133,8 +132,8 @@ impl Route {
         &self.overlay
     }
 
-    /// The same route on `overlay`, its trees repaired for it on `library`
-    /// and `graph`, each distinct tree once.
+    /// The same route on `overlay`, its trees repaired for it on `graph`,
+    /// each distinct tree once.
     ///
     /// A tree's arrival (the approach connector past its goal node to a
     /// goal point no hold holds, [`Tree::arrival`]) is no library node, so
@@ -144,7 +143,6 @@ impl Route {
     /// is brought to rest short of them rather than onto them.
     pub fn repaired(
         &self,
-        library: &Library,
         graph: &Graph,
         connectors: &Connectors,
         map: &Map,
@@ -175,7 +173,7 @@ impl Route {
             if let (true, Err(at)) = (now != before, changed.binary_search(&goal)) {
                 changed.to_mut().insert(at, goal);
             }
-            let t = Arc::new(tree.repaired(library, graph, blocked, &changed));
+            let t = Arc::new(tree.repaired(graph, blocked, &changed));
             done.push((Arc::as_ptr(tree), t.clone()));
             t
         };
@@ -296,14 +294,14 @@ mod tests {
             })
             .expect("a place the approach's D' reaches and the goal node's does not");
         let route = Route::point(tree.clone());
-        let blocked = route.repaired(lib, graph, connectors, map, overlay(&[person], 1));
+        let blocked = route.repaired(graph, connectors, map, overlay(&[person], 1));
         let leg = Leg::default();
         assert_eq!(
             blocked.tree(leg).cost_to_go(tree.goal),
             None,
             "the goal leads nowhere while its arrival is blocked"
         );
-        let clear = blocked.repaired(lib, graph, connectors, map, overlay(&[], 2));
+        let clear = blocked.repaired(graph, connectors, map, overlay(&[], 2));
         assert!(
             clear.tree(leg).costs().eq(tree.costs()),
             "the person gone, every cost is back"

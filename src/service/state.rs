@@ -65,7 +65,7 @@ pub struct Planner {
 impl Planner {
     /// `route` repaired for `overlay` on this planner ([`Route::repaired`]).
     pub fn repaired(&self, route: &Route, overlay: Arc<Overlay>) -> Route {
-        route.repaired(&self.library, &self.graph, &self.connectors, &self.map, overlay)
+        route.repaired(&self.graph, &self.connectors, &self.map, overlay)
     }
 
     /// Load the palette of the configured repertoire and the map,
@@ -249,7 +249,7 @@ impl Planner {
     fn rest_tree(&self, node: u32, criterion: Criterion) -> Result<Arc<Tree>, ProtoError> {
         let mut stops: Vec<u32> = self
             .graph
-            .successors(&self.library, node)
+            .successors(node)
             .filter(|&b| self.library.policy(b).primitive.end_velocity == [0.0, 0.0])
             .collect();
         stops.sort_by(|&a, &b| {
