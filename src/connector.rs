@@ -690,11 +690,7 @@ impl Connectors {
             .filter(|&id| library.policy(id).name() == HOLD)
             .map(|id| {
                 let s = library.start_state(id);
-                (
-                    library.policies[id as usize].round,
-                    (s[0] - p[0]).hypot(s[1] - p[1]),
-                    id,
-                )
+                (library.placed(id).round, (s[0] - p[0]).hypot(s[1] - p[1]), id)
             })
             .collect();
         holds.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
@@ -1383,7 +1379,7 @@ pub(crate) mod tests {
         let model = palette().params.model;
         let seed = 12;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let moves: Vec<u32> = (0..lib.policies.len() as u32)
+        let moves: Vec<u32> = (0..lib.len() as u32)
             .filter(|&id| lib.policy(id).scale == 0 && lib.policy(id).name() != HOLD)
             .collect();
         let (n, mut stopped, mut failures) = (120, 0, Vec::new());

@@ -27,26 +27,28 @@ use crate::sim::PositionState;
 
 /// Compressed sparse rows: the targets of row r are `targets[offsets[r]..offsets[r+1]]`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct Csr {
+pub struct Csr<T = u32> {
     /// Row starts, one more than the number of rows.
     pub offsets: Vec<u32>,
-    /// Column indices.
-    pub targets: Vec<u32>,
+    /// Column indices (or whatever the rows hold).
+    pub targets: Vec<T>,
 }
 
-impl Csr {
-    /// Build from (row, target) pairs; rows keep the pairs' order.
-    pub fn from_pairs(rows: usize, pairs: &[(u32, u32)]) -> Csr {
+impl<T: Copy + Default> Csr<T> {
+    /// Build from (row, target) pairs by a counting sort; rows keep the
+    /// pairs' order. `pairs` is walked twice, to count and to fill, so
+    /// nothing of its size is held but the result.
+    pub fn from_pairs<I: IntoIterator<Item = (u32, T)>>(rows: usize, pairs: impl Fn() -> I) -> Csr<T> {
         let mut offsets = vec![0u32; rows + 1];
-        for &(r, _) in pairs {
+        for (r, _) in pairs() {
             offsets[r as usize + 1] += 1;
         }
         for r in 0..rows {
             offsets[r + 1] += offsets[r];
         }
         let mut fill = offsets.clone();
-        let mut targets = vec![0u32; offsets[rows] as usize];
-        for &(r, t) in pairs {
+        let mut targets = vec![T::default(); offsets[rows] as usize];
+        for (r, t) in pairs() {
             targets[fill[r as usize] as usize] = t;
             fill[r as usize] += 1;
         }
@@ -55,8 +57,14 @@ impl Csr {
 
     /// The targets of row `r`.
     #[inline]
-    pub fn row(&self, r: u32) -> &[u32] {
+    pub fn row(&self, r: u32) -> &[T] {
         &self.targets[self.offsets[r as usize] as usize..self.offsets[r as usize + 1] as usize]
+    }
+
+    /// The targets of rows `rows.start` to `rows.end − 1`, one after another.
+    #[inline]
+    pub fn row_span(&self, rows: std::ops::Range<usize>) -> &[T] {
+        &self.targets[self.offsets[rows.start] as usize..self.offsets[rows.end] as usize]
     }
 
     /// Number of rows.
@@ -66,7 +74,7 @@ impl Csr {
 
     /// Heap bytes.
     pub fn bytes(&self) -> usize {
-        4 * (self.offsets.len() + self.targets.len())
+        std::mem::size_of::<u32>() * self.offsets.len() + std::mem::size_of::<T>() * self.targets.len()
     }
 }
 
@@ -154,9 +162,11 @@ impl Graph {
         let hasher = TrimHasher::new(library);
         let mut start_state = Vec::with_capacity(n);
         let mut end_state = Vec::with_capacity(n);
-        for id in 0..n as u32 {
-            start_state.push(hasher.key(&library.start_state(id)));
-            end_state.push(hasher.key(&library.end_state(id)));
+        let mut palette_of = Vec::with_capacity(n);
+        for placed in library.placements() {
+            start_state.push(hasher.key(&placed.start_state(palette)));
+            end_state.push(hasher.key(&placed.end_state(palette)));
+            palette_of.push(placed.palette);
         }
         // Compact the sparse keys into dense state ids.
         let mut dense = vec![u32::MAX; hasher.capacity()];
@@ -169,10 +179,13 @@ impl Graph {
             }
             *k = *slot;
         }
-        let by_state =
-            |of: &[u32]| -> Vec<(u32, u32)> { of.iter().enumerate().map(|(i, &s)| (s, i as u32)).collect() };
-        let starting = Csr::from_pairs(states as usize, &by_state(&start_state));
-        let ending = Csr::from_pairs(states as usize, &by_state(&end_state));
+        let by_state = |of: &[u32]| {
+            Csr::from_pairs(states as usize, || {
+                of.iter().enumerate().map(|(i, &s)| (s, i as u32))
+            })
+        };
+        let starting = by_state(&start_state);
+        let ending = by_state(&end_state);
         let m = palette.policies.len();
         let graceful: Vec<bool> = (0..m * m)
             .map(|ab| prepares_at_trim(palette, &palette.policies[ab / m], &palette.policies[ab % m]))
@@ -183,7 +196,6 @@ impl Graph {
             u64::from(states) * u64::from(classes) <= u64::from(u32::MAX),
             "{states} trim states × {classes} junction classes do not fit u32 keys"
         );
-        let palette_of: Vec<u16> = library.policies.iter().map(|p| p.palette).collect();
         let mut end_key = end_state;
         for (k, &p) in end_key.iter_mut().zip(&palette_of) {
             *k = *k * classes + u32::from(class[usize::from(p)]);
@@ -320,10 +332,9 @@ impl Graph {
     /// The explicit forward edge list, for export and checks.
     pub fn to_csr(&self) -> Csr {
         let n = self.start_state.len();
-        let pairs: Vec<(u32, u32)> = (0..n as u32)
-            .flat_map(|a| self.successors(a).map(move |b| (a, b)))
-            .collect();
-        Csr::from_pairs(n, &pairs)
+        Csr::from_pairs(n, || {
+            (0..n as u32).flat_map(|a| self.successors(a).map(move |b| (a, b)))
+        })
     }
 
     /// Heap bytes of the graph.
@@ -377,15 +388,15 @@ impl TrimHasher {
             })
             .fold(0.0, f64::max);
         let (mut lo, mut hi) = ([i64::MAX; 2], [i64::MIN; 2]);
-        for p in &library.policies {
+        for origin in library.origins() {
             for i in 0..2 {
-                let k = (p.origin[i] / spacing).round() as i64;
+                let k = (origin[i] / spacing).round() as i64;
                 lo[i] = lo[i].min(k);
                 hi[i] = hi[i].max(k);
             }
         }
         let pad = (reach / spacing).ceil() as i64 + 1;
-        if library.policies.is_empty() {
+        if library.is_empty() {
             (lo, hi) = ([0; 2], [0; 2]);
         }
         TrimHasher {

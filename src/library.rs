@@ -74,7 +74,8 @@ impl Default for LibraryParams {
     }
 }
 
-/// A palette policy placed on the map: 24 bytes.
+/// A palette policy placed on the map, as [`Library::placed`] reads it
+/// off the library (which keeps 2 B a node, not this).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PlacedPolicy {
     /// World position of the policy's local origin, σ(0) (m).
@@ -103,21 +104,30 @@ pub struct CoverageRound {
 }
 
 /// The library: placed policies in a deterministic order (round, grid row,
-/// grid column, palette index, orientation).
+/// grid column, palette index, orientation); a policy's index in it is its
+/// node id in every graph and tree.
+///
+/// Every placed policy is a stencil (palette entry, orientation) at a
+/// point of its round's grid, and placement numbers them point by point,
+/// so the library keeps each node's stencil (2 B) and each grid point's
+/// first node (4 B a point, [`Lattice`]): a node's point, and so its
+/// origin, is found by a binary search over its round's points
+/// ([`Library::placed`]), and a walk over all of them needs none
+/// ([`Library::placements`]).
 #[derive(Debug, Clone)]
 pub struct Library {
     /// The palette the policies come from.
     pub palette: Arc<Palette>,
     /// Instantiation parameters.
     pub params: LibraryParams,
-    /// The placed policies; their index is their node id in every graph and tree.
-    pub policies: Vec<PlacedPolicy>,
+    /// Each node's stencil: an index into `stencils`.
+    stencil_of: Vec<u16>,
     /// Coverage, round by round.
     pub rounds: Vec<CoverageRound>,
     /// Spacing of the finest grid used (m).
     pub finest_spacing: f64,
     index: StartIndex,
-    stencils: Stencils,
+    stencils: Vec<Stencil>,
     /// Each round's grid, with where its nodes sit (one per round).
     lattices: Vec<Lattice>,
 }
@@ -137,7 +147,7 @@ impl Library {
     /// [`Library::instantiate`], refused once more than `max_policies` are
     /// placed: placement stops at the first batch of grid rows (two per
     /// thread) past the budget, so a map too large for the service costs
-    /// at most that many policies of memory (24 B each) and a few rows
+    /// at most that many policies of memory (2 B each) and a few rows
     /// before it is refused, never the whole site's.
     pub fn instantiate_within(
         palette: Arc<Palette>,
@@ -149,19 +159,22 @@ impl Library {
         let samples = coverage_samples(map, params);
         let d = palette.params.primitives.d;
         let mut covered = vec![false; samples.len()];
-        let mut policies = Vec::new();
+        let mut stencil_of = Vec::new();
         let mut rounds = Vec::new();
         let mut spacings = Vec::new();
         let mut finest = d;
         let mut lattices = Vec::new();
-        let mut add_round = |grid: Grid,
-                             policies: &mut Vec<PlacedPolicy>,
-                             rounds: &mut Vec<CoverageRound>| {
-            let first_new = policies.len();
+        let mut add_round = |grid: Grid, stencil_of: &mut Vec<u16>, rounds: &mut Vec<CoverageRound>| {
             let round = rounds.len();
             spacings.push(grid.spacing);
-            lattices.push(place(map, &stencils, &grid, round, policies, max_policies)?);
-            let new = StartIndex::build(map, &palette, &spacings, &policies[first_new..], first_new as u32);
+            let lattice = place(map, &stencils, &grid, stencil_of, max_policies)?;
+            let new = StartIndex::build(
+                map,
+                &palette,
+                &spacings,
+                lattice.placements(round, stencil_of, &stencils),
+            );
+            lattices.push(lattice);
             cover(&new, &samples, &mut covered);
             let coverage = if samples.is_empty() {
                 0.0
@@ -172,7 +185,7 @@ impl Library {
                 round,
                 scale: grid.scale,
                 spacing: grid.spacing,
-                policies: policies.len(),
+                policies: stencil_of.len(),
                 coverage,
             });
             Ok(coverage)
@@ -186,7 +199,7 @@ impl Library {
                 skip_coarse: round > 0,
                 band: f64::INFINITY,
             };
-            if add_round(grid, &mut policies, &mut rounds)? >= params.coverage_target {
+            if add_round(grid, &mut stencil_of, &mut rounds)? >= params.coverage_target {
                 break;
             }
         }
@@ -199,41 +212,98 @@ impl Library {
                 skip_coarse: false,
                 band: narrow_band(&palette, &stencils, scale, spacing),
             };
-            add_round(grid, &mut policies, &mut rounds)?;
+            add_round(grid, &mut stencil_of, &mut rounds)?;
         }
-        let index = StartIndex::build(map, &palette, &spacings, &policies, 0);
+        let index = StartIndex::build(
+            map,
+            &palette,
+            &spacings,
+            lattices
+                .iter()
+                .enumerate()
+                .flat_map(|(round, l)| l.placements(round, &stencil_of, &stencils)),
+        );
         Ok(Library {
             palette,
             params: *params,
-            policies,
+            stencil_of,
             rounds,
             finest_spacing: finest,
             index,
-            stencils: Stencils::new(stencils),
+            stencils,
             lattices,
         })
     }
 
     /// Number of placed policies.
     pub fn len(&self) -> usize {
-        self.policies.len()
+        self.stencil_of.len()
     }
 
     /// Whether nothing could be placed.
     pub fn is_empty(&self) -> bool {
-        self.policies.is_empty()
+        self.stencil_of.is_empty()
+    }
+
+    /// Node `id`'s stencil.
+    fn stencil(&self, id: u32) -> &Stencil {
+        &self.stencils[usize::from(self.stencil_of[id as usize])]
+    }
+
+    /// The palette entry of node `id`: an index into the palette.
+    #[inline]
+    pub fn palette_of(&self, id: u32) -> usize {
+        usize::from(self.stencil(id).palette)
     }
 
     /// The palette policy behind node `id`.
     pub fn policy(&self, id: u32) -> &Policy {
-        &self.palette.policies[self.policies[id as usize].palette as usize]
+        &self.palette.policies[self.palette_of(id)]
+    }
+
+    /// Node `id` as placed: its round's grid point found by binary search
+    /// over the round's points (O(log points)).
+    pub fn placed(&self, id: u32) -> PlacedPolicy {
+        let round = self
+            .lattices
+            .partition_point(|l| l.end() <= id)
+            .min(self.lattices.len() - 1);
+        let lattice = &self.lattices[round];
+        let point = lattice.first.partition_point(|&f| f <= id) - 1;
+        let stencil = self.stencil(id);
+        PlacedPolicy {
+            origin: lattice.origin(point),
+            palette: stencil.palette,
+            orientation: stencil.orientation,
+            round: round as u8,
+        }
+    }
+
+    /// Every node as placed, in id order, without a search.
+    pub fn placements(&self) -> impl Iterator<Item = PlacedPolicy> + '_ {
+        self.lattices
+            .iter()
+            .enumerate()
+            .flat_map(|(round, l)| l.placements(round, &self.stencil_of, &self.stencils))
+            .map(|(_, placed)| placed)
+    }
+
+    /// The grid points where nodes are placed, round by round (each point
+    /// once a round, in no other order).
+    pub fn origins(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
+        self.lattices.iter().flat_map(|l| {
+            l.first
+                .windows(2)
+                .enumerate()
+                .filter(|(_, ids)| ids[0] < ids[1])
+                .map(|(point, _)| l.origin(point))
+        })
     }
 
     /// The world-frame reference of node `id` at time `t` since it started.
     pub fn reference(&self, id: u32, t: f64) -> [AxisReference; 2] {
-        let placed = &self.policies[id as usize];
         let local = self.policy(id).primitive.reference(&self.palette.params.model, t);
-        to_world(placed, &local)
+        to_world(&self.placed(id), &local)
     }
 
     /// Node `id`'s reference path in world coordinates: σ's position every
@@ -251,21 +321,12 @@ impl Library {
 
     /// World position state σ(0) of node `id`.
     pub fn start_state(&self, id: u32) -> PositionState {
-        start_of(&self.palette, &self.policies[id as usize])
+        self.placed(id).start_state(&self.palette)
     }
 
     /// World position state σ(t_f) of node `id`.
     pub fn end_state(&self, id: u32) -> PositionState {
-        let placed = &self.policies[id as usize];
-        let p = &self.palette.policies[placed.palette as usize].primitive;
-        let delta = placed.orientation.rotate(p.displacement);
-        let v = placed.orientation.rotate(p.end_velocity);
-        [
-            placed.origin[0] + delta[0],
-            placed.origin[1] + delta[1],
-            v[0],
-            v[1],
-        ]
+        self.placed(id).end_state(&self.palette)
     }
 
     /// Whether state `s` lies in the start domain S of node `id`.
@@ -300,8 +361,8 @@ impl Library {
         self.index.entries_within(p, radius).map(|entry| entry.id)
     }
 
-    /// Heap bytes the library keeps: the placed policies (24 B each), the
-    /// start index (16 B each, [`start_index`]), the lattices (4 B a grid
+    /// Heap bytes the library keeps: each node's stencil (2 B), the start
+    /// index (16 B a node, [`start_index`]), the lattices (4 B a grid
     /// point) and the stencils.
     pub fn bytes(&self) -> usize {
         use std::mem::size_of;
@@ -312,11 +373,10 @@ impl Library {
             .sum();
         let stencils: usize = self
             .stencils
-            .stencils
             .iter()
             .map(|s| size_of::<Stencil>() + s.disks.len() * size_of::<Disk>())
             .sum();
-        self.policies.len() * size_of::<PlacedPolicy>() + self.index.bytes() + lattices + stencils
+        self.stencil_of.len() * size_of::<u16>() + self.index.bytes() + lattices + stencils
     }
 
     /// The covered fraction after the last round.
@@ -346,7 +406,7 @@ impl Library {
             for (o, nodes) in lattice.points_meeting(bounds) {
                 let d0 = OnceCell::new();
                 ids.extend(nodes.filter(|&id| {
-                    let stencil = self.stencils.of(&self.policies[id as usize]);
+                    let stencil = self.stencil(id);
                     if !overlaps(&shifted(&stencil.bounds, o), &bounds) {
                         return false;
                     }
@@ -430,10 +490,21 @@ pub fn diff(a: &PositionState, b: &PositionState) -> PositionState {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3]]
 }
 
-fn start_of(palette: &Palette, placed: &PlacedPolicy) -> PositionState {
-    let p = &palette.policies[placed.palette as usize].primitive;
-    let v = placed.orientation.rotate(p.start_velocity);
-    [placed.origin[0], placed.origin[1], v[0], v[1]]
+impl PlacedPolicy {
+    /// World position state σ(0) of this placement of a policy of `palette`.
+    pub fn start_state(&self, palette: &Palette) -> PositionState {
+        let p = &palette.policies[self.palette as usize].primitive;
+        let v = self.orientation.rotate(p.start_velocity);
+        [self.origin[0], self.origin[1], v[0], v[1]]
+    }
+
+    /// World position state σ(t_f) of this placement of a policy of `palette`.
+    pub fn end_state(&self, palette: &Palette) -> PositionState {
+        let p = &palette.policies[self.palette as usize].primitive;
+        let delta = self.orientation.rotate(p.displacement);
+        let v = self.orientation.rotate(p.end_velocity);
+        [self.origin[0] + delta[0], self.origin[1] + delta[1], v[0], v[1]]
+    }
 }
 
 fn to_world(placed: &PlacedPolicy, local: &[AxisReference; 2]) -> [AxisReference; 2] {
@@ -580,9 +651,15 @@ impl Stencil {
     /// stencils) clears a disk (c, r) when e₀ − |c| ≥ r; only the disks it
     /// does not clear cost a query of their own. A nanometre of slack keeps
     /// the bound from clearing what a query of its own would not.
+    ///
+    /// The field is never more than `field_slack` (its cell's diagonal)
+    /// below exact clearance, so a disk whose field reading is farther than
+    /// that below its radius cannot be clear: it is refused without exact
+    /// geometry, which is most of the stencils that do not fit.
     fn fits(
         &self,
         map: &Map,
+        field_slack: f64,
         origin: [f64; 2],
         clearance_at_origin: f64,
         exact_at_origin: &OnceCell<f64>,
@@ -593,9 +670,14 @@ impl Stencil {
         self.disks.iter().all(|disk| {
             let (c, r) = (disk.center, disk.radius);
             let p = [origin[0] + c[0], origin[1] + c[1]];
-            map.clearance(p) >= r
-                || *exact_at_origin.get_or_init(|| map.exact_clearance(origin)) - (disk.outer - r) - 1e-9 >= r
-                || map.exact_clearance(p) >= r
+            let field = map.clearance(p);
+            field >= r
+                || (field + field_slack >= r
+                    && (*exact_at_origin.get_or_init(|| map.exact_clearance(origin))
+                        - (disk.outer - r)
+                        - 1e-9
+                        >= r
+                        || map.exact_clearance(p) >= r))
         })
     }
 }
@@ -617,36 +699,6 @@ impl Disk {
             radius,
             outer: center[0].hypot(center[1]) + radius,
         }
-    }
-}
-
-/// The stencils placement used, kept to tell later which nodes a dynamic
-/// obstacle meets ([`Library::meeting`]).
-#[derive(Debug, Clone)]
-struct Stencils {
-    stencils: Vec<Stencil>,
-    /// Index into `stencils` by `palette * 4 + orientation`. A hold is
-    /// placed in one orientation only; the others stay [`u32::MAX`].
-    by_placement: Vec<u32>,
-}
-
-impl Stencils {
-    fn new(stencils: Vec<Stencil>) -> Stencils {
-        let slots = stencils.iter().map(|s| s.palette as usize + 1).max().unwrap_or(0) * 4;
-        let mut by_placement = vec![u32::MAX; slots];
-        for (k, s) in stencils.iter().enumerate() {
-            by_placement[s.palette as usize * 4 + s.orientation.0 as usize] = k as u32;
-        }
-        Stencils {
-            stencils,
-            by_placement,
-        }
-    }
-
-    /// The stencil that placed `placed`.
-    fn of(&self, placed: &PlacedPolicy) -> &Stencil {
-        let k = self.by_placement[placed.palette as usize * 4 + placed.orientation.0 as usize];
-        &self.stencils[k as usize]
     }
 }
 
@@ -678,14 +730,14 @@ fn narrow_band(palette: &Palette, stencils: &[Stencil], scale: u8, spacing: f64)
     coarser + spacing
 }
 
-/// Place the grid's stencils at every point of `grid`; the lattice says
+/// Place the grid's stencils at every point of `grid`, appending each new
+/// node's stencil (its index into `stencils`) to `out`; the lattice says
 /// where the new nodes sit.
 fn place(
     map: &Map,
     stencils: &[Stencil],
     grid: &Grid,
-    round: usize,
-    out: &mut Vec<PlacedPolicy>,
+    out: &mut Vec<u16>,
     max_policies: usize,
 ) -> Result<Lattice, TooManyPolicies> {
     let spacing = grid.spacing;
@@ -698,8 +750,15 @@ fn place(
         (min[1] / spacing).ceil() as i64,
         (max[1] / spacing).floor() as i64,
     );
-    let stencils: Vec<&Stencil> = stencils.iter().filter(|s| s.scale == grid.scale).collect();
+    let stencils: Vec<(u16, &Stencil)> = stencils
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.scale == grid.scale)
+        .map(|(k, s)| (u16::try_from(k).expect("fewer than 65536 stencils"), s))
+        .collect();
     let (cols, rows) = ((i1 - i0 + 1).max(0) as usize, (j1 - j0 + 1).max(0) as usize);
+    // The field's most below exact clearance, and a nanometre for rounding.
+    let field_slack = map.field_cell()[0].hypot(map.field_cell()[1]) + 1e-9;
     let mut first = Vec::with_capacity(cols * rows + 1);
     // One row's policies, and how many at each of its points.
     let row = |j: i64| {
@@ -717,13 +776,8 @@ fn place(
                 placed.extend(
                     stencils
                         .iter()
-                        .filter(|s| s.fits(map, origin, clearance, &exact))
-                        .map(|s| PlacedPolicy {
-                            origin,
-                            palette: s.palette,
-                            orientation: s.orientation,
-                            round: round as u8,
-                        }),
+                        .filter(|(_, s)| s.fits(map, field_slack, origin, clearance, &exact))
+                        .map(|&(k, _)| k),
                 );
             }
             counts.push((placed.len() - before) as u32);
@@ -735,7 +789,7 @@ fn place(
     // at most one batch past it.
     let rows_j: Vec<i64> = (j0..=j1).collect();
     for batch in rows_j.chunks(2 * rayon::current_num_threads()) {
-        let placed: Vec<(Vec<PlacedPolicy>, Vec<u32>)> = batch.par_iter().map(|&j| row(j)).collect();
+        let placed: Vec<(Vec<u16>, Vec<u32>)> = batch.par_iter().map(|&j| row(j)).collect();
         for (policies, counts) in placed {
             let mut at = out.len() as u32;
             for c in counts {
@@ -761,7 +815,7 @@ fn place(
         first,
         bounds: stencils
             .iter()
-            .fold([[f64::INFINITY; 2], [f64::NEG_INFINITY; 2]], |b, s| {
+            .fold([[f64::INFINITY; 2], [f64::NEG_INFINITY; 2]], |b, (_, s)| {
                 [
                     [b[0][0].min(s.bounds[0][0]), b[0][1].min(s.bounds[0][1])],
                     [b[1][0].max(s.bounds[1][0]), b[1][1].max(s.bounds[1][1])],
@@ -789,6 +843,46 @@ struct Lattice {
 }
 
 impl Lattice {
+    /// One past the last node id it placed.
+    fn end(&self) -> u32 {
+        *self
+            .first
+            .last()
+            .expect("a lattice has one more entry than points")
+    }
+
+    /// Grid point `point`'s position, as placement computed it.
+    fn origin(&self, point: usize) -> [f64; 2] {
+        let (i, j) = (
+            self.i0 + (point % self.cols) as i64,
+            self.j0 + (point / self.cols) as i64,
+        );
+        [i as f64 * self.spacing, j as f64 * self.spacing]
+    }
+
+    /// The nodes it placed (as round `round`), in id order, each with its
+    /// id: `stencil_of` and `stencils` are the library's.
+    fn placements<'a>(
+        &'a self,
+        round: usize,
+        stencil_of: &'a [u16],
+        stencils: &'a [Stencil],
+    ) -> impl Iterator<Item = (u32, PlacedPolicy)> + 'a {
+        self.first.windows(2).enumerate().flat_map(move |(point, ids)| {
+            let origin = self.origin(point);
+            (ids[0]..ids[1]).map(move |id| {
+                let stencil = &stencils[usize::from(stencil_of[id as usize])];
+                let placed = PlacedPolicy {
+                    origin,
+                    palette: stencil.palette,
+                    orientation: stencil.orientation,
+                    round: round as u8,
+                };
+                (id, placed)
+            })
+        })
+    }
+
     /// Grid points o whose stencil box, moved to o, may overlap `bounds`,
     /// row by row, each with the nodes placed there (points without any
     /// are skipped).
@@ -884,7 +978,7 @@ pub(crate) mod tests {
         let (map, lib) = small_library();
         let n = lib.len();
         let again = Library::instantiate_within(lib.palette.clone(), map, &lib.params, n).unwrap();
-        assert_eq!(again.policies, lib.policies);
+        assert!(again.placements().eq(lib.placements()));
         let budget = n / 10;
         let e = Library::instantiate_within(lib.palette.clone(), map, &lib.params, budget).unwrap_err();
         assert_eq!(e.limit, budget);
@@ -944,7 +1038,7 @@ pub(crate) mod tests {
     fn instantiation_is_deterministic() {
         let (map, lib) = small_library();
         let again = Library::instantiate(lib.palette.clone(), map, &lib.params);
-        assert_eq!(again.policies, lib.policies);
+        assert!(again.placements().eq(lib.placements()));
         assert_eq!(again.rounds, lib.rounds);
     }
 

@@ -341,7 +341,7 @@ const PEAK_SAMPLE_STEP: f64 = 0.005;
 
 /// One of the four orientations in which policies are placed: a rotation of
 /// the local frame by `quarter_turns × 90°` counter-clockwise.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct Orientation(pub u8);
 
 impl Orientation {

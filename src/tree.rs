@@ -665,7 +665,7 @@ pub(crate) mod tests {
         loop {
             let mut changed = false;
             for a in (0..library.len() as u32).filter(|&a| !blocked.contains(a)) {
-                let wa = w[library.policies[a as usize].palette as usize];
+                let wa = w[library.palette_of(a)];
                 for &b in csr.row(a) {
                     let via = cost[b as usize] + wa;
                     if a != goal && via < cost[a as usize] - 1e-12 {
@@ -714,7 +714,7 @@ pub(crate) mod tests {
             if let Some(n) = tree.next(id) {
                 assert!(!blocked.contains(n), "{what}: node {id} leads into blocked {n}");
                 assert!(graph.prepares(id, n));
-                let via = w[lib.policies[id as usize].palette as usize] + tree.cost_to_go(n).unwrap();
+                let via = w[lib.palette_of(id)] + tree.cost_to_go(n).unwrap();
                 assert!((via - got).abs() < 1e-9, "{what}: node {id}");
             }
         }
@@ -762,10 +762,7 @@ pub(crate) mod tests {
         for id in (0..lib.len() as u32).filter(|&i| tree.cost_to_go(i).is_some()) {
             let path = tree.path_from(id);
             assert_eq!(*path.last().unwrap(), goal);
-            let total: f64 = path[..path.len() - 1]
-                .iter()
-                .map(|&n| w[lib.policies[n as usize].palette as usize])
-                .sum();
+            let total: f64 = path[..path.len() - 1].iter().map(|&n| w[lib.palette_of(n)]).sum();
             assert!((total - tree.cost_to_go(id).unwrap()).abs() < 1e-9);
             assert!(path.windows(2).all(|p| graph.prepares(p[0], p[1])));
         }

@@ -505,7 +505,7 @@ fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow:
     let weights = crate::tree::edge_weights(&library, Criterion::Fastest);
     let data: Vec<f64> = (0..library.len() as u32)
         .flat_map(|a| csr.row(a).iter().map(move |_| a))
-        .map(|a| weights[library.policies[a as usize].palette as usize])
+        .map(|a| weights[library.palette_of(a)])
         .collect();
     let costs: Vec<Option<f64>> = tree.costs().map(|c| c.is_finite().then_some(c)).collect();
     let export = json!({

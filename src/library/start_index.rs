@@ -21,6 +21,7 @@
 //! query reads only the velocities within reach of the state's.
 
 use crate::funnel::ellipse_norm;
+use crate::graph::Csr;
 use crate::library::{diff, PlacedPolicy};
 use crate::map::Map;
 use crate::palette::Palette;
@@ -47,12 +48,10 @@ pub(super) struct StartIndex {
     /// Grid spacing of each placement round (m).
     spacings: Vec<f64>,
     /// Every entry, by home cell and trim velocity: bucket k's (see
-    /// [`StartIndex::bucket`]) are `home[first[k]..first[k + 1]]`.
-    first: Vec<u32>,
-    home: Vec<Entry>,
+    /// [`StartIndex::bucket`]) are row k, in id order.
+    home: Csr<Entry>,
     /// The wide entries again, by cell only, under every cell they touch.
-    wide_first: Vec<u32>,
-    wide: Vec<Entry>,
+    wide: Csr<Entry>,
 }
 
 /// What the S of one placement (palette entry, orientation) is.
@@ -69,7 +68,7 @@ struct Placement {
 }
 
 /// A start domain as the index files it: 16 bytes.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 pub(super) struct Entry {
     /// Grid indices of σ(0) on its round's grid.
     i: i32,
@@ -103,14 +102,13 @@ impl Entry {
 }
 
 impl StartIndex {
-    /// The index of `policies` (node ids from `first_id` on), placed on
-    /// `map` from `palette` in rounds of the grid `spacings`.
+    /// The index of `policies` (each with its node id), placed on `map`
+    /// from `palette` in rounds of the grid `spacings`.
     pub(super) fn build(
         map: &Map,
         palette: &Palette,
         spacings: &[f64],
-        policies: &[PlacedPolicy],
-        first_id: u32,
+        policies: impl Iterator<Item = (u32, PlacedPolicy)>,
     ) -> StartIndex {
         let [min, max] = map.bounds();
         let full_size = || palette.policies.iter().filter(|p| p.scale == 0);
@@ -162,22 +160,16 @@ impl StartIndex {
             reach: narrow.fold(0.0, f64::max),
             placements,
             spacings: spacings.to_vec(),
-            first: Vec::new(),
-            home: Vec::new(),
-            wide_first: Vec::new(),
-            wide: Vec::new(),
+            home: Csr::default(),
+            wide: Csr::default(),
         };
-        let entries: Vec<Entry> = policies
-            .iter()
-            .enumerate()
-            .map(|(k, placed)| index.entry(first_id + k as u32, placed))
-            .collect();
+        let entries: Vec<Entry> = policies.map(|(id, placed)| index.entry(id, &placed)).collect();
         let home_bucket = |e: &Entry| {
             let cell = index.cell_index(index.clamped_cell(e.origin(&index)));
-            std::iter::once(index.bucket(cell, e.placement(&index).trim))
+            index.bucket(cell, e.placement(&index).trim) as u32
         };
         let buckets = index.cols * index.rows * index.velocities.len();
-        let (first, home) = by_bucket(&entries, buckets, home_bucket);
+        let home = Csr::from_pairs(buckets, || entries.iter().map(|e| (home_bucket(e), *e)));
         let wide_cells = |e: &Entry| {
             let p = e.placement(&index);
             if !p.wide {
@@ -188,13 +180,15 @@ impl StartIndex {
             let hi = index.clamped_cell([o[0] + r, o[1] + r]);
             (lo.1..=hi.1)
                 .flat_map(|row| (lo.0..=hi.0).map(move |c| (c, row)))
-                .map(|c| index.cell_index(c))
+                .map(|c| index.cell_index(c) as u32)
                 .collect()
         };
-        let (wide_first, wide) = by_bucket(&entries, index.cols * index.rows, wide_cells);
-        index.first = first;
+        let wide = Csr::from_pairs(index.cols * index.rows, || {
+            entries
+                .iter()
+                .flat_map(|e| wide_cells(e).into_iter().map(move |cell| (cell, *e)))
+        });
         index.home = home;
-        index.wide_first = wide_first;
         index.wide = wide;
         index
     }
@@ -247,16 +241,14 @@ impl StartIndex {
     }
 
     fn home_bucket(&self, k: usize) -> &[Entry] {
-        &self.home[self.first[k] as usize..self.first[k + 1] as usize]
+        self.home.row(k as u32)
     }
 
     /// Entries whose start position lies within `radius` of `p`, each once.
     pub(super) fn entries_within(&self, p: [f64; 2], radius: f64) -> impl Iterator<Item = &Entry> + '_ {
         let trims = self.velocities.len();
         self.cells_within(p, radius)
-            .flat_map(move |cell| {
-                &self.home[self.first[cell * trims] as usize..self.first[(cell + 1) * trims] as usize]
-            })
+            .flat_map(move |cell| self.home.row_span(cell * trims..(cell + 1) * trims))
             .filter(move |e| {
                 let o = e.origin(self);
                 (o[0] - p[0]).hypot(o[1] - p[1]) <= radius
@@ -281,7 +273,9 @@ impl StartIndex {
             .cells_within(p, self.reach)
             .flat_map(move |cell| each().flat_map(move |t| self.home_bucket(self.bucket(cell, t))))
             .filter(|e| !e.placement(self).wide);
-        let wide = self.wide[self.wide_first[own] as usize..self.wide_first[own + 1] as usize]
+        let wide = self
+            .wide
+            .row(own as u32)
             .iter()
             .filter(move |e| trims >> e.placement(self).trim & 1 == 1);
         narrow.chain(wide).filter(move |e| {
@@ -296,49 +290,9 @@ impl StartIndex {
     /// Bytes the index keeps.
     pub(super) fn bytes(&self) -> usize {
         use std::mem::size_of;
-        (self.first.len() + self.wide_first.len()) * size_of::<u32>()
-            + (self.home.len() + self.wide.len()) * size_of::<Entry>()
-            + self.placements.len() * size_of::<Placement>()
+        self.home.bytes() + self.wide.bytes() + self.placements.len() * size_of::<Placement>()
     }
 }
-
-/// `entries` filed under the buckets `buckets_of` gives each (of
-/// `buckets`), by a counting sort, so each bucket's stay in id order: the
-/// offsets per bucket and the entries.
-fn by_bucket<I: IntoIterator<Item = usize>>(
-    entries: &[Entry],
-    buckets: usize,
-    buckets_of: impl Fn(&Entry) -> I,
-) -> (Vec<u32>, Vec<Entry>) {
-    let mut first = vec![0u32; buckets + 1];
-    for e in entries {
-        for k in buckets_of(e) {
-            first[k + 1] += 1;
-        }
-    }
-    for k in 0..buckets {
-        first[k + 1] += first[k];
-    }
-    let mut next: Vec<u32> = first[..buckets].to_vec();
-    let mut out = vec![DUMMY; first[buckets] as usize];
-    for e in entries {
-        for k in buckets_of(e) {
-            out[next[k] as usize] = *e;
-            next[k] += 1;
-        }
-    }
-    (first, out)
-}
-
-/// Fills the entry vector before the counting sort writes every slot.
-const DUMMY: Entry = Entry {
-    i: 0,
-    j: 0,
-    id: 0,
-    palette: 0,
-    orientation: Orientation(0),
-    round: 0,
-};
 
 #[cfg(test)]
 mod tests {

@@ -34,14 +34,14 @@ impl SwitchEncoder {
     pub fn new(library: &Library, period: f64) -> Result<SwitchEncoder, ProtoError> {
         let slots = library.palette.policies.len() * Orientation::ALL.len();
         let mut representative = vec![None; slots];
-        for (id, placed) in library.policies.iter().enumerate() {
+        for (id, placed) in library.placements().enumerate() {
             representative[slot(placed.palette, placed.orientation)].get_or_insert(id as u32);
         }
         let bodies = representative
             .into_par_iter()
             .map(|node| {
                 node.map(|n| {
-                    let origin = library.policies[n as usize].origin;
+                    let origin = library.placed(n).origin;
                     body(library.policy(n), |t| library.reference(n, t), origin, period)
                 })
                 .transpose()
@@ -78,7 +78,7 @@ impl SwitchEncoder {
         };
         match step {
             Step::Node(node) => {
-                let placed = &library.policies[*node as usize];
+                let placed = library.placed(*node);
                 let body = self.bodies[slot(placed.palette, placed.orientation)]
                     .as_ref()
                     .expect("every placed (policy, orientation) has a body");
