@@ -144,17 +144,45 @@ impl Library {
         }
     }
 
-    /// [`Library::instantiate`], refused once more than `max_policies` are
-    /// placed: placement stops at the first batch of grid rows (two per
-    /// thread) past the budget, so a map too large for the service costs
-    /// at most that many policies of memory (2 B each) and a few rows
-    /// before it is refused, never the whole site's.
+    /// [`Library::instantiate`] within `max_policies`: placement stops at
+    /// the first batch of grid rows (two per thread) past the budget, so a
+    /// map too large for the service costs at most that many policies of
+    /// memory (2 B each) and a few rows, never the whole site's.
+    ///
+    /// A site too large for every halving round still gets a library: the
+    /// halving rounds are coverage (start domains for states off the d
+    /// grid, cruises for moving goals off it), while the d grid and the
+    /// narrow scales are where the robot can go at all. So a halving round
+    /// past the budget is left out, with the finer ones (the library's
+    /// `params.max_rounds` says how many were placed), and if a narrow
+    /// round then passes it, the library is placed again with one halving
+    /// round fewer. Only a map whose d grid and narrow rounds alone need
+    /// more than the budget is refused. A map within the budget gets
+    /// exactly [`Library::instantiate`]'s library.
     pub fn instantiate_within(
         palette: Arc<Palette>,
         map: &Map,
         params: &LibraryParams,
         max_policies: usize,
     ) -> Result<Library, TooManyPolicies> {
+        let mut params = *params;
+        loop {
+            match Library::place_rounds(palette.clone(), map, &params, max_policies) {
+                Err((_, halving)) if halving > 1 => params.max_rounds = halving - 1,
+                placed => return placed.map_err(|(e, _)| e),
+            }
+        }
+    }
+
+    /// The rounds of [`Library::instantiate_within`]: a halving round past
+    /// the budget is left out (and the rest with it); a narrow round past
+    /// it refuses the library, with the number of halving rounds placed.
+    fn place_rounds(
+        palette: Arc<Palette>,
+        map: &Map,
+        params: &LibraryParams,
+        max_policies: usize,
+    ) -> Result<Library, (TooManyPolicies, usize)> {
         let stencils = Stencil::all(&palette, params.robot_radius);
         let samples = coverage_samples(map, params);
         let d = palette.params.primitives.d;
@@ -166,8 +194,11 @@ impl Library {
         let mut lattices = Vec::new();
         let mut add_round = |grid: Grid, stencil_of: &mut Vec<u16>, rounds: &mut Vec<CoverageRound>| {
             let round = rounds.len();
+            let first_new = stencil_of.len();
+            let lattice = place(map, &stencils, &grid, stencil_of, max_policies).inspect_err(|_| {
+                stencil_of.truncate(first_new);
+            })?;
             spacings.push(grid.spacing);
-            let lattice = place(map, &stencils, &grid, stencil_of, max_policies)?;
             let new = StartIndex::build(
                 map,
                 &palette,
@@ -190,17 +221,29 @@ impl Library {
             });
             Ok(coverage)
         };
+        let mut params = *params;
+        let mut halving = 0;
         for round in 0..params.max_rounds.max(1) {
             let spacing = d / f64::from(1u32 << round);
-            finest = finest.min(spacing);
             let grid = Grid {
                 scale: 0,
                 spacing,
                 skip_coarse: round > 0,
                 band: f64::INFINITY,
             };
-            if add_round(grid, &mut stencil_of, &mut rounds)? >= params.coverage_target {
-                break;
+            match add_round(grid, &mut stencil_of, &mut rounds) {
+                Ok(coverage) => {
+                    halving += 1;
+                    finest = finest.min(spacing);
+                    if coverage >= params.coverage_target {
+                        break;
+                    }
+                }
+                Err(e) if round == 0 => return Err((e, 0)),
+                Err(_) => {
+                    params.max_rounds = halving;
+                    break;
+                }
             }
         }
         for scale in 1..=palette.params.narrow.scales {
@@ -212,7 +255,7 @@ impl Library {
                 skip_coarse: false,
                 band: narrow_band(&palette, &stencils, scale, spacing),
             };
-            add_round(grid, &mut stencil_of, &mut rounds)?;
+            add_round(grid, &mut stencil_of, &mut rounds).map_err(|e| (e, halving))?;
         }
         let index = StartIndex::build(
             map,
@@ -225,7 +268,7 @@ impl Library {
         );
         Ok(Library {
             palette,
-            params: *params,
+            params,
             stencil_of,
             rounds,
             finest_spacing: finest,
@@ -984,6 +1027,45 @@ pub(crate) mod tests {
         assert_eq!(e.limit, budget);
         // Placement stopped within a grid row of the budget, not at the end.
         assert!(e.placed > budget && e.placed < n, "{e:?} of {n}");
+    }
+
+    #[test]
+    fn halving_rounds_past_the_budget_are_left_out_and_the_d_grid_and_narrow_scales_stay() {
+        let (map, lib) = (lab_map(), lab_library());
+        let halving = |l: &Library| l.rounds.iter().filter(|r| r.scale == 0).count();
+        let narrow = |l: &Library| l.rounds.iter().filter(|r| r.scale > 0).count();
+        let full = halving(lib);
+        assert!(full >= 2, "{:?}", lib.rounds);
+        let with_rounds = |max_rounds: usize| {
+            let params = LibraryParams {
+                max_rounds,
+                ..lib.params
+            };
+            Library::instantiate(lib.palette.clone(), map, &params)
+        };
+        let fewer = with_rounds(full - 1).len();
+        // One short of the whole library: the last halving round passes it
+        // (left out at once). Then one that every halving round fits but
+        // not the narrow rounds after them (placed again with fewer).
+        let narrow_past = lib.rounds[full - 1].policies.max(fewer);
+        assert!(narrow_past < lib.len());
+        for budget in [lib.len() - 1, narrow_past] {
+            let smaller = Library::instantiate_within(lib.palette.clone(), map, &lib.params, budget).unwrap();
+            assert!(smaller.len() <= budget, "budget {budget}: {:?}", smaller.rounds);
+            assert!(halving(&smaller) < full, "budget {budget}: {:?}", smaller.rounds);
+            assert_eq!(narrow(&smaller), narrow(lib), "budget {budget}");
+            assert_eq!(smaller.params.max_rounds, halving(&smaller));
+            // The d grid's nodes keep their ids, and the library is the one
+            // placed with those rounds in the first place.
+            let d = lib.rounds[0].policies;
+            assert!(smaller.placements().take(d).eq(lib.placements().take(d)));
+            let direct = Library::instantiate(lib.palette.clone(), map, &smaller.params);
+            assert!(direct.placements().eq(smaller.placements()));
+        }
+        // Below the d grid's and the narrow scales' own: refused.
+        let budget = with_rounds(1).len() - 1;
+        let e = Library::instantiate_within(lib.palette.clone(), map, &lib.params, budget).unwrap_err();
+        assert_eq!(e.limit, budget);
     }
 
     /// The small map's library on the d grid only.

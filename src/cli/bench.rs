@@ -19,7 +19,7 @@ use serde::Serialize;
 use serde_json::json;
 
 use crate::graph::Graph;
-use crate::library::{Library, LibraryParams};
+use crate::library::Library;
 use crate::map::Map;
 use crate::obstacle::{Blocked, Obstacle, ObstacleShape, Obstacles};
 use crate::palette::{Palette, PaletteParams};
@@ -96,15 +96,16 @@ fn median_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> f64 {
     v[v.len() / 2]
 }
 
-/// One map as navd serves it: its default library parameters, every
-/// coverage round and narrow scale.
+/// One map as navd serves it: its default library parameters within the
+/// default `[limits] max_policies`, every coverage round and narrow scale
+/// that fits it.
 #[derive(Serialize)]
 struct MapBench {
     map: String,
     library_policies: usize,
-    /// Whether navd would serve the map: its policies within the default
-    /// `[limits] max_policies`.
-    within_policy_limit: bool,
+    /// Halving rounds placed (the d grid counts one): fewer than the
+    /// default parameters' when the budget left the finer ones out.
+    halving_rounds: usize,
     max_policies: usize,
     graceful_edges: usize,
     /// Instantiation and graph, one after the other (median, ms).
@@ -127,11 +128,17 @@ struct MapBench {
     runs: usize,
 }
 
+/// The library navd places on `map` with its default budget.
+fn served_library(palette: &Arc<Palette>, map: &Map) -> anyhow::Result<Library> {
+    crate::service::state::served_library(palette.clone(), map, &MapBudget::default())
+        .with_context(|| format!("navd refuses map {}", map.name()))
+}
+
 /// A library and its graph as navd builds them for `map`.
-fn serve(palette: &Arc<Palette>, map: &Map) -> (Library, Graph) {
-    let library = Library::instantiate(palette.clone(), map, &LibraryParams::default());
+fn serve(palette: &Arc<Palette>, map: &Map) -> anyhow::Result<(Library, Graph)> {
+    let library = served_library(palette, map)?;
     let graph = Graph::build(&library);
-    (library, graph)
+    Ok((library, graph))
 }
 
 fn bench_map(palette: &Arc<Palette>, map: &Map, goal: Option<Goal>, runs: usize) -> anyhow::Result<MapBench> {
@@ -141,7 +148,7 @@ fn bench_map(palette: &Arc<Palette>, map: &Map, goal: Option<Goal>, runs: usize)
     for _ in 0..runs {
         drop(served.take());
         let clock = Instant::now();
-        let library = Library::instantiate(palette.clone(), map, &LibraryParams::default());
+        let library = served_library(palette, map)?;
         let placed = clock.elapsed().as_secs_f64() * 1e3;
         let graph = Graph::build(black_box(&library));
         let total = clock.elapsed().as_secs_f64() * 1e3;
@@ -165,7 +172,7 @@ fn bench_map(palette: &Arc<Palette>, map: &Map, goal: Option<Goal>, runs: usize)
     Ok(MapBench {
         map: map.name().to_owned(),
         library_policies: library.len(),
-        within_policy_limit: library.len() <= max_policies,
+        halving_rounds: library.rounds.iter().filter(|r| r.scale == 0).count(),
         max_policies,
         graceful_edges: graph.edge_count(),
         build_ms: median(build),
@@ -284,7 +291,7 @@ fn bench_repair(
     updates: usize,
 ) -> anyhow::Result<RepairBench> {
     use rand::{Rng, SeedableRng};
-    let (library, graph) = serve(palette, map);
+    let (library, graph) = serve(palette, map)?;
     let goal = match goal {
         Some(goal) => goal,
         None => free_goal(&library, &graph, map)?,
@@ -489,7 +496,7 @@ struct ScipyReport {
 /// Export the lab graph (CSR, edge weight = the source policy's duration) and
 /// time scipy.sparse.csgraph.dijkstra on it against our tree.
 fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow::Result<ScipyReport> {
-    let library = Library::instantiate(palette.clone(), map, &LibraryParams::default());
+    let library = served_library(palette, map)?;
     let graph = Graph::build(&library);
     let tree = Tree::for_goal(
         &library,

@@ -34,7 +34,7 @@ use serde::Serialize;
 
 use crate::connector::{ConnectorError, ConnectorParams, Connectors, Measured};
 use crate::graph::Graph;
-use crate::library::{Library, LibraryParams};
+use crate::library::Library;
 use crate::map::standable::{self, Standable};
 use crate::map::Map;
 use crate::obstacle::Obstacles;
@@ -42,6 +42,8 @@ use crate::offline::{self, Scenario};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
 use crate::primitive::{Repertoire, HOLD};
+use crate::service::config::MapBudget;
+use crate::service::state::served_library;
 use crate::sim::Disturbance;
 use crate::supervisor::{entry, Composition, Decision, Planning, Step};
 use crate::tree::{Criterion, Goal, GoalError, JunctionKind, Tree};
@@ -119,10 +121,12 @@ pub struct Setup<'a> {
 
 impl<'a> Setup<'a> {
     /// The library, graph and connector planner of `palette` on `map`, with
-    /// navd's defaults (`Planner::new` in `src/service/state.rs`), timed.
-    pub fn build(palette: Arc<Palette>, map: &'a Map) -> Setup<'a> {
+    /// navd's defaults ([`crate::service::state::served_library`]), timed; a map
+    /// navd would refuse is refused.
+    pub fn build(palette: Arc<Palette>, map: &'a Map) -> anyhow::Result<Setup<'a>> {
         let t = Instant::now();
-        let library = Library::instantiate(palette, map, &LibraryParams::default());
+        let library = served_library(palette, map, &MapBudget::default())
+            .with_context(|| format!("navd refuses map {}", map.name()))?;
         let library_s = t.elapsed().as_secs_f64();
         let t = Instant::now();
         let graph = Graph::build(&library);
@@ -134,14 +138,14 @@ impl<'a> Setup<'a> {
             ConnectorParams::default(),
         );
         let connectors_s = t.elapsed().as_secs_f64();
-        Setup {
+        Ok(Setup {
             map,
             library,
             graph,
             connectors,
             build_s: [library_s, graph_s, connectors_s],
             time_limit: TIME_LIMIT,
-        }
+        })
     }
 
     /// What a supervisor plans with.
@@ -996,7 +1000,7 @@ pub fn peak_rss_mb() -> Option<f64> {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let palette = args.palette.load()?;
     let map = Map::load(&args.map).with_context(|| format!("map {}", args.map.display()))?;
-    let setup = Setup::build(palette, &map);
+    let setup = Setup::build(palette, &map)?;
     anyhow::ensure!(!setup.library.is_empty(), "no policy fits on map {}", map.name());
     let pairs = if args.at_rest {
         setup.rest_pairs(args.pairs, args.seed)
@@ -1037,7 +1041,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let (palette, _, _) = cache::load_or_build(&path, &params, args.palette.rebuild)
             .map_err(|e| anyhow::anyhow!(e))
             .with_context(|| format!("palette {}", path.display()))?;
-        let setup = Setup::build(Arc::new(palette), &map);
+        let setup = Setup::build(Arc::new(palette), &map)?;
         eprintln!(
             "navd coverage: stop-and-go baseline ({} policies, built in {:.2} s)",
             setup.library.len(),
@@ -1304,7 +1308,7 @@ mod tests {
             .and_then(|s| s.parse().ok())
             .unwrap_or(18);
         let map = lab_map();
-        let graceful = Setup::build(Arc::new(palette().clone()), map);
+        let graceful = Setup::build(Arc::new(palette().clone()), map).unwrap();
         let pairs = graceful.rest_pairs(12, seed);
         assert_eq!(pairs.len(), 12);
         for (i, (s, g)) in pairs.iter().enumerate() {
@@ -1314,7 +1318,7 @@ mod tests {
         let report = Report::new(&graceful, seed, pairs.len(), &evaluation, 0.0);
         let mut params = PaletteParams::default();
         params.primitives.repertoire = Repertoire::StopAndGo;
-        let stop_and_go = Setup::build(Arc::new(Palette::build(&params).unwrap()), map);
+        let stop_and_go = Setup::build(Arc::new(Palette::build(&params).unwrap()), map).unwrap();
         let b = baseline(&stop_and_go, &evaluation);
         let stop_and_go_runs = closed_loop_runs(&stop_and_go, &evaluation.served);
         eprintln!(
@@ -1353,7 +1357,7 @@ mod tests {
     #[test]
     fn a_small_lab_report_adds_up() {
         let map = lab_map();
-        let mut setup = Setup::build(Arc::new(palette().clone()), map);
+        let mut setup = Setup::build(Arc::new(palette().clone()), map).unwrap();
         // Runs of these pairs arrive within about 12 s; a pushed robot left
         // balancing would otherwise retry connectors for two minutes.
         setup.time_limit = 20.0;

@@ -14,7 +14,7 @@ use gracenav_proto::{
 
 use crate::connector::{ConnectorParams, Connectors, Measured};
 use crate::graph::Graph;
-use crate::library::{Library, LibraryParams};
+use crate::library::{Library, LibraryParams, TooManyPolicies};
 use crate::map::{Map, MapSource, PartsError};
 use crate::obstacle::Obstacles;
 use crate::palette::cache;
@@ -60,6 +60,18 @@ pub struct Planner {
     trees: Mutex<VecDeque<(TreeKey, TreeCell)>>,
     max_trees: usize,
     budget: MapBudget,
+}
+
+/// The library navd places `palette` on `map` with: the default
+/// [`LibraryParams`] within `budget`'s `max_policies`
+/// ([`Library::instantiate_within`]). The benchmarks and `navd coverage`
+/// measure this one.
+pub fn served_library(
+    palette: Arc<Palette>,
+    map: &Map,
+    budget: &MapBudget,
+) -> Result<Library, TooManyPolicies> {
+    Library::instantiate_within(palette, map, &LibraryParams::default(), budget.max_policies)
 }
 
 impl Planner {
@@ -173,16 +185,25 @@ impl Planner {
         reference_period: f64,
         budget: MapBudget,
     ) -> Result<Planner, ProtoError> {
-        let library =
-            Library::instantiate_within(palette, &map, &LibraryParams::default(), budget.max_policies)
-                .map_err(|e| {
-                    too_large(format!(
+        let library = served_library(palette, &map, &budget).map_err(|e| {
+            too_large(format!(
                 "map {}: {e}, navd's limit (`[limits] max_policies`): send a smaller map, or raise the limit",
                 map.name()
             ))
-                })?;
+        })?;
         if library.is_empty() {
             return Err(bad_map(&format!("no policy fits on map {}", map.name())));
+        }
+        let halving = library.params.max_rounds;
+        if halving < LibraryParams::default().max_rounds {
+            tracing::warn!(
+                map = %map.name(),
+                policies = library.len(),
+                max_policies = budget.max_policies,
+                halving_rounds = halving,
+                "the map's finer halving rounds would pass max_policies and are left out: \
+                 moving goals off the d grid are not covered"
+            );
         }
         let graph = Graph::build(&library);
         let switches = SwitchEncoder::new(&library, reference_period)?;
@@ -425,7 +446,7 @@ mod tests {
             max_policies: 50_000,
             ..MapBudget::default()
         };
-        // The lab's 33,033 fit; an empty 10 m square at a coarse field
+        // The lab's 42,928 fit; an empty 10 m square at a coarse field
         // resolution has few cells but needs several hundred thousand.
         let planner = lab(budget);
         let e = planner

@@ -223,18 +223,22 @@ impl ZenohConfig {
 }
 
 /// What a map may cost navd (`[limits] max_map_cells`, `max_policies`). A
-/// map whose grid has more cells is refused before anything is built; one
-/// that needs more policies is refused as soon as placement passes the
-/// budget, so a small file describing a huge site cannot exhaust memory.
+/// map whose grid has more cells is refused before anything is built. A
+/// map whose finer halving rounds would pass the policy budget is placed
+/// without them ([`crate::library::Library::instantiate_within`]); one whose
+/// d grid and narrow scales alone pass it is refused as soon as placement
+/// does, so a small file describing a huge site cannot exhaust memory.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct MapBudget {
     /// Cells of the map's grid at most: the image's pixels for a ROS map,
     /// the bounds' area over the field resolution squared for a shapes map.
     /// 25 M: 100 m × 100 m at 2 cm, 250 m × 250 m at 5 cm.
     pub max_map_cells: usize,
-    /// Policies placed at most. 8 M: under 1 GB with the graph and a tree
-    /// (about 75 B per policy kept, 105 B at the peak of building them:
-    /// depot's 4.68 M peak at 490 MB in `navd bench`).
+    /// Policies placed at most. 16 M: about 0.8 GB with the graph (about
+    /// 43 B per policy kept, plus about 3.4 B per policy for each cached
+    /// tree): depot's 4.68 M peak at 242 MB in `navd bench`, the synthetic
+    /// 100 m × 100 m site's 12.0 M (its finer halving rounds left out) at
+    /// 677 MB.
     pub max_policies: usize,
 }
 
@@ -242,7 +246,7 @@ impl Default for MapBudget {
     fn default() -> Self {
         MapBudget {
             max_map_cells: 25_000_000,
-            max_policies: 8_000_000,
+            max_policies: 16_000_000,
         }
     }
 }
