@@ -179,13 +179,10 @@ impl Graph {
             }
             *k = *slot;
         }
-        let by_state = |of: &[u32]| {
-            Csr::from_pairs(states as usize, || {
-                of.iter().enumerate().map(|(i, &s)| (s, i as u32))
-            })
+        let by_row = |rows: usize, of: &[u32]| {
+            Csr::from_pairs(rows, || of.iter().enumerate().map(|(i, &s)| (s, i as u32)))
         };
-        let starting = by_state(&start_state);
-        let ending = by_state(&end_state);
+        let starting = by_row(states as usize, &start_state);
         let m = palette.policies.len();
         let graceful: Vec<bool> = (0..m * m)
             .map(|ab| prepares_at_trim(palette, &palette.policies[ab / m], &palette.policies[ab % m]))
@@ -200,6 +197,7 @@ impl Graph {
         for (k, &p) in end_key.iter_mut().zip(&palette_of) {
             *k = *k * classes + u32::from(class[usize::from(p)]);
         }
+        let ending = by_row((states * classes) as usize, &end_key);
         let mut graph = Graph {
             start_state,
             nodes: Arc::new(NodeKeys {
@@ -228,7 +226,7 @@ impl Graph {
         for s in 0..self.starting.rows() as u32 {
             ends.iter_mut().for_each(|c| *c = 0);
             starts.iter_mut().for_each(|c| *c = 0);
-            for &a in self.ending.row(s) {
+            for &a in self.ending_at(s) {
                 ends[self.nodes.palette(a)] += 1;
             }
             for &b in self.starting.row(s) {
@@ -263,8 +261,7 @@ impl Graph {
 
     /// Nodes that gracefully prepare `b`.
     pub fn predecessors(&self, b: u32) -> impl Iterator<Item = u32> + '_ {
-        self.ending
-            .row(self.start_state[b as usize])
+        self.ending_at(self.start_state[b as usize])
             .iter()
             .copied()
             .filter(move |&a| self.prepares(a, b))
@@ -290,10 +287,20 @@ impl Graph {
         self.graceful[usize::from(self.class_rep[class]) * self.palette_len + palette]
     }
 
-    /// Nodes that end at trim state `s`.
+    /// Nodes that end at trim state `s` (class by class).
     #[inline]
     pub(crate) fn ending_at(&self, s: u32) -> &[u32] {
-        self.ending.row(s)
+        let classes = self.nodes.classes as usize;
+        self.ending
+            .row_span(s as usize * classes..(s as usize + 1) * classes)
+    }
+
+    /// Nodes whose end key ([`NodeKeys::end_key`]) is `k`: those that end
+    /// at trim state k / classes in junction class k % classes, in id
+    /// order.
+    #[inline]
+    pub(crate) fn ending_in(&self, k: u32) -> &[u32] {
+        self.ending.row(k)
     }
 
     /// Nodes that start at trim state `s`.

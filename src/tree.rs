@@ -279,13 +279,7 @@ impl Tree {
                 tree.key_cost.set(k, f64::INFINITY);
                 tree.key_next.set(k, NONE);
                 lost_keys.push(k);
-                stack.extend(
-                    graph
-                        .ending_at(s)
-                        .iter()
-                        .copied()
-                        .filter(|&a| self.nodes.end_key(a) == k as u32),
-                );
+                stack.extend(graph.ending_in(k as u32));
             }
         }
         // 2. Freed nodes, each costed off its key as step 1 left it (a key
@@ -333,13 +327,12 @@ impl Tree {
     /// gives every unblocked node ending there (in its class) its cost,
     /// which that node offers to the keys of its start state.
     fn relax(&mut self, graph: &Graph, mut heap: BinaryHeap<Reverse<(Cost, u32)>>) {
-        let classes = graph.junction_classes() as u32;
         while let Some(Reverse((Cost(c), k))) = heap.pop() {
             if c > self.key_cost.get(k as usize) {
                 continue; // a stale entry
             }
-            for &a in graph.ending_at(k / classes) {
-                if a == self.goal || self.nodes.end_key(a) != k || self.is_blocked(a) {
+            for &a in graph.ending_in(k) {
+                if a == self.goal || self.is_blocked(a) {
                     continue;
                 }
                 let via = c + self.weights[self.nodes.palette(a)];
@@ -377,12 +370,14 @@ impl Tree {
             return;
         }
         if was.is_infinite() {
-            let classes = graph.junction_classes();
-            self.reachable += graph
-                .ending_at((k / classes) as u32)
-                .iter()
-                .filter(|&&a| a != self.goal && self.nodes.end_key(a) == k as u32 && !self.is_blocked(a))
-                .count();
+            // The row's nodes but the goal (whose cost is its own) and the
+            // blocked ones: only a repaired tree's rows need reading.
+            let enders = graph.ending_in(k as u32);
+            let goal = usize::from(self.nodes.end_key(self.goal) == k as u32 && !self.is_blocked(self.goal));
+            let blocked = self.blocked.as_ref().map_or(0, |set| {
+                enders.iter().filter(|&&a| set.contains(a as usize)).count()
+            });
+            self.reachable += enders.len() - goal - blocked;
         }
         self.key_cost.set(k, via);
         self.key_next.set(k, b);
