@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Solve gracenav's exported gracefully-prepares graph with scipy.
 
-Reads the JSON written by `navd bench` (CSR arrays, edge weights, the goal
-node and gracenav's own costs to go), runs scipy.sparse.csgraph.dijkstra from
-the goal over the reversed graph, and prints the median time of the Dijkstra
-call and the largest difference from gracenav's costs. Installs numpy and
-scipy with pip if they are missing.
+Reads the directory written by `navd bench`: raw little-endian CSR arrays
+(indptr.u32, indices.u32, data.f64 edge weights), gracenav's own costs to go
+(costs.f64, inf where unreachable) and meta.json (goal node, runs); runs
+scipy.sparse.csgraph.dijkstra from the goal over the reversed graph, and
+prints the median time of the Dijkstra call and the largest difference from
+gracenav's costs. Installs numpy and scipy with pip if they are missing.
 """
 import json
 import subprocess
@@ -31,12 +32,14 @@ def main(path):
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
-    with open(path) as f:
+    import os
+    with open(os.path.join(path, "meta.json")) as f:
         g = json.load(f)
-    n = len(g["indptr"]) - 1
-    forward = csr_matrix((np.array(g["data"], dtype=float),
-                          np.array(g["indices"], dtype=np.int32),
-                          np.array(g["indptr"], dtype=np.int32)), shape=(n, n))
+    read = lambda name, dtype: np.fromfile(os.path.join(path, name), dtype=dtype)
+    indptr = read("indptr.u32", "<u4").astype(np.int64)
+    n = len(indptr) - 1
+    forward = csr_matrix((read("data.f64", "<f8"), read("indices.u32", "<u4").astype(np.int32), indptr),
+                         shape=(n, n))
     # Cost to go: shortest paths *to* the goal = from the goal on reversed edges.
     reverse = forward.transpose().tocsr()
     goal = g["goal"]
@@ -46,7 +49,7 @@ def main(path):
         dist = dijkstra(reverse, directed=True, indices=goal)
         times.append((time.perf_counter() - t) * 1e3)
     times.sort()
-    ours = np.array([np.inf if c is None else c for c in g["costs"]])
+    ours = read("costs.f64", "<f8")
     finite = np.isfinite(ours)
     same_reachable = bool(np.array_equal(finite, np.isfinite(dist)))
     diff = float(np.max(np.abs(ours[finite] - dist[finite]))) if finite.any() else 0.0

@@ -377,7 +377,12 @@ fn section(
             let scipy = if args.no_scipy {
                 None
             } else {
-                Some(scipy_side_by_side(palette, &map, runs)?)
+                Some(scipy_side_by_side(
+                    palette,
+                    &map,
+                    Some(Goal::Point([2.0, 2.0])),
+                    runs,
+                )?)
             };
             json!({
                 "library_policies": lab.library_policies,
@@ -393,7 +398,13 @@ fn section(
         }
         Section::Depot => {
             let map = Map::load(&maps.join("depot.yaml"))?;
-            serde_json::to_value(bench_map(palette, &map, None, runs.min(5))?)?
+            let mut depot = serde_json::to_value(bench_map(palette, &map, None, runs.min(5))?)?;
+            // After bench_map has read the peak resident set: the export
+            // holds the explicit edge list.
+            if !args.no_scipy {
+                depot["scipy"] = serde_json::to_value(scipy_side_by_side(palette, &map, None, runs.min(3))?)?;
+            }
+            depot
         }
         Section::Site => {
             // One build: it takes about a minute and most of the machine's memory.
@@ -493,39 +504,76 @@ struct ScipyReport {
     costs_equal: bool,
 }
 
-/// Export the lab graph (CSR, edge weight = the source policy's duration) and
-/// time scipy.sparse.csgraph.dijkstra on it against our tree.
-fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow::Result<ScipyReport> {
+/// Export the graph of the library navd serves on `map` (CSR, edge weight
+/// = the source policy's duration) and time scipy.sparse.csgraph.dijkstra
+/// on it against our tree to `goal` (or [`free_goal`]'s). The arrays go as
+/// raw little-endian files (`scripts/scipy_tree.py` reads them with
+/// `numpy.fromfile`), written row by row: depot's 183 M edges would be
+/// gigabytes of JSON.
+fn scipy_side_by_side(
+    palette: &Arc<Palette>,
+    map: &Map,
+    goal: Option<Goal>,
+    runs: usize,
+) -> anyhow::Result<ScipyReport> {
     let library = served_library(palette, map)?;
     let graph = Graph::build(&library);
-    let tree = Tree::for_goal(
-        &library,
-        &graph,
-        map,
-        &Goal::Point([2.0, 2.0]),
-        Criterion::Fastest,
-    )?;
+    let goal = match goal {
+        Some(goal) => goal,
+        None => free_goal(&library, &graph, map)?,
+    };
+    let tree = Tree::for_goal(&library, &graph, map, &goal, Criterion::Fastest)?;
     let ours_ms = median_ms(runs, || {
         Tree::build(&library, &graph, tree.goal, Criterion::Fastest)
     });
-    let csr = graph.to_csr();
     let weights = crate::tree::edge_weights(&library, Criterion::Fastest);
-    let data: Vec<f64> = (0..library.len() as u32)
-        .flat_map(|a| csr.row(a).iter().map(move |_| a))
-        .map(|a| weights[library.palette_of(a)])
-        .collect();
-    let costs: Vec<Option<f64>> = tree.costs().map(|c| c.is_finite().then_some(c)).collect();
-    let export = json!({
-        "indptr": csr.offsets, "indices": csr.targets, "data": data,
-        "goal": tree.goal, "costs": costs, "runs": runs,
-    });
     let dir = tempfile::tempdir()?;
-    let file = dir.path().join("lab_graph.json");
-    std::fs::write(&file, serde_json::to_vec(&export)?)?;
+    let write = |name: &str, fill: &mut dyn FnMut(&mut dyn Write) -> std::io::Result<()>| {
+        let path = dir.path().join(name);
+        let mut out = std::io::BufWriter::new(std::fs::File::create(&path)?);
+        fill(&mut out)?;
+        out.flush()?;
+        anyhow::Ok(path)
+    };
+    let n = library.len() as u32;
+    let mut edges = 0u32;
+    write("indptr.u32", &mut |out| {
+        out.write_all(&0u32.to_le_bytes())?;
+        for a in 0..n {
+            edges += graph.successors(a).count() as u32;
+            out.write_all(&edges.to_le_bytes())?;
+        }
+        Ok(())
+    })?;
+    write("indices.u32", &mut |out| {
+        for a in 0..n {
+            for b in graph.successors(a) {
+                out.write_all(&b.to_le_bytes())?;
+            }
+        }
+        Ok(())
+    })?;
+    write("data.f64", &mut |out| {
+        for a in 0..n {
+            let w = weights[library.palette_of(a)];
+            for _ in graph.successors(a) {
+                out.write_all(&w.to_le_bytes())?;
+            }
+        }
+        Ok(())
+    })?;
+    write("costs.f64", &mut |out| {
+        for c in tree.costs() {
+            out.write_all(&c.to_le_bytes())?;
+        }
+        Ok(())
+    })?;
+    let meta = json!({"goal": tree.goal, "runs": runs, "nodes": n});
+    std::fs::write(dir.path().join("meta.json"), serde_json::to_vec(&meta)?)?;
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/scipy_tree.py");
     let out = Command::new("python3")
         .arg(&script)
-        .arg(&file)
+        .arg(dir.path())
         .output()
         .with_context(|| format!("running {}", script.display()))?;
     if !out.status.success() {
@@ -542,7 +590,7 @@ fn scipy_side_by_side(palette: &Arc<Palette>, map: &Map, runs: usize) -> anyhow:
         .context("max_abs_cost_difference")?;
     Ok(ScipyReport {
         nodes: library.len(),
-        edges: csr.targets.len(),
+        edges: edges as usize,
         ours_ms,
         scipy_ms,
         speedup: scipy_ms / ours_ms,
