@@ -1,5 +1,5 @@
 //! The start index: which placed policies' start domains S may hold a
-//! state, in O(policies nearby) whatever the library's size, at 16 bytes a
+//! state, in O(policies nearby) whatever the library's size, at 8 bytes a
 //! policy.
 //!
 //! A start domain is filed once, under the grid cell of its own start
@@ -7,8 +7,9 @@
 //! widest S of the library around the state. That reads about as many
 //! entries as filing each S under every cell it touches (the cells around
 //! a state hold the domains that reach it), where a full-size S touches
-//! about five: on depot (4.68 M policies) the index is 75 MB, and the peak
-//! resident set of `navd library` fell from 2.57 GB to 0.43 GB with it.
+//! about five: on depot (4.68 M policies) the index is 38 MB (75 MB with
+//! the 16-byte entries of before, and the peak resident set of `navd
+//! library` fell from 2.57 GB to 0.43 GB with those).
 //! Domains wider than a cell (the capture's) would widen every query, so
 //! they are filed again, whole, under every cell they touch, and a query
 //! reads those from its own cell only.
@@ -18,7 +19,9 @@
 //! from which the origin is recomputed to the bit) and the placement
 //! (palette entry and orientation), whose start velocity and radii are a
 //! small table. Home entries are bucketed by cell and trim velocity, so a
-//! query reads only the velocities within reach of the state's.
+//! query reads only the velocities within reach of the state's, and they
+//! keep the grid point as a byte offset a side from their cell's corner
+//! ([`HomeEntry`]): a cell spans a few grid steps of any round.
 
 use crate::funnel::ellipse_norm;
 use crate::graph::Csr;
@@ -49,7 +52,7 @@ pub(super) struct StartIndex {
     spacings: Vec<f64>,
     /// Every entry, by home cell and trim velocity: bucket k's (see
     /// [`StartIndex::bucket`]) are row k, in id order.
-    home: Csr<Entry>,
+    home: Csr<HomeEntry>,
     /// The wide entries again, by cell only, under every cell they touch.
     wide: Csr<Entry>,
 }
@@ -79,6 +82,21 @@ pub(super) struct Entry {
     orientation: Orientation,
     round: u8,
 }
+
+/// An entry as filed under its home cell: 8 bytes. The grid indices are
+/// offsets from the cell's base ([`StartIndex::cell_base`]) on the entry's
+/// round's grid, and the placement and round share 16 bits.
+#[derive(Debug, Clone, Copy, Default)]
+struct HomeEntry {
+    id: u32,
+    /// `palette * 4 + orientation` in the low 12 bits, the round above.
+    placement_round: u16,
+    di: u8,
+    dj: u8,
+}
+
+/// Bits of [`HomeEntry::placement_round`] that hold the placement.
+const PLACEMENT_BITS: u32 = 12;
 
 impl Entry {
     fn placement<'a>(&self, index: &'a StartIndex) -> &'a Placement {
@@ -169,7 +187,9 @@ impl StartIndex {
             index.bucket(cell, e.placement(&index).trim) as u32
         };
         let buckets = index.cols * index.rows * index.velocities.len();
-        let home = Csr::from_pairs(buckets, || entries.iter().map(|e| (home_bucket(e), *e)));
+        let home = Csr::from_pairs(buckets, || {
+            entries.iter().map(|e| (home_bucket(e), index.file(e)))
+        });
         let wide_cells = |e: &Entry| {
             let p = e.placement(&index);
             if !p.wide {
@@ -214,6 +234,49 @@ impl StartIndex {
         }
     }
 
+    /// The grid index, on round `round`'s grid along `axis`, one below the
+    /// first that cell column (or row) `c` may hold: an origin o of the
+    /// cell has o ≥ min + c · cell, up to rounding, which the one below
+    /// absorbs.
+    fn cell_base(&self, axis: usize, c: usize, round: u8) -> i64 {
+        ((self.min[axis] + c as f64 * self.cell) / self.spacings[round as usize]).floor() as i64 - 1
+    }
+
+    /// `e` as filed under its home cell.
+    fn file(&self, e: &Entry) -> HomeEntry {
+        let (c, r) = self.clamped_cell(e.origin(self));
+        let offset = |axis: usize, cell: usize, i: i32| {
+            u8::try_from(i64::from(i) - self.cell_base(axis, cell, e.round))
+                .expect("a home cell spans fewer than 255 grid steps of every round")
+        };
+        let placement = e.palette as usize * 4 + e.orientation.0 as usize;
+        assert!(
+            placement < 1 << PLACEMENT_BITS && e.round < 1 << (16 - PLACEMENT_BITS),
+            "a home entry holds 1024 palette entries and 16 rounds"
+        );
+        HomeEntry {
+            id: e.id,
+            placement_round: placement as u16 | u16::from(e.round) << PLACEMENT_BITS,
+            di: offset(0, c, e.i),
+            dj: offset(1, r, e.j),
+        }
+    }
+
+    /// The entry filed as `h` under cell `cell`.
+    fn unfile(&self, h: &HomeEntry, cell: usize) -> Entry {
+        let (c, r) = (cell % self.cols, cell / self.cols);
+        let round = (h.placement_round >> PLACEMENT_BITS) as u8;
+        let placement = h.placement_round & ((1 << PLACEMENT_BITS) - 1);
+        Entry {
+            i: (self.cell_base(0, c, round) + i64::from(h.di)) as i32,
+            j: (self.cell_base(1, r, round) + i64::from(h.dj)) as i32,
+            id: h.id,
+            palette: placement / 4,
+            orientation: Orientation((placement % 4) as u8),
+            round,
+        }
+    }
+
     fn clamped_cell(&self, p: [f64; 2]) -> (usize, usize) {
         let c = ((p[0] - self.min[0]) / self.cell)
             .floor()
@@ -240,15 +303,21 @@ impl StartIndex {
         cell * self.velocities.len() + trim as usize
     }
 
-    fn home_bucket(&self, k: usize) -> &[Entry] {
-        self.home.row(k as u32)
+    /// Home bucket `k`'s entries, of cell `cell`.
+    fn home_bucket(&self, cell: usize, k: usize) -> impl Iterator<Item = Entry> + '_ {
+        self.home.row(k as u32).iter().map(move |h| self.unfile(h, cell))
     }
 
     /// Entries whose start position lies within `radius` of `p`, each once.
-    pub(super) fn entries_within(&self, p: [f64; 2], radius: f64) -> impl Iterator<Item = &Entry> + '_ {
+    pub(super) fn entries_within(&self, p: [f64; 2], radius: f64) -> impl Iterator<Item = Entry> + '_ {
         let trims = self.velocities.len();
         self.cells_within(p, radius)
-            .flat_map(move |cell| self.home.row_span(cell * trims..(cell + 1) * trims))
+            .flat_map(move |cell| {
+                self.home
+                    .row_span(cell * trims..(cell + 1) * trims)
+                    .iter()
+                    .map(move |h| self.unfile(h, cell))
+            })
             .filter(move |e| {
                 let o = e.origin(self);
                 (o[0] - p[0]).hypot(o[1] - p[1]) <= radius
@@ -257,7 +326,7 @@ impl StartIndex {
 
     /// Entries whose S may hold `s`: a superset of those that do, each once,
     /// with every S whose position disk (a hair wider) holds s's position.
-    pub(super) fn candidates<'a>(&'a self, s: &PositionState) -> impl Iterator<Item = &'a Entry> + 'a {
+    pub(super) fn candidates<'a>(&'a self, s: &PositionState) -> impl Iterator<Item = Entry> + 'a {
         let p = [s[0], s[1]];
         let vel = [s[2], s[3]];
         // The trim velocities within reach of the state's, as a bit set.
@@ -271,12 +340,13 @@ impl StartIndex {
         let own = self.cell_index(self.clamped_cell(p));
         let narrow = self
             .cells_within(p, self.reach)
-            .flat_map(move |cell| each().flat_map(move |t| self.home_bucket(self.bucket(cell, t))))
+            .flat_map(move |cell| each().flat_map(move |t| self.home_bucket(cell, self.bucket(cell, t))))
             .filter(|e| !e.placement(self).wide);
         let wide = self
             .wide
             .row(own as u32)
             .iter()
+            .copied()
             .filter(move |e| trims >> e.placement(self).trim & 1 == 1);
         narrow.chain(wide).filter(move |e| {
             let o = e.origin(self);
@@ -299,7 +369,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn an_entry_is_sixteen_bytes() {
-        assert_eq!(std::mem::size_of::<Entry>(), 16);
+    fn a_home_entry_is_eight_bytes() {
+        assert_eq!(std::mem::size_of::<HomeEntry>(), 8);
     }
 }
