@@ -80,12 +80,16 @@ impl<T: Copy + Default> Csr<T> {
 
 /// What a tree needs of each node to read the node's cost to go off its
 /// keys ([`crate::tree::Tree`]): its end key, (trim state s where it ends) ·
-/// classes + (its junction class c), and its palette entry, for its weight.
-/// 6 B a node, shared by the graph and every tree built on it.
+/// classes + (its junction class c), and its palette entry, for its weight
+/// (through its stencil, the library's). 4 B a node, shared by the graph
+/// and every tree built on it.
 #[derive(Debug)]
 pub struct NodeKeys {
     end_key: Vec<u32>,
-    palette: Vec<u16>,
+    /// Each node's stencil (the library's array).
+    stencil: Arc<[u16]>,
+    /// Each stencil's palette entry.
+    stencil_palette: Vec<u16>,
     classes: u32,
 }
 
@@ -99,7 +103,7 @@ impl NodeKeys {
     /// Node `a`'s palette entry.
     #[inline]
     pub fn palette(&self, a: u32) -> usize {
-        usize::from(self.palette[a as usize])
+        usize::from(self.stencil_palette[usize::from(self.stencil[a as usize])])
     }
 
     /// Number of nodes.
@@ -112,9 +116,10 @@ impl NodeKeys {
         self.end_key.is_empty()
     }
 
-    /// Heap bytes.
+    /// Heap bytes of its own (the stencils are the library's).
     pub fn bytes(&self) -> usize {
-        self.end_key.len() * std::mem::size_of::<u32>() + self.palette.len() * std::mem::size_of::<u16>()
+        self.end_key.len() * std::mem::size_of::<u32>()
+            + self.stencil_palette.len() * std::mem::size_of::<u16>()
     }
 }
 
@@ -162,11 +167,9 @@ impl Graph {
         let hasher = TrimHasher::new(library);
         let mut start_state = Vec::with_capacity(n);
         let mut end_state = Vec::with_capacity(n);
-        let mut palette_of = Vec::with_capacity(n);
         for placed in library.placements() {
             start_state.push(hasher.key(&placed.start_state(palette)));
             end_state.push(hasher.key(&placed.end_state(palette)));
-            palette_of.push(placed.palette);
         }
         // Compact the sparse keys into dense state ids.
         let mut dense = vec![u32::MAX; hasher.capacity()];
@@ -193,16 +196,18 @@ impl Graph {
             u64::from(states) * u64::from(classes) <= u64::from(u32::MAX),
             "{states} trim states × {classes} junction classes do not fit u32 keys"
         );
+        let (stencil, stencil_palette) = library.node_stencils();
         let mut end_key = end_state;
-        for (k, &p) in end_key.iter_mut().zip(&palette_of) {
-            *k = *k * classes + u32::from(class[usize::from(p)]);
+        for (k, &st) in end_key.iter_mut().zip(stencil.iter()) {
+            *k = *k * classes + u32::from(class[usize::from(stencil_palette[usize::from(st)])]);
         }
         let ending = by_row((states * classes) as usize, &end_key);
         let mut graph = Graph {
             start_state,
             nodes: Arc::new(NodeKeys {
                 end_key,
-                palette: palette_of,
+                stencil,
+                stencil_palette,
                 classes,
             }),
             starting,

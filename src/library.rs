@@ -120,8 +120,9 @@ pub struct Library {
     pub palette: Arc<Palette>,
     /// Instantiation parameters.
     pub params: LibraryParams,
-    /// Each node's stencil: an index into `stencils`.
-    stencil_of: Vec<u16>,
+    /// Each node's stencil: an index into `stencils` (shared with the
+    /// graph's [`crate::graph::NodeKeys`]).
+    stencil_of: Arc<[u16]>,
     /// Coverage, round by round.
     pub rounds: Vec<CoverageRound>,
     /// Spacing of the finest grid used (m).
@@ -269,7 +270,7 @@ impl Library {
         Ok(Library {
             palette,
             params,
-            stencil_of,
+            stencil_of: stencil_of.into(),
             rounds,
             finest_spacing: finest,
             index,
@@ -291,6 +292,13 @@ impl Library {
     /// Node `id`'s stencil.
     fn stencil(&self, id: u32) -> &Stencil {
         &self.stencils[usize::from(self.stencil_of[id as usize])]
+    }
+
+    /// Each node's stencil, and each stencil's palette entry: a node's
+    /// palette entry is `palettes[stencils[id]]`.
+    pub(crate) fn node_stencils(&self) -> (Arc<[u16]>, Vec<u16>) {
+        let palettes = self.stencils.iter().map(|s| s.palette).collect();
+        (self.stencil_of.clone(), palettes)
     }
 
     /// The palette entry of node `id`: an index into the palette.
