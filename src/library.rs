@@ -413,7 +413,7 @@ impl Library {
     }
 
     /// Heap bytes the library keeps: each node's stencil (2 B), the start
-    /// index (16 B a node, [`start_index`]), the lattices (4 B a grid
+    /// index (8 B a node, [`start_index`]), the lattices (4 B a grid
     /// point) and the stencils.
     pub fn bytes(&self) -> usize {
         use std::mem::size_of;

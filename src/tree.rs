@@ -7,11 +7,12 @@
 //! time) or its path length (shortest path). The cost to go of a node is the
 //! cost until the goal policy starts; the goal's own is 0.
 //!
-//! Every predecessor of Φ₂ ends at Φ₂'s start state. When the palette table
-//! allows every junction (the default palette: one feedback law, one funnel
-//! shape at every trim), a policy's best successor is simply the best policy
-//! leaving its end state, so Dijkstra runs over trim states, a few per grid
-//! point; otherwise it runs over policies, each pushed once. Both are checked
+//! Every predecessor of Φ₂ ends at Φ₂'s start state, and policies whose
+//! rows of the palette table are equal (a junction class) may go on with the
+//! same policies from wherever they end. So a policy's best successor is
+//! the best policy leaving its end state that its class allows, and Dijkstra
+//! runs over (trim state, junction class) keys, a few per grid point; a tree
+//! keeps only its keys and reads each policy's cost off its end key. Checked
 //! against a brute-force shortest path.
 //!
 //! When dynamic obstacles block nodes or free them ([`crate::obstacle`]), a

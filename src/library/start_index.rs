@@ -70,7 +70,8 @@ struct Placement {
     wide: bool,
 }
 
-/// A start domain as the index files it: 16 bytes.
+/// A start domain as a query reads it, and as the wide ones are filed: 16
+/// bytes (home entries are filed as [`HomeEntry`], 8).
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct Entry {
     /// Grid indices of σ(0) on its round's grid.

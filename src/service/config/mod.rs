@@ -234,11 +234,11 @@ pub struct MapBudget {
     /// the bounds' area over the field resolution squared for a shapes map.
     /// 25 M: 100 m × 100 m at 2 cm, 250 m × 250 m at 5 cm.
     pub max_map_cells: usize,
-    /// Policies placed at most. 16 M: about 0.8 GB with the graph (about
-    /// 43 B per policy kept, plus about 3.4 B per policy for each cached
-    /// tree): depot's 4.68 M peak at 242 MB in `navd bench`, the synthetic
+    /// Policies placed at most. 16 M: about 0.6 GB with the graph (about
+    /// 33–39 B per policy kept, plus about 3.4 B per policy for each cached
+    /// tree): depot's 4.68 M peak at 192 MB in `navd bench`, the synthetic
     /// 100 m × 100 m site's 12.0 M (its finer halving rounds left out) at
-    /// 677 MB.
+    /// 565 MB.
     pub max_policies: usize,
 }
 
