@@ -158,10 +158,7 @@ fn bench_map(palette: &Arc<Palette>, map: &Map, goal: Option<Goal>, runs: usize)
         served = Some((library, graph));
     }
     let (library, graph) = served.expect("at least one run");
-    let goal = match goal {
-        Some(goal) => goal,
-        None => free_goal(&library, &graph, map)?,
-    };
+    let goal = goal.map_or_else(|| free_goal(&library, &graph, map), Ok)?;
     let tree = Tree::for_goal(&library, &graph, map, &goal, Criterion::Fastest)
         .with_context(|| format!("goal {goal:?} on {}", map.name()))?;
     let tree_ms = median_ms(runs, || {
@@ -292,10 +289,7 @@ fn bench_repair(
 ) -> anyhow::Result<RepairBench> {
     use rand::{Rng, SeedableRng};
     let (library, graph) = serve(palette, map)?;
-    let goal = match goal {
-        Some(goal) => goal,
-        None => free_goal(&library, &graph, map)?,
-    };
+    let goal = goal.map_or_else(|| free_goal(&library, &graph, map), Ok)?;
     let tree = Tree::for_goal(&library, &graph, map, &goal, Criterion::Fastest)
         .with_context(|| format!("goal {goal:?} on {}", map.name()))?;
     let tree_build_ms = median_ms(3, || Tree::build(&library, &graph, tree.goal, Criterion::Fastest));
@@ -516,12 +510,8 @@ fn scipy_side_by_side(
     goal: Option<Goal>,
     runs: usize,
 ) -> anyhow::Result<ScipyReport> {
-    let library = served_library(palette, map)?;
-    let graph = Graph::build(&library);
-    let goal = match goal {
-        Some(goal) => goal,
-        None => free_goal(&library, &graph, map)?,
-    };
+    let (library, graph) = serve(palette, map)?;
+    let goal = goal.map_or_else(|| free_goal(&library, &graph, map), Ok)?;
     let tree = Tree::for_goal(&library, &graph, map, &goal, Criterion::Fastest)?;
     let ours_ms = median_ms(runs, || {
         Tree::build(&library, &graph, tree.goal, Criterion::Fastest)
