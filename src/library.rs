@@ -1167,6 +1167,32 @@ pub(crate) mod tests {
         }
     }
 
+    /// On seeded synthetic maps (the seed is in every message): a node read
+    /// by search ([`Library::placed`]) is the walk's, and the start index
+    /// agrees with a scan of the whole library.
+    #[test]
+    fn on_seeded_maps_a_node_read_by_search_and_the_start_lookup_agree_with_a_scan() {
+        for seed in 0..3u64 {
+            let map = Map::synthetic(4.0, 4, seed);
+            let params = LibraryParams {
+                max_rounds: 2,
+                ..LibraryParams::default()
+            };
+            let lib = Library::instantiate(Arc::new(palette().clone()), &map, &params);
+            assert!(!lib.is_empty(), "seed {seed}");
+            for (id, placed) in lib.placements().enumerate() {
+                assert_eq!(lib.placed(id as u32), placed, "seed {seed} node {id}");
+            }
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            for _ in 0..200 {
+                let s0 = lib.start_state(rng.random_range(0..lib.len() as u32));
+                let s = s0.map(|v| v + rng.random_range(-0.1..0.1));
+                let slow: Vec<u32> = (0..lib.len() as u32).filter(|&id| lib.in_start(id, &s)).collect();
+                assert_eq!(lib.start_domains_containing(&s), slow, "seed {seed} state {s:?}");
+            }
+        }
+    }
+
     #[test]
     fn start_domain_lookup_agrees_with_a_scan_of_the_whole_library() {
         let lib = lab_library();

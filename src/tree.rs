@@ -748,6 +748,47 @@ pub(crate) mod tests {
         assert_eq!(cleared.reachable(), tree.reachable());
     }
 
+    /// On seeded synthetic maps with seeded goals and obstacles (all in the
+    /// messages): built and repaired trees against the brute force.
+    #[test]
+    fn on_seeded_maps_trees_and_repairs_equal_a_brute_force_shortest_path() {
+        use rand::{Rng, SeedableRng};
+
+        use crate::library::LibraryParams;
+        use crate::obstacle::{tests::random_obstacles, Obstacles};
+        for seed in 0..2u64 {
+            let map = Map::synthetic(3.5, 3, seed);
+            let params = LibraryParams {
+                max_rounds: 1,
+                ..LibraryParams::default()
+            };
+            let lib = Library::instantiate(Arc::new(palette().clone()), &map, &params);
+            let graph = Graph::build(&lib);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let holds: Vec<u32> = (0..lib.len() as u32)
+                .filter(|&id| lib.policy(id).name() == HOLD)
+                .collect();
+            let goal = holds[rng.random_range(0..holds.len())];
+            let what = format!("seed {seed}, goal node {goal}");
+            for criterion in [Criterion::Fastest, Criterion::Shortest] {
+                let tree = Tree::build(&lib, &graph, goal, criterion);
+                assert_avoids(
+                    &lib,
+                    &graph,
+                    &tree,
+                    &Blocked::default(),
+                    &format!("{what}, {criterion:?}"),
+                );
+                let obstacles = random_obstacles(200 + seed, 2);
+                let blocked = Obstacles::new(&obstacles, 1.5, seed + 1).blocked(&lib);
+                assert!(tree.reachable() > 100 && !blocked.ids().is_empty(), "{what}");
+                let repaired = tree.repaired(&graph, &blocked, blocked.ids());
+                let what = format!("{what}, {criterion:?}, repaired for {obstacles:?}");
+                assert_avoids(&lib, &graph, &repaired, &blocked, &what);
+            }
+        }
+    }
+
     #[test]
     fn following_next_pointers_adds_up_to_the_cost_to_go() {
         let lib = lab_library();
