@@ -704,9 +704,9 @@ impl Stencil {
     /// the bound from clearing what a query of its own would not.
     ///
     /// The field is never more than `field_slack` (its cell's diagonal)
-    /// below exact clearance, so a disk whose field reading is farther than
-    /// that below its radius cannot be clear: it is refused without exact
-    /// geometry, which is most of the stencils that do not fit.
+    /// below exact clearance, and its `f32` rounding a relative 2⁻²³ more,
+    /// so a disk whose field reading is farther than that below its radius
+    /// cannot be clear: it is refused without exact geometry.
     fn fits(
         &self,
         map: &Map,
@@ -723,7 +723,7 @@ impl Stencil {
             let p = [origin[0] + c[0], origin[1] + c[1]];
             let field = map.clearance(p);
             field >= r
-                || (field + field_slack >= r
+                || (field + field_slack + field.abs() * f64::from(f32::EPSILON) >= r
                     && (*exact_at_origin.get_or_init(|| map.exact_clearance(origin))
                         - (disk.outer - r)
                         - 1e-9
