@@ -183,14 +183,8 @@ impl StartIndex {
             wide: Csr::default(),
         };
         let entries: Vec<Entry> = policies.map(|(id, placed)| index.entry(id, &placed)).collect();
-        let home_bucket = |e: &Entry| {
-            let cell = index.cell_index(index.clamped_cell(e.origin(&index)));
-            index.bucket(cell, e.placement(&index).trim) as u32
-        };
         let buckets = index.cols * index.rows * index.velocities.len();
-        let home = Csr::from_pairs(buckets, || {
-            entries.iter().map(|e| (home_bucket(e), index.file(e)))
-        });
+        let home = Csr::from_pairs(buckets, || entries.iter().map(|e| index.file(e)));
         let wide_cells = |e: &Entry| {
             let p = e.placement(&index);
             if !p.wide {
@@ -243,9 +237,11 @@ impl StartIndex {
         ((self.min[axis] + c as f64 * self.cell) / self.spacings[round as usize]).floor() as i64 - 1
     }
 
-    /// `e` as filed under its home cell.
-    fn file(&self, e: &Entry) -> HomeEntry {
+    /// `e` as filed under its home cell, with its home bucket (the cell's
+    /// row for its trim velocity).
+    fn file(&self, e: &Entry) -> (u32, HomeEntry) {
         let (c, r) = self.clamped_cell(e.origin(self));
+        let bucket = self.bucket(self.cell_index((c, r)), e.placement(self).trim) as u32;
         let offset = |axis: usize, cell: usize, i: i32| {
             u8::try_from(i64::from(i) - self.cell_base(axis, cell, e.round))
                 .expect("a home cell spans fewer than 255 grid steps of every round")
@@ -255,12 +251,13 @@ impl StartIndex {
             placement < 1 << PLACEMENT_BITS && e.round < 1 << (16 - PLACEMENT_BITS),
             "a home entry holds 1024 palette entries and 16 rounds"
         );
-        HomeEntry {
+        let home = HomeEntry {
             id: e.id,
             placement_round: placement as u16 | u16::from(e.round) << PLACEMENT_BITS,
             di: offset(0, c, e.i),
             dj: offset(1, r, e.j),
-        }
+        };
+        (bucket, home)
     }
 
     /// The entry filed as `h` under cell `cell`.
@@ -304,21 +301,20 @@ impl StartIndex {
         cell * self.velocities.len() + trim as usize
     }
 
-    /// Home bucket `k`'s entries, of cell `cell`.
-    fn home_bucket(&self, cell: usize, k: usize) -> impl Iterator<Item = Entry> + '_ {
-        self.home.row(k as u32).iter().map(move |h| self.unfile(h, cell))
+    /// The home entries of `cell` with trim velocities `trims`, one bucket
+    /// after another.
+    fn home_entries(&self, cell: usize, trims: std::ops::Range<u8>) -> impl Iterator<Item = Entry> + '_ {
+        self.home
+            .row_span(self.bucket(cell, trims.start)..self.bucket(cell, trims.end))
+            .iter()
+            .map(move |h| self.unfile(h, cell))
     }
 
     /// Entries whose start position lies within `radius` of `p`, each once.
     pub(super) fn entries_within(&self, p: [f64; 2], radius: f64) -> impl Iterator<Item = Entry> + '_ {
-        let trims = self.velocities.len();
+        let trims = self.velocities.len() as u8;
         self.cells_within(p, radius)
-            .flat_map(move |cell| {
-                self.home
-                    .row_span(cell * trims..(cell + 1) * trims)
-                    .iter()
-                    .map(move |h| self.unfile(h, cell))
-            })
+            .flat_map(move |cell| self.home_entries(cell, 0..trims))
             .filter(move |e| {
                 let o = e.origin(self);
                 (o[0] - p[0]).hypot(o[1] - p[1]) <= radius
@@ -341,7 +337,7 @@ impl StartIndex {
         let own = self.cell_index(self.clamped_cell(p));
         let narrow = self
             .cells_within(p, self.reach)
-            .flat_map(move |cell| each().flat_map(move |t| self.home_bucket(cell, self.bucket(cell, t))))
+            .flat_map(move |cell| each().flat_map(move |t| self.home_entries(cell, t..t + 1)))
             .filter(|e| !e.placement(self).wide);
         let wide = self
             .wide
