@@ -26,11 +26,23 @@ pub(crate) struct Chunked<T> {
 
 impl<T: Copy> Chunked<T> {
     /// The entries of `values`, in order.
+    #[cfg(test)]
     pub(crate) fn from_slice(values: &[T]) -> Chunked<T> {
         Chunked {
             chunks: values.chunks(1 << SHIFT).map(Arc::from).collect(),
             len: values.len(),
         }
+    }
+
+    /// `len` entries of `value`.
+    pub(crate) fn filled(len: usize, value: T) -> Chunked<T> {
+        let chunk = |n: usize| Arc::from(vec![value; n]);
+        let full = len >> SHIFT;
+        let mut chunks: Vec<Arc<[T]>> = (0..full).map(|_| chunk(1 << SHIFT)).collect();
+        if len & MASK > 0 {
+            chunks.push(chunk(len & MASK));
+        }
+        Chunked { chunks, len }
     }
 
     /// Number of entries.
@@ -91,5 +103,16 @@ mod tests {
         assert!((0..10_000).all(|i| a.get(i) == i as u32));
         assert_eq!((0..10_000).filter(|&i| b.get(i) != i as u32).count(), 2);
         assert_eq!(b.len(), 10_000);
+    }
+
+    #[test]
+    fn filled_has_its_length_in_chunks_like_a_slice_of_it() {
+        for len in [0, 1, 4095, 4096, 4097, 10_000] {
+            let filled = Chunked::filled(len, 7u32);
+            let sliced = Chunked::from_slice(&vec![7u32; len]);
+            assert_eq!(filled.len(), len);
+            assert_eq!(filled.chunks.len(), sliced.chunks.len(), "{len}");
+            assert!((0..len).all(|i| filled.get(i) == 7), "{len}");
+        }
     }
 }

@@ -173,8 +173,8 @@ impl Tree {
         let mut tree = Tree {
             goal,
             criterion,
-            key_cost: Chunked::from_slice(&vec![f64::INFINITY; keys]),
-            key_next: Chunked::from_slice(&vec![NONE; keys]),
+            key_cost: Chunked::filled(keys, f64::INFINITY),
+            key_next: Chunked::filled(keys, NONE),
             nodes: graph.nodes().clone(),
             weights: edge_weights(library, criterion).into(),
             blocked: None,
