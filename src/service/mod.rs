@@ -340,6 +340,16 @@ pub async fn run(config: ServiceConfig, shutdown: impl Future<Output = ()>) -> a
             break;
         }
     }
+    // And every change issued is in the database, announced or not.
+    let (mut written, issued) = service
+        .shared
+        .read(|core| (core.hub.journal().written(), core.hub.journal().issued()));
+    if tokio::time::timeout(LANE_FLUSH, store::written_up_to(&mut written, issued))
+        .await
+        .is_err()
+    {
+        tracing::warn!("the task database's writes did not finish before shutdown");
+    }
     if let Some(recorder) = recorder {
         match recorder.stop().await {
             Ok(stats) => tracing::info!(

@@ -9,6 +9,11 @@
 //! another robot or a query. A switch is spliced only when its turn comes,
 //! so the first of two is on its way before the next is built.
 //!
+//! A message is stamped with the store's last write issued when it is
+//! queued, and leaves only once that write is done ([`written_up_to`]): a
+//! client that sees an event finds its change in the database, whatever
+//! happens to navd after.
+//!
 //! The hop from the deciding thread to the lane's task costs a thread
 //! wake-up on the pose → switch path (measured by `navd latency`); it buys a
 //! lock held for the decision only, not for the puts.
@@ -19,7 +24,7 @@ use std::sync::Arc;
 
 use gracenav_proto::{encode, Event, Keys, RobotId, SwitchPayload};
 use tokio::runtime::Handle;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::pubsub::Publisher;
@@ -28,6 +33,7 @@ use zenoh::Session;
 
 use super::robot::{Outgoing, SwitchOrder};
 use super::state::Planner;
+use super::store::written_up_to;
 
 /// Messages a robot's lane holds before it refuses more: far above what a
 /// supervisor decides between two puts (a switch and a few events per
@@ -35,14 +41,21 @@ use super::state::Planner;
 const LANE_CAPACITY: usize = 1024;
 
 /// A message on its lane, with the planner it was decided on (a switch is
-/// spliced on that one, even if a map put has replaced it since).
-type Queued = (Arc<Planner>, Outgoing);
+/// spliced on that one, even if a map put has replaced it since) and the
+/// store's last write issued when it was.
+struct Queued {
+    planner: Arc<Planner>,
+    msg: Outgoing,
+    stamp: u64,
+}
 
 /// The lanes, one per robot that has been sent something.
 pub struct Outbox {
     session: Session,
     keys: Keys,
     runtime: Handle,
+    /// The store's writes done ([`super::store::Journal::written`]).
+    written: watch::Receiver<u64>,
     lanes: HashMap<RobotId, Lane>,
 }
 
@@ -53,19 +66,22 @@ struct Lane {
 
 impl Outbox {
     /// Lanes publishing on `session` under `keys`, their tasks spawned on
-    /// `runtime`.
-    pub fn new(session: Session, keys: Keys, runtime: Handle) -> Outbox {
+    /// `runtime`, each message after the store's write it was stamped with
+    /// is done (`written`).
+    pub fn new(session: Session, keys: Keys, runtime: Handle, written: watch::Receiver<u64>) -> Outbox {
         Outbox {
             session,
             keys,
             runtime,
+            written,
             lanes: HashMap::new(),
         }
     }
 
-    /// Queue `out`, in order, each on its robot's lane; a message its full
-    /// lane refuses is counted in `dropped`. Never blocks.
-    pub fn send(&mut self, planner: &Arc<Planner>, out: Vec<Outgoing>, dropped: &AtomicU64) {
+    /// Queue `out`, in order, each on its robot's lane, to leave once the
+    /// store's write `stamp` is done; a message its full lane refuses is
+    /// counted in `dropped`. Never blocks.
+    pub fn send(&mut self, planner: &Arc<Planner>, out: Vec<Outgoing>, stamp: u64, dropped: &AtomicU64) {
         for msg in out {
             let robot = match &msg {
                 Outgoing::Switch(order) => order.robot.clone(),
@@ -78,7 +94,12 @@ impl Outbox {
                     self.lanes.entry(robot.clone()).insert_entry(lane).into_mut()
                 }
             };
-            if lane.tx.try_send((planner.clone(), msg)).is_err() {
+            let queued = Queued {
+                planner: planner.clone(),
+                msg,
+                stamp,
+            };
+            if lane.tx.try_send(queued).is_err() {
                 let count = dropped.fetch_add(1, Ordering::Relaxed) + 1;
                 // A stalled link logs a line at 1, 2, 4, 8, … drops, not one each.
                 if count.is_power_of_two() {
@@ -101,7 +122,13 @@ impl Outbox {
 
     fn open(&self, robot: RobotId) -> Lane {
         let (tx, rx) = mpsc::channel(LANE_CAPACITY);
-        let drain = drain(self.session.clone(), self.keys.clone(), robot, rx);
+        let drain = drain(
+            self.session.clone(),
+            self.keys.clone(),
+            robot,
+            rx,
+            self.written.clone(),
+        );
         Lane {
             tx,
             task: self.runtime.spawn(drain),
@@ -110,8 +137,14 @@ impl Outbox {
 }
 
 /// A robot's lane: declare its publishers, then put what arrives, in order,
-/// until the lane is closed.
-async fn drain(session: Session, keys: Keys, robot: RobotId, mut rx: mpsc::Receiver<Queued>) {
+/// each once its stamp is written, until the lane is closed.
+async fn drain(
+    session: Session,
+    keys: Keys,
+    robot: RobotId,
+    mut rx: mpsc::Receiver<Queued>,
+    mut written: watch::Receiver<u64>,
+) {
     // Express: a switch is never held back to fill a batch.
     let switches = session
         .declare_publisher(keys.switch(&robot))
@@ -131,7 +164,8 @@ async fn drain(session: Session, keys: Keys, robot: RobotId, mut rx: mpsc::Recei
             return tracing::error!(%robot, error = %e, "cannot declare the robot's publishers: its switches and events are lost")
         }
     };
-    while let Some((planner, msg)) = rx.recv().await {
+    while let Some(Queued { planner, msg, stamp }) = rx.recv().await {
+        written_up_to(&mut written, stamp).await;
         match msg {
             Outgoing::Switch(order) => switch(&switches, &planner, &order),
             Outgoing::Event(event) => self::event(&events, &event),

@@ -10,8 +10,9 @@
 //! closed-loop verification: a robot pushed off every start domain)
 //! leaves the callback and the lock: it runs on the blocking pool, one per
 //! core at a time, on a copy of the robot, which the hub takes back after
-//! ([`SlowPose`], [`OffLock`]). A store write happens on a pose only when a goal
-//! is reached or a task ends.
+//! ([`SlowPose`], [`OffLock`]). A goal reached or a task ended on a pose
+//! is only issued to the store's journal there: its writer thread commits
+//! it, and the robot's lane holds the events announcing it until then.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -90,7 +91,12 @@ impl Shared {
     /// Must be called within a tokio runtime: the robots' lanes run on it.
     pub fn new(core: Core, session: Session, keys: Keys, limits: Limits, clock: Clock) -> Shared {
         let runtime = tokio::runtime::Handle::current();
-        let outbox = Outbox::new(session, keys.clone(), runtime.clone());
+        let outbox = Outbox::new(
+            session,
+            keys.clone(),
+            runtime.clone(),
+            core.hub.journal().written(),
+        );
         Shared {
             locked: Mutex::new(Locked { core, outbox }),
             keys,
@@ -112,7 +118,8 @@ impl Shared {
         let mut locked = self.locked.lock().unwrap_or_else(PoisonError::into_inner);
         let Locked { core, outbox } = &mut *locked;
         let (result, out) = f(core);
-        outbox.send(&core.planner, out, &self.counters.dropped_messages);
+        let stamp = core.hub.journal().issued();
+        outbox.send(&core.planner, out, stamp, &self.counters.dropped_messages);
         result
     }
 
@@ -126,7 +133,8 @@ impl Shared {
         core.hub.forget_idle(now);
         outbox.retain(|robot| core.hub.knows(robot));
         let out = core.hub.pause_silent(now);
-        outbox.send(&core.planner, out, &self.counters.dropped_messages);
+        let stamp = core.hub.journal().issued();
+        outbox.send(&core.planner, out, stamp, &self.counters.dropped_messages);
     }
 
     /// Close every robot's lane: the returned tasks end once what the lanes

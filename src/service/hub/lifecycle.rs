@@ -419,11 +419,9 @@ impl Hub {
         counted > 0
     }
 
-    /// Write task `i`'s record. A failed write is logged, not undone: the
-    /// robot has already moved on, and memory stays the truth for this run.
+    /// Issue the write of task `i`'s record ([`Journal::update`](super::super::store::Journal::update)): done
+    /// off the lock, before any message returned with it leaves.
     pub(super) fn save(&self, i: usize) {
-        if let Err(e) = self.store.update(&self.tasks[i].record) {
-            tracing::error!(task = %self.tasks[i].id(), error = %e, "cannot store a task's change");
-        }
+        self.store.update(&self.tasks[i].record);
     }
 }

@@ -19,8 +19,11 @@
 //! ([`Hub::pause_silent`] tells a silent robot to balance first), and
 //! resumes from the robot's actual state once it is live again.
 //!
-//! Every change is written to the store before the messages announcing it
-//! are returned, and an accept that cannot be written is refused.
+//! Every change is issued to the store's [`Journal`] before the messages
+//! announcing it are returned; the journal writes it off the lock, and a
+//! robot's lane holds a message until what it announces is written. An
+//! accept waits for its own write, and one that cannot be written is
+//! refused.
 //!
 //! Work on one robot that may compute a connector (a pose that needs a
 //! re-capture off every start domain, a task that starts at once) leaves
@@ -42,7 +45,7 @@ use super::obstacles::Overlay;
 use super::robot::{Outgoing, Robot};
 use super::route::{Leg, Route};
 use super::state::Planner;
-use super::store::{Store, StoreError, StoredTask};
+use super::store::{Journal, Store, StoreError, StoredTask};
 
 mod lifecycle;
 mod off_lock;
@@ -130,7 +133,8 @@ pub struct Hub {
     waiting: HashMap<RobotId, usize>,
     /// The number of the next task id, `t<n>`; never one a store has held.
     next_seq: u64,
-    store: Store,
+    /// Where its changes are written, off the lock.
+    store: Journal,
     max_finished_tasks: usize,
     max_waiting_tasks: usize,
     max_robots: usize,
@@ -144,6 +148,7 @@ impl Hub {
     /// messages announce that.
     pub fn open(store: Store, config: &ServiceConfig, now: Now) -> Result<(Hub, Vec<Outgoing>), StoreError> {
         let loaded = store.load()?;
+        let store = Journal::new(store)?;
         let mut hub = Hub {
             robots: HashMap::new(),
             checked_out: HashMap::new(),
@@ -186,6 +191,11 @@ impl Hub {
             "task registry loaded"
         );
         Ok((hub, out))
+    }
+
+    /// Where the registry's changes are written.
+    pub fn journal(&self) -> &Journal {
+        &self.store
     }
 
     /// Tasks that wait without a route (restored from the store): the shell
@@ -535,9 +545,7 @@ impl Hub {
                 true
             }
         });
-        if let Err(e) = self.store.forget(&forgotten) {
-            tracing::error!(error = %e, "cannot delete forgotten tasks from the store");
-        }
+        self.store.forget(forgotten);
     }
 }
 

@@ -699,3 +699,25 @@ fn a_step_of_the_wall_clock_neither_pauses_a_live_robot_nor_keeps_a_silent_one_l
     assert_eq!(e.code, ErrorCode::RobotOffline, "{e}");
     assert!(e.message.contains("for 1.00 s"), "{e}");
 }
+
+#[test]
+fn a_stalled_disk_holds_no_decision_and_the_change_is_stored_once_it_clears() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tasks.db");
+    {
+        let mut hub = hub_with_robot(Store::open(&path).unwrap(), &patient());
+        let (task, _) = accept(&mut hub, r#""now""#, 100.0);
+        let stall = hub.journal().stall();
+        // The cancel is decided and answered while the disk holds still;
+        // what announces it is stamped past what is written.
+        let (status, out) = hub
+            .cancel(&TaskCancel { task: task.task }, planner(), at(101.0))
+            .unwrap();
+        assert_eq!(status.state, TaskState::Cancelled);
+        assert!(kinds(&out).iter().any(|(_, k)| *k == EventKind::Cancelled));
+        assert!(*hub.journal().written().borrow() < hub.journal().issued());
+        drop(stall);
+    }
+    let (hub, _) = open(Store::open(&path).unwrap(), &patient());
+    assert_eq!(states(&hub), vec![s("t1", TaskState::Cancelled)]);
+}

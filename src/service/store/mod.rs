@@ -2,10 +2,12 @@
 //! one SQLite file, so a navd killed at any moment (SIGKILL, OOM, a panic)
 //! and restarted resumes what it had accepted, under the same ids.
 //!
-//! The store is synchronous and small on purpose: the hub calls it from the
-//! service loop, once per accept, state change or goal reached (never per
-//! pose), and each call is one prepared statement in its own transaction,
-//! tens of microseconds (see the write latency test below).
+//! The store is synchronous and small on purpose: one prepared statement
+//! per accept, state change or goal reached (never per pose), each in its
+//! own transaction, tens of microseconds (see the write latency test
+//! below). The hub does not call it directly: its writes go through the
+//! [`Journal`], whose thread owns the database, so a commit that stalls on
+//! the disk holds no lock and no callback.
 //!
 //! Durability: WAL journal with `synchronous = NORMAL`. A commit is in the
 //! WAL file (the OS page cache) before the call returns, so it survives the
@@ -19,7 +21,6 @@
 //! database fails at startup instead of both resuming the same tasks.
 
 use std::path::Path;
-use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
 use gracenav_proto::{
@@ -122,6 +123,15 @@ pub enum StoreError {
         /// What SQLite said.
         error: rusqlite::Error,
     },
+    /// The journal's writer thread cannot be started, or is gone (it
+    /// panicked): nothing more can be written.
+    #[error("task database {path}: no writer: {why}")]
+    Writer {
+        /// The database file.
+        path: String,
+        /// Why.
+        why: String,
+    },
     /// A row that does not decode (edited by hand, or a bug).
     #[error("task database {path}: task {task}: {why}")]
     BadRow {
@@ -159,9 +169,8 @@ pub struct Loaded {
 /// The open task database.
 #[derive(Debug)]
 pub struct Store {
-    // A Mutex only to make the store Sync for the service's futures; the
-    // loop is its one user, so the lock is never contended.
-    conn: Mutex<Connection>,
+    // Not Sync: one thread (the journal's writer) uses it.
+    conn: Connection,
     path: String,
 }
 
@@ -214,15 +223,12 @@ impl Store {
             quick_check(&conn, &path)?;
         }
         migrate(&conn, &path)?;
-        Ok(Store {
-            conn: Mutex::new(conn),
-            path,
-        })
+        Ok(Store { conn, path })
     }
 
     /// Every stored task, oldest first, and the next task number.
     pub fn load(&self) -> Result<Loaded, StoreError> {
-        let conn = self.conn();
+        let conn = &self.conn;
         let mut stmt = conn
             .prepare(
                 "SELECT seq, id, robot, submit, state, goal_index, loop_index, error_code, \
@@ -257,7 +263,7 @@ impl Store {
         let submit = String::from_utf8(submit).map_err(|e| self.bad_row(&task.status.task, e.to_string()))?;
         let s = &task.status;
         let (code, message) = error_columns(s.error.as_ref());
-        self.conn()
+        self.conn
             .prepare_cached(
                 "INSERT INTO tasks (seq, id, robot, submit, state, goal_index, loop_index, error_code, \
                  error_message, accepted_at, start_at, started_at, ended_at) \
@@ -289,7 +295,7 @@ impl Store {
         let s = &task.status;
         let (code, message) = error_columns(s.error.as_ref());
         let changed = self
-            .conn()
+            .conn
             .prepare_cached(
                 "UPDATE tasks SET state = ?2, goal_index = ?3, loop_index = ?4, error_code = ?5, \
                  error_message = ?6, started_at = ?7, ended_at = ?8 WHERE id = ?1",
@@ -316,19 +322,12 @@ impl Store {
 
     /// Delete tasks navd no longer remembers (the oldest finished ones).
     pub fn forget(&self, tasks: &[TaskId]) -> Result<(), StoreError> {
-        let mut conn = self.conn();
-        let tx = conn.transaction().map_err(|e| self.sql(e))?;
+        let tx = self.conn.unchecked_transaction().map_err(|e| self.sql(e))?;
         for task in tasks {
             tx.execute("DELETE FROM tasks WHERE id = ?1", [task.as_str()])
                 .map_err(|e| self.sql(e))?;
         }
         tx.commit().map_err(|e| self.sql(e))
-    }
-
-    fn conn(&self) -> MutexGuard<'_, Connection> {
-        // A panic while holding it cannot leave SQLite half-written: each
-        // statement is its own transaction.
-        self.conn.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     fn sql(&self, error: rusqlite::Error) -> StoreError {
@@ -529,6 +528,9 @@ fn unbounded() -> Limits {
         max_map_bytes: usize::MAX,
     }
 }
+
+mod journal;
+pub use journal::{written_up_to, Journal};
 
 #[cfg(test)]
 mod tests;

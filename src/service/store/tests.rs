@@ -4,7 +4,7 @@ use gracenav_proto::{decode, Goal, Optimality, Start};
 
 use super::*;
 
-fn task(seq: u64, state: TaskState) -> StoredTask {
+pub(super) fn task(seq: u64, state: TaskState) -> StoredTask {
     let submit: TaskSubmit = decode(
             br#"{"schema":2,"robot":"bb1","goal":{"kind":"patrol","goals":[{"x":1.0,"y":1.0,"vx":0.5,"vy":0.0}],"loops":"forever"},"start":{"at":1767225600.5}}"#,
         )
