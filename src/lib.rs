@@ -36,8 +36,13 @@
 //! - [`connector`]: connector policies computed on demand, from any measured
 //!   state into a tree and from the library to rest exactly at a goal.
 //! - [`supervisor`]: the hybrid controller that decides switches per robot.
+//! - [`route`]: a task's trees, one per goal, the order and loops of a
+//!   patrol's goals, and their repair for the obstacles of an overlay.
+//! - [`runner`]: one task run along its route: the supervisor leg by leg,
+//!   as typed steps (switches, balances, goals reached, done).
 //! - [`executor`]: the robot's side of a switch stream.
-//! - [`offline`]: supervisor + executor + model, closed loop with no network.
+//! - [`offline`]: a task runner + executor + model, closed loop with no
+//!   network.
 //! - [`metrics`]: time to goal, reference acceleration jumps, closed-loop
 //!   jerk and lean of a run, offline or from an executor's log.
 //! - [`record`]: MCAP recordings of a run, a channel per key with its
@@ -71,6 +76,8 @@ pub mod offline;
 pub mod palette;
 pub mod primitive;
 pub mod record;
+pub mod route;
+pub mod runner;
 pub mod sim;
 pub mod supervisor;
 pub mod tree;

@@ -21,7 +21,7 @@
 //! Everything here is pure: which obstacles exist, and for how long, is the
 //! service's business.
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use fixedbitset::FixedBitSet;
 use parry2d_f64::math::Vector;
@@ -29,6 +29,7 @@ use parry2d_f64::query::PointQuery;
 use parry2d_f64::shape::{Capsule, ConvexPolygon};
 
 pub use gracenav_proto::ObstacleShape;
+use gracenav_proto::MAX_LISTED_OBSTACLES;
 
 use crate::library::Library;
 use crate::map::Map;
@@ -357,6 +358,47 @@ impl Blocked {
     pub fn blocking(&self, nodes: &[u32]) -> Vec<usize> {
         (0..self.by_obstacle.len())
             .filter(|&k| nodes.iter().any(|n| self.by_obstacle[k].binary_search(n).is_ok()))
+            .collect()
+    }
+}
+
+/// What planning avoids: the obstacles, swept over the horizon, and the
+/// nodes of one library they block. A route's trees are repaired for
+/// exactly its overlay.
+#[derive(Debug, Default)]
+pub struct Overlay {
+    /// The swept obstacles.
+    pub obstacles: Obstacles,
+    /// The nodes they block.
+    pub blocked: Blocked,
+}
+
+impl Overlay {
+    /// `obstacles` on `library`.
+    pub fn new(obstacles: Obstacles, library: &Library) -> Overlay {
+        let blocked = obstacles.blocked(library);
+        Overlay { obstacles, blocked }
+    }
+
+    /// No obstacles.
+    pub fn none() -> Arc<Overlay> {
+        static NONE: OnceLock<Arc<Overlay>> = OnceLock::new();
+        NONE.get_or_init(|| Arc::new(Overlay::default())).clone()
+    }
+
+    /// Its generation ([`Obstacles::generation`]).
+    pub fn generation(&self) -> u64 {
+        self.obstacles.generation()
+    }
+
+    /// The labels of the obstacles blocking any of `nodes`, at most
+    /// [`MAX_LISTED_OBSTACLES`], as events name them.
+    pub fn naming(&self, nodes: &[u32]) -> Vec<String> {
+        self.blocked
+            .blocking(nodes)
+            .into_iter()
+            .take(MAX_LISTED_OBSTACLES)
+            .map(|k| self.obstacles.label(k).to_owned())
             .collect()
     }
 }

@@ -2,10 +2,12 @@
 //! model and the feedback law, with no network. The executor and the robot
 //! are [`SimExecutor`], the loop `simbot` runs: the robot is integrated at
 //! the closed loop's step (1 ms), the law runs at its period (2 ms) and poses
-//! reach the supervisor at 100 Hz, as on the robot. Tests, benchmarks and the
-//! demo's figures use it.
+//! reach the supervisor at 100 Hz, as on the robot. A task runs along its
+//! whole route ([`TaskRunner`]), a patrol's goals and loops as a point goal's
+//! one leg. Tests, benchmarks and the demo's figures use it.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use serde::Serialize;
 
@@ -15,9 +17,10 @@ use crate::library::Library;
 use crate::map::Map;
 use crate::metrics::{self, ClassifiedJunction, Metrics, Sample, Window};
 use crate::primitive::AxisReference;
+use crate::route::{Leg, Route};
+use crate::runner::{TaskRunner, TaskStep};
 use crate::sim::{Ballbot, ClosedLoop, Disturbance, PositionState};
-use crate::supervisor::{Composition, Decision, Observation, Planning, Step, Supervisor, SwitchReason};
-use crate::tree::Tree;
+use crate::supervisor::{Composition, Observation, Planning, Step, Supervisor, SwitchReason};
 
 /// A step (a library node or a connector) as something to execute.
 #[derive(Debug, Clone)]
@@ -100,10 +103,13 @@ impl Outcome {
 /// What happened.
 #[derive(Debug, Clone, Serialize)]
 pub struct Outcome {
-    /// Whether the goal policy completed in its goal domain.
+    /// Whether the task is done: the last goal policy completed in its goal
+    /// domain.
     pub reached: bool,
     /// When (s).
     pub arrival_time: Option<f64>,
+    /// Each goal of the route reached, with when (s), in order.
+    pub goals: Vec<(f64, Leg)>,
     /// Distance from the goal position at the end (m).
     pub final_error_m: f64,
     /// Speed at the end (m/s).
@@ -124,8 +130,8 @@ pub struct Outcome {
     /// with its jump of the reference acceleration; `nominal` unless the
     /// switch re-captured the robot.
     pub junctions: Vec<ClassifiedJunction>,
-    /// Decisions in order, with the time they were made.
-    pub decisions: Vec<(f64, Decision)>,
+    /// The task's steps in order, with the time they were taken.
+    pub steps: Vec<(f64, TaskStep)>,
     /// The run at the pose rate.
     pub trace: Vec<TraceSample>,
 }
@@ -133,10 +139,12 @@ pub struct Outcome {
 /// Poses reach the supervisor at 100 Hz.
 const POSE_PERIOD: f64 = 0.01;
 
-/// Run `scenario` toward the goal of `tree`.
+/// Run `scenario` along `route`, from its first leg, until the task is done
+/// or the time limit; `goal` is where the last leg ends, for the final
+/// error.
 pub fn run(
     planning: &Planning,
-    tree: &Tree,
+    route: Arc<Route>,
     closed_loop: &ClosedLoop,
     goal: [f64; 2],
     scenario: &Scenario,
@@ -147,11 +155,13 @@ pub fn run(
     for &d in &scenario.disturbances {
         sim.disturbances.add(d);
     }
-    let mut supervisor = Supervisor::default().composing(scenario.composition);
+    let supervisor = Supervisor::default().composing(scenario.composition);
+    let mut runner = TaskRunner::new(route, Leg::default(), supervisor);
     let mut reasons: HashMap<u64, SwitchReason> = HashMap::new();
     let mut out = Outcome {
         reached: false,
         arrival_time: None,
+        goals: Vec::new(),
         final_error_m: f64::INFINITY,
         final_speed: f64::INFINITY,
         min_clearance_m: f64::INFINITY,
@@ -161,7 +171,7 @@ pub fn run(
         recaptures: 0,
         balances: 0,
         junctions: Vec::new(),
-        decisions: Vec::new(),
+        steps: Vec::new(),
         trace: Vec::new(),
     };
     let poses = (scenario.time_limit / POSE_PERIOD).round() as usize;
@@ -174,11 +184,11 @@ pub fn run(
             lean_rate: sim.robot.axes.map(|a| a[3]),
             executing: sim.executor.executing(t),
         };
-        for d in supervisor.observe(planning, tree, &obs) {
-            if let Decision::Switch { id, reason, .. } = d {
+        for step in runner.observe(planning, &obs) {
+            if let TaskStep::Switch { id, reason, .. } = step {
                 reasons.insert(id, reason);
             }
-            apply(&mut sim.executor, &mut out, library, t, d);
+            apply(&mut sim.executor, &mut out, library, t, step);
         }
         classify(&mut out, &mut sim.executor, &reasons);
         record(&mut out, &mut sim, map, library.params.robot_radius);
@@ -188,7 +198,7 @@ pub fn run(
         sim.advance(POSE_PERIOD);
     }
     classify(&mut out, &mut sim.executor, &reasons);
-    out.exits = supervisor.exits;
+    out.exits = runner.supervisor().exits;
     let s = sim.state();
     out.final_error_m = (s[0] - goal[0]).hypot(s[1] - goal[1]);
     out.final_speed = s[2].hypot(s[3]);
@@ -212,14 +222,15 @@ fn apply<'a>(
     out: &mut Outcome,
     library: &'a Library,
     t: f64,
-    d: Decision,
+    task_step: TaskStep,
 ) {
-    match d {
-        Decision::Switch {
+    match task_step {
+        TaskStep::Switch {
             id,
             ref step,
             when,
             reason,
+            ..
         } => {
             executor.accept(id, when, StepPlan::new(library, step.clone()), t);
             out.switches += 1;
@@ -227,16 +238,18 @@ fn apply<'a>(
                 out.recaptures += 1;
             }
         }
-        Decision::Balance { .. } => {
+        TaskStep::Balance { .. } => {
             executor.balance();
             out.balances += 1;
         }
-        Decision::GoalReached => {
+        TaskStep::GoalReached { leg } => out.goals.push((t, leg)),
+        TaskStep::LoopDone { .. } => {}
+        TaskStep::Done => {
             out.reached = true;
             out.arrival_time = Some(t);
         }
     }
-    out.decisions.push((t, d));
+    out.steps.push((t, task_step));
 }
 
 fn record(out: &mut Outcome, sim: &mut SimExecutor<StepPlan<'_>>, map: &Map, robot_radius: f64) {
@@ -266,6 +279,12 @@ mod tests {
     use crate::obstacle::Obstacles;
     use crate::sim::Drag;
     use crate::tree::tests::lab_tree;
+    use crate::tree::Tree;
+
+    /// A point goal's route along `tree`.
+    fn point(tree: &Tree) -> Arc<Route> {
+        Arc::new(Route::point(Arc::new(tree.clone())))
+    }
 
     /// Four starts around the lab, each a hold the robot can leave: nearer
     /// the walls, D' of every move grown by the robot's radius touches them.
@@ -283,11 +302,11 @@ mod tests {
                 time_limit: 60.0,
                 composition: Composition::Graceful,
             };
-            let out = run(&lab_planning(), tree, &cl, [2.0, 2.0], &scenario);
+            let out = run(&lab_planning(), point(tree), &cl, [2.0, 2.0], &scenario);
             assert!(
                 out.reached,
-                "from {start:?}: not reached; decisions {:?}",
-                &out.decisions[..out.decisions.len().min(6)]
+                "from {start:?}: not reached; steps {:?}",
+                &out.steps[..out.steps.len().min(6)]
             );
             assert!(
                 out.final_error_m <= 0.05,
@@ -324,14 +343,14 @@ mod tests {
             time_limit: 60.0,
             composition: Composition::Graceful,
         };
-        let out = run(&lab_planning(), tree, &cl, [2.0, 2.0], &scenario);
+        let out = run(&lab_planning(), point(tree), &cl, [2.0, 2.0], &scenario);
         assert!(
             out.exits >= 1,
             "the drag must force a domain exit: {:?}",
-            out.decisions
+            out.steps
         );
-        assert!(out.recaptures >= 1, "and a re-capture: {:?}", out.decisions);
-        assert!(out.reached, "not reached after the drag: {:?}", out.decisions);
+        assert!(out.recaptures >= 1, "and a re-capture: {:?}", out.steps);
+        assert!(out.reached, "not reached after the drag: {:?}", out.steps);
         assert!(out.final_error_m <= 0.05);
         assert!(out.min_clearance_m >= 0.0);
     }
@@ -356,14 +375,14 @@ mod tests {
         };
         let graceful = run(
             &lab_planning(),
-            tree,
+            point(tree),
             &cl,
             [2.0, 2.0],
             &task(Composition::Graceful),
         );
         let prepares = run(
             &lab_planning(),
-            tree,
+            point(tree),
             &cl,
             [2.0, 2.0],
             &task(Composition::Prepares),
@@ -396,7 +415,7 @@ mod tests {
         };
         let stop = run(
             &stop_planning,
-            &stop_tree,
+            point(&stop_tree),
             &stop_lib.palette.closed_loop(),
             [2.0, 2.0],
             &task(Composition::Graceful),
@@ -419,7 +438,7 @@ mod tests {
                 name == "prepares" || o.reached && o.final_error_m <= 0.05,
                 "{name}: not at the goal ({:.3} m off): {:?}",
                 o.final_error_m,
-                &o.decisions[o.decisions.len().saturating_sub(6)..]
+                &o.steps[o.steps.len().saturating_sub(6)..]
             );
         }
         let (g, p, s) = (graceful.metrics(), prepares.metrics(), stop.metrics());

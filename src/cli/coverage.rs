@@ -42,10 +42,12 @@ use crate::offline::{self, Scenario};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
 use crate::primitive::{Repertoire, HOLD};
+use crate::route::Route;
+use crate::runner::TaskStep;
 use crate::service::config::MapBudget;
 use crate::service::state::served_library;
 use crate::sim::Disturbance;
-use crate::supervisor::{entry, Composition, Decision, Planning, Step};
+use crate::supervisor::{entry, Composition, Planning, Step};
 use crate::tree::{Criterion, Goal, GoalError, JunctionKind, Tree};
 
 /// Arguments of `navd coverage`.
@@ -400,13 +402,14 @@ pub fn run_closed_loop(
         composition: Composition::Graceful,
     };
     let closed_loop = setup.library.palette.closed_loop();
-    let out = offline::run(&setup.planning(), tree, &closed_loop, goal, &scenario);
+    let route = Arc::new(Route::point(Arc::new(tree.clone())));
+    let out = offline::run(&setup.planning(), route, &closed_loop, goal, &scenario);
     let metrics = out.metrics();
     let kinds: HashMap<u64, JunctionKind> = out
-        .decisions
+        .steps
         .iter()
-        .filter_map(|(_, d)| match d {
-            Decision::Switch { id, step, .. } => {
+        .filter_map(|(_, s)| match s {
+            TaskStep::Switch { id, step, .. } => {
                 Some((*id, JunctionKind::into(&step.policy(&setup.library).primitive)))
             }
             _ => None,
@@ -435,8 +438,8 @@ pub fn run_closed_loop(
         switches: out.switches,
         exits: out.exits,
         balances: out.balances,
-        balance_why: out.decisions.iter().rev().find_map(|(_, d)| match d {
-            Decision::Balance { why, .. } => Some(
+        balance_why: out.steps.iter().rev().find_map(|(_, s)| match s {
+            TaskStep::Balance { why, .. } => Some(
                 why.as_ref()
                     .map_or_else(|| "none tried".into(), |e| e.to_string()),
             ),

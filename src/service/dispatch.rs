@@ -18,12 +18,14 @@ use zenoh::bytes::Encoding;
 use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
 
+use crate::obstacle::Overlay;
+use crate::route::Route;
+
 use super::clock::Now;
 use super::config::ServiceConfig;
-use super::obstacles::{Board, Overlay};
+use super::obstacles::Board;
 use super::replan::Replanner;
 use super::robot::Outgoing;
-use super::route::Route;
 use super::shared::Shared;
 use super::state::Planner;
 use super::throttle::Throttle;

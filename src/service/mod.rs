@@ -24,8 +24,8 @@
 //!   `gracenav-link`, which also holds [`Mode`] and the queries a client
 //!   asks navd ([`gracenav_link::query`], [`gracenav_link::wait_serving`], …).
 //! - [`state`]: the [`state::Planner`]: map, library, graph, cached trees.
-//! - [`robot`]: one robot's task and supervisor; decisions → messages.
-//! - [`route`]: a task's trees, one per goal, and the order of its goals.
+//! - [`robot`]: one robot's task ([`crate::runner::TaskRunner`]); its steps
+//!   → messages.
 //! - [`switches`]: library nodes as switch payloads, bodies encoded once.
 //! - `dispatch`: the loop's side: what each query, built plan, map put,
 //!   obstacle update or liveliness change does, one input at a time.
@@ -52,7 +52,6 @@ pub mod outbox;
 pub mod recorder;
 mod replan;
 pub mod robot;
-pub mod route;
 pub mod shared;
 pub mod state;
 pub mod store;
@@ -73,15 +72,16 @@ use zenoh::sample::Sample;
 
 pub use config::{Mode, ServiceConfig};
 
+use crate::obstacle::Overlay;
+use crate::route::Route;
 use clock::{Clock, Now};
 use dispatch::{Input, Kind, Service};
 use hub::Hub;
 use live::LiveView;
-use obstacles::{Board, Overlay};
+use obstacles::Board;
 use recorder::Recorder;
 use replan::Replanner;
 use robot::Outgoing;
-use route::Route;
 use shared::{Core, Shared};
 use state::Planner;
 use store::Store;

@@ -1,16 +1,14 @@
 //! The obstacles sources report on `{p}/obstacles/{source}`, as navd keeps
 //! them: each source's last list, every obstacle until its time to live
-//! passes or its source's liveliness token goes ([`Board`]); and what the
-//! planner made of them, the swept obstacles and the nodes they block
-//! ([`Overlay`]), which every route carries with the trees repaired for it.
+//! passes or its source's liveliness token goes ([`Board`]), from which the
+//! planner makes the [`Overlay`](crate::obstacle::Overlay) every route
+//! carries.
 
 use std::collections::HashMap;
-use std::sync::{Arc, OnceLock};
 
-use gracenav_proto::{obstacle_name, ObstacleShape, ObstacleUpdate, SourceId, MAX_LISTED_OBSTACLES};
+use gracenav_proto::{obstacle_name, ObstacleShape, ObstacleUpdate, SourceId};
 
-use crate::library::Library;
-use crate::obstacle::{Blocked, Obstacle, Obstacles};
+use crate::obstacle::Obstacle;
 
 /// One obstacle as received.
 #[derive(Debug, Clone)]
@@ -194,47 +192,6 @@ impl Board {
             .collect();
         out.sort_by(|a, b| a.label.cmp(&b.label));
         out
-    }
-}
-
-/// What planning avoids: the obstacles, swept over the horizon, and the
-/// nodes of one library they block. A route's trees are repaired for
-/// exactly its overlay.
-#[derive(Debug, Default)]
-pub struct Overlay {
-    /// The swept obstacles.
-    pub obstacles: Obstacles,
-    /// The nodes they block.
-    pub blocked: Blocked,
-}
-
-impl Overlay {
-    /// `obstacles` on `library`.
-    pub fn new(obstacles: Obstacles, library: &Library) -> Overlay {
-        let blocked = obstacles.blocked(library);
-        Overlay { obstacles, blocked }
-    }
-
-    /// No obstacles.
-    pub fn none() -> Arc<Overlay> {
-        static NONE: OnceLock<Arc<Overlay>> = OnceLock::new();
-        NONE.get_or_init(|| Arc::new(Overlay::default())).clone()
-    }
-
-    /// Its generation ([`Obstacles::generation`]).
-    pub fn generation(&self) -> u64 {
-        self.obstacles.generation()
-    }
-
-    /// The labels of the obstacles blocking any of `nodes`, at most
-    /// [`MAX_LISTED_OBSTACLES`], as events name them.
-    pub fn naming(&self, nodes: &[u32]) -> Vec<String> {
-        self.blocked
-            .blocking(nodes)
-            .into_iter()
-            .take(MAX_LISTED_OBSTACLES)
-            .map(|k| self.obstacles.label(k).to_owned())
-            .collect()
     }
 }
 

@@ -27,12 +27,12 @@ use zenoh::Session;
 
 use super::clock::{Clock, Now};
 use super::hub::{Hub, SlowPose};
-use super::obstacles::Overlay;
 use super::outbox::Outbox;
 use super::robot::Outgoing;
 use super::state::Planner;
 use super::throttle::Throttle;
 use crate::library::Library;
+use crate::obstacle::Overlay;
 use crate::tree::Tree;
 
 /// The state that decides: the task registry and the planner it plans on

@@ -17,14 +17,14 @@ use crate::graph::Graph;
 use crate::library::{Library, LibraryParams, TooManyPolicies};
 use crate::map::{Map, MapSource, PartsError};
 use crate::obstacle::Obstacles;
+use crate::obstacle::Overlay;
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
+use crate::route::Route;
 use crate::supervisor::{entry, Composition, Planning};
 use crate::tree::{Criterion, Goal, GoalError, Tree};
 
 use super::config::{MapBudget, ServiceConfig};
-use super::obstacles::Overlay;
-use super::route::Route;
 use super::switches::SwitchEncoder;
 
 /// The trees cache key: whether the goal moves, its exact position state and
@@ -420,6 +420,78 @@ mod tests {
 
     fn shapes(name: &str, text: &str) -> MapFile {
         MapFile::shapes(MapName::new(name).unwrap(), text)
+    }
+
+    #[test]
+    fn the_surveillance_patrol_runs_offline_through_its_goals_in_order_without_a_jump_and_comes_to_rest() {
+        use crate::offline::{self, Scenario};
+        use crate::route::Leg;
+        use crate::supervisor::Composition;
+        use gracenav_proto::{Loops, Optimality};
+
+        let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml"));
+        let planner =
+            Planner::open(path, Arc::new(palette().clone()), 8, 0.05, MapBudget::default()).unwrap();
+        let patrol = crate::cli::surveillance_patrol(Loops::Count(2));
+        let route = Arc::new(planner.route(&patrol, Optimality::Fastest).unwrap());
+        let rest = route.tree(Leg {
+            goal_index: 3,
+            loop_index: 1,
+            resting: true,
+        });
+        let end = planner.library.end_state(rest.goal);
+        let scenario = Scenario {
+            start: [0.75, 0.75, 0.0, 0.0],
+            disturbances: Vec::new(),
+            time_limit: 120.0,
+            composition: Composition::Graceful,
+        };
+        let closed_loop = planner.library.palette.closed_loop();
+        let out = offline::run(
+            &planner.planning(Obstacles::none()),
+            route,
+            &closed_loop,
+            [end[0], end[1]],
+            &scenario,
+        );
+        let goals: Vec<(u32, u32)> = out
+            .goals
+            .iter()
+            .map(|(_, l)| (l.goal_index, l.loop_index))
+            .collect();
+        assert_eq!(
+            goals,
+            [(0, 0), (1, 0), (2, 0), (3, 0), (0, 1), (1, 1), (2, 1), (3, 1)],
+            "each goal of each loop, in order"
+        );
+        assert!(
+            out.reached,
+            "the task is not done: {:?}",
+            &out.steps[out.steps.len().saturating_sub(4)..]
+        );
+        assert!(
+            out.final_error_m <= 0.05 && out.final_speed <= 0.05,
+            "{:.3} m off at {:.3} m/s",
+            out.final_error_m,
+            out.final_speed
+        );
+        assert!(
+            out.min_clearance_m >= 0.0,
+            "clearance {:.3} m",
+            out.min_clearance_m
+        );
+        assert_eq!(out.balances, 0);
+        let m = out.metrics();
+        eprintln!(
+            "patrol: done in {:?} s, {} switches, {} nominal junctions, max acc jump {:.2e}",
+            out.arrival_time, out.switches, m.nominal_junctions, m.max_acc_jump
+        );
+        assert!(m.nominal_junctions >= 8, "{m:?}");
+        assert!(
+            m.max_acc_jump <= 1e-6,
+            "goals are passed without a jump: {}",
+            m.max_acc_jump
+        );
     }
 
     #[test]

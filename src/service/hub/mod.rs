@@ -37,13 +37,13 @@ use gracenav_proto::{
     TaskStatus, TaskStatusRequest, TaskSubmit, TaskTimes,
 };
 
+use crate::obstacle::Overlay;
+use crate::route::{Leg, Route};
 use crate::tree::Tree;
 
 use super::clock::Now;
 use super::config::{ServiceConfig, FORGET_AFTER};
-use super::obstacles::Overlay;
 use super::robot::{Outgoing, Robot};
-use super::route::{Leg, Route};
 use super::state::Planner;
 use super::store::{Journal, Store, StoreError, StoredTask};
 

@@ -16,9 +16,9 @@ use std::sync::Arc;
 use gracenav_proto::{PoseUpdate, ProtoError, RobotId, TaskId, TaskState, TaskStatus, TaskSubmit};
 
 use super::{task_id, Hub};
+use crate::route::{Leg, Route};
 use crate::service::clock::Now;
 use crate::service::robot::{Ended, Outgoing, Robot};
-use crate::service::route::{Leg, Route};
 use crate::service::state::Planner;
 
 /// A robot's pose whose step needs a connector, with a copy of the robot to

@@ -1,23 +1,24 @@
-//! One robot as navd sees it: its last pose, the task it runs with that
-//! task's supervisor, and the conversion of the supervisor's decisions into
-//! protocol messages. All decisions stay in [`Supervisor`]; this only
-//! translates them into self-contained [`PolicySwitch`]es and [`Event`]s.
+//! One robot as navd sees it: its last pose, the task it runs (a
+//! [`TaskRunner`]), and the conversion of the runner's steps into protocol
+//! messages. All decisions stay in the runner and its [`Supervisor`]; this
+//! only translates them into self-contained [`PolicySwitch`]es and
+//! [`Event`]s.
 
 use std::sync::Arc;
 
 use gracenav_proto as proto;
 use proto::{Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, TaskState};
 
+use super::state::Planner;
 use crate::connector::Measured;
 use crate::library::Library;
+use crate::route::{Leg, Route};
+use crate::runner::{TaskRunner, TaskStep};
 use crate::supervisor::{
     is_stop, leads_on, Composition, Decision, Deferred, Observation, Planning, StartWhen, Step, Supervisor,
     SwitchReason,
 };
 use crate::tree::Tree;
-
-use super::route::{Leg, Route};
-use super::state::Planner;
 
 /// A message for the network, in the order it must go out.
 #[derive(Debug, Clone, PartialEq)]
@@ -74,9 +75,8 @@ pub struct Ended {
 #[derive(Debug, Clone)]
 struct Running {
     task: TaskId,
-    route: Arc<Route>,
-    leg: Leg,
-    supervisor: Supervisor,
+    /// Its route, leg and supervisor.
+    runner: TaskRunner,
     /// The task's first switch id: the supervisor counts up from it, so a
     /// pose's `executing` switch is this task's exactly when not below it.
     first_switch: u64,
@@ -125,7 +125,7 @@ impl Robot {
     /// The tree of the running task's leg: the way toward the goal it is
     /// on now.
     pub fn tree(&self) -> Option<&Arc<Tree>> {
-        self.running.as_ref().map(|run| run.route.tree(run.leg))
+        self.running.as_ref().map(|run| run.runner.tree())
     }
 
     /// The task it runs, if any.
@@ -167,9 +167,7 @@ impl Robot {
         };
         self.running = Some(Running {
             task,
-            route,
-            leg,
-            supervisor,
+            runner: TaskRunner::new(route, leg, supervisor),
             first_switch,
             rerouted_by: Vec::new(),
             blocked: false,
@@ -211,7 +209,7 @@ impl Robot {
         }
         let run = self.running.as_ref()?;
         let executing = self.last_pose.as_ref()?.executing?.switch.0;
-        let supervisor = Supervisor::taking_over(&run.supervisor, &planner.library, executing)?;
+        let supervisor = Supervisor::taking_over(run.runner.supervisor(), &planner.library, executing)?;
         let planning = planner.planning(&route.overlay().obstacles);
         leads_on(&planning, route.tree(leg), supervisor.current_step()?).then_some((supervisor, executing))
     }
@@ -221,8 +219,8 @@ impl Robot {
     /// had come to, if a task was running.
     pub fn suspend(&mut self) -> Option<Leg> {
         let run = self.running.take()?;
-        self.next_switch = run.supervisor.next_switch_id();
-        Some(run.leg)
+        self.next_switch = run.runner.supervisor().next_switch_id();
+        Some(run.runner.leg())
     }
 
     /// Stop the running task if it is `task`; `None` if it is not running.
@@ -235,11 +233,9 @@ impl Robot {
         }
         let mut out = Vec::new();
         if let (Some(run), Some(pose)) = (self.running.as_mut(), &self.last_pose) {
-            let route = run.route.clone();
-            match run.supervisor.halt(
-                &planner.planning(&route.overlay().obstacles),
-                &observation(pose, self.lean_rate),
-            ) {
+            let route = run.runner.route().clone();
+            let planning = planner.planning(&route.overlay().obstacles);
+            match run.runner.halt(&planning, &observation(pose, self.lean_rate)) {
                 Some(Ok(Decision::Switch { id, step, when, .. })) => {
                     out.push(Outgoing::Switch(SwitchOrder {
                         robot: self.id.clone(),
@@ -275,9 +271,10 @@ impl Robot {
         };
         // The way it was on, from the running step: what blocks it is what
         // the events name.
-        let old = run.route.tree(run.leg);
+        let old = run.runner.tree();
         let way: Vec<u32> = run
-            .supervisor
+            .runner
+            .supervisor()
             .current_step()
             .and_then(Step::lead)
             .map(|n| {
@@ -287,7 +284,7 @@ impl Robot {
             })
             .unwrap_or_default();
         run.rerouted_by = route.overlay().naming(&way);
-        run.route = route;
+        run.runner.reroute(route);
         let ended = match self.last_pose.clone() {
             Some(pose) => self.observe(&pose, planner, None, now, &mut out),
             None => None,
@@ -360,17 +357,18 @@ impl Robot {
     /// not from the events the step sent.
     pub fn moved_on(&mut self) -> Option<Leg> {
         let run = self.running.as_mut()?;
-        std::mem::take(&mut run.moved).then_some(run.leg)
+        std::mem::take(&mut run.moved).then_some(run.runner.leg())
     }
 
     /// The running task's progress along its route.
     pub fn progress(&self, library: &Library) -> Progress {
         let mut progress = Progress::default();
         if let Some(run) = &self.running {
-            progress.goal_index = run.leg.goal_index;
-            progress.loop_index = run.leg.loop_index;
-            if let Some(step) = run.supervisor.current_step() {
-                let (policies, time) = to_go(library, run.route.tree(run.leg), step);
+            let leg = run.runner.leg();
+            progress.goal_index = leg.goal_index;
+            progress.loop_index = leg.loop_index;
+            if let Some(step) = run.runner.supervisor().current_step() {
+                let (policies, time) = to_go(library, run.runner.tree(), step);
                 progress.policies_to_go = Some(policies);
                 progress.time_to_go = Some(time);
             }
@@ -395,28 +393,27 @@ impl Robot {
             .executing
             .map(|e| e.switch)
             .filter(|s| s.0 >= run.first_switch);
-        let next = run.route.after(run.leg);
-        let route = run.route.clone();
-        let tree = route.tree(run.leg).clone();
+        let route = run.runner.route().clone();
         let planning = Planning {
             deferred,
             ..planner.planning(&route.overlay().obstacles)
         };
-        let decisions = run
-            .supervisor
-            .observe_toward(&planning, &tree, next.map(|l| &**route.tree(l)), &obs);
+        let before = run.runner.leg();
+        let steps = run.runner.observe(&planning, &obs);
+        run.moved |= run.runner.leg() != before && !run.runner.is_done();
         let mut reached = false;
         let mut events = Vec::new();
-        for d in decisions {
-            match d {
-                Decision::Switch {
+        for step in steps {
+            match step {
+                TaskStep::Switch {
                     id,
                     step,
                     when,
                     reason,
+                    leg,
                 } => {
                     let id = SwitchId(id);
-                    let (policies_to_go, time_to_go) = to_go(library, run.route.tree(run.leg), &step);
+                    let (policies_to_go, time_to_go) = to_go(library, run.runner.route().tree(leg), &step);
                     let name = step.policy(library).label();
                     let stop = is_stop(&step);
                     // On again after obstacles blocked every way: a way
@@ -482,7 +479,7 @@ impl Robot {
                         }
                     }
                 }
-                Decision::Balance { state, why } => {
+                TaskStep::Balance { state, why } => {
                     // A stop for obstacles that ended is no exit: the robot
                     // waits where it was brought to rest.
                     if let Some(left) = ours.filter(|_| !run.blocked) {
@@ -496,27 +493,12 @@ impl Robot {
                         why: why.map(|e| e.to_string()),
                     });
                 }
-                Decision::GoalReached => {
-                    let leg = run.leg;
-                    if !leg.resting {
-                        events.push(EventKind::GoalReached {
-                            goal_index: leg.goal_index,
-                            loop_index: leg.loop_index,
-                        });
-                    }
-                    if run.route.ends_loop(leg) {
-                        events.push(EventKind::LoopDone {
-                            loop_index: leg.loop_index,
-                        });
-                    }
-                    match run.route.after(leg) {
-                        Some(next) => {
-                            run.leg = next;
-                            run.moved = true;
-                        }
-                        None => reached = true,
-                    }
-                }
+                TaskStep::GoalReached { leg } => events.push(EventKind::GoalReached {
+                    goal_index: leg.goal_index,
+                    loop_index: leg.loop_index,
+                }),
+                TaskStep::LoopDone { loop_index } => events.push(EventKind::LoopDone { loop_index }),
+                TaskStep::Done => reached = true,
             }
         }
         let task = run.task.clone();
@@ -530,7 +512,7 @@ impl Robot {
     /// End the running task in `state` (`done` or `cancelled`), with its event.
     fn end(&mut self, state: TaskState, now: f64, out: &mut Vec<Outgoing>) -> Option<Ended> {
         let run = self.running.take()?;
-        self.next_switch = run.supervisor.next_switch_id();
+        self.next_switch = run.runner.supervisor().next_switch_id();
         let kind = match state {
             TaskState::Done => EventKind::Done,
             _ => EventKind::Cancelled,

@@ -6,8 +6,8 @@ use crate::sim::Ballbot;
 use proto::{Loops, MovingGoal, Optimality};
 
 use crate::cli::surveillance_patrol;
+use crate::obstacle::Overlay;
 use crate::obstacle::{Obstacle, ObstacleShape, Obstacles};
-use crate::service::obstacles::Overlay;
 
 fn patrol_planner() -> Planner {
     let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml"));
@@ -156,7 +156,7 @@ fn run_among(
             let current = robot
                 .running
                 .as_ref()
-                .map(|r| r.route.clone())
+                .map(|r| r.runner.route().clone())
                 .unwrap_or(route.clone());
             let repaired = Arc::new(planner.repaired(&current, overlay));
             out.extend(robot.reroute(repaired, planner, t).0);
@@ -214,7 +214,7 @@ fn a_robot_goes_around_an_obstacle_that_steps_onto_its_way() {
                 // it waits), a tenth, two tenths … nine tenths along
                 // one of the nodes left.
                 let r = robot.running.as_ref().unwrap();
-                let step = r.supervisor.current_step().unwrap();
+                let step = r.runner.supervisor().current_step().unwrap();
                 let s = robot.last_pose.as_ref().unwrap().state;
                 let along = |n: u32, f: f64| {
                     let r = planner
@@ -227,7 +227,7 @@ fn a_robot_goes_around_an_obstacle_that_steps_onto_its_way() {
                 // meets the person and it is cut short. A connector
                 // (how a robot at rest starts) leads to a node not yet
                 // started: the way left begins there.
-                let tree = route.tree(r.leg);
+                let tree = route.tree(r.runner.leg());
                 let (end, left) = match step {
                     Step::Node(n) => (planner.library.end_state(*n), tree.path_from(*n)[1..].to_vec()),
                     Step::Connector(c) => (

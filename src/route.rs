@@ -18,10 +18,10 @@ use crate::map::Map;
 use crate::obstacle::World;
 use crate::tree::Tree;
 
-use super::obstacles::Overlay;
+use crate::obstacle::Overlay;
 
 /// Where along its route a task is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 pub struct Leg {
     /// The goal being approached (for the rest leg: the last goal's).
     pub goal_index: u32,
