@@ -15,10 +15,8 @@ use gracenav_proto::{ErrorCode, Loops, ProtoError};
 use crate::connector::Connectors;
 use crate::graph::Graph;
 use crate::map::Map;
-use crate::obstacle::World;
+use crate::obstacle::{Overlay, World};
 use crate::tree::Tree;
-
-use crate::obstacle::Overlay;
 
 /// Where along its route a task is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]

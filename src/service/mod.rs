@@ -74,6 +74,7 @@ pub use config::{Mode, ServiceConfig};
 
 use crate::obstacle::Overlay;
 use crate::route::Route;
+
 use clock::{Clock, Now};
 use dispatch::{Input, Kind, Service};
 use hub::Hub;

@@ -25,15 +25,16 @@ use tokio::task::JoinHandle;
 use zenoh::sample::Sample;
 use zenoh::Session;
 
+use crate::library::Library;
+use crate::obstacle::Overlay;
+use crate::tree::Tree;
+
 use super::clock::{Clock, Now};
 use super::hub::{Hub, SlowPose};
 use super::outbox::Outbox;
 use super::robot::Outgoing;
 use super::state::Planner;
 use super::throttle::Throttle;
-use crate::library::Library;
-use crate::obstacle::Overlay;
-use crate::tree::Tree;
 
 /// The state that decides: the task registry and the planner it plans on
 /// (replaced whole by a map put).

@@ -16,8 +16,7 @@ use crate::connector::{ConnectorParams, Connectors, Measured};
 use crate::graph::Graph;
 use crate::library::{Library, LibraryParams, TooManyPolicies};
 use crate::map::{Map, MapSource, PartsError};
-use crate::obstacle::Obstacles;
-use crate::obstacle::Overlay;
+use crate::obstacle::{Obstacles, Overlay};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
 use crate::route::Route;
@@ -59,6 +58,7 @@ pub struct Planner {
     pub composition: Composition,
     trees: Mutex<VecDeque<(TreeKey, TreeCell)>>,
     max_trees: usize,
+    /// Also bounds the cache, in bytes (`max_tree_bytes`).
     budget: MapBudget,
 }
 
@@ -301,19 +301,28 @@ impl Planner {
         );
         // Built outside the cache's lock, so that one goal's build never
         // blocks another goal's.
-        self.cell(key)
+        let cell = self.cell(key);
+        let mut built = false;
+        let tree = cell
             .get_or_init(|| {
+                built = true;
                 self.connectors
                     .destination(&self.library, &self.graph, &self.map, goal, criterion)
                     .map(Arc::new)
                     .map_err(goal_error)
             })
-            .clone()
+            .clone();
+        if built {
+            // Its bytes count only now that it is built.
+            self.trim(&mut self.trees.lock().unwrap_or_else(|p| p.into_inner()));
+        }
+        tree
     }
 
     /// The cache's cell for `key`, the most recently used now: the one
-    /// there, or a new empty one (the least recently used beyond
-    /// `max_trees` dropped).
+    /// there, or a new empty one. The least recently used beyond
+    /// `max_trees`, or past `max_tree_bytes` of built trees, are dropped;
+    /// the newest stays.
     fn cell(&self, key: TreeKey) -> TreeCell {
         let mut trees = self.trees.lock().unwrap_or_else(|p| p.into_inner());
         let hit = match trees.iter().position(|(k, _)| *k == key) {
@@ -321,8 +330,29 @@ impl Planner {
             None => TreeCell::default(),
         };
         trees.push_front((key, hit.clone()));
-        trees.truncate(self.max_trees);
+        self.trim(&mut trees);
         hit
+    }
+
+    /// Drop the least recently used trees beyond `max_trees`, or past
+    /// `max_tree_bytes` of built trees; the newest stays.
+    fn trim(&self, trees: &mut VecDeque<(TreeKey, TreeCell)>) {
+        let mut bytes = 0;
+        let kept = trees
+            .iter()
+            .take(self.max_trees)
+            .position(|(_, cell)| {
+                bytes += cell_bytes(cell);
+                bytes > self.budget.max_tree_bytes
+            })
+            .map_or(self.max_trees, |over| over.max(1));
+        trees.truncate(kept);
+    }
+
+    /// Bytes of the trees the cache keeps now.
+    pub fn cached_tree_bytes(&self) -> usize {
+        let trees = self.trees.lock().unwrap_or_else(|p| p.into_inner());
+        trees.iter().map(|(_, cell)| cell_bytes(cell)).sum()
     }
 
     /// What the supervisors of this planner plan with, among `obstacles`.
@@ -404,6 +434,14 @@ pub fn goal_error(e: GoalError) -> ProtoError {
         GoalError::Unreachable(..) => ErrorCode::Unreachable,
     };
     ProtoError::new(code, e.to_string())
+}
+
+/// Bytes of a cache cell's tree: none while it is built or for an error.
+fn cell_bytes(cell: &TreeCell) -> usize {
+    match cell.get() {
+        Some(Ok(tree)) => tree.bytes(),
+        _ => 0,
+    }
 }
 
 #[cfg(test)]
@@ -492,6 +530,42 @@ mod tests {
             "goals are passed without a jump: {}",
             m.max_acc_jump
         );
+    }
+
+    #[test]
+    fn the_tree_cache_keeps_within_its_bytes_and_the_newest_tree_whatever_its_size() {
+        let goals = [[2.0, 2.0], [0.5, 1.0], [2.5, 0.5], [0.5, 2.5], [1.5, 0.5]];
+        let route = |planner: &Planner, [x, y]: [f64; 2]| {
+            planner
+                .route(&gracenav_proto::Goal::Point { x, y }, Optimality::Fastest)
+                .unwrap()
+        };
+        let one = route(&lab(MapBudget::default()), goals[0])
+            .tree(Default::default())
+            .bytes();
+        // Room for two and a half trees: two are kept, never three.
+        let planner = lab(MapBudget {
+            max_tree_bytes: one * 5 / 2,
+            ..MapBudget::default()
+        });
+        for (k, &goal) in goals.iter().enumerate() {
+            route(&planner, goal);
+            let bytes = planner.cached_tree_bytes();
+            assert!(
+                bytes <= one * 5 / 2,
+                "after goal {k}: {bytes} B cached, one tree is {one} B"
+            );
+            assert_eq!(bytes, one * (k + 1).min(2), "after goal {k}");
+        }
+        // Room for none: the newest stays.
+        let planner = lab(MapBudget {
+            max_tree_bytes: 1,
+            ..MapBudget::default()
+        });
+        for &goal in &goals[..2] {
+            route(&planner, goal);
+            assert_eq!(planner.cached_tree_bytes(), one);
+        }
     }
 
     #[test]

@@ -98,6 +98,9 @@ pub struct LimitsConfig {
     pub max_goals: usize,
     /// Single-goal trees kept in memory; the least recently used goes first.
     pub max_trees: usize,
+    /// Bytes of single-goal trees kept in memory at most
+    /// ([`MapBudget::max_tree_bytes`]).
+    pub max_tree_bytes: usize,
     /// Largest request payload accepted before parsing (bytes).
     pub max_payload_bytes: usize,
     /// Robots navd keeps at most. Robots that hold no task and have sent
@@ -123,6 +126,7 @@ impl Default for LimitsConfig {
             max_waiting_tasks: 1024,
             max_goals: wire.max_goals,
             max_trees: 64,
+            max_tree_bytes: budget.max_tree_bytes,
             max_payload_bytes: wire.max_payload_bytes,
             max_robots: 4096,
             max_map_cells: budget.max_map_cells,
@@ -148,6 +152,7 @@ impl LimitsConfig {
         MapBudget {
             max_map_cells: self.max_map_cells,
             max_policies: self.max_policies,
+            max_tree_bytes: self.max_tree_bytes,
         }
     }
 }
@@ -222,7 +227,8 @@ impl ZenohConfig {
     }
 }
 
-/// What a map may cost navd (`[limits] max_map_cells`, `max_policies`). A
+/// What a map may cost navd (`[limits] max_map_cells`, `max_policies`,
+/// `max_tree_bytes`). A
 /// map whose grid has more cells is refused before anything is built. A
 /// map whose finer halving rounds would pass the policy budget is placed
 /// without them ([`crate::library::Library::instantiate_within`]); one whose
@@ -240,6 +246,11 @@ pub struct MapBudget {
     /// 100 m × 100 m site's 12.0 M (its finer halving rounds left out) at
     /// 565 MB.
     pub max_policies: usize,
+    /// Bytes of single-goal trees the planner's cache keeps at most, beside
+    /// `max_trees`: the least recently used go first, and the newest stays
+    /// whatever its size. 512 MiB: 32 of depot's 16 MB trees, a dozen on a
+    /// map at `max_policies`. A tree a task runs on stays with the task.
+    pub max_tree_bytes: usize,
 }
 
 impl Default for MapBudget {
@@ -247,6 +258,7 @@ impl Default for MapBudget {
         MapBudget {
             max_map_cells: 25_000_000,
             max_policies: 16_000_000,
+            max_tree_bytes: 512 << 20,
         }
     }
 }

@@ -57,6 +57,7 @@ max_finished_tasks = 10
 max_waiting_tasks = 5
 max_goals = 8
 max_trees = 3
+max_tree_bytes = 1000000
 max_payload_bytes = 65536
 max_robots = 7
 max_map_cells = 1000
@@ -91,6 +92,7 @@ connect = ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
             max_waiting_tasks: 5,
             max_goals: 8,
             max_trees: 3,
+            max_tree_bytes: 1_000_000,
             max_payload_bytes: 65536,
             max_robots: 7,
             max_map_cells: 1000,

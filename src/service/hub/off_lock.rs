@@ -15,11 +15,12 @@ use std::sync::Arc;
 
 use gracenav_proto::{PoseUpdate, ProtoError, RobotId, TaskId, TaskState, TaskStatus, TaskSubmit};
 
-use super::{task_id, Hub};
 use crate::route::{Leg, Route};
 use crate::service::clock::Now;
 use crate::service::robot::{Ended, Outgoing, Robot};
 use crate::service::state::Planner;
+
+use super::{task_id, Hub};
 
 /// A robot's pose whose step needs a connector, with a copy of the robot to
 /// run it on. A connector costs milliseconds of closed-loop verification:

@@ -9,7 +9,6 @@ use std::sync::Arc;
 use gracenav_proto as proto;
 use proto::{Event, EventKind, PoseUpdate, Progress, RobotId, SwitchId, TaskId, TaskState};
 
-use super::state::Planner;
 use crate::connector::Measured;
 use crate::library::Library;
 use crate::route::{Leg, Route};
@@ -19,6 +18,8 @@ use crate::supervisor::{
     SwitchReason,
 };
 use crate::tree::Tree;
+
+use super::state::Planner;
 
 /// A message for the network, in the order it must go out.
 #[derive(Debug, Clone, PartialEq)]

@@ -6,8 +6,7 @@ use crate::sim::Ballbot;
 use proto::{Loops, MovingGoal, Optimality};
 
 use crate::cli::surveillance_patrol;
-use crate::obstacle::Overlay;
-use crate::obstacle::{Obstacle, ObstacleShape, Obstacles};
+use crate::obstacle::{Obstacle, ObstacleShape, Obstacles, Overlay};
 
 fn patrol_planner() -> Planner {
     let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml"));
