@@ -461,7 +461,8 @@ mod tests {
     }
 
     #[test]
-    fn the_surveillance_patrol_runs_offline_through_its_goals_in_order_without_a_jump_and_comes_to_rest() {
+    fn the_surveillance_patrol_runs_offline_from_seeded_starts_through_its_goals_in_order_without_a_jump() {
+        use crate::map::standable::{self, Standable};
         use crate::offline::{self, Scenario};
         use crate::route::Leg;
         use crate::supervisor::Composition;
@@ -478,58 +479,75 @@ mod tests {
             resting: true,
         });
         let end = planner.library.end_state(rest.goal);
-        let scenario = Scenario {
-            start: [0.75, 0.75, 0.0, 0.0],
-            disturbances: Vec::new(),
-            time_limit: 120.0,
-            composition: Composition::Graceful,
-        };
+        // The demo's start, and standable places drawn by seed that the
+        // patrol's first goal can be reached from.
+        let seed = 24;
+        let standable = Standable::new(
+            &planner.map,
+            planner.library.params.robot_radius,
+            standable::MARGIN,
+        );
+        let first = [2.25, 0.75];
+        let drawn = standable
+            .sample_positions(&planner.map, 64, seed)
+            .into_iter()
+            .filter(|&p| standable.is_servable(&planner.map, p, first))
+            .take(2);
         let closed_loop = planner.library.palette.closed_loop();
-        let out = offline::run(
-            &planner.planning(Obstacles::none()),
-            route,
-            &closed_loop,
-            [end[0], end[1]],
-            &scenario,
-        );
-        let goals: Vec<(u32, u32)> = out
-            .goals
-            .iter()
-            .map(|(_, l)| (l.goal_index, l.loop_index))
-            .collect();
-        assert_eq!(
-            goals,
-            [(0, 0), (1, 0), (2, 0), (3, 0), (0, 1), (1, 1), (2, 1), (3, 1)],
-            "each goal of each loop, in order"
-        );
-        assert!(
-            out.reached,
-            "the task is not done: {:?}",
-            &out.steps[out.steps.len().saturating_sub(4)..]
-        );
-        assert!(
-            out.final_error_m <= 0.05 && out.final_speed <= 0.05,
-            "{:.3} m off at {:.3} m/s",
-            out.final_error_m,
-            out.final_speed
-        );
-        assert!(
-            out.min_clearance_m >= 0.0,
-            "clearance {:.3} m",
-            out.min_clearance_m
-        );
-        assert_eq!(out.balances, 0);
-        let m = out.metrics();
-        eprintln!(
-            "patrol: done in {:?} s, {} switches, {} nominal junctions, max acc jump {:.2e}",
-            out.arrival_time, out.switches, m.nominal_junctions, m.max_acc_jump
-        );
-        assert!(m.nominal_junctions >= 8, "{m:?}");
-        assert!(
-            m.max_acc_jump <= 1e-6,
-            "goals are passed without a jump: {}",
-            m.max_acc_jump
-        );
+        for start in std::iter::once([0.75, 0.75]).chain(drawn) {
+            let scenario = Scenario {
+                start: [start[0], start[1], 0.0, 0.0],
+                disturbances: Vec::new(),
+                time_limit: 120.0,
+                composition: Composition::Graceful,
+            };
+            let out = offline::run(
+                &planner.planning(Obstacles::none()),
+                route.clone(),
+                &closed_loop,
+                [end[0], end[1]],
+                &scenario,
+            );
+            let at = format!("from {start:?} (seed {seed})");
+            let goals: Vec<(u32, u32)> = out
+                .goals
+                .iter()
+                .map(|(_, l)| (l.goal_index, l.loop_index))
+                .collect();
+            assert_eq!(
+                goals,
+                [(0, 0), (1, 0), (2, 0), (3, 0), (0, 1), (1, 1), (2, 1), (3, 1)],
+                "{at}: each goal of each loop, in order"
+            );
+            assert!(
+                out.reached,
+                "{at}: the task is not done: {:?}",
+                &out.steps[out.steps.len().saturating_sub(4)..]
+            );
+            assert!(
+                out.final_error_m <= 0.05 && out.final_speed <= 0.05,
+                "{at}: {:.3} m off at {:.3} m/s",
+                out.final_error_m,
+                out.final_speed
+            );
+            assert!(
+                out.min_clearance_m >= 0.0,
+                "{at}: clearance {:.3} m",
+                out.min_clearance_m
+            );
+            assert_eq!(out.balances, 0, "{at}");
+            let m = out.metrics();
+            eprintln!(
+                "patrol {at}: done in {:?} s, {} switches, {} nominal junctions, max acc jump {:.2e}",
+                out.arrival_time, out.switches, m.nominal_junctions, m.max_acc_jump
+            );
+            assert!(m.nominal_junctions >= 8, "{at}: {m:?}");
+            assert!(
+                m.max_acc_jump <= 1e-6,
+                "{at}: goals are passed without a jump: {}",
+                m.max_acc_jump
+            );
+        }
     }
 
     #[test]
