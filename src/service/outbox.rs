@@ -9,10 +9,10 @@
 //! another robot or a query. A switch is spliced only when its turn comes,
 //! so the first of two is on its way before the next is built.
 //!
-//! A message is stamped with the store's last write issued when it is
-//! queued, and leaves only once that write is done ([`written_up_to`]): a
-//! client that sees an event finds its change in the database, whatever
-//! happens to navd after.
+//! A message is stamped with the store's last write issued for its robot's
+//! tasks when it is queued, and leaves only once that write is done
+//! ([`written_up_to`]): a client that sees an event finds its change in the
+//! database, whatever happens to navd after.
 //!
 //! The hop from the deciding thread to the lane's task costs a thread
 //! wake-up on the pose → switch path (measured by `navd latency`); it buys a
@@ -42,7 +42,7 @@ const LANE_CAPACITY: usize = 1024;
 
 /// A message on its lane, with the planner it was decided on (a switch is
 /// spliced on that one, even if a map put has replaced it since) and the
-/// store's last write issued when it was.
+/// store's write it waits for.
 struct Queued {
     planner: Arc<Planner>,
     msg: Outgoing,
@@ -79,9 +79,15 @@ impl Outbox {
     }
 
     /// Queue `out`, in order, each on its robot's lane, to leave once the
-    /// store's write `stamp` is done; a message its full lane refuses is
-    /// counted in `dropped`. Never blocks.
-    pub fn send(&mut self, planner: &Arc<Planner>, out: Vec<Outgoing>, stamp: u64, dropped: &AtomicU64) {
+    /// store's write `stamp(robot)` is done; a message its full lane
+    /// refuses is counted in `dropped`. Never blocks.
+    pub fn send(
+        &mut self,
+        planner: &Arc<Planner>,
+        out: Vec<Outgoing>,
+        stamp: impl Fn(&RobotId) -> u64,
+        dropped: &AtomicU64,
+    ) {
         for msg in out {
             let robot = match &msg {
                 Outgoing::Switch(order) => order.robot.clone(),
@@ -97,7 +103,7 @@ impl Outbox {
             let queued = Queued {
                 planner: planner.clone(),
                 msg,
-                stamp,
+                stamp: stamp(&robot),
             };
             if lane.tx.try_send(queued).is_err() {
                 let count = dropped.fetch_add(1, Ordering::Relaxed) + 1;

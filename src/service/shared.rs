@@ -119,7 +119,7 @@ impl Shared {
         let mut locked = self.locked.lock().unwrap_or_else(PoisonError::into_inner);
         let Locked { core, outbox } = &mut *locked;
         let (result, out) = f(core);
-        let stamp = core.hub.journal().issued();
+        let stamp = |robot: &RobotId| core.hub.write_stamp(robot);
         outbox.send(&core.planner, out, stamp, &self.counters.dropped_messages);
         result
     }
@@ -134,7 +134,7 @@ impl Shared {
         core.hub.forget_idle(now);
         outbox.retain(|robot| core.hub.knows(robot));
         let out = core.hub.pause_silent(now);
-        let stamp = core.hub.journal().issued();
+        let stamp = |robot: &RobotId| core.hub.write_stamp(robot);
         outbox.send(&core.planner, out, stamp, &self.counters.dropped_messages);
     }
 

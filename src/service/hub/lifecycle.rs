@@ -419,9 +419,12 @@ impl Hub {
         counted > 0
     }
 
-    /// Issue the write of task `i`'s record ([`Journal::update`](super::super::store::Journal::update)): done
-    /// off the lock, before any message returned with it leaves.
-    pub(super) fn save(&self, i: usize) {
-        self.store.update(&self.tasks[i].record);
+    /// Issue the write of task `i`'s record
+    /// ([`Journal::update`](super::super::store::Journal::update)), done off
+    /// the lock: its robot's messages from now on leave after it
+    /// ([`Hub::write_stamp`]).
+    pub(super) fn save(&mut self, i: usize) {
+        let n = self.store.update(&self.tasks[i].record);
+        self.stamps.insert(self.tasks[i].robot().clone(), n);
     }
 }

@@ -135,6 +135,9 @@ pub struct Hub {
     next_seq: u64,
     /// Where its changes are written, off the lock.
     store: Journal,
+    /// The number of the last write issued for each robot's tasks
+    /// ([`Hub::write_stamp`]).
+    stamps: HashMap<RobotId, u64>,
     max_finished_tasks: usize,
     max_waiting_tasks: usize,
     max_robots: usize,
@@ -161,6 +164,7 @@ impl Hub {
             waiting: HashMap::new(),
             next_seq: loaded.next_seq,
             store,
+            stamps: HashMap::new(),
             max_finished_tasks: config.limits.max_finished_tasks,
             max_waiting_tasks: config.limits.max_waiting_tasks,
             max_robots: config.limits.max_robots,
@@ -196,6 +200,14 @@ impl Hub {
     /// Where the registry's changes are written.
     pub fn journal(&self) -> &Journal {
         &self.store
+    }
+
+    /// The stamp for `robot`'s messages decided now: the number of the last
+    /// write issued for its tasks (0 for none). A message leaves once that
+    /// write is done, so it never announces what the database does not
+    /// hold, and waits for no other robot's write.
+    pub fn write_stamp(&self, robot: &RobotId) -> u64 {
+        self.stamps.get(robot).copied().unwrap_or(0)
     }
 
     /// Tasks that wait without a route (restored from the store): the shell
@@ -299,13 +311,14 @@ impl Hub {
         let task = record.status.task.clone();
         // Written before anything is announced: an accepted task survives a
         // crash at any later moment.
-        self.store.insert(&record).map_err(|e| {
+        let written = self.store.insert(&record).map_err(|e| {
             tracing::error!(error = %e, "cannot store a task; refused");
             ProtoError::new(
                 ErrorCode::Internal,
                 format!("the task could not be stored, so it was not accepted: {e}"),
             )
         })?;
+        self.stamps.insert(submit.robot.clone(), written);
         self.next_seq = self.next_seq.max(seq + 1);
         self.tasks.push(Task {
             record,
@@ -425,6 +438,7 @@ impl Hub {
         for id in &forgotten {
             self.robots.remove(id);
             self.links.remove(id);
+            self.stamps.remove(id);
         }
     }
 

@@ -715,7 +715,11 @@ fn a_stalled_disk_holds_no_decision_and_the_change_is_stored_once_it_clears() {
             .unwrap();
         assert_eq!(status.state, TaskState::Cancelled);
         assert!(kinds(&out).iter().any(|(_, k)| *k == EventKind::Cancelled));
-        assert!(*hub.journal().written().borrow() < hub.journal().issued());
+        // Its robot's messages wait for the cancel's write; another's do not.
+        let stamp = hub.write_stamp(&robot());
+        assert_eq!(stamp, hub.journal().issued());
+        assert!(*hub.journal().written().borrow() < stamp);
+        assert_eq!(hub.write_stamp(&RobotId::new("bb2").unwrap()), 0);
         drop(stall);
     }
     let (hub, _) = open(Store::open(&path).unwrap(), &patient());

@@ -9,11 +9,13 @@
 //! goes on; the writer commits it and then advances [`Journal::written`]
 //! past its number.
 //!
-//! "Written before announced" holds per message: the messages a decision
-//! returns are stamped with [`Journal::issued`] when they are queued, and a
-//! robot's lane puts a message only once [`Journal::written`] has reached
-//! its stamp ([`written_up_to`]). A slow disk delays the messages that
-//! announce changes; it never holds the lock, a pose callback or a query.
+//! "Written before announced" holds per robot: the messages a decision
+//! returns for a robot are stamped with the number of the last write issued
+//! for that robot's tasks when they are queued, and the robot's lane puts
+//! a message only once [`Journal::written`] has reached its stamp
+//! ([`written_up_to`]). A slow disk delays the messages of the robots whose
+//! changes wait for it; it never holds the lock, a pose callback, a query
+//! or another robot.
 //!
 //! An accept is the exception on purpose: a task that cannot be stored is
 //! refused, so [`Journal::insert`] waits for its own commit (and the writes
@@ -78,24 +80,26 @@ impl Journal {
         &self.path
     }
 
-    /// Store a newly accepted task; returns once it is committed (after
-    /// every write issued before it).
-    pub fn insert(&self, task: &StoredTask) -> Result<(), StoreError> {
+    /// Store a newly accepted task; returns its number once it is
+    /// committed (after every write issued before it) and
+    /// [`Journal::written`] has passed it.
+    pub fn insert(&self, task: &StoredTask) -> Result<u64, StoreError> {
         let (reply, answer) = mpsc::sync_channel(1);
-        self.issue(Job::Insert(task.clone(), reply));
-        answer.recv().unwrap_or_else(|_| {
+        let n = self.issue(Job::Insert(task.clone(), reply));
+        let stored = answer.recv().unwrap_or_else(|_| {
             Err(StoreError::Writer {
                 path: self.path.clone(),
                 why: "it stopped (a bug); see the log".to_owned(),
             })
-        })
+        });
+        stored.map(|()| n)
     }
 
-    /// Store what changed in a task; returns at once. A write that fails is
-    /// logged by the writer, not undone: the robot has already moved on, and
-    /// memory stays the truth for this run.
-    pub fn update(&self, task: &StoredTask) {
-        self.issue(Job::Update(task.clone()));
+    /// Store what changed in a task; returns its number at once. A write
+    /// that fails is logged by the writer, not undone: the robot has
+    /// already moved on, and memory stays the truth for this run.
+    pub fn update(&self, task: &StoredTask) -> u64 {
+        self.issue(Job::Update(task.clone()))
     }
 
     /// Delete tasks navd no longer remembers; returns at once.
@@ -124,13 +128,15 @@ impl Journal {
         hold
     }
 
-    fn issue(&self, job: Job) {
+    /// Queue `job` under the next number, which it returns.
+    fn issue(&self, job: Job) -> u64 {
         let n = self.issued.fetch_add(1, Ordering::AcqRel) + 1;
         let sent = self.jobs.as_ref().is_some_and(|jobs| jobs.send((n, job)).is_ok());
         if !sent {
             // Only if the writer panicked; what it was to write is lost.
             tracing::error!(database = %self.path, "the store's writer is gone: a change was not stored");
         }
+        n
     }
 }
 
@@ -144,12 +150,19 @@ impl Drop for Journal {
     }
 }
 
-/// The writer: each job in turn, then `done` past its number.
+/// The writer: each job in turn, then `done` past its number (an insert's
+/// answer after that, so that its messages need not wait).
 fn write(store: Store, queue: mpsc::Receiver<(u64, Job)>, done: watch::Sender<u64>) {
+    // Issued under the core lock, so in order; the max keeps the mark from
+    // going back should two ever race.
+    let advance = |n: u64| done.send_modify(|w| *w = (*w).max(n));
     for (n, job) in queue {
         match job {
             Job::Insert(task, reply) => {
-                let _ = reply.send(store.insert(&task));
+                let stored = store.insert(&task);
+                advance(n);
+                let _ = reply.send(stored);
+                continue;
             }
             Job::Update(task) => {
                 if let Err(e) = store.update(&task) {
@@ -166,9 +179,7 @@ fn write(store: Store, queue: mpsc::Receiver<(u64, Job)>, done: watch::Sender<u6
                 let _ = held.recv();
             }
         }
-        // Issued under the core lock, so in order; the max keeps the mark
-        // from going back should two ever race.
-        done.send_modify(|w| *w = (*w).max(n));
+        advance(n);
     }
 }
 
@@ -198,9 +209,9 @@ mod tests {
         t.status.state = TaskState::Paused;
         journal.update(&t);
         t.status.state = TaskState::Done;
-        journal.update(&t);
-        let stamp = journal.issued();
+        let stamp = journal.update(&t);
         assert_eq!(stamp, 4, "an insert, the stall and two updates");
+        assert_eq!(journal.issued(), stamp);
         let mut written = journal.written();
         assert!(*written.borrow() < stamp, "nothing past the stall is written yet");
         let runtime = tokio::runtime::Builder::new_current_thread()
