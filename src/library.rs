@@ -156,108 +156,92 @@ impl Library {
     /// narrow scales are where the robot can go at all. So a halving round
     /// past the budget is left out, with the finer ones (the library's
     /// `params.max_rounds` says how many were placed), and if a narrow
-    /// round then passes it, the library is placed again with one halving
-    /// round fewer. Only a map whose d grid and narrow rounds alone need
-    /// more than the budget is refused. A map within the budget gets
-    /// exactly [`Library::instantiate`]'s library.
+    /// round then passes it, the last halving round is taken back and the
+    /// narrow rounds placed again. The library is the one placement with
+    /// those halving rounds in the first place gives. Only a map whose d
+    /// grid and narrow rounds alone need more than the budget is refused. A
+    /// map within the budget gets exactly [`Library::instantiate`]'s
+    /// library.
     pub fn instantiate_within(
         palette: Arc<Palette>,
         map: &Map,
         params: &LibraryParams,
         max_policies: usize,
     ) -> Result<Library, TooManyPolicies> {
-        let mut params = *params;
-        loop {
-            match Library::place_rounds(palette.clone(), map, &params, max_policies) {
-                Err((_, halving)) if halving > 1 => params.max_rounds = halving - 1,
-                placed => return placed.map_err(|(e, _)| e),
-            }
-        }
-    }
-
-    /// The rounds of [`Library::instantiate_within`]: a halving round past
-    /// the budget is left out (and the rest with it); a narrow round past
-    /// it refuses the library, with the number of halving rounds placed.
-    fn place_rounds(
-        palette: Arc<Palette>,
-        map: &Map,
-        params: &LibraryParams,
-        max_policies: usize,
-    ) -> Result<Library, (TooManyPolicies, usize)> {
         let stencils = Stencil::all(&palette, params.robot_radius);
         let samples = coverage_samples(map, params);
         let d = palette.params.primitives.d;
-        let mut covered = vec![false; samples.len()];
-        let mut stencil_of = Vec::new();
-        let mut rounds = Vec::new();
-        let mut spacings = Vec::new();
-        let mut finest = d;
-        let mut lattices = Vec::new();
-        let mut add_round = |grid: Grid, stencil_of: &mut Vec<u16>, rounds: &mut Vec<CoverageRound>| {
-            let round = rounds.len();
-            let first_new = stencil_of.len();
-            let lattice = place(map, &stencils, &grid, stencil_of, max_policies).inspect_err(|_| {
-                stencil_of.truncate(first_new);
-            })?;
-            spacings.push(grid.spacing);
-            let new = StartIndex::build(
-                map,
-                &palette,
-                &spacings,
-                lattice.placements(round, stencil_of, &stencils),
-            );
-            lattices.push(lattice);
-            cover(&new, &samples, &mut covered);
-            let coverage = if samples.is_empty() {
-                0.0
-            } else {
-                covered.iter().filter(|&&c| c).count() as f64 / samples.len() as f64
-            };
-            rounds.push(CoverageRound {
-                round,
-                scale: grid.scale,
-                spacing: grid.spacing,
-                policies: stencil_of.len(),
-                coverage,
-            });
-            Ok(coverage)
+        let mut placing = Placing {
+            map,
+            palette: &palette,
+            stencils: &stencils,
+            samples: &samples,
+            max_policies,
+            covered: vec![false; samples.len()],
+            stencil_of: Vec::new(),
+            rounds: Vec::new(),
+            spacings: Vec::new(),
+            lattices: Vec::new(),
         };
         let mut params = *params;
-        let mut halving = 0;
+        // What was placed after each halving round, to go back to when a
+        // narrow round passes the budget.
+        let mut after_halving = Vec::new();
         for round in 0..params.max_rounds.max(1) {
-            let spacing = d / f64::from(1u32 << round);
             let grid = Grid {
                 scale: 0,
-                spacing,
+                spacing: d / f64::from(1u32 << round),
                 skip_coarse: round > 0,
                 band: f64::INFINITY,
             };
-            match add_round(grid, &mut stencil_of, &mut rounds) {
+            match placing.add(grid) {
                 Ok(coverage) => {
-                    halving += 1;
-                    finest = finest.min(spacing);
+                    after_halving.push((placing.stencil_of.len(), placing.covered.clone()));
                     if coverage >= params.coverage_target {
                         break;
                     }
                 }
-                Err(e) if round == 0 => return Err((e, 0)),
+                Err(e) if round == 0 => return Err(e),
                 Err(_) => {
-                    params.max_rounds = halving;
+                    params.max_rounds = after_halving.len();
                     break;
                 }
             }
         }
-        for scale in 1..=palette.params.narrow.scales {
-            let spacing = d * NarrowParams::factor(scale);
-            finest = finest.min(spacing);
-            let grid = Grid {
-                scale,
-                spacing,
-                skip_coarse: false,
-                band: narrow_band(&palette, &stencils, scale, spacing),
-            };
-            add_round(grid, &mut stencil_of, &mut rounds).map_err(|e| (e, halving))?;
+        // The narrow rounds, with one halving round fewer each time they
+        // pass the budget: the rounds before are as a placement with fewer
+        // rounds would place them, so they are kept, not placed again.
+        loop {
+            let halving = after_halving.len();
+            let narrow = (1..=palette.params.narrow.scales).try_for_each(|scale| {
+                let spacing = d * NarrowParams::factor(scale);
+                placing
+                    .add(Grid {
+                        scale,
+                        spacing,
+                        skip_coarse: false,
+                        band: narrow_band(&palette, &stencils, scale, spacing),
+                    })
+                    .map(|_| ())
+            });
+            match narrow {
+                Ok(()) => break,
+                Err(e) if halving <= 1 => return Err(e),
+                Err(_) => {
+                    params.max_rounds = halving - 1;
+                    after_halving.pop();
+                    let (placed, covered) = after_halving.last().expect("the d grid's round").clone();
+                    placing.back_to(halving - 1, placed, covered);
+                }
+            }
         }
+        let Placing {
+            stencil_of,
+            rounds,
+            spacings,
+            lattices,
+            ..
+        } = placing;
         let index = StartIndex::build(
             map,
             &palette,
@@ -272,7 +256,7 @@ impl Library {
             params,
             stencil_of: stencil_of.into(),
             rounds,
-            finest_spacing: finest,
+            finest_spacing: spacings.iter().copied().fold(d, f64::min),
             index,
             stencils,
             lattices,
@@ -753,6 +737,71 @@ impl Disk {
     }
 }
 
+/// A library being placed, round by round.
+struct Placing<'a> {
+    map: &'a Map,
+    palette: &'a Palette,
+    stencils: &'a [Stencil],
+    samples: &'a [PositionState],
+    max_policies: usize,
+    /// Which coverage samples a start domain placed so far holds.
+    covered: Vec<bool>,
+    stencil_of: Vec<u16>,
+    rounds: Vec<CoverageRound>,
+    spacings: Vec<f64>,
+    lattices: Vec<Lattice>,
+}
+
+impl Placing<'_> {
+    /// Place `grid`'s round, and say what it covers: the fraction of the
+    /// samples the start domains placed so far hold. A round past the
+    /// budget leaves nothing of it.
+    fn add(&mut self, grid: Grid) -> Result<f64, TooManyPolicies> {
+        let round = self.rounds.len();
+        let first_new = self.stencil_of.len();
+        let lattice = place(
+            self.map,
+            self.stencils,
+            &grid,
+            &mut self.stencil_of,
+            self.max_policies,
+        )
+        .inspect_err(|_| self.stencil_of.truncate(first_new))?;
+        self.spacings.push(grid.spacing);
+        let new = StartIndex::build(
+            self.map,
+            self.palette,
+            &self.spacings,
+            lattice.placements(round, &self.stencil_of, self.stencils),
+        );
+        self.lattices.push(lattice);
+        cover(&new, self.samples, &mut self.covered);
+        let coverage = if self.samples.is_empty() {
+            0.0
+        } else {
+            self.covered.iter().filter(|&&c| c).count() as f64 / self.samples.len() as f64
+        };
+        self.rounds.push(CoverageRound {
+            round,
+            scale: grid.scale,
+            spacing: grid.spacing,
+            policies: self.stencil_of.len(),
+            coverage,
+        });
+        Ok(coverage)
+    }
+
+    /// Back to what the first `rounds` rounds placed: `placed` policies,
+    /// covering `covered`.
+    fn back_to(&mut self, rounds: usize, placed: usize, covered: Vec<bool>) {
+        self.stencil_of.truncate(placed);
+        self.rounds.truncate(rounds);
+        self.spacings.truncate(rounds);
+        self.lattices.truncate(rounds);
+        self.covered = covered;
+    }
+}
+
 /// The grid of one placement round.
 #[derive(Debug, Clone, Copy)]
 struct Grid {
@@ -1069,6 +1118,8 @@ pub(crate) mod tests {
             assert!(smaller.placements().take(d).eq(lib.placements().take(d)));
             let direct = Library::instantiate(lib.palette.clone(), map, &smaller.params);
             assert!(direct.placements().eq(smaller.placements()));
+            assert_eq!(direct.rounds, smaller.rounds, "budget {budget}");
+            assert_eq!(direct.finest_spacing, smaller.finest_spacing, "budget {budget}");
         }
         // Below the d grid's and the narrow scales' own: refused.
         let budget = with_rounds(1).len() - 1;
