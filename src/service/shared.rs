@@ -119,8 +119,7 @@ impl Shared {
         let mut locked = self.locked.lock().unwrap_or_else(PoisonError::into_inner);
         let Locked { core, outbox } = &mut *locked;
         let (result, out) = f(core);
-        let stamp = |robot: &RobotId| core.hub.write_stamp(robot);
-        outbox.send(&core.planner, out, stamp, &self.counters.dropped_messages);
+        self.publish(core, outbox, out);
         result
     }
 
@@ -134,6 +133,12 @@ impl Shared {
         core.hub.forget_idle(now);
         outbox.retain(|robot| core.hub.knows(robot));
         let out = core.hub.pause_silent(now);
+        self.publish(core, outbox, out);
+    }
+
+    /// Queue what `core` decided on its robots' lanes, each message to leave
+    /// once the store holds what its robot's tasks last changed.
+    fn publish(&self, core: &Core, outbox: &mut Outbox, out: Vec<Outgoing>) {
         let stamp = |robot: &RobotId| core.hub.write_stamp(robot);
         outbox.send(&core.planner, out, stamp, &self.counters.dropped_messages);
     }
