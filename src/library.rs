@@ -184,7 +184,7 @@ impl Library {
             lattices: Vec::new(),
         };
         let mut params = *params;
-        // What was placed after each halving round, to go back to when a
+        // What each halving round left covered, to go back to when a
         // narrow round passes the budget.
         let mut after_halving = Vec::new();
         for round in 0..params.max_rounds.max(1) {
@@ -196,7 +196,7 @@ impl Library {
             };
             match placing.add(grid) {
                 Ok(coverage) => {
-                    after_halving.push((placing.stencil_of.len(), placing.covered.clone()));
+                    after_halving.push(placing.covered.clone());
                     if coverage >= params.coverage_target {
                         break;
                     }
@@ -230,8 +230,8 @@ impl Library {
                 Err(_) => {
                     params.max_rounds = halving - 1;
                     after_halving.pop();
-                    let (placed, covered) = after_halving.last().expect("the d grid's round").clone();
-                    placing.back_to(halving - 1, placed, covered);
+                    let covered = after_halving.last().expect("the d grid's round").clone();
+                    placing.back_to(halving - 1, covered);
                 }
             }
         }
@@ -791,10 +791,10 @@ impl Placing<'_> {
         Ok(coverage)
     }
 
-    /// Back to what the first `rounds` rounds placed: `placed` policies,
-    /// covering `covered`.
-    fn back_to(&mut self, rounds: usize, placed: usize, covered: Vec<bool>) {
-        self.stencil_of.truncate(placed);
+    /// Back to what the first `rounds` rounds (at least one) placed, which
+    /// left `covered` covered.
+    fn back_to(&mut self, rounds: usize, covered: Vec<bool>) {
+        self.stencil_of.truncate(self.rounds[rounds - 1].policies);
         self.rounds.truncate(rounds);
         self.spacings.truncate(rounds);
         self.lattices.truncate(rounds);

@@ -350,7 +350,8 @@ impl Planner {
     }
 
     /// Bytes of the trees the cache keeps now.
-    pub fn cached_tree_bytes(&self) -> usize {
+    #[cfg(test)]
+    fn cached_tree_bytes(&self) -> usize {
         let trees = self.trees.lock().unwrap_or_else(|p| p.into_inner());
         trees.iter().map(|(_, cell)| cell_bytes(cell)).sum()
     }
