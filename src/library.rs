@@ -1218,18 +1218,30 @@ pub(crate) mod tests {
         }
     }
 
+    /// A synthetic `size` m map of `obstacles` boxes drawn by `seed`
+    /// ([`Map::synthetic`]), and its library of `max_rounds` halving rounds.
+    pub(crate) fn seeded_library(
+        size: f64,
+        obstacles: usize,
+        max_rounds: usize,
+        seed: u64,
+    ) -> (Map, Library) {
+        let map = Map::synthetic(size, obstacles, seed);
+        let params = LibraryParams {
+            max_rounds,
+            ..LibraryParams::default()
+        };
+        let lib = Library::instantiate(Arc::new(palette().clone()), &map, &params);
+        (map, lib)
+    }
+
     /// On seeded synthetic maps (the seed is in every message): a node read
     /// by search ([`Library::placed`]) is the walk's, and the start index
     /// agrees with a scan of the whole library.
     #[test]
     fn on_seeded_maps_a_node_read_by_search_and_the_start_lookup_agree_with_a_scan() {
         for seed in 0..3u64 {
-            let map = Map::synthetic(4.0, 4, seed);
-            let params = LibraryParams {
-                max_rounds: 2,
-                ..LibraryParams::default()
-            };
-            let lib = Library::instantiate(Arc::new(palette().clone()), &map, &params);
+            let (_, lib) = seeded_library(4.0, 4, 2, seed);
             assert!(!lib.is_empty(), "seed {seed}");
             for (id, placed) in lib.placements().enumerate() {
                 assert_eq!(lib.placed(id as u32), placed, "seed {seed} node {id}");

@@ -271,7 +271,7 @@ fn record(out: &mut Outcome, sim: &mut SimExecutor<StepPlan<'_>>, map: &Map, rob
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::connector::tests::lab_planning;
     use crate::connector::Connectors;
@@ -280,6 +280,31 @@ mod tests {
     use crate::sim::Drag;
     use crate::tree::tests::lab_tree;
     use crate::tree::Tree;
+
+    /// That the run `what` ended done, at rest within 5 cm (and 5 cm/s) of
+    /// its goal, its footprint clear of every obstacle all the way.
+    pub(crate) fn assert_arrived(out: &Outcome, what: &str) {
+        assert!(
+            out.reached,
+            "{what}: not done; last steps {:?}",
+            &out.steps[out.steps.len().saturating_sub(6)..]
+        );
+        assert!(
+            out.final_error_m <= 0.05,
+            "{what}: {:.3} m from the goal",
+            out.final_error_m
+        );
+        assert!(
+            out.final_speed <= 0.05,
+            "{what}: still moving at {:.3} m/s",
+            out.final_speed
+        );
+        assert!(
+            out.min_clearance_m >= 0.0,
+            "{what}: clearance {:.3} m",
+            out.min_clearance_m
+        );
+    }
 
     /// A point goal's route along `tree`.
     fn point(tree: &Tree) -> Arc<Route> {
@@ -303,26 +328,7 @@ mod tests {
                 composition: Composition::Graceful,
             };
             let out = run(&lab_planning(), point(tree), &cl, [2.0, 2.0], &scenario);
-            assert!(
-                out.reached,
-                "from {start:?}: not reached; steps {:?}",
-                &out.steps[..out.steps.len().min(6)]
-            );
-            assert!(
-                out.final_error_m <= 0.05,
-                "from {start:?}: {:.3} m from the goal",
-                out.final_error_m
-            );
-            assert!(
-                out.final_speed <= 0.05,
-                "from {start:?}: still moving at {:.3} m/s",
-                out.final_speed
-            );
-            assert!(
-                out.min_clearance_m >= 0.0,
-                "from {start:?}: clearance {:.3} m",
-                out.min_clearance_m
-            );
+            assert_arrived(&out, &format!("from {start:?}"));
             assert_eq!(out.exits, 0, "from {start:?}: a nominal run leaves no funnel");
             assert!(out.switches >= 2);
         }

@@ -754,15 +754,10 @@ pub(crate) mod tests {
     fn on_seeded_maps_trees_and_repairs_equal_a_brute_force_shortest_path() {
         use rand::{Rng, SeedableRng};
 
-        use crate::library::LibraryParams;
+        use crate::library::tests::seeded_library;
         use crate::obstacle::{tests::random_obstacles, Obstacles};
         for seed in 0..2u64 {
-            let map = Map::synthetic(3.5, 3, seed);
-            let params = LibraryParams {
-                max_rounds: 1,
-                ..LibraryParams::default()
-            };
-            let lib = Library::instantiate(Arc::new(palette().clone()), &map, &params);
+            let (_, lib) = seeded_library(3.5, 3, 1, seed);
             let graph = Graph::build(&lib);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             let holds: Vec<u32> = (0..lib.len() as u32)

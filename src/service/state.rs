@@ -464,6 +464,7 @@ mod tests {
     #[test]
     fn the_surveillance_patrol_runs_offline_from_seeded_starts_through_its_goals_in_order_without_a_jump() {
         use crate::map::standable::{self, Standable};
+        use crate::offline::tests::assert_arrived;
         use crate::offline::{self, Scenario};
         use crate::route::Leg;
         use crate::supervisor::Composition;
@@ -520,22 +521,7 @@ mod tests {
                 [(0, 0), (1, 0), (2, 0), (3, 0), (0, 1), (1, 1), (2, 1), (3, 1)],
                 "{at}: each goal of each loop, in order"
             );
-            assert!(
-                out.reached,
-                "{at}: the task is not done: {:?}",
-                &out.steps[out.steps.len().saturating_sub(4)..]
-            );
-            assert!(
-                out.final_error_m <= 0.05 && out.final_speed <= 0.05,
-                "{at}: {:.3} m off at {:.3} m/s",
-                out.final_error_m,
-                out.final_speed
-            );
-            assert!(
-                out.min_clearance_m >= 0.0,
-                "{at}: clearance {:.3} m",
-                out.min_clearance_m
-            );
+            assert_arrived(&out, &at);
             assert_eq!(out.balances, 0, "{at}");
             let m = out.metrics();
             eprintln!(

@@ -197,11 +197,16 @@ mod tests {
     use crate::service::store::tests::task;
     use gracenav_proto::TaskState;
 
+    /// A journal on a new database file in `dir`, and the file.
+    fn journal_in(dir: &tempfile::TempDir) -> (Journal, std::path::PathBuf) {
+        let path = dir.path().join("tasks.db");
+        (Journal::new(Store::open(&path).unwrap()).unwrap(), path)
+    }
+
     #[test]
     fn a_stalled_disk_holds_no_caller_and_the_writes_land_in_order() {
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("tasks.db");
-        let journal = Journal::new(Store::open(&path).unwrap()).unwrap();
+        let (journal, path) = journal_in(&dir);
         let mut t = task(1, TaskState::Running);
         journal.insert(&t).unwrap();
         let stall = journal.stall();
@@ -240,8 +245,7 @@ mod tests {
     #[test]
     fn a_dropped_journal_first_does_what_was_issued() {
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("tasks.db");
-        let journal = Journal::new(Store::open(&path).unwrap()).unwrap();
+        let (journal, path) = journal_in(&dir);
         let mut kept = task(1, TaskState::Running);
         let gone = task(2, TaskState::Done);
         journal.insert(&kept).unwrap();
