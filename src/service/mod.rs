@@ -49,6 +49,7 @@ pub mod hub;
 pub mod live;
 pub mod obstacles;
 pub mod outbox;
+mod pose_keys;
 pub mod recorder;
 mod replan;
 pub mod robot;

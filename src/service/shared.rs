@@ -32,6 +32,7 @@ use crate::tree::Tree;
 use super::clock::{Clock, Now};
 use super::hub::{Hub, SlowPose};
 use super::outbox::Outbox;
+use super::pose_keys::PoseKeys;
 use super::robot::Outgoing;
 use super::state::Planner;
 use super::throttle::Throttle;
@@ -93,13 +94,18 @@ impl Shared {
     pub fn new(core: Core, session: Session, keys: Keys, limits: Limits, clock: Clock) -> Shared {
         let runtime = tokio::runtime::Handle::current();
         let outbox = Outbox::new(
-            session,
+            session.clone(),
             keys.clone(),
             runtime.clone(),
             core.hub.journal().written(),
         );
+        let pose_keys = PoseKeys::new(session, keys.clone(), runtime.clone());
         Shared {
-            locked: Mutex::new(Locked { core, outbox }),
+            locked: Mutex::new(Locked {
+                core,
+                outbox,
+                pose_keys,
+            }),
             keys,
             limits,
             counters: Counters::default(),
@@ -114,24 +120,27 @@ impl Shared {
     /// robots' lanes before anyone else may decide; `f`'s other result is
     /// returned.
     pub fn act<R>(&self, f: impl FnOnce(&mut Core) -> (R, Vec<Outgoing>)) -> R {
-        // A panic while holding the lock is a bug, but the registry is
-        // still the best record of the tasks: carry on with it.
-        let mut locked = self.locked.lock().unwrap_or_else(PoisonError::into_inner);
-        let Locked { core, outbox } = &mut *locked;
+        let mut locked = self.lock();
+        let Locked { core, outbox, .. } = &mut *locked;
         let (result, out) = f(core);
         self.publish(core, outbox, out);
         result
     }
 
-    /// Forget the robots the hub finds idle ([`Hub::forget_idle`]) and
-    /// close their lanes, then pause the tasks of robots silent for their
-    /// pose timeout.
+    /// Forget the robots the hub finds idle ([`Hub::forget_idle`]), close
+    /// their lanes and undeclare their pose keys, then pause the tasks of
+    /// robots silent for their pose timeout.
     pub fn check_robots(&self) {
         let now = self.now();
-        let mut locked = self.locked.lock().unwrap_or_else(PoisonError::into_inner);
-        let Locked { core, outbox } = &mut *locked;
+        let mut locked = self.lock();
+        let Locked {
+            core,
+            outbox,
+            pose_keys,
+        } = &mut *locked;
         core.hub.forget_idle(now);
         outbox.retain(|robot| core.hub.knows(robot));
+        pose_keys.retain(|robot| core.hub.knows(robot));
         let out = core.hub.pause_silent(now);
         self.publish(core, outbox, out);
     }
@@ -146,17 +155,19 @@ impl Shared {
     /// Close every robot's lane: the returned tasks end once what the lanes
     /// hold has been put.
     pub fn close_lanes(&self) -> Vec<JoinHandle<()>> {
-        self.locked
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .outbox
-            .close()
+        self.lock().outbox.close()
     }
 
     /// Run `f` on the core to read it: nothing is decided, so nothing is
     /// published.
     pub fn read<R>(&self, f: impl FnOnce(&Core) -> R) -> R {
-        f(&self.locked.lock().unwrap_or_else(PoisonError::into_inner).core)
+        f(&self.lock().core)
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Locked> {
+        // A panic while holding the lock is a bug, but the registry is
+        // still the best record of the tasks: carry on with it.
+        self.locked.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
     /// The moment it is, on navd's clock.
@@ -194,15 +205,22 @@ impl Shared {
         };
         self.counters.poses.fetch_add(1, Ordering::Relaxed);
         let now = self.now();
-        let admitted = self.act(|core| {
-            if !core.hub.admits(&robot_key.robot) {
-                return (None, Vec::new());
-            }
-            let (out, slow) = core
-                .hub
-                .on_pose(robot_key.robot.clone(), pose, &core.planner, now);
-            (Some(slow.map(|s| (s, core.planner.clone()))), out)
-        });
+        let admitted = {
+            let mut locked = self.lock();
+            let Locked {
+                core,
+                outbox,
+                pose_keys,
+            } = &mut *locked;
+            core.hub.admits(&robot_key.robot).then(|| {
+                pose_keys.heard(&robot_key.robot);
+                let (out, slow) = core
+                    .hub
+                    .on_pose(robot_key.robot.clone(), pose, &core.planner, now);
+                self.publish(core, outbox, out);
+                slow.map(|s| (s, core.planner.clone()))
+            })
+        };
         let Some(slow) = admitted else {
             let count = self.counters.refused_robots.fetch_add(1, Ordering::Relaxed) + 1;
             // A flood of new ids logs a line at 1, 2, 4, 8, … drops, not one each.
@@ -282,6 +300,8 @@ fn dropped(counter: &AtomicU64, throttle: &Mutex<Throttle>, source: &str) -> Opt
 struct Locked {
     core: Core,
     outbox: Outbox,
+    /// The pose keys of the robots the core knows.
+    pose_keys: PoseKeys,
 }
 
 /// Where work off the lock runs: tokio's blocking pool, at most one job per
