@@ -30,7 +30,7 @@ use crate::obstacle::Overlay;
 use crate::tree::Tree;
 
 use super::clock::{Clock, Now};
-use super::hub::{Hub, SlowPose};
+use super::hub::{Hub, SlowPose, StartJob};
 use super::outbox::Outbox;
 use super::pose_keys::PoseKeys;
 use super::robot::Outgoing;
@@ -119,7 +119,7 @@ impl Shared {
     /// Run `f` on the core and queue the messages it returns on their
     /// robots' lanes before anyone else may decide; `f`'s other result is
     /// returned.
-    pub fn act<R>(&self, f: impl FnOnce(&mut Core) -> (R, Vec<Outgoing>)) -> R {
+    pub fn act<R>(self: &Arc<Self>, f: impl FnOnce(&mut Core) -> (R, Vec<Outgoing>)) -> R {
         let mut locked = self.lock();
         let Locked { core, outbox, .. } = &mut *locked;
         let (result, out) = f(core);
@@ -130,7 +130,7 @@ impl Shared {
     /// Forget the robots the hub finds idle ([`Hub::forget_idle`]), close
     /// their lanes and undeclare their pose keys, then pause the tasks of
     /// robots silent for their pose timeout.
-    pub fn check_robots(&self) {
+    pub fn check_robots(self: &Arc<Self>) {
         let now = self.now();
         let mut locked = self.lock();
         let Locked {
@@ -146,10 +146,14 @@ impl Shared {
     }
 
     /// Queue what `core` decided on its robots' lanes, each message to leave
-    /// once the store holds what its robot's tasks last changed.
-    fn publish(&self, core: &Core, outbox: &mut Outbox, out: Vec<Outgoing>) {
+    /// once the store holds what its robot's tasks last changed, and run
+    /// the starts it checked out off the lock ([`Hub::take_jobs`]).
+    fn publish(self: &Arc<Self>, core: &mut Core, outbox: &mut Outbox, out: Vec<Outgoing>) {
         let stamp = |robot: &RobotId| core.hub.write_stamp(robot);
         outbox.send(&core.planner, out, stamp, &self.counters.dropped_messages);
+        for job in core.hub.take_jobs() {
+            self.run_start(job, core.planner.clone());
+        }
     }
 
     /// Close every robot's lane: the returned tasks end once what the lanes
@@ -255,6 +259,37 @@ impl Shared {
                         Err(_) => {
                             tracing::error!(%robot, "a robot's step panicked; its pose is dropped");
                             core.hub.release(&robot, &core.planner, now)
+                        }
+                    };
+                    (again.map(|s| (s, core.planner.clone())), out)
+                });
+                if let Some((slow, planner)) = again {
+                    shared.run_slow(slow, planner);
+                }
+            },
+        );
+    }
+
+    /// Start a waiting task off the lock ([`OffLock`]), on the planner it
+    /// was checked out on, and hand the start back to the hub
+    /// ([`Hub::launched`]).
+    fn run_start(self: &Arc<Self>, job: StartJob, planner: Arc<Planner>) {
+        let shared = self.clone();
+        let (robot, task) = (job.robot().clone(), job.task().clone());
+        let on = planner.clone();
+        self.off_lock.run(
+            move || job.run(&on),
+            move |started| {
+                let now = shared.now();
+                let again = shared.act(|core| {
+                    let (out, again) = match started {
+                        Ok(started) => {
+                            let same = Arc::ptr_eq(&planner, &core.planner);
+                            core.hub.launched(started, same, &core.planner, now)
+                        }
+                        Err(_) => {
+                            tracing::error!(%robot, %task, "starting a task panicked; it fails");
+                            core.hub.start_panicked(&robot, &task, &core.planner, now)
                         }
                     };
                     (again.map(|s| (s, core.planner.clone())), out)

@@ -20,7 +20,7 @@ use crate::obstacle::{Obstacles, Overlay};
 use crate::palette::cache;
 use crate::palette::{Palette, PaletteParams};
 use crate::route::Route;
-use crate::supervisor::{entry, Composition, Planning};
+use crate::supervisor::{entry, Composition, Deferred, Planning};
 use crate::tree::{Criterion, Goal, GoalError, Tree};
 
 use super::config::{MapBudget, ServiceConfig};
@@ -375,8 +375,19 @@ impl Planner {
     /// with why no connector was had. Checked on the map alone: obstacles
     /// come and go within seconds, so a task whose way they block is taken
     /// and waits for one to open, rather than being refused.
-    pub fn check_start(&self, tree: &Tree, at: &Measured) -> Result<(), ProtoError> {
-        let planning = self.planning(Obstacles::none());
+    ///
+    /// With `deferred`, a check that would compute a connector raises it
+    /// instead and its result is not to be used.
+    pub fn check_start(
+        &self,
+        tree: &Tree,
+        at: &Measured,
+        deferred: Option<&Deferred>,
+    ) -> Result<(), ProtoError> {
+        let planning = Planning {
+            deferred,
+            ..self.planning(Obstacles::none())
+        };
         // A start domain that holds the robot is enough to start; the
         // connector entry might prefer is computed when the task starts.
         if entry(&planning, tree, None, at, false).is_ok() {

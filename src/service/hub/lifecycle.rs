@@ -189,7 +189,7 @@ impl Hub {
 
     /// Start task `i` on its robot: every `Robot::start` goes through here,
     /// or its result computed off the lock (`started`, from [`StartJob::run`]
-    /// on this robot as it is, its check passed).
+    /// on this robot as it is).
     /// It starts from its stored leg, from the robot's actual state; a task
     /// whose goal that state no longer leads to fails. A paused task whose
     /// robot still executes a switch waits instead: the robot follows the
@@ -198,6 +198,11 @@ impl Hub {
     /// rest where the last one ends; each pose tries again, and once the
     /// robot holds no switch the task starts or fails. `None` if the task
     /// has no route, its robot is not live, or it waits so.
+    ///
+    /// A waiting task whose start needs a connector starts off the lock:
+    /// its robot is checked out with a [`StartJob`] ([`Hub::take_jobs`]),
+    /// and the task starts when the job is back ([`Hub::launched`]); so it
+    /// does while its robot is checked out for other work. `None` then too.
     pub(super) fn launch(
         &mut self,
         i: usize,
@@ -211,27 +216,37 @@ impl Hub {
         let route = self.tasks[i].route.clone()?;
         let (task, leg) = (self.tasks[i].id().clone(), self.tasks[i].leg());
         let paused = self.tasks[i].state() == TaskState::Paused;
+        let waiting = self.tasks[i].waiting();
         let robot_id = self.tasks[i].robot().clone();
+        if started.is_none() && waiting && self.checked_out.contains_key(&robot_id) {
+            return None;
+        }
         let robot = self.robot_mut(&robot_id)?;
-        let (started, replaced) = match started {
-            Some(s) => {
+        let executing = robot.last_pose.as_ref()?.executing.is_some();
+        let result = match started {
+            Some(s) => s.check.map(|()| {
                 *robot = s.robot;
                 (s.out, s.replaced)
-            }
-            None => {
-                let executing = robot.last_pose.as_ref()?.executing.is_some();
-                match robot.check_start(&route, leg, planner) {
-                    Ok(()) => {}
-                    Err(e) if paused && executing => {
-                        tracing::debug!(%task, code = %e.code, message = e.message, "a paused task waits for its robot to end its switches");
-                        return None;
-                    }
-                    Err(e) => {
-                        tracing::info!(%task, code = %e.code, message = e.message, "a waiting task cannot start");
-                        return Some(vec![self.fail(i, e, now)]);
-                    }
+            }),
+            // Accepted running: its start was checked before it was.
+            None if !waiting => Ok(robot.start(task.clone(), route, leg, planner, now.posix)),
+            None => match robot.start_quick(task.clone(), route, leg, planner, now.posix) {
+                Some(result) => result,
+                None => {
+                    self.check_out_start(i, now);
+                    return None;
                 }
-                robot.start(task.clone(), route, leg, planner, now.posix)
+            },
+        };
+        let (started, replaced) = match result {
+            Ok(started) => started,
+            Err(e) if paused && executing => {
+                tracing::debug!(%task, code = %e.code, message = e.message, "a paused task waits for its robot to end its switches");
+                return None;
+            }
+            Err(e) => {
+                tracing::info!(%task, code = %e.code, message = e.message, "a waiting task cannot start");
+                return Some(vec![self.fail(i, e, now)]);
             }
         };
         let mut out = Vec::new();

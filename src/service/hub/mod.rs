@@ -121,8 +121,10 @@ impl Task {
 #[derive(Debug)]
 pub struct Hub {
     robots: HashMap<RobotId, Robot>,
-    /// Robots whose pose's step runs off the lock, by id.
+    /// Robots whose pose's step or task's start runs off the lock, by id.
     checked_out: HashMap<RobotId, CheckOut>,
+    /// Starts checked out and not yet taken to run ([`Hub::take_jobs`]).
+    jobs: Vec<StartJob>,
     /// Robots heard from or whose token went, by id.
     links: HashMap<RobotId, Link>,
     /// Every known task, oldest first.
@@ -155,6 +157,7 @@ impl Hub {
         let mut hub = Hub {
             robots: HashMap::new(),
             checked_out: HashMap::new(),
+            jobs: Vec::new(),
             links: HashMap::new(),
             tasks: loaded
                 .tasks
@@ -301,7 +304,7 @@ impl Hub {
                 Some(s) => s.check.clone()?,
                 None => {
                     if let Some(robot) = self.robots.get(&submit.robot) {
-                        robot.check_start(&route, Leg::default(), planner)?;
+                        robot.check_start(&route, Leg::default(), planner, None)?;
                     }
                 }
             }

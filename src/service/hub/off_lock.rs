@@ -4,8 +4,9 @@
 //! callback, Zenoh's receive too).
 //!
 //! The robot is *checked out*: a copy goes to a pool of its own with the
-//! work ([`SlowPose`] for a pose, [`StartJob`] for a task that starts at
-//! once), and the registry takes the result back. Meanwhile the robot's
+//! work ([`SlowPose`] for a pose, [`StartJob`] for a task that starts: at
+//! once when submitted, or when its turn comes), and the registry takes
+//! the result back. Meanwhile the robot's
 //! poses wait (the latest kept) and are taken after, in order. Whatever
 //! else changes the robot meanwhile (a task started, cancelled, paused or
 //! re-routed: every change goes through `Hub::robot_mut`) voids the work,
@@ -13,7 +14,7 @@
 
 use std::sync::Arc;
 
-use gracenav_proto::{PoseUpdate, ProtoError, RobotId, TaskId, TaskState, TaskStatus, TaskSubmit};
+use gracenav_proto::{ErrorCode, PoseUpdate, ProtoError, RobotId, TaskId, TaskState, TaskStatus, TaskSubmit};
 
 use crate::route::{Leg, Route};
 use crate::service::clock::Now;
@@ -61,33 +62,51 @@ pub struct SlowDone {
     ended: Option<Ended>,
 }
 
-/// A task about to start at once, with a copy of its robot to compute the
-/// start on ([`Hub::prepare_start`]): checking that the robot's state
-/// leads to the goal and entering the tree may each need a connector.
+/// A task about to start, with a copy of its robot to compute the start
+/// on: checking that the robot's state leads to the goal and entering the
+/// tree may each need a connector. A submit that starts at once
+/// ([`Hub::prepare_start`]) or a waiting task whose turn has come
+/// ([`Hub::launch`]).
 #[derive(Debug)]
 pub struct StartJob {
     robot: Robot,
     route: Arc<Route>,
+    leg: Leg,
     seq: u64,
     task: TaskId,
     now: Now,
 }
 
 impl StartJob {
+    /// The robot it is of.
+    pub fn robot(&self) -> &RobotId {
+        self.robot.id()
+    }
+
+    /// The task it starts.
+    pub fn task(&self) -> &TaskId {
+        &self.task
+    }
+
     /// Check and start the task on the copy, on `planner` (blocking).
     pub fn run(mut self, planner: &Planner) -> Started {
-        let leg = Leg::default();
-        let check = self.robot.check_start(&self.route, leg, planner);
+        let leg = self.leg;
+        let check = self.robot.check_start(&self.route, leg, planner, None);
         let (out, replaced) = match check {
-            Ok(()) => self
-                .robot
-                .start(self.task, self.route.clone(), leg, planner, self.now.posix),
+            Ok(()) => self.robot.start(
+                self.task.clone(),
+                self.route.clone(),
+                leg,
+                planner,
+                self.now.posix,
+            ),
             Err(_) => (Vec::new(), None),
         };
         Started {
             robot: self.robot,
             route: self.route,
             seq: self.seq,
+            task: self.task,
             check,
             out,
             replaced,
@@ -95,12 +114,13 @@ impl StartJob {
     }
 }
 
-/// A [`StartJob`] run, for [`Hub::submit_started`].
+/// A [`StartJob`] run, for [`Hub::submit_started`] or [`Hub::launched`].
 #[derive(Debug)]
 pub struct Started {
     pub(super) robot: Robot,
     route: Arc<Route>,
     pub(super) seq: u64,
+    task: TaskId,
     /// Whether the task may start: `not_covered` or `unreachable` refuse it.
     pub(super) check: Result<(), ProtoError>,
     pub(super) out: Vec<Outgoing>,
@@ -143,6 +163,7 @@ impl Hub {
         let job = StartJob {
             robot: robot.clone(),
             route: route.clone(),
+            leg: Leg::default(),
             seq,
             task: task_id(seq),
             now,
@@ -167,16 +188,126 @@ impl Hub {
         let check_out = self.checked_out.remove(&submit.robot).unwrap_or_default();
         let (route, seq) = (started.route.clone(), started.seq);
         let started = (!stale && !check_out.void).then_some(started);
-        let (result, mut out) = match self.accept(submit, route, Some(seq), started, planner, now) {
+        let (result, out) = match self.accept(submit, route, Some(seq), started, planner, now) {
             Ok((status, out)) => (Ok(status), out),
             Err(e) => (Err(e), Vec::new()),
         };
-        let Some(waiting) = check_out.waiting else {
-            return (result, out, None);
-        };
-        let (more, slow) = self.on_pose(submit.robot.clone(), waiting, planner, now);
-        out.extend(more);
+        let (out, slow) = self.back_in(submit.robot.clone(), out, check_out.waiting, true, planner, now);
         (result, out, slow)
+    }
+
+    /// A [`StartJob`] of a waiting task run (checked out by
+    /// [`Hub::launch`]): the task starts as the job started it, or fails or
+    /// waits as its check says, unless something changed meanwhile: the
+    /// robot (a cancel, another task), the task's turn or its route (new
+    /// obstacles), or `planner` is not the one it ran on. Then whatever of
+    /// the robot's tasks may start is started again on the robot as it is
+    /// now. The robot's pose that waited is taken after.
+    pub fn launched(
+        &mut self,
+        started: Started,
+        same_planner: bool,
+        planner: &Planner,
+        now: Now,
+    ) -> (Vec<Outgoing>, Option<SlowPose>) {
+        let id = started.robot.id().clone();
+        let Some(check_out) = self.checked_out.remove(&id) else {
+            return (Vec::new(), None);
+        };
+        let current = self.index(&started.task).filter(|&i| {
+            !check_out.void
+                && same_planner
+                && self.next_to_launch(&id, now) == Some(i)
+                && self.tasks[i]
+                    .route
+                    .as_ref()
+                    .is_some_and(|r| Arc::ptr_eq(r, &started.route))
+        });
+        let Some(i) = current else {
+            return self.back_in(id, Vec::new(), check_out.waiting, true, planner, now);
+        };
+        match self.launch(i, Some(started), planner, now) {
+            Some(out) => self.back_in(id, out, check_out.waiting, true, planner, now),
+            // It waits for its robot to end its switches: the next pose
+            // tries again, not this job at once.
+            None => self.back_in(id, Vec::new(), check_out.waiting, false, planner, now),
+        }
+    }
+
+    /// A [`StartJob`] of a waiting task panicked: a bug, so the task fails
+    /// rather than be tried again on every pose, and the robot goes back in
+    /// as it was.
+    pub fn start_panicked(
+        &mut self,
+        robot: &RobotId,
+        task: &TaskId,
+        planner: &Planner,
+        now: Now,
+    ) -> (Vec<Outgoing>, Option<SlowPose>) {
+        let waiting = self.checked_out.remove(robot).and_then(|c| c.waiting);
+        let mut out = Vec::new();
+        if let Some(i) = self.index(task).filter(|&i| self.tasks[i].waiting()) {
+            let error = ProtoError::new(
+                ErrorCode::Internal,
+                "navd failed while starting the task (a bug: its log says more); submit it again",
+            );
+            out.push(self.fail(i, error, now));
+        }
+        self.back_in(robot.clone(), out, waiting, true, planner, now)
+    }
+
+    /// What is to run off the lock: the starts [`Hub::launch`] checked out
+    /// since this was last asked. Each comes back through
+    /// [`Hub::launched`].
+    pub fn take_jobs(&mut self) -> Vec<StartJob> {
+        std::mem::take(&mut self.jobs)
+    }
+
+    /// Check task `i`'s robot out to start it off the lock
+    /// ([`Hub::take_jobs`]).
+    pub(super) fn check_out_start(&mut self, i: usize, now: Now) {
+        let task = &self.tasks[i];
+        let (Some(robot), Some(route)) = (self.robots.get(task.robot()), &task.route) else {
+            return;
+        };
+        self.jobs.push(StartJob {
+            robot: robot.clone(),
+            route: route.clone(),
+            leg: task.leg(),
+            seq: task.record.seq,
+            task: task.id().clone(),
+            now,
+        });
+        self.checked_out.insert(task.robot().clone(), CheckOut::default());
+    }
+
+    /// `robot` is back from off the lock, with `out` decided: if `advance`,
+    /// whatever of its tasks may start now does, then the pose that waited
+    /// is taken. Either may check it out again; the pose then waits on.
+    fn back_in(
+        &mut self,
+        robot: RobotId,
+        mut out: Vec<Outgoing>,
+        waiting: Option<PoseUpdate>,
+        advance: bool,
+        planner: &Planner,
+        now: Now,
+    ) -> (Vec<Outgoing>, Option<SlowPose>) {
+        if advance {
+            out.extend(self.advance(&robot, planner, now));
+        }
+        match (self.checked_out.get_mut(&robot), waiting) {
+            (Some(check_out), waiting @ Some(_)) => {
+                check_out.waiting = waiting;
+                (out, None)
+            }
+            (None, Some(pose)) => {
+                let (more, slow) = self.on_pose(robot, pose, planner, now);
+                out.extend(more);
+                (out, slow)
+            }
+            (_, None) => (out, None),
+        }
     }
 
     /// A valid pose from `robot`: the robot becomes known, its supervisor
@@ -236,26 +367,19 @@ impl Hub {
         if !self.robots.contains_key(&id) {
             return (Vec::new(), None);
         }
-        let (mut out, again) = if check_out.void || !same_planner {
+        let (out, again) = if check_out.void || !same_planner {
             self.on_pose(id.clone(), done.pose, planner, now)
         } else {
             self.robots.insert(id.clone(), done.robot);
             (self.took_pose(&id, done.out, done.ended, planner, now), None)
         };
-        match (again, check_out.waiting) {
-            (Some(again), waiting) => {
-                if let Some(c) = self.checked_out.get_mut(&id) {
-                    c.waiting = waiting;
-                }
-                (out, Some(again))
+        if let Some(again) = again {
+            if let Some(c) = self.checked_out.get_mut(&id) {
+                c.waiting = check_out.waiting;
             }
-            (None, Some(waiting)) => {
-                let (more, again) = self.on_pose(id, waiting, planner, now);
-                out.extend(more);
-                (out, again)
-            }
-            (None, None) => (out, None),
+            return (out, Some(again));
         }
+        self.back_in(id, out, check_out.waiting, true, planner, now)
     }
 
     /// Take `robot` back in as it was when it was checked out (what ran off
@@ -266,10 +390,8 @@ impl Hub {
         planner: &Planner,
         now: Now,
     ) -> (Vec<Outgoing>, Option<SlowPose>) {
-        match self.checked_out.remove(robot).and_then(|c| c.waiting) {
-            Some(waiting) => self.on_pose(robot.clone(), waiting, planner, now),
-            None => (Vec::new(), None),
-        }
+        let waiting = self.checked_out.remove(robot).and_then(|c| c.waiting);
+        self.back_in(robot.clone(), Vec::new(), waiting, true, planner, now)
     }
 
     /// What a pose's step decided, taken into the registry: progress,

@@ -79,15 +79,35 @@ fn restarted(path: &std::path::Path, config: &ServiceConfig) -> (Hub, Vec<Outgoi
 }
 
 /// `pose` from `robot`, taken as navd takes it: a step that needs a
-/// connector is run (here, at once) and checked back in.
+/// connector is run (here, at once) and checked back in ([`settle`]).
 fn take(hub: &mut Hub, robot: RobotId, pose: PoseUpdate, now: Now) -> Vec<Outgoing> {
-    let (mut out, mut slow) = hub.on_pose(robot, pose, planner(), now);
-    while let Some(s) = slow.take() {
-        let (more, again) = hub.checked_in(s.run(planner()), true, planner(), now);
-        out.extend(more);
-        slow = again;
+    let (out, slow) = hub.on_pose(robot, pose, planner(), now);
+    settle(hub, out, slow, now)
+}
+
+/// `out`, with what the work a decision left off the lock decides, run
+/// here at once as navd runs it on its pool: a pose's step that needs a
+/// connector (`slow`), the starts checked out ([`Hub::take_jobs`]), and
+/// whatever those leave off the lock in turn.
+fn settle(hub: &mut Hub, mut out: Vec<Outgoing>, slow: Option<SlowPose>, now: Now) -> Vec<Outgoing> {
+    let mut slow: Vec<SlowPose> = slow.into_iter().collect();
+    loop {
+        if let Some(s) = slow.pop() {
+            let (more, again) = hub.checked_in(s.run(planner()), true, planner(), now);
+            out.extend(more);
+            slow.extend(again);
+            continue;
+        }
+        let jobs = hub.take_jobs();
+        if jobs.is_empty() {
+            return out;
+        }
+        for job in jobs {
+            let (more, again) = hub.launched(job.run(planner()), true, planner(), now);
+            out.extend(more);
+            slow.extend(again);
+        }
     }
-    out
 }
 
 fn accept(hub: &mut Hub, start: &str, now: f64) -> (TaskStatus, Vec<Outgoing>) {
@@ -157,6 +177,7 @@ fn queued_tasks_wait_their_turn_and_a_scheduled_one_takes_over_at_its_time() {
     let (status, out) = hub
         .cancel(&TaskCancel { task: first.task }, planner(), at(101.0))
         .unwrap();
+    let out = settle(&mut hub, out, None, at(101.0));
     assert_eq!(status.state, Cancelled);
     let events = kinds(&out);
     assert!(
@@ -181,7 +202,8 @@ fn queued_tasks_wait_their_turn_and_a_scheduled_one_takes_over_at_its_time() {
     );
 
     assert!(hub.start_due(planner(), at(109.9)).is_empty(), "not yet");
-    hub.start_due(planner(), at(110.0));
+    let out = hub.start_due(planner(), at(110.0));
+    settle(&mut hub, out, None, at(110.0));
     assert_eq!(
         states(&hub),
         [
@@ -298,6 +320,7 @@ fn a_task_paused_by_a_map_put_resumes_from_its_moving_robot_through_a_connector(
     take(&mut hub, robot(), moving.clone(), at(100.2));
     let (task, submit) = hub.unplanned().remove(0);
     let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(100.3));
+    let out = settle(&mut hub, out, None, at(100.3));
     assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
     let switch = out
         .iter()
@@ -332,6 +355,7 @@ fn a_paused_task_waits_while_its_robot_ends_its_switches_where_no_connector_serv
     take(&mut hub, robot(), fast.clone(), at(100.2));
     let (task, submit) = hub.unplanned().remove(0);
     let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(100.3));
+    let out = settle(&mut hub, out, None, at(100.3));
     assert!(kinds(&out).is_empty(), "{out:?}");
     assert_eq!(states(&hub), [s("t1", Paused)]);
     let out = take(&mut hub, robot(), pose(), at(100.5));
@@ -353,6 +377,7 @@ fn a_paused_task_fails_once_its_robot_holds_no_switch_where_nothing_leads_to_the
     take(&mut hub, robot(), stranded, at(100.2));
     let (task, submit) = hub.unplanned().remove(0);
     let out = hub.rebuilt(&task, Ok((*route(&submit)).clone()), planner(), at(100.3));
+    let out = settle(&mut hub, out, None, at(100.3));
     assert!(
         matches!(
             &kinds(&out)[..],
@@ -456,6 +481,7 @@ fn an_executor_gone_offline_pauses_its_task_until_its_token_and_a_pose_are_back(
 
     // The token back, with a pose since it went: at once.
     let out = hub.executor_back(&robot(), planner(), at(100.3));
+    let out = settle(&mut hub, out, None, at(100.3));
     assert_eq!(kinds(&out)[0], ("t1".into(), EventKind::Resumed), "{out:?}");
     assert!(out.iter().any(|m| matches!(m, Outgoing::Switch(_))), "{out:?}");
     assert_eq!(states(&hub), [s("t1", Running)]);
@@ -676,6 +702,82 @@ fn a_start_off_the_lock_refuses_what_the_lock_would_and_a_change_meanwhile_makes
     assert_eq!(status.state, Running);
     assert_eq!(hub.robots[&robot()].running_task(), Some(&status.task));
     assert_eq!(states(&hub), [s("t3", Cancelled), s("t2", Running)]);
+}
+
+#[test]
+fn a_queued_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel_meanwhile_voids_it() {
+    use TaskState::*;
+    let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
+    let (first, _) = accept(&mut hub, r#""now""#, 100.0);
+    accept(&mut hub, r#""after_current""#, 100.0);
+    // The robot at rest: its way into the tree is a connector.
+    let (_, out) = hub
+        .cancel(&TaskCancel { task: first.task }, planner(), at(101.0))
+        .unwrap();
+    assert_eq!(kinds(&out), [("t1".into(), EventKind::Cancelled)]);
+    assert_eq!(states(&hub), [s("t1", Cancelled), s("t2", Queued)]);
+    let jobs = hub.take_jobs();
+    assert_eq!(jobs.len(), 1);
+    assert_eq!(jobs[0].task().as_str(), "t2");
+    let later = PoseUpdate { time: 0.01, ..pose() };
+    let (out, slow) = hub.on_pose(robot(), later.clone(), planner(), at(101.1));
+    assert!(
+        out.is_empty() && slow.is_none(),
+        "a pose waits while the start is computed"
+    );
+
+    let job = jobs.into_iter().next().unwrap();
+    let (out, slow) = hub.launched(job.run(planner()), true, planner(), at(101.2));
+    assert!(slow.is_none());
+    assert_eq!(kinds(&out)[0], ("t2".into(), EventKind::Started), "{out:?}");
+    assert!(
+        out.iter()
+            .any(|o| matches!(o, Outgoing::Switch(order) if matches!(order.step, crate::supervisor::Step::Connector(_)))),
+        "{out:?}"
+    );
+    assert_eq!(states(&hub), [s("t1", Cancelled), s("t2", Running)]);
+    assert_eq!(
+        hub.robots[&robot()].last_pose.as_ref(),
+        Some(&later),
+        "then it is taken"
+    );
+    assert!(hub.checked_out.is_empty() && hub.take_jobs().is_empty());
+
+    // The next one's start is computed while it is cancelled: void.
+    accept(&mut hub, r#""after_current""#, 102.0);
+    take(&mut hub, robot(), pose(), at(102.1));
+    let (_, out) = hub
+        .cancel(
+            &TaskCancel {
+                task: TaskId::new("t2").unwrap(),
+            },
+            planner(),
+            at(102.2),
+        )
+        .unwrap();
+    assert!(
+        !kinds(&out).contains(&("t3".into(), EventKind::Started)),
+        "{out:?}"
+    );
+    let jobs = hub.take_jobs();
+    assert_eq!(jobs.len(), 1);
+    hub.cancel(
+        &TaskCancel {
+            task: TaskId::new("t3").unwrap(),
+        },
+        planner(),
+        at(102.3),
+    )
+    .unwrap();
+    let job = jobs.into_iter().next().unwrap();
+    let (out, slow) = hub.launched(job.run(planner()), true, planner(), at(102.4));
+    assert!(out.is_empty() && slow.is_none(), "{out:?}");
+    assert_eq!(
+        states(&hub),
+        [s("t1", Cancelled), s("t2", Cancelled), s("t3", Cancelled)]
+    );
+    assert!(hub.robots[&robot()].running_task().is_none());
+    assert!(hub.checked_out.is_empty() && hub.take_jobs().is_empty());
 }
 
 #[test]

@@ -92,6 +92,10 @@ struct Running {
     moved: bool,
 }
 
+/// What a robot decided on a pose or a start: the messages to send, and
+/// the task it ended, if one did.
+pub type Decided = (Vec<Outgoing>, Option<Ended>);
+
 /// One robot.
 #[derive(Debug, Clone)]
 pub struct Robot {
@@ -142,7 +146,6 @@ impl Robot {
     /// A robot that moves on a step of the task it replaces keeps to that
     /// step and hands over into the new task's tree at its end
     /// ([`Supervisor::taking_over`]), where that step leads on into it.
-    #[allow(clippy::too_many_arguments)]
     pub fn start(
         &mut self,
         task: TaskId,
@@ -150,7 +153,48 @@ impl Robot {
         leg: Leg,
         planner: &Planner,
         now: f64,
-    ) -> (Vec<Outgoing>, Option<Ended>) {
+    ) -> Decided {
+        self.start_with(task, route, leg, planner, None, now)
+    }
+
+    /// [`Robot::check_start`], then [`Robot::start`], unless either needs
+    /// a connector: then `None`, and the robot is as it was, for the
+    /// caller to start the task where the milliseconds of a connector's
+    /// verification hold up no other robot (as [`Robot::on_pose_quick`]).
+    pub fn start_quick(
+        &mut self,
+        task: TaskId,
+        route: Arc<Route>,
+        leg: Leg,
+        planner: &Planner,
+        now: f64,
+    ) -> Option<Result<Decided, proto::ProtoError>> {
+        let deferred = Deferred::default();
+        let checked = self.check_start(&route, leg, planner, Some(&deferred));
+        if deferred.raised() {
+            return None;
+        }
+        if let Err(e) = checked {
+            return Some(Err(e));
+        }
+        let mut trial = self.clone();
+        let started = trial.start_with(task, route, leg, planner, Some(&deferred), now);
+        if deferred.raised() {
+            return None;
+        }
+        *self = trial;
+        Some(Ok(started))
+    }
+
+    fn start_with(
+        &mut self,
+        task: TaskId,
+        route: Arc<Route>,
+        leg: Leg,
+        planner: &Planner,
+        deferred: Option<&Deferred>,
+        now: f64,
+    ) -> Decided {
         let mut out = Vec::new();
         let taken = self.taken_over(&route, leg, planner);
         let replaced = self.end(TaskState::Cancelled, now, &mut out);
@@ -175,7 +219,7 @@ impl Robot {
             moved: false,
         });
         if let Some(pose) = self.last_pose.clone() {
-            self.observe(&pose, planner, None, now, &mut out);
+            self.observe(&pose, planner, deferred, now, &mut out);
         }
         (out, replaced)
     }
@@ -184,8 +228,15 @@ impl Robot {
     /// it takes over the step the robot runs ([`Robot::start`]), or the
     /// tree is entered from the last pose ([`Planner::check_start`]), or no
     /// pose came yet (the first one starts it). Else `not_covered` or
-    /// `unreachable`, saying why.
-    pub fn check_start(&self, route: &Route, leg: Leg, planner: &Planner) -> Result<(), proto::ProtoError> {
+    /// `unreachable`, saying why. With `deferred`, as
+    /// [`Planner::check_start`].
+    pub fn check_start(
+        &self,
+        route: &Route,
+        leg: Leg,
+        planner: &Planner,
+        deferred: Option<&Deferred>,
+    ) -> Result<(), proto::ProtoError> {
         let Some(pose) = &self.last_pose else {
             return Ok(());
         };
@@ -197,7 +248,7 @@ impl Robot {
             lean: pose.lean,
             lean_rate: self.lean_rate,
         };
-        planner.check_start(route.tree(leg), &at)
+        planner.check_start(route.tree(leg), &at, deferred)
     }
 
     /// The running task's supervisor taken over for a task along `route`
@@ -260,12 +311,7 @@ impl Robot {
     /// obstacles ([`Route::repaired`]), at once from the last pose: the
     /// supervisor sends a new switch ahead where the old one's way is
     /// blocked, or re-captures where the running step itself is.
-    pub fn reroute(
-        &mut self,
-        route: Arc<Route>,
-        planner: &Planner,
-        now: f64,
-    ) -> (Vec<Outgoing>, Option<Ended>) {
+    pub fn reroute(&mut self, route: Arc<Route>, planner: &Planner, now: f64) -> Decided {
         let mut out = Vec::new();
         let Some(run) = self.running.as_mut() else {
             return (out, None);
@@ -294,12 +340,7 @@ impl Robot {
     }
 
     /// Take a decoded pose: run the supervisor and translate what it decides.
-    pub fn on_pose(
-        &mut self,
-        pose: PoseUpdate,
-        planner: &Planner,
-        now: f64,
-    ) -> (Vec<Outgoing>, Option<Ended>) {
+    pub fn on_pose(&mut self, pose: PoseUpdate, planner: &Planner, now: f64) -> Decided {
         self.take_pose(pose, planner, None, now)
     }
 
@@ -308,12 +349,7 @@ impl Robot {
     /// balancing): then `None`, and the robot is as it was, for the caller
     /// to run `on_pose` where the milliseconds of a connector's
     /// verification hold up no other robot.
-    pub fn on_pose_quick(
-        &mut self,
-        pose: &PoseUpdate,
-        planner: &Planner,
-        now: f64,
-    ) -> Option<(Vec<Outgoing>, Option<Ended>)> {
+    pub fn on_pose_quick(&mut self, pose: &PoseUpdate, planner: &Planner, now: f64) -> Option<Decided> {
         if self.running.is_none() {
             // Nothing runs, so nothing is decided: no connector either.
             return Some(self.on_pose(pose.clone(), planner, now));
@@ -334,7 +370,7 @@ impl Robot {
         planner: &Planner,
         deferred: Option<&Deferred>,
         now: f64,
-    ) -> (Vec<Outgoing>, Option<Ended>) {
+    ) -> Decided {
         // After a navd restart the executor may still run switches of the
         // last navd: count on from them, so that ids never repeat.
         if let Some(e) = pose.executing.filter(|_| self.running.is_none()) {

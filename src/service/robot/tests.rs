@@ -429,7 +429,7 @@ fn preempted(
         out = robot.on_pose(pose, planner, t).0;
         if check.is_none() && t >= at {
             let b = route(b);
-            let checked = robot.check_start(&b, Leg::default(), planner);
+            let checked = robot.check_start(&b, Leg::default(), planner, None);
             if checked.is_err() {
                 return (checked, run);
             }
