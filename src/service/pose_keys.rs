@@ -8,14 +8,19 @@
 //! matched against the whole resource tree on arrival
 //! (`Resource::get_matches`), on every sample. With 100 robots at 100 Hz
 //! that matching was about a third of navd's CPU per pose
-//! (`navd fleet-bench`, README). Declaring each robot's pose key once it is
-//! heard from turns that into a lookup.
+//! (`navd fleet-bench`, README). Declaring each robot's pose key turns that
+//! into a lookup.
 //!
-//! A declaration takes Zenoh's routing tables for writing, which the pose
-//! callback must not wait for (it may run with them held), so it runs on a
-//! task of its own; the declaration lives until the robot is forgotten
-//! ([`PoseKeys::retain`]). Only admitted robots are declared, so a flood of
-//! made-up ids declares at most `max_robots` keys.
+//! A declaration is not free either: Zenoh matches the new key against the
+//! resources already declared, so declaring a key for each of the 4,096
+//! made-up ids a flood gets admitted kept navd at a core for 4 s after a
+//! 20,000-id flood (`tests/fleet.rs`). So a robot's key is declared only
+//! once it has kept sending, [`DECLARE_AFTER`] poses (1 s at 100 Hz); a
+//! made-up id of a flood sends one. A declaration takes Zenoh's routing
+//! tables for writing, which the pose callback must not wait for (it may
+//! run with them held), so it runs on a task of its own; it lives until the
+//! robot is forgotten ([`PoseKeys::retain`]). Only admitted robots are
+//! counted, so at most `max_robots` keys are declared.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -26,14 +31,25 @@ use tokio::runtime::Handle;
 use tokio::sync::oneshot;
 use zenoh::Session;
 
-/// The pose keys declared, by robot.
+/// The poses a robot sends before its key is declared.
+pub const DECLARE_AFTER: u32 = 100;
+
+/// A robot's pose key: its poses counted, or declared.
+enum Key {
+    Counting(u32),
+    /// Held by the task that holds the declaration: dropping it ends the
+    /// task, which undeclares the key.
+    Declared {
+        _held: oneshot::Sender<()>,
+    },
+}
+
+/// The pose keys of the robots heard from, by robot.
 pub struct PoseKeys {
     session: Session,
     keys: Keys,
     runtime: Handle,
-    /// Dropping a robot's sender ends the task that holds its declaration,
-    /// which undeclares it.
-    declared: HashMap<RobotId, oneshot::Sender<()>>,
+    robots: HashMap<RobotId, Key>,
     /// Declarations made and not yet undeclared.
     live: Arc<AtomicUsize>,
 }
@@ -45,18 +61,35 @@ impl PoseKeys {
             session,
             keys,
             runtime,
-            declared: HashMap::new(),
+            robots: HashMap::new(),
             live: Arc::default(),
         }
     }
 
-    /// A pose from `robot` was taken: declare its key if it is not yet.
-    /// Never blocks; the declaration follows on its task, and the poses
-    /// that arrive before it are routed the slow way.
+    /// A pose from `robot` was taken: count it, and declare its key at the
+    /// [`DECLARE_AFTER`]th. Never blocks; the declaration follows on its
+    /// task, and the poses that arrive before it are routed the slow way.
     pub fn heard(&mut self, robot: &RobotId) {
-        if self.declared.contains_key(robot) {
-            return;
+        let count = match self.robots.get_mut(robot) {
+            Some(Key::Declared { .. }) => return,
+            Some(Key::Counting(n)) => {
+                *n += 1;
+                *n
+            }
+            None => {
+                self.robots.insert(robot.clone(), Key::Counting(1));
+                1
+            }
+        };
+        if count >= DECLARE_AFTER {
+            let hold = self.declare(robot);
+            self.robots.insert(robot.clone(), Key::Declared { _held: hold });
         }
+    }
+
+    /// Declare `robot`'s key on a task that holds it until the returned
+    /// sender is dropped.
+    fn declare(&self, robot: &RobotId) -> oneshot::Sender<()> {
         let (hold, released) = oneshot::channel::<()>();
         let session = self.session.clone();
         let key = self.keys.pose(robot);
@@ -74,12 +107,12 @@ impl PoseKeys {
                 Err(e) => tracing::debug!(error = %e, "cannot declare a robot's pose key"),
             }
         });
-        self.declared.insert(robot.clone(), hold);
+        hold
     }
 
-    /// Undeclare the keys of the robots `keep` says no.
+    /// Forget the robots `keep` says no, undeclaring their keys.
     pub fn retain(&mut self, keep: impl Fn(&RobotId) -> bool) {
-        self.declared.retain(|id, _| keep(id));
+        self.robots.retain(|id, _| keep(id));
     }
 
     /// How many keys are declared now (their tasks have declared them and
@@ -107,24 +140,30 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_robot_heard_again_is_declared_once_and_undeclared_when_forgotten() {
+    async fn a_robot_that_keeps_sending_is_declared_once_and_undeclared_when_forgotten() {
         // Listening and connecting nowhere: the declarations are its own.
         let config = gracenav_link::session_config(gracenav_link::Mode::Peer, &[], &[]).unwrap();
         let session = zenoh::open(config).await.unwrap();
         let keys = Keys::new("pose-keys-test").unwrap();
         let mut pose_keys = PoseKeys::new(session, keys, Handle::current());
         let (a, b) = (RobotId::new("a").unwrap(), RobotId::new("b").unwrap());
+        for _ in 0..DECLARE_AFTER - 1 {
+            pose_keys.heard(&a);
+            pose_keys.heard(&b);
+        }
+        // A flood's made-up ids send a pose each.
+        for i in 0..1000 {
+            pose_keys.heard(&RobotId::new(format!("flood{i}")).unwrap());
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        assert_eq!(pose_keys.live(), 0, "declared before the robot kept sending");
         for _ in 0..3 {
             pose_keys.heard(&a);
         }
         pose_keys.heard(&b);
         until("both keys are declared", || pose_keys.live() == 2).await;
         tokio::time::sleep(Duration::from_millis(50)).await;
-        assert_eq!(
-            pose_keys.live(),
-            2,
-            "a robot heard three times declared more than once"
-        );
+        assert_eq!(pose_keys.live(), 2, "a robot declared more than once");
         pose_keys.retain(|id| id == &b);
         until("a's key is undeclared", || pose_keys.live() == 1).await;
         pose_keys.retain(|_| false);
