@@ -14,13 +14,13 @@
 //! is only issued to the store's journal there: its writer thread commits
 //! it, and the robot's lane holds the events announcing it until then.
 
+use std::collections::VecDeque;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
 
 use gracenav_proto::{decode_with, Echo, Keys, Limits, PoseUpdate, RobotId, RobotTopic};
-use tokio::sync::Semaphore;
 use tokio::task::JoinHandle;
 use zenoh::sample::Sample;
 use zenoh::Session;
@@ -246,6 +246,7 @@ impl Shared {
         let robot = slow.robot().clone();
         let on = planner.clone();
         self.off_lock.run(
+            Urgency::Pose,
             move || slow.run(&on),
             move |done| {
                 let now = shared.now();
@@ -278,6 +279,7 @@ impl Shared {
         let (robot, task) = (job.robot().clone(), job.task().clone());
         let on = planner.clone();
         self.off_lock.run(
+            Urgency::Start,
             move || job.run(&on),
             move |started| {
                 let now = shared.now();
@@ -339,46 +341,151 @@ struct Locked {
     pose_keys: PoseKeys,
 }
 
-/// Where work off the lock runs: tokio's blocking pool, at most one job per
-/// core at a time, the others waiting (as tasks, not threads) for their turn.
-/// A connector takes milliseconds: a fleet's pushes would otherwise start a
-/// blocking thread each, hundreds sharing the same cores. Not rayon's pool,
-/// although connectors verify on it: a job that ends under the lock may
-/// compute a connector there (a queued task starting), and a rayon worker
-/// waiting on that computation's parallel runs would take another job,
-/// which would wait for the lock its own thread holds.
+/// Which of the jobs waiting off the lock runs first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Urgency {
+    /// A pose's step ([`SlowPose`]): mostly a robot pushed out of its
+    /// funnels, which waits for its re-capture.
+    Pose,
+    /// A task's start ([`StartJob`]): its robot rests, or follows the
+    /// switches it has, meanwhile.
+    Start,
+}
+
+/// Where work off the lock runs: tokio's blocking pool, at most one worker
+/// per core, each taking the waiting jobs in turn, a pose's before any
+/// start ([`Urgency`]). A connector takes milliseconds: a fleet's pushes
+/// would otherwise start a blocking thread each, hundreds sharing the same
+/// cores, and a burst of goals would hold the re-captures behind it. The
+/// jobs waiting are bounded by the robots: each is of a robot checked out,
+/// one at a time. Not rayon's pool, although connectors verify on it: a
+/// job that ends under the lock may compute a connector there (a submit's
+/// start on a robot checked out already), and a rayon worker waiting on
+/// that computation's parallel runs would take another job, which would
+/// wait for the lock its own thread holds.
 pub struct OffLock {
     runtime: tokio::runtime::Handle,
-    turns: Arc<Semaphore>,
+    cores: usize,
+    queue: Arc<Mutex<Waiting>>,
+}
+
+/// A job with what is done with its result.
+type Job = Box<dyn FnOnce() + Send>;
+
+/// The jobs waiting for a worker, and the workers running.
+#[derive(Default)]
+struct Waiting {
+    poses: VecDeque<Job>,
+    starts: VecDeque<Job>,
+    workers: usize,
 }
 
 impl OffLock {
-    /// Jobs spawned on `runtime`'s blocking pool, as many at once as there
-    /// are cores.
+    /// Jobs run on `runtime`'s blocking pool, as many at once as there are
+    /// cores.
     pub fn new(runtime: tokio::runtime::Handle) -> OffLock {
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         OffLock {
             runtime,
-            turns: Arc::new(Semaphore::new(cores)),
+            cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            queue: Arc::default(),
         }
     }
 
     /// Run `job`, then `done` with its result (a panic caught), on one
-    /// thread, in turn.
+    /// thread, in turn by `urgency`.
     pub fn run<T>(
         &self,
+        urgency: Urgency,
         job: impl FnOnce() -> T + Send + 'static,
         done: impl FnOnce(std::thread::Result<T>) + Send + 'static,
     ) where
         T: Send + 'static,
     {
-        let turns = self.turns.clone();
-        self.runtime.spawn(async move {
-            // Never closed: the semaphore lives as long as this task's Arc.
-            let Ok(_turn) = turns.acquire_owned().await else {
-                return;
+        let job: Job = Box::new(move || done(catch_unwind(AssertUnwindSafe(job))));
+        let mut waiting = self.queue.lock().unwrap_or_else(PoisonError::into_inner);
+        match urgency {
+            Urgency::Pose => waiting.poses.push_back(job),
+            Urgency::Start => waiting.starts.push_back(job),
+        }
+        if waiting.workers < self.cores {
+            waiting.workers += 1;
+            let queue = self.queue.clone();
+            self.runtime.spawn_blocking(move || work(&queue));
+        }
+    }
+}
+
+/// A worker: the waiting jobs, poses first, until there are none.
+fn work(queue: &Mutex<Waiting>) {
+    loop {
+        let job = {
+            let mut waiting = queue.lock().unwrap_or_else(PoisonError::into_inner);
+            match waiting.poses.pop_front().or_else(|| waiting.starts.pop_front()) {
+                Some(job) => job,
+                None => {
+                    waiting.workers -= 1;
+                    return;
+                }
+            }
+        };
+        // `done` catches nothing: a panic there is a bug, and the worker's
+        // count must still come down, or the queue would stall.
+        if catch_unwind(AssertUnwindSafe(job)).is_err() {
+            tracing::error!("a job's hand-back off the lock panicked");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::mpsc;
+
+    use super::*;
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn poses_waiting_off_the_lock_run_before_starts_and_each_kind_in_turn() {
+        let pool = OffLock {
+            runtime: tokio::runtime::Handle::current(),
+            cores: 1,
+            queue: Arc::default(),
+        };
+        let (release, held) = mpsc::channel::<()>();
+        let (ran_tx, ran) = mpsc::channel::<&str>();
+        let busy = ran_tx.clone();
+        let (working, at_work) = mpsc::channel::<()>();
+        // The one worker is busy while the others queue up.
+        pool.run(
+            Urgency::Start,
+            move || {
+                working.send(()).unwrap();
+                held.recv().unwrap()
+            },
+            move |_| busy.send("busy").unwrap(),
+        );
+        at_work.recv_timeout(std::time::Duration::from_secs(10)).unwrap();
+        for name in ["start 1", "pose 1", "start 2", "pose 2"] {
+            let urgency = if name.starts_with("pose") {
+                Urgency::Pose
+            } else {
+                Urgency::Start
             };
-            let _ = tokio::task::spawn_blocking(move || done(catch_unwind(AssertUnwindSafe(job)))).await;
-        });
+            let tx = ran_tx.clone();
+            pool.run(urgency, || (), move |_| tx.send(name).unwrap());
+        }
+        // A job that panics is handed back its panic, and the queue goes on.
+        let tx = ran_tx.clone();
+        pool.run(
+            Urgency::Start,
+            || panic!("a bug"),
+            move |r| tx.send(if r.is_err() { "panicked" } else { "?" }).unwrap(),
+        );
+        release.send(()).unwrap();
+        let order: Vec<&str> = (0..6)
+            .map(|_| ran.recv_timeout(std::time::Duration::from_secs(10)).unwrap())
+            .collect();
+        assert_eq!(
+            order,
+            ["busy", "pose 1", "pose 2", "start 1", "start 2", "panicked"]
+        );
     }
 }

@@ -12,6 +12,7 @@ use crate::route::Route;
 
 use super::super::avoiding;
 use super::super::hub;
+use super::super::shared::Urgency;
 use super::super::state::Planner;
 use super::{split_answer, Input, Kind, Service};
 
@@ -66,6 +67,7 @@ impl Service {
                 let planner = on.clone();
                 let (done, started) = tokio::sync::oneshot::channel();
                 self.shared.off_lock.run(
+                    Urgency::Start,
                     move || job.run(&planner),
                     move |started| {
                         let _ = done.send(started);
