@@ -16,6 +16,17 @@ use super::super::state::Planner;
 use super::off_lock::Started;
 use super::{Hub, Link, Task, OFFLINE_PAUSE};
 
+/// Where a waiting task's start that needs a connector is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Connect {
+    /// Off the lock, the robot checked out ([`Hub::take_jobs`]): a pose's
+    /// step, a token back, a start time come, a route rebuilt.
+    OffLock,
+    /// Here, under the lock: a cancel, whose reply has always found the
+    /// next task of the queue running.
+    Here,
+}
+
 impl Hub {
     /// The map was replaced: every task still to run is planned again
     /// ([`Hub::unplanned`], then [`Hub::rebuilt`]). A running one pauses:
@@ -132,13 +143,25 @@ impl Hub {
                 .any(|t| t.robot() == robot && matches!(t.state(), TaskState::Paused | TaskState::Queued))
     }
 
-    /// Start whatever of `robot`'s tasks may start now, in turn.
+    /// Start whatever of `robot`'s tasks may start now, in turn; a start
+    /// that needs a connector off the lock ([`Hub::launch`]).
     pub(super) fn advance(&mut self, robot: &RobotId, planner: &Planner, now: Now) -> Vec<Outgoing> {
+        self.advance_by(robot, Connect::OffLock, planner, now)
+    }
+
+    /// [`Hub::advance`], computing a connector `connect` says where.
+    pub(super) fn advance_by(
+        &mut self,
+        robot: &RobotId,
+        connect: Connect,
+        planner: &Planner,
+        now: Now,
+    ) -> Vec<Outgoing> {
         let mut out = Vec::new();
         // Each launch leaves its task running or failed, so none is picked
         // twice; a launch that cannot act stops the loop.
         while let Some(i) = self.next_to_launch(robot, now) {
-            match self.launch(i, None, planner, now) {
+            match self.launch(i, None, connect, planner, now) {
                 Some(msgs) => out.extend(msgs),
                 None => break,
             }
@@ -199,14 +222,16 @@ impl Hub {
     /// robot holds no switch the task starts or fails. `None` if the task
     /// has no route, its robot is not live, or it waits so.
     ///
-    /// A waiting task whose start needs a connector starts off the lock:
-    /// its robot is checked out with a [`StartJob`] ([`Hub::take_jobs`]),
-    /// and the task starts when the job is back ([`Hub::launched`]); so it
-    /// does while its robot is checked out for other work. `None` then too.
+    /// With [`Connect::OffLock`], a waiting task whose start needs a
+    /// connector starts off the lock: its robot is checked out with a
+    /// [`StartJob`] ([`Hub::take_jobs`]), and the task starts when the job
+    /// is back ([`Hub::launched`]); so it does while its robot is checked
+    /// out for other work. `None` then too.
     pub(super) fn launch(
         &mut self,
         i: usize,
         started: Option<Started>,
+        connect: Connect,
         planner: &Planner,
         now: Now,
     ) -> Option<Vec<Outgoing>> {
@@ -218,7 +243,8 @@ impl Hub {
         let paused = self.tasks[i].state() == TaskState::Paused;
         let waiting = self.tasks[i].waiting();
         let robot_id = self.tasks[i].robot().clone();
-        if started.is_none() && waiting && self.checked_out.contains_key(&robot_id) {
+        let off_lock = started.is_none() && waiting && connect == Connect::OffLock;
+        if off_lock && self.checked_out.contains_key(&robot_id) {
             return None;
         }
         let robot = self.robot_mut(&robot_id)?;
@@ -230,6 +256,9 @@ impl Hub {
             }),
             // Accepted running: its start was checked before it was.
             None if !waiting => Ok(robot.start(task.clone(), route, leg, planner, now.posix)),
+            None if !off_lock => robot
+                .check_start(&route, leg, planner, None)
+                .map(|()| robot.start(task.clone(), route, leg, planner, now.posix)),
             None => match robot.start_quick(task.clone(), route, leg, planner, now.posix) {
                 Some(result) => result,
                 None => {

@@ -50,6 +50,7 @@ use super::store::{Journal, Store, StoreError, StoredTask};
 mod lifecycle;
 mod off_lock;
 
+use lifecycle::Connect;
 use off_lock::CheckOut;
 pub use off_lock::{SlowDone, SlowPose, StartJob, Started};
 
@@ -331,7 +332,10 @@ impl Hub {
         self.count_waiting(i, false, self.tasks[i].waiting());
         let mut out = vec![self.event(i, now, EventKind::Accepted { state })];
         if state == TaskState::Running {
-            out.extend(self.launch(i, started, planner, now).unwrap_or_default());
+            out.extend(
+                self.launch(i, started, Connect::OffLock, planner, now)
+                    .unwrap_or_default(),
+            );
         }
         self.forget_old();
         let status = self
@@ -341,7 +345,9 @@ impl Hub {
     }
 
     /// Cancel a task, running or waiting; an ended task keeps its final
-    /// status. The robot's queue moves on.
+    /// status. The robot's queue moves on at once: the next task's start is
+    /// computed here, connector and all, so that the reply finds it
+    /// running.
     pub fn cancel(
         &mut self,
         cancel: &TaskCancel,
@@ -367,7 +373,7 @@ impl Hub {
                     out.push(self.event(i, now, EventKind::Cancelled));
                 }
             }
-            out.extend(self.advance(&robot, planner, now));
+            out.extend(self.advance_by(&robot, Connect::Here, planner, now));
         }
         let status = self
             .status_of(&cancel.task, planner)

@@ -21,7 +21,7 @@ use crate::service::clock::Now;
 use crate::service::robot::{Ended, Outgoing, Robot};
 use crate::service::state::Planner;
 
-use super::{task_id, Hub};
+use super::{task_id, Connect, Hub};
 
 /// A robot's pose whose step needs a connector, with a copy of the robot to
 /// run it on. A connector costs milliseconds of closed-loop verification:
@@ -226,7 +226,7 @@ impl Hub {
         let Some(i) = current else {
             return self.back_in(id, Vec::new(), check_out.waiting, true, planner, now);
         };
-        match self.launch(i, Some(started), planner, now) {
+        match self.launch(i, Some(started), Connect::OffLock, planner, now) {
             Some(out) => self.back_in(id, out, check_out.waiting, true, planner, now),
             // It waits for its robot to end its switches: the next pose
             // tries again, not this job at once.

@@ -705,17 +705,16 @@ fn a_start_off_the_lock_refuses_what_the_lock_would_and_a_change_meanwhile_makes
 }
 
 #[test]
-fn a_queued_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel_meanwhile_voids_it() {
+fn a_waiting_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel_meanwhile_voids_it() {
     use TaskState::*;
     let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
-    let (first, _) = accept(&mut hub, r#""now""#, 100.0);
-    accept(&mut hub, r#""after_current""#, 100.0);
-    // The robot at rest: its way into the tree is a connector.
-    let (_, out) = hub
-        .cancel(&TaskCancel { task: first.task }, planner(), at(101.0))
-        .unwrap();
-    assert_eq!(kinds(&out), [("t1".into(), EventKind::Cancelled)]);
-    assert_eq!(states(&hub), [s("t1", Cancelled), s("t2", Queued)]);
+    accept(&mut hub, r#""now""#, 100.0);
+    accept(&mut hub, r#"{"at":101.0}"#, 100.0);
+    // Its time come, it takes over from the robot at rest: its way into
+    // the tree is a connector.
+    let out = hub.start_due(planner(), at(101.0));
+    assert!(out.is_empty(), "{out:?}");
+    assert_eq!(states(&hub), [s("t1", Running), s("t2", Scheduled)]);
     let jobs = hub.take_jobs();
     assert_eq!(jobs.len(), 1);
     assert_eq!(jobs[0].task().as_str(), "t2");
@@ -729,7 +728,12 @@ fn a_queued_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel_
     let job = jobs.into_iter().next().unwrap();
     let (out, slow) = hub.launched(job.run(planner()), true, planner(), at(101.2));
     assert!(slow.is_none());
-    assert_eq!(kinds(&out)[0], ("t2".into(), EventKind::Started), "{out:?}");
+    let events = kinds(&out);
+    assert!(events.contains(&("t2".into(), EventKind::Started)), "{events:?}");
+    assert!(
+        events.contains(&("t1".into(), EventKind::Cancelled)),
+        "{events:?}"
+    );
     assert!(
         out.iter()
             .any(|o| matches!(o, Outgoing::Switch(order) if matches!(order.step, crate::supervisor::Step::Connector(_)))),
@@ -744,21 +748,9 @@ fn a_queued_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel_
     assert!(hub.checked_out.is_empty() && hub.take_jobs().is_empty());
 
     // The next one's start is computed while it is cancelled: void.
-    accept(&mut hub, r#""after_current""#, 102.0);
-    take(&mut hub, robot(), pose(), at(102.1));
-    let (_, out) = hub
-        .cancel(
-            &TaskCancel {
-                task: TaskId::new("t2").unwrap(),
-            },
-            planner(),
-            at(102.2),
-        )
-        .unwrap();
-    assert!(
-        !kinds(&out).contains(&("t3".into(), EventKind::Started)),
-        "{out:?}"
-    );
+    accept(&mut hub, r#"{"at":102.0}"#, 101.5);
+    take(&mut hub, robot(), pose(), at(101.9));
+    assert!(hub.start_due(planner(), at(102.0)).is_empty());
     let jobs = hub.take_jobs();
     assert_eq!(jobs.len(), 1);
     hub.cancel(
@@ -766,17 +758,20 @@ fn a_queued_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel_
             task: TaskId::new("t3").unwrap(),
         },
         planner(),
-        at(102.3),
+        at(102.1),
     )
     .unwrap();
     let job = jobs.into_iter().next().unwrap();
-    let (out, slow) = hub.launched(job.run(planner()), true, planner(), at(102.4));
+    let (out, slow) = hub.launched(job.run(planner()), true, planner(), at(102.2));
     assert!(out.is_empty() && slow.is_none(), "{out:?}");
     assert_eq!(
         states(&hub),
-        [s("t1", Cancelled), s("t2", Cancelled), s("t3", Cancelled)]
+        [s("t1", Cancelled), s("t2", Running), s("t3", Cancelled)]
     );
-    assert!(hub.robots[&robot()].running_task().is_none());
+    assert_eq!(
+        hub.robots[&robot()].running_task().map(TaskId::as_str),
+        Some("t2")
+    );
     assert!(hub.checked_out.is_empty() && hub.take_jobs().is_empty());
 }
 
