@@ -30,7 +30,7 @@ use crate::obstacle::Overlay;
 use crate::tree::Tree;
 
 use super::clock::{Clock, Now};
-use super::hub::{Hub, SlowPose, StartJob};
+use super::hub::{Hub, Job, SlowPose};
 use super::outbox::Outbox;
 use super::pose_keys::PoseKeys;
 use super::robot::Outgoing;
@@ -147,12 +147,12 @@ impl Shared {
 
     /// Queue what `core` decided on its robots' lanes, each message to leave
     /// once the store holds what its robot's tasks last changed, and run
-    /// the starts it checked out off the lock ([`Hub::take_jobs`]).
+    /// what it checked out off the lock ([`Hub::take_jobs`]).
     fn publish(self: &Arc<Self>, core: &mut Core, outbox: &mut Outbox, out: Vec<Outgoing>) {
         let stamp = |robot: &RobotId| core.hub.write_stamp(robot);
         outbox.send(&core.planner, out, stamp, &self.counters.dropped_messages);
         for job in core.hub.take_jobs() {
-            self.run_start(job, core.planner.clone());
+            self.run_job(job, core.planner.clone());
         }
     }
 
@@ -242,58 +242,85 @@ impl Shared {
     /// ([`OffLock`]), on the planner it was checked out on, and hand it
     /// back to the hub; the pose that waited meanwhile may need another.
     pub fn run_slow(self: &Arc<Self>, slow: SlowPose, planner: Arc<Planner>) {
-        let shared = self.clone();
         let robot = slow.robot().clone();
-        let on = planner.clone();
-        self.off_lock.run(
+        self.hand_off(
             Urgency::Pose,
-            move || slow.run(&on),
-            move |done| {
-                let now = shared.now();
-                let again = shared.act(|core| {
-                    let (out, again) = match done {
-                        Ok(done) => {
-                            let same = Arc::ptr_eq(&planner, &core.planner);
-                            core.hub.checked_in(done, same, &core.planner, now)
-                        }
-                        // A bug; the robot must not stay checked out by it.
-                        Err(_) => {
-                            tracing::error!(%robot, "a robot's step panicked; its pose is dropped");
-                            core.hub.release(&robot, &core.planner, now)
-                        }
-                    };
-                    (again.map(|s| (s, core.planner.clone())), out)
-                });
-                if let Some((slow, planner)) = again {
-                    shared.run_slow(slow, planner);
+            planner,
+            move |on| slow.run(on),
+            move |hub, done, same, planner, now| match done {
+                Ok(done) => hub.checked_in(done, same, planner, now),
+                // A bug; the robot must not stay checked out by it.
+                Err(_) => {
+                    tracing::error!(%robot, "a robot's step panicked; its pose is dropped");
+                    hub.release(&robot, planner, now)
                 }
             },
         );
     }
 
-    /// Start a waiting task off the lock ([`OffLock`]), on the planner it
-    /// was checked out on, and hand the start back to the hub
-    /// ([`Hub::launched`]).
-    fn run_start(self: &Arc<Self>, job: StartJob, planner: Arc<Planner>) {
-        let shared = self.clone();
-        let (robot, task) = (job.robot().clone(), job.task().clone());
-        let on = planner.clone();
-        self.off_lock.run(
-            Urgency::Start,
-            move || job.run(&on),
-            move |started| {
-                let now = shared.now();
-                let again = shared.act(|core| {
-                    let (out, again) = match started {
-                        Ok(started) => {
-                            let same = Arc::ptr_eq(&planner, &core.planner);
-                            core.hub.launched(started, same, &core.planner, now)
-                        }
+    /// Run what the hub checked out ([`Hub::take_jobs`]) off the lock, on
+    /// the planner it was checked out on, and hand it back: a waiting
+    /// task's start ([`Hub::launched`]), or a cancelled task's stop, as
+    /// urgent as a re-capture ([`Hub::stopped`]).
+    fn run_job(self: &Arc<Self>, job: Job, planner: Arc<Planner>) {
+        match job {
+            Job::Start(job) => {
+                let (robot, task) = (job.robot().clone(), job.task().clone());
+                self.hand_off(
+                    Urgency::Start,
+                    planner,
+                    move |on| job.run(on),
+                    move |hub, started, same, planner, now| match started {
+                        Ok(started) => hub.launched(started, same, planner, now),
                         Err(_) => {
                             tracing::error!(%robot, %task, "starting a task panicked; it fails");
-                            core.hub.start_panicked(&robot, &task, &core.planner, now)
+                            hub.start_panicked(&robot, &task, planner, now)
                         }
-                    };
+                    },
+                );
+            }
+            Job::Stop(job) => {
+                let robot = job.robot().clone();
+                self.hand_off(
+                    Urgency::Pose,
+                    planner,
+                    move |on| job.run(on),
+                    move |hub, stopped, same, planner, now| match stopped {
+                        Ok(stopped) => hub.stopped(stopped, same, planner, now),
+                        Err(_) => {
+                            tracing::error!(%robot, "computing a stop panicked; the robot ends its switches");
+                            hub.release(&robot, planner, now)
+                        }
+                    },
+                );
+            }
+        }
+    }
+
+    /// Run `job` off the lock ([`OffLock`]) in turn by `urgency`, on
+    /// `planner` (the one it was checked out on), then hand its result (a
+    /// panic caught) to `back` under the lock, told whether the core still
+    /// plans on that planner; a pose's step `back` leaves runs off the lock
+    /// in turn.
+    fn hand_off<T: Send + 'static>(
+        self: &Arc<Self>,
+        urgency: Urgency,
+        planner: Arc<Planner>,
+        job: impl FnOnce(&Planner) -> T + Send + 'static,
+        back: impl FnOnce(&mut Hub, std::thread::Result<T>, bool, &Planner, Now) -> (Vec<Outgoing>, Option<SlowPose>)
+            + Send
+            + 'static,
+    ) {
+        let shared = self.clone();
+        let on = planner.clone();
+        self.off_lock.run(
+            urgency,
+            move || job(&on),
+            move |result| {
+                let now = shared.now();
+                let again = shared.act(|core| {
+                    let same = Arc::ptr_eq(&planner, &core.planner);
+                    let (out, again) = back(&mut core.hub, result, same, &core.planner, now);
                     (again.map(|s| (s, core.planner.clone())), out)
                 });
                 if let Some((slow, planner)) = again {
@@ -347,8 +374,9 @@ pub enum Urgency {
     /// A pose's step ([`SlowPose`]): mostly a robot pushed out of its
     /// funnels, which waits for its re-capture.
     Pose,
-    /// A task's start ([`StartJob`]): its robot rests, or follows the
-    /// switches it has, meanwhile.
+    /// A task's start ([`StartJob`](super::hub::StartJob)): its robot
+    /// rests, or follows the switches it has, meanwhile. A cancel's stop
+    /// ([`Job::Stop`]) counts as a pose's.
     Start,
 }
 
@@ -370,13 +398,13 @@ pub struct OffLock {
 }
 
 /// A job with what is done with its result.
-type Job = Box<dyn FnOnce() + Send>;
+type Work = Box<dyn FnOnce() + Send>;
 
 /// The jobs waiting for a worker, and the workers running.
 #[derive(Default)]
 struct Waiting {
-    poses: VecDeque<Job>,
-    starts: VecDeque<Job>,
+    poses: VecDeque<Work>,
+    starts: VecDeque<Work>,
     workers: usize,
 }
 
@@ -401,7 +429,7 @@ impl OffLock {
     ) where
         T: Send + 'static,
     {
-        let job: Job = Box::new(move || done(catch_unwind(AssertUnwindSafe(job))));
+        let job: Work = Box::new(move || done(catch_unwind(AssertUnwindSafe(job))));
         let mut waiting = self.queue.lock().unwrap_or_else(PoisonError::into_inner);
         match urgency {
             Urgency::Pose => waiting.poses.push_back(job),

@@ -450,7 +450,7 @@ impl Hub {
 
     /// Whether `robot` has a task waiting; checked against the tasks
     /// themselves in debug builds, so that every test checks the count.
-    fn has_waiting(&self, robot: &RobotId) -> bool {
+    pub(super) fn has_waiting(&self, robot: &RobotId) -> bool {
         let counted = self.waiting.get(robot).copied().unwrap_or(0);
         debug_assert_eq!(
             counted,

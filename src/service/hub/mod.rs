@@ -52,7 +52,7 @@ mod off_lock;
 
 use lifecycle::Connect;
 use off_lock::CheckOut;
-pub use off_lock::{SlowDone, SlowPose, StartJob, Started};
+pub use off_lock::{Job, SlowDone, SlowPose, StartJob, Started, StopJob, Stopped};
 
 /// Why a task restored after a restart is paused.
 const RESTART_PAUSE: &str = "navd restarted; the task resumes when the robot's poses arrive";
@@ -124,8 +124,8 @@ pub struct Hub {
     robots: HashMap<RobotId, Robot>,
     /// Robots whose pose's step or task's start runs off the lock, by id.
     checked_out: HashMap<RobotId, CheckOut>,
-    /// Starts checked out and not yet taken to run ([`Hub::take_jobs`]).
-    jobs: Vec<StartJob>,
+    /// Work checked out and not yet taken to run ([`Hub::take_jobs`]).
+    jobs: Vec<Job>,
     /// Robots heard from or whose token went, by id.
     links: HashMap<RobotId, Link>,
     /// Every known task, oldest first.
@@ -347,7 +347,9 @@ impl Hub {
     /// Cancel a task, running or waiting; an ended task keeps its final
     /// status. The robot's queue moves on at once: the next task's start is
     /// computed here, connector and all, so that the reply finds it
-    /// running.
+    /// running. A robot with no task after is sent its stop (a connector,
+    /// if it executes a switch) once that is computed off the lock
+    /// ([`Hub::stopped`]): the task is cancelled at once.
     pub fn cancel(
         &mut self,
         cancel: &TaskCancel,
@@ -360,13 +362,24 @@ impl Hub {
         let mut out = Vec::new();
         if !self.tasks[i].state().is_final() {
             let robot = self.tasks[i].robot().clone();
-            match self
-                .robot_mut(&robot)
-                .and_then(|r| r.cancel(&cancel.task, planner, now.posix))
-            {
-                Some((msgs, ended)) => {
+            // With a task to start after, the stop is computed here too: the
+            // start waits for it, and the reply for the start. A robot
+            // checked out already cannot be checked out again.
+            let quick = !self.has_waiting(&robot) && !self.checked_out.contains_key(&robot);
+            match self.robot_mut(&robot).and_then(|r| {
+                if quick {
+                    r.cancel_quick(&cancel.task, planner, now.posix)
+                } else {
+                    let (out, ended) = r.cancel(&cancel.task, planner, now.posix)?;
+                    Some((out, ended, None))
+                }
+            }) {
+                Some((msgs, ended, stop)) => {
                     out = msgs;
                     self.ended(ended, now);
+                    if let Some(before) = stop {
+                        self.check_out_stop(before, cancel.task.clone(), now);
+                    }
                 }
                 None => {
                     self.finish(i, TaskState::Cancelled, None, now);

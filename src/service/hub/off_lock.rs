@@ -127,7 +127,58 @@ pub struct Started {
     pub(super) replaced: Option<Ended>,
 }
 
-/// A robot whose step runs off the lock ([`SlowPose`], [`StartJob`]).
+/// A cancelled task's stop, to be computed on a copy of its robot as it
+/// was before the cancel ([`Robot::cancel_quick`]): a stopping connector
+/// from where the robot is.
+#[derive(Debug)]
+pub struct StopJob {
+    robot: Robot,
+    task: TaskId,
+    now: Now,
+}
+
+impl StopJob {
+    /// The robot it is of.
+    pub fn robot(&self) -> &RobotId {
+        self.robot.id()
+    }
+
+    /// Cancel the task on the copy, stop and all, on `planner` (blocking).
+    pub fn run(mut self, planner: &Planner) -> Stopped {
+        let stop = match self.robot.cancel(&self.task, planner, self.now.posix) {
+            // Its events were sent when the task was cancelled.
+            Some((out, _)) => out
+                .into_iter()
+                .filter(|o| matches!(o, Outgoing::Switch(_)))
+                .collect(),
+            None => Vec::new(),
+        };
+        Stopped {
+            robot: self.robot,
+            stop,
+        }
+    }
+}
+
+/// A [`StopJob`] run, for [`Hub::stopped`]: the robot with its task
+/// cancelled, and the stopping switch (none where none verified).
+#[derive(Debug)]
+pub struct Stopped {
+    robot: Robot,
+    stop: Vec<Outgoing>,
+}
+
+/// Work checked out to run off the lock ([`Hub::take_jobs`]).
+#[derive(Debug)]
+pub enum Job {
+    /// A waiting task's start.
+    Start(StartJob),
+    /// A cancelled task's stop.
+    Stop(StopJob),
+}
+
+/// A robot whose step runs off the lock ([`SlowPose`], [`StartJob`],
+/// [`StopJob`]).
 #[derive(Debug, Default)]
 pub(super) struct CheckOut {
     /// Something changed the robot since: the step's result is stale.
@@ -256,11 +307,47 @@ impl Hub {
         self.back_in(robot.clone(), out, waiting, true, planner, now)
     }
 
-    /// What is to run off the lock: the starts [`Hub::launch`] checked out
-    /// since this was last asked. Each comes back through
-    /// [`Hub::launched`].
-    pub fn take_jobs(&mut self) -> Vec<StartJob> {
+    /// A [`StopJob`] run: its stop is sent, and the robot goes back in as
+    /// the job left it, unless something changed the robot meanwhile (a
+    /// task started) or `planner` is not the one it ran on: then the stop
+    /// is dropped, a stop being no longer what the robot needs. Then
+    /// whatever of its tasks may start does, and the pose that waited is
+    /// taken.
+    pub fn stopped(
+        &mut self,
+        done: Stopped,
+        same_planner: bool,
+        planner: &Planner,
+        now: Now,
+    ) -> (Vec<Outgoing>, Option<SlowPose>) {
+        let id = done.robot.id().clone();
+        let Some(check_out) = self.checked_out.remove(&id) else {
+            return (Vec::new(), None);
+        };
+        let mut out = Vec::new();
+        if !check_out.void && same_planner && self.robots.contains_key(&id) {
+            self.robots.insert(id.clone(), done.robot);
+            out = done.stop;
+        }
+        self.back_in(id, out, check_out.waiting, true, planner, now)
+    }
+
+    /// What is to run off the lock: the starts [`Hub::launch`] and the
+    /// stops [`Hub::cancel`] checked out since this was last asked. Each
+    /// comes back through [`Hub::launched`] or [`Hub::stopped`].
+    pub fn take_jobs(&mut self) -> Vec<Job> {
         std::mem::take(&mut self.jobs)
+    }
+
+    /// Check `before`'s robot out to compute the stop of its cancelled
+    /// `task` on `before`, the robot as it was ([`Hub::take_jobs`]).
+    pub(super) fn check_out_stop(&mut self, before: Robot, task: TaskId, now: Now) {
+        self.checked_out.insert(before.id().clone(), CheckOut::default());
+        self.jobs.push(Job::Stop(StopJob {
+            robot: before,
+            task,
+            now,
+        }));
     }
 
     /// Check task `i`'s robot out to start it off the lock
@@ -270,14 +357,14 @@ impl Hub {
         let (Some(robot), Some(route)) = (self.robots.get(task.robot()), &task.route) else {
             return;
         };
-        self.jobs.push(StartJob {
+        self.jobs.push(Job::Start(StartJob {
             robot: robot.clone(),
             route: route.clone(),
             leg: task.leg(),
             seq: task.record.seq,
             task: task.id().clone(),
             now,
-        });
+        }));
         self.checked_out.insert(task.robot().clone(), CheckOut::default());
     }
 

@@ -85,6 +85,22 @@ fn take(hub: &mut Hub, robot: RobotId, pose: PoseUpdate, now: Now) -> Vec<Outgoi
     settle(hub, out, slow, now)
 }
 
+/// `job` run here and handed back, as navd does on its pool.
+fn run_job(hub: &mut Hub, job: Job, now: Now) -> (Vec<Outgoing>, Option<SlowPose>) {
+    match job {
+        Job::Start(job) => hub.launched(job.run(planner()), true, planner(), now),
+        Job::Stop(job) => hub.stopped(job.run(planner()), true, planner(), now),
+    }
+}
+
+/// The one job checked out, a start.
+fn start_job(jobs: Vec<Job>) -> StartJob {
+    match <[Job; 1]>::try_from(jobs) {
+        Ok([Job::Start(job)]) => job,
+        other => panic!("not one start: {other:?}"),
+    }
+}
+
 /// `out`, with what the work a decision left off the lock decides, run
 /// here at once as navd runs it on its pool: a pose's step that needs a
 /// connector (`slow`), the starts checked out ([`Hub::take_jobs`]), and
@@ -103,7 +119,7 @@ fn settle(hub: &mut Hub, mut out: Vec<Outgoing>, slow: Option<SlowPose>, now: No
             return out;
         }
         for job in jobs {
-            let (more, again) = hub.launched(job.run(planner()), true, planner(), now);
+            let (more, again) = run_job(hub, job, now);
             out.extend(more);
             slow.extend(again);
         }
@@ -705,6 +721,89 @@ fn a_start_off_the_lock_refuses_what_the_lock_would_and_a_change_meanwhile_makes
 }
 
 #[test]
+fn a_cancelled_task_whose_stop_needs_a_connector_ends_at_once_and_its_stop_follows_off_the_lock() {
+    use TaskState::*;
+    let switch_ids = |out: &[Outgoing]| -> Vec<u64> {
+        out.iter()
+            .filter_map(|o| match o {
+                Outgoing::Switch(order) => Some(order.id.0),
+                _ => None,
+            })
+            .collect()
+    };
+    let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
+    let (first, out) = accept(&mut hub, r#""now""#, 100.0);
+    let first_switch = switch_ids(&out)[0];
+    let running = PoseUpdate {
+        time: 0.1,
+        executing: Some(Executing {
+            switch: SwitchId(first_switch),
+            elapsed: 0.1,
+        }),
+        ..pose()
+    };
+    take(&mut hub, robot(), running.clone(), at(100.1));
+    let (status, out) = hub
+        .cancel(&TaskCancel { task: first.task }, planner(), at(100.2))
+        .unwrap();
+    assert_eq!(status.state, Cancelled);
+    assert_eq!(kinds(&out), [("t1".into(), EventKind::Cancelled)]);
+    assert!(
+        switch_ids(&out).is_empty(),
+        "a stop computed under the lock: {out:?}"
+    );
+    let mut jobs = hub.take_jobs();
+    assert!(matches!(jobs[..], [Job::Stop(_)]), "{jobs:?}");
+    let later = PoseUpdate {
+        time: 0.11,
+        ..running
+    };
+    let (out, slow) = hub.on_pose(robot(), later.clone(), planner(), at(100.25));
+    assert!(
+        out.is_empty() && slow.is_none(),
+        "a pose waits while the stop is computed"
+    );
+
+    let (out, slow) = run_job(&mut hub, jobs.remove(0), at(100.3));
+    assert!(slow.is_none());
+    let stop = match &out[..] {
+        [Outgoing::Switch(stop)] => stop,
+        _ => panic!("one stop and nothing else: {out:?}"),
+    };
+    assert!(stop.id.0 > first_switch, "{stop:?}");
+    assert_eq!(stop.when, crate::supervisor::StartWhen::Now);
+    assert!(
+        matches!(stop.step, crate::supervisor::Step::Connector(_)),
+        "{stop:?}"
+    );
+    assert_eq!(
+        hub.robots[&robot()].last_pose.as_ref(),
+        Some(&later),
+        "then it is taken"
+    );
+    assert!(hub.checked_out.is_empty() && hub.take_jobs().is_empty());
+    // The next task's switches are numbered after the stop.
+    let (_, out) = accept(&mut hub, r#""now""#, 100.4);
+    let ids = switch_ids(&out);
+    assert!(!ids.is_empty() && ids[0] > stop.id.0, "{ids:?} after {stop:?}");
+
+    // With a task queued behind, the stop and the start are computed
+    // under the lock: the cancel's reply finds the next task running.
+    accept(&mut hub, r#""after_current""#, 100.5);
+    let (_, out) = hub
+        .cancel(
+            &TaskCancel {
+                task: TaskId::new("t2").unwrap(),
+            },
+            planner(),
+            at(100.6),
+        )
+        .unwrap();
+    assert!(hub.take_jobs().is_empty(), "{out:?}");
+    assert_eq!(states(&hub)[2], s("t3", Running));
+}
+
+#[test]
 fn a_waiting_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel_meanwhile_voids_it() {
     use TaskState::*;
     let mut hub = hub_with_robot(Store::in_memory().unwrap(), &patient());
@@ -715,9 +814,8 @@ fn a_waiting_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel
     let out = hub.start_due(planner(), at(101.0));
     assert!(out.is_empty(), "{out:?}");
     assert_eq!(states(&hub), [s("t1", Running), s("t2", Scheduled)]);
-    let jobs = hub.take_jobs();
-    assert_eq!(jobs.len(), 1);
-    assert_eq!(jobs[0].task().as_str(), "t2");
+    let job = start_job(hub.take_jobs());
+    assert_eq!(job.task().as_str(), "t2");
     let later = PoseUpdate { time: 0.01, ..pose() };
     let (out, slow) = hub.on_pose(robot(), later.clone(), planner(), at(101.1));
     assert!(
@@ -725,7 +823,6 @@ fn a_waiting_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel
         "a pose waits while the start is computed"
     );
 
-    let job = jobs.into_iter().next().unwrap();
     let (out, slow) = hub.launched(job.run(planner()), true, planner(), at(101.2));
     assert!(slow.is_none());
     let events = kinds(&out);
@@ -751,8 +848,7 @@ fn a_waiting_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel
     accept(&mut hub, r#"{"at":102.0}"#, 101.5);
     take(&mut hub, robot(), pose(), at(101.9));
     assert!(hub.start_due(planner(), at(102.0)).is_empty());
-    let jobs = hub.take_jobs();
-    assert_eq!(jobs.len(), 1);
+    let job = start_job(hub.take_jobs());
     hub.cancel(
         &TaskCancel {
             task: TaskId::new("t3").unwrap(),
@@ -761,7 +857,6 @@ fn a_waiting_task_whose_start_needs_a_connector_starts_off_the_lock_and_a_cancel
         at(102.1),
     )
     .unwrap();
-    let job = jobs.into_iter().next().unwrap();
     let (out, slow) = hub.launched(job.run(planner()), true, planner(), at(102.2));
     assert!(out.is_empty() && slow.is_none(), "{out:?}");
     assert_eq!(

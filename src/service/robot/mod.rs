@@ -280,13 +280,50 @@ impl Robot {
     /// so it comes to rest within its braking distance instead of after the
     /// switches it holds; where none verifies, it ends those.
     pub fn cancel(&mut self, task: &TaskId, planner: &Planner, now: f64) -> Option<(Vec<Outgoing>, Ended)> {
+        self.cancel_with(task, planner, None, now)
+    }
+
+    /// [`Robot::cancel`], unless its stop needs a connector (a robot that
+    /// executes a switch): then the task ends at once, without a stop yet,
+    /// and the robot as it was before comes back too, for the caller to
+    /// compute the stop on it ([`Robot::cancel`] on that copy) where the
+    /// milliseconds of a connector's verification hold up no other robot.
+    pub fn cancel_quick(
+        &mut self,
+        task: &TaskId,
+        planner: &Planner,
+        now: f64,
+    ) -> Option<(Vec<Outgoing>, Ended, Option<Robot>)> {
+        let deferred = Deferred::default();
+        let mut trial = self.clone();
+        let (out, ended) = trial.cancel_with(task, planner, Some(&deferred), now)?;
+        if !deferred.raised() {
+            *self = trial;
+            return Some((out, ended, None));
+        }
+        let before = self.clone();
+        let mut out = Vec::new();
+        let ended = self.end(TaskState::Cancelled, now, &mut out)?;
+        Some((out, ended, Some(before)))
+    }
+
+    fn cancel_with(
+        &mut self,
+        task: &TaskId,
+        planner: &Planner,
+        deferred: Option<&Deferred>,
+        now: f64,
+    ) -> Option<(Vec<Outgoing>, Ended)> {
         if self.running_task() != Some(task) {
             return None;
         }
         let mut out = Vec::new();
         if let (Some(run), Some(pose)) = (self.running.as_mut(), &self.last_pose) {
             let route = run.runner.route().clone();
-            let planning = planner.planning(&route.overlay().obstacles);
+            let planning = Planning {
+                deferred,
+                ..planner.planning(&route.overlay().obstacles)
+            };
             match run.runner.halt(&planning, &observation(pose, self.lean_rate)) {
                 Some(Ok(Decision::Switch { id, step, when, .. })) => {
                     out.push(Outgoing::Switch(SwitchOrder {
@@ -297,6 +334,8 @@ impl Robot {
                         when,
                     }))
                 }
+                // Deferred: computed again where connectors may be.
+                Some(Err(_)) if deferred.is_some_and(Deferred::raised) => {}
                 Some(Err(why)) => {
                     tracing::info!(robot = %self.id, %why, "cancelled: no stop verified, the robot ends its switches")
                 }
