@@ -8,21 +8,31 @@ use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion as Bench};
+use gracenav::connector::{ConnectorParams, Connectors, Measured};
 use gracenav::executor::{Executor, SwitchPlan};
 use gracenav::graph::Graph;
 use gracenav::library::{Library, LibraryParams};
 use gracenav::map::Map;
-use gracenav::palette::{Palette, PaletteParams};
+use gracenav::obstacle::World;
+use gracenav::palette::{cache, Palette, PaletteParams};
 use gracenav::route::Leg;
 use gracenav::service::robot::{Outgoing, Robot};
 use gracenav::service::state::Planner;
 use gracenav::tree::{Criterion, Goal, Tree};
 use gracenav_proto::{decode, decode_with, encode, Limits, Optimality, PoseUpdate, RobotId, TaskId};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 fn palette() -> Arc<Palette> {
     static PALETTE: OnceLock<Arc<Palette>> = OnceLock::new();
     PALETTE
-        .get_or_init(|| Arc::new(Palette::build(&PaletteParams::default()).expect("palette")))
+        .get_or_init(|| {
+            // navd's own palette file, as navd loads it (built once if missing).
+            let (palette, _, _) =
+                cache::load_or_build(&cache::default_path(), &PaletteParams::default(), false)
+                    .expect("palette");
+            Arc::new(palette)
+        })
         .clone()
 }
 
@@ -50,6 +60,33 @@ fn stages(c: &mut Bench) {
     });
     c.bench_function("lab/tree", |b| {
         b.iter(|| Tree::build(&library, &graph, tree.goal, Criterion::Fastest))
+    });
+    // The work behind every start from rest and every re-capture: a
+    // connector searched and verified on the nonlinear model, from seeded
+    // standable points (printed, so a change of speed can be replayed).
+    let connectors = Connectors::new(&palette, params.robot_radius, ConnectorParams::default());
+    let world = World::of(&map);
+    let mut rng = ChaCha8Rng::seed_from_u64(2026);
+    let mut starts = Vec::new();
+    while starts.len() < 8 {
+        let p = [rng.random_range(0.0..3.5), rng.random_range(0.0..3.5)];
+        if map.exact_clearance(p) >= 0.30 {
+            starts.push(Measured::at_rest(p));
+        }
+    }
+    eprintln!(
+        "connector/from rest: starts {:?}",
+        starts
+            .iter()
+            .map(|m| [m.state[0], m.state[1]])
+            .collect::<Vec<_>>()
+    );
+    let mut next = 0;
+    c.bench_function("connector/from rest", |b| {
+        b.iter(|| {
+            next = (next + 1) % starts.len();
+            connectors.start(&library, &world, &tree, &starts[next])
+        })
     });
     let mut slow = c.benchmark_group("palette");
     slow.sample_size(10);

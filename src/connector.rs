@@ -47,7 +47,7 @@ use crate::funnel::{interpolate, Funnel, FunnelShape, Verification};
 use crate::graph::Graph;
 use crate::library::{Connector, Library};
 use crate::map::Map;
-use crate::model::BallbotParams;
+use crate::model::{AxisState, BallbotParams};
 use crate::obstacle::World;
 use crate::palette::{NarrowParams, Palette, Policy};
 use crate::primitive::{flat_state, AxisReference, FlatAxis, Primitive, HOLD};
@@ -930,9 +930,17 @@ impl Connectors {
                 })
             })
             .collect();
+        // Runs in lanes of RUN_LANES (the last padded with copies of its
+        // own last start, whose runs are dropped).
         let sampled: Vec<(usize, AxisRun)> = starts
-            .par_iter()
-            .map(|&(i, a, e)| (i, runs.run(cl, i, a, e)))
+            .par_chunks(RUN_LANES)
+            .flat_map_iter(|chunk| {
+                let lanes: [_; RUN_LANES] = std::array::from_fn(|l| chunk[l.min(chunk.len() - 1)]);
+                runs.runs(cl, lanes)
+                    .into_iter()
+                    .zip(chunk)
+                    .map(|(run, &(i, _, _))| (i, run))
+            })
             .collect();
         let mut by_axis: [Vec<&AxisRun>; 2] = [vec![&runs.nominal[0]], vec![&runs.nominal[1]]];
         for (i, run) in &sampled {
@@ -1033,7 +1041,7 @@ impl Runs {
             nominal: [AxisRun::default(), AxisRun::default()],
             period: cl.law.period,
         };
-        runs.nominal = [0, 1].map(|i| runs.run(cl, i, 0.0, [0.0, 0.0]));
+        runs.nominal = runs.runs(cl, [(0, 0.0, [0.0, 0.0]), (1, 0.0, [0.0, 0.0])]);
         runs
     }
 
@@ -1041,36 +1049,44 @@ impl Runs {
         self.references[0].len()
     }
 
-    /// The run of axis `i` from start error `e = (e_p, e_v)` (norm
-    /// `amplitude` in S), the lean and its rate the reference's.
-    fn run(&self, cl: &ClosedLoop, i: usize, amplitude: f64, e: [f64; 2]) -> AxisRun {
+    /// One-axis runs side by side ([`ClosedLoop::follow_axes`]): lane `l`,
+    /// `(i, amplitude, e)`, is axis `i` from start error `e = (e_p, e_v)`
+    /// (norm `amplitude` in S), the lean and its rate the reference's.
+    fn runs<const N: usize>(&self, cl: &ClosedLoop, lanes: [(usize, f64, [f64; 2]); N]) -> [AxisRun; N] {
         let model = &cl.model;
-        let refs = &self.references[i];
-        let r0 = refs[0].control_state();
-        let mut state = model.from_control(&[r0[0] + e[0], r0[1], r0[2] + e[1], r0[3]]);
-        let mut run = AxisRun {
+        let mut states: [AxisState; N] = lanes.map(|(i, _, e)| {
+            let r0 = self.references[i][0].control_state();
+            model.from_control(&[r0[0] + e[0], r0[1], r0[2] + e[1], r0[3]])
+        });
+        let periods = self.periods();
+        let mut runs: [AxisRun; N] = lanes.map(|(_, amplitude, _)| AxisRun {
             amplitude,
-            errors: Vec::with_capacity(refs.len()),
+            errors: Vec::with_capacity(periods),
             peak_lean: 0.0,
             peak_torque: 0.0,
-        };
-        let period = cl.law.period;
-        let at = |t: f64| ((t / period).round() as usize).min(refs.len() - 1);
-        let duration = (refs.len() - 1) as f64 * period;
-        cl.follow_axis(
-            &mut state,
+        });
+        let period = self.period;
+        // The period t falls on (t ≥ 0 is a whole number of periods, up to
+        // rounding): `+ 0.5` and truncation, as a call to `round` costs as
+        // much as a lane's arithmetic.
+        let at = |t: f64| ((t / period + 0.5) as usize).min(periods - 1);
+        let duration = (periods - 1) as f64 * period;
+        cl.follow_axes(
+            &mut states,
             duration,
-            |t| refs[at(t)],
+            |l, t| self.references[lanes[l].0][at(t)],
             |t, x, command| {
-                let r = &refs[at(t)];
-                let z = model.to_control(x);
-                run.errors.push([z[0] - r.pos, z[2] - r.vel]);
-                run.peak_lean = run.peak_lean.max(x[1].abs());
-                run.peak_torque = run.peak_torque.max(command.abs());
+                for (l, run) in runs.iter_mut().enumerate() {
+                    let r = &self.references[lanes[l].0][at(t)];
+                    let z = model.to_control(&x[l]);
+                    run.errors.push([z[0] - r.pos, z[2] - r.vel]);
+                    run.peak_lean = run.peak_lean.max(x[l][1].abs());
+                    run.peak_torque = run.peak_torque.max(command[l].abs());
+                }
                 true
             },
         );
-        run
+        runs
     }
 }
 
@@ -1102,6 +1118,10 @@ pub const APPROACH: &str = "approach";
 /// ([`Connectors::stop`]): not a goal, and nothing follows it.
 pub const STOP: &str = "stop";
 
+/// One-axis runs a verification simulates side by side: enough chains to
+/// hide the integrator's latency, few enough that 2 × 8 directions make
+/// whole lanes.
+const RUN_LANES: usize = 4;
 /// Rings of candidates tried at most, each [`ConnectorParams::reach`] wider.
 const REACH_RINGS: usize = 3;
 /// Faster than this (m/s), a robot is moving: a connector from it may lean

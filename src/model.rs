@@ -100,15 +100,37 @@ impl BallbotParams {
     /// `q̈ = M⁻¹([τ, 0] − C − G)` (a 2×2 solve by Cramer's rule).
     #[inline]
     pub fn accelerations(&self, state: &AxisState, tau: f64) -> [f64; 2] {
+        let [[tdd], [pdd]] = self.accelerations_lanes(&[state[1]], &[state[3]], &[tau]);
+        [tdd, pdd]
+    }
+
+    /// [`BallbotParams::accelerations`] of `N` axes side by side, from
+    /// their leans `φ`, lean rates `φ̇` and torques (the only parts of the
+    /// state they depend on), as `[θ̈, φ̈]` per lane. Each line is one
+    /// operation over the lanes, which the compiler turns into vector
+    /// instructions; per lane the arithmetic is exactly the one-axis one.
+    #[inline(always)]
+    fn accelerations_lanes<const N: usize>(
+        &self,
+        lean: &[f64; N],
+        lean_rate: &[f64; N],
+        tau: &[f64; N],
+    ) -> [[f64; N]; 2] {
         let (a, b, c) = (self.alpha(), self.beta(), self.gamma());
-        let (s, co) = state[1].sin_cos();
-        let m01 = a + b * co;
-        let m11 = a + c + 2.0 * b * co;
-        let centripetal = b * s * state[3] * state[3];
-        let rhs0 = tau + centripetal;
-        let rhs1 = centripetal + self.gravity_stiffness() * s;
-        let det = a * m11 - m01 * m01;
-        [(rhs0 * m11 - m01 * rhs1) / det, (a * rhs1 - m01 * rhs0) / det]
+        let g = self.gravity_stiffness();
+        let (s, co) = lean_sin_cos_lanes(lean);
+        let mut out = [[0.0; N]; 2];
+        for l in 0..N {
+            let m01 = a + b * co[l];
+            let m11 = a + c + 2.0 * b * co[l];
+            let centripetal = b * s[l] * lean_rate[l] * lean_rate[l];
+            let rhs0 = tau[l] + centripetal;
+            let rhs1 = centripetal + g * s[l];
+            let det = a * m11 - m01 * m01;
+            out[0][l] = (rhs0 * m11 - m01 * rhs1) / det;
+            out[1][l] = (a * rhs1 - m01 * rhs0) / det;
+        }
+        out
     }
 
     /// Time derivative of `state` under torque `tau`.
@@ -121,14 +143,55 @@ impl BallbotParams {
     /// One classical Runge–Kutta step of length `dt` with `tau` held constant.
     #[inline]
     pub fn rk4_step(&self, state: &AxisState, tau: f64, dt: f64) -> AxisState {
-        let add = |s: &AxisState, k: &AxisState, h: f64| -> AxisState {
-            [s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3]]
+        let [next] = self.rk4_steps(&[*state], &[tau], dt);
+        next
+    }
+
+    /// [`BallbotParams::rk4_step`] for `N` independent axes at once, lane
+    /// `l` under torque `tau[l]`: each lane's arithmetic is exactly the
+    /// one-axis step's. Why in lanes: one step is a chain of dependent
+    /// evaluations, so a lone axis waits on every one; lanes side by side
+    /// fill the vector units and the pipelines (what a verification's many
+    /// runs, or a robot's two axes, can use).
+    #[inline]
+    pub fn rk4_steps<const N: usize>(
+        &self,
+        states: &[AxisState; N],
+        tau: &[f64; N],
+        dt: f64,
+    ) -> [AxisState; N] {
+        // Component-major, z[i][l] = component i of lane l: every loop
+        // below runs over the lanes.
+        let mut z = [[0.0; N]; 4];
+        for (l, state) in states.iter().enumerate() {
+            for i in 0..4 {
+                z[i][l] = state[i];
+            }
+        }
+        let derivative = |z: &[[f64; N]; 4]| -> [[f64; N]; 4] {
+            let [tdd, pdd] = self.accelerations_lanes(&z[1], &z[3], tau);
+            [z[2], z[3], tdd, pdd]
         };
-        let k1 = self.derivative(state, tau);
-        let k2 = self.derivative(&add(state, &k1, dt / 2.0), tau);
-        let k3 = self.derivative(&add(state, &k2, dt / 2.0), tau);
-        let k4 = self.derivative(&add(state, &k3, dt), tau);
-        std::array::from_fn(|i| state[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
+        let add = |k: &[[f64; N]; 4], h: f64| -> [[f64; N]; 4] {
+            let mut out = z;
+            for i in 0..4 {
+                for l in 0..N {
+                    out[i][l] += h * k[i][l];
+                }
+            }
+            out
+        };
+        let k1 = derivative(&z);
+        let k2 = derivative(&add(&k1, dt / 2.0));
+        let k3 = derivative(&add(&k2, dt / 2.0));
+        let k4 = derivative(&add(&k3, dt));
+        let mut next = *states;
+        for (l, state) in next.iter_mut().enumerate() {
+            for i in 0..4 {
+                state[i] = z[i][l] + dt / 6.0 * (k1[i][l] + 2.0 * k2[i][l] + 2.0 * k3[i][l] + k4[i][l]);
+            }
+        }
+        next
     }
 
     /// The linearisation about upright rest in control coordinates
@@ -196,6 +259,53 @@ impl Default for BallbotParams {
 /// One axis's configuration state `[θ, φ, θ̇, φ̇]`.
 pub type AxisState = [f64; 4];
 
+/// `(sin φ, cos φ)` of a lean: for |φ| ≤ π/4 (every lean a balancing
+/// robot survives) the Taylor series to φ¹⁷ and φ¹⁶, whose truncation
+/// error there is below 10⁻¹⁸ (|φ|¹⁹/19! and |φ|¹⁸/18!), so the result is
+/// within rounding of the library's; beyond, the library's `sin_cos`.
+///
+/// Why not the library's throughout: the simulations that verify every
+/// policy spend most of their time here, and a fixed polynomial has no
+/// argument reduction, table or branch, so it runs over lanes in vector
+/// instructions ([`BallbotParams::rk4_steps`]).
+pub fn lean_sin_cos(phi: f64) -> (f64, f64) {
+    let ([s], [c]) = lean_sin_cos_lanes(&[phi]);
+    (s, c)
+}
+
+/// [`lean_sin_cos`] of `N` leans side by side.
+#[inline(always)]
+fn lean_sin_cos_lanes<const N: usize>(phi: &[f64; N]) -> ([f64; N], [f64; N]) {
+    // 1/k! for k = 0..=17.
+    const INV_FACT: [f64; 18] = {
+        let mut f = [1.0; 18];
+        let mut k = 1;
+        while k < 18 {
+            f[k] = f[k - 1] / k as f64;
+            k += 1;
+        }
+        f
+    };
+    let (mut sin, mut cos) = ([0.0; N], [0.0; N]);
+    for l in 0..N {
+        let x2 = phi[l] * phi[l];
+        let (mut s, mut c) = (INV_FACT[17], INV_FACT[16]);
+        for k in (1..8).rev() {
+            s = INV_FACT[2 * k + 1] - x2 * s;
+            c = INV_FACT[2 * k] - x2 * c;
+        }
+        sin[l] = (1.0 - x2 * s) * phi[l];
+        cos[l] = 1.0 - x2 * c;
+    }
+    // A separate pass, so that the one above has no branch.
+    for l in 0..N {
+        if phi[l].abs() > std::f64::consts::FRAC_PI_4 {
+            (sin[l], cos[l]) = phi[l].sin_cos();
+        }
+    }
+    (sin, cos)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -214,6 +324,20 @@ mod tests {
         }
         assert!(worst < 1e-6, "relative energy drift {worst:e}");
         assert!(s[1].abs() > 0.3, "the body must really have moved: φ = {}", s[1]);
+    }
+
+    #[test]
+    fn a_lean_sin_cos_is_the_librarys_within_rounding() {
+        // Every 10⁻⁶ rad over the polynomial's range, both signs, and past it.
+        let worst = (-1_000_000..=1_000_000)
+            .map(|k| k as f64 * 1e-6 * std::f64::consts::FRAC_PI_4 * 1.2)
+            .map(|phi| {
+                let (s, c) = lean_sin_cos(phi);
+                let (s0, c0) = phi.sin_cos();
+                ((s - s0).abs() / f64::EPSILON).max((c - c0).abs() / f64::EPSILON)
+            })
+            .fold(0.0, f64::max);
+        assert!(worst <= 1.0, "{worst} ε from the library's");
     }
 
     fn control_derivative(p: &BallbotParams, z: &[f64; 4], tau: f64) -> Vector4<f64> {

@@ -49,9 +49,7 @@ impl Ballbot {
 
     /// Integrate both axes over `dt` with `torque` held.
     pub fn step(&mut self, model: &BallbotParams, torque: [f64; 2], dt: f64) {
-        for (axis, tau) in self.axes.iter_mut().zip(torque) {
-            *axis = model.rk4_step(axis, tau, dt);
-        }
+        self.axes = model.rk4_steps(&self.axes, &torque, dt);
     }
 
     /// A shove: the ball's velocity jumps by `dv` (m/s) while the body's lean
@@ -237,29 +235,37 @@ impl ClosedLoop {
 }
 
 impl ClosedLoop {
-    /// [`ClosedLoop::follow`] for one axis alone: the two axes of the model
-    /// are independent planar ballbots with their own torque, so a two-axis
-    /// run is exactly two one-axis runs, and a verification can combine the
-    /// runs of either axis freely. `observe` sees the time, the axis state
-    /// before each control period and the command before saturation.
-    pub fn follow_axis(
+    /// [`ClosedLoop::follow`] for `N` one-axis runs side by side: the two
+    /// axes of the model are independent planar ballbots with their own
+    /// torque, so a two-axis run is exactly two one-axis runs, and a
+    /// verification can combine the runs of either axis freely. Lane `l`
+    /// tracks `reference(l, t)` from `states[l]`, exactly as it would
+    /// alone; the lanes only share the clock, which keeps the integrator's
+    /// pipelines full ([`BallbotParams::rk4_steps`]). `observe` sees the
+    /// time, the lanes' states before each control period and their
+    /// commands before saturation, and may stop every lane by returning
+    /// `false`.
+    pub fn follow_axes<const N: usize>(
         &self,
-        state: &mut AxisState,
+        states: &mut [AxisState; N],
         duration: f64,
-        reference: impl Fn(f64) -> AxisReference,
-        mut observe: impl FnMut(f64, &AxisState, f64) -> bool,
+        reference: impl Fn(usize, f64) -> AxisReference,
+        mut observe: impl FnMut(f64, &[AxisState; N], &[f64; N]) -> bool,
     ) {
         let periods = (duration / self.law.period).round() as usize;
         let substeps = self.substeps();
         for n in 0..=periods {
             let t = n as f64 * self.law.period;
-            let command = self.law.torque(&reference(t), &self.model.to_control(state));
-            if !observe(t, state, command) || n == periods {
+            let command: [f64; N] = std::array::from_fn(|l| {
+                self.law
+                    .torque(&reference(l, t), &self.model.to_control(&states[l]))
+            });
+            if !observe(t, states, &command) || n == periods {
                 return;
             }
-            let torque = command.clamp(-self.torque_limit, self.torque_limit);
+            let torque = command.map(|c| c.clamp(-self.torque_limit, self.torque_limit));
             for _ in 0..substeps {
-                *state = self.model.rk4_step(state, torque, self.sim_step);
+                *states = self.model.rk4_steps(states, &torque, self.sim_step);
             }
         }
     }
@@ -267,6 +273,9 @@ impl ClosedLoop {
 
 #[cfg(test)]
 mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
     use super::*;
     use crate::feedback::LqrWeights;
 
@@ -374,9 +383,50 @@ mod tests {
             ]
         };
         cl.follow(&mut robot, 1.5, reference, |_| true);
-        for (i, mut axis) in axes.into_iter().enumerate() {
-            cl.follow_axis(&mut axis, 1.5, |t| reference(t)[i], |_, _, _| true);
-            assert_eq!(axis, robot.axes[i], "axis {i}");
+        for (i, axis) in axes.into_iter().enumerate() {
+            let mut alone = [axis];
+            cl.follow_axes(&mut alone, 1.5, |_, t| reference(t)[i], |_, _, _| true);
+            assert_eq!(alone[0], robot.axes[i], "axis {i}");
+        }
+    }
+
+    #[test]
+    fn runs_side_by_side_are_each_the_run_alone() {
+        let cl = closed_loop();
+        let model = cl.model;
+        let mut rng = ChaCha8Rng::seed_from_u64(15);
+        let starts: [AxisState; 4] = std::array::from_fn(|_| {
+            let z = [0.0, 0.0, 0.0, 0.0].map(|_: f64| rng.random_range(-0.05..0.05));
+            model.from_control(&z)
+        });
+        let speeds: [f64; 4] = std::array::from_fn(|_| rng.random_range(-0.3..0.3));
+        eprintln!("seed 15: starts {starts:?}, speeds {speeds:?}");
+        let reference = |l: usize, t: f64| AxisReference::trim(&model, speeds[l] * t, speeds[l]);
+        let mut together = starts;
+        let mut seen = Vec::new();
+        cl.follow_axes(&mut together, 1.0, reference, |t, x, c| {
+            seen.push((t, *x, *c));
+            true
+        });
+        for l in 0..4 {
+            let mut alone = [starts[l]];
+            let mut k = 0;
+            cl.follow_axes(
+                &mut alone,
+                1.0,
+                |_, t| reference(l, t),
+                |t, x, c| {
+                    assert_eq!(
+                        (t, x[0], c[0]),
+                        (seen[k].0, seen[k].1[l], seen[k].2[l]),
+                        "lane {l}, period {k}"
+                    );
+                    k += 1;
+                    true
+                },
+            );
+            assert_eq!(k, seen.len());
+            assert_eq!(alone[0], together[l], "lane {l}");
         }
     }
 

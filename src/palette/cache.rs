@@ -24,7 +24,7 @@ use super::{Palette, PaletteParams};
 use crate::primitive::{primitive_set, Repertoire};
 
 /// Bump when the meaning of a palette changes without its parameters changing.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 const FORMAT_NAME: &str = "gracenav-palette";
 
 #[derive(Debug, Serialize, Deserialize)]
