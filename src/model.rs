@@ -106,9 +106,9 @@ impl BallbotParams {
 
     /// [`BallbotParams::accelerations`] of `N` axes side by side, from
     /// their leans `φ`, lean rates `φ̇` and torques (the only parts of the
-    /// state they depend on), as `[θ̈, φ̈]` per lane. Each line is one
-    /// operation over the lanes, which the compiler turns into vector
-    /// instructions; per lane the arithmetic is exactly the one-axis one.
+    /// state they depend on), as `[θ̈, φ̈]` per lane. Each loop runs over
+    /// the lanes, which the compiler turns into vector instructions; per
+    /// lane the arithmetic is exactly the one-axis one.
     #[inline(always)]
     fn accelerations_lanes<const N: usize>(
         &self,

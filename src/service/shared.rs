@@ -20,6 +20,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
 
+use arc_swap::ArcSwap;
 use gracenav_proto::{decode_with, Echo, Keys, Limits, PoseUpdate, RobotId, RobotTopic};
 use tokio::task::JoinHandle;
 use zenoh::sample::Sample;
@@ -74,6 +75,11 @@ pub struct Counters {
 /// The [`Core`] under its lock, with what publishes its decisions.
 pub struct Shared {
     locked: Mutex<Locked>,
+    /// `core.planner` as the last decision under the lock left it, for
+    /// readers that need only the planner (a map get, a submit's route):
+    /// they never wait behind the core lock, e.g. behind a burst of poses.
+    /// Stored only under the lock, after the decision that set it.
+    planner: ArcSwap<Planner>,
     keys: Keys,
     limits: Limits,
     /// What arrived and what was dropped.
@@ -101,6 +107,7 @@ impl Shared {
         );
         let pose_keys = PoseKeys::new(session, keys.clone(), runtime.clone());
         Shared {
+            planner: ArcSwap::new(core.planner.clone()),
             locked: Mutex::new(Locked {
                 core,
                 outbox,
@@ -145,10 +152,14 @@ impl Shared {
         self.publish(core, outbox, out);
     }
 
-    /// Queue what `core` decided on its robots' lanes, each message to leave
-    /// once the store holds what its robot's tasks last changed, and run
-    /// what it checked out off the lock ([`Hub::take_jobs`]).
+    /// Publish the planner `core` decided on, if it changed; queue what
+    /// `core` decided on its robots' lanes, each message to leave once the
+    /// store holds what its robot's tasks last changed; and run what it
+    /// checked out off the lock ([`Hub::take_jobs`]).
     fn publish(self: &Arc<Self>, core: &mut Core, outbox: &mut Outbox, out: Vec<Outgoing>) {
+        if !Arc::ptr_eq(&self.planner.load(), &core.planner) {
+            self.planner.store(core.planner.clone());
+        }
         let stamp = |robot: &RobotId| core.hub.write_stamp(robot);
         outbox.send(&core.planner, out, stamp, &self.counters.dropped_messages);
         for job in core.hub.take_jobs() {
@@ -179,9 +190,9 @@ impl Shared {
         self.clock.now()
     }
 
-    /// The planner as it is now.
+    /// The planner as the last decision left it, without the core lock.
     pub fn planner(&self) -> Arc<Planner> {
-        self.read(|core| core.planner.clone())
+        self.planner.load_full()
     }
 
     /// The tree `robot` is on now and the library it is over, for a view
@@ -467,8 +478,71 @@ fn work(queue: &Mutex<Waiting>) {
 #[cfg(test)]
 mod tests {
     use std::sync::mpsc;
+    use std::time::Duration;
 
     use super::*;
+    use crate::palette::tests::palette;
+    use crate::service::config::ServiceConfig;
+    use crate::service::store::Store;
+
+    fn lab_planner() -> Arc<Planner> {
+        let lab = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml"));
+        Arc::new(Planner::open(lab, Arc::new(palette().clone()), 16, 0.01, Default::default()).unwrap())
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_planner_is_read_while_a_decision_holds_the_core_lock_and_a_new_one_is_seen_after() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = ServiceConfig::default();
+        let clock = Clock::default();
+        let (hub, _) = Hub::open(
+            Store::open(&dir.path().join("tasks.db")).unwrap(),
+            &config,
+            clock.now(),
+        )
+        .unwrap();
+        let (first, second) = (lab_planner(), lab_planner());
+        let core = Core {
+            hub,
+            planner: first.clone(),
+            overlay: Overlay::none(),
+        };
+        // Listening and connecting nowhere: nothing it puts leaves it.
+        let session =
+            zenoh::open(gracenav_link::session_config(gracenav_link::Mode::Peer, &[], &[]).unwrap())
+                .await
+                .unwrap();
+        let keys = Keys::new("shared-planner-test").unwrap();
+        let shared = Arc::new(Shared::new(core, session, keys, Limits::default(), clock));
+        let (deciding_tx, deciding) = mpsc::channel::<()>();
+        let (release, held) = mpsc::channel::<()>();
+        let holder = {
+            let (shared, second) = (shared.clone(), second.clone());
+            std::thread::spawn(move || {
+                shared.act(|core| {
+                    deciding_tx.send(()).unwrap();
+                    held.recv().unwrap();
+                    core.planner = second;
+                    ((), Vec::new())
+                })
+            })
+        };
+        deciding.recv_timeout(Duration::from_secs(10)).unwrap();
+        // The lock is held: a reader of the planner alone does not wait.
+        let (read_tx, read) = mpsc::channel();
+        let reader = shared.clone();
+        std::thread::spawn(move || read_tx.send(reader.planner()).unwrap());
+        let seen = read
+            .recv_timeout(Duration::from_secs(10))
+            .expect("planner() waited for the core lock");
+        assert!(Arc::ptr_eq(&seen, &first), "a planner no decision made");
+        release.send(()).unwrap();
+        holder.join().unwrap();
+        assert!(
+            Arc::ptr_eq(&shared.planner(), &second),
+            "the decision's planner is not published"
+        );
+    }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn poses_waiting_off_the_lock_run_before_starts_and_each_kind_in_turn() {
