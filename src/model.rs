@@ -118,7 +118,7 @@ impl BallbotParams {
     ) -> [[f64; N]; 2] {
         let (a, b, c) = (self.alpha(), self.beta(), self.gamma());
         let g = self.gravity_stiffness();
-        let (s, co) = lean_sin_cos_lanes(lean);
+        let (s, co) = lean_sin_cos(lean);
         let mut out = [[0.0; N]; 2];
         for l in 0..N {
             let m01 = a + b * co[l];
@@ -259,7 +259,7 @@ impl Default for BallbotParams {
 /// One axis's configuration state `[θ, φ, θ̇, φ̇]`.
 pub type AxisState = [f64; 4];
 
-/// `(sin φ, cos φ)` of a lean: for |φ| ≤ π/4 (every lean a balancing
+/// `(sin φ, cos φ)` of `N` leans side by side, each: for |φ| ≤ π/4 (every lean a balancing
 /// robot survives) the Taylor series to φ¹⁷ and φ¹⁶, whose truncation
 /// error there is below 10⁻¹⁸ (|φ|¹⁹/19! and |φ|¹⁸/18!), so the result is
 /// within rounding of the library's; beyond, the library's `sin_cos`.
@@ -268,14 +268,8 @@ pub type AxisState = [f64; 4];
 /// policy spend most of their time here, and a fixed polynomial has no
 /// argument reduction, table or branch, so it runs over lanes in vector
 /// instructions ([`BallbotParams::rk4_steps`]).
-pub fn lean_sin_cos(phi: f64) -> (f64, f64) {
-    let ([s], [c]) = lean_sin_cos_lanes(&[phi]);
-    (s, c)
-}
-
-/// [`lean_sin_cos`] of `N` leans side by side.
 #[inline(always)]
-fn lean_sin_cos_lanes<const N: usize>(phi: &[f64; N]) -> ([f64; N], [f64; N]) {
+fn lean_sin_cos<const N: usize>(phi: &[f64; N]) -> ([f64; N], [f64; N]) {
     // 1/k! for k = 0..=17.
     const INV_FACT: [f64; 18] = {
         let mut f = [1.0; 18];
@@ -332,7 +326,7 @@ mod tests {
         let worst = (-1_000_000..=1_000_000)
             .map(|k| k as f64 * 1e-6 * std::f64::consts::FRAC_PI_4 * 1.2)
             .map(|phi| {
-                let (s, c) = lean_sin_cos(phi);
+                let ([s], [c]) = lean_sin_cos(&[phi]);
                 let (s0, c0) = phi.sin_cos();
                 ((s - s0).abs() / f64::EPSILON).max((c - c0).abs() / f64::EPSILON)
             })

@@ -481,14 +481,9 @@ mod tests {
     use std::time::Duration;
 
     use super::*;
-    use crate::palette::tests::palette;
     use crate::service::config::ServiceConfig;
+    use crate::service::state::tests::planner_on;
     use crate::service::store::Store;
-
-    fn lab_planner() -> Arc<Planner> {
-        let lab = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml"));
-        Arc::new(Planner::open(lab, Arc::new(palette().clone()), 16, 0.01, Default::default()).unwrap())
-    }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn the_planner_is_read_while_a_decision_holds_the_core_lock_and_a_new_one_is_seen_after() {
@@ -501,7 +496,7 @@ mod tests {
             clock.now(),
         )
         .unwrap();
-        let (first, second) = (lab_planner(), lab_planner());
+        let (first, second) = (Arc::new(planner_on("lab.yaml")), Arc::new(planner_on("lab.yaml")));
         let core = Core {
             hub,
             planner: first.clone(),

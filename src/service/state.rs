@@ -457,11 +457,18 @@ fn cell_bytes(cell: &TreeCell) -> usize {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use std::time::Instant;
 
     use super::*;
     use crate::palette::tests::palette;
+
+    /// A planner on `maps/<file>` as the service's tests plan on: 16 trees
+    /// kept, references sampled every 10 ms.
+    pub(crate) fn planner_on(file: &str) -> Planner {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("maps").join(file);
+        Planner::open(&path, Arc::new(palette().clone()), 16, 0.01, MapBudget::default()).unwrap()
+    }
 
     fn lab(budget: MapBudget) -> Planner {
         let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml"));

@@ -3,20 +3,11 @@ use std::sync::OnceLock;
 use gracenav_proto::{decode, Executing, Optimality, PoseUpdate, SwitchId};
 
 use super::*;
-use crate::palette::tests::palette;
+use crate::service::state::tests::planner_on;
 
 fn planner() -> &'static Planner {
     static PLANNER: OnceLock<Planner> = OnceLock::new();
-    PLANNER.get_or_init(|| {
-        Planner::open(
-            std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml")),
-            Arc::new(palette().clone()),
-            16,
-            0.01,
-            Default::default(),
-        )
-        .unwrap()
-    })
+    PLANNER.get_or_init(|| planner_on("lab.yaml"))
 }
 
 fn robot() -> RobotId {

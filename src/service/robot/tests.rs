@@ -1,17 +1,12 @@
 use super::*;
 use crate::executor::{SimExecutor, SwitchPlan};
 use crate::palette::tests::palette;
-use crate::service::state::Planner;
+use crate::service::state::tests::planner_on;
 use crate::sim::Ballbot;
 use proto::{Loops, MovingGoal, Optimality};
 
 use crate::cli::surveillance_patrol;
 use crate::obstacle::{Obstacle, ObstacleShape, Obstacles, Overlay};
-
-fn patrol_planner() -> Planner {
-    let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab_patrol.yaml"));
-    Planner::open(map, Arc::new(palette().clone()), 16, 0.01, Default::default()).unwrap()
-}
 
 /// Hand what the robot decided to `sim` as navd would send it: its
 /// switches, through their wire form, to the executor now; its events
@@ -165,11 +160,6 @@ fn run_among(
     run
 }
 
-fn lab_planner() -> Planner {
-    let map = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/maps/lab.yaml"));
-    Planner::open(map, Arc::new(palette().clone()), 16, 0.01, Default::default()).unwrap()
-}
-
 fn assert_graceful(run: &Run, what: &str) {
     assert_eq!(
         run.events.last(),
@@ -200,7 +190,7 @@ fn assert_graceful(run: &Run, what: &str) {
 #[test]
 fn a_robot_goes_around_an_obstacle_that_steps_onto_its_way() {
     use rand::{Rng, SeedableRng};
-    let planner = lab_planner();
+    let planner = planner_on("lab.yaml");
     let mut rerouted = 0;
     for seed in 0..3u64 {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -280,7 +270,7 @@ fn a_robot_goes_around_an_obstacle_that_steps_onto_its_way() {
 /// arrives.
 #[test]
 fn a_robot_waits_for_a_person_on_its_goal_and_goes_on_when_they_leave() {
-    let planner = lab_planner();
+    let planner = planner_on("lab.yaml");
     let run = run_among(&planner, [0.75, 0.5], |t, _, _| {
         (1.0..8.0).contains(&t).then_some([2.5, 2.75])
     });
@@ -299,7 +289,7 @@ fn a_robot_waits_for_a_person_on_its_goal_and_goes_on_when_they_leave() {
 
 #[test]
 fn a_patrol_passes_its_goals_in_order_at_speed_loop_after_loop_then_rests() {
-    let planner = patrol_planner();
+    let planner = planner_on("lab_patrol.yaml");
     let patrol = surveillance_patrol(Loops::Count(2));
     let proto::Goal::Patrol { goals, .. } = &patrol else {
         unreachable!("the surveillance goal is a patrol")
@@ -352,7 +342,7 @@ fn a_patrol_passes_its_goals_in_order_at_speed_loop_after_loop_then_rests() {
 
 #[test]
 fn a_patrol_that_cannot_lead_on_is_refused_before_it_starts() {
-    let planner = patrol_planner();
+    let planner = planner_on("lab_patrol.yaml");
     // The second goal is on the d grid, the first between its points:
     // every policy keeps to its lattice coset, so none leads from one to
     // the other, although each can be reached on its own.
@@ -449,7 +439,7 @@ fn preempted(
 #[test]
 fn a_new_goal_sent_while_the_robot_moves_is_taken_and_reached_gracefully() {
     use crate::map::standable::{self, Standable};
-    let planner = lab_planner();
+    let planner = planner_on("lab.yaml");
     let radius = planner.library.params.robot_radius;
     let standable = Standable::new(&planner.map, radius, standable::MARGIN);
     let seed = 7;
